@@ -1,0 +1,209 @@
+//! The CPU backend: envs stored in blocks of `LANES` (structure of arrays within a block),
+//! blocks stepped in parallel on the rayon pool. Nothing is allocated per step.
+
+use crate::env::{load_lane, store_lane, Block, Env, FLAG_TERMINATED, FLAG_TRUNCATED, LANES};
+use crate::math::clip;
+use crate::rng::{Draws, STREAM_EXPERT, STREAM_POLICY};
+use crate::vec_env::{Episode, Outputs, Policy};
+use rayon::prelude::*;
+
+/// Draws per step reserved for the expert's noise (Box-Muller uses two per action entry).
+const EXPERT_DRAWS_PER_STEP: u32 = 64;
+
+pub(crate) struct CpuRuntime<E: Env> {
+    n: usize,
+    seed: u32,
+    words: usize,
+    /// `blocks x words x LANES`.
+    state: Vec<u32>,
+    /// Actions chosen by a runtime policy, `[N, action_dim]`.
+    policy_actions: Vec<f32>,
+    pub(crate) out: Outputs,
+    _env: std::marker::PhantomData<E>,
+}
+
+impl<E: Env> CpuRuntime<E> {
+    pub(crate) fn new(env: &E, n: usize, seed: u32) -> Self {
+        let spec = env.spec();
+        let words = spec.state_words();
+        let blocks = n.div_ceil(LANES);
+        Self {
+            n,
+            seed,
+            words,
+            state: vec![0; blocks * words * LANES],
+            policy_actions: vec![0.0; n * spec.action_dim()],
+            out: Outputs::new(spec, n),
+            _env: std::marker::PhantomData,
+        }
+    }
+
+    fn block_state(&self, i: usize) -> &[u32] {
+        let size = self.words * LANES;
+        &self.state[(i / LANES) * size..(i / LANES + 1) * size]
+    }
+
+    fn lane_state(&self, i: usize) -> E::State {
+        load_lane(self.block_state(i), i % LANES)
+    }
+
+    fn set_lane_state(&mut self, i: usize, s: &E::State) {
+        let size = self.words * LANES;
+        store_lane(
+            &mut self.state[(i / LANES) * size..(i / LANES + 1) * size],
+            i % LANES,
+            s,
+        );
+    }
+
+    pub(crate) fn get_state(&self) -> Vec<E::State> {
+        (0..self.n).map(|i| self.lane_state(i)).collect()
+    }
+
+    pub(crate) fn set_state(&mut self, env: &E, states: &[E::State]) {
+        let (od, pd) = (env.spec().obs_dim(), env.spec().priv_dim());
+        for (i, s) in states.iter().enumerate() {
+            self.set_lane_state(i, s);
+            env.observe(
+                s,
+                &mut self.out.obs[i * od..(i + 1) * od],
+                &mut self.out.priv_obs[i * pd..(i + 1) * pd],
+            );
+        }
+    }
+
+    pub(crate) fn reset(&mut self, env: &E) {
+        let (od, pd) = (env.spec().obs_dim(), env.spec().priv_dim());
+        for i in 0..self.n {
+            let s = env.reset(&mut Draws::reset(self.seed, i as u32, 0));
+            self.set_lane_state(i, &s);
+            env.observe(
+                &s,
+                &mut self.out.obs[i * od..(i + 1) * od],
+                &mut self.out.priv_obs[i * pd..(i + 1) * pd],
+            );
+        }
+        self.out
+            .episodes
+            .iter_mut()
+            .for_each(|e| *e = Episode::default());
+        self.out.flags.iter_mut().for_each(|f| *f = 0);
+        self.out.reward.iter_mut().for_each(|r| *r = 0.0);
+    }
+
+    /// One step of every env, with `actions` (already checked) or with `policy`.
+    pub(crate) fn step(&mut self, env: &E, actions: Option<&[f32]>, policy: Policy) {
+        let spec = env.spec();
+        let (ad, od, pd, words) = (
+            spec.action_dim(),
+            spec.obs_dim(),
+            spec.priv_dim(),
+            self.words,
+        );
+        let (seed, max_steps) = (self.seed, spec.max_episode_steps);
+        let out = &mut self.out;
+        (
+            self.state.par_chunks_mut(words * LANES),
+            self.policy_actions.par_chunks_mut(LANES * ad),
+            out.obs.par_chunks_mut(LANES * od),
+            out.priv_obs.par_chunks_mut(LANES * pd),
+            out.reward.par_chunks_mut(LANES),
+            out.flags.par_chunks_mut(LANES),
+            out.final_obs.par_chunks_mut(LANES * od),
+            out.episodes.par_chunks_mut(LANES),
+        )
+            .into_par_iter()
+            .with_min_len(4)
+            .enumerate()
+            .for_each(
+                |(b, (state, scratch, obs, priv_obs, reward, flags, final_obs, episodes))| {
+                    let lanes = reward.len();
+                    let first = b * LANES;
+                    let actions: &[f32] = match actions {
+                        Some(a) => &a[first * ad..(first + lanes) * ad],
+                        None => {
+                            choose_actions(env, policy, seed, first, state, episodes, scratch);
+                            scratch
+                        }
+                    };
+                    env.step_block(Block {
+                        lanes,
+                        first_env: first,
+                        state,
+                        actions,
+                        obs,
+                        priv_obs,
+                        reward,
+                        flags,
+                    });
+                    for l in 0..lanes {
+                        let e = &mut episodes[l];
+                        e.length += 1;
+                        e.ret += reward[l];
+                        if flags[l] & FLAG_TERMINATED == 0 && e.length >= max_steps {
+                            flags[l] |= FLAG_TRUNCATED;
+                        }
+                    }
+                    // Same-step autoreset of the (few) envs whose episode ended.
+                    for l in 0..lanes {
+                        if flags[l] & (FLAG_TERMINATED | FLAG_TRUNCATED) == 0 {
+                            continue;
+                        }
+                        final_obs[l * od..(l + 1) * od].copy_from_slice(&obs[l * od..(l + 1) * od]);
+                        let e = &mut episodes[l];
+                        e.final_length = e.length;
+                        e.final_return = e.ret;
+                        e.index += 1;
+                        e.length = 0;
+                        e.ret = 0.0;
+                        let s = env.reset(&mut Draws::reset(seed, (first + l) as u32, e.index));
+                        store_lane(state, l, &s);
+                        env.observe(
+                            &s,
+                            &mut obs[l * od..(l + 1) * od],
+                            &mut priv_obs[l * pd..(l + 1) * pd],
+                        );
+                    }
+                },
+            );
+        debug_assert_eq!(self.out.reward.len(), self.n);
+    }
+}
+
+/// Fills `scratch` with the block's actions under a runtime policy.
+fn choose_actions<E: Env>(
+    env: &E,
+    policy: Policy,
+    seed: u32,
+    first: usize,
+    state: &[u32],
+    episodes: &[Episode],
+    scratch: &mut [f32],
+) {
+    let bounds = env.spec().actions;
+    let ad = bounds.len();
+    match policy {
+        Policy::Zero => scratch.fill(0.0),
+        Policy::Random => {
+            for (l, e) in episodes.iter().enumerate() {
+                let mut d = Draws::new(seed, STREAM_POLICY, (first + l) as u32, e.index);
+                d.next = e.length * ad as u32;
+                for (k, b) in bounds.iter().enumerate() {
+                    scratch[l * ad + k] = d.uniform(b.low, b.high);
+                }
+            }
+        }
+        Policy::Expert { noise } => {
+            for (l, e) in episodes.iter().enumerate() {
+                let s: E::State = load_lane(state, l);
+                let mut d = Draws::new(seed, STREAM_EXPERT, (first + l) as u32, e.index);
+                d.next = e.length * EXPERT_DRAWS_PER_STEP;
+                let a = &mut scratch[l * ad..(l + 1) * ad];
+                env.expert(&s, noise, &mut d, a);
+                for (x, b) in a.iter_mut().zip(bounds) {
+                    *x = clip(*x, b.low, b.high);
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,122 @@
+//! The environment contract. An environment is a plain state value with pure functions over it
+//! (Brax style); vectorization, autoreset, episode bookkeeping and RNG keys belong to the runtime.
+
+use crate::rng::Draws;
+use crate::spec::EnvSpec;
+
+/// Envs are stored on the CPU backend in blocks of `LANES` envs, each block field-major
+/// (structure of arrays), so a block's step is a loop over contiguous lanes that vectorizes.
+pub const LANES: usize = 64;
+
+/// Flag bits of the per-env `flags` output (`terminated`, `truncated`, `success`).
+pub const FLAG_TERMINATED: u32 = 1;
+pub const FLAG_TRUNCATED: u32 = 2;
+pub const FLAG_SUCCESS: u32 = 4;
+/// Set by the GPU kernel when a device-resident action was NaN/Inf; it was replaced by 0.
+pub const FLAG_NONFINITE_ACTION: u32 = 8;
+
+/// What one step of one env yields besides its new state.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StepResult {
+    pub reward: f32,
+    pub terminated: bool,
+    pub success: bool,
+}
+
+/// One block of up to `LANES` consecutive envs, handed to [`Env::step_block`].
+pub struct Block<'a> {
+    /// Envs in this block (the last block of a batch may be partial).
+    pub lanes: usize,
+    /// Index of the block's first env in the batch.
+    pub first_env: usize,
+    /// `state_words x LANES`, field-major: word w of lane l is `state[w * LANES + l]`.
+    pub state: &'a mut [u32],
+    /// `lanes x action_dim`, row-major, finite (the runtime checks), not yet clipped.
+    pub actions: &'a [f32],
+    /// `lanes x obs_dim`, written by the step: the observation of the new state.
+    pub obs: &'a mut [f32],
+    /// `lanes x priv_dim`, written by the step.
+    pub priv_obs: &'a mut [f32],
+    pub reward: &'a mut [f32],
+    /// Written by the step: FLAG_TERMINATED and FLAG_SUCCESS bits (the runtime adds the rest).
+    pub flags: &'a mut [u32],
+}
+
+impl Block<'_> {
+    /// Word `w` of every lane, as f32.
+    pub fn field(&mut self, w: usize) -> &mut [f32] {
+        bytemuck::cast_slice_mut(&mut self.state[w * LANES..(w + 1) * LANES])
+    }
+}
+
+/// A batched environment: the CPU implementation and the WGSL kernel of the same equations.
+pub trait Env: Send + Sync + 'static {
+    /// The whole state of one env (also its GPU storage layout: `struct State` in its WGSL,
+    /// proven equal by a naga reflection test). All fields are 4-byte words.
+    type State: bytemuck::Pod + Send + Sync + std::fmt::Debug;
+    /// Physical parameters and randomization ranges (`struct Params` in the WGSL uniform).
+    type Params: bytemuck::Pod;
+
+    fn spec(&self) -> &EnvSpec;
+    fn params(&self) -> Self::Params;
+    /// The env's WGSL source (with `#import` lines); it defines `State`, `Params`,
+    /// `env_reset`, `env_step` and `env_observe`, and `shaders/common/runtime.wgsl` does the rest.
+    fn wgsl(&self) -> &'static str;
+
+    /// A fresh randomized initial state.
+    fn reset(&self, draws: &mut Draws) -> Self::State;
+    /// Observation and privileged observation of a state.
+    fn observe(&self, state: &Self::State, obs: &mut [f32], priv_obs: &mut [f32]);
+    /// Advances every lane of the block once and writes obs, priv_obs, reward and flags.
+    fn step_block(&self, block: Block<'_>);
+    /// The scripted expert's action for a state; `noise` scales Gaussian action noise.
+    fn expert(&self, state: &Self::State, noise: f32, draws: &mut Draws, action: &mut [f32]);
+}
+
+/// Lane `l` of a block's field-major state words, as a state value.
+#[inline]
+pub fn load_lane<S: bytemuck::Pod>(state: &[u32], l: usize) -> S {
+    let mut s: S = bytemuck::Zeroable::zeroed();
+    for (w, word) in bytemuck::cast_slice_mut::<S, u32>(std::slice::from_mut(&mut s))
+        .iter_mut()
+        .enumerate()
+    {
+        *word = state[w * LANES + l];
+    }
+    s
+}
+
+/// Writes a state value into lane `l` of a block's field-major state words.
+#[inline]
+pub fn store_lane<S: bytemuck::Pod>(state: &mut [u32], l: usize, s: &S) {
+    for (w, word) in bytemuck::cast_slice::<S, u32>(std::slice::from_ref(s))
+        .iter()
+        .enumerate()
+    {
+        state[w * LANES + l] = *word;
+    }
+}
+
+/// Runs a per-env step over a block: loads each lane's state as a value, steps it, observes it
+/// and stores it back. For envs whose step does not vectorize across lanes anyway.
+pub fn step_lanes<E: Env>(
+    env: &E,
+    block: Block<'_>,
+    step: impl Fn(&mut E::State, &[f32]) -> StepResult,
+) {
+    let spec = env.spec();
+    let (ad, od, pd) = (spec.action_dim(), spec.obs_dim(), spec.priv_dim());
+    for l in 0..block.lanes {
+        let mut state: E::State = load_lane(block.state, l);
+        let r = step(&mut state, &block.actions[l * ad..(l + 1) * ad]);
+        env.observe(
+            &state,
+            &mut block.obs[l * od..(l + 1) * od],
+            &mut block.priv_obs[l * pd..(l + 1) * pd],
+        );
+        store_lane(block.state, l, &state);
+        block.reward[l] = r.reward;
+        block.flags[l] =
+            (r.terminated as u32) * FLAG_TERMINATED | (r.success as u32) * FLAG_SUCCESS;
+    }
+}

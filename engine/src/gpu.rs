@@ -1,0 +1,349 @@
+//! The GPU backend: one thread per env running the env's WGSL kernel composed with
+//! `shaders/common/runtime.wgsl` (step, bookkeeping and same-step autoreset in one dispatch).
+//! Nothing is read back unless asked for.
+
+use crate::backend::GpuContext;
+use crate::env::Env;
+use crate::shader;
+use crate::vec_env::{Episode, Outputs, Policy};
+use crate::Error;
+use wgpu::util::DeviceExt;
+
+const WORKGROUP: u32 = 64;
+
+/// `struct Runtime` in runtime.wgsl.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
+struct RuntimeUniform {
+    num_envs: u32,
+    seed: u32,
+    max_steps: u32,
+    /// 0: actions from the buffer, 1: zero, 2: uniform random.
+    policy: u32,
+    /// Threads per row of a 2-D dispatch (batches over 65535 workgroups).
+    row_threads: u32,
+    _pad: [u32; 3],
+}
+
+pub(crate) struct GpuRuntime<E: Env> {
+    ctx: &'static GpuContext,
+    n: usize,
+    uniform: RuntimeUniform,
+    runtime_buf: wgpu::Buffer,
+    states: wgpu::Buffer,
+    actions: wgpu::Buffer,
+    /// obs, priv_obs, reward, flags, final_obs, episodes: the order of [`Outputs`].
+    outputs: [wgpu::Buffer; 6],
+    staging: wgpu::Buffer,
+    bind_group: wgpu::BindGroup,
+    step_pipe: wgpu::ComputePipeline,
+    reset_pipe: wgpu::ComputePipeline,
+    observe_pipe: wgpu::ComputePipeline,
+    workgroups: (u32, u32),
+    out: Outputs,
+    _env: std::marker::PhantomData<E>,
+}
+
+fn storage(ctx: &GpuContext, label: &str, bytes: u64, extra: wgpu::BufferUsages) -> wgpu::Buffer {
+    ctx.device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size: bytes.max(16).next_multiple_of(4),
+        usage: wgpu::BufferUsages::STORAGE
+            | wgpu::BufferUsages::COPY_SRC
+            | wgpu::BufferUsages::COPY_DST
+            | extra,
+        mapped_at_creation: false,
+    })
+}
+
+/// Compiles (naga-validates) an env's kernel without a device.
+pub fn env_kernel<E: Env>(env: &E) -> Result<String, Error> {
+    let name = env.spec().name;
+    let wgsl = shader::compose_env(name, env.wgsl())?;
+    shader::validate(name, &wgsl)?;
+    Ok(wgsl)
+}
+
+impl<E: Env> GpuRuntime<E> {
+    pub(crate) fn new(
+        env: &E,
+        ctx: &'static GpuContext,
+        n: usize,
+        seed: u32,
+    ) -> Result<Self, Error> {
+        let spec = env.spec();
+        let wgsl = env_kernel(env)?;
+        let device = &ctx.device;
+        let limits = device.limits();
+        let groups = (n as u32).div_ceil(WORKGROUP);
+        let max_x = limits.max_compute_workgroups_per_dimension;
+        let workgroups = if groups <= max_x {
+            (groups, 1)
+        } else {
+            (max_x, groups.div_ceil(max_x))
+        };
+        let uniform = RuntimeUniform {
+            num_envs: n as u32,
+            seed,
+            max_steps: spec.max_episode_steps,
+            policy: 0,
+            row_threads: workgroups.0 * WORKGROUP,
+            _pad: [0; 3],
+        };
+        let f = 4u64;
+        let n64 = n as u64;
+        let state_bytes = n64 * std::mem::size_of::<E::State>() as u64;
+        if state_bytes > limits.max_storage_buffer_binding_size as u64 {
+            return Err(Error::Invalid {
+                field: "num_envs".into(),
+                reason: format!(
+                    "{n} {} states take {state_bytes} bytes, over this adapter's storage binding limit of {} bytes",
+                    spec.name, limits.max_storage_buffer_binding_size
+                ),
+            });
+        }
+        let runtime_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("runtime"),
+            contents: bytemuck::bytes_of(&uniform),
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        });
+        let params_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("params"),
+            contents: bytemuck::bytes_of(&env.params()),
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
+        let states = storage(ctx, "states", state_bytes, wgpu::BufferUsages::empty());
+        let actions = storage(
+            ctx,
+            "actions",
+            n64 * spec.action_dim() as u64 * f,
+            wgpu::BufferUsages::empty(),
+        );
+        let sizes = [
+            n64 * spec.obs_dim() as u64 * f,
+            n64 * spec.priv_dim() as u64 * f,
+            n64 * f,
+            n64 * f,
+            n64 * spec.obs_dim() as u64 * f,
+            n64 * std::mem::size_of::<Episode>() as u64,
+        ];
+        let names = [
+            "obs",
+            "priv_obs",
+            "reward",
+            "flags",
+            "final_obs",
+            "episodes",
+        ];
+        let outputs: [wgpu::Buffer; 6] =
+            std::array::from_fn(|k| storage(ctx, names[k], sizes[k], wgpu::BufferUsages::empty()));
+        let staging = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("staging"),
+            size: sizes
+                .iter()
+                .sum::<u64>()
+                .max(state_bytes)
+                .next_multiple_of(4),
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some(spec.name),
+            source: wgpu::ShaderSource::Wgsl(wgsl.into()),
+        });
+        let entry = |binding: u32, ty: wgpu::BufferBindingType| wgpu::BindGroupLayoutEntry {
+            binding,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty: wgpu::BindingType::Buffer {
+                ty,
+                has_dynamic_offset: false,
+                min_binding_size: None,
+            },
+            count: None,
+        };
+        let rw = wgpu::BufferBindingType::Storage { read_only: false };
+        let mut entries = vec![
+            entry(0, wgpu::BufferBindingType::Uniform),
+            entry(1, wgpu::BufferBindingType::Uniform),
+            entry(2, rw),
+            entry(3, wgpu::BufferBindingType::Storage { read_only: true }),
+        ];
+        entries.extend((0..6).map(|k| entry(4 + k, rw)));
+        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("env"),
+            entries: &entries,
+        });
+        let mut bufs: Vec<&wgpu::Buffer> = vec![&runtime_buf, &params_buf, &states, &actions];
+        bufs.extend(outputs.iter());
+        let bind_entries: Vec<wgpu::BindGroupEntry> = bufs
+            .iter()
+            .enumerate()
+            .map(|(k, b)| wgpu::BindGroupEntry {
+                binding: k as u32,
+                resource: b.as_entire_binding(),
+            })
+            .collect();
+        let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("env"),
+            layout: &layout,
+            entries: &bind_entries,
+        });
+        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("env"),
+            bind_group_layouts: &[Some(&layout)],
+            immediate_size: 0,
+        });
+        let pipe = |entry: &str| {
+            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(entry),
+                layout: Some(&pipeline_layout),
+                module: &module,
+                entry_point: Some(entry),
+                compilation_options: Default::default(),
+                cache: None,
+            })
+        };
+        Ok(Self {
+            ctx,
+            n,
+            uniform,
+            runtime_buf,
+            states,
+            actions,
+            step_pipe: pipe("step_main"),
+            reset_pipe: pipe("reset_main"),
+            observe_pipe: pipe("observe_main"),
+            outputs,
+            staging,
+            bind_group,
+            workgroups,
+            out: Outputs::new(spec, n),
+            _env: std::marker::PhantomData,
+        })
+    }
+
+    fn dispatch(&self, pipe: &wgpu::ComputePipeline, times: u32) {
+        let mut enc = self.ctx.device.create_command_encoder(&Default::default());
+        {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            pass.set_pipeline(pipe);
+            pass.set_bind_group(0, &self.bind_group, &[]);
+            for _ in 0..times {
+                pass.dispatch_workgroups(self.workgroups.0, self.workgroups.1, 1);
+            }
+        }
+        self.ctx.queue.submit([enc.finish()]);
+    }
+
+    fn set_policy(&mut self, policy: u32) {
+        if self.uniform.policy != policy {
+            self.uniform.policy = policy;
+            self.ctx
+                .queue
+                .write_buffer(&self.runtime_buf, 0, bytemuck::bytes_of(&self.uniform));
+        }
+    }
+
+    pub(crate) fn reset(&mut self) {
+        let zero = vec![Episode::default(); self.n];
+        self.ctx
+            .queue
+            .write_buffer(&self.outputs[5], 0, bytemuck::cast_slice(&zero));
+        self.dispatch(&self.reset_pipe, 1);
+    }
+
+    pub(crate) fn step_actions(&mut self, actions: &[f32]) {
+        self.set_policy(0);
+        self.ctx
+            .queue
+            .write_buffer(&self.actions, 0, bytemuck::cast_slice(actions));
+        self.dispatch(&self.step_pipe, 1);
+    }
+
+    pub(crate) fn step_policy(&mut self, policy: Policy, steps: u32) -> Result<(), Error> {
+        let code = match policy {
+            Policy::Zero => 1,
+            Policy::Random => 2,
+            Policy::Expert { .. } => return Err(Error::Invalid {
+                field: "policy".into(),
+                reason:
+                    "the expert policy runs on the cpu backend only (its WGSL port is not written)"
+                        .into(),
+            }),
+        };
+        self.set_policy(code);
+        self.dispatch(&self.step_pipe, steps);
+        Ok(())
+    }
+
+    pub(crate) fn sync(&self) -> Result<(), Error> {
+        self.ctx
+            .device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map(|_| ())
+            .map_err(|e| Error::Gpu(e.to_string()))
+    }
+
+    /// Copies `buffers` into the staging buffer back to back and maps it once.
+    fn read_back(&self, buffers: &[&wgpu::Buffer]) -> Result<Vec<Vec<u8>>, Error> {
+        let mut enc = self.ctx.device.create_command_encoder(&Default::default());
+        let mut offset = 0;
+        let mut spans = Vec::new();
+        for b in buffers {
+            enc.copy_buffer_to_buffer(b, 0, &self.staging, offset, b.size());
+            spans.push((offset, b.size()));
+            offset += b.size();
+        }
+        self.ctx.queue.submit([enc.finish()]);
+        let slice = self.staging.slice(..offset);
+        let (tx, rx) = std::sync::mpsc::channel();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        self.sync()?;
+        rx.recv()
+            .map_err(|e| Error::Gpu(e.to_string()))?
+            .map_err(|e| Error::Gpu(e.to_string()))?;
+        let data = slice
+            .get_mapped_range()
+            .map_err(|e| Error::Gpu(format!("{e:?}")))?;
+        let parts = spans
+            .iter()
+            .map(|&(o, s)| data[o as usize..(o + s) as usize].to_vec())
+            .collect();
+        drop(data);
+        self.staging.unmap();
+        Ok(parts)
+    }
+
+    pub(crate) fn outputs(&mut self) -> Result<&Outputs, Error> {
+        let parts = self.read_back(&self.outputs.iter().collect::<Vec<_>>())?;
+        fn copy<T: bytemuck::Pod>(dst: &mut [T], src: &[u8]) {
+            let n = dst.len();
+            dst.copy_from_slice(&bytemuck::pod_collect_to_vec::<u8, T>(src)[..n]);
+        }
+        let o = &mut self.out;
+        copy(&mut o.obs, &parts[0]);
+        copy(&mut o.priv_obs, &parts[1]);
+        copy(&mut o.reward, &parts[2]);
+        copy(&mut o.flags, &parts[3]);
+        copy(&mut o.final_obs, &parts[4]);
+        copy(&mut o.episodes, &parts[5]);
+        Ok(&self.out)
+    }
+
+    pub(crate) fn get_state(&self) -> Result<Vec<E::State>, Error> {
+        let parts = self.read_back(&[&self.states])?;
+        let mut v: Vec<E::State> = bytemuck::pod_collect_to_vec(&parts[0]);
+        v.truncate(self.n);
+        Ok(v)
+    }
+
+    pub(crate) fn set_state(&mut self, states: &[E::State]) {
+        self.ctx
+            .queue
+            .write_buffer(&self.states, 0, bytemuck::cast_slice(states));
+        self.dispatch(&self.observe_pipe, 1);
+    }
+}

@@ -1,0 +1,32 @@
+//! wgrl-engine: the batched runtime every environment runs on.
+//!
+//! - [`backend`]: picks the CPU backend or a wgpu adapter (`--backend`, `WGRL_BACKEND`,
+//!   `WGRL_ADAPTER`) and holds the one wgpu device of the process.
+//! - [`env`]: the [`Env`] trait an environment implements (state as a plain value, a batched CPU
+//!   step over structure-of-arrays blocks, a WGSL kernel).
+//! - [`VecEnv`]: N environments stepping together on either backend, with same-step autoreset,
+//!   `final_obs`, `terminated` vs `truncated`, and per-episode return, length and success.
+//! - [`rng`]: the counter-based RNG, bit-identical on both backends.
+//! - [`shader`]: WGSL composition (`#import`) and naga validation.
+
+pub mod backend;
+mod cpu;
+pub mod env;
+mod error;
+mod gpu;
+pub mod math;
+pub mod rng;
+pub mod shader;
+pub mod spec;
+pub mod testing;
+mod vec_env;
+
+pub use backend::{Backend, BackendKind, GpuContext};
+pub use env::{
+    Block, Env, StepResult, FLAG_NONFINITE_ACTION, FLAG_SUCCESS, FLAG_TERMINATED, FLAG_TRUNCATED,
+    LANES,
+};
+pub use error::Error;
+pub use gpu::env_kernel;
+pub use spec::{ActionBound, EnvSpec, FieldKind, StateField};
+pub use vec_env::{BatchEnv, Episode, Outputs, Policy, VecEnv};

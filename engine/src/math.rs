@@ -1,0 +1,108 @@
+//! Scalar math with one definition on both backends. WGSL's `sin`/`cos` are only specified to
+//! about 2^-11 absolute error and differ between drivers, so both backends use these
+//! polynomials (`shaders/common/math.wgsl` is the same code, operation for operation). They are
+//! branch-free, so loops over structure-of-arrays state vectorize.
+
+const FRAC_2_PI: f32 = std::f32::consts::FRAC_2_PI;
+// pi/2 split in three (Cody-Waite) so that x - k*pi/2 is exact for |k| < 2^15.
+const PIO2_HI: f32 = 1.570_312_5;
+const PIO2_MID: f32 = 4.837_513e-4;
+const PIO2_LO: f32 = 7.549_79e-8;
+// Cephes sinf/cosf minimax coefficients on [-pi/4, pi/4].
+const S1: f32 = -1.666_665_5e-1;
+const S2: f32 = 8.332_161e-3;
+const S3: f32 = -1.951_529_6e-4;
+const C1: f32 = 4.166_664_6e-2;
+const C2: f32 = -1.388_731_6e-3;
+const C3: f32 = 2.443_315_7e-5;
+
+/// floor for |x| < 2^31, branch-free (vectorizes without SSE4.1's roundps).
+#[inline(always)]
+pub fn floor(x: f32) -> f32 {
+    let t = x as i32 as f32;
+    t - if t > x { 1.0 } else { 0.0 }
+}
+
+/// (sin x, cos x), within about 1 ulp of the correctly rounded values for |x| < 1e4.
+#[inline(always)]
+pub fn sincos(x: f32) -> (f32, f32) {
+    let k = floor(x * FRAC_2_PI + 0.5);
+    let r = ((x - k * PIO2_HI) - k * PIO2_MID) - k * PIO2_LO;
+    let q = (k as i32) & 3;
+    let z = r * r;
+    let s = r + r * z * (S1 + z * (S2 + z * S3));
+    let c = 1.0 - 0.5 * z + z * z * (C1 + z * (C2 + z * C3));
+    // Quadrant q: sin = [s, c, -s, -c][q], cos = [c, -s, -c, s][q].
+    let (s1, c1) = if q & 1 == 1 { (c, s) } else { (s, c) };
+    let sin = if q & 2 == 2 { -s1 } else { s1 };
+    let cos = if (q + 1) & 2 == 2 { -c1 } else { c1 };
+    (sin, cos)
+}
+
+#[inline(always)]
+pub fn sin(x: f32) -> f32 {
+    sincos(x).0
+}
+
+#[inline(always)]
+pub fn cos(x: f32) -> f32 {
+    sincos(x).1
+}
+
+/// Wraps an angle to [-pi, pi) with floor-mod semantics, as Gymnasium's `angle_normalize`.
+#[inline(always)]
+pub fn angle_normalize(x: f32) -> f32 {
+    use std::f32::consts::{PI, TAU};
+    let y = x + PI;
+    y - TAU * floor(y / TAU) - PI
+}
+
+/// Clamp that maps NaN to `lo` (never lets a NaN through, unlike `f32::clamp`).
+#[inline(always)]
+pub fn clip(x: f32, lo: f32, hi: f32) -> f32 {
+    let y = if x > lo { x } else { lo };
+    if y < hi {
+        y
+    } else {
+        hi
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sincos_is_within_two_ulp_over_a_wide_range() {
+        let mut worst = 0.0f64;
+        let n = 2_000_000;
+        for i in 0..=n {
+            let x = -1000.0 + 2000.0 * i as f32 / n as f32;
+            let (s, c) = sincos(x);
+            let es = (s as f64 - (x as f64).sin()).abs();
+            let ec = (c as f64 - (x as f64).cos()).abs();
+            worst = worst.max(es).max(ec);
+        }
+        assert!(worst < 2.5e-7, "worst abs error {worst}");
+    }
+
+    #[test]
+    fn floor_and_angle_normalize_match_std() {
+        for &x in &[-3.5f32, -3.0, -0.2, 0.0, 0.2, 2.9999, 7.0, -7.0, 1e6] {
+            assert_eq!(floor(x), x.floor(), "floor({x})");
+        }
+        let tau = std::f64::consts::TAU;
+        for &x in &[7.0f32, -7.0, 3.2, -3.2, 0.5, 100.0] {
+            let want = ((x as f64 + std::f64::consts::PI).rem_euclid(tau)) - std::f64::consts::PI;
+            assert!((angle_normalize(x) as f64 - want).abs() < 1e-5, "{x}");
+        }
+    }
+
+    #[test]
+    fn clip_maps_nan_to_low_bound() {
+        assert_eq!(clip(f32::NAN, -2.0, 2.0), -2.0);
+        assert_eq!(clip(3.0, -2.0, 2.0), 2.0);
+        assert_eq!(clip(-3.0, -2.0, 2.0), -2.0);
+        assert_eq!(clip(0.5, -2.0, 2.0), 0.5);
+    }
+}

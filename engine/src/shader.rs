@@ -1,0 +1,125 @@
+//! WGSL composition and validation. A shader names the shared modules it uses with lines
+//! `#import common/rng`; they are spliced in once each, in order, at load time, and the composed
+//! source is validated with naga before any pipeline is built (and in tests, with no adapter).
+
+use crate::Error;
+
+/// The shared WGSL modules under `shaders/common/`, by import path.
+pub const COMMON: &[(&str, &str)] = &[
+    ("common/rng", include_str!("../../shaders/common/rng.wgsl")),
+    (
+        "common/math",
+        include_str!("../../shaders/common/math.wgsl"),
+    ),
+    (
+        "common/geometry",
+        include_str!("../../shaders/common/geometry.wgsl"),
+    ),
+    (
+        "common/runtime",
+        include_str!("../../shaders/common/runtime.wgsl"),
+    ),
+];
+
+fn module(path: &str) -> Option<&'static str> {
+    COMMON.iter().find(|(p, _)| *p == path).map(|(_, s)| *s)
+}
+
+/// Splices the `#import`s of `source` (recursively, each module once) ahead of its own lines.
+pub fn compose(name: &str, source: &str) -> Result<String, Error> {
+    let mut done = Vec::new();
+    let mut out = String::new();
+    splice(name, source, &mut done, &mut out)?;
+    Ok(out)
+}
+
+/// An env kernel: the env's source followed by the shared runtime entry points.
+pub fn compose_env(name: &str, env_source: &str) -> Result<String, Error> {
+    compose(name, &format!("{env_source}\n#import common/runtime\n"))
+}
+
+fn splice(name: &str, source: &str, done: &mut Vec<String>, out: &mut String) -> Result<(), Error> {
+    let mut body = String::new();
+    for (n, line) in source.lines().enumerate() {
+        match line.trim().strip_prefix("#import") {
+            Some(path) => {
+                let path = path.trim();
+                if done.iter().any(|d| d == path) {
+                    continue;
+                }
+                let src = module(path).ok_or_else(|| Error::Shader {
+                    name: name.to_string(),
+                    message: format!("line {}: unknown import '{path}'", n + 1),
+                })?;
+                done.push(path.to_string());
+                splice(path, src, done, out)?;
+            }
+            None => {
+                body.push_str(line);
+                body.push('\n');
+            }
+        }
+    }
+    out.push_str(&format!("// ---- {name}\n"));
+    out.push_str(&body);
+    Ok(())
+}
+
+/// Parses and validates composed WGSL with naga; errors carry naga's annotated message.
+pub fn validate(name: &str, wgsl: &str) -> Result<naga::Module, Error> {
+    let module = naga::front::wgsl::parse_str(wgsl).map_err(|e| Error::Shader {
+        name: name.into(),
+        message: e.emit_to_string(wgsl),
+    })?;
+    naga::valid::Validator::new(
+        naga::valid::ValidationFlags::all(),
+        naga::valid::Capabilities::default(),
+    )
+    .validate(&module)
+    .map_err(|e| Error::Shader {
+        name: name.into(),
+        message: e.emit_to_string(wgsl),
+    })?;
+    Ok(module)
+}
+
+/// Size and member offsets (in bytes) of a WGSL struct, from naga's own layout.
+pub fn struct_layout(module: &naga::Module, name: &str) -> Option<(u32, Vec<(String, u32)>)> {
+    module.types.iter().find_map(|(_, ty)| match &ty.inner {
+        naga::TypeInner::Struct { members, span } if ty.name.as_deref() == Some(name) => Some((
+            *span,
+            members
+                .iter()
+                .map(|m| (m.name.clone().unwrap_or_default(), m.offset))
+                .collect(),
+        )),
+        _ => None,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_common_module_validates_on_its_own() {
+        for (path, src) in COMMON.iter().filter(|(p, _)| *p != "common/runtime") {
+            let wgsl = compose(path, src).unwrap();
+            validate(path, &wgsl).unwrap();
+        }
+    }
+
+    #[test]
+    fn unknown_import_is_an_error_naming_it() {
+        let e = compose("x", "#import common/nope\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("common/nope") && e.contains("line 1"), "{e}");
+    }
+
+    #[test]
+    fn imports_are_spliced_once() {
+        let s = compose("x", "#import common/math\n#import common/math\nfn f() {}\n").unwrap();
+        assert_eq!(s.matches("// ---- common/math").count(), 1);
+    }
+}

@@ -1,0 +1,285 @@
+//! [`VecEnv`]: N envs of one kind stepping together on the CPU or the GPU backend.
+//!
+//! Autoreset is same-step: at the step where an episode ends, `obs` already holds the first
+//! observation of the next episode, `final_obs` the terminal observation (rows valid where the
+//! env's `terminated` or `truncated` flag is set), and `episodes[i].final_return/final_length`
+//! the finished episode. `terminated` is an MDP terminal (bootstrap mask 0); `truncated` is the
+//! time limit (bootstrap from `final_obs`). Every reset draws a fresh state from the counter RNG
+//! keyed by (seed, env index, episode index).
+
+use crate::backend::Backend;
+use crate::cpu::CpuRuntime;
+use crate::env::{Env, FLAG_SUCCESS, FLAG_TERMINATED, FLAG_TRUNCATED};
+use crate::gpu::GpuRuntime;
+use crate::spec::EnvSpec;
+use crate::Error;
+
+/// Episode bookkeeping of one env (`struct Episode` in `shaders/common/runtime.wgsl`).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Episode {
+    /// Index of the running episode of this env (0 for the first).
+    pub index: u32,
+    /// Steps taken in the running episode.
+    pub length: u32,
+    /// Sum of rewards of the running episode.
+    pub ret: f32,
+    /// Length of the last finished episode.
+    pub final_length: u32,
+    /// Return of the last finished episode.
+    pub final_return: f32,
+}
+
+/// Actions chosen by the runtime itself, next to the simulation (no host round trip).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Policy {
+    Zero,
+    /// Uniform within the action bounds, from the counter RNG (identical on both backends).
+    Random,
+    /// The env's scripted expert with Gaussian noise of this scale (CPU backend).
+    Expert {
+        noise: f32,
+    },
+}
+
+impl std::str::FromStr for Policy {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self, Error> {
+        match s {
+            "zero" => Ok(Policy::Zero),
+            "random" => Ok(Policy::Random),
+            "expert" => Ok(Policy::Expert { noise: 0.0 }),
+            _ => Err(Error::Invalid {
+                field: "policy".into(),
+                reason: format!("'{s}' is not one of zero, random, expert"),
+            }),
+        }
+    }
+}
+
+/// Host copies of every per-step output, `[N, dim]` row-major.
+#[derive(Clone, Debug, Default)]
+pub struct Outputs {
+    pub obs: Vec<f32>,
+    pub priv_obs: Vec<f32>,
+    pub reward: Vec<f32>,
+    /// FLAG_TERMINATED | FLAG_TRUNCATED | FLAG_SUCCESS bits per env.
+    pub flags: Vec<u32>,
+    pub final_obs: Vec<f32>,
+    pub episodes: Vec<Episode>,
+}
+
+impl Outputs {
+    pub(crate) fn new(spec: &EnvSpec, n: usize) -> Self {
+        Self {
+            obs: vec![0.0; n * spec.obs_dim()],
+            priv_obs: vec![0.0; n * spec.priv_dim()],
+            reward: vec![0.0; n],
+            flags: vec![0; n],
+            final_obs: vec![0.0; n * spec.obs_dim()],
+            episodes: vec![Episode::default(); n],
+        }
+    }
+    pub fn terminated(&self, i: usize) -> bool {
+        self.flags[i] & FLAG_TERMINATED != 0
+    }
+    pub fn truncated(&self, i: usize) -> bool {
+        self.flags[i] & FLAG_TRUNCATED != 0
+    }
+    pub fn success(&self, i: usize) -> bool {
+        self.flags[i] & FLAG_SUCCESS != 0
+    }
+    pub fn done(&self, i: usize) -> bool {
+        self.flags[i] & (FLAG_TERMINATED | FLAG_TRUNCATED) != 0
+    }
+}
+
+enum Inner<E: Env> {
+    Cpu(CpuRuntime<E>),
+    Gpu(GpuRuntime<E>),
+}
+
+/// N envs of type `E` on one backend.
+pub struct VecEnv<E: Env> {
+    env: E,
+    backend: Backend,
+    num_envs: usize,
+    seed: u32,
+    inner: Inner<E>,
+}
+
+impl<E: Env> VecEnv<E> {
+    /// Creates `num_envs` envs and resets them all to episode 0 under `seed`.
+    pub fn new(env: E, num_envs: usize, seed: u32, backend: Backend) -> Result<Self, Error> {
+        if num_envs == 0 {
+            return Err(Error::Invalid {
+                field: "num_envs".into(),
+                reason: "must be at least 1".into(),
+            });
+        }
+        let spec = env.spec();
+        assert_eq!(
+            spec.state_words() * 4,
+            std::mem::size_of::<E::State>(),
+            "{}: spec.state disagrees with State",
+            spec.name
+        );
+        assert!(spec.priv_dim() > 0 && spec.obs_dim() > 0 && spec.action_dim() > 0);
+        let inner = match backend {
+            Backend::Cpu => Inner::Cpu(CpuRuntime::new(&env, num_envs, seed)),
+            Backend::Gpu(ctx) => Inner::Gpu(GpuRuntime::new(&env, ctx, num_envs, seed)?),
+        };
+        let mut v = Self {
+            env,
+            backend,
+            num_envs,
+            seed,
+            inner,
+        };
+        v.reset();
+        Ok(v)
+    }
+
+    pub fn env(&self) -> &E {
+        &self.env
+    }
+
+    /// Restarts every env at episode 0 (the same initial states as a new `VecEnv`).
+    pub fn reset(&mut self) {
+        match &mut self.inner {
+            Inner::Cpu(r) => r.reset(&self.env),
+            Inner::Gpu(r) => r.reset(),
+        }
+    }
+
+    /// The state of every env.
+    pub fn get_state(&mut self) -> Result<Vec<E::State>, Error> {
+        match &mut self.inner {
+            Inner::Cpu(r) => Ok(r.get_state()),
+            Inner::Gpu(r) => r.get_state(),
+        }
+    }
+
+    /// Replaces the state of every env and recomputes the observations; episode bookkeeping
+    /// (index, length, return) is kept.
+    pub fn set_state(&mut self, states: &[E::State]) -> Result<(), Error> {
+        if states.len() != self.num_envs {
+            return Err(Error::StateLength {
+                got: states.len(),
+                expected: self.num_envs,
+            });
+        }
+        match &mut self.inner {
+            Inner::Cpu(r) => r.set_state(&self.env, states),
+            Inner::Gpu(r) => r.set_state(states),
+        }
+        Ok(())
+    }
+
+    /// Checks a host action batch: length, then finiteness, before anything is stepped.
+    fn check_actions(&self, actions: &[f32]) -> Result<(), Error> {
+        let spec = self.env.spec();
+        let ad = spec.action_dim();
+        if actions.len() != self.num_envs * ad {
+            return Err(Error::ActionLength {
+                got: actions.len(),
+                expected: self.num_envs * ad,
+                num_envs: self.num_envs,
+                action_dim: ad,
+            });
+        }
+        if let Some(p) = actions.iter().position(|a| !a.is_finite()) {
+            return Err(Error::NonFiniteAction {
+                env: p / ad,
+                index: p % ad,
+                name: spec.actions[p % ad].name,
+                value: actions[p],
+            });
+        }
+        Ok(())
+    }
+}
+
+/// The object-safe face of a [`VecEnv`], for code that picks the env at run time (the CLI).
+pub trait BatchEnv {
+    fn spec(&self) -> &EnvSpec;
+    fn num_envs(&self) -> usize;
+    fn seed(&self) -> u32;
+    fn backend(&self) -> Backend;
+    fn reset(&mut self);
+    /// One step of every env with host actions `[N, action_dim]`. Out-of-range values are clipped
+    /// to the spec's bounds; a NaN/Inf anywhere is an error naming the env, and nothing steps.
+    fn step(&mut self, actions: &[f32]) -> Result<(), Error>;
+    /// `steps` steps with actions chosen next to the simulation; on the GPU one submit.
+    fn step_policy(&mut self, policy: Policy, steps: u32) -> Result<(), Error>;
+    /// Waits until submitted work is done (a no-op on the CPU).
+    fn sync(&mut self) -> Result<(), Error>;
+    /// The outputs of the last step (read back from the GPU when on it).
+    fn outputs(&mut self) -> Result<&Outputs, Error>;
+    /// Every env's state as 4-byte words, `[N, state_words]`.
+    fn state_words(&mut self) -> Result<Vec<u32>, Error>;
+    fn set_state_words(&mut self, words: &[u32]) -> Result<(), Error>;
+}
+
+impl<E: Env> BatchEnv for VecEnv<E> {
+    fn spec(&self) -> &EnvSpec {
+        self.env.spec()
+    }
+    fn num_envs(&self) -> usize {
+        self.num_envs
+    }
+    fn seed(&self) -> u32 {
+        self.seed
+    }
+    fn backend(&self) -> Backend {
+        self.backend
+    }
+    fn reset(&mut self) {
+        VecEnv::reset(self)
+    }
+    fn step(&mut self, actions: &[f32]) -> Result<(), Error> {
+        self.check_actions(actions)?;
+        match &mut self.inner {
+            Inner::Cpu(r) => r.step(&self.env, Some(actions), Policy::Zero),
+            Inner::Gpu(r) => r.step_actions(actions),
+        }
+        Ok(())
+    }
+    fn step_policy(&mut self, policy: Policy, steps: u32) -> Result<(), Error> {
+        match &mut self.inner {
+            Inner::Cpu(r) => {
+                for _ in 0..steps {
+                    r.step(&self.env, None, policy);
+                }
+                Ok(())
+            }
+            Inner::Gpu(r) => r.step_policy(policy, steps),
+        }
+    }
+    fn sync(&mut self) -> Result<(), Error> {
+        match &mut self.inner {
+            Inner::Cpu(_) => Ok(()),
+            Inner::Gpu(r) => r.sync(),
+        }
+    }
+    fn outputs(&mut self) -> Result<&Outputs, Error> {
+        match &mut self.inner {
+            Inner::Cpu(r) => Ok(&r.out),
+            Inner::Gpu(r) => r.outputs(),
+        }
+    }
+    fn state_words(&mut self) -> Result<Vec<u32>, Error> {
+        Ok(bytemuck::cast_slice(&self.get_state()?).to_vec())
+    }
+    fn set_state_words(&mut self, words: &[u32]) -> Result<(), Error> {
+        let w = self.env.spec().state_words();
+        if words.len() != self.num_envs * w {
+            return Err(Error::StateLength {
+                got: words.len() / w.max(1),
+                expected: self.num_envs,
+            });
+        }
+        let states: Vec<E::State> = bytemuck::pod_collect_to_vec(words);
+        self.set_state(&states)
+    }
+}

@@ -1,0 +1,28 @@
+//! wgrl-envs: one module per environment, each paired with `shaders/envs/<name>.wgsl`.
+
+pub mod pendulum;
+
+pub use pendulum::Pendulum;
+
+use wgrl_engine::{Backend, BatchEnv, Error, VecEnv};
+
+/// Names of every environment, as the CLI takes them.
+pub const NAMES: &[&str] = &["pendulum"];
+
+/// A batch of `num_envs` envs of the named kind, reset to episode 0 under `seed`.
+pub fn make(
+    name: &str,
+    num_envs: usize,
+    seed: u32,
+    backend: Backend,
+) -> Result<Box<dyn BatchEnv>, Error> {
+    Ok(match name {
+        "pendulum" => Box::new(VecEnv::new(Pendulum::default(), num_envs, seed, backend)?),
+        _ => {
+            return Err(Error::Invalid {
+                field: "env".into(),
+                reason: format!("unknown env '{name}' (known: {})", NAMES.join(", ")),
+            })
+        }
+    })
+}

@@ -1,0 +1,47 @@
+// Scalar math shared with engine/src/math.rs, operation for operation: WGSL's sin/cos are only
+// specified to ~2^-11 and differ between drivers, so both backends use these polynomials.
+
+const PI: f32 = 3.14159265358979;
+const TAU: f32 = 6.28318530717959;
+const FRAC_2_PI: f32 = 0.636619772367581;
+const PIO2_HI: f32 = 1.5703125;
+const PIO2_MID: f32 = 4.837513e-4;
+const PIO2_LO: f32 = 7.54979e-8;
+const S1: f32 = -1.6666655e-1;
+const S2: f32 = 8.332161e-3;
+const S3: f32 = -1.9515296e-4;
+const C1: f32 = 4.1666646e-2;
+const C2: f32 = -1.3887316e-3;
+const C3: f32 = 2.4433157e-5;
+
+// (sin x, cos x).
+fn sincos(x: f32) -> vec2<f32> {
+    let k = floor(x * FRAC_2_PI + 0.5);
+    let r = ((x - k * PIO2_HI) - k * PIO2_MID) - k * PIO2_LO;
+    let q = i32(k) & 3;
+    let z = r * r;
+    let s = r + r * z * (S1 + z * (S2 + z * S3));
+    let c = 1.0 - 0.5 * z + z * z * (C1 + z * (C2 + z * C3));
+    let odd = (q & 1) == 1;
+    let s1 = select(s, c, odd);
+    let c1 = select(c, s, odd);
+    let sn = select(s1, -s1, (q & 2) == 2);
+    let cs = select(c1, -c1, ((q + 1) & 2) == 2);
+    return vec2<f32>(sn, cs);
+}
+
+// Wraps to [-pi, pi) with floor-mod semantics (Gymnasium's angle_normalize).
+fn angle_normalize(x: f32) -> f32 {
+    let y = x + PI;
+    return y - TAU * floor(y / TAU) - PI;
+}
+
+// Clamp that maps NaN to lo.
+fn clip(x: f32, lo: f32, hi: f32) -> f32 {
+    let y = select(lo, x, x > lo);
+    return select(hi, y, y < hi);
+}
+
+fn is_finite(x: f32) -> bool {
+    return (bitcast<u32>(x) & 0x7f800000u) != 0x7f800000u;
+}

@@ -1,0 +1,136 @@
+// The batched runtime around an env kernel: one invocation per env steps it, keeps the
+// episode bookkeeping and does the same-step autoreset, as engine/src/cpu.rs does.
+// The env source defines State, Params, OBS_DIM, PRIV_DIM, ACT_DIM, action_bounds,
+// env_reset, env_step and env_observe.
+#import common/rng
+#import common/math
+
+const FLAG_TERMINATED: u32 = 1u;
+const FLAG_TRUNCATED: u32 = 2u;
+const FLAG_SUCCESS: u32 = 4u;
+const FLAG_NONFINITE_ACTION: u32 = 8u;
+
+const POLICY_BUFFER: u32 = 0u;
+const POLICY_ZERO: u32 = 1u;
+const POLICY_RANDOM: u32 = 2u;
+
+struct Runtime {
+    num_envs: u32,
+    seed: u32,
+    max_steps: u32,
+    policy: u32,
+    row_threads: u32,
+    pad0: u32,
+    pad1: u32,
+    pad2: u32,
+}
+
+struct Episode {
+    index: u32,
+    length: u32,
+    ret: f32,
+    final_length: u32,
+    final_return: f32,
+}
+
+struct StepResult {
+    reward: f32,
+    terminated: bool,
+    success: bool,
+}
+
+@group(0) @binding(0) var<uniform> rt: Runtime;
+@group(0) @binding(1) var<uniform> params: Params;
+@group(0) @binding(2) var<storage, read_write> states: array<State>;
+@group(0) @binding(3) var<storage, read> actions: array<f32>;
+@group(0) @binding(4) var<storage, read_write> obs: array<f32>;
+@group(0) @binding(5) var<storage, read_write> priv_obs: array<f32>;
+@group(0) @binding(6) var<storage, read_write> reward: array<f32>;
+@group(0) @binding(7) var<storage, read_write> flags: array<u32>;
+@group(0) @binding(8) var<storage, read_write> final_obs: array<f32>;
+@group(0) @binding(9) var<storage, read_write> episodes: array<Episode>;
+
+var<private> nonfinite_action: bool;
+
+// Action k of env i under the runtime's policy, not yet clipped (the env clips).
+// A NaN/Inf from the buffer becomes 0 and is reported in the env's flags.
+fn action(i: u32, k: u32) -> f32 {
+    if rt.policy == POLICY_ZERO {
+        return 0.0;
+    }
+    if rt.policy == POLICY_RANDOM {
+        let e = episodes[i];
+        let b = action_bounds(k);
+        return b.x + (b.y - b.x) * rng_unit(rng_hash(rt.seed, STREAM_POLICY, i, e.index, e.length * ACT_DIM + k));
+    }
+    let a = actions[i * ACT_DIM + k];
+    if !is_finite(a) {
+        nonfinite_action = true;
+        return 0.0;
+    }
+    return a;
+}
+
+fn env_index(gid: vec3<u32>) -> u32 {
+    return gid.x + gid.y * rt.row_threads;
+}
+
+@compute @workgroup_size(64)
+fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = env_index(gid);
+    if i >= rt.num_envs {
+        return;
+    }
+    nonfinite_action = false;
+    var s = states[i];
+    let r = env_step(i, &s);
+    env_observe(i, s);
+    var e = episodes[i];
+    e.length = e.length + 1u;
+    e.ret = e.ret + r.reward;
+    var f = select(0u, FLAG_TERMINATED, r.terminated) | select(0u, FLAG_SUCCESS, r.success);
+    f = f | select(0u, FLAG_NONFINITE_ACTION, nonfinite_action);
+    if !r.terminated && e.length >= rt.max_steps {
+        f = f | FLAG_TRUNCATED;
+    }
+    reward[i] = r.reward;
+    if (f & (FLAG_TERMINATED | FLAG_TRUNCATED)) != 0u {
+        for (var k = 0u; k < OBS_DIM; k = k + 1u) {
+            final_obs[i * OBS_DIM + k] = obs[i * OBS_DIM + k];
+        }
+        e.final_length = e.length;
+        e.final_return = e.ret;
+        e.index = e.index + 1u;
+        e.length = 0u;
+        e.ret = 0.0;
+        s = env_reset(i, e.index);
+        env_observe(i, s);
+    }
+    flags[i] = f;
+    states[i] = s;
+    episodes[i] = e;
+}
+
+// Resets every env to the episode index already in `episodes` (0 after a host reset).
+@compute @workgroup_size(64)
+fn reset_main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = env_index(gid);
+    if i >= rt.num_envs {
+        return;
+    }
+    let s = env_reset(i, episodes[i].index);
+    env_observe(i, s);
+    states[i] = s;
+    flags[i] = 0u;
+    reward[i] = 0.0;
+}
+
+// Recomputes the observations of states written by the host.
+@compute @workgroup_size(64)
+fn observe_main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = env_index(gid);
+    if i >= rt.num_envs {
+        return;
+    }
+    env_observe(i, states[i]);
+}

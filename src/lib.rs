@@ -1,0 +1,4 @@
+//! wgrl: batched robot-learning environments on wgpu compute shaders, with a native CPU backend.
+//! This facade re-exports the engine and the environments.
+pub use wgrl_engine as engine;
+pub use wgrl_envs as envs;
