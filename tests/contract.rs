@@ -1,0 +1,206 @@
+//! The batched env contract of DESIGN.md, checked for every env on both backends:
+//! CPU-vs-GPU one-step parity, same-step autoreset conformance, determinism, bad input.
+
+mod common;
+
+use common::{backends, max_abs_diff, TestRng};
+use wgrl_engine::rng::Draws;
+use wgrl_engine::{Backend, BatchEnv, Env, Error, Policy, VecEnv};
+
+/// Random actions over 1.5x the declared bounds (so clipping is exercised).
+fn random_actions<E: Env>(env: &E, n: usize, rng: &mut TestRng) -> Vec<f32> {
+    let bounds = env.spec().actions;
+    (0..n * bounds.len())
+        .map(|k| {
+            let b = &bounds[k % bounds.len()];
+            (b.low + b.high) / 2.0 + 0.75 * (b.high - b.low) * (rng.next_f32() * 2.0 - 1.0)
+        })
+        .collect()
+}
+
+/// States reached by running the env with random actions (valid, varied, mid-episode).
+fn visited_states<E: Env + Clone>(env: &E, n: usize, steps: u32, seed: u32) -> Vec<E::State> {
+    let mut v = VecEnv::new(env.clone(), n, seed, Backend::Cpu).unwrap();
+    v.step_policy(Policy::Random, steps).unwrap();
+    v.get_state().unwrap()
+}
+
+/// One step from the same states and actions on CPU and GPU agrees within `tol`.
+pub fn parity<E: Env + Clone>(env: E, states: Vec<E::State>, tol: f32) {
+    let Some(gpu) = common::gpu(&format!("{} cpu-gpu parity", env.spec().name)) else { return };
+    let n = states.len();
+    assert!(n >= 10_000);
+    let actions = random_actions(&env, n, &mut TestRng(0x1234_5678));
+    let mut outs = Vec::new();
+    for backend in [Backend::Cpu, gpu] {
+        let mut v = VecEnv::new(env.clone(), n, 11, backend).unwrap();
+        v.set_state(&states).unwrap();
+        let before = v.outputs().unwrap().clone();
+        v.step(&actions).unwrap();
+        outs.push((before, v.outputs().unwrap().clone(), v.state_words().unwrap()));
+    }
+    let ((b0, c, cs), (b1, g, gs)) = (&outs[0], &outs[1]);
+    let name = env.spec().name;
+    assert!(max_abs_diff(&b0.obs, &b1.obs) <= tol, "{name}: set_state obs differ");
+    let report = [
+        ("obs", max_abs_diff(&c.obs, &g.obs)),
+        ("priv_obs", max_abs_diff(&c.priv_obs, &g.priv_obs)),
+        ("reward", max_abs_diff(&c.reward, &g.reward)),
+    ];
+    println!("{name}: cpu-gpu parity over {n} states: {report:?}");
+    for (what, err) in report {
+        assert!(err <= tol, "{name}: {what} differs by {err} > {tol}");
+    }
+    let flag_mismatch = (0..n).filter(|&i| c.flags[i] != g.flags[i]).count();
+    assert!(flag_mismatch <= n / 1000, "{name}: flags differ in {flag_mismatch} of {n} envs");
+    let sf: Vec<f32> = bytemuck::cast_slice(cs).to_vec();
+    let gf: Vec<f32> = bytemuck::cast_slice(gs).to_vec();
+    let state_err = sf.iter().zip(&gf).filter(|(a, b)| a.is_finite() && b.is_finite()).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+    assert!(state_err <= tol, "{name}: state differs by {state_err}");
+}
+
+/// Same-step autoreset: final_obs is the true terminal observation (what a fresh env stepping
+/// the same state and action observes), obs after the end is the fresh reset of the next
+/// episode index, flags follow the rules, resets re-randomize, returns are reward sums.
+pub fn autoreset<E: Env + Clone>(env: E, n: usize, steps: usize) {
+    let spec = env.spec().clone();
+    let (od, limit) = (spec.obs_dim(), spec.max_episode_steps);
+    for backend in backends(&format!("{} autoreset", spec.name)) {
+        let mut v = VecEnv::new(env.clone(), n, 5, backend).unwrap();
+        let mut rng = TestRng(99);
+        let mut sums = vec![0.0f64; n];
+        let mut lens = vec![0u32; n];
+        let mut index = vec![0u32; n];
+        // First observations of env 0's episodes.
+        let mut starts = vec![v.outputs().unwrap().obs[..od].to_vec()];
+        let mut finished = 0;
+        for _ in 0..steps {
+            let states = v.get_state().unwrap();
+            let actions = random_actions(&env, n, &mut rng);
+            v.step(&actions).unwrap();
+            let out = v.outputs().unwrap().clone();
+            for i in 0..n {
+                sums[i] += out.reward[i] as f64;
+                lens[i] += 1;
+                let e = out.episodes[i];
+                assert!(!(out.terminated(i) && out.truncated(i)), "env {i}: both terminated and truncated");
+                if lens[i] == limit {
+                    assert!(out.terminated(i) || out.truncated(i), "env {i}: no end at the time limit");
+                } else {
+                    assert!(!out.truncated(i), "env {i}: truncated at length {}", lens[i]);
+                }
+                if !out.done(i) {
+                    assert_eq!(e.length, lens[i]);
+                    continue;
+                }
+                finished += 1;
+                // The terminal observation, by a fresh single env stepping the same state.
+                let mut one = VecEnv::new(env.clone(), 1, 5, Backend::Cpu).unwrap();
+                one.set_state(&states[i..i + 1]).unwrap();
+                one.step(&actions[i * spec.action_dim()..(i + 1) * spec.action_dim()]).unwrap();
+                let want = one.outputs().unwrap().obs.clone();
+                let got = &out.final_obs[i * od..(i + 1) * od];
+                assert!(max_abs_diff(got, &want) <= 1e-5, "env {i}: final_obs {got:?} is not the terminal obs {want:?}");
+                // obs is already the first observation of the next episode.
+                index[i] += 1;
+                assert_eq!(e.index, index[i], "env {i}: episode index");
+                let s = env.reset(&mut Draws::reset(5, i as u32, e.index));
+                let (mut o, mut p) = (vec![0.0; od], vec![0.0; spec.priv_dim()]);
+                env.observe(&s, &mut o, &mut p);
+                assert!(max_abs_diff(&out.obs[i * od..(i + 1) * od], &o) <= 1e-5, "env {i}: obs after the end is not the reset");
+                assert_eq!(e.length, 0);
+                assert_eq!(e.final_length, lens[i]);
+                let tol = 1e-4 * sums[i].abs().max(1.0);
+                assert!((e.final_return as f64 - sums[i]).abs() <= tol, "env {i}: return {} != sum {}", e.final_return, sums[i]);
+                if i == 0 {
+                    starts.push(o);
+                }
+                sums[i] = 0.0;
+                lens[i] = 0;
+            }
+        }
+        assert!(finished >= n, "{}: only {finished} episodes finished", spec.name);
+        assert!(starts.len() >= 2 && starts.windows(2).all(|w| w[0] != w[1]), "{}: resets do not re-randomize", spec.name);
+    }
+}
+
+/// Same backend, seed and actions give bit-identical outputs; another seed differs.
+pub fn determinism<E: Env + Clone>(env: E, n: usize, steps: u32) {
+    for backend in backends(&format!("{} determinism", env.spec().name)) {
+        let run = |seed: u32| {
+            let mut v = VecEnv::new(env.clone(), n, seed, backend).unwrap();
+            let mut bits = Vec::new();
+            for _ in 0..steps {
+                v.step_policy(Policy::Random, 1).unwrap();
+                let o = v.outputs().unwrap();
+                bits.extend(o.obs.iter().chain(&o.reward).chain(&o.priv_obs).map(|x| x.to_bits()));
+                bits.extend(&o.flags);
+            }
+            bits.extend(v.state_words().unwrap());
+            bits
+        };
+        let a = run(1);
+        assert!(a == run(1), "{} on {}: same seed, different bits", env.spec().name, backend.name());
+        assert!(a != run(2), "{} on {}: different seeds, same bits", env.spec().name, backend.name());
+    }
+}
+
+/// Wrong length and NaN/Inf are errors before anything steps; out-of-range actions are clipped.
+pub fn bad_input<E: Env + Clone>(env: E) {
+    let spec = env.spec().clone();
+    let ad = spec.action_dim();
+    for backend in backends(&format!("{} bad input", spec.name)) {
+        let n = 8;
+        let mut v = VecEnv::new(env.clone(), n, 3, backend).unwrap();
+        let before = v.state_words().unwrap();
+        match v.step(&vec![0.0; n * ad + 1]) {
+            Err(Error::ActionLength { got, expected, .. }) => assert_eq!((got, expected), (n * ad + 1, n * ad)),
+            other => panic!("wrong length accepted: {other:?}"),
+        }
+        for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+            let mut a = vec![0.0; n * ad];
+            a[5 * ad + ad - 1] = bad;
+            let e = v.step(&a).unwrap_err();
+            assert!(matches!(e, Error::NonFiniteAction { env: 5, .. }), "{e:?}");
+            assert!(e.to_string().contains("env 5"), "{e}");
+        }
+        assert_eq!(v.state_words().unwrap(), before, "a refused step changed the state");
+        // Out of range = clipped to the bounds.
+        let (lo, hi): (Vec<f32>, Vec<f32>) = spec.actions.iter().map(|b| (b.low, b.high)).unzip();
+        let far: Vec<f32> = (0..n).flat_map(|i| if i % 2 == 0 { lo.iter().map(|x| x - 100.0).collect::<Vec<_>>() } else { hi.iter().map(|x| x + 100.0).collect() }).collect();
+        let edge: Vec<f32> = (0..n).flat_map(|i| if i % 2 == 0 { lo.clone() } else { hi.clone() }).collect();
+        let mut w = VecEnv::new(env.clone(), n, 3, backend).unwrap();
+        v.step(&far).unwrap();
+        w.step(&edge).unwrap();
+        assert_eq!(v.state_words().unwrap(), w.state_words().unwrap(), "out-of-range actions are not clipped");
+    }
+}
+
+mod pendulum {
+    use super::*;
+    use wgrl_envs::pendulum::{Pendulum, State};
+
+    #[test]
+    fn cpu_gpu_parity() {
+        // Random states well outside the usual range, including the speed clip.
+        let mut r = TestRng(7);
+        let states: Vec<State> = (0..20_000).map(|_| State { theta: r.uniform(-12.0, 12.0), theta_dot: r.uniform(-8.0, 8.0) }).collect();
+        parity(Pendulum::default(), states, 2e-5);
+        let _ = visited_states::<Pendulum>;
+    }
+
+    #[test]
+    fn autoreset_conformance() {
+        autoreset(Pendulum::default(), 16, 450);
+    }
+
+    #[test]
+    fn deterministic() {
+        determinism(Pendulum::default(), 100, 250);
+    }
+
+    #[test]
+    fn bad_input_is_refused_or_clipped() {
+        bad_input(Pendulum::default());
+    }
+}

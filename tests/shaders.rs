@@ -1,0 +1,87 @@
+//! Every WGSL file parses and validates with naga (no adapter needed), and the Rust and WGSL
+//! layouts of every shared struct are equal (sizes and field offsets, from naga's layouter).
+
+use std::mem::{offset_of, size_of};
+use wgrl_engine::shader::{self, struct_layout};
+use wgrl_engine::{env_kernel, Env};
+
+const SHADERS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/shaders");
+
+/// Composes and validates an env kernel, panicking with naga's message.
+fn kernel<E: Env>(env: &E) -> naga::Module {
+    let wgsl = env_kernel(env).unwrap_or_else(|e| panic!("{e}"));
+    shader::validate(env.spec().name, &wgsl).unwrap()
+}
+
+#[test]
+fn every_wgsl_file_validates() {
+    let mut seen = 0;
+    for dir in ["common", "envs"] {
+        for entry in std::fs::read_dir(format!("{SHADERS}/{dir}")).unwrap() {
+            let path = entry.unwrap().path();
+            let name = path.file_stem().unwrap().to_str().unwrap().to_string();
+            let src = std::fs::read_to_string(&path).unwrap();
+            let wgsl = match (dir, name.as_str()) {
+                // The runtime needs an env around it: it is validated inside every env kernel.
+                ("common", "runtime") => continue,
+                ("common", _) => shader::compose(&name, &src).unwrap(),
+                _ => {
+                    assert!(wgrl_envs::NAMES.contains(&name.as_str()), "shaders/envs/{name}.wgsl belongs to no env");
+                    shader::compose_env(&name, &src).unwrap()
+                }
+            };
+            shader::validate(&name, &wgsl).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            seen += 1;
+        }
+    }
+    assert!(seen >= 4, "found only {seen} shaders under {SHADERS}");
+}
+
+/// Asserts that WGSL `name` has Rust's size and the given member offsets.
+fn same_layout(module: &naga::Module, name: &str, size: usize, offsets: &[(&str, usize)]) {
+    let (wgsl_size, members) = struct_layout(module, name).unwrap_or_else(|| panic!("no WGSL struct {name}"));
+    assert_eq!(wgsl_size as usize, size, "{name}: WGSL size {wgsl_size}, Rust size {size}");
+    for (field, off) in offsets {
+        let (_, w) = members.iter().find(|(m, _)| m == field).unwrap_or_else(|| panic!("{name}.{field} missing in WGSL"));
+        assert_eq!(*w as usize, *off, "{name}.{field}: WGSL offset {w}, Rust offset {off}");
+    }
+    assert_eq!(members.len(), offsets.len() + members.iter().filter(|(m, _)| m.starts_with("pad")).count(), "{name}: members {members:?}");
+}
+
+#[test]
+fn runtime_structs_match_rust() {
+    use wgrl_engine::Episode;
+    let m = kernel(&wgrl_envs::Pendulum::default());
+    same_layout(
+        &m,
+        "Episode",
+        size_of::<Episode>(),
+        &[
+            ("index", offset_of!(Episode, index)),
+            ("length", offset_of!(Episode, length)),
+            ("ret", offset_of!(Episode, ret)),
+            ("final_length", offset_of!(Episode, final_length)),
+            ("final_return", offset_of!(Episode, final_return)),
+        ],
+    );
+}
+
+#[test]
+fn pendulum_layouts_match_rust() {
+    use wgrl_envs::pendulum::{Params, State};
+    let m = kernel(&wgrl_envs::Pendulum::default());
+    same_layout(&m, "State", size_of::<State>(), &[("theta", offset_of!(State, theta)), ("theta_dot", offset_of!(State, theta_dot))]);
+    same_layout(
+        &m,
+        "Params",
+        size_of::<Params>(),
+        &[
+            ("g", offset_of!(Params, g)),
+            ("m", offset_of!(Params, m)),
+            ("l", offset_of!(Params, l)),
+            ("dt", offset_of!(Params, dt)),
+            ("max_speed", offset_of!(Params, max_speed)),
+            ("max_torque", offset_of!(Params, max_torque)),
+        ],
+    );
+}
