@@ -27,7 +27,9 @@ fn visited_states<E: Env + Clone>(env: &E, n: usize, steps: u32, seed: u32) -> V
 
 /// One step from the same states and actions on CPU and GPU agrees within `tol`.
 pub fn parity<E: Env + Clone>(env: E, states: Vec<E::State>, tol: f32) {
-    let Some(gpu) = common::gpu(&format!("{} cpu-gpu parity", env.spec().name)) else { return };
+    let Some(gpu) = common::gpu(&format!("{} cpu-gpu parity", env.spec().name)) else {
+        return;
+    };
     let n = states.len();
     assert!(n >= 10_000);
     let actions = random_actions(&env, n, &mut TestRng(0x1234_5678));
@@ -55,7 +57,12 @@ pub fn parity<E: Env + Clone>(env: E, states: Vec<E::State>, tol: f32) {
     assert!(flag_mismatch <= n / 1000, "{name}: flags differ in {flag_mismatch} of {n} envs");
     let sf: Vec<f32> = bytemuck::cast_slice(cs).to_vec();
     let gf: Vec<f32> = bytemuck::cast_slice(gs).to_vec();
-    let state_err = sf.iter().zip(&gf).filter(|(a, b)| a.is_finite() && b.is_finite()).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+    let state_err = sf
+        .iter()
+        .zip(&gf)
+        .filter(|(a, b)| a.is_finite() && b.is_finite())
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f32::max);
     assert!(state_err <= tol, "{name}: state differs by {state_err}");
 }
 
@@ -100,18 +107,29 @@ pub fn autoreset<E: Env + Clone>(env: E, n: usize, steps: usize) {
                 one.step(&actions[i * spec.action_dim()..(i + 1) * spec.action_dim()]).unwrap();
                 let want = one.outputs().unwrap().obs.clone();
                 let got = &out.final_obs[i * od..(i + 1) * od];
-                assert!(max_abs_diff(got, &want) <= 1e-5, "env {i}: final_obs {got:?} is not the terminal obs {want:?}");
+                assert!(
+                    max_abs_diff(got, &want) <= 1e-5,
+                    "env {i}: final_obs {got:?} is not the terminal obs {want:?}"
+                );
                 // obs is already the first observation of the next episode.
                 index[i] += 1;
                 assert_eq!(e.index, index[i], "env {i}: episode index");
                 let s = env.reset(&mut Draws::reset(5, i as u32, e.index));
                 let (mut o, mut p) = (vec![0.0; od], vec![0.0; spec.priv_dim()]);
                 env.observe(&s, &mut o, &mut p);
-                assert!(max_abs_diff(&out.obs[i * od..(i + 1) * od], &o) <= 1e-5, "env {i}: obs after the end is not the reset");
+                assert!(
+                    max_abs_diff(&out.obs[i * od..(i + 1) * od], &o) <= 1e-5,
+                    "env {i}: obs after the end is not the reset"
+                );
                 assert_eq!(e.length, 0);
                 assert_eq!(e.final_length, lens[i]);
                 let tol = 1e-4 * sums[i].abs().max(1.0);
-                assert!((e.final_return as f64 - sums[i]).abs() <= tol, "env {i}: return {} != sum {}", e.final_return, sums[i]);
+                assert!(
+                    (e.final_return as f64 - sums[i]).abs() <= tol,
+                    "env {i}: return {} != sum {}",
+                    e.final_return,
+                    sums[i]
+                );
                 if i == 0 {
                     starts.push(o);
                 }
@@ -120,7 +138,11 @@ pub fn autoreset<E: Env + Clone>(env: E, n: usize, steps: usize) {
             }
         }
         assert!(finished >= n, "{}: only {finished} episodes finished", spec.name);
-        assert!(starts.len() >= 2 && starts.windows(2).all(|w| w[0] != w[1]), "{}: resets do not re-randomize", spec.name);
+        assert!(
+            starts.len() >= 2 && starts.windows(2).all(|w| w[0] != w[1]),
+            "{}: resets do not re-randomize",
+            spec.name
+        );
     }
 }
 
@@ -154,7 +176,9 @@ pub fn bad_input<E: Env + Clone>(env: E) {
         let mut v = VecEnv::new(env.clone(), n, 3, backend).unwrap();
         let before = v.state_words().unwrap();
         match v.step(&vec![0.0; n * ad + 1]) {
-            Err(Error::ActionLength { got, expected, .. }) => assert_eq!((got, expected), (n * ad + 1, n * ad)),
+            Err(Error::ActionLength { got, expected, .. }) => {
+                assert_eq!((got, expected), (n * ad + 1, n * ad))
+            }
             other => panic!("wrong length accepted: {other:?}"),
         }
         for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
@@ -167,7 +191,15 @@ pub fn bad_input<E: Env + Clone>(env: E) {
         assert_eq!(v.state_words().unwrap(), before, "a refused step changed the state");
         // Out of range = clipped to the bounds.
         let (lo, hi): (Vec<f32>, Vec<f32>) = spec.actions.iter().map(|b| (b.low, b.high)).unzip();
-        let far: Vec<f32> = (0..n).flat_map(|i| if i % 2 == 0 { lo.iter().map(|x| x - 100.0).collect::<Vec<_>>() } else { hi.iter().map(|x| x + 100.0).collect() }).collect();
+        let far: Vec<f32> = (0..n)
+            .flat_map(|i| {
+                if i % 2 == 0 {
+                    lo.iter().map(|x| x - 100.0).collect::<Vec<_>>()
+                } else {
+                    hi.iter().map(|x| x + 100.0).collect()
+                }
+            })
+            .collect();
         let edge: Vec<f32> = (0..n).flat_map(|i| if i % 2 == 0 { lo.clone() } else { hi.clone() }).collect();
         let mut w = VecEnv::new(env.clone(), n, 3, backend).unwrap();
         v.step(&far).unwrap();
@@ -184,9 +216,9 @@ mod pendulum {
     fn cpu_gpu_parity() {
         // Random states well outside the usual range, including the speed clip.
         let mut r = TestRng(7);
-        let states: Vec<State> = (0..20_000).map(|_| State { theta: r.uniform(-12.0, 12.0), theta_dot: r.uniform(-8.0, 8.0) }).collect();
+        let states: Vec<State> =
+            (0..20_000).map(|_| State { theta: r.uniform(-12.0, 12.0), theta_dot: r.uniform(-8.0, 8.0) }).collect();
         parity(Pendulum::default(), states, 2e-5);
-        let _ = visited_states::<Pendulum>;
     }
 
     #[test]
@@ -202,5 +234,32 @@ mod pendulum {
     #[test]
     fn bad_input_is_refused_or_clipped() {
         bad_input(Pendulum::default());
+    }
+}
+
+mod nav {
+    use super::*;
+    use wgrl_envs::Nav;
+
+    #[test]
+    fn cpu_gpu_parity() {
+        // States visited by random driving: mid-episode, near obstacles, after collisions.
+        let states = visited_states(&Nav::default(), 10_240, 57, 21);
+        parity(Nav::default(), states, 1e-4);
+    }
+
+    #[test]
+    fn autoreset_conformance() {
+        autoreset(Nav::default(), 16, 650);
+    }
+
+    #[test]
+    fn deterministic() {
+        determinism(Nav::default(), 64, 120);
+    }
+
+    #[test]
+    fn bad_input_is_refused_or_clipped() {
+        bad_input(Nav::default());
     }
 }

@@ -42,46 +42,46 @@ fn same_layout(module: &naga::Module, name: &str, size: usize, offsets: &[(&str,
     let (wgsl_size, members) = struct_layout(module, name).unwrap_or_else(|| panic!("no WGSL struct {name}"));
     assert_eq!(wgsl_size as usize, size, "{name}: WGSL size {wgsl_size}, Rust size {size}");
     for (field, off) in offsets {
-        let (_, w) = members.iter().find(|(m, _)| m == field).unwrap_or_else(|| panic!("{name}.{field} missing in WGSL"));
+        let (_, w) =
+            members.iter().find(|(m, _)| m == field).unwrap_or_else(|| panic!("{name}.{field} missing in WGSL"));
         assert_eq!(*w as usize, *off, "{name}.{field}: WGSL offset {w}, Rust offset {off}");
     }
-    assert_eq!(members.len(), offsets.len() + members.iter().filter(|(m, _)| m.starts_with("pad")).count(), "{name}: members {members:?}");
+    assert_eq!(
+        members.len(),
+        offsets.len() + members.iter().filter(|(m, _)| m.starts_with("pad")).count(),
+        "{name}: members {members:?}"
+    );
+}
+
+/// `[(field name, Rust offset)]` of a struct's fields.
+macro_rules! offsets {
+    ($t:ty; $($f:ident),* $(,)?) => { &[$((stringify!($f), offset_of!($t, $f))),*] };
 }
 
 #[test]
 fn runtime_structs_match_rust() {
     use wgrl_engine::Episode;
     let m = kernel(&wgrl_envs::Pendulum::default());
-    same_layout(
-        &m,
-        "Episode",
-        size_of::<Episode>(),
-        &[
-            ("index", offset_of!(Episode, index)),
-            ("length", offset_of!(Episode, length)),
-            ("ret", offset_of!(Episode, ret)),
-            ("final_length", offset_of!(Episode, final_length)),
-            ("final_return", offset_of!(Episode, final_return)),
-        ],
-    );
+    same_layout(&m, "Episode", size_of::<Episode>(), offsets!(Episode; index, length, ret, final_length, final_return));
 }
 
 #[test]
 fn pendulum_layouts_match_rust() {
     use wgrl_envs::pendulum::{Params, State};
     let m = kernel(&wgrl_envs::Pendulum::default());
-    same_layout(&m, "State", size_of::<State>(), &[("theta", offset_of!(State, theta)), ("theta_dot", offset_of!(State, theta_dot))]);
-    same_layout(
-        &m,
-        "Params",
-        size_of::<Params>(),
-        &[
-            ("g", offset_of!(Params, g)),
-            ("m", offset_of!(Params, m)),
-            ("l", offset_of!(Params, l)),
-            ("dt", offset_of!(Params, dt)),
-            ("max_speed", offset_of!(Params, max_speed)),
-            ("max_torque", offset_of!(Params, max_torque)),
-        ],
-    );
+    same_layout(&m, "State", size_of::<State>(), offsets!(State; theta, theta_dot));
+    same_layout(&m, "Params", size_of::<Params>(), offsets!(Params; g, m, l, dt, max_speed, max_torque));
+}
+
+#[test]
+fn nav_layouts_match_rust() {
+    use wgrl_envs::nav::{Params, State};
+    let m = kernel(&wgrl_envs::Nav::default());
+    let state = offsets!(State; x, y, heading, v, w, goal_x, goal_y, goal_heading, collisions,
+        ob_kind, ob_x, ob_y, ob_a, ob_b, ob_c, ob_s, keep_x, keep_y, keep_r);
+    same_layout(&m, "State", size_of::<State>(), state);
+    let params = offsets!(Params; arena_half, robot_radius, max_range, dt, acc_v, acc_w, goal_radius, goal_cos_tol,
+        min_obstacles, max_obstacles, circle_r_min, circle_r_max, box_half_min, box_half_max, keep_r_min, keep_r_max,
+        spawn_margin, min_goal_dist, w_progress, w_collision, w_keepout);
+    same_layout(&m, "Params", size_of::<Params>(), params);
 }

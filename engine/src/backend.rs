@@ -54,9 +54,7 @@ impl Backend {
             BackendKind::Cpu => Ok(Backend::Cpu),
             BackendKind::Gpu => GpuContext::get().map(Backend::Gpu),
             BackendKind::Auto => match GpuContext::get() {
-                Ok(ctx) if !ctx.is_software() || adapter_filter().is_some() => {
-                    Ok(Backend::Gpu(ctx))
-                }
+                Ok(ctx) if !ctx.is_software() || adapter_filter().is_some() => Ok(Backend::Gpu(ctx)),
                 _ => Ok(Backend::Cpu),
             },
         }
@@ -80,9 +78,7 @@ impl Backend {
 }
 
 fn adapter_filter() -> Option<String> {
-    std::env::var("WGRL_ADAPTER")
-        .ok()
-        .filter(|s| !s.trim().is_empty())
+    std::env::var("WGRL_ADAPTER").ok().filter(|s| !s.trim().is_empty())
 }
 
 /// The process-wide wgpu instance, adapter, device and queue, shared by simulation and learners.
@@ -120,9 +116,7 @@ impl GpuContext {
     /// The process's device, created on first use from the adapter the rules above pick.
     pub fn get() -> Result<&'static GpuContext, Error> {
         static CTX: OnceLock<Result<GpuContext, String>> = OnceLock::new();
-        CTX.get_or_init(|| Self::create().map_err(|e| e.to_string()))
-            .as_ref()
-            .map_err(|e| Error::NoAdapter(e.clone()))
+        CTX.get_or_init(|| Self::create().map_err(|e| e.to_string())).as_ref().map_err(|e| Error::NoAdapter(e.clone()))
     }
 
     pub fn is_software(&self) -> bool {
@@ -134,13 +128,10 @@ impl GpuContext {
         let adapter = match adapter_filter() {
             Some(want) => {
                 let w = want.to_ascii_lowercase();
-                all.into_iter()
-                    .find(|a| a.get_info().name.to_ascii_lowercase().contains(&w))
-                    .ok_or_else(|| {
-                        let names: Vec<String> =
-                            adapters().iter().map(|a| a.get_info().name).collect();
-                        Error::NoAdapter(format!("WGRL_ADAPTER='{want}' matches none of {names:?}"))
-                    })?
+                all.into_iter().find(|a| a.get_info().name.to_ascii_lowercase().contains(&w)).ok_or_else(|| {
+                    let names: Vec<String> = adapters().iter().map(|a| a.get_info().name).collect();
+                    Error::NoAdapter(format!("WGRL_ADAPTER='{want}' matches none of {names:?}"))
+                })?
             }
             None => {
                 // Hardware first; a software adapter only when nothing else exists.
@@ -167,12 +158,6 @@ impl GpuContext {
             trace: wgpu::Trace::Off,
         }))
         .map_err(|e| Error::NoAdapter(format!("{}: request_device failed: {e}", info.name)))?;
-        Ok(GpuContext {
-            instance: instance().clone(),
-            adapter,
-            device,
-            queue,
-            info,
-        })
+        Ok(GpuContext { instance: instance().clone(), adapter, device, queue, info })
     }
 }

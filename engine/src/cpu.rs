@@ -49,11 +49,7 @@ impl<E: Env> CpuRuntime<E> {
 
     fn set_lane_state(&mut self, i: usize, s: &E::State) {
         let size = self.words * LANES;
-        store_lane(
-            &mut self.state[(i / LANES) * size..(i / LANES + 1) * size],
-            i % LANES,
-            s,
-        );
+        store_lane(&mut self.state[(i / LANES) * size..(i / LANES + 1) * size], i % LANES, s);
     }
 
     pub(crate) fn get_state(&self) -> Vec<E::State> {
@@ -64,11 +60,7 @@ impl<E: Env> CpuRuntime<E> {
         let (od, pd) = (env.spec().obs_dim(), env.spec().priv_dim());
         for (i, s) in states.iter().enumerate() {
             self.set_lane_state(i, s);
-            env.observe(
-                s,
-                &mut self.out.obs[i * od..(i + 1) * od],
-                &mut self.out.priv_obs[i * pd..(i + 1) * pd],
-            );
+            env.observe(s, &mut self.out.obs[i * od..(i + 1) * od], &mut self.out.priv_obs[i * pd..(i + 1) * pd]);
         }
     }
 
@@ -77,16 +69,9 @@ impl<E: Env> CpuRuntime<E> {
         for i in 0..self.n {
             let s = env.reset(&mut Draws::reset(self.seed, i as u32, 0));
             self.set_lane_state(i, &s);
-            env.observe(
-                &s,
-                &mut self.out.obs[i * od..(i + 1) * od],
-                &mut self.out.priv_obs[i * pd..(i + 1) * pd],
-            );
+            env.observe(&s, &mut self.out.obs[i * od..(i + 1) * od], &mut self.out.priv_obs[i * pd..(i + 1) * pd]);
         }
-        self.out
-            .episodes
-            .iter_mut()
-            .for_each(|e| *e = Episode::default());
+        self.out.episodes.iter_mut().for_each(|e| *e = Episode::default());
         self.out.flags.iter_mut().for_each(|f| *f = 0);
         self.out.reward.iter_mut().for_each(|r| *r = 0.0);
     }
@@ -94,12 +79,7 @@ impl<E: Env> CpuRuntime<E> {
     /// One step of every env, with `actions` (already checked) or with `policy`.
     pub(crate) fn step(&mut self, env: &E, actions: Option<&[f32]>, policy: Policy) {
         let spec = env.spec();
-        let (ad, od, pd, words) = (
-            spec.action_dim(),
-            spec.obs_dim(),
-            spec.priv_dim(),
-            self.words,
-        );
+        let (ad, od, pd, words) = (spec.action_dim(), spec.obs_dim(), spec.priv_dim(), self.words);
         let (seed, max_steps) = (self.seed, spec.max_episode_steps);
         let out = &mut self.out;
         (
@@ -115,57 +95,42 @@ impl<E: Env> CpuRuntime<E> {
             .into_par_iter()
             .with_min_len(4)
             .enumerate()
-            .for_each(
-                |(b, (state, scratch, obs, priv_obs, reward, flags, final_obs, episodes))| {
-                    let lanes = reward.len();
-                    let first = b * LANES;
-                    let actions: &[f32] = match actions {
-                        Some(a) => &a[first * ad..(first + lanes) * ad],
-                        None => {
-                            choose_actions(env, policy, seed, first, state, episodes, scratch);
-                            scratch
-                        }
-                    };
-                    env.step_block(Block {
-                        lanes,
-                        first_env: first,
-                        state,
-                        actions,
-                        obs,
-                        priv_obs,
-                        reward,
-                        flags,
-                    });
-                    for l in 0..lanes {
-                        let e = &mut episodes[l];
-                        e.length += 1;
-                        e.ret += reward[l];
-                        if flags[l] & FLAG_TERMINATED == 0 && e.length >= max_steps {
-                            flags[l] |= FLAG_TRUNCATED;
-                        }
+            .for_each(|(b, (state, scratch, obs, priv_obs, reward, flags, final_obs, episodes))| {
+                let lanes = reward.len();
+                let first = b * LANES;
+                let actions: &[f32] = match actions {
+                    Some(a) => &a[first * ad..(first + lanes) * ad],
+                    None => {
+                        choose_actions(env, policy, seed, first, state, episodes, scratch);
+                        scratch
                     }
-                    // Same-step autoreset of the (few) envs whose episode ended.
-                    for l in 0..lanes {
-                        if flags[l] & (FLAG_TERMINATED | FLAG_TRUNCATED) == 0 {
-                            continue;
-                        }
-                        final_obs[l * od..(l + 1) * od].copy_from_slice(&obs[l * od..(l + 1) * od]);
-                        let e = &mut episodes[l];
-                        e.final_length = e.length;
-                        e.final_return = e.ret;
-                        e.index += 1;
-                        e.length = 0;
-                        e.ret = 0.0;
-                        let s = env.reset(&mut Draws::reset(seed, (first + l) as u32, e.index));
-                        store_lane(state, l, &s);
-                        env.observe(
-                            &s,
-                            &mut obs[l * od..(l + 1) * od],
-                            &mut priv_obs[l * pd..(l + 1) * pd],
-                        );
+                };
+                env.step_block(Block { lanes, first_env: first, state, actions, obs, priv_obs, reward, flags });
+                for l in 0..lanes {
+                    let e = &mut episodes[l];
+                    e.length += 1;
+                    e.ret += reward[l];
+                    if flags[l] & FLAG_TERMINATED == 0 && e.length >= max_steps {
+                        flags[l] |= FLAG_TRUNCATED;
                     }
-                },
-            );
+                }
+                // Same-step autoreset of the (few) envs whose episode ended.
+                for l in 0..lanes {
+                    if flags[l] & (FLAG_TERMINATED | FLAG_TRUNCATED) == 0 {
+                        continue;
+                    }
+                    final_obs[l * od..(l + 1) * od].copy_from_slice(&obs[l * od..(l + 1) * od]);
+                    let e = &mut episodes[l];
+                    e.final_length = e.length;
+                    e.final_return = e.ret;
+                    e.index += 1;
+                    e.length = 0;
+                    e.ret = 0.0;
+                    let s = env.reset(&mut Draws::reset(seed, (first + l) as u32, e.index));
+                    store_lane(state, l, &s);
+                    env.observe(&s, &mut obs[l * od..(l + 1) * od], &mut priv_obs[l * pd..(l + 1) * pd]);
+                }
+            });
         debug_assert_eq!(self.out.reward.len(), self.n);
     }
 }

@@ -77,10 +77,7 @@ pub trait Env: Send + Sync + 'static {
 #[inline]
 pub fn load_lane<S: bytemuck::Pod>(state: &[u32], l: usize) -> S {
     let mut s: S = bytemuck::Zeroable::zeroed();
-    for (w, word) in bytemuck::cast_slice_mut::<S, u32>(std::slice::from_mut(&mut s))
-        .iter_mut()
-        .enumerate()
-    {
+    for (w, word) in bytemuck::cast_slice_mut::<S, u32>(std::slice::from_mut(&mut s)).iter_mut().enumerate() {
         *word = state[w * LANES + l];
     }
     s
@@ -89,34 +86,22 @@ pub fn load_lane<S: bytemuck::Pod>(state: &[u32], l: usize) -> S {
 /// Writes a state value into lane `l` of a block's field-major state words.
 #[inline]
 pub fn store_lane<S: bytemuck::Pod>(state: &mut [u32], l: usize, s: &S) {
-    for (w, word) in bytemuck::cast_slice::<S, u32>(std::slice::from_ref(s))
-        .iter()
-        .enumerate()
-    {
+    for (w, word) in bytemuck::cast_slice::<S, u32>(std::slice::from_ref(s)).iter().enumerate() {
         state[w * LANES + l] = *word;
     }
 }
 
 /// Runs a per-env step over a block: loads each lane's state as a value, steps it, observes it
 /// and stores it back. For envs whose step does not vectorize across lanes anyway.
-pub fn step_lanes<E: Env>(
-    env: &E,
-    block: Block<'_>,
-    step: impl Fn(&mut E::State, &[f32]) -> StepResult,
-) {
+pub fn step_lanes<E: Env>(env: &E, block: Block<'_>, step: impl Fn(&mut E::State, &[f32]) -> StepResult) {
     let spec = env.spec();
     let (ad, od, pd) = (spec.action_dim(), spec.obs_dim(), spec.priv_dim());
     for l in 0..block.lanes {
         let mut state: E::State = load_lane(block.state, l);
         let r = step(&mut state, &block.actions[l * ad..(l + 1) * ad]);
-        env.observe(
-            &state,
-            &mut block.obs[l * od..(l + 1) * od],
-            &mut block.priv_obs[l * pd..(l + 1) * pd],
-        );
+        env.observe(&state, &mut block.obs[l * od..(l + 1) * od], &mut block.priv_obs[l * pd..(l + 1) * pd]);
         store_lane(block.state, l, &state);
         block.reward[l] = r.reward;
-        block.flags[l] =
-            (r.terminated as u32) * FLAG_TERMINATED | (r.success as u32) * FLAG_SUCCESS;
+        block.flags[l] = (r.terminated as u32) * FLAG_TERMINATED | (r.success as u32) * FLAG_SUCCESS;
     }
 }

@@ -4,19 +4,9 @@ use thiserror::Error;
 #[derive(Debug, Error)]
 pub enum Error {
     #[error("action batch has {got} values, expected {expected} ({num_envs} envs x {action_dim} action dims)")]
-    ActionLength {
-        got: usize,
-        expected: usize,
-        num_envs: usize,
-        action_dim: usize,
-    },
+    ActionLength { got: usize, expected: usize, num_envs: usize, action_dim: usize },
     #[error("non-finite action {value} at env {env}, action index {index} ({name}): nothing was stepped")]
-    NonFiniteAction {
-        env: usize,
-        index: usize,
-        name: &'static str,
-        value: f32,
-    },
+    NonFiniteAction { env: usize, index: usize, name: &'static str, value: f32 },
     #[error("state batch has {got} states, expected {expected}")]
     StateLength { got: usize, expected: usize },
     #[error("invalid {field}: {reason}")]

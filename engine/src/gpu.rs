@@ -48,10 +48,7 @@ fn storage(ctx: &GpuContext, label: &str, bytes: u64, extra: wgpu::BufferUsages)
     ctx.device.create_buffer(&wgpu::BufferDescriptor {
         label: Some(label),
         size: bytes.max(16).next_multiple_of(4),
-        usage: wgpu::BufferUsages::STORAGE
-            | wgpu::BufferUsages::COPY_SRC
-            | wgpu::BufferUsages::COPY_DST
-            | extra,
+        usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST | extra,
         mapped_at_creation: false,
     })
 }
@@ -65,23 +62,14 @@ pub fn env_kernel<E: Env>(env: &E) -> Result<String, Error> {
 }
 
 impl<E: Env> GpuRuntime<E> {
-    pub(crate) fn new(
-        env: &E,
-        ctx: &'static GpuContext,
-        n: usize,
-        seed: u32,
-    ) -> Result<Self, Error> {
+    pub(crate) fn new(env: &E, ctx: &'static GpuContext, n: usize, seed: u32) -> Result<Self, Error> {
         let spec = env.spec();
         let wgsl = env_kernel(env)?;
         let device = &ctx.device;
         let limits = device.limits();
         let groups = (n as u32).div_ceil(WORKGROUP);
         let max_x = limits.max_compute_workgroups_per_dimension;
-        let workgroups = if groups <= max_x {
-            (groups, 1)
-        } else {
-            (max_x, groups.div_ceil(max_x))
-        };
+        let workgroups = if groups <= max_x { (groups, 1) } else { (max_x, groups.div_ceil(max_x)) };
         let uniform = RuntimeUniform {
             num_envs: n as u32,
             seed,
@@ -113,12 +101,7 @@ impl<E: Env> GpuRuntime<E> {
             usage: wgpu::BufferUsages::UNIFORM,
         });
         let states = storage(ctx, "states", state_bytes, wgpu::BufferUsages::empty());
-        let actions = storage(
-            ctx,
-            "actions",
-            n64 * spec.action_dim() as u64 * f,
-            wgpu::BufferUsages::empty(),
-        );
+        let actions = storage(ctx, "actions", n64 * spec.action_dim() as u64 * f, wgpu::BufferUsages::empty());
         let sizes = [
             n64 * spec.obs_dim() as u64 * f,
             n64 * spec.priv_dim() as u64 * f,
@@ -127,23 +110,12 @@ impl<E: Env> GpuRuntime<E> {
             n64 * spec.obs_dim() as u64 * f,
             n64 * std::mem::size_of::<Episode>() as u64,
         ];
-        let names = [
-            "obs",
-            "priv_obs",
-            "reward",
-            "flags",
-            "final_obs",
-            "episodes",
-        ];
+        let names = ["obs", "priv_obs", "reward", "flags", "final_obs", "episodes"];
         let outputs: [wgpu::Buffer; 6] =
             std::array::from_fn(|k| storage(ctx, names[k], sizes[k], wgpu::BufferUsages::empty()));
         let staging = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("staging"),
-            size: sizes
-                .iter()
-                .sum::<u64>()
-                .max(state_bytes)
-                .next_multiple_of(4),
+            size: sizes.iter().sum::<u64>().max(state_bytes).next_multiple_of(4),
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
@@ -155,11 +127,7 @@ impl<E: Env> GpuRuntime<E> {
         let entry = |binding: u32, ty: wgpu::BufferBindingType| wgpu::BindGroupLayoutEntry {
             binding,
             visibility: wgpu::ShaderStages::COMPUTE,
-            ty: wgpu::BindingType::Buffer {
-                ty,
-                has_dynamic_offset: false,
-                min_binding_size: None,
-            },
+            ty: wgpu::BindingType::Buffer { ty, has_dynamic_offset: false, min_binding_size: None },
             count: None,
         };
         let rw = wgpu::BufferBindingType::Storage { read_only: false };
@@ -170,19 +138,14 @@ impl<E: Env> GpuRuntime<E> {
             entry(3, wgpu::BufferBindingType::Storage { read_only: true }),
         ];
         entries.extend((0..6).map(|k| entry(4 + k, rw)));
-        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("env"),
-            entries: &entries,
-        });
+        let layout =
+            device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some("env"), entries: &entries });
         let mut bufs: Vec<&wgpu::Buffer> = vec![&runtime_buf, &params_buf, &states, &actions];
         bufs.extend(outputs.iter());
         let bind_entries: Vec<wgpu::BindGroupEntry> = bufs
             .iter()
             .enumerate()
-            .map(|(k, b)| wgpu::BindGroupEntry {
-                binding: k as u32,
-                resource: b.as_entire_binding(),
-            })
+            .map(|(k, b)| wgpu::BindGroupEntry { binding: k as u32, resource: b.as_entire_binding() })
             .collect();
         let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("env"),
@@ -239,25 +202,19 @@ impl<E: Env> GpuRuntime<E> {
     fn set_policy(&mut self, policy: u32) {
         if self.uniform.policy != policy {
             self.uniform.policy = policy;
-            self.ctx
-                .queue
-                .write_buffer(&self.runtime_buf, 0, bytemuck::bytes_of(&self.uniform));
+            self.ctx.queue.write_buffer(&self.runtime_buf, 0, bytemuck::bytes_of(&self.uniform));
         }
     }
 
     pub(crate) fn reset(&mut self) {
         let zero = vec![Episode::default(); self.n];
-        self.ctx
-            .queue
-            .write_buffer(&self.outputs[5], 0, bytemuck::cast_slice(&zero));
+        self.ctx.queue.write_buffer(&self.outputs[5], 0, bytemuck::cast_slice(&zero));
         self.dispatch(&self.reset_pipe, 1);
     }
 
     pub(crate) fn step_actions(&mut self, actions: &[f32]) {
         self.set_policy(0);
-        self.ctx
-            .queue
-            .write_buffer(&self.actions, 0, bytemuck::cast_slice(actions));
+        self.ctx.queue.write_buffer(&self.actions, 0, bytemuck::cast_slice(actions));
         self.dispatch(&self.step_pipe, 1);
     }
 
@@ -265,12 +222,12 @@ impl<E: Env> GpuRuntime<E> {
         let code = match policy {
             Policy::Zero => 1,
             Policy::Random => 2,
-            Policy::Expert { .. } => return Err(Error::Invalid {
-                field: "policy".into(),
-                reason:
-                    "the expert policy runs on the cpu backend only (its WGSL port is not written)"
-                        .into(),
-            }),
+            Policy::Expert { .. } => {
+                return Err(Error::Invalid {
+                    field: "policy".into(),
+                    reason: "the expert policy runs on the cpu backend only (its WGSL port is not written)".into(),
+                })
+            }
         };
         self.set_policy(code);
         self.dispatch(&self.step_pipe, steps);
@@ -278,11 +235,7 @@ impl<E: Env> GpuRuntime<E> {
     }
 
     pub(crate) fn sync(&self) -> Result<(), Error> {
-        self.ctx
-            .device
-            .poll(wgpu::PollType::wait_indefinitely())
-            .map(|_| ())
-            .map_err(|e| Error::Gpu(e.to_string()))
+        self.ctx.device.poll(wgpu::PollType::wait_indefinitely()).map(|_| ()).map_err(|e| Error::Gpu(e.to_string()))
     }
 
     /// Copies `buffers` into the staging buffer back to back and maps it once.
@@ -302,16 +255,9 @@ impl<E: Env> GpuRuntime<E> {
             let _ = tx.send(r);
         });
         self.sync()?;
-        rx.recv()
-            .map_err(|e| Error::Gpu(e.to_string()))?
-            .map_err(|e| Error::Gpu(e.to_string()))?;
-        let data = slice
-            .get_mapped_range()
-            .map_err(|e| Error::Gpu(format!("{e:?}")))?;
-        let parts = spans
-            .iter()
-            .map(|&(o, s)| data[o as usize..(o + s) as usize].to_vec())
-            .collect();
+        rx.recv().map_err(|e| Error::Gpu(e.to_string()))?.map_err(|e| Error::Gpu(e.to_string()))?;
+        let data = slice.get_mapped_range().map_err(|e| Error::Gpu(format!("{e:?}")))?;
+        let parts = spans.iter().map(|&(o, s)| data[o as usize..(o + s) as usize].to_vec()).collect();
         drop(data);
         self.staging.unmap();
         Ok(parts)
@@ -341,9 +287,7 @@ impl<E: Env> GpuRuntime<E> {
     }
 
     pub(crate) fn set_state(&mut self, states: &[E::State]) {
-        self.ctx
-            .queue
-            .write_buffer(&self.states, 0, bytemuck::cast_slice(states));
+        self.ctx.queue.write_buffer(&self.states, 0, bytemuck::cast_slice(states));
         self.dispatch(&self.observe_pipe, 1);
     }
 }

@@ -49,13 +49,7 @@ pub struct Draws {
 
 impl Draws {
     pub fn new(seed: u32, stream: u32, env: u32, counter: u32) -> Self {
-        Self {
-            seed,
-            stream,
-            env,
-            counter,
-            next: 0,
-        }
+        Self { seed, stream, env, counter, next: 0 }
     }
     /// The draws of episode `episode` of env `env`'s reset.
     pub fn reset(seed: u32, env: u32, episode: u32) -> Self {

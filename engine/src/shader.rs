@@ -7,18 +7,9 @@ use crate::Error;
 /// The shared WGSL modules under `shaders/common/`, by import path.
 pub const COMMON: &[(&str, &str)] = &[
     ("common/rng", include_str!("../../shaders/common/rng.wgsl")),
-    (
-        "common/math",
-        include_str!("../../shaders/common/math.wgsl"),
-    ),
-    (
-        "common/geometry",
-        include_str!("../../shaders/common/geometry.wgsl"),
-    ),
-    (
-        "common/runtime",
-        include_str!("../../shaders/common/runtime.wgsl"),
-    ),
+    ("common/math", include_str!("../../shaders/common/math.wgsl")),
+    ("common/geometry", include_str!("../../shaders/common/geometry.wgsl")),
+    ("common/runtime", include_str!("../../shaders/common/runtime.wgsl")),
 ];
 
 fn module(path: &str) -> Option<&'static str> {
@@ -67,32 +58,20 @@ fn splice(name: &str, source: &str, done: &mut Vec<String>, out: &mut String) ->
 
 /// Parses and validates composed WGSL with naga; errors carry naga's annotated message.
 pub fn validate(name: &str, wgsl: &str) -> Result<naga::Module, Error> {
-    let module = naga::front::wgsl::parse_str(wgsl).map_err(|e| Error::Shader {
-        name: name.into(),
-        message: e.emit_to_string(wgsl),
-    })?;
-    naga::valid::Validator::new(
-        naga::valid::ValidationFlags::all(),
-        naga::valid::Capabilities::default(),
-    )
-    .validate(&module)
-    .map_err(|e| Error::Shader {
-        name: name.into(),
-        message: e.emit_to_string(wgsl),
-    })?;
+    let module = naga::front::wgsl::parse_str(wgsl)
+        .map_err(|e| Error::Shader { name: name.into(), message: e.emit_to_string(wgsl) })?;
+    naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::default())
+        .validate(&module)
+        .map_err(|e| Error::Shader { name: name.into(), message: e.emit_to_string(wgsl) })?;
     Ok(module)
 }
 
 /// Size and member offsets (in bytes) of a WGSL struct, from naga's own layout.
 pub fn struct_layout(module: &naga::Module, name: &str) -> Option<(u32, Vec<(String, u32)>)> {
     module.types.iter().find_map(|(_, ty)| match &ty.inner {
-        naga::TypeInner::Struct { members, span } if ty.name.as_deref() == Some(name) => Some((
-            *span,
-            members
-                .iter()
-                .map(|m| (m.name.clone().unwrap_or_default(), m.offset))
-                .collect(),
-        )),
+        naga::TypeInner::Struct { members, span } if ty.name.as_deref() == Some(name) => {
+            Some((*span, members.iter().map(|m| (m.name.clone().unwrap_or_default(), m.offset)).collect()))
+        }
         _ => None,
     })
 }
@@ -111,9 +90,7 @@ mod tests {
 
     #[test]
     fn unknown_import_is_an_error_naming_it() {
-        let e = compose("x", "#import common/nope\n")
-            .unwrap_err()
-            .to_string();
+        let e = compose("x", "#import common/nope\n").unwrap_err().to_string();
         assert!(e.contains("common/nope") && e.contains("line 1"), "{e}");
     }
 

@@ -26,32 +26,16 @@ pub struct StateField {
 
 impl StateField {
     pub const fn f32(name: &'static str) -> Self {
-        Self {
-            name,
-            kind: FieldKind::F32,
-            len: 1,
-        }
+        Self { name, kind: FieldKind::F32, len: 1 }
     }
     pub const fn u32(name: &'static str) -> Self {
-        Self {
-            name,
-            kind: FieldKind::U32,
-            len: 1,
-        }
+        Self { name, kind: FieldKind::U32, len: 1 }
     }
     pub const fn f32s(name: &'static str, len: usize) -> Self {
-        Self {
-            name,
-            kind: FieldKind::F32,
-            len,
-        }
+        Self { name, kind: FieldKind::F32, len }
     }
     pub const fn u32s(name: &'static str, len: usize) -> Self {
-        Self {
-            name,
-            kind: FieldKind::U32,
-            len,
-        }
+        Self { name, kind: FieldKind::U32, len }
     }
 }
 

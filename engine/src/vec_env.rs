@@ -112,10 +112,7 @@ impl<E: Env> VecEnv<E> {
     /// Creates `num_envs` envs and resets them all to episode 0 under `seed`.
     pub fn new(env: E, num_envs: usize, seed: u32, backend: Backend) -> Result<Self, Error> {
         if num_envs == 0 {
-            return Err(Error::Invalid {
-                field: "num_envs".into(),
-                reason: "must be at least 1".into(),
-            });
+            return Err(Error::Invalid { field: "num_envs".into(), reason: "must be at least 1".into() });
         }
         let spec = env.spec();
         assert_eq!(
@@ -129,13 +126,7 @@ impl<E: Env> VecEnv<E> {
             Backend::Cpu => Inner::Cpu(CpuRuntime::new(&env, num_envs, seed)),
             Backend::Gpu(ctx) => Inner::Gpu(GpuRuntime::new(&env, ctx, num_envs, seed)?),
         };
-        let mut v = Self {
-            env,
-            backend,
-            num_envs,
-            seed,
-            inner,
-        };
+        let mut v = Self { env, backend, num_envs, seed, inner };
         v.reset();
         Ok(v)
     }
@@ -164,10 +155,7 @@ impl<E: Env> VecEnv<E> {
     /// (index, length, return) is kept.
     pub fn set_state(&mut self, states: &[E::State]) -> Result<(), Error> {
         if states.len() != self.num_envs {
-            return Err(Error::StateLength {
-                got: states.len(),
-                expected: self.num_envs,
-            });
+            return Err(Error::StateLength { got: states.len(), expected: self.num_envs });
         }
         match &mut self.inner {
             Inner::Cpu(r) => r.set_state(&self.env, states),
@@ -274,10 +262,7 @@ impl<E: Env> BatchEnv for VecEnv<E> {
     fn set_state_words(&mut self, words: &[u32]) -> Result<(), Error> {
         let w = self.env.spec().state_words();
         if words.len() != self.num_envs * w {
-            return Err(Error::StateLength {
-                got: words.len() / w.max(1),
-                expected: self.num_envs,
-            });
+            return Err(Error::StateLength { got: words.len() / w.max(1), expected: self.num_envs });
         }
         let states: Vec<E::State> = bytemuck::pod_collect_to_vec(words);
         self.set_state(&states)

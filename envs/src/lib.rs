@@ -1,23 +1,21 @@
 //! wgrl-envs: one module per environment, each paired with `shaders/envs/<name>.wgsl`.
 
+pub mod nav;
 pub mod pendulum;
 
+pub use nav::Nav;
 pub use pendulum::Pendulum;
 
 use wgrl_engine::{Backend, BatchEnv, Error, VecEnv};
 
 /// Names of every environment, as the CLI takes them.
-pub const NAMES: &[&str] = &["pendulum"];
+pub const NAMES: &[&str] = &["pendulum", "nav"];
 
 /// A batch of `num_envs` envs of the named kind, reset to episode 0 under `seed`.
-pub fn make(
-    name: &str,
-    num_envs: usize,
-    seed: u32,
-    backend: Backend,
-) -> Result<Box<dyn BatchEnv>, Error> {
+pub fn make(name: &str, num_envs: usize, seed: u32, backend: Backend) -> Result<Box<dyn BatchEnv>, Error> {
     Ok(match name {
         "pendulum" => Box::new(VecEnv::new(Pendulum::default(), num_envs, seed, backend)?),
+        "nav" => Box::new(VecEnv::new(Nav::default(), num_envs, seed, backend)?),
         _ => {
             return Err(Error::Invalid {
                 field: "env".into(),

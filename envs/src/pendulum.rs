@@ -33,15 +33,7 @@ pub struct Params {
 impl Default for Params {
     /// Gymnasium's Pendulum-v1 constants.
     fn default() -> Self {
-        Self {
-            g: 10.0,
-            m: 1.0,
-            l: 1.0,
-            dt: 0.05,
-            max_speed: 8.0,
-            max_torque: 2.0,
-            _pad: [0.0; 2],
-        }
+        Self { g: 10.0, m: 1.0, l: 1.0, dt: 0.05, max_speed: 8.0, max_torque: 2.0, _pad: [0.0; 2] }
     }
 }
 
@@ -49,11 +41,7 @@ pub const SPEC: EnvSpec = EnvSpec {
     name: "pendulum",
     obs: &["cos_theta", "sin_theta", "theta_dot"],
     priv_obs: &["theta_wrapped", "theta_dot"],
-    actions: &[ActionBound {
-        name: "torque",
-        low: -2.0,
-        high: 2.0,
-    }],
+    actions: &[ActionBound { name: "torque", low: -2.0, high: 2.0 }],
     control_hz: 20.0,
     max_episode_steps: 200,
     state: &[StateField::f32("theta"), StateField::f32("theta_dot")],
@@ -74,11 +62,7 @@ impl Pendulum {
         let cost = thn * thn + 0.1 * (thd * thd) + 0.001 * (u * u);
         let gain = 3.0 * p.g / (2.0 * p.l);
         let inv = 3.0 / (p.m * p.l * p.l);
-        let nthd = clip(
-            thd + (gain * sin(th) + inv * u) * p.dt,
-            -p.max_speed,
-            p.max_speed,
-        );
+        let nthd = clip(thd + (gain * sin(th) + inv * u) * p.dt, -p.max_speed, p.max_speed);
         (th + nthd * p.dt, nthd, -cost)
     }
 }
@@ -112,8 +96,7 @@ impl Env for Pendulum {
     fn step_block(&self, mut b: Block<'_>) {
         // Structure of arrays: θ and θ̇ are contiguous over the lanes, so this loop vectorizes.
         let n = b.lanes;
-        let (th, thd) =
-            bytemuck::cast_slice_mut::<u32, f32>(b.state).split_at_mut(wgrl_engine::LANES);
+        let (th, thd) = bytemuck::cast_slice_mut::<u32, f32>(b.state).split_at_mut(wgrl_engine::LANES);
         let (obs, priv_obs) = (&mut b.obs[..3 * n], &mut b.priv_obs[..2 * n]);
         for l in 0..n {
             let (nth, nthd, r) = self.dynamics(th[l], thd[l], b.actions[l]);
@@ -144,10 +127,6 @@ impl Env for Pendulum {
             let pump = (gain - energy) * s.theta_dot;
             p.max_torque * pump.signum()
         };
-        action[0] = clip(
-            u + noise * p.max_torque * d.normal(),
-            -p.max_torque,
-            p.max_torque,
-        );
+        action[0] = clip(u + noise * p.max_torque * d.normal(), -p.max_torque, p.max_torque);
     }
 }

@@ -22,10 +22,7 @@ pub fn gpu(test: &str) -> Option<Backend> {
 /// Largest |a - b| over two slices of equal length.
 pub fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len());
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f32::max)
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
 }
 
 /// Deterministic test data: a small xorshift, independent of the engine's RNG.

@@ -1,0 +1,493 @@
+//! `nav`: differential-drive goal navigation in the spirit of LiReN (the navigation paper).
+//!
+//! A unicycle robot (disc of radius 0.2 m) in a 10 m x 10 m walled arena with 3-8 randomized
+//! obstacles (circles and rotated boxes) and two keepout zones, driving to a goal pose.
+//! - action: commanded linear velocity v ∈ [-0.3, 1.0] m/s and angular velocity ω ∈ [-1.5, 1.5]
+//!   rad/s, reached under acceleration limits (2 m/s², 4 rad/s²); control at 10 Hz.
+//! - obs (22): 16 range rays over 360° (distance from the robot centre / 4 m range, 1 = nothing),
+//!   the goal position in the robot frame, cos/sin of the goal heading relative to the robot's,
+//!   and the robot's own v and ω.
+//! - privileged obs (4, critic only): goal vector in the world frame, distance from the robot's
+//!   surface to the nearest obstacle or wall, depth inside a keepout zone.
+//! - reward (weights in [`Params::default`]): speed made good toward the goal
+//!   (‖s−g‖ − ‖s′−g‖), minus a collision penalty, minus a penalty per step inside a keepout.
+//! - collision: pseudo-reset as on the real robot: the robot is put back at its last free pose
+//!   with zero velocity, the episode continues, and `collisions` counts it.
+//! - success (terminates the episode): within 0.75 m and 45° of the goal pose. Truncated at
+//!   300 steps (30 s).
+//!
+//! The CPU step casts rays and measures clearance with parry2d; the WGSL kernel has its own
+//! geometry (`shaders/common/geometry.wgsl`), held against parry by the tests.
+
+use parry2d::na::{Point2, Vector2};
+use parry2d::query::{PointQuery, Ray, RayCast};
+use parry2d::shape::{Ball, Cuboid};
+use wgrl_engine::math::{angle_normalize, clip, sincos};
+use wgrl_engine::rng::Draws;
+use wgrl_engine::{step_lanes, ActionBound, Block, Env, EnvSpec, StateField, StepResult};
+
+pub const RAYS: usize = 16;
+pub const MAX_OBSTACLES: usize = 8;
+pub const KEEPOUTS: usize = 2;
+/// Tries of the rejection sampling of the start and goal poses.
+const POSE_TRIES: u32 = 16;
+
+pub const KIND_NONE: u32 = 0;
+pub const KIND_CIRCLE: u32 = 1;
+pub const KIND_BOX: u32 = 2;
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct State {
+    pub x: f32,
+    pub y: f32,
+    pub heading: f32,
+    pub v: f32,
+    pub w: f32,
+    pub goal_x: f32,
+    pub goal_y: f32,
+    pub goal_heading: f32,
+    pub collisions: u32,
+    pub _pad: u32,
+    /// KIND_NONE, KIND_CIRCLE or KIND_BOX per obstacle slot.
+    pub ob_kind: [u32; MAX_OBSTACLES],
+    pub ob_x: [f32; MAX_OBSTACLES],
+    pub ob_y: [f32; MAX_OBSTACLES],
+    /// Radius of a circle, half extent along the box's own x axis.
+    pub ob_a: [f32; MAX_OBSTACLES],
+    /// Half extent along the box's own y axis (unused by circles).
+    pub ob_b: [f32; MAX_OBSTACLES],
+    /// cos and sin of the box's rotation.
+    pub ob_c: [f32; MAX_OBSTACLES],
+    pub ob_s: [f32; MAX_OBSTACLES],
+    pub keep_x: [f32; KEEPOUTS],
+    pub keep_y: [f32; KEEPOUTS],
+    pub keep_r: [f32; KEEPOUTS],
+}
+
+/// Physical parameters, randomization ranges and reward weights: the one place they are set.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Params {
+    pub arena_half: f32,
+    pub robot_radius: f32,
+    pub max_range: f32,
+    pub dt: f32,
+    pub acc_v: f32,
+    pub acc_w: f32,
+    pub goal_radius: f32,
+    /// cos of the goal heading tolerance.
+    pub goal_cos_tol: f32,
+    pub min_obstacles: u32,
+    pub max_obstacles: u32,
+    pub circle_r_min: f32,
+    pub circle_r_max: f32,
+    pub box_half_min: f32,
+    pub box_half_max: f32,
+    pub keep_r_min: f32,
+    pub keep_r_max: f32,
+    /// Free space required around sampled start and goal positions, beyond the robot radius.
+    pub spawn_margin: f32,
+    pub min_goal_dist: f32,
+    pub w_progress: f32,
+    pub w_collision: f32,
+    pub w_keepout: f32,
+    pub _pad: [f32; 3],
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Self {
+            arena_half: 5.0,
+            robot_radius: 0.2,
+            max_range: 4.0,
+            dt: 0.1,
+            acc_v: 2.0,
+            acc_w: 4.0,
+            goal_radius: 0.75,
+            goal_cos_tol: std::f32::consts::FRAC_1_SQRT_2,
+            min_obstacles: 3,
+            max_obstacles: MAX_OBSTACLES as u32,
+            circle_r_min: 0.25,
+            circle_r_max: 0.7,
+            box_half_min: 0.2,
+            box_half_max: 0.8,
+            keep_r_min: 0.4,
+            keep_r_max: 0.8,
+            spawn_margin: 0.15,
+            min_goal_dist: 3.0,
+            w_progress: 1.0,
+            w_collision: 1.0,
+            w_keepout: 0.2,
+            _pad: [0.0; 3],
+        }
+    }
+}
+
+const V_MIN: f32 = -0.3;
+const V_MAX: f32 = 1.0;
+const W_MAX: f32 = 1.5;
+
+pub const SPEC: EnvSpec = EnvSpec {
+    name: "nav",
+    obs: &[
+        "ray_0",
+        "ray_1",
+        "ray_2",
+        "ray_3",
+        "ray_4",
+        "ray_5",
+        "ray_6",
+        "ray_7",
+        "ray_8",
+        "ray_9",
+        "ray_10",
+        "ray_11",
+        "ray_12",
+        "ray_13",
+        "ray_14",
+        "ray_15",
+        "goal_x_robot",
+        "goal_y_robot",
+        "goal_heading_cos",
+        "goal_heading_sin",
+        "v",
+        "w",
+    ],
+    priv_obs: &["goal_dx_world", "goal_dy_world", "clearance", "keepout_depth"],
+    actions: &[ActionBound { name: "v", low: V_MIN, high: V_MAX }, ActionBound { name: "w", low: -W_MAX, high: W_MAX }],
+    control_hz: 10.0,
+    max_episode_steps: 300,
+    state: &[
+        StateField::f32("x"),
+        StateField::f32("y"),
+        StateField::f32("heading"),
+        StateField::f32("v"),
+        StateField::f32("w"),
+        StateField::f32("goal_x"),
+        StateField::f32("goal_y"),
+        StateField::f32("goal_heading"),
+        StateField::u32("collisions"),
+        StateField::u32("_pad"),
+        StateField::u32s("ob_kind", MAX_OBSTACLES),
+        StateField::f32s("ob_x", MAX_OBSTACLES),
+        StateField::f32s("ob_y", MAX_OBSTACLES),
+        StateField::f32s("ob_a", MAX_OBSTACLES),
+        StateField::f32s("ob_b", MAX_OBSTACLES),
+        StateField::f32s("ob_c", MAX_OBSTACLES),
+        StateField::f32s("ob_s", MAX_OBSTACLES),
+        StateField::f32s("keep_x", KEEPOUTS),
+        StateField::f32s("keep_y", KEEPOUTS),
+        StateField::f32s("keep_r", KEEPOUTS),
+    ],
+};
+
+#[derive(Clone, Debug)]
+pub struct Nav {
+    pub params: Params,
+    /// Unit direction of each ray in the robot frame (from the shared sincos, as in WGSL).
+    ray_dirs: [(f32, f32); RAYS],
+}
+
+impl Default for Nav {
+    fn default() -> Self {
+        Self::new(Params::default())
+    }
+}
+
+/// Obstacle `k` as a parry shape query in its own frame: the point or ray is moved there first.
+fn to_local(s: &State, k: usize, px: f32, py: f32) -> (f32, f32) {
+    let (dx, dy) = (px - s.ob_x[k], py - s.ob_y[k]);
+    (s.ob_c[k] * dx + s.ob_s[k] * dy, -s.ob_s[k] * dx + s.ob_c[k] * dy)
+}
+
+/// Signed distance from point (x, y) to obstacle `k`'s surface (negative inside; MAX if empty).
+/// parry's non-solid point query is signed: negative inside the shape.
+fn obstacle_distance(s: &State, k: usize, x: f32, y: f32) -> f32 {
+    match s.ob_kind[k] {
+        KIND_CIRCLE => Ball::new(s.ob_a[k]).distance_to_local_point(&Point2::new(x - s.ob_x[k], y - s.ob_y[k]), false),
+        KIND_BOX => {
+            let (lx, ly) = to_local(s, k, x, y);
+            Cuboid::new(Vector2::new(s.ob_a[k], s.ob_b[k])).distance_to_local_point(&Point2::new(lx, ly), false)
+        }
+        _ => f32::MAX,
+    }
+}
+
+impl Nav {
+    pub fn new(params: Params) -> Self {
+        let ray_dirs = std::array::from_fn(|k| {
+            let (s, c) = sincos(k as f32 * (std::f32::consts::TAU / RAYS as f32));
+            (c, s)
+        });
+        Self { params, ray_dirs }
+    }
+
+    /// Distance from point (x, y) to the nearest obstacle surface or wall (negative inside).
+    pub fn clearance(&self, s: &State, x: f32, y: f32) -> f32 {
+        let a = self.params.arena_half;
+        (0..MAX_OBSTACLES).map(|k| obstacle_distance(s, k, x, y)).fold((a - x.abs()).min(a - y.abs()), f32::min)
+    }
+
+    /// Depth of (x, y) inside the deepest keepout zone (negative outside; MIN without zones).
+    fn keepout_depth(&self, s: &State, x: f32, y: f32) -> f32 {
+        let mut depth = f32::MIN;
+        for z in 0..KEEPOUTS {
+            let (dx, dy) = (x - s.keep_x[z], y - s.keep_y[z]);
+            if s.keep_r[z] > 0.0 {
+                depth = depth.max(s.keep_r[z] - (dx * dx + dy * dy).sqrt());
+            }
+        }
+        depth
+    }
+
+    /// Distance along the unit ray (ox, oy) + t (dx, dy) to the first obstacle or wall, capped at
+    /// the sensor range.
+    pub fn cast_ray(&self, s: &State, ox: f32, oy: f32, dx: f32, dy: f32) -> f32 {
+        let p = &self.params;
+        let a = p.arena_half;
+        // Walls: the exit from the arena's inside, analytically (as in WGSL).
+        let tx = if dx > 0.0 {
+            (a - ox) / dx
+        } else if dx < 0.0 {
+            (-a - ox) / dx
+        } else {
+            f32::MAX
+        };
+        let ty = if dy > 0.0 {
+            (a - oy) / dy
+        } else if dy < 0.0 {
+            (-a - oy) / dy
+        } else {
+            f32::MAX
+        };
+        let mut t = p.max_range.min(tx).min(ty).max(0.0);
+        for k in 0..MAX_OBSTACLES {
+            let (rx, ry) = (s.ob_x[k] - ox, s.ob_y[k] - oy);
+            // Cheap rejection with the bounding circle before the exact query.
+            let bound = s.ob_a[k].max(s.ob_b[k]) * std::f32::consts::SQRT_2;
+            let along = rx * dx + ry * dy;
+            let across = rx * dy - ry * dx;
+            if s.ob_kind[k] == KIND_NONE || along < -bound || across.abs() > bound || along - bound > t {
+                continue;
+            }
+            let hit = match s.ob_kind[k] {
+                KIND_CIRCLE => {
+                    Ball::new(s.ob_a[k]).cast_local_ray(&Ray::new(Point2::new(-rx, -ry), Vector2::new(dx, dy)), t, true)
+                }
+                _ => {
+                    let (lx, ly) = to_local(s, k, ox, oy);
+                    let (ldx, ldy) = (s.ob_c[k] * dx + s.ob_s[k] * dy, -s.ob_s[k] * dx + s.ob_c[k] * dy);
+                    let ray = Ray::new(Point2::new(lx, ly), Vector2::new(ldx, ldy));
+                    Cuboid::new(Vector2::new(s.ob_a[k], s.ob_b[k])).cast_local_ray(&ray, t, true)
+                }
+            };
+            if let Some(h) = hit {
+                t = t.min(h);
+            }
+        }
+        t
+    }
+
+    /// Whether (x, y) is a valid spawn point: free with a margin and outside keepouts.
+    fn free_spawn(&self, s: &State, x: f32, y: f32) -> bool {
+        let p = &self.params;
+        self.clearance(s, x, y) >= p.robot_radius + p.spawn_margin && self.keepout_depth(s, x, y) <= -p.robot_radius
+    }
+
+    /// The full step of one env (the WGSL `env_step` is the same, line by line).
+    fn step_one(&self, s: &mut State, a: &[f32]) -> StepResult {
+        let p = &self.params;
+        let v_cmd = clip(a[0], V_MIN, V_MAX);
+        let w_cmd = clip(a[1], -W_MAX, W_MAX);
+        let v = s.v + clip(v_cmd - s.v, -p.acc_v * p.dt, p.acc_v * p.dt);
+        let w = s.w + clip(w_cmd - s.w, -p.acc_w * p.dt, p.acc_w * p.dt);
+        let (sm, cm) = sincos(s.heading + 0.5 * w * p.dt);
+        let nx = s.x + v * cm * p.dt;
+        let ny = s.y + v * sm * p.dt;
+        let d0 = ((s.x - s.goal_x).powi(2) + (s.y - s.goal_y).powi(2)).sqrt();
+        let collided = self.clearance(s, nx, ny) < p.robot_radius;
+        if collided {
+            // Pseudo-reset: back to the last free pose, at rest.
+            s.v = 0.0;
+            s.w = 0.0;
+            s.collisions += 1;
+        } else {
+            s.x = nx;
+            s.y = ny;
+            s.heading = angle_normalize(s.heading + w * p.dt);
+            s.v = v;
+            s.w = w;
+        }
+        let (gdx, gdy) = (s.goal_x - s.x, s.goal_y - s.y);
+        let d1 = (gdx * gdx + gdy * gdy).sqrt();
+        let in_keepout = self.keepout_depth(s, s.x, s.y) > -p.robot_radius;
+        let reward = p.w_progress * (d0 - d1)
+            - if collided { p.w_collision } else { 0.0 }
+            - if in_keepout { p.w_keepout } else { 0.0 };
+        let (sh, ch) = sincos(s.heading);
+        let (sg, cg) = sincos(s.goal_heading);
+        let success = d1 < p.goal_radius && ch * cg + sh * sg >= p.goal_cos_tol;
+        StepResult { reward, terminated: success, success }
+    }
+}
+
+impl Env for Nav {
+    type State = State;
+    type Params = Params;
+
+    fn spec(&self) -> &EnvSpec {
+        &SPEC
+    }
+    fn params(&self) -> Params {
+        self.params
+    }
+    fn wgsl(&self) -> &'static str {
+        include_str!("../../shaders/envs/nav.wgsl")
+    }
+
+    fn reset(&self, d: &mut Draws) -> State {
+        let p = &self.params;
+        let mut s = State::default();
+        let inner = p.arena_half - 0.5;
+        let span = p.max_obstacles - p.min_obstacles + 1;
+        let count = p.min_obstacles + d.u32() % span;
+        for k in 0..MAX_OBSTACLES {
+            // Six draws per slot whatever it holds, so slot k's draws do not depend on others.
+            let is_box = d.uniform(0.0, 1.0) < 0.5;
+            let x = d.uniform(-inner, inner);
+            let y = d.uniform(-inner, inner);
+            let ua = d.uniform(0.0, 1.0);
+            let ub = d.uniform(0.0, 1.0);
+            let (sn, cs) = sincos(d.uniform(-std::f32::consts::PI, std::f32::consts::PI));
+            s.ob_kind[k] = if (k as u32) >= count {
+                KIND_NONE
+            } else if is_box {
+                KIND_BOX
+            } else {
+                KIND_CIRCLE
+            };
+            s.ob_x[k] = x;
+            s.ob_y[k] = y;
+            if is_box {
+                s.ob_a[k] = p.box_half_min + (p.box_half_max - p.box_half_min) * ua;
+                s.ob_b[k] = p.box_half_min + (p.box_half_max - p.box_half_min) * ub;
+                s.ob_c[k] = cs;
+                s.ob_s[k] = sn;
+            } else {
+                s.ob_a[k] = p.circle_r_min + (p.circle_r_max - p.circle_r_min) * ua;
+                s.ob_b[k] = 0.0;
+                s.ob_c[k] = 1.0;
+                s.ob_s[k] = 0.0;
+            }
+        }
+        for z in 0..KEEPOUTS {
+            s.keep_x[z] = d.uniform(-inner, inner);
+            s.keep_y[z] = d.uniform(-inner, inner);
+            s.keep_r[z] = d.uniform(p.keep_r_min, p.keep_r_max);
+        }
+        for _ in 0..POSE_TRIES {
+            s.x = d.uniform(-inner, inner);
+            s.y = d.uniform(-inner, inner);
+            s.heading = d.uniform(-std::f32::consts::PI, std::f32::consts::PI);
+            if self.free_spawn(&s, s.x, s.y) {
+                break;
+            }
+        }
+        for _ in 0..POSE_TRIES {
+            s.goal_x = d.uniform(-inner, inner);
+            s.goal_y = d.uniform(-inner, inner);
+            s.goal_heading = d.uniform(-std::f32::consts::PI, std::f32::consts::PI);
+            let far = (s.goal_x - s.x).powi(2) + (s.goal_y - s.y).powi(2) >= p.min_goal_dist * p.min_goal_dist;
+            if far && self.free_spawn(&s, s.goal_x, s.goal_y) {
+                break;
+            }
+        }
+        // Where sampling ran out of tries, clear the obstacles and keepouts in the way.
+        let need = p.robot_radius + p.spawn_margin;
+        for k in 0..MAX_OBSTACLES {
+            if obstacle_distance(&s, k, s.x, s.y) < need || obstacle_distance(&s, k, s.goal_x, s.goal_y) < need {
+                s.ob_kind[k] = KIND_NONE;
+            }
+        }
+        for z in 0..KEEPOUTS {
+            for (x, y) in [(s.x, s.y), (s.goal_x, s.goal_y)] {
+                let (dx, dy) = (x - s.keep_x[z], y - s.keep_y[z]);
+                if (dx * dx + dy * dy).sqrt() < s.keep_r[z] + p.robot_radius {
+                    s.keep_r[z] = 0.0;
+                }
+            }
+        }
+        s
+    }
+
+    fn observe(&self, s: &State, obs: &mut [f32], priv_obs: &mut [f32]) {
+        let p = &self.params;
+        let (sh, ch) = sincos(s.heading);
+        for (k, &(ux, uy)) in self.ray_dirs.iter().enumerate() {
+            let (dx, dy) = (ch * ux - sh * uy, sh * ux + ch * uy);
+            obs[k] = self.cast_ray(s, s.x, s.y, dx, dy) / p.max_range;
+        }
+        let (gdx, gdy) = (s.goal_x - s.x, s.goal_y - s.y);
+        let (sg, cg) = sincos(s.goal_heading);
+        obs[RAYS] = ch * gdx + sh * gdy;
+        obs[RAYS + 1] = -sh * gdx + ch * gdy;
+        obs[RAYS + 2] = cg * ch + sg * sh;
+        obs[RAYS + 3] = sg * ch - cg * sh;
+        obs[RAYS + 4] = s.v;
+        obs[RAYS + 5] = s.w;
+        priv_obs[0] = gdx;
+        priv_obs[1] = gdy;
+        priv_obs[2] = self.clearance(s, s.x, s.y) - p.robot_radius;
+        priv_obs[3] = (self.keepout_depth(s, s.x, s.y) + p.robot_radius).max(0.0);
+    }
+
+    fn step_block(&self, block: Block<'_>) {
+        step_lanes(self, block, |s, a| self.step_one(s, a));
+    }
+
+    /// A potential-field follower: attraction to the goal, repulsion from close ray hits and
+    /// keepout zones; within reach of the goal it stops and turns to the goal heading.
+    fn expert(&self, s: &State, noise: f32, d: &mut Draws, action: &mut [f32]) {
+        let p = &self.params;
+        let (gdx, gdy) = (s.goal_x - s.x, s.goal_y - s.y);
+        let dist = (gdx * gdx + gdy * gdy).sqrt();
+        let (sh, ch) = sincos(s.heading);
+        let (v, w) = if dist < 0.6 * p.goal_radius {
+            (0.0, 2.0 * angle_normalize(s.goal_heading - s.heading))
+        } else {
+            let (mut fx, mut fy) = (gdx / dist, gdy / dist);
+            let reach = 1.2;
+            let mut front = p.max_range;
+            for &(ux, uy) in &self.ray_dirs {
+                let (dx, dy) = (ch * ux - sh * uy, sh * ux + ch * uy);
+                let r = self.cast_ray(s, s.x, s.y, dx, dy) - p.robot_radius;
+                if ux > 0.7 {
+                    front = front.min(r);
+                }
+                if r < reach {
+                    let push = 1.5 * ((reach - r) / reach).powi(2);
+                    // Away from the hit, and around it on the side of the goal.
+                    let side = if dx * gdy - dy * gdx > 0.0 { 1.0 } else { -1.0 };
+                    fx -= push * (dx + side * 0.8 * dy);
+                    fy -= push * (dy - side * 0.8 * dx);
+                }
+            }
+            for z in 0..KEEPOUTS {
+                let (kx, ky) = (s.x - s.keep_x[z], s.y - s.keep_y[z]);
+                let kd = (kx * kx + ky * ky).sqrt().max(1e-3);
+                let gap = kd - s.keep_r[z] - p.robot_radius;
+                if s.keep_r[z] > 0.0 && gap < 0.6 {
+                    let push = 1.0 * (0.6 - gap) / 0.6;
+                    fx += push * kx / kd;
+                    fy += push * ky / kd;
+                }
+            }
+            let err = (ch * fy - sh * fx).atan2(ch * fx + sh * fy);
+            let slow = (dist / 1.5).min(1.0) * (front / 0.8).clamp(0.0, 1.0);
+            (V_MAX * err.cos().max(0.0) * slow.max(0.15), 2.5 * err)
+        };
+        action[0] = v + noise * (V_MAX - V_MIN) * 0.5 * d.normal();
+        action[1] = w + noise * W_MAX * d.normal();
+    }
+}
