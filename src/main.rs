@@ -1,1 +1,56 @@
-fn main() {}
+//! `wgrl`: the command-line front of the engine. One file per subcommand.
+
+mod bench;
+mod info;
+mod replay;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "wgrl", version, about = "Batched robot-learning environments on wgpu, with a native CPU backend")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Backends and adapters found, and the one `auto` picks.
+    Info(info::Args),
+    /// Simulation-only throughput of an env over batch sizes.
+    Bench(bench::Args),
+    /// Steps envs from given states with given actions and prints every output.
+    Replay(replay::Args),
+}
+
+fn main() -> ExitCode {
+    let started = std::time::Instant::now();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) if !e.use_stderr() => {
+            // --help and --version
+            let _ = e.print();
+            return ExitCode::SUCCESS;
+        }
+        Err(e) => {
+            let text = e.to_string();
+            let first = text.lines().next().unwrap_or("bad arguments").trim_start_matches("error: ");
+            eprintln!("error: {first} (see wgrl --help)");
+            return ExitCode::from(2);
+        }
+    };
+    let result = match cli.command {
+        Command::Info(a) => info::run(a),
+        Command::Bench(a) => bench::run(a, started),
+        Command::Replay(a) => replay::run(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            let chain: Vec<String> = e.chain().map(|c| c.to_string()).collect();
+            eprintln!("error: {}", chain.join(": ").replace('\n', " "));
+            ExitCode::FAILURE
+        }
+    }
+}

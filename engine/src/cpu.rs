@@ -96,46 +96,92 @@ impl<E: Env> CpuRuntime<E> {
             .with_min_len(4)
             .enumerate()
             .for_each(|(b, (state, scratch, obs, priv_obs, reward, flags, final_obs, episodes))| {
-                let lanes = reward.len();
                 let first = b * LANES;
-                let actions: &[f32] = match actions {
-                    Some(a) => &a[first * ad..(first + lanes) * ad],
-                    None => {
-                        choose_actions(env, policy, seed, first, state, episodes, scratch);
-                        scratch
-                    }
-                };
-                env.step_block(Block { lanes, first_env: first, state, actions, obs, priv_obs, reward, flags });
-                for l in 0..lanes {
-                    let e = &mut episodes[l];
-                    e.length += 1;
-                    e.ret += reward[l];
-                    if flags[l] & FLAG_TERMINATED == 0 && e.length >= max_steps {
-                        flags[l] |= FLAG_TRUNCATED;
-                    }
-                }
-                // Same-step autoreset of the (few) envs whose episode ended.
-                for l in 0..lanes {
-                    if flags[l] & (FLAG_TERMINATED | FLAG_TRUNCATED) == 0 {
-                        continue;
-                    }
-                    final_obs[l * od..(l + 1) * od].copy_from_slice(&obs[l * od..(l + 1) * od]);
-                    let e = &mut episodes[l];
-                    e.final_length = e.length;
-                    e.final_return = e.ret;
-                    e.index += 1;
-                    e.length = 0;
-                    e.ret = 0.0;
-                    let s = env.reset(&mut Draws::reset(seed, (first + l) as u32, e.index));
-                    store_lane(state, l, &s);
-                    env.observe(&s, &mut obs[l * od..(l + 1) * od], &mut priv_obs[l * pd..(l + 1) * pd]);
-                }
+                let actions = actions.map(|a| &a[first * ad..(first + reward.len()) * ad]);
+                let job = BlockJob { env, policy, seed, max_steps, first, actions, scratch, final_obs, episodes };
+                run_block(
+                    job,
+                    Block { lanes: reward.len(), first_env: first, state, actions: &[], obs, priv_obs, reward, flags },
+                );
             });
         debug_assert_eq!(self.out.reward.len(), self.n);
     }
 }
 
+/// What a block's step needs besides the [`Block`] the env sees.
+struct BlockJob<'a, E: Env> {
+    env: &'a E,
+    policy: Policy,
+    seed: u32,
+    max_steps: u32,
+    first: usize,
+    /// Host actions of this block, or `None` to take them from `policy`.
+    actions: Option<&'a [f32]>,
+    scratch: &'a mut [f32],
+    final_obs: &'a mut [f32],
+    episodes: &'a mut [Episode],
+}
+
+/// Steps one block, with the whole pass compiled a second time for AVX2 where the CPU has it:
+/// the lane loops then run 8 lanes per instruction. Results are bit-identical (Rust never fuses
+/// multiply-adds), so the choice is invisible but for speed.
+fn run_block<E: Env>(job: BlockJob<'_, E>, block: Block<'_>) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU supports the features the function is compiled for (just checked).
+        return unsafe { block_pass_avx2(job, block) };
+    }
+    block_pass(job, block)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn block_pass_avx2<E: Env>(job: BlockJob<'_, E>, block: Block<'_>) {
+    block_pass(job, block)
+}
+
+/// Actions, env step, episode bookkeeping and same-step autoreset of one block.
+#[inline(always)]
+fn block_pass<E: Env>(job: BlockJob<'_, E>, block: Block<'_>) {
+    let BlockJob { env, policy, seed, max_steps, first, actions, scratch, final_obs, episodes } = job;
+    let spec = env.spec();
+    let (od, pd, lanes) = (spec.obs_dim(), spec.priv_dim(), block.lanes);
+    let actions: &[f32] = match actions {
+        Some(a) => a,
+        None => {
+            choose_actions(env, policy, seed, first, block.state, episodes, scratch);
+            scratch
+        }
+    };
+    let Block { state, obs, priv_obs, reward, flags, .. } = block;
+    env.step_block(Block { lanes, first_env: first, state, actions, obs, priv_obs, reward, flags });
+    for ((e, r), f) in episodes.iter_mut().zip(reward.iter()).zip(flags.iter_mut()) {
+        e.length += 1;
+        e.ret += *r;
+        if *f & FLAG_TERMINATED == 0 && e.length >= max_steps {
+            *f |= FLAG_TRUNCATED;
+        }
+    }
+    // Same-step autoreset of the (few) envs whose episode ended.
+    for l in 0..lanes {
+        if flags[l] & (FLAG_TERMINATED | FLAG_TRUNCATED) == 0 {
+            continue;
+        }
+        final_obs[l * od..(l + 1) * od].copy_from_slice(&obs[l * od..(l + 1) * od]);
+        let e = &mut episodes[l];
+        e.final_length = e.length;
+        e.final_return = e.ret;
+        e.index += 1;
+        e.length = 0;
+        e.ret = 0.0;
+        let s = env.reset(&mut Draws::reset(seed, (first + l) as u32, e.index));
+        store_lane(state, l, &s);
+        env.observe(&s, &mut obs[l * od..(l + 1) * od], &mut priv_obs[l * pd..(l + 1) * pd]);
+    }
+}
+
 /// Fills `scratch` with the block's actions under a runtime policy.
+#[inline(always)]
 fn choose_actions<E: Env>(
     env: &E,
     policy: Policy,

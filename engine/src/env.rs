@@ -91,15 +91,21 @@ pub fn store_lane<S: bytemuck::Pod>(state: &mut [u32], l: usize, s: &S) {
     }
 }
 
-/// Runs a per-env step over a block: loads each lane's state as a value, steps it, observes it
-/// and stores it back. For envs whose step does not vectorize across lanes anyway.
-pub fn step_lanes<E: Env>(env: &E, block: Block<'_>, step: impl Fn(&mut E::State, &[f32]) -> StepResult) {
+/// Runs a per-env step over a block: loads each lane's state as a value, lets `step` advance it
+/// and write its observations, and stores it back. For envs whose step does not vectorize
+/// across lanes anyway.
+#[inline(always)]
+pub fn step_lanes<E: Env>(
+    env: &E,
+    block: Block<'_>,
+    step: impl Fn(&mut E::State, &[f32], &mut [f32], &mut [f32]) -> StepResult,
+) {
     let spec = env.spec();
     let (ad, od, pd) = (spec.action_dim(), spec.obs_dim(), spec.priv_dim());
     for l in 0..block.lanes {
         let mut state: E::State = load_lane(block.state, l);
-        let r = step(&mut state, &block.actions[l * ad..(l + 1) * ad]);
-        env.observe(&state, &mut block.obs[l * od..(l + 1) * od], &mut block.priv_obs[l * pd..(l + 1) * pd]);
+        let obs = &mut block.obs[l * od..(l + 1) * od];
+        let r = step(&mut state, &block.actions[l * ad..(l + 1) * ad], obs, &mut block.priv_obs[l * pd..(l + 1) * pd]);
         store_lane(block.state, l, &state);
         block.reward[l] = r.reward;
         block.flags[l] = (r.terminated as u32) * FLAG_TERMINATED | (r.success as u32) * FLAG_SUCCESS;

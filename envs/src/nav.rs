@@ -196,6 +196,7 @@ impl Default for Nav {
 }
 
 /// Obstacle `k` as a parry shape query in its own frame: the point or ray is moved there first.
+#[inline]
 fn to_local(s: &State, k: usize, px: f32, py: f32) -> (f32, f32) {
     let (dx, dy) = (px - s.ob_x[k], py - s.ob_y[k]);
     (s.ob_c[k] * dx + s.ob_s[k] * dy, -s.ob_s[k] * dx + s.ob_c[k] * dy)
@@ -203,6 +204,7 @@ fn to_local(s: &State, k: usize, px: f32, py: f32) -> (f32, f32) {
 
 /// Signed distance from point (x, y) to obstacle `k`'s surface (negative inside; MAX if empty).
 /// parry's non-solid point query is signed: negative inside the shape.
+#[inline]
 fn obstacle_distance(s: &State, k: usize, x: f32, y: f32) -> f32 {
     match s.ob_kind[k] {
         KIND_CIRCLE => Ball::new(s.ob_a[k]).distance_to_local_point(&Point2::new(x - s.ob_x[k], y - s.ob_y[k]), false),
@@ -224,12 +226,14 @@ impl Nav {
     }
 
     /// Distance from point (x, y) to the nearest obstacle surface or wall (negative inside).
+    #[inline]
     pub fn clearance(&self, s: &State, x: f32, y: f32) -> f32 {
         let a = self.params.arena_half;
         (0..MAX_OBSTACLES).map(|k| obstacle_distance(s, k, x, y)).fold((a - x.abs()).min(a - y.abs()), f32::min)
     }
 
     /// Depth of (x, y) inside the deepest keepout zone (negative outside; MIN without zones).
+    #[inline]
     fn keepout_depth(&self, s: &State, x: f32, y: f32) -> f32 {
         let mut depth = f32::MIN;
         for z in 0..KEEPOUTS {
@@ -241,49 +245,79 @@ impl Nav {
         depth
     }
 
-    /// Distance along the unit ray (ox, oy) + t (dx, dy) to the first obstacle or wall, capped at
-    /// the sensor range.
-    pub fn cast_ray(&self, s: &State, ox: f32, oy: f32, dx: f32, dy: f32) -> f32 {
+    /// The robot's ray fan in the world frame: (dx, dy) per ray.
+    #[inline]
+    fn ray_fan(&self, s: &State) -> ([f32; RAYS], [f32; RAYS]) {
+        let (sh, ch) = sincos(s.heading);
+        (
+            std::array::from_fn(|k| ch * self.ray_dirs[k].0 - sh * self.ray_dirs[k].1),
+            std::array::from_fn(|k| sh * self.ray_dirs[k].0 + ch * self.ray_dirs[k].1),
+        )
+    }
+
+    /// Distance from the robot along each unit ray (dx[k], dy[k]) to the first obstacle or wall,
+    /// capped at the sensor range. Obstacle-major, so the per-ray culling loops vectorize and
+    /// parry is asked only about rays that can hit.
+    #[inline]
+    pub fn cast_rays(&self, s: &State, dx: &[f32; RAYS], dy: &[f32; RAYS]) -> [f32; RAYS] {
         let p = &self.params;
-        let a = p.arena_half;
+        let (a, ox, oy) = (p.arena_half, s.x, s.y);
         // Walls: the exit from the arena's inside, analytically (as in WGSL).
-        let tx = if dx > 0.0 {
-            (a - ox) / dx
-        } else if dx < 0.0 {
-            (-a - ox) / dx
-        } else {
-            f32::MAX
-        };
-        let ty = if dy > 0.0 {
-            (a - oy) / dy
-        } else if dy < 0.0 {
-            (-a - oy) / dy
-        } else {
-            f32::MAX
-        };
-        let mut t = p.max_range.min(tx).min(ty).max(0.0);
+        let mut t: [f32; RAYS] = std::array::from_fn(|k| {
+            let tx = if dx[k] > 0.0 {
+                (a - ox) / dx[k]
+            } else if dx[k] < 0.0 {
+                (-a - ox) / dx[k]
+            } else {
+                f32::MAX
+            };
+            let ty = if dy[k] > 0.0 {
+                (a - oy) / dy[k]
+            } else if dy[k] < 0.0 {
+                (-a - oy) / dy[k]
+            } else {
+                f32::MAX
+            };
+            p.max_range.min(tx).min(ty).max(0.0)
+        });
         for k in 0..MAX_OBSTACLES {
-            let (rx, ry) = (s.ob_x[k] - ox, s.ob_y[k] - oy);
-            // Cheap rejection with the bounding circle before the exact query.
-            let bound = s.ob_a[k].max(s.ob_b[k]) * std::f32::consts::SQRT_2;
-            let along = rx * dx + ry * dy;
-            let across = rx * dy - ry * dx;
-            if s.ob_kind[k] == KIND_NONE || along < -bound || across.abs() > bound || along - bound > t {
+            if s.ob_kind[k] == KIND_NONE {
                 continue;
             }
-            let hit = match s.ob_kind[k] {
-                KIND_CIRCLE => {
-                    Ball::new(s.ob_a[k]).cast_local_ray(&Ray::new(Point2::new(-rx, -ry), Vector2::new(dx, dy)), t, true)
-                }
-                _ => {
-                    let (lx, ly) = to_local(s, k, ox, oy);
-                    let (ldx, ldy) = (s.ob_c[k] * dx + s.ob_s[k] * dy, -s.ob_s[k] * dx + s.ob_c[k] * dy);
-                    let ray = Ray::new(Point2::new(lx, ly), Vector2::new(ldx, ldy));
-                    Cuboid::new(Vector2::new(s.ob_a[k], s.ob_b[k])).cast_local_ray(&ray, t, true)
-                }
+            let (rx, ry) = (s.ob_x[k] - ox, s.ob_y[k] - oy);
+            // A circle around the obstacle bounds where rays can hit it.
+            let bound = if s.ob_kind[k] == KIND_CIRCLE {
+                s.ob_a[k]
+            } else {
+                (s.ob_a[k] * s.ob_a[k] + s.ob_b[k] * s.ob_b[k]).sqrt()
             };
-            if let Some(h) = hit {
-                t = t.min(h);
+            if (rx * rx + ry * ry).sqrt() - bound > p.max_range {
+                continue;
+            }
+            let hits: [bool; RAYS] = std::array::from_fn(|r| {
+                let along = rx * dx[r] + ry * dy[r];
+                let across = rx * dy[r] - ry * dx[r];
+                along >= -bound && across.abs() <= bound && along - bound <= t[r]
+            });
+            for r in (0..RAYS).filter(|&r| hits[r]) {
+                let hit = match s.ob_kind[k] {
+                    KIND_CIRCLE => {
+                        let ray = Ray::new(Point2::new(-rx, -ry), Vector2::new(dx[r], dy[r]));
+                        Ball::new(s.ob_a[k]).cast_local_ray(&ray, t[r], true)
+                    }
+                    _ => {
+                        let (lx, ly) = to_local(s, k, ox, oy);
+                        let (c, sn) = (s.ob_c[k], s.ob_s[k]);
+                        let ray = Ray::new(
+                            Point2::new(lx, ly),
+                            Vector2::new(c * dx[r] + sn * dy[r], -sn * dx[r] + c * dy[r]),
+                        );
+                        Cuboid::new(Vector2::new(s.ob_a[k], s.ob_b[k])).cast_local_ray(&ray, t[r], true)
+                    }
+                };
+                if let Some(h) = hit {
+                    t[r] = t[r].min(h);
+                }
             }
         }
         t
@@ -296,7 +330,9 @@ impl Nav {
     }
 
     /// The full step of one env (the WGSL `env_step` is the same, line by line).
-    fn step_one(&self, s: &mut State, a: &[f32]) -> StepResult {
+    #[inline]
+    /// Returns the step's result and the clearance at the pose it ends in (for `observe_at`).
+    fn step_one(&self, s: &mut State, a: &[f32]) -> (StepResult, f32) {
         let p = &self.params;
         let v_cmd = clip(a[0], V_MIN, V_MAX);
         let w_cmd = clip(a[1], -W_MAX, W_MAX);
@@ -306,7 +342,8 @@ impl Nav {
         let nx = s.x + v * cm * p.dt;
         let ny = s.y + v * sm * p.dt;
         let d0 = ((s.x - s.goal_x).powi(2) + (s.y - s.goal_y).powi(2)).sqrt();
-        let collided = self.clearance(s, nx, ny) < p.robot_radius;
+        let moved_clearance = self.clearance(s, nx, ny);
+        let collided = moved_clearance < p.robot_radius;
         if collided {
             // Pseudo-reset: back to the last free pose, at rest.
             s.v = 0.0;
@@ -328,7 +365,31 @@ impl Nav {
         let (sh, ch) = sincos(s.heading);
         let (sg, cg) = sincos(s.goal_heading);
         let success = d1 < p.goal_radius && ch * cg + sh * sg >= p.goal_cos_tol;
-        StepResult { reward, terminated: success, success }
+        let clearance = if collided { self.clearance(s, s.x, s.y) } else { moved_clearance };
+        (StepResult { reward, terminated: success, success }, clearance)
+    }
+
+    /// Observations of a state whose clearance is known.
+    #[inline]
+    fn observe_at(&self, s: &State, clearance: f32, obs: &mut [f32], priv_obs: &mut [f32]) {
+        let p = &self.params;
+        let (sh, ch) = sincos(s.heading);
+        let (dx, dy) = self.ray_fan(s);
+        for (o, t) in obs[..RAYS].iter_mut().zip(self.cast_rays(s, &dx, &dy)) {
+            *o = t / p.max_range;
+        }
+        let (gdx, gdy) = (s.goal_x - s.x, s.goal_y - s.y);
+        let (sg, cg) = sincos(s.goal_heading);
+        obs[RAYS] = ch * gdx + sh * gdy;
+        obs[RAYS + 1] = -sh * gdx + ch * gdy;
+        obs[RAYS + 2] = cg * ch + sg * sh;
+        obs[RAYS + 3] = sg * ch - cg * sh;
+        obs[RAYS + 4] = s.v;
+        obs[RAYS + 5] = s.w;
+        priv_obs[0] = gdx;
+        priv_obs[1] = gdy;
+        priv_obs[2] = clearance - p.robot_radius;
+        priv_obs[3] = (self.keepout_depth(s, s.x, s.y) + p.robot_radius).max(0.0);
     }
 }
 
@@ -422,28 +483,21 @@ impl Env for Nav {
     }
 
     fn observe(&self, s: &State, obs: &mut [f32], priv_obs: &mut [f32]) {
-        let p = &self.params;
-        let (sh, ch) = sincos(s.heading);
-        for (k, &(ux, uy)) in self.ray_dirs.iter().enumerate() {
-            let (dx, dy) = (ch * ux - sh * uy, sh * ux + ch * uy);
-            obs[k] = self.cast_ray(s, s.x, s.y, dx, dy) / p.max_range;
-        }
-        let (gdx, gdy) = (s.goal_x - s.x, s.goal_y - s.y);
-        let (sg, cg) = sincos(s.goal_heading);
-        obs[RAYS] = ch * gdx + sh * gdy;
-        obs[RAYS + 1] = -sh * gdx + ch * gdy;
-        obs[RAYS + 2] = cg * ch + sg * sh;
-        obs[RAYS + 3] = sg * ch - cg * sh;
-        obs[RAYS + 4] = s.v;
-        obs[RAYS + 5] = s.w;
-        priv_obs[0] = gdx;
-        priv_obs[1] = gdy;
-        priv_obs[2] = self.clearance(s, s.x, s.y) - p.robot_radius;
-        priv_obs[3] = (self.keepout_depth(s, s.x, s.y) + p.robot_radius).max(0.0);
+        self.observe_at(s, self.clearance(s, s.x, s.y), obs, priv_obs);
     }
 
+    #[inline(always)]
     fn step_block(&self, block: Block<'_>) {
-        step_lanes(self, block, |s, a| self.step_one(s, a));
+        step_lanes(
+            self,
+            block,
+            #[inline(always)]
+            |s, a, obs, priv_obs| {
+                let (result, clearance) = self.step_one(s, a);
+                self.observe_at(s, clearance, obs, priv_obs);
+                result
+            },
+        );
     }
 
     /// A potential-field follower: attraction to the goal, repulsion from close ray hits and
@@ -459,10 +513,12 @@ impl Env for Nav {
             let (mut fx, mut fy) = (gdx / dist, gdy / dist);
             let reach = 1.2;
             let mut front = p.max_range;
-            for &(ux, uy) in &self.ray_dirs {
-                let (dx, dy) = (ch * ux - sh * uy, sh * ux + ch * uy);
-                let r = self.cast_ray(s, s.x, s.y, dx, dy) - p.robot_radius;
-                if ux > 0.7 {
+            let (ray_dx, ray_dy) = self.ray_fan(s);
+            let ranges = self.cast_rays(s, &ray_dx, &ray_dy);
+            for k in 0..RAYS {
+                let (dx, dy) = (ray_dx[k], ray_dy[k]);
+                let r = ranges[k] - p.robot_radius;
+                if self.ray_dirs[k].0 > 0.7 {
                     front = front.min(r);
                 }
                 if r < reach {

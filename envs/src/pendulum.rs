@@ -93,25 +93,26 @@ impl Env for Pendulum {
         priv_obs.copy_from_slice(&[angle_normalize(s.theta), s.theta_dot]);
     }
 
-    fn step_block(&self, mut b: Block<'_>) {
-        // Structure of arrays: θ and θ̇ are contiguous over the lanes, so this loop vectorizes.
+    #[inline(always)]
+    fn step_block(&self, b: Block<'_>) {
+        // Structure of arrays: θ and θ̇ are contiguous over the lanes, and the loop is written
+        // with iterators (no bounds checks), so it vectorizes.
         let n = b.lanes;
         let (th, thd) = bytemuck::cast_slice_mut::<u32, f32>(b.state).split_at_mut(wgrl_engine::LANES);
-        let (obs, priv_obs) = (&mut b.obs[..3 * n], &mut b.priv_obs[..2 * n]);
-        for l in 0..n {
-            let (nth, nthd, r) = self.dynamics(th[l], thd[l], b.actions[l]);
-            th[l] = nth;
-            thd[l] = nthd;
+        let obs: &mut [[f32; 3]] = bytemuck::cast_slice_mut(&mut b.obs[..3 * n]);
+        let priv_obs: &mut [[f32; 2]] = bytemuck::cast_slice_mut(&mut b.priv_obs[..2 * n]);
+        let lanes = th[..n].iter_mut().zip(&mut thd[..n]).zip(&b.actions[..n]);
+        let outs = obs.iter_mut().zip(priv_obs.iter_mut()).zip(b.reward.iter_mut().zip(b.flags.iter_mut()));
+        for (((th, thd), &a), ((o, p), (r, f))) in lanes.zip(outs) {
+            let (nth, nthd, reward) = self.dynamics(*th, *thd, a);
+            *th = nth;
+            *thd = nthd;
             let (sn, cs) = sincos(nth);
-            obs[3 * l] = cs;
-            obs[3 * l + 1] = sn;
-            obs[3 * l + 2] = nthd;
-            priv_obs[2 * l] = angle_normalize(nth);
-            priv_obs[2 * l + 1] = nthd;
-            b.reward[l] = r;
-            b.flags[l] = 0;
+            *o = [cs, sn, nthd];
+            *p = [angle_normalize(nth), nthd];
+            *r = reward;
+            *f = 0;
         }
-        let _ = &mut b;
     }
 
     /// Energy pumping to the upright, then a PD hold. The pendulum's energy

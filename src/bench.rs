@@ -1,0 +1,153 @@
+//! `wgrl bench`: simulation-only throughput (no learner), per env, backend and batch size.
+//!
+//! Actions come from a policy next to the simulation (zero, uniform random, or the scripted
+//! expert on the CPU), so nothing crosses to the host per step. On the GPU many steps are encoded
+//! per submit, so submit overhead does not hide the kernels' speed; the `mode` column says so.
+//! `startup_seconds` is what a fresh process running only that configuration would wait for its
+//! first completed step: process start to backend ready, plus env creation to first step.
+
+use anyhow::{bail, Context, Result};
+use serde::Serialize;
+use std::time::{Duration, Instant};
+use wgrl_engine::{Backend, BackendKind, Policy};
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Env name, a comma list, or `all`.
+    #[arg(long)]
+    env: String,
+    /// cpu, gpu or auto (default: WGRL_BACKEND, else auto).
+    #[arg(long)]
+    backend: Option<String>,
+    /// Batch sizes, comma separated.
+    #[arg(long, default_value = "1,1024,16384,65536", value_delimiter = ',')]
+    num_envs: Vec<usize>,
+    /// Steps to time per configuration (default: as many as fit in about 2 seconds).
+    #[arg(long)]
+    steps: Option<u64>,
+    /// zero, random or expert.
+    #[arg(long, default_value = "random")]
+    policy: String,
+    /// Expert action noise (with --policy expert).
+    #[arg(long, default_value_t = 0.0)]
+    noise: f32,
+    #[arg(long, default_value_t = 0)]
+    seed: u32,
+    /// Also write the records as a JSON array here.
+    #[arg(long)]
+    json: Option<std::path::PathBuf>,
+}
+
+#[derive(Serialize)]
+struct Record {
+    env: String,
+    backend: String,
+    adapter: String,
+    num_envs: usize,
+    steps: u64,
+    seconds: f64,
+    env_steps_per_sec: f64,
+    startup_seconds: f64,
+    policy: String,
+    mode: String,
+}
+
+/// Steps per GPU submit in sim-only runs.
+const STEPS_PER_SUBMIT: u64 = 50;
+const TARGET: Duration = Duration::from_secs(2);
+
+pub fn run(args: Args, process_start: Instant) -> Result<()> {
+    let kind = BackendKind::resolve(args.backend.as_deref().map(str::parse).transpose()?)?;
+    let backend = Backend::select(kind)?;
+    let ready = process_start.elapsed();
+    let envs: Vec<&str> = if args.env == "all" { wgrl_envs::NAMES.to_vec() } else { args.env.split(',').collect() };
+    let mut policy: Policy = args.policy.parse()?;
+    if let Policy::Expert { noise } = &mut policy {
+        *noise = args.noise;
+    }
+    if args.num_envs.contains(&0) {
+        bail!("--num-envs: batch sizes must be at least 1");
+    }
+    println!(
+        "{:<10} {:<4} {:<34} {:>9} {:>9} {:>8} {:>14} {:>9}  mode",
+        "env", "back", "adapter", "num_envs", "steps", "seconds", "env-steps/s", "startup"
+    );
+    let mut records = Vec::new();
+    for name in envs {
+        for &n in &args.num_envs {
+            let r = bench_one(name, n, &args, backend, policy, ready)?;
+            println!(
+                "{:<10} {:<4} {:<34} {:>9} {:>9} {:>8.3} {:>14.4e} {:>9.3}  {}",
+                r.env,
+                r.backend,
+                truncate(&r.adapter, 34),
+                r.num_envs,
+                r.steps,
+                r.seconds,
+                r.env_steps_per_sec,
+                r.startup_seconds,
+                r.mode
+            );
+            records.push(r);
+        }
+    }
+    if let Some(path) = &args.json {
+        let text = serde_json::to_string_pretty(&records)?;
+        wgrl::write_atomic(path, text.as_bytes()).with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
+fn truncate(s: &str, n: usize) -> String {
+    s.chars().take(n).collect()
+}
+
+fn bench_one(name: &str, n: usize, args: &Args, backend: Backend, policy: Policy, ready: Duration) -> Result<Record> {
+    let t0 = Instant::now();
+    let mut env = wgrl_envs::make(name, n, args.seed, backend)?;
+    env.step_policy(policy, 1)?;
+    env.sync()?;
+    let startup = ready + t0.elapsed();
+    let per_call = match backend {
+        Backend::Gpu(_) => STEPS_PER_SUBMIT,
+        Backend::Cpu => 1,
+    };
+    let mode = match backend {
+        Backend::Gpu(_) => format!("{per_call} steps per submit, policy on device"),
+        Backend::Cpu => "policy in the step pass".to_string(),
+    };
+    let bar = indicatif::ProgressBar::hidden();
+    let start = Instant::now();
+    let mut steps = 0u64;
+    loop {
+        let chunk = match args.steps {
+            Some(total) if steps >= total => break,
+            Some(total) => per_call.min(total - steps),
+            None if start.elapsed() >= TARGET => break,
+            None => per_call,
+        };
+        env.step_policy(policy, chunk as u32)?;
+        steps += chunk;
+        if bar.is_hidden() && start.elapsed() > Duration::from_secs(1) {
+            bar.set_draw_target(indicatif::ProgressDrawTarget::stderr());
+            bar.set_style(indicatif::ProgressStyle::with_template("{msg} {elapsed} {pos} steps").unwrap());
+            bar.set_message(format!("{name} x {n}"));
+        }
+        bar.set_position(steps);
+    }
+    env.sync()?;
+    let seconds = start.elapsed().as_secs_f64();
+    bar.finish_and_clear();
+    Ok(Record {
+        env: name.to_string(),
+        backend: backend.name().to_string(),
+        adapter: backend.adapter_name(),
+        num_envs: n,
+        steps,
+        seconds,
+        env_steps_per_sec: (steps as f64 * n as f64) / seconds,
+        startup_seconds: startup.as_secs_f64(),
+        policy: args.policy.clone(),
+        mode,
+    })
+}
