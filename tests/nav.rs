@@ -4,7 +4,7 @@
 mod common;
 
 use parry2d::na::{Isometry2, Point2, UnitComplex, Vector2};
-use parry2d::query::{PointQuery, Ray, RayCast};
+use parry2d::query::{Ray, RayCast};
 use parry2d::shape::{Ball, Cuboid, Shape};
 use wgrl_engine::{Backend, BatchEnv, VecEnv};
 use wgrl_envs::nav::{Nav, Params, State, KIND_BOX, KIND_CIRCLE, MAX_OBSTACLES, RAYS};

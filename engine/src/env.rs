@@ -91,9 +91,9 @@ pub fn store_lane<S: bytemuck::Pod>(state: &mut [u32], l: usize, s: &S) {
     }
 }
 
-/// Runs a per-env step over a block: loads each lane's state as a value, lets `step` advance it
-/// and write its observations, and stores it back. For envs whose step does not vectorize
-/// across lanes anyway.
+/// Runs a per-env step over a block: transposes the block's states into values (one pass over
+/// the block, on the stack), lets `step` advance each and write its observations, and
+/// transposes them back. For envs whose step does not vectorize across lanes anyway.
 #[inline(always)]
 pub fn step_lanes<E: Env>(
     env: &E,
@@ -101,13 +101,27 @@ pub fn step_lanes<E: Env>(
     step: impl Fn(&mut E::State, &[f32], &mut [f32], &mut [f32]) -> StepResult,
 ) {
     let spec = env.spec();
-    let (ad, od, pd) = (spec.action_dim(), spec.obs_dim(), spec.priv_dim());
-    for l in 0..block.lanes {
-        let mut state: E::State = load_lane(block.state, l);
-        let obs = &mut block.obs[l * od..(l + 1) * od];
-        let r = step(&mut state, &block.actions[l * ad..(l + 1) * ad], obs, &mut block.priv_obs[l * pd..(l + 1) * pd]);
-        store_lane(block.state, l, &state);
-        block.reward[l] = r.reward;
-        block.flags[l] = (r.terminated as u32) * FLAG_TERMINATED | (r.success as u32) * FLAG_SUCCESS;
+    let (ad, od, pd, n) = (spec.action_dim(), spec.obs_dim(), spec.priv_dim(), block.lanes);
+    let words = std::mem::size_of::<E::State>() / 4;
+    let mut values: [E::State; LANES] = bytemuck::Zeroable::zeroed();
+    let flat: &mut [u32] = bytemuck::cast_slice_mut(&mut values[..]);
+    for (w, field) in block.state.chunks_exact(LANES).enumerate() {
+        for (value, &x) in flat.chunks_exact_mut(words).zip(&field[..n]) {
+            value[w] = x;
+        }
+    }
+    let lanes = values[..n].iter_mut().zip(block.actions.chunks_exact(ad));
+    let outs = block.obs.chunks_exact_mut(od).zip(block.priv_obs.chunks_exact_mut(pd));
+    let results = block.reward.iter_mut().zip(block.flags.iter_mut());
+    for (((state, a), (obs, priv_obs)), (reward, flags)) in lanes.zip(outs).zip(results) {
+        let r = step(state, a, obs, priv_obs);
+        *reward = r.reward;
+        *flags = (r.terminated as u32) * FLAG_TERMINATED | (r.success as u32) * FLAG_SUCCESS;
+    }
+    let flat: &[u32] = bytemuck::cast_slice(&values[..]);
+    for (w, field) in block.state.chunks_exact_mut(LANES).enumerate() {
+        for (value, x) in flat.chunks_exact(words).zip(&mut field[..n]) {
+            *x = value[w];
+        }
     }
 }

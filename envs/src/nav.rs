@@ -196,15 +196,25 @@ impl Default for Nav {
 }
 
 /// Obstacle `k` as a parry shape query in its own frame: the point or ray is moved there first.
-#[inline]
+#[inline(always)]
 fn to_local(s: &State, k: usize, px: f32, py: f32) -> (f32, f32) {
     let (dx, dy) = (px - s.ob_x[k], py - s.ob_y[k]);
     (s.ob_c[k] * dx + s.ob_s[k] * dy, -s.ob_s[k] * dx + s.ob_c[k] * dy)
 }
 
+/// Radius of a circle around obstacle `k` that holds all of it.
+#[inline(always)]
+fn bounding_radius(s: &State, k: usize) -> f32 {
+    if s.ob_kind[k] == KIND_CIRCLE {
+        s.ob_a[k]
+    } else {
+        (s.ob_a[k] * s.ob_a[k] + s.ob_b[k] * s.ob_b[k]).sqrt()
+    }
+}
+
 /// Signed distance from point (x, y) to obstacle `k`'s surface (negative inside; MAX if empty).
 /// parry's non-solid point query is signed: negative inside the shape.
-#[inline]
+#[inline(always)]
 fn obstacle_distance(s: &State, k: usize, x: f32, y: f32) -> f32 {
     match s.ob_kind[k] {
         KIND_CIRCLE => Ball::new(s.ob_a[k]).distance_to_local_point(&Point2::new(x - s.ob_x[k], y - s.ob_y[k]), false),
@@ -226,14 +236,22 @@ impl Nav {
     }
 
     /// Distance from point (x, y) to the nearest obstacle surface or wall (negative inside).
-    #[inline]
+    #[inline(always)]
     pub fn clearance(&self, s: &State, x: f32, y: f32) -> f32 {
         let a = self.params.arena_half;
-        (0..MAX_OBSTACLES).map(|k| obstacle_distance(s, k, x, y)).fold((a - x.abs()).min(a - y.abs()), f32::min)
+        let mut d = (a - x.abs()).min(a - y.abs());
+        for k in 0..MAX_OBSTACLES {
+            // Ask parry only about obstacles whose bounding circle is nearer than the best so far.
+            let (rx, ry) = (s.ob_x[k] - x, s.ob_y[k] - y);
+            if s.ob_kind[k] != KIND_NONE && (rx * rx + ry * ry).sqrt() - bounding_radius(s, k) < d {
+                d = d.min(obstacle_distance(s, k, x, y));
+            }
+        }
+        d
     }
 
     /// Depth of (x, y) inside the deepest keepout zone (negative outside; MIN without zones).
-    #[inline]
+    #[inline(always)]
     fn keepout_depth(&self, s: &State, x: f32, y: f32) -> f32 {
         let mut depth = f32::MIN;
         for z in 0..KEEPOUTS {
@@ -245,25 +263,27 @@ impl Nav {
         depth
     }
 
-    /// The robot's ray fan in the world frame: (dx, dy) per ray.
-    #[inline]
-    fn ray_fan(&self, s: &State) -> ([f32; RAYS], [f32; RAYS]) {
-        let (sh, ch) = sincos(s.heading);
-        (
-            std::array::from_fn(|k| ch * self.ray_dirs[k].0 - sh * self.ray_dirs[k].1),
-            std::array::from_fn(|k| sh * self.ray_dirs[k].0 + ch * self.ray_dirs[k].1),
-        )
+    /// The ray fan of a robot whose heading has sine `sh` and cosine `ch`: world (dx, dy) per ray.
+    #[inline(always)]
+    fn ray_fan(&self, sh: f32, ch: f32) -> ([f32; RAYS], [f32; RAYS]) {
+        let (mut dx, mut dy) = ([0.0; RAYS], [0.0; RAYS]);
+        for (k, &(ux, uy)) in self.ray_dirs.iter().enumerate() {
+            dx[k] = ch * ux - sh * uy;
+            dy[k] = sh * ux + ch * uy;
+        }
+        (dx, dy)
     }
 
     /// Distance from the robot along each unit ray (dx[k], dy[k]) to the first obstacle or wall,
     /// capped at the sensor range. Obstacle-major, so the per-ray culling loops vectorize and
     /// parry is asked only about rays that can hit.
-    #[inline]
+    #[inline(always)]
     pub fn cast_rays(&self, s: &State, dx: &[f32; RAYS], dy: &[f32; RAYS]) -> [f32; RAYS] {
         let p = &self.params;
         let (a, ox, oy) = (p.arena_half, s.x, s.y);
         // Walls: the exit from the arena's inside, analytically (as in WGSL).
-        let mut t: [f32; RAYS] = std::array::from_fn(|k| {
+        let mut t = [0.0f32; RAYS];
+        for k in 0..RAYS {
             let tx = if dx[k] > 0.0 {
                 (a - ox) / dx[k]
             } else if dx[k] < 0.0 {
@@ -278,28 +298,27 @@ impl Nav {
             } else {
                 f32::MAX
             };
-            p.max_range.min(tx).min(ty).max(0.0)
-        });
+            t[k] = p.max_range.min(tx).min(ty).max(0.0);
+        }
         for k in 0..MAX_OBSTACLES {
             if s.ob_kind[k] == KIND_NONE {
                 continue;
             }
             let (rx, ry) = (s.ob_x[k] - ox, s.ob_y[k] - oy);
             // A circle around the obstacle bounds where rays can hit it.
-            let bound = if s.ob_kind[k] == KIND_CIRCLE {
-                s.ob_a[k]
-            } else {
-                (s.ob_a[k] * s.ob_a[k] + s.ob_b[k] * s.ob_b[k]).sqrt()
-            };
+            let bound = bounding_radius(s, k);
             if (rx * rx + ry * ry).sqrt() - bound > p.max_range {
                 continue;
             }
-            let hits: [bool; RAYS] = std::array::from_fn(|r| {
+            let mut hits = 0u32;
+            for r in 0..RAYS {
                 let along = rx * dx[r] + ry * dy[r];
                 let across = rx * dy[r] - ry * dx[r];
-                along >= -bound && across.abs() <= bound && along - bound <= t[r]
-            });
-            for r in (0..RAYS).filter(|&r| hits[r]) {
+                hits |= ((along >= -bound && across.abs() <= bound && along - bound <= t[r]) as u32) << r;
+            }
+            while hits != 0 {
+                let r = hits.trailing_zeros() as usize;
+                hits &= hits - 1;
                 let hit = match s.ob_kind[k] {
                     KIND_CIRCLE => {
                         let ray = Ray::new(Point2::new(-rx, -ry), Vector2::new(dx[r], dy[r]));
@@ -329,9 +348,9 @@ impl Nav {
         self.clearance(s, x, y) >= p.robot_radius + p.spawn_margin && self.keepout_depth(s, x, y) <= -p.robot_radius
     }
 
-    /// The full step of one env (the WGSL `env_step` is the same, line by line).
-    #[inline]
-    /// Returns the step's result and the clearance at the pose it ends in (for `observe_at`).
+    /// The full step of one env (the WGSL `env_step` is the same, line by line). Returns the
+    /// step's result and the clearance at the pose it ends in (for `observe_at`).
+    #[inline(always)]
     fn step_one(&self, s: &mut State, a: &[f32]) -> (StepResult, f32) {
         let p = &self.params;
         let v_cmd = clip(a[0], V_MIN, V_MAX);
@@ -370,11 +389,11 @@ impl Nav {
     }
 
     /// Observations of a state whose clearance is known.
-    #[inline]
+    #[inline(always)]
     fn observe_at(&self, s: &State, clearance: f32, obs: &mut [f32], priv_obs: &mut [f32]) {
         let p = &self.params;
         let (sh, ch) = sincos(s.heading);
-        let (dx, dy) = self.ray_fan(s);
+        let (dx, dy) = self.ray_fan(sh, ch);
         for (o, t) in obs[..RAYS].iter_mut().zip(self.cast_rays(s, &dx, &dy)) {
             *o = t / p.max_range;
         }
@@ -513,7 +532,7 @@ impl Env for Nav {
             let (mut fx, mut fy) = (gdx / dist, gdy / dist);
             let reach = 1.2;
             let mut front = p.max_range;
-            let (ray_dx, ray_dy) = self.ray_fan(s);
+            let (ray_dx, ray_dy) = self.ray_fan(sh, ch);
             let ranges = self.cast_rays(s, &ray_dx, &ray_dy);
             for k in 0..RAYS {
                 let (dx, dy) = (ray_dx[k], ray_dy[k]);
