@@ -559,8 +559,9 @@ impl Env for Nav {
                 }
             }
             let err = (ch * fy - sh * fx).atan2(ch * fx + sh * fy);
-            let slow = (dist / 1.5).min(1.0) * (front / 0.8).clamp(0.0, 1.0);
-            (V_MAX * err.cos().max(0.0) * slow.max(0.15), 2.5 * err)
+            // Slow down near the goal and stop short of whatever is ahead (then only turn).
+            let slow = (dist / 1.5).clamp(0.15, 1.0) * ((front - 0.05) / 0.6).clamp(0.0, 1.0);
+            (V_MAX * err.cos().max(0.0) * slow, 2.5 * err)
         };
         action[0] = v + noise * (V_MAX - V_MIN) * 0.5 * d.normal();
         action[1] = w + noise * W_MAX * d.normal();

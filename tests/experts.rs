@@ -1,0 +1,59 @@
+//! The scripted experts solve their tasks without noise, and the noise knob degrades them.
+
+use wgrl_engine::{Backend, BatchEnv, Env, Policy, VecEnv};
+
+struct Stats {
+    success: f64,
+    ret: f64,
+    length: f64,
+    episodes: usize,
+}
+
+/// Success rate, mean return and mean length of the episodes that finish within `steps` steps.
+fn rollout<E: Env>(env: E, n: usize, steps: u32, policy: Policy) -> Stats {
+    let mut v = VecEnv::new(env, n, 17, Backend::Cpu).unwrap();
+    let (mut done, mut wins, mut ret, mut len) = (0usize, 0usize, 0.0f64, 0.0f64);
+    for _ in 0..steps {
+        v.step_policy(policy, 1).unwrap();
+        let out = v.outputs().unwrap();
+        for i in 0..n {
+            if out.done(i) {
+                done += 1;
+                wins += out.success(i) as usize;
+                ret += out.episodes[i].final_return as f64;
+                len += out.episodes[i].final_length as f64;
+            }
+        }
+    }
+    let d = done.max(1) as f64;
+    Stats { success: wins as f64 / d, ret: ret / d, length: len / d, episodes: done }
+}
+
+#[test]
+fn nav_expert_reaches_the_goal() {
+    let nav = wgrl_envs::Nav::default;
+    let expert = rollout(nav(), 512, 900, Policy::Expert { noise: 0.0 });
+    let noisy = rollout(nav(), 512, 900, Policy::Expert { noise: 2.0 });
+    let random = rollout(nav(), 512, 900, Policy::Random);
+    for (name, s) in [("expert", &expert), ("expert, noise 2", &noisy), ("random", &random)] {
+        println!(
+            "nav {name}: success {:.3}, return {:.2}, length {:.1} over {} episodes",
+            s.success, s.ret, s.length, s.episodes
+        );
+    }
+    assert!(expert.success >= 0.9, "expert success {}", expert.success);
+    assert!(noisy.length > expert.length * 1.3 && noisy.ret < expert.ret, "noise does not degrade the expert");
+    assert!(random.success < 0.1 * expert.success);
+}
+
+#[test]
+fn pendulum_expert_swings_up() {
+    let p = wgrl_envs::Pendulum::default;
+    let expert = rollout(p(), 256, 600, Policy::Expert { noise: 0.0 }).ret;
+    let noisy = rollout(p(), 256, 600, Policy::Expert { noise: 0.5 }).ret;
+    let random = rollout(p(), 256, 600, Policy::Random).ret;
+    println!("pendulum return: expert {expert:.1}, noise 0.5 {noisy:.1}, random {random:.1}");
+    // Gymnasium's Pendulum: a good controller scores about -150 per episode, random about -1200.
+    assert!(expert > -250.0, "expert return {expert}");
+    assert!(noisy < expert && random < expert - 500.0);
+}
