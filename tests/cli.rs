@@ -1,0 +1,135 @@
+//! Smoke tests of the `wgrl` binary: info, bench, replay, and one-line errors.
+
+use serde_json::Value;
+use std::process::{Command, Output};
+
+fn wgrl(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_wgrl")).args(args).output().expect("run wgrl")
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+/// stderr without the driver's own noise (the Vulkan loader may print a line on headless hosts).
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).lines().filter(|l| !l.contains("XDG_RUNTIME_DIR")).collect::<Vec<_>>().join("\n")
+}
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("wgrl-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+/// Asserts a failure with exactly one line on stderr that contains `needle`.
+fn fails_with(o: &Output, needle: &str) {
+    assert!(!o.status.success(), "expected failure, stdout {}", stdout(o));
+    let err = stderr(o);
+    assert_eq!(err.lines().count(), 1, "error is not one line: {err:?}");
+    assert!(err.starts_with("error: ") && err.contains(needle), "{err:?} does not mention {needle:?}");
+}
+
+#[test]
+fn info_lists_backends() {
+    let o = wgrl(&["info", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(v["cpu"]["backend"], "cpu");
+    assert!(v["adapters"].is_array() && v["auto"].is_string());
+    let o = wgrl(&["info"]);
+    assert!(o.status.success() && stdout(&o).contains("cpu backend"));
+}
+
+#[test]
+fn bench_writes_records() {
+    let path = tmp("bench.json");
+    let o = wgrl(&[
+        "bench", "--env", "pendulum,nav", "--backend", "cpu", "--num-envs", "1,64", "--steps", "20", "--json",
+        path.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let records: Vec<Value> = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    assert_eq!(records.len(), 4);
+    for r in &records {
+        for key in ["env", "backend", "adapter", "num_envs", "steps", "seconds", "env_steps_per_sec", "startup_seconds"] {
+            assert!(!r[key].is_null(), "record lacks {key}: {r}");
+        }
+        assert_eq!(r["steps"], 20);
+        assert_eq!(r["backend"], "cpu");
+        assert!(r["env_steps_per_sec"].as_f64().unwrap() > 0.0);
+    }
+    assert_eq!(records[3]["env"], "nav");
+    assert_eq!(records[3]["num_envs"], 64);
+}
+
+#[test]
+fn bench_on_the_gpu_when_there_is_one() {
+    if wgrl_engine::testing::gpu_or_skip("cli bench gpu").is_none() {
+        return;
+    }
+    let o = wgrl(&["bench", "--env", "nav", "--backend", "gpu", "--num-envs", "256", "--steps", "100"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("steps per submit"), "{}", stdout(&o));
+}
+
+#[test]
+fn replay_matches_gymnasium_and_keeps_the_order() {
+    let trace: Value = serde_json::from_str(
+        &std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/pendulum_trace.json")).unwrap(),
+    )
+    .unwrap();
+    let cases: Vec<Value> = trace["traces"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .take(3)
+        .map(|t| {
+            let actions: Vec<Value> = t["actions"].as_array().unwrap()[..10].iter().map(|a| Value::from(vec![a.clone()])).collect();
+            serde_json::json!({"state": {"theta": t["initial_theta"], "theta_dot": t["initial_thetadot"]}, "actions": actions})
+        })
+        .collect();
+    let input = tmp("replay.json");
+    std::fs::write(&input, serde_json::to_string(&cases).unwrap()).unwrap();
+    let out = tmp("replay-out.json");
+    let o = wgrl(&["replay", "--env", "pendulum", "--backend", "cpu", "--input", input.to_str().unwrap(), "--json", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let results: Vec<Value> = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(results.len(), 3);
+    for (r, t) in results.iter().zip(trace["traces"].as_array().unwrap()) {
+        assert_eq!(r["obs"].as_array().unwrap().len(), 10);
+        for k in 0..10 {
+            for c in 0..3 {
+                let got = r["obs"][k][c].as_f64().unwrap();
+                let want = t["obs"][k][c].as_f64().unwrap();
+                assert!((got - want).abs() < 1e-5, "{}: step {k}: {got} vs {want}", t["label"]);
+            }
+            assert_eq!(r["terminated"][k], false);
+            assert_eq!(r["truncated"][k], false);
+            assert!((r["reward"][k].as_f64().unwrap() - t["reward"][k].as_f64().unwrap()).abs() < 1e-4);
+        }
+    }
+    // A single object gives a single result, on stdout.
+    std::fs::write(&input, serde_json::to_string(&cases[0]).unwrap()).unwrap();
+    let o = wgrl(&["replay", "--env", "pendulum", "--backend", "cpu", "--input", input.to_str().unwrap()]);
+    let single: Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(single, results[0]);
+}
+
+#[test]
+fn errors_are_one_clear_line() {
+    fails_with(&wgrl(&["bench", "--env", "cartpole", "--backend", "cpu"]), "unknown env 'cartpole'");
+    fails_with(&wgrl(&["bench", "--env", "pendulum", "--frobnicate"]), "--frobnicate");
+    fails_with(&wgrl(&["bench", "--env", "pendulum", "--backend", "tpu"]), "unknown backend 'tpu'");
+    let input = tmp("bad.json");
+    std::fs::write(&input, r#"{"state": {"theta": 0.1}, "actions": [[0.0]]}"#).unwrap();
+    fails_with(&wgrl(&["replay", "--env", "pendulum", "--backend", "cpu", "--input", input.to_str().unwrap()]), "theta_dot");
+    std::fs::write(&input, r#"{"state": {"theta": 0.1, "theta_dot": 0.0}, "actions": [[0.0, 1.0]]}"#).unwrap();
+    fails_with(&wgrl(&["replay", "--env", "pendulum", "--backend", "cpu", "--input", input.to_str().unwrap()]), "actions[0]");
+    let o = Command::new(env!("CARGO_BIN_EXE_wgrl"))
+        .args(["bench", "--env", "pendulum", "--backend", "gpu", "--num-envs", "4", "--steps", "1"])
+        .env("WGRL_ADAPTER", "no-such-adapter")
+        .output()
+        .unwrap();
+    fails_with(&o, "no-such-adapter");
+}
