@@ -119,16 +119,30 @@ fn bench_one(name: &str, n: usize, args: &Args, backend: Backend, policy: Policy
     let bar = indicatif::ProgressBar::hidden();
     let start = Instant::now();
     let mut steps = 0u64;
+    // Clock and progress bar are looked at about once a millisecond, not per call (at N = 1 a
+    // step takes a few hundred nanoseconds).
+    let mut check_every = 1u64;
+    let mut calls = 0u64;
     loop {
         let chunk = match args.steps {
             Some(total) if steps >= total => break,
             Some(total) => per_call.min(total - steps),
-            None if start.elapsed() >= TARGET => break,
             None => per_call,
         };
         env.step_policy(policy, chunk as u32)?;
         steps += chunk;
-        if bar.is_hidden() && start.elapsed() > Duration::from_secs(1) {
+        calls += 1;
+        if calls == 1 {
+            check_every = (1e-3 / start.elapsed().as_secs_f64().max(1e-9)).clamp(1.0, 4096.0) as u64;
+        }
+        if calls % check_every != 0 {
+            continue;
+        }
+        let elapsed = start.elapsed();
+        if args.steps.is_none() && elapsed >= TARGET {
+            break;
+        }
+        if bar.is_hidden() && elapsed > Duration::from_secs(1) {
             bar.set_draw_target(indicatif::ProgressDrawTarget::stderr());
             bar.set_style(indicatif::ProgressStyle::with_template("{msg} {elapsed} {pos} steps").unwrap());
             bar.set_message(format!("{name} x {n}"));

@@ -45,14 +45,24 @@ fn info_lists_backends() {
 fn bench_writes_records() {
     let path = tmp("bench.json");
     let o = wgrl(&[
-        "bench", "--env", "pendulum,nav", "--backend", "cpu", "--num-envs", "1,64", "--steps", "20", "--json",
+        "bench",
+        "--env",
+        "pendulum,nav",
+        "--backend",
+        "cpu",
+        "--num-envs",
+        "1,64",
+        "--steps",
+        "20",
+        "--json",
         path.to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let records: Vec<Value> = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
     assert_eq!(records.len(), 4);
     for r in &records {
-        for key in ["env", "backend", "adapter", "num_envs", "steps", "seconds", "env_steps_per_sec", "startup_seconds"] {
+        for key in ["env", "backend", "adapter", "num_envs", "steps", "seconds", "env_steps_per_sec", "startup_seconds"]
+        {
             assert!(!r[key].is_null(), "record lacks {key}: {r}");
         }
         assert_eq!(r["steps"], 20);
@@ -92,7 +102,17 @@ fn replay_matches_gymnasium_and_keeps_the_order() {
     let input = tmp("replay.json");
     std::fs::write(&input, serde_json::to_string(&cases).unwrap()).unwrap();
     let out = tmp("replay-out.json");
-    let o = wgrl(&["replay", "--env", "pendulum", "--backend", "cpu", "--input", input.to_str().unwrap(), "--json", out.to_str().unwrap()]);
+    let o = wgrl(&[
+        "replay",
+        "--env",
+        "pendulum",
+        "--backend",
+        "cpu",
+        "--input",
+        input.to_str().unwrap(),
+        "--json",
+        out.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let results: Vec<Value> = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
     assert_eq!(results.len(), 3);
@@ -123,9 +143,15 @@ fn errors_are_one_clear_line() {
     fails_with(&wgrl(&["bench", "--env", "pendulum", "--backend", "tpu"]), "unknown backend 'tpu'");
     let input = tmp("bad.json");
     std::fs::write(&input, r#"{"state": {"theta": 0.1}, "actions": [[0.0]]}"#).unwrap();
-    fails_with(&wgrl(&["replay", "--env", "pendulum", "--backend", "cpu", "--input", input.to_str().unwrap()]), "theta_dot");
+    fails_with(
+        &wgrl(&["replay", "--env", "pendulum", "--backend", "cpu", "--input", input.to_str().unwrap()]),
+        "theta_dot",
+    );
     std::fs::write(&input, r#"{"state": {"theta": 0.1, "theta_dot": 0.0}, "actions": [[0.0, 1.0]]}"#).unwrap();
-    fails_with(&wgrl(&["replay", "--env", "pendulum", "--backend", "cpu", "--input", input.to_str().unwrap()]), "actions[0]");
+    fails_with(
+        &wgrl(&["replay", "--env", "pendulum", "--backend", "cpu", "--input", input.to_str().unwrap()]),
+        "actions[0]",
+    );
     let o = Command::new(env!("CARGO_BIN_EXE_wgrl"))
         .args(["bench", "--env", "pendulum", "--backend", "gpu", "--num-envs", "4", "--steps", "1"])
         .env("WGRL_ADAPTER", "no-such-adapter")

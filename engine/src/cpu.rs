@@ -65,15 +65,25 @@ impl<E: Env> CpuRuntime<E> {
     }
 
     pub(crate) fn reset(&mut self, env: &E) {
-        let (od, pd) = (env.spec().obs_dim(), env.spec().priv_dim());
-        for i in 0..self.n {
-            let s = env.reset(&mut Draws::reset(self.seed, i as u32, 0));
-            self.set_lane_state(i, &s);
-            env.observe(&s, &mut self.out.obs[i * od..(i + 1) * od], &mut self.out.priv_obs[i * pd..(i + 1) * pd]);
-        }
-        self.out.episodes.iter_mut().for_each(|e| *e = Episode::default());
-        self.out.flags.iter_mut().for_each(|f| *f = 0);
-        self.out.reward.iter_mut().for_each(|r| *r = 0.0);
+        let (od, pd, seed) = (env.spec().obs_dim(), env.spec().priv_dim(), self.seed);
+        let out = &mut self.out;
+        (
+            self.state.par_chunks_mut(self.words * LANES),
+            out.obs.par_chunks_mut(LANES * od),
+            out.priv_obs.par_chunks_mut(LANES * pd),
+        )
+            .into_par_iter()
+            .enumerate()
+            .for_each(|(b, (state, obs, priv_obs))| {
+                for (l, (o, p)) in obs.chunks_exact_mut(od).zip(priv_obs.chunks_exact_mut(pd)).enumerate() {
+                    let s = env.reset(&mut Draws::reset(seed, (b * LANES + l) as u32, 0));
+                    store_lane(state, l, &s);
+                    env.observe(&s, o, p);
+                }
+            });
+        out.episodes.fill(Episode::default());
+        out.flags.fill(0);
+        out.reward.fill(0.0);
     }
 
     /// One step of every env, with `actions` (already checked) or with `policy`.
