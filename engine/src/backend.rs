@@ -42,7 +42,8 @@ impl BackendKind {
 /// Where a batch of envs runs.
 #[derive(Clone, Copy)]
 pub enum Backend {
-    /// Native Rust over structure-of-arrays state, split across the rayon pool.
+    /// Native Rust over structure-of-arrays state, split across the engine's worker threads
+    /// (`WGRL_THREADS`, default one per core).
     Cpu,
     Gpu(&'static GpuContext),
 }
@@ -71,7 +72,7 @@ impl Backend {
     /// The adapter's name, or a description of the CPU backend.
     pub fn adapter_name(&self) -> String {
         match self {
-            Backend::Cpu => format!("native ({} threads)", rayon::current_num_threads()),
+            Backend::Cpu => format!("native ({} threads)", crate::pool::Pool::global().threads()),
             Backend::Gpu(ctx) => ctx.info.name.clone(),
         }
     }

@@ -1,11 +1,11 @@
 //! The CPU backend: envs stored in blocks of `LANES` (structure of arrays within a block),
-//! blocks stepped in parallel on the rayon pool. Nothing is allocated per step.
+//! blocks stepped in parallel on the engine's worker pool. Nothing is allocated per step.
 
 use crate::env::{load_lane, store_lane, Block, Env, FLAG_TERMINATED, FLAG_TRUNCATED, LANES};
 use crate::math::clip;
+use crate::pool::Pool;
 use crate::rng::{Draws, STREAM_EXPERT, STREAM_POLICY};
 use crate::vec_env::{Episode, Outputs, Policy};
-use rayon::prelude::*;
 
 /// Draws per step reserved for the expert's noise (Box-Muller uses two per action entry).
 const EXPERT_DRAWS_PER_STEP: u32 = 64;
@@ -66,21 +66,21 @@ impl<E: Env> CpuRuntime<E> {
 
     pub(crate) fn reset(&mut self, env: &E) {
         let (od, pd, seed) = (env.spec().obs_dim(), env.spec().priv_dim(), self.seed);
-        let out = &mut self.out;
-        (
-            self.state.par_chunks_mut(self.words * LANES),
-            out.obs.par_chunks_mut(LANES * od),
-            out.priv_obs.par_chunks_mut(LANES * pd),
-        )
-            .into_par_iter()
-            .enumerate()
-            .for_each(|(b, (state, obs, priv_obs))| {
+        let state = Chunks::new(&mut self.state, self.words * LANES);
+        let obs = Chunks::new(&mut self.out.obs, LANES * od);
+        let priv_obs = Chunks::new(&mut self.out.priv_obs, LANES * pd);
+        Pool::global().run(state.count, &|first, end| {
+            for b in first..end {
+                // SAFETY: the pool hands each block index to exactly one thread.
+                let (state, obs, priv_obs) = unsafe { (state.get(b), obs.get(b), priv_obs.get(b)) };
                 for (l, (o, p)) in obs.chunks_exact_mut(od).zip(priv_obs.chunks_exact_mut(pd)).enumerate() {
                     let s = env.reset(&mut Draws::reset(seed, (b * LANES + l) as u32, 0));
                     store_lane(state, l, &s);
                     env.observe(&s, o, p);
                 }
-            });
+            }
+        });
+        let out = &mut self.out;
         out.episodes.fill(Episode::default());
         out.flags.fill(0);
         out.reward.fill(0.0);
@@ -92,20 +92,29 @@ impl<E: Env> CpuRuntime<E> {
         let (ad, od, pd, words) = (spec.action_dim(), spec.obs_dim(), spec.priv_dim(), self.words);
         let (seed, max_steps) = (self.seed, spec.max_episode_steps);
         let out = &mut self.out;
-        (
-            self.state.par_chunks_mut(words * LANES),
-            self.policy_actions.par_chunks_mut(LANES * ad),
-            out.obs.par_chunks_mut(LANES * od),
-            out.priv_obs.par_chunks_mut(LANES * pd),
-            out.reward.par_chunks_mut(LANES),
-            out.flags.par_chunks_mut(LANES),
-            out.final_obs.par_chunks_mut(LANES * od),
-            out.episodes.par_chunks_mut(LANES),
-        )
-            .into_par_iter()
-            .with_min_len(4)
-            .enumerate()
-            .for_each(|(b, (state, scratch, obs, priv_obs, reward, flags, final_obs, episodes))| {
+        let state = Chunks::new(&mut self.state, words * LANES);
+        let scratch = Chunks::new(&mut self.policy_actions, LANES * ad);
+        let obs = Chunks::new(&mut out.obs, LANES * od);
+        let priv_obs = Chunks::new(&mut out.priv_obs, LANES * pd);
+        let reward = Chunks::new(&mut out.reward, LANES);
+        let flags = Chunks::new(&mut out.flags, LANES);
+        let final_obs = Chunks::new(&mut out.final_obs, LANES * od);
+        let episodes = Chunks::new(&mut out.episodes, LANES);
+        Pool::global().run(reward.count, &|first_block, end_block| {
+            for b in first_block..end_block {
+                // SAFETY: the pool hands each block index to exactly one thread.
+                let (state, scratch, obs, priv_obs, reward, flags, final_obs, episodes) = unsafe {
+                    (
+                        state.get(b),
+                        scratch.get(b),
+                        obs.get(b),
+                        priv_obs.get(b),
+                        reward.get(b),
+                        flags.get(b),
+                        final_obs.get(b),
+                        episodes.get(b),
+                    )
+                };
                 let first = b * LANES;
                 let actions = actions.map(|a| &a[first * ad..(first + reward.len()) * ad]);
                 let job = BlockJob { env, policy, seed, max_steps, first, actions, scratch, final_obs, episodes };
@@ -113,8 +122,38 @@ impl<E: Env> CpuRuntime<E> {
                     job,
                     Block { lanes: reward.len(), first_env: first, state, actions: &[], obs, priv_obs, reward, flags },
                 );
-            });
+            }
+        });
         debug_assert_eq!(self.out.reward.len(), self.n);
+    }
+}
+
+/// Mutable access to the `chunk`-sized pieces of a slice from several threads at once, each
+/// piece taken by one thread (the pool's ranges are disjoint).
+struct Chunks<T> {
+    ptr: *mut T,
+    len: usize,
+    chunk: usize,
+    count: usize,
+}
+
+// SAFETY: pieces are handed to one thread each; T itself must be sendable.
+unsafe impl<T: Send> Sync for Chunks<T> {}
+
+impl<T> Chunks<T> {
+    fn new(slice: &mut [T], chunk: usize) -> Self {
+        assert!(chunk > 0);
+        Self { ptr: slice.as_mut_ptr(), len: slice.len(), chunk, count: slice.len().div_ceil(chunk) }
+    }
+
+    /// Piece `k`.
+    /// SAFETY: no other reference to piece `k` may be alive, and the slice must outlive it.
+    #[allow(clippy::mut_from_ref)]
+    unsafe fn get(&self, k: usize) -> &mut [T] {
+        let start = k * self.chunk;
+        assert!(start < self.len);
+        let end = (start + self.chunk).min(self.len);
+        unsafe { std::slice::from_raw_parts_mut(self.ptr.add(start), end - start) }
     }
 }
 

@@ -15,6 +15,7 @@ pub mod env;
 mod error;
 mod gpu;
 pub mod math;
+mod pool;
 pub mod rng;
 pub mod shader;
 pub mod spec;

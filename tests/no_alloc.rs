@@ -1,0 +1,43 @@
+//! The CPU backend's per-step hot path allocates nothing: counted with a global allocator.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use wgrl_engine::{Backend, BatchEnv, Env, Policy, VecEnv};
+
+struct Counting;
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn allocations_per_step<E: Env>(env: E) -> usize {
+    let n = 4096;
+    let mut v = VecEnv::new(env, n, 1, Backend::Cpu).unwrap();
+    let actions = vec![0.1f32; n * v.spec().action_dim()];
+    // Warm up the thread pool, then count over steps that include autoresets.
+    v.step_policy(Policy::Random, 5).unwrap();
+    let before = ALLOCATIONS.load(Ordering::SeqCst);
+    for _ in 0..200 {
+        v.step(&actions).unwrap();
+        v.step_policy(Policy::Random, 1).unwrap();
+        v.step_policy(Policy::Expert { noise: 0.3 }, 1).unwrap();
+    }
+    ALLOCATIONS.load(Ordering::SeqCst) - before
+}
+
+#[test]
+fn cpu_steps_do_not_allocate() {
+    // One test function: the counter is global, so nothing else may run beside it.
+    assert_eq!(allocations_per_step(wgrl_envs::Pendulum::default()), 0, "pendulum");
+    assert_eq!(allocations_per_step(wgrl_envs::Nav::default()), 0, "nav");
+}
