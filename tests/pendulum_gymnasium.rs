@@ -1,4 +1,4 @@
-//! Pendulum against Gymnasium's own Pendulum-v1 (../shared/data/pendulum_trace.json), on both
+//! Pendulum against Gymnasium's own Pendulum-v1 (tests/data/pendulum_trace.json, from Gymnasium 1.4.0), on both
 //! backends. Gymnasium integrates in float64 and this engine in f32: one step from every recorded
 //! state must agree at f32 precision; whole 200-step rollouts drift and are held to looser bounds.
 
@@ -8,7 +8,7 @@ use serde_json::Value;
 use wgrl_engine::{BatchEnv, VecEnv};
 use wgrl_envs::pendulum::{Pendulum, State};
 
-const TRACE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/pendulum_trace.json");
+const TRACE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/pendulum_trace.json");
 
 struct Trace {
     label: String,
