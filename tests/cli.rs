@@ -81,6 +81,21 @@ fn bench_on_the_gpu_when_there_is_one() {
     let o = wgrl(&["bench", "--env", "nav", "--backend", "gpu", "--num-envs", "256", "--steps", "100"]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stdout(&o).contains("steps per submit"), "{}", stdout(&o));
+    // A one-env replay (the smallest buffers) agrees with the CPU backend.
+    let input = tmp("replay-gpu.json");
+    std::fs::write(&input, r#"{"state": {"theta": 2.5, "theta_dot": -0.5}, "actions": [[1.0], [-2.0], [0.3]]}"#).unwrap();
+    let run = |backend: &str| {
+        let o = wgrl(&["replay", "--env", "pendulum", "--backend", backend, "--input", input.to_str().unwrap()]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        serde_json::from_str::<Value>(&stdout(&o)).unwrap()
+    };
+    let (cpu, gpu) = (run("cpu"), run("gpu"));
+    for k in 0..3 {
+        for c in 0..3 {
+            let (a, b) = (cpu["obs"][k][c].as_f64().unwrap(), gpu["obs"][k][c].as_f64().unwrap());
+            assert!((a - b).abs() < 1e-5, "step {k}: cpu {a} gpu {b}");
+        }
+    }
 }
 
 #[test]

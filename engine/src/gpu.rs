@@ -115,7 +115,8 @@ impl<E: Env> GpuRuntime<E> {
             std::array::from_fn(|k| storage(ctx, names[k], sizes[k], wgpu::BufferUsages::empty()));
         let staging = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("staging"),
-            size: sizes.iter().sum::<u64>().max(state_bytes).next_multiple_of(4),
+            // Buffers are padded (see `storage`), so the staging size comes from their real sizes.
+            size: outputs.iter().map(|b| b.size()).sum::<u64>().max(states.size()),
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
@@ -289,5 +290,109 @@ impl<E: Env> GpuRuntime<E> {
     pub(crate) fn set_state(&mut self, states: &[E::State]) {
         self.ctx.queue.write_buffer(&self.states, 0, bytemuck::cast_slice(states));
         self.dispatch(&self.observe_pipe, 1);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::mem::{offset_of, size_of};
+
+    /// The smallest env the runtime accepts, to reflect the runtime's own structs.
+    const TINY: &str = "
+const OBS_DIM: u32 = 1u;
+const PRIV_DIM: u32 = 1u;
+const ACT_DIM: u32 = 1u;
+struct State { x: f32 }
+struct Params { k: f32 }
+fn action_bounds(k: u32) -> vec2<f32> { return vec2<f32>(-1.0, 1.0); }
+fn env_reset(i: u32, episode: u32) -> State { return State(0.0); }
+fn env_step(i: u32, s: ptr<function, State>) -> StepResult {
+    (*s).x = (*s).x + action(i, 0u);
+    return StepResult(0.0, false, false);
+}
+fn env_observe(i: u32, s: State) { obs[i] = s.x; priv_obs[i] = s.x; }
+";
+
+    #[test]
+    fn runtime_uniform_matches_wgsl() {
+        let wgsl = shader::compose_env("tiny", TINY).unwrap();
+        let module = shader::validate("tiny", &wgsl).unwrap();
+        let (size, members) = shader::struct_layout(&module, "Runtime").unwrap();
+        assert_eq!(size as usize, size_of::<RuntimeUniform>());
+        let rust = [
+            ("num_envs", offset_of!(RuntimeUniform, num_envs)),
+            ("seed", offset_of!(RuntimeUniform, seed)),
+            ("max_steps", offset_of!(RuntimeUniform, max_steps)),
+            ("policy", offset_of!(RuntimeUniform, policy)),
+            ("row_threads", offset_of!(RuntimeUniform, row_threads)),
+        ];
+        for (name, off) in rust {
+            let (_, w) = members.iter().find(|(m, _)| m == name).unwrap();
+            assert_eq!(*w as usize, off, "Runtime.{name}");
+        }
+    }
+
+    #[repr(C)]
+    #[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
+    struct TinyState {
+        x: f32,
+    }
+
+    struct Tiny;
+
+    const TINY_SPEC: crate::EnvSpec = crate::EnvSpec {
+        name: "tiny",
+        obs: &["x"],
+        priv_obs: &["x"],
+        actions: &[crate::ActionBound { name: "dx", low: -1.0, high: 1.0 }],
+        control_hz: 1.0,
+        max_episode_steps: 100,
+        state: &[crate::StateField::f32("x")],
+    };
+
+    impl Env for Tiny {
+        type State = TinyState;
+        type Params = [f32; 4];
+        fn spec(&self) -> &crate::EnvSpec {
+            &TINY_SPEC
+        }
+        fn params(&self) -> [f32; 4] {
+            [0.0; 4]
+        }
+        fn wgsl(&self) -> &'static str {
+            TINY
+        }
+        fn reset(&self, _: &mut crate::rng::Draws) -> TinyState {
+            TinyState::default()
+        }
+        fn observe(&self, s: &TinyState, obs: &mut [f32], priv_obs: &mut [f32]) {
+            obs[0] = s.x;
+            priv_obs[0] = s.x;
+        }
+        fn step_block(&self, _: crate::Block<'_>) {
+            unreachable!("GPU only")
+        }
+        fn expert(&self, _: &TinyState, _: f32, _: &mut crate::rng::Draws, _: &mut [f32]) {}
+    }
+
+    /// Actions that reach the kernel from a device buffer (a learner's, not checked on the host)
+    /// and are NaN/Inf are replaced by 0 and reported in that env's flags.
+    #[test]
+    fn device_nonfinite_actions_are_zeroed_and_flagged() {
+        let Some(ctx) = crate::testing::gpu_or_skip("device non-finite actions") else { return };
+        let mut rt = GpuRuntime::new(&Tiny, ctx, 3, 0).unwrap();
+        rt.reset();
+        rt.set_policy(0);
+        // Written straight into the device buffer, as a learner's actions would be.
+        ctx.queue.write_buffer(&rt.actions, 0, bytemuck::cast_slice(&[0.5f32, f32::NAN, f32::NEG_INFINITY]));
+        rt.dispatch(&rt.step_pipe, 1);
+        let flags = rt.outputs().unwrap().flags.clone();
+        let x: Vec<f32> = rt.get_state().unwrap().iter().map(|s| s.x).collect();
+        assert_eq!(x, vec![0.5, 0.0, 0.0]);
+        assert_eq!(
+            flags.iter().map(|f| f & crate::FLAG_NONFINITE_ACTION != 0).collect::<Vec<_>>(),
+            [false, true, true]
+        );
     }
 }
