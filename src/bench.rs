@@ -130,6 +130,10 @@ fn bench_one(name: &str, n: usize, args: &Args, backend: Backend, policy: Policy
             None => per_call,
         };
         env.step_policy(policy, chunk as u32)?;
+        if per_call > 1 {
+            // Wait for each GPU submit, so the clock sees the device's progress.
+            env.sync()?;
+        }
         steps += chunk;
         calls += 1;
         if calls == 1 {

@@ -83,7 +83,8 @@ fn bench_on_the_gpu_when_there_is_one() {
     assert!(stdout(&o).contains("steps per submit"), "{}", stdout(&o));
     // A one-env replay (the smallest buffers) agrees with the CPU backend.
     let input = tmp("replay-gpu.json");
-    std::fs::write(&input, r#"{"state": {"theta": 2.5, "theta_dot": -0.5}, "actions": [[1.0], [-2.0], [0.3]]}"#).unwrap();
+    std::fs::write(&input, r#"{"state": {"theta": 2.5, "theta_dot": -0.5}, "actions": [[1.0], [-2.0], [0.3]]}"#)
+        .unwrap();
     let run = |backend: &str| {
         let o = wgrl(&["replay", "--env", "pendulum", "--backend", backend, "--input", input.to_str().unwrap()]);
         assert!(o.status.success(), "{}", stderr(&o));

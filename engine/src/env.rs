@@ -118,10 +118,14 @@ pub fn step_lanes<E: Env>(
         *reward = r.reward;
         *flags = (r.terminated as u32) * FLAG_TERMINATED | (r.success as u32) * FLAG_SUCCESS;
     }
+    // Most words (an episode's layout) do not change in a step: writing only those that did
+    // keeps their cache lines clean, which at large N saves memory bandwidth.
     let flat: &[u32] = bytemuck::cast_slice(&values[..]);
     for (w, field) in block.state.chunks_exact_mut(LANES).enumerate() {
         for (value, x) in flat.chunks_exact(words).zip(&mut field[..n]) {
-            *x = value[w];
+            if *x != value[w] {
+                *x = value[w];
+            }
         }
     }
 }
