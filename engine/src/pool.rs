@@ -79,6 +79,12 @@ impl Pool {
                 .spawn(move || work(&shared))
                 .expect("spawn a CPU backend worker");
         }
+        // Wait until every worker runs, so their start-up (thread-local set-up, which
+        // allocates) is over before the first step.
+        while shared.pending.load(Ordering::Acquire) < threads - 1 {
+            std::thread::yield_now();
+        }
+        shared.pending.store(0, Ordering::Release);
         Pool { shared, threads, running: Mutex::new(()) }
     }
 
@@ -137,6 +143,8 @@ fn take_chunks(sh: &Shared, f: &(dyn Fn(usize, usize) + Sync)) {
 }
 
 fn work(sh: &Shared) {
+    // Report for duty (counted by `Pool::new` before any job is published).
+    sh.pending.fetch_add(1, Ordering::AcqRel);
     let mut seen = 0;
     loop {
         // Spin briefly for the next job, then sleep until one is published.
