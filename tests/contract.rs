@@ -66,6 +66,35 @@ pub fn parity<E: Env + Clone>(env: E, states: Vec<E::State>, tol: f32) {
     assert!(state_err <= tol, "{name}: state differs by {state_err}");
 }
 
+/// The counter RNG gives both backends the same episodes: the initial states of a reset agree,
+/// and so do short rollouts under the runtime's random policy (its actions come from the RNG too).
+/// `knife_edges` is the share of envs allowed to differ (rejection sampling decided differently
+/// at a float tie).
+pub fn same_episodes<E: Env + Clone>(env: E, n: usize, steps: u32, tol: f32, knife_edges: f64) {
+    let name = env.spec().name;
+    let Some(gpu) = common::gpu(&format!("{name} same episodes on both backends")) else { return };
+    let mut c = VecEnv::new(env.clone(), n, 9, Backend::Cpu).unwrap();
+    let mut g = VecEnv::new(env.clone(), n, 9, gpu).unwrap();
+    let w = env.spec().state_words();
+    let differ = |a: &[u32], b: &[u32]| {
+        (0..n)
+            .filter(|&i| {
+                a[i * w..(i + 1) * w].iter().zip(&b[i * w..(i + 1) * w]).any(|(x, y)| {
+                    let (fx, fy) = (f32::from_bits(*x), f32::from_bits(*y));
+                    x != y && !((fx - fy).abs() <= tol * fx.abs().max(1.0))
+                })
+            })
+            .count()
+    };
+    let resets = differ(&c.state_words().unwrap(), &g.state_words().unwrap());
+    c.step_policy(Policy::Random, steps).unwrap();
+    g.step_policy(Policy::Random, steps).unwrap();
+    let rollouts = differ(&c.state_words().unwrap(), &g.state_words().unwrap());
+    println!("{name}: of {n} envs, {resets} initial states and {rollouts} states after {steps} random steps differ");
+    let allowed = (knife_edges * n as f64).ceil() as usize;
+    assert!(resets <= allowed && rollouts <= allowed, "{name}: backends disagree ({resets}, {rollouts} > {allowed})");
+}
+
 /// Same-step autoreset: final_obs is the true terminal observation (what a fresh env stepping
 /// the same state and action observes), obs after the end is the fresh reset of the next
 /// episode index, flags follow the rules, resets re-randomize, returns are reward sums.
@@ -222,6 +251,11 @@ mod pendulum {
     }
 
     #[test]
+    fn same_episodes_on_both_backends() {
+        same_episodes(Pendulum::default(), 4096, 30, 1e-5, 0.0);
+    }
+
+    #[test]
     fn autoreset_conformance() {
         autoreset(Pendulum::default(), 16, 450);
     }
@@ -246,6 +280,11 @@ mod nav {
         // States visited by random driving: mid-episode, near obstacles, after collisions.
         let states = visited_states(&Nav::default(), 10_240, 57, 21);
         parity(Nav::default(), states, 1e-4);
+    }
+
+    #[test]
+    fn same_episodes_on_both_backends() {
+        same_episodes(Nav::default(), 4096, 30, 1e-4, 0.002);
     }
 
     #[test]

@@ -117,11 +117,22 @@ impl<E: Env> CpuRuntime<E> {
                 };
                 let first = b * LANES;
                 let actions = actions.map(|a| &a[first * ad..(first + reward.len()) * ad]);
-                let job = BlockJob { env, policy, seed, max_steps, first, actions, scratch, final_obs, episodes };
-                run_block(
-                    job,
-                    Block { lanes: reward.len(), first_env: first, state, actions: &[], obs, priv_obs, reward, flags },
-                );
+                run_block(BlockJob {
+                    env,
+                    policy,
+                    seed,
+                    max_steps,
+                    first,
+                    actions,
+                    scratch,
+                    state,
+                    obs,
+                    priv_obs,
+                    reward,
+                    flags,
+                    final_obs,
+                    episodes,
+                });
             }
         });
         debug_assert_eq!(self.out.reward.len(), self.n);
@@ -157,7 +168,7 @@ impl<T> Chunks<T> {
     }
 }
 
-/// What a block's step needs besides the [`Block`] the env sees.
+/// One block's share of the runtime's buffers, and what its step needs.
 struct BlockJob<'a, E: Env> {
     env: &'a E,
     policy: Policy,
@@ -167,6 +178,11 @@ struct BlockJob<'a, E: Env> {
     /// Host actions of this block, or `None` to take them from `policy`.
     actions: Option<&'a [f32]>,
     scratch: &'a mut [f32],
+    state: &'a mut [u32],
+    obs: &'a mut [f32],
+    priv_obs: &'a mut [f32],
+    reward: &'a mut [f32],
+    flags: &'a mut [u32],
     final_obs: &'a mut [f32],
     episodes: &'a mut [Episode],
 }
@@ -174,36 +190,50 @@ struct BlockJob<'a, E: Env> {
 /// Steps one block, with the whole pass compiled a second time for AVX2 where the CPU has it:
 /// the lane loops then run 8 lanes per instruction. Results are bit-identical (Rust never fuses
 /// multiply-adds), so the choice is invisible but for speed.
-fn run_block<E: Env>(job: BlockJob<'_, E>, block: Block<'_>) {
+fn run_block<E: Env>(job: BlockJob<'_, E>) {
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
         // SAFETY: the CPU supports the features the function is compiled for (just checked).
-        return unsafe { block_pass_avx2(job, block) };
+        return unsafe { block_pass_avx2(job) };
     }
-    block_pass(job, block)
+    block_pass(job)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn block_pass_avx2<E: Env>(job: BlockJob<'_, E>, block: Block<'_>) {
-    block_pass(job, block)
+unsafe fn block_pass_avx2<E: Env>(job: BlockJob<'_, E>) {
+    block_pass(job)
 }
 
 /// Actions, env step, episode bookkeeping and same-step autoreset of one block.
 #[inline(always)]
-fn block_pass<E: Env>(job: BlockJob<'_, E>, block: Block<'_>) {
-    let BlockJob { env, policy, seed, max_steps, first, actions, scratch, final_obs, episodes } = job;
+fn block_pass<E: Env>(job: BlockJob<'_, E>) {
+    let BlockJob {
+        env,
+        policy,
+        seed,
+        max_steps,
+        first,
+        actions,
+        scratch,
+        state,
+        obs,
+        priv_obs,
+        reward,
+        flags,
+        final_obs,
+        episodes,
+    } = job;
     let spec = env.spec();
-    let (od, pd, lanes) = (spec.obs_dim(), spec.priv_dim(), block.lanes);
+    let (od, pd, lanes) = (spec.obs_dim(), spec.priv_dim(), reward.len());
     let actions: &[f32] = match actions {
         Some(a) => a,
         None => {
-            choose_actions(env, policy, seed, first, block.state, episodes, scratch);
+            choose_actions(env, policy, seed, first, state, episodes, scratch);
             scratch
         }
     };
-    let Block { state, obs, priv_obs, reward, flags, .. } = block;
-    env.step_block(Block { lanes, first_env: first, state, actions, obs, priv_obs, reward, flags });
+    env.step_block(Block { lanes, state, actions, obs, priv_obs, reward, flags });
     for ((e, r), f) in episodes.iter_mut().zip(reward.iter()).zip(flags.iter_mut()) {
         e.length += 1;
         e.ret += *r;

@@ -27,8 +27,6 @@ pub struct StepResult {
 pub struct Block<'a> {
     /// Envs in this block (the last block of a batch may be partial).
     pub lanes: usize,
-    /// Index of the block's first env in the batch.
-    pub first_env: usize,
     /// `state_words x LANES`, field-major: word w of lane l is `state[w * LANES + l]`.
     pub state: &'a mut [u32],
     /// `lanes x action_dim`, row-major, finite (the runtime checks), not yet clipped.
