@@ -1,4 +1,7 @@
-//! The scripted experts solve their tasks without noise, and the noise knob degrades them.
+//! The scripted experts solve their tasks without noise, and the noise knob degrades them; the
+//! WGSL ports of the experts do as well on the GPU.
+
+mod common;
 
 use wgrl_engine::{Backend, BatchEnv, Env, Policy, VecEnv};
 
@@ -11,7 +14,11 @@ struct Stats {
 
 /// Success rate, mean return and mean length of the episodes that finish within `steps` steps.
 fn rollout<E: Env>(env: E, n: usize, steps: u32, policy: Policy) -> Stats {
-    let mut v = VecEnv::new(env, n, 17, Backend::Cpu).unwrap();
+    rollout_on(Backend::Cpu, env, n, steps, policy)
+}
+
+fn rollout_on<E: Env>(backend: Backend, env: E, n: usize, steps: u32, policy: Policy) -> Stats {
+    let mut v = VecEnv::new(env, n, 17, backend).unwrap();
     let (mut done, mut wins, mut ret, mut len) = (0usize, 0usize, 0.0f64, 0.0f64);
     for _ in 0..steps {
         v.step_policy(policy, 1).unwrap();
@@ -56,4 +63,20 @@ fn pendulum_expert_swings_up() {
     // Gymnasium's Pendulum: a good controller scores about -150 per episode, random about -1200.
     assert!(expert > -250.0, "expert return {expert}");
     assert!(noisy < expert && random < expert - 500.0);
+}
+
+#[test]
+fn gpu_experts_do_as_well() {
+    let Some(gpu) = common::gpu("experts on the gpu") else { return };
+    let expert = Policy::Expert { noise: 0.0 };
+    let nav = rollout_on(gpu, wgrl_envs::Nav::default(), 256, 600, expert);
+    let pendulum = rollout_on(gpu, wgrl_envs::Pendulum::default(), 128, 400, expert);
+    println!(
+        "gpu: nav expert success {:.3} over {} episodes, pendulum expert return {:.1}",
+        nav.success, nav.episodes, pendulum.ret
+    );
+    assert!(nav.success >= 0.9, "gpu nav expert success {}", nav.success);
+    assert!(pendulum.ret > -250.0, "gpu pendulum expert return {}", pendulum.ret);
+    let noisy = rollout_on(gpu, wgrl_envs::Nav::default(), 256, 600, Policy::Expert { noise: 2.0 });
+    assert!(noisy.length > nav.length * 1.2, "gpu expert noise has no effect: {} vs {}", noisy.length, nav.length);
 }

@@ -18,11 +18,13 @@ struct RuntimeUniform {
     num_envs: u32,
     seed: u32,
     max_steps: u32,
-    /// 0: actions from the buffer, 1: zero, 2: uniform random.
+    /// 0: actions from the buffer, 1: zero, 2: uniform random, 3: the env's expert.
     policy: u32,
     /// Threads per row of a 2-D dispatch (batches over 65535 workgroups).
     row_threads: u32,
-    _pad: [u32; 3],
+    /// Action noise of the expert policy.
+    noise: f32,
+    _pad: [u32; 2],
 }
 
 pub(crate) struct GpuRuntime<E: Env> {
@@ -76,7 +78,8 @@ impl<E: Env> GpuRuntime<E> {
             max_steps: spec.max_episode_steps,
             policy: 0,
             row_threads: workgroups.0 * WORKGROUP,
-            _pad: [0; 3],
+            noise: 0.0,
+            _pad: [0; 2],
         };
         let f = 4u64;
         let n64 = n as u64;
@@ -200,9 +203,10 @@ impl<E: Env> GpuRuntime<E> {
         self.ctx.queue.submit([enc.finish()]);
     }
 
-    fn set_policy(&mut self, policy: u32) {
-        if self.uniform.policy != policy {
+    fn set_policy(&mut self, policy: u32, noise: f32) {
+        if (self.uniform.policy, self.uniform.noise) != (policy, noise) {
             self.uniform.policy = policy;
+            self.uniform.noise = noise;
             self.ctx.queue.write_buffer(&self.runtime_buf, 0, bytemuck::bytes_of(&self.uniform));
         }
     }
@@ -214,23 +218,18 @@ impl<E: Env> GpuRuntime<E> {
     }
 
     pub(crate) fn step_actions(&mut self, actions: &[f32]) {
-        self.set_policy(0);
+        self.set_policy(0, 0.0);
         self.ctx.queue.write_buffer(&self.actions, 0, bytemuck::cast_slice(actions));
         self.dispatch(&self.step_pipe, 1);
     }
 
     pub(crate) fn step_policy(&mut self, policy: Policy, steps: u32) -> Result<(), Error> {
-        let code = match policy {
-            Policy::Zero => 1,
-            Policy::Random => 2,
-            Policy::Expert { .. } => {
-                return Err(Error::Invalid {
-                    field: "policy".into(),
-                    reason: "the expert policy runs on the cpu backend only (its WGSL port is not written)".into(),
-                })
-            }
+        let (code, noise) = match policy {
+            Policy::Zero => (1, 0.0),
+            Policy::Random => (2, 0.0),
+            Policy::Expert { noise } => (3, noise),
         };
-        self.set_policy(code);
+        self.set_policy(code, noise);
         self.dispatch(&self.step_pipe, steps);
         Ok(())
     }
@@ -312,6 +311,7 @@ fn env_step(i: u32, s: ptr<function, State>) -> StepResult {
     return StepResult(0.0, false, false);
 }
 fn env_observe(i: u32, s: State) { obs[i] = s.x; priv_obs[i] = s.x; }
+fn env_expert(s: State, noise: f32, r: ptr<function, Rng>) -> array<f32, ACT_DIM> { return array<f32, 1>(0.0); }
 ";
 
     #[test]
@@ -326,6 +326,7 @@ fn env_observe(i: u32, s: State) { obs[i] = s.x; priv_obs[i] = s.x; }
             ("max_steps", offset_of!(RuntimeUniform, max_steps)),
             ("policy", offset_of!(RuntimeUniform, policy)),
             ("row_threads", offset_of!(RuntimeUniform, row_threads)),
+            ("noise", offset_of!(RuntimeUniform, noise)),
         ];
         for (name, off) in rust {
             let (_, w) = members.iter().find(|(m, _)| m == name).unwrap();
@@ -383,7 +384,7 @@ fn env_observe(i: u32, s: State) { obs[i] = s.x; priv_obs[i] = s.x; }
         let Some(ctx) = crate::testing::gpu_or_skip("device non-finite actions") else { return };
         let mut rt = GpuRuntime::new(&Tiny, ctx, 3, 0).unwrap();
         rt.reset();
-        rt.set_policy(0);
+        rt.set_policy(0, 0.0);
         // Written straight into the device buffer, as a learner's actions would be.
         ctx.queue.write_buffer(&rt.actions, 0, bytemuck::cast_slice(&[0.5f32, f32::NAN, f32::NEG_INFINITY]));
         rt.dispatch(&rt.step_pipe, 1);

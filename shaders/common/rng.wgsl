@@ -1,8 +1,10 @@
 // Counter-based RNG, bit-identical to engine/src/rng.rs: every draw is a pure function of
 // (seed, stream, env, counter, draw).
+#import common/math
 
 const STREAM_RESET: u32 = 0x52455345u;
 const STREAM_POLICY: u32 = 0x504f4c49u;
+const STREAM_EXPERT: u32 = 0x45585052u;
 
 // lowbias32 (C. Wellons).
 fn rng_mix(x_in: u32) -> u32 {
@@ -49,4 +51,11 @@ fn rng_u32(r: ptr<function, Rng>) -> u32 {
 // Uniform in [lo, hi).
 fn rng_uniform(r: ptr<function, Rng>, lo: f32, hi: f32) -> f32 {
     return lo + (hi - lo) * rng_unit(rng_u32(r));
+}
+
+// Standard normal by Box-Muller (two draws), as Draws::normal.
+fn rng_normal(r: ptr<function, Rng>) -> f32 {
+    let u1 = 1.0 - rng_unit(rng_u32(r));
+    let u2 = rng_unit(rng_u32(r));
+    return sqrt(-2.0 * log(u1)) * sincos(6.28318530717959 * u2).y;
 }

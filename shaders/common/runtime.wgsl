@@ -1,7 +1,7 @@
 // The batched runtime around an env kernel: one invocation per env steps it, keeps the
 // episode bookkeeping and does the same-step autoreset, as engine/src/cpu.rs does.
 // The env source defines State, Params, OBS_DIM, PRIV_DIM, ACT_DIM, action_bounds,
-// env_reset, env_step and env_observe.
+// env_reset, env_step, env_observe and env_expert.
 #import common/rng
 #import common/math
 
@@ -13,6 +13,9 @@ const FLAG_NONFINITE_ACTION: u32 = 8u;
 const POLICY_BUFFER: u32 = 0u;
 const POLICY_ZERO: u32 = 1u;
 const POLICY_RANDOM: u32 = 2u;
+const POLICY_EXPERT: u32 = 3u;
+// Draws per step reserved for the expert's noise (as EXPERT_DRAWS_PER_STEP in cpu.rs).
+const EXPERT_DRAWS_PER_STEP: u32 = 64u;
 
 struct Runtime {
     num_envs: u32,
@@ -20,7 +23,8 @@ struct Runtime {
     max_steps: u32,
     policy: u32,
     row_threads: u32,
-    pad0: u32,
+    // Action noise of the expert policy.
+    noise: f32,
     pad1: u32,
     pad2: u32,
 }
@@ -51,12 +55,16 @@ struct StepResult {
 @group(0) @binding(9) var<storage, read_write> episodes: array<Episode>;
 
 var<private> nonfinite_action: bool;
+var<private> expert_action: array<f32, ACT_DIM>;
 
 // Action k of env i under the runtime's policy, not yet clipped (the env clips).
 // A NaN/Inf from the buffer becomes 0 and is reported in the env's flags.
 fn action(i: u32, k: u32) -> f32 {
     if rt.policy == POLICY_ZERO {
         return 0.0;
+    }
+    if rt.policy == POLICY_EXPERT {
+        return expert_action[k];
     }
     if rt.policy == POLICY_RANDOM {
         let e = episodes[i];
@@ -83,6 +91,12 @@ fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     nonfinite_action = false;
     var s = states[i];
+    if rt.policy == POLICY_EXPERT {
+        let e = episodes[i];
+        var r = rng_new(rt.seed, STREAM_EXPERT, i, e.index);
+        r.next = e.length * EXPERT_DRAWS_PER_STEP;
+        expert_action = env_expert(s, rt.noise, &r);
+    }
     let r = env_step(i, &s);
     env_observe(i, s);
     var e = episodes[i];

@@ -269,3 +269,49 @@ fn env_observe(i: u32, state: State) {
     priv_obs[p + 2u] = clearance(&s, o) - params.robot_radius;
     priv_obs[p + 3u] = max(keepout_depth(&s, o) + params.robot_radius, 0.0);
 }
+
+// Potential field toward the goal, away from close ray hits and keepouts (as Nav::expert).
+fn env_expert(state: State, noise: f32, r: ptr<function, Rng>) -> array<f32, ACT_DIM> {
+    var s = state;
+    let gdx = s.goal_x - s.x;
+    let gdy = s.goal_y - s.y;
+    let dist = sqrt(gdx * gdx + gdy * gdy);
+    let h = sincos(s.heading);
+    var v = 0.0;
+    var w = 2.0 * angle_normalize(s.goal_heading - s.heading);
+    if dist >= 0.6 * params.goal_radius {
+        var f = vec2<f32>(gdx, gdy) / dist;
+        let reach = 1.2;
+        var front = params.max_range;
+        let o = vec2<f32>(s.x, s.y);
+        for (var k = 0u; k < RAYS; k = k + 1u) {
+            let u = sincos(f32(k) * (TAU / f32(RAYS)));
+            let d = vec2<f32>(h.y * u.y - h.x * u.x, h.x * u.y + h.y * u.x);
+            let range = cast_ray(&s, o, d) - params.robot_radius;
+            if u.y > 0.7 {
+                front = min(front, range);
+            }
+            if range < reach {
+                let q = (reach - range) / reach;
+                let push = 1.5 * q * q;
+                let side = select(-1.0, 1.0, d.x * gdy - d.y * gdx > 0.0);
+                f = f - push * vec2<f32>(d.x + side * 0.8 * d.y, d.y - side * 0.8 * d.x);
+            }
+        }
+        for (var z = 0u; z < KEEPOUTS; z = z + 1u) {
+            let kv = vec2<f32>(s.x - s.keep_x[z], s.y - s.keep_y[z]);
+            let kd = max(length(kv), 1e-3);
+            let gap = kd - s.keep_r[z] - params.robot_radius;
+            if s.keep_r[z] > 0.0 && gap < 0.6 {
+                f = f + (0.6 - gap) / 0.6 * kv / kd;
+            }
+        }
+        let err = atan2(h.y * f.y - h.x * f.x, h.y * f.x + h.x * f.y);
+        let slow = clamp(dist / 1.5, 0.15, 1.0) * clamp((front - 0.05) / 0.6, 0.0, 1.0);
+        v = V_MAX * max(cos(err), 0.0) * slow;
+        w = 2.5 * err;
+    }
+    let nv = rng_normal(r);
+    let nw = rng_normal(r);
+    return array<f32, ACT_DIM>(v + noise * (V_MAX - V_MIN) * 0.5 * nv, w + noise * W_MAX * nw);
+}

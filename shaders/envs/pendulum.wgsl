@@ -56,3 +56,16 @@ fn env_observe(i: u32, s: State) {
     priv_obs[i * PRIV_DIM] = angle_normalize(s.theta);
     priv_obs[i * PRIV_DIM + 1u] = s.theta_dot;
 }
+
+// Energy pumping to the upright, then a PD hold (as Pendulum::expert).
+fn env_expert(s: State, noise: f32, r: ptr<function, Rng>) -> array<f32, ACT_DIM> {
+    let gain = 3.0 * params.g / (2.0 * params.l);
+    let th = angle_normalize(s.theta);
+    let energy = 0.5 * s.theta_dot * s.theta_dot + gain * sincos(th).y;
+    var u = -(12.0 * th + 2.5 * s.theta_dot);
+    if abs(th) >= 0.6 {
+        u = params.max_torque * select(-1.0, 1.0, (gain - energy) * s.theta_dot >= 0.0);
+    }
+    let a = clip(u + noise * params.max_torque * rng_normal(r), -params.max_torque, params.max_torque);
+    return array<f32, ACT_DIM>(a);
+}
