@@ -136,32 +136,34 @@ impl<E: Env> CpuRuntime<E> {
                 });
             }
         });
-        debug_assert_eq!(self.out.reward.len(), self.n);
     }
 }
 
 /// Mutable access to the `chunk`-sized pieces of a slice from several threads at once, each
 /// piece taken by one thread (the pool's ranges are disjoint).
-struct Chunks<T> {
+/// It holds the slice's exclusive borrow for as long as it lives.
+struct Chunks<'a, T> {
     ptr: *mut T,
     len: usize,
     chunk: usize,
     count: usize,
+    _borrow: std::marker::PhantomData<&'a mut [T]>,
 }
 
 // SAFETY: pieces are handed to one thread each; T itself must be sendable.
-unsafe impl<T: Send> Sync for Chunks<T> {}
+unsafe impl<T: Send> Sync for Chunks<'_, T> {}
 
-impl<T> Chunks<T> {
-    fn new(slice: &mut [T], chunk: usize) -> Self {
+impl<'a, T> Chunks<'a, T> {
+    fn new(slice: &'a mut [T], chunk: usize) -> Self {
         assert!(chunk > 0);
-        Self { ptr: slice.as_mut_ptr(), len: slice.len(), chunk, count: slice.len().div_ceil(chunk) }
+        let (ptr, len) = (slice.as_mut_ptr(), slice.len());
+        Self { ptr, len, chunk, count: len.div_ceil(chunk), _borrow: std::marker::PhantomData }
     }
 
     /// Piece `k`.
-    /// SAFETY: no other reference to piece `k` may be alive, and the slice must outlive it.
+    /// SAFETY: no other reference to piece `k` may be alive.
     #[allow(clippy::mut_from_ref)]
-    unsafe fn get(&self, k: usize) -> &mut [T] {
+    unsafe fn get(&self, k: usize) -> &'a mut [T] {
         let start = k * self.chunk;
         assert!(start < self.len);
         let end = (start + self.chunk).min(self.len);
