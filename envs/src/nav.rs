@@ -243,7 +243,8 @@ impl Nav {
         for k in 0..MAX_OBSTACLES {
             // Ask parry only about obstacles whose bounding circle is nearer than the best so far.
             let (rx, ry) = (s.ob_x[k] - x, s.ob_y[k] - y);
-            if s.ob_kind[k] != KIND_NONE && (rx * rx + ry * ry).sqrt() - bounding_radius(s, k) < d {
+            let reach = d + bounding_radius(s, k);
+            if s.ob_kind[k] != KIND_NONE && rx * rx + ry * ry < reach * reach {
                 d = d.min(obstacle_distance(s, k, x, y));
             }
         }
@@ -307,7 +308,7 @@ impl Nav {
             let (rx, ry) = (s.ob_x[k] - ox, s.ob_y[k] - oy);
             // A circle around the obstacle bounds where rays can hit it.
             let bound = bounding_radius(s, k);
-            if (rx * rx + ry * ry).sqrt() - bound > p.max_range {
+            if rx * rx + ry * ry > (p.max_range + bound) * (p.max_range + bound) {
                 continue;
             }
             let mut hits = 0u32;
