@@ -139,7 +139,7 @@ fn bench_one(name: &str, n: usize, args: &Args, backend: Backend, policy: Policy
         if calls == 1 {
             check_every = (1e-3 / start.elapsed().as_secs_f64().max(1e-9)).clamp(1.0, 4096.0) as u64;
         }
-        if calls % check_every != 0 {
+        if !calls.is_multiple_of(check_every) {
             continue;
         }
         let elapsed = start.elapsed();

@@ -175,3 +175,32 @@ fn errors_are_one_clear_line() {
         .unwrap();
     fails_with(&o, "no-such-adapter");
 }
+
+#[test]
+fn replay_lists_and_takes_nav_state_fields() {
+    let o = wgrl(&["replay", "--env", "nav", "--fields"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let fields = stdout(&o);
+    for f in ["x F32", "goal_heading F32", "ob_kind U32[8]", "keep_r F32[2]"] {
+        assert!(fields.contains(f), "{f} missing from {fields}");
+    }
+    // An open arena with the goal 1 m ahead: driving forward makes progress and no collision.
+    let (none, zeros, ones, two) = (vec![0u32; 8], vec![0.0f32; 8], vec![1.0f32; 8], vec![0.0f32; 2]);
+    let state = serde_json::json!({
+        "x": 0.0, "y": 0.0, "heading": 0.0, "v": 0.0, "w": 0.0,
+        "goal_x": 3.0, "goal_y": 0.0, "goal_heading": 0.0, "collisions": 0,
+        "ob_kind": none, "ob_x": zeros, "ob_y": zeros, "ob_a": zeros, "ob_b": zeros,
+        "ob_c": ones, "ob_s": zeros, "keep_x": two, "keep_y": two, "keep_r": two,
+    });
+    let input = tmp("nav.json");
+    let actions = vec![[1.0f32, 0.0]; 5];
+    std::fs::write(&input, serde_json::json!({"state": state, "actions": actions}).to_string()).unwrap();
+    let o = wgrl(&["replay", "--env", "nav", "--backend", "cpu", "--input", input.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let r: Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let progress: f64 = r["reward"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).sum();
+    // Accelerating at 2 m/s^2 from rest for 5 steps of 0.1 s: 0.02+0.04+0.06+0.08+0.1 = 0.3 m.
+    assert!((progress - 0.3).abs() < 1e-4, "progress {progress}");
+    let goal_ahead = r["obs"][4][16].as_f64().unwrap();
+    assert!((goal_ahead - 2.7).abs() < 1e-5, "goal in the robot frame {goal_ahead}");
+}

@@ -81,7 +81,7 @@ pub fn same_episodes<E: Env + Clone>(env: E, n: usize, steps: u32, tol: f32, kni
             .filter(|&i| {
                 a[i * w..(i + 1) * w].iter().zip(&b[i * w..(i + 1) * w]).any(|(x, y)| {
                     let (fx, fy) = (f32::from_bits(*x), f32::from_bits(*y));
-                    x != y && !((fx - fy).abs() <= tol * fx.abs().max(1.0))
+                    x != y && ((fx - fy).is_nan() || (fx - fy).abs() > tol * fx.abs().max(1.0))
                 })
             })
             .count()

@@ -63,8 +63,8 @@ fn one_step_from_every_recorded_state_matches_gymnasium() {
         let out = env.outputs().unwrap();
         let (mut obs_err, mut rew_err) = (0.0f64, 0.0f64);
         for i in 0..states.len() {
-            for k in 0..3 {
-                obs_err = obs_err.max((out.obs[3 * i + k] as f64 - want_obs[i][k]).abs());
+            for (k, want) in want_obs[i].iter().enumerate() {
+                obs_err = obs_err.max((out.obs[3 * i + k] as f64 - want).abs());
             }
             let r = want_reward[i];
             rew_err = rew_err.max((out.reward[i] as f64 - r).abs() / r.abs().max(1.0));

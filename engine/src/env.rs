@@ -114,7 +114,7 @@ pub fn step_lanes<E: Env>(
     for (((state, a), (obs, priv_obs)), (reward, flags)) in lanes.zip(outs).zip(results) {
         let r = step(state, a, obs, priv_obs);
         *reward = r.reward;
-        *flags = (r.terminated as u32) * FLAG_TERMINATED | (r.success as u32) * FLAG_SUCCESS;
+        *flags = ((r.terminated as u32) * FLAG_TERMINATED) | ((r.success as u32) * FLAG_SUCCESS);
     }
     // Most words (an episode's layout) do not change in a step: writing only those that did
     // keeps their cache lines clean, which at large N saves memory bandwidth.

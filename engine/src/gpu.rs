@@ -84,7 +84,7 @@ impl<E: Env> GpuRuntime<E> {
         let f = 4u64;
         let n64 = n as u64;
         let state_bytes = n64 * std::mem::size_of::<E::State>() as u64;
-        if state_bytes > limits.max_storage_buffer_binding_size as u64 {
+        if state_bytes > limits.max_storage_buffer_binding_size {
             return Err(Error::Invalid {
                 field: "num_envs".into(),
                 reason: format!(

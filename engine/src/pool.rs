@@ -153,7 +153,7 @@ fn work(sh: &Shared) {
         while sh.generation.load(Ordering::Acquire) == seen {
             spins = spins.wrapping_add(1);
             std::hint::spin_loop();
-            if spins % 64 == 0 && idle.elapsed() > SPIN {
+            if spins.is_multiple_of(64) && idle.elapsed() > SPIN {
                 let mut g = sh.sleep.lock().unwrap();
                 while sh.generation.load(Ordering::Acquire) == seen {
                     g = sh.wake.wait(g).unwrap();

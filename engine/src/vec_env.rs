@@ -94,6 +94,8 @@ impl Outputs {
     }
 }
 
+// One per batch of thousands of envs: the variants' sizes do not matter.
+#[allow(clippy::large_enum_variant)]
 enum Inner<E: Env> {
     Cpu(CpuRuntime<E>),
     Gpu(GpuRuntime<E>),
