@@ -27,6 +27,22 @@ struct RuntimeUniform {
     _pad: [u32; 2],
 }
 
+/// The device buffers of a batch on the GPU backend, for device-to-device copies (a learner's
+/// tensors in, actions out) with no host round trip. Layouts are those of [`Outputs`]
+/// (`[N, dim]` row-major f32; flags u32; episodes as [`Episode`]); `actions` is `[N, action_dim]`
+/// f32, read by [`BatchEnv::step_device_actions`](crate::BatchEnv::step_device_actions).
+/// Buffers may be padded past their `N x dim` values.
+pub struct GpuBuffers<'a> {
+    pub states: &'a wgpu::Buffer,
+    pub actions: &'a wgpu::Buffer,
+    pub obs: &'a wgpu::Buffer,
+    pub priv_obs: &'a wgpu::Buffer,
+    pub reward: &'a wgpu::Buffer,
+    pub flags: &'a wgpu::Buffer,
+    pub final_obs: &'a wgpu::Buffer,
+    pub episodes: &'a wgpu::Buffer,
+}
+
 pub(crate) struct GpuRuntime<E: Env> {
     ctx: &'static GpuContext,
     n: usize,
@@ -218,9 +234,19 @@ impl<E: Env> GpuRuntime<E> {
     }
 
     pub(crate) fn step_actions(&mut self, actions: &[f32]) {
-        self.set_policy(0, 0.0);
         self.ctx.queue.write_buffer(&self.actions, 0, bytemuck::cast_slice(actions));
+        self.step_device_actions();
+    }
+
+    /// One step with the actions already in the device buffer.
+    pub(crate) fn step_device_actions(&mut self) {
+        self.set_policy(0, 0.0);
         self.dispatch(&self.step_pipe, 1);
+    }
+
+    pub(crate) fn buffers(&self) -> GpuBuffers<'_> {
+        let [obs, priv_obs, reward, flags, final_obs, episodes] = &self.outputs;
+        GpuBuffers { states: &self.states, actions: &self.actions, obs, priv_obs, reward, flags, final_obs, episodes }
     }
 
     pub(crate) fn step_policy(&mut self, policy: Policy, steps: u32) -> Result<(), Error> {
@@ -384,10 +410,9 @@ fn env_expert(s: State, noise: f32, r: ptr<function, Rng>) -> array<f32, ACT_DIM
         let Some(ctx) = crate::testing::gpu_or_skip("device non-finite actions") else { return };
         let mut rt = GpuRuntime::new(&Tiny, ctx, 3, 0).unwrap();
         rt.reset();
-        rt.set_policy(0, 0.0);
         // Written straight into the device buffer, as a learner's actions would be.
-        ctx.queue.write_buffer(&rt.actions, 0, bytemuck::cast_slice(&[0.5f32, f32::NAN, f32::NEG_INFINITY]));
-        rt.dispatch(&rt.step_pipe, 1);
+        ctx.queue.write_buffer(rt.buffers().actions, 0, bytemuck::cast_slice(&[0.5f32, f32::NAN, f32::NEG_INFINITY]));
+        rt.step_device_actions();
         let flags = rt.outputs().unwrap().flags.clone();
         let x: Vec<f32> = rt.get_state().unwrap().iter().map(|s| s.x).collect();
         assert_eq!(x, vec![0.5, 0.0, 0.0]);

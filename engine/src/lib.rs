@@ -28,6 +28,6 @@ pub use env::{
     FLAG_TRUNCATED, LANES,
 };
 pub use error::Error;
-pub use gpu::env_kernel;
+pub use gpu::{env_kernel, GpuBuffers};
 pub use spec::{ActionBound, EnvSpec, FieldKind, StateField};
 pub use vec_env::{BatchEnv, Episode, Outputs, Policy, VecEnv};

@@ -10,7 +10,7 @@
 use crate::backend::Backend;
 use crate::cpu::CpuRuntime;
 use crate::env::{Env, FLAG_SUCCESS, FLAG_TERMINATED, FLAG_TRUNCATED};
-use crate::gpu::GpuRuntime;
+use crate::gpu::{GpuBuffers, GpuRuntime};
 use crate::spec::EnvSpec;
 use crate::Error;
 
@@ -202,6 +202,12 @@ pub trait BatchEnv {
     fn step(&mut self, actions: &[f32]) -> Result<(), Error>;
     /// `steps` steps with actions chosen next to the simulation; on the GPU one submit.
     fn step_policy(&mut self, policy: Policy, steps: u32) -> Result<(), Error>;
+    /// One step with the actions already in [`GpuBuffers::actions`] (put there on the device, e.g.
+    /// by a learner's copy). NaN/Inf entries are replaced by 0 and flagged with
+    /// `FLAG_NONFINITE_ACTION` in that env's flags; out-of-range ones are clipped. GPU only.
+    fn step_device_actions(&mut self) -> Result<(), Error>;
+    /// The device buffers on the GPU backend (`None` on the CPU).
+    fn gpu_buffers(&self) -> Option<GpuBuffers<'_>>;
     /// Waits until submitted work is done (a no-op on the CPU).
     fn sync(&mut self) -> Result<(), Error>;
     /// The outputs of the last step (read back from the GPU when on it).
@@ -244,6 +250,24 @@ impl<E: Env> BatchEnv for VecEnv<E> {
                 Ok(())
             }
             Inner::Gpu(r) => r.step_policy(policy, steps),
+        }
+    }
+    fn step_device_actions(&mut self) -> Result<(), Error> {
+        match &mut self.inner {
+            Inner::Cpu(_) => Err(Error::Invalid {
+                field: "backend".into(),
+                reason: "device-resident actions exist on the gpu backend only; use step() on the cpu".into(),
+            }),
+            Inner::Gpu(r) => {
+                r.step_device_actions();
+                Ok(())
+            }
+        }
+    }
+    fn gpu_buffers(&self) -> Option<GpuBuffers<'_>> {
+        match &self.inner {
+            Inner::Cpu(_) => None,
+            Inner::Gpu(r) => Some(r.buffers()),
         }
     }
     fn sync(&mut self) -> Result<(), Error> {
