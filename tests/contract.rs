@@ -89,6 +89,11 @@ pub fn same_episodes<E: Env + Clone>(env: E, n: usize, steps: u32, tol: f32, kni
     let resets = differ(&c.state_words().unwrap(), &g.state_words().unwrap());
     c.step_policy(Policy::Random, steps).unwrap();
     g.step_policy(Policy::Random, steps).unwrap();
+    // The actions the runtime's policy chose are reported, and are the same on both backends.
+    let (ca, ga) = (c.outputs().unwrap().actions.clone(), g.outputs().unwrap().actions.clone());
+    assert!(common::max_abs_diff(&ca, &ga) <= 1e-6, "{name}: random policy actions differ");
+    let bounds = env.spec().actions;
+    assert!(ca.iter().enumerate().all(|(k, a)| (bounds[k % bounds.len()].low..=bounds[k % bounds.len()].high).contains(a)));
     let rollouts = differ(&c.state_words().unwrap(), &g.state_words().unwrap());
     println!("{name}: of {n} envs, {resets} initial states and {rollouts} states after {steps} random steps differ");
     let allowed = (knife_edges * n as f64).ceil() as usize;

@@ -17,8 +17,6 @@ pub(crate) struct CpuRuntime<E: Env> {
     words: usize,
     /// `blocks x words x LANES`.
     state: Vec<u32>,
-    /// Actions chosen by a runtime policy, `[N, action_dim]`.
-    policy_actions: Vec<f32>,
     pub(crate) out: Outputs,
     _env: std::marker::PhantomData<E>,
 }
@@ -33,7 +31,6 @@ impl<E: Env> CpuRuntime<E> {
             seed,
             words,
             state: vec![0; blocks * words * LANES],
-            policy_actions: vec![0.0; n * spec.action_dim()],
             out: Outputs::new(spec, n),
             _env: std::marker::PhantomData,
         }
@@ -94,7 +91,7 @@ impl<E: Env> CpuRuntime<E> {
         let (seed, max_steps) = (self.seed, spec.max_episode_steps);
         let out = &mut self.out;
         let state = Chunks::new(&mut self.state, words * LANES);
-        let scratch = Chunks::new(&mut self.policy_actions, LANES * ad);
+        let applied = Chunks::new(&mut out.actions, LANES * ad);
         let obs = Chunks::new(&mut out.obs, LANES * od);
         let priv_obs = Chunks::new(&mut out.priv_obs, LANES * pd);
         let reward = Chunks::new(&mut out.reward, LANES);
@@ -104,10 +101,10 @@ impl<E: Env> CpuRuntime<E> {
         Pool::global().run(reward.count, &|first_block, end_block| {
             for b in first_block..end_block {
                 // SAFETY: the pool hands each block index to exactly one thread.
-                let (state, scratch, obs, priv_obs, reward, flags, final_obs, episodes) = unsafe {
+                let (state, applied, obs, priv_obs, reward, flags, final_obs, episodes) = unsafe {
                     (
                         state.get(b),
-                        scratch.get(b),
+                        applied.get(b),
                         obs.get(b),
                         priv_obs.get(b),
                         reward.get(b),
@@ -125,7 +122,7 @@ impl<E: Env> CpuRuntime<E> {
                     max_steps,
                     first,
                     actions,
-                    scratch,
+                    applied,
                     state,
                     obs,
                     priv_obs,
@@ -180,7 +177,8 @@ struct BlockJob<'a, E: Env> {
     first: usize,
     /// Host actions of this block, or `None` to take them from `policy`.
     actions: Option<&'a [f32]>,
-    scratch: &'a mut [f32],
+    /// The block's rows of `Outputs::actions`: the actions this step applies.
+    applied: &'a mut [f32],
     state: &'a mut [u32],
     obs: &'a mut [f32],
     priv_obs: &'a mut [f32],
@@ -218,7 +216,7 @@ fn block_pass<E: Env>(job: BlockJob<'_, E>) {
         max_steps,
         first,
         actions,
-        scratch,
+        applied,
         state,
         obs,
         priv_obs,
@@ -229,14 +227,11 @@ fn block_pass<E: Env>(job: BlockJob<'_, E>) {
     } = job;
     let spec = env.spec();
     let (od, pd, lanes) = (spec.obs_dim(), spec.priv_dim(), reward.len());
-    let actions: &[f32] = match actions {
-        Some(a) => a,
-        None => {
-            choose_actions(env, policy, seed, first, state, episodes, scratch);
-            scratch
-        }
-    };
-    env.step_block(Block { lanes, state, actions, obs, priv_obs, reward, flags });
+    match actions {
+        Some(a) => applied.copy_from_slice(a),
+        None => choose_actions(env, policy, seed, first, state, episodes, applied),
+    }
+    env.step_block(Block { lanes, state, actions: applied, obs, priv_obs, reward, flags });
     for ((e, r), f) in episodes.iter_mut().zip(reward.iter()).zip(flags.iter_mut()) {
         e.length += 1;
         e.ret += *r;
@@ -262,7 +257,7 @@ fn block_pass<E: Env>(job: BlockJob<'_, E>) {
     }
 }
 
-/// Fills `scratch` with the block's actions under a runtime policy.
+/// Fills `actions` with the block's actions under a runtime policy.
 #[inline(always)]
 fn choose_actions<E: Env>(
     env: &E,
@@ -271,18 +266,18 @@ fn choose_actions<E: Env>(
     first: usize,
     state: &[u32],
     episodes: &[Episode],
-    scratch: &mut [f32],
+    actions: &mut [f32],
 ) {
     let bounds = env.spec().actions;
     let ad = bounds.len();
     match policy {
-        Policy::Zero => scratch.fill(0.0),
+        Policy::Zero => actions.fill(0.0),
         Policy::Random => {
             for (l, e) in episodes.iter().enumerate() {
                 let mut d = Draws::new(seed, STREAM_POLICY, (first + l) as u32, e.index);
                 d.next = e.length * ad as u32;
                 for (k, b) in bounds.iter().enumerate() {
-                    scratch[l * ad + k] = d.uniform(b.low, b.high);
+                    actions[l * ad + k] = d.uniform(b.low, b.high);
                 }
             }
         }
@@ -291,7 +286,7 @@ fn choose_actions<E: Env>(
                 let s: E::State = load_lane(state, l);
                 let mut d = Draws::new(seed, STREAM_EXPERT, (first + l) as u32, e.index);
                 d.next = e.length * EXPERT_DRAWS_PER_STEP;
-                let a = &mut scratch[l * ad..(l + 1) * ad];
+                let a = &mut actions[l * ad..(l + 1) * ad];
                 env.expert(&s, noise, &mut d, a);
                 for (x, b) in a.iter_mut().zip(bounds) {
                     *x = clip(*x, b.low, b.high);

@@ -135,7 +135,7 @@ impl<E: Env> GpuRuntime<E> {
         let staging = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("staging"),
             // Buffers are padded (see `storage`), so the staging size comes from their real sizes.
-            size: outputs.iter().map(|b| b.size()).sum::<u64>().max(states.size()),
+            size: (outputs.iter().map(|b| b.size()).sum::<u64>() + actions.size()).max(states.size()),
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
@@ -155,7 +155,7 @@ impl<E: Env> GpuRuntime<E> {
             entry(0, wgpu::BufferBindingType::Uniform),
             entry(1, wgpu::BufferBindingType::Uniform),
             entry(2, rw),
-            entry(3, wgpu::BufferBindingType::Storage { read_only: true }),
+            entry(3, rw),
         ];
         entries.extend((0..6).map(|k| entry(4 + k, rw)));
         let layout =
@@ -290,7 +290,9 @@ impl<E: Env> GpuRuntime<E> {
     }
 
     pub(crate) fn outputs(&mut self) -> Result<&Outputs, Error> {
-        let parts = self.read_back(&self.outputs.iter().collect::<Vec<_>>())?;
+        let mut buffers: Vec<&wgpu::Buffer> = self.outputs.iter().collect();
+        buffers.push(&self.actions);
+        let parts = self.read_back(&buffers)?;
         fn copy<T: bytemuck::Pod>(dst: &mut [T], src: &[u8]) {
             let n = dst.len();
             dst.copy_from_slice(&bytemuck::pod_collect_to_vec::<u8, T>(src)[..n]);
@@ -302,6 +304,7 @@ impl<E: Env> GpuRuntime<E> {
         copy(&mut o.flags, &parts[3]);
         copy(&mut o.final_obs, &parts[4]);
         copy(&mut o.episodes, &parts[5]);
+        copy(&mut o.actions, &parts[6]);
         Ok(&self.out)
     }
 

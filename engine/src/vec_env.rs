@@ -60,6 +60,9 @@ impl std::str::FromStr for Policy {
 /// Host copies of every per-step output, `[N, dim]` row-major.
 #[derive(Clone, Debug, Default)]
 pub struct Outputs {
+    /// The actions of the last step: host or device actions as given (the env clips them), or
+    /// what the runtime's policy chose, within the bounds.
+    pub actions: Vec<f32>,
     pub obs: Vec<f32>,
     pub priv_obs: Vec<f32>,
     pub reward: Vec<f32>,
@@ -72,6 +75,7 @@ pub struct Outputs {
 impl Outputs {
     pub(crate) fn new(spec: &EnvSpec, n: usize) -> Self {
         Self {
+            actions: vec![0.0; n * spec.action_dim()],
             obs: vec![0.0; n * spec.obs_dim()],
             priv_obs: vec![0.0; n * spec.priv_dim()],
             reward: vec![0.0; n],

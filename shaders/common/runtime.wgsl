@@ -46,7 +46,8 @@ struct StepResult {
 @group(0) @binding(0) var<uniform> rt: Runtime;
 @group(0) @binding(1) var<uniform> params: Params;
 @group(0) @binding(2) var<storage, read_write> states: array<State>;
-@group(0) @binding(3) var<storage, read> actions: array<f32>;
+// Host or device actions in; under a runtime policy the kernel writes the actions it chose.
+@group(0) @binding(3) var<storage, read_write> actions: array<f32>;
 @group(0) @binding(4) var<storage, read_write> obs: array<f32>;
 @group(0) @binding(5) var<storage, read_write> priv_obs: array<f32>;
 @group(0) @binding(6) var<storage, read_write> reward: array<f32>;
@@ -102,6 +103,12 @@ fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     var e = episodes[i];
     e.length = e.length + 1u;
     e.ret = e.ret + r.reward;
+    if rt.policy != POLICY_BUFFER {
+        for (var k = 0u; k < ACT_DIM; k = k + 1u) {
+            let b = action_bounds(k);
+            actions[i * ACT_DIM + k] = clip(action(i, k), b.x, b.y);
+        }
+    }
     var f = select(0u, FLAG_TERMINATED, r.terminated) | select(0u, FLAG_SUCCESS, r.success);
     f = f | select(0u, FLAG_NONFINITE_ACTION, nonfinite_action);
     if !r.terminated && e.length >= rt.max_steps {
