@@ -1,6 +1,8 @@
 //! `wgrl`: the command-line front of the engine. One file per subcommand.
 
 mod bench;
+mod collect;
+mod dataset;
 mod info;
 mod replay;
 
@@ -22,6 +24,11 @@ enum Command {
     Bench(bench::Args),
     /// Steps envs from given states with given actions and prints every output.
     Replay(replay::Args),
+    /// Records complete episodes of a policy to an MCAP file.
+    Collect(collect::Args),
+    /// Looks into episode datasets.
+    #[command(subcommand)]
+    Dataset(dataset::Command),
 }
 
 fn main() -> ExitCode {
@@ -44,6 +51,8 @@ fn main() -> ExitCode {
         Command::Info(a) => info::run(a),
         Command::Bench(a) => bench::run(a, started),
         Command::Replay(a) => replay::run(a),
+        Command::Collect(a) => collect::run(a),
+        Command::Dataset(c) => dataset::run(c),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -204,3 +204,33 @@ fn replay_lists_and_takes_nav_state_fields() {
     let goal_ahead = r["obs"][4][16].as_f64().unwrap();
     assert!((goal_ahead - 2.7).abs() < 1e-5, "goal in the robot frame {goal_ahead}");
 }
+
+#[test]
+fn collect_and_dataset_info() {
+    let path = tmp("collected.mcap");
+    let o = wgrl(&[
+        "collect",
+        "--env",
+        "nav",
+        "--policy",
+        "expert",
+        "--episodes",
+        "12",
+        "--num-envs",
+        "8",
+        "--backend",
+        "cpu",
+        "--out",
+        path.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).starts_with("12 episodes"), "{}", stdout(&o));
+    let o = wgrl(&["dataset", "info", path.to_str().unwrap(), "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(v["episodes"], 12);
+    assert_eq!(v["env"], "nav");
+    assert!(v["success_rate"].as_f64().unwrap() > 0.5);
+    fails_with(&wgrl(&["collect", "--env", "nav", "--out", "x.json"]), "must end in .mcap");
+    fails_with(&wgrl(&["dataset", "info", "/nonexistent/file.mcap"]), "/nonexistent/file.mcap");
+}

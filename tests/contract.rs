@@ -93,7 +93,10 @@ pub fn same_episodes<E: Env + Clone>(env: E, n: usize, steps: u32, tol: f32, kni
     let (ca, ga) = (c.outputs().unwrap().actions.clone(), g.outputs().unwrap().actions.clone());
     assert!(common::max_abs_diff(&ca, &ga) <= 1e-6, "{name}: random policy actions differ");
     let bounds = env.spec().actions;
-    assert!(ca.iter().enumerate().all(|(k, a)| (bounds[k % bounds.len()].low..=bounds[k % bounds.len()].high).contains(a)));
+    assert!(ca
+        .iter()
+        .enumerate()
+        .all(|(k, a)| (bounds[k % bounds.len()].low..=bounds[k % bounds.len()].high).contains(a)));
     let rollouts = differ(&c.state_words().unwrap(), &g.state_words().unwrap());
     println!("{name}: of {n} envs, {resets} initial states and {rollouts} states after {steps} random steps differ");
     let allowed = (knife_edges * n as f64).ceil() as usize;

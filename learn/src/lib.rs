@@ -1,1 +1,4 @@
-//! wgrl-learn: burn learners. The learners issue (#3) fills this crate; it holds no code yet.
+//! wgrl-learn: the learning side of wgrl. Today it holds [`dataset`]: episode datasets in MCAP
+//! (recording from a batch of envs, reading back). The burn learners (issue #3) come here too.
+
+pub mod dataset;

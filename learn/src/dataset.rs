@@ -1,0 +1,578 @@
+//! Episode datasets in MCAP: recording complete episodes from a batch of envs, and reading them
+//! back. The file opens in Foxglove and in the official MCAP readers as it is.
+//!
+//! Layout of a file:
+//! - channel `/rl/step` (JSON, schema `wgrl.Step`): one message per env step with the pre-step
+//!   observation `obs`, `priv_obs`, `action`, `reward`, `terminated`, `truncated`, `success`, and at
+//!   an episode's last step its terminal observation `final_obs`. The channel's metadata names the
+//!   env and its dimensions. `log_time` is simulation time (the run's step count / control rate).
+//! - channel `/rl/episode` (JSON, schema `wgrl.Episode`): one summary message per episode.
+//! - one Metadata record named `episode` per episode (env, seed, env index, episode index, length,
+//!   return, success, policy, noise), written when the file is finished.
+//! - the run's configuration as the attachment `config.json`.
+//!
+//! Only complete episodes are written. Messages are the source of truth when reading: an episode
+//! is complete when its last step (terminated or truncated) has been read, so the complete
+//! episodes before any damage in a truncated or corrupt file are still usable.
+
+use std::collections::{BTreeMap, HashMap};
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::thread::JoinHandle;
+
+use serde_json::{json, Value};
+use wgrl_engine::{BatchEnv, EnvSpec, Policy};
+
+pub const STEP_TOPIC: &str = "/rl/step";
+pub const EPISODE_TOPIC: &str = "/rl/episode";
+
+/// JSON Schema of the `/rl/step` messages.
+pub const STEP_SCHEMA: &str = r#"{
+  "title": "wgrl.Step",
+  "description": "One step of one env: the observation before the step, the action, and what followed",
+  "type": "object",
+  "properties": {
+    "env": {"type": "integer", "description": "env index in the batch"},
+    "episode": {"type": "integer", "description": "episode index of that env"},
+    "t": {"type": "integer", "description": "step within the episode"},
+    "obs": {"type": "array", "items": {"type": "number"}},
+    "priv_obs": {"type": "array", "items": {"type": "number"}},
+    "action": {"type": "array", "items": {"type": "number"}},
+    "reward": {"type": "number"},
+    "terminated": {"type": "boolean"},
+    "truncated": {"type": "boolean"},
+    "success": {"type": "boolean"},
+    "final_obs": {"type": "array", "items": {"type": "number"}, "description": "terminal observation, at the last step only"}
+  },
+  "required": ["env", "episode", "t", "obs", "priv_obs", "action", "reward", "terminated", "truncated", "success"],
+  "additionalProperties": false
+}"#;
+
+/// JSON Schema of the `/rl/episode` messages.
+pub const EPISODE_SCHEMA: &str = r#"{
+  "title": "wgrl.Episode",
+  "type": "object",
+  "properties": {
+    "env": {"type": "integer"},
+    "episode": {"type": "integer"},
+    "length": {"type": "integer"},
+    "return": {"type": "number"},
+    "success": {"type": "boolean"},
+    "terminated": {"type": "boolean"},
+    "truncated": {"type": "boolean"}
+  },
+  "required": ["env", "episode", "length", "return", "success", "terminated", "truncated"],
+  "additionalProperties": false
+}"#;
+
+/// Everything that can go wrong with a dataset file, naming the file.
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{path}: not a readable MCAP file: {message}")]
+    Mcap { path: PathBuf, message: String },
+    #[error("{path}: {message}")]
+    Format { path: PathBuf, message: String },
+    #[error(transparent)]
+    Engine(#[from] wgrl_engine::Error),
+}
+
+/// One complete episode.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Episode {
+    pub env_index: u32,
+    pub index: u32,
+    /// `(len + 1) x obs_dim`: the observation before every step, then the terminal one.
+    pub obs: Vec<f32>,
+    /// `len x priv_dim`: the privileged observation before every step.
+    pub priv_obs: Vec<f32>,
+    /// `len x action_dim`.
+    pub actions: Vec<f32>,
+    pub rewards: Vec<f32>,
+    /// Per step (true at most at the last).
+    pub success: Vec<bool>,
+    /// How the episode ended: an MDP terminal, else the time limit.
+    pub terminated: bool,
+    /// Global step count of the run when the episode began (its simulation start time).
+    pub start_step: u64,
+}
+
+impl Episode {
+    pub fn len(&self) -> usize {
+        self.rewards.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.rewards.is_empty()
+    }
+    pub fn ret(&self) -> f64 {
+        self.rewards.iter().map(|&r| r as f64).sum()
+    }
+    /// Whether the episode succeeded (at its last step).
+    pub fn succeeded(&self) -> bool {
+        self.success.last().copied().unwrap_or(false)
+    }
+}
+
+/// What a file says about the run that produced it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RunInfo {
+    pub env: String,
+    pub obs_dim: usize,
+    pub priv_dim: usize,
+    pub action_dim: usize,
+    pub control_hz: f32,
+    pub seed: u32,
+    pub policy: String,
+    pub noise: f32,
+}
+
+impl RunInfo {
+    pub fn new(spec: &EnvSpec, seed: u32, policy: &str, noise: f32) -> Self {
+        Self {
+            env: spec.name.to_string(),
+            obs_dim: spec.obs_dim(),
+            priv_dim: spec.priv_dim(),
+            action_dim: spec.action_dim(),
+            control_hz: spec.control_hz,
+            seed,
+            policy: policy.to_string(),
+            noise,
+        }
+    }
+
+    fn channel_metadata(&self) -> BTreeMap<String, String> {
+        BTreeMap::from([
+            ("env".into(), self.env.clone()),
+            ("obs_dim".into(), self.obs_dim.to_string()),
+            ("priv_dim".into(), self.priv_dim.to_string()),
+            ("action_dim".into(), self.action_dim.to_string()),
+            ("control_hz".into(), self.control_hz.to_string()),
+            ("seed".into(), self.seed.to_string()),
+            ("policy".into(), self.policy.clone()),
+            ("noise".into(), self.noise.to_string()),
+        ])
+    }
+
+    fn from_channel_metadata(m: &BTreeMap<String, String>) -> Result<Self, String> {
+        let get = |k: &str| m.get(k).ok_or_else(|| format!("channel {STEP_TOPIC} lacks metadata '{k}'"));
+        let num =
+            |k: &str| -> Result<f64, String> { get(k)?.parse().map_err(|_| format!("metadata '{k}' is not a number")) };
+        Ok(Self {
+            env: get("env")?.clone(),
+            obs_dim: num("obs_dim")? as usize,
+            priv_dim: num("priv_dim")? as usize,
+            action_dim: num("action_dim")? as usize,
+            control_hz: num("control_hz")? as f32,
+            seed: num("seed")? as u32,
+            policy: get("policy")?.clone(),
+            noise: num("noise")? as f32,
+        })
+    }
+}
+
+/// Writes episodes to an MCAP file from a thread of its own, so serialization and compression
+/// do not hold up the simulation. The file is written as `<path>.partial` and renamed to `path`
+/// when finished; a run that dies leaves the `.partial` file, readable up to the damage.
+pub struct Recorder {
+    tx: Option<mpsc::SyncSender<Vec<Episode>>>,
+    thread: Option<JoinHandle<Result<u64, DatasetError>>>,
+    path: PathBuf,
+}
+
+impl Recorder {
+    /// Starts a file for episodes of `info`'s run, with `config` attached as `config.json`.
+    pub fn create(path: &Path, info: RunInfo, config: &Value) -> Result<Self, DatasetError> {
+        let partial = PathBuf::from(format!("{}.partial", path.display()));
+        let file =
+            std::fs::File::create(&partial).map_err(|source| DatasetError::Io { path: partial.clone(), source })?;
+        let mcap_err = |e: mcap::McapError| DatasetError::Mcap { path: partial.clone(), message: e.to_string() };
+        let mut w = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .chunk_size(Some(4 << 20))
+            .profile("")
+            .library("wgrl")
+            .create(BufWriter::new(file))
+            .map_err(mcap_err)?;
+        let step_schema = w.add_schema("wgrl.Step", "jsonschema", STEP_SCHEMA.as_bytes()).map_err(mcap_err)?;
+        let episode_schema = w.add_schema("wgrl.Episode", "jsonschema", EPISODE_SCHEMA.as_bytes()).map_err(mcap_err)?;
+        let meta = info.channel_metadata();
+        let step = w.add_channel(step_schema, STEP_TOPIC, "json", &meta).map_err(mcap_err)?;
+        let episode = w.add_channel(episode_schema, EPISODE_TOPIC, "json", &meta).map_err(mcap_err)?;
+        w.attach(&mcap::Attachment {
+            log_time: 0,
+            create_time: 0,
+            name: "config.json".into(),
+            media_type: "application/json".into(),
+            data: serde_json::to_vec_pretty(config).expect("JSON").into(),
+        })
+        .map_err(mcap_err)?;
+        // A bounded queue: if the writer falls behind, the simulation waits rather than memory grows.
+        let (tx, rx) = mpsc::sync_channel::<Vec<Episode>>(256);
+        let final_path = path.to_path_buf();
+        let thread = std::thread::Builder::new()
+            .name("wgrl-recorder".into())
+            .spawn(move || write_all(w, rx, info, step, episode, partial, final_path))
+            .map_err(|source| DatasetError::Io { path: path.to_path_buf(), source })?;
+        Ok(Self { tx: Some(tx), thread: Some(thread), path: path.to_path_buf() })
+    }
+
+    /// Queues complete episodes for writing.
+    pub fn write(&mut self, episodes: Vec<Episode>) -> Result<(), DatasetError> {
+        if episodes.is_empty() {
+            return Ok(());
+        }
+        let tx = self.tx.as_ref().expect("recorder is open");
+        if tx.send(episodes).is_err() {
+            // The writer stopped: its error says why.
+            return Err(self.join().err().unwrap_or_else(|| DatasetError::Format {
+                path: self.path.clone(),
+                message: "the recorder thread stopped".into(),
+            }));
+        }
+        Ok(())
+    }
+
+    /// Writes what is queued, the per-episode metadata and the summary, and renames the file
+    /// into place. Returns the file's size in bytes.
+    pub fn finish(mut self) -> Result<u64, DatasetError> {
+        self.join()
+    }
+
+    fn join(&mut self) -> Result<u64, DatasetError> {
+        self.tx.take();
+        match self.thread.take() {
+            Some(t) => t.join().unwrap_or_else(|_| {
+                Err(DatasetError::Format { path: self.path.clone(), message: "the recorder thread panicked".into() })
+            }),
+            None => Ok(0),
+        }
+    }
+}
+
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        let _ = self.join();
+    }
+}
+
+fn write_all(
+    mut w: mcap::Writer<BufWriter<std::fs::File>>,
+    rx: mpsc::Receiver<Vec<Episode>>,
+    info: RunInfo,
+    step: u16,
+    episode: u16,
+    partial: PathBuf,
+    path: PathBuf,
+) -> Result<u64, DatasetError> {
+    let mcap_err = |e: mcap::McapError| DatasetError::Mcap { path: partial.clone(), message: e.to_string() };
+    let ns_per_step = 1e9 / info.control_hz as f64;
+    let (od, pd, ad) = (info.obs_dim, info.priv_dim, info.action_dim);
+    let mut sequence = 0u32;
+    let mut summaries = Vec::new();
+    for batch in rx {
+        for ep in batch {
+            let n = ep.len();
+            for t in 0..n {
+                let last = t + 1 == n;
+                let mut msg = json!({
+                    "env": ep.env_index,
+                    "episode": ep.index,
+                    "t": t,
+                    "obs": &ep.obs[t * od..(t + 1) * od],
+                    "priv_obs": &ep.priv_obs[t * pd..(t + 1) * pd],
+                    "action": &ep.actions[t * ad..(t + 1) * ad],
+                    "reward": ep.rewards[t],
+                    "terminated": last && ep.terminated,
+                    "truncated": last && !ep.terminated,
+                    "success": ep.success[t],
+                });
+                if last {
+                    msg["final_obs"] = json!(&ep.obs[n * od..(n + 1) * od]);
+                }
+                let time = ((ep.start_step + t as u64) as f64 * ns_per_step) as u64;
+                let header =
+                    mcap::records::MessageHeader { channel_id: step, sequence, log_time: time, publish_time: time };
+                w.write_to_known_channel(&header, &serde_json::to_vec(&msg).expect("JSON")).map_err(mcap_err)?;
+                sequence = sequence.wrapping_add(1);
+            }
+            let summary = json!({
+                "env": ep.env_index,
+                "episode": ep.index,
+                "length": n,
+                "return": ep.ret(),
+                "success": ep.succeeded(),
+                "terminated": ep.terminated,
+                "truncated": !ep.terminated,
+            });
+            let time = ((ep.start_step + n as u64) as f64 * ns_per_step) as u64;
+            let header =
+                mcap::records::MessageHeader { channel_id: episode, sequence, log_time: time, publish_time: time };
+            w.write_to_known_channel(&header, &serde_json::to_vec(&summary).expect("JSON")).map_err(mcap_err)?;
+            sequence = sequence.wrapping_add(1);
+            summaries.push((ep.env_index, ep.index, n, ep.ret(), ep.succeeded()));
+        }
+    }
+    // Metadata records end chunks, so they are written together at the end, one per episode.
+    for (env_index, index, length, ret, success) in summaries {
+        let metadata = BTreeMap::from([
+            ("env".to_string(), info.env.clone()),
+            ("seed".to_string(), info.seed.to_string()),
+            ("env_index".to_string(), env_index.to_string()),
+            ("episode_index".to_string(), index.to_string()),
+            ("length".to_string(), length.to_string()),
+            ("return".to_string(), ret.to_string()),
+            ("success".to_string(), success.to_string()),
+            ("policy".to_string(), info.policy.clone()),
+            ("noise".to_string(), info.noise.to_string()),
+        ]);
+        w.write_metadata(&mcap::records::Metadata { name: "episode".into(), metadata }).map_err(mcap_err)?;
+    }
+    w.finish().map_err(mcap_err)?;
+    drop(w);
+    std::fs::rename(&partial, &path).map_err(|source| DatasetError::Io { path: path.clone(), source })?;
+    std::fs::metadata(&path).map(|m| m.len()).map_err(|source| DatasetError::Io { path, source })
+}
+
+/// What a collection did.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CollectStats {
+    pub episodes: usize,
+    pub steps: u64,
+    /// Env steps simulated (including those of episodes left unfinished at the end).
+    pub simulated_steps: u64,
+    pub interrupted: bool,
+}
+
+/// An episode being recorded.
+#[derive(Default)]
+struct Running {
+    obs: Vec<f32>,
+    priv_obs: Vec<f32>,
+    actions: Vec<f32>,
+    rewards: Vec<f32>,
+    success: Vec<bool>,
+    start_step: u64,
+}
+
+/// Runs `env` under `policy` until `episodes` episodes are complete (or `stop` is set, e.g. by
+/// Ctrl-C) and hands each complete episode to `recorder`, in completion order. Each step reads
+/// the batch's outputs back once (one mapped copy on the GPU).
+pub fn collect(
+    env: &mut dyn BatchEnv,
+    policy: Policy,
+    episodes: usize,
+    recorder: &mut Recorder,
+    stop: &AtomicBool,
+) -> Result<CollectStats, DatasetError> {
+    let spec = env.spec().clone();
+    let (n, od, pd, ad) = (env.num_envs(), spec.obs_dim(), spec.priv_dim(), spec.action_dim());
+    let mut running: Vec<Running> = (0..n).map(|_| Running::default()).collect();
+    {
+        let out = env.outputs()?;
+        for (i, r) in running.iter_mut().enumerate() {
+            r.obs.extend_from_slice(&out.obs[i * od..(i + 1) * od]);
+            r.priv_obs.extend_from_slice(&out.priv_obs[i * pd..(i + 1) * pd]);
+        }
+    }
+    let mut stats = CollectStats { episodes: 0, steps: 0, simulated_steps: 0, interrupted: false };
+    let mut step = 0u64;
+    while stats.episodes < episodes {
+        if stop.load(Ordering::Relaxed) {
+            stats.interrupted = true;
+            break;
+        }
+        env.step_policy(policy, 1)?;
+        step += 1;
+        stats.simulated_steps += n as u64;
+        let out = env.outputs()?;
+        let mut done = Vec::new();
+        for (i, r) in running.iter_mut().enumerate() {
+            r.actions.extend_from_slice(&out.actions[i * ad..(i + 1) * ad]);
+            r.rewards.push(out.reward[i]);
+            r.success.push(out.success(i));
+            if !out.done(i) {
+                r.obs.extend_from_slice(&out.obs[i * od..(i + 1) * od]);
+                r.priv_obs.extend_from_slice(&out.priv_obs[i * pd..(i + 1) * pd]);
+                continue;
+            }
+            r.obs.extend_from_slice(&out.final_obs[i * od..(i + 1) * od]);
+            let next = Running {
+                obs: out.obs[i * od..(i + 1) * od].to_vec(),
+                priv_obs: out.priv_obs[i * pd..(i + 1) * pd].to_vec(),
+                start_step: step,
+                ..Running::default()
+            };
+            let r = std::mem::replace(r, next);
+            if stats.episodes + done.len() < episodes {
+                stats.steps += r.rewards.len() as u64;
+                done.push(Episode {
+                    env_index: i as u32,
+                    index: out.episodes[i].index - 1,
+                    obs: r.obs,
+                    priv_obs: r.priv_obs,
+                    actions: r.actions,
+                    rewards: r.rewards,
+                    success: r.success,
+                    terminated: out.terminated(i),
+                    start_step: r.start_step,
+                });
+            }
+        }
+        stats.episodes += done.len();
+        recorder.write(done)?;
+    }
+    Ok(stats)
+}
+
+/// A dataset read back from a file.
+#[derive(Clone, Debug)]
+pub struct Dataset {
+    pub info: RunInfo,
+    /// Complete episodes, in file order.
+    pub episodes: Vec<Episode>,
+    /// Set when the file is truncated or corrupt: what went wrong and how much was readable.
+    /// The episodes above are the complete ones before the damage.
+    pub damage: Option<String>,
+}
+
+impl Dataset {
+    pub fn steps(&self) -> usize {
+        self.episodes.iter().map(Episode::len).sum()
+    }
+}
+
+fn parse_f32s(v: &Value, what: &str, dim: usize) -> Result<Vec<f32>, String> {
+    let a = v.as_array().ok_or_else(|| format!("'{what}' is not an array"))?;
+    if a.len() != dim {
+        return Err(format!("'{what}' has {} values, the channel says {dim}", a.len()));
+    }
+    a.iter().map(|x| x.as_f64().map(|x| x as f32).ok_or_else(|| format!("'{what}' holds a non-number"))).collect()
+}
+
+/// Reads every complete episode of a file. A damaged file is not an error: the complete
+/// episodes before the damage are returned, with `damage` saying what happened.
+pub fn read(path: &Path) -> Result<Dataset, DatasetError> {
+    let bytes = std::fs::read(path).map_err(|source| DatasetError::Io { path: path.into(), source })?;
+    let format = |message: String| DatasetError::Format { path: path.into(), message };
+    let records = mcap::read::ChunkFlattener::new(&bytes)
+        .map_err(|e| DatasetError::Mcap { path: path.into(), message: e.to_string() })?;
+    let mut topics: HashMap<u16, String> = HashMap::new();
+    let mut info: Option<RunInfo> = None;
+    let mut partial: HashMap<(u32, u32), Running> = HashMap::new();
+    let mut episodes = Vec::new();
+    let mut damage = None;
+    let mut messages = 0usize;
+    for record in records {
+        let record = match record {
+            Ok(r) => r,
+            Err(e) => {
+                damage = Some(format!(
+                    "{e} after {messages} messages; {} complete episodes before it are kept",
+                    episodes.len()
+                ));
+                break;
+            }
+        };
+        match record {
+            mcap::records::Record::Channel(c) => {
+                if c.topic == STEP_TOPIC {
+                    info = Some(RunInfo::from_channel_metadata(&c.metadata).map_err(format)?);
+                }
+                topics.insert(c.id, c.topic);
+            }
+            mcap::records::Record::Message { header, data } => {
+                messages += 1;
+                if topics.get(&header.channel_id).map(String::as_str) != Some(STEP_TOPIC) {
+                    continue;
+                }
+                let info =
+                    info.as_ref().ok_or_else(|| format(format!("a step message precedes the {STEP_TOPIC} channel")))?;
+                let m: Value =
+                    serde_json::from_slice(&data).map_err(|e| format(format!("step message {messages}: {e}")))?;
+                let field = |k: &str| m.get(k).ok_or_else(|| format(format!("step message {messages} lacks '{k}'")));
+                let int = |k: &str| {
+                    field(k).and_then(|v| v.as_u64().ok_or_else(|| format(format!("'{k}' is not an integer"))))
+                };
+                let flag = |k: &str| {
+                    field(k).and_then(|v| v.as_bool().ok_or_else(|| format(format!("'{k}' is not a boolean"))))
+                };
+                let key = (int("env")? as u32, int("episode")? as u32);
+                let t = int("t")? as usize;
+                let r = partial.entry(key).or_default();
+                if t != r.rewards.len() {
+                    return Err(format(format!(
+                        "env {} episode {}: step {t} follows step {}",
+                        key.0,
+                        key.1,
+                        r.rewards.len() as i64 - 1
+                    )));
+                }
+                let vec = |k: &str, dim| parse_f32s(field(k)?, k, dim).map_err(format);
+                r.obs.extend(vec("obs", info.obs_dim)?);
+                r.priv_obs.extend(vec("priv_obs", info.priv_dim)?);
+                r.actions.extend(vec("action", info.action_dim)?);
+                r.rewards
+                    .push(field("reward")?.as_f64().ok_or_else(|| format("'reward' is not a number".into()))? as f32);
+                r.success.push(flag("success")?);
+                if t == 0 {
+                    r.start_step = header.log_time;
+                }
+                let (terminated, truncated) = (flag("terminated")?, flag("truncated")?);
+                if terminated || truncated {
+                    let mut r = partial.remove(&key).expect("entry exists");
+                    r.obs.extend(vec("final_obs", info.obs_dim)?);
+                    let start_step = (r.start_step as f64 * info.control_hz as f64 / 1e9).round() as u64;
+                    episodes.push(Episode {
+                        env_index: key.0,
+                        index: key.1,
+                        obs: r.obs,
+                        priv_obs: r.priv_obs,
+                        actions: r.actions,
+                        rewards: r.rewards,
+                        success: r.success,
+                        terminated,
+                        start_step,
+                    });
+                }
+            }
+            _ => {}
+        }
+    }
+    let info = info.ok_or_else(|| match &damage {
+        Some(d) if topics.is_empty() => DatasetError::Mcap { path: path.into(), message: d.clone() },
+        Some(d) => format(format!("no {STEP_TOPIC} channel before the damage: {d}")),
+        None => format(format!("no {STEP_TOPIC} channel: not a wgrl dataset")),
+    })?;
+    Ok(Dataset { info, episodes, damage })
+}
+
+/// `wgrl dataset info`: counts, success rate and return statistics.
+pub fn summary(d: &Dataset) -> Value {
+    let returns: Vec<f64> = d.episodes.iter().map(Episode::ret).collect();
+    let n = returns.len().max(1) as f64;
+    let mean = returns.iter().sum::<f64>() / n;
+    let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
+    let successes = d.episodes.iter().filter(|e| e.succeeded()).count();
+    json!({
+        "env": d.info.env,
+        "policy": d.info.policy,
+        "noise": d.info.noise,
+        "seed": d.info.seed,
+        "episodes": d.episodes.len(),
+        "steps": d.steps(),
+        "success_rate": successes as f64 / n,
+        "terminated": d.episodes.iter().filter(|e| e.terminated).count(),
+        "truncated": d.episodes.iter().filter(|e| !e.terminated).count(),
+        "return": {
+            "mean": mean,
+            "std": std,
+            "min": returns.iter().cloned().fold(f64::INFINITY, f64::min),
+            "max": returns.iter().cloned().fold(f64::NEG_INFINITY, f64::max),
+        },
+        "per_task": { d.info.env.clone(): d.episodes.len() },
+        "damage": d.damage,
+    })
+}

@@ -1,0 +1,77 @@
+//! `wgrl collect`: records complete episodes of a policy to an MCAP dataset. Ctrl-C stops the
+//! collection and still finishes a valid file with the episodes completed so far.
+
+use anyhow::{bail, Context, Result};
+use serde_json::json;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+use wgrl_engine::{Backend, BackendKind, Policy};
+use wgrl_learn::dataset::{collect, Recorder, RunInfo};
+
+#[derive(clap::Args)]
+pub struct Args {
+    #[arg(long)]
+    env: String,
+    /// expert, random or zero.
+    #[arg(long, default_value = "expert")]
+    policy: String,
+    /// Gaussian action noise of the expert (a fraction of the action range).
+    #[arg(long, default_value_t = 0.0)]
+    noise: f32,
+    #[arg(long, default_value_t = 100)]
+    episodes: usize,
+    #[arg(long, default_value_t = 64)]
+    num_envs: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u32,
+    /// cpu, gpu or auto (default: WGRL_BACKEND, else auto).
+    #[arg(long)]
+    backend: Option<String>,
+    #[arg(long)]
+    out: std::path::PathBuf,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    if args.out.extension().and_then(|e| e.to_str()) != Some("mcap") {
+        bail!("--out {}: the dataset file must end in .mcap", args.out.display());
+    }
+    if args.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let mut policy: Policy = args.policy.parse()?;
+    if let Policy::Expert { noise } = &mut policy {
+        *noise = args.noise;
+    }
+    let backend = Backend::select(BackendKind::resolve(args.backend.as_deref().map(str::parse).transpose()?)?)?;
+    let mut env = wgrl_envs::make(&args.env, args.num_envs, args.seed, backend)?;
+    let info = RunInfo::new(env.spec(), args.seed, &args.policy, args.noise);
+    let config = json!({
+        "env": args.env, "policy": args.policy, "noise": args.noise, "episodes": args.episodes,
+        "num_envs": args.num_envs, "seed": args.seed, "backend": backend.name(), "adapter": backend.adapter_name(),
+        "wgrl": env!("CARGO_PKG_VERSION"),
+    });
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed)).context("installing the Ctrl-C handler")?;
+    let mut recorder = Recorder::create(&args.out, info, &config)?;
+    let start = Instant::now();
+    let stats = collect(env.as_mut(), policy, args.episodes, &mut recorder, &stop)?;
+    let bytes = recorder.finish()?;
+    let secs = start.elapsed().as_secs_f64();
+    println!(
+        "{}{} episodes, {} steps of {} on {} ({}) in {secs:.2} s: {:.3e} recorded steps/s ({:.3e} simulated), {} bytes ({:.1} MB per 1e6 steps) -> {}",
+        if stats.interrupted { "interrupted: " } else { "" },
+        stats.episodes,
+        stats.steps,
+        args.env,
+        backend.name(),
+        backend.adapter_name(),
+        stats.steps as f64 / secs,
+        stats.simulated_steps as f64 / secs,
+        bytes,
+        bytes as f64 / stats.steps.max(1) as f64,
+        args.out.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,169 @@
+//! MCAP datasets: collect -> read gives back exactly the transitions the envs produced, every
+//! message validates against its declared schema, damaged files keep their complete episodes,
+//! and Ctrl-C leaves a valid file.
+
+use serde_json::Value;
+use std::sync::atomic::AtomicBool;
+use wgrl_engine::{Backend, Policy};
+use wgrl_learn::dataset::{collect, read, summary, Recorder, RunInfo, EPISODE_SCHEMA, STEP_SCHEMA};
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("wgrl-dataset-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+/// Records `episodes` episodes of `name` under `policy` and returns the file.
+fn record(name: &str, file: &str, n: usize, episodes: usize, policy: Policy) -> std::path::PathBuf {
+    let path = tmp(file);
+    let mut env = wgrl_envs::make(name, n, 3, Backend::Cpu).unwrap();
+    let info = RunInfo::new(env.spec(), 3, "test", 0.0);
+    let mut rec = Recorder::create(&path, info, &serde_json::json!({"test": true})).unwrap();
+    let stats = collect(env.as_mut(), policy, episodes, &mut rec, &AtomicBool::new(false)).unwrap();
+    assert_eq!(stats.episodes, episodes);
+    rec.finish().unwrap();
+    path
+}
+
+/// The same run, stepped by hand: per (env, episode), the observations, actions and rewards.
+struct Expected {
+    obs: Vec<f32>,
+    actions: Vec<f32>,
+    rewards: Vec<f32>,
+}
+
+fn rerun(name: &str, n: usize, steps: usize, policy: Policy) -> std::collections::HashMap<(u32, u32), Expected> {
+    let mut env = wgrl_envs::make(name, n, 3, Backend::Cpu).unwrap();
+    let (od, ad) = (env.spec().obs_dim(), env.spec().action_dim());
+    let mut runs: Vec<Expected> = (0..n)
+        .map(|i| Expected {
+            obs: env.outputs().unwrap().obs[i * od..(i + 1) * od].to_vec(),
+            actions: vec![],
+            rewards: vec![],
+        })
+        .collect();
+    let mut done = std::collections::HashMap::new();
+    for _ in 0..steps {
+        env.step_policy(policy, 1).unwrap();
+        let out = env.outputs().unwrap();
+        for (i, r) in runs.iter_mut().enumerate() {
+            r.actions.extend_from_slice(&out.actions[i * ad..(i + 1) * ad]);
+            r.rewards.push(out.reward[i]);
+            if out.done(i) {
+                r.obs.extend_from_slice(&out.final_obs[i * od..(i + 1) * od]);
+                let next = Expected { obs: out.obs[i * od..(i + 1) * od].to_vec(), actions: vec![], rewards: vec![] };
+                done.insert((i as u32, out.episodes[i].index - 1), std::mem::replace(r, next));
+            } else {
+                r.obs.extend_from_slice(&out.obs[i * od..(i + 1) * od]);
+            }
+        }
+    }
+    done
+}
+
+#[test]
+fn collect_then_read_gives_back_the_exact_transitions() {
+    for (name, policy) in [("pendulum", Policy::Random), ("nav", Policy::Expert { noise: 0.3 })] {
+        let path = record(name, &format!("{name}.mcap"), 8, 20, policy);
+        let d = read(&path).unwrap();
+        assert!(d.damage.is_none(), "{:?}", d.damage);
+        assert_eq!(d.episodes.len(), 20);
+        assert_eq!(d.info.env, name);
+        let longest = d.episodes.iter().map(|e| e.start_step as usize + e.len()).max().unwrap();
+        let want = rerun(name, 8, longest, policy);
+        for e in &d.episodes {
+            let w = &want[&(e.env_index, e.index)];
+            // Bit-exact: JSON carries the shortest representation that round-trips f32.
+            assert_eq!(e.obs, w.obs, "{name} env {} episode {}: obs", e.env_index, e.index);
+            assert_eq!(e.actions, w.actions, "{name}: actions");
+            assert_eq!(e.rewards, w.rewards, "{name}: rewards");
+            assert_eq!(e.obs.len(), (e.len() + 1) * d.info.obs_dim);
+            assert_eq!(e.priv_obs.len(), e.len() * d.info.priv_dim);
+        }
+        let s = summary(&d);
+        assert_eq!(s["episodes"], 20);
+        assert_eq!(s["steps"].as_u64().unwrap() as usize, d.steps());
+    }
+}
+
+/// The subset of JSON Schema the declared schemas use: types, required, no extra properties.
+fn validate(schema: &Value, v: &Value) {
+    let props = schema["properties"].as_object().unwrap();
+    for r in schema["required"].as_array().unwrap() {
+        assert!(v.get(r.as_str().unwrap()).is_some(), "missing {r} in {v}");
+    }
+    for (k, x) in v.as_object().unwrap() {
+        let p = props.get(k).unwrap_or_else(|| panic!("property {k} is not in the schema"));
+        let ok = match p["type"].as_str().unwrap() {
+            "integer" => x.is_u64() || x.is_i64(),
+            "number" => x.is_number(),
+            "boolean" => x.is_boolean(),
+            "array" => x.as_array().unwrap().iter().all(Value::is_number),
+            t => panic!("schema type {t}"),
+        };
+        assert!(ok, "{k} = {x} is not a {}", p["type"]);
+    }
+}
+
+#[test]
+fn every_message_validates_against_its_schema() {
+    let path = record("nav", "schema.mcap", 4, 6, Policy::Random);
+    let bytes = std::fs::read(&path).unwrap();
+    let (step, episode): (Value, Value) =
+        (serde_json::from_str(STEP_SCHEMA).unwrap(), serde_json::from_str(EPISODE_SCHEMA).unwrap());
+    let mut seen = 0;
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let schema = m.channel.schema.as_ref().unwrap();
+        assert_eq!(schema.encoding, "jsonschema");
+        assert_eq!(m.channel.message_encoding, "json");
+        let declared: Value = serde_json::from_slice(&schema.data).unwrap();
+        let v: Value = serde_json::from_slice(&m.data).unwrap();
+        validate(&declared, &v);
+        assert_eq!(&declared, if schema.name == "wgrl.Step" { &step } else { &episode });
+        seen += 1;
+    }
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    assert_eq!(seen as u64, summary.stats.unwrap().message_count);
+    assert_eq!(summary.metadata_indexes.len(), 6, "one Metadata record per episode");
+    assert_eq!(summary.attachment_indexes[0].name, "config.json");
+}
+
+#[test]
+fn a_truncated_file_keeps_its_complete_episodes() {
+    let path = record("pendulum", "whole.mcap", 16, 64, Policy::Random);
+    let whole = read(&path).unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+    for cut in [bytes.len() * 3 / 4, bytes.len() / 2] {
+        let damaged = tmp("cut.mcap");
+        std::fs::write(&damaged, &bytes[..cut]).unwrap();
+        let d = read(&damaged).unwrap();
+        let why = d.damage.clone().expect("damage reported");
+        assert!(why.contains("complete episodes"), "{why}");
+        assert!(d.episodes.len() < whole.episodes.len());
+        assert_eq!(d.episodes[..], whole.episodes[..d.episodes.len()], "kept episodes are the whole file's first ones");
+    }
+    let junk = tmp("junk.mcap");
+    std::fs::write(&junk, b"not an mcap file").unwrap();
+    let e = read(&junk).unwrap_err().to_string();
+    assert!(e.contains("junk.mcap") && e.contains("MCAP"), "{e}");
+}
+
+#[test]
+fn ctrl_c_leaves_a_valid_file() {
+    let path = tmp("interrupted.mcap");
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_wgrl"))
+        .args(["collect", "--env", "nav", "--policy", "random", "--episodes", "100000000", "--num-envs", "256"])
+        .args(["--backend", "cpu", "--out", path.to_str().unwrap()])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(2500));
+    let status = std::process::Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    assert!(status.success());
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "collect after Ctrl-C: {:?}", out.status);
+    assert!(String::from_utf8_lossy(&out.stdout).starts_with("interrupted: "));
+    let d = read(&path).unwrap();
+    assert!(d.damage.is_none() && !d.episodes.is_empty(), "{:?}, {} episodes", d.damage, d.episodes.len());
+}
