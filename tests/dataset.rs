@@ -131,7 +131,8 @@ fn every_message_validates_against_its_schema() {
 
 #[test]
 fn a_truncated_file_keeps_its_complete_episodes() {
-    let path = record("pendulum", "whole.mcap", 16, 64, Policy::Random);
+    // Random nav episodes run to the time limit: several 1 MiB chunks of messages.
+    let path = record("nav", "whole.mcap", 16, 48, Policy::Random);
     let whole = read(&path).unwrap();
     let bytes = std::fs::read(&path).unwrap();
     for cut in [bytes.len() * 3 / 4, bytes.len() / 2] {
@@ -140,7 +141,12 @@ fn a_truncated_file_keeps_its_complete_episodes() {
         let d = read(&damaged).unwrap();
         let why = d.damage.clone().expect("damage reported");
         assert!(why.contains("complete episodes"), "{why}");
-        assert!(d.episodes.len() < whole.episodes.len());
+        assert!(
+            !d.episodes.is_empty() && d.episodes.len() < whole.episodes.len(),
+            "{} of {}",
+            d.episodes.len(),
+            whole.episodes.len()
+        );
         assert_eq!(d.episodes[..], whole.episodes[..d.episodes.len()], "kept episodes are the whole file's first ones");
     }
     let junk = tmp("junk.mcap");

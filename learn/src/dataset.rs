@@ -191,7 +191,7 @@ impl Recorder {
         let mcap_err = |e: mcap::McapError| DatasetError::Mcap { path: partial.clone(), message: e.to_string() };
         let mut w = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
-            .chunk_size(Some(4 << 20))
+            .chunk_size(Some(1 << 20))
             .profile("")
             .library("wgrl")
             .create(BufWriter::new(file))
@@ -272,31 +272,35 @@ fn write_all(
     let (od, pd, ad) = (info.obs_dim, info.priv_dim, info.action_dim);
     let mut sequence = 0u32;
     let mut summaries = Vec::new();
+    let mut buf = Vec::with_capacity(4096);
+    let put = |w: &mut mcap::Writer<_>, channel_id, sequence: &mut u32, time: u64, buf: &[u8]| {
+        let header =
+            mcap::records::MessageHeader { channel_id, sequence: *sequence, log_time: time, publish_time: time };
+        *sequence = sequence.wrapping_add(1);
+        w.write_to_known_channel(&header, buf).map_err(mcap_err)
+    };
     for batch in rx {
         for ep in batch {
             let n = ep.len();
             for t in 0..n {
                 let last = t + 1 == n;
-                let mut msg = json!({
-                    "env": ep.env_index,
-                    "episode": ep.index,
-                    "t": t,
-                    "obs": &ep.obs[t * od..(t + 1) * od],
-                    "priv_obs": &ep.priv_obs[t * pd..(t + 1) * pd],
-                    "action": &ep.actions[t * ad..(t + 1) * ad],
-                    "reward": ep.rewards[t],
-                    "terminated": last && ep.terminated,
-                    "truncated": last && !ep.terminated,
-                    "success": ep.success[t],
-                });
-                if last {
-                    msg["final_obs"] = json!(&ep.obs[n * od..(n + 1) * od]);
-                }
+                let msg = StepMessage {
+                    env: ep.env_index,
+                    episode: ep.index,
+                    t: t as u32,
+                    obs: &ep.obs[t * od..(t + 1) * od],
+                    priv_obs: &ep.priv_obs[t * pd..(t + 1) * pd],
+                    action: &ep.actions[t * ad..(t + 1) * ad],
+                    reward: ep.rewards[t],
+                    terminated: last && ep.terminated,
+                    truncated: last && !ep.terminated,
+                    success: ep.success[t],
+                    final_obs: last.then(|| &ep.obs[n * od..(n + 1) * od]),
+                };
+                buf.clear();
+                serde_json::to_writer(&mut buf, &msg).expect("JSON");
                 let time = ((ep.start_step + t as u64) as f64 * ns_per_step) as u64;
-                let header =
-                    mcap::records::MessageHeader { channel_id: step, sequence, log_time: time, publish_time: time };
-                w.write_to_known_channel(&header, &serde_json::to_vec(&msg).expect("JSON")).map_err(mcap_err)?;
-                sequence = sequence.wrapping_add(1);
+                put(&mut w, step, &mut sequence, time, &buf)?;
             }
             let summary = json!({
                 "env": ep.env_index,
@@ -307,11 +311,10 @@ fn write_all(
                 "terminated": ep.terminated,
                 "truncated": !ep.terminated,
             });
+            buf.clear();
+            serde_json::to_writer(&mut buf, &summary).expect("JSON");
             let time = ((ep.start_step + n as u64) as f64 * ns_per_step) as u64;
-            let header =
-                mcap::records::MessageHeader { channel_id: episode, sequence, log_time: time, publish_time: time };
-            w.write_to_known_channel(&header, &serde_json::to_vec(&summary).expect("JSON")).map_err(mcap_err)?;
-            sequence = sequence.wrapping_add(1);
+            put(&mut w, episode, &mut sequence, time, &buf)?;
             summaries.push((ep.env_index, ep.index, n, ep.ret(), ep.succeeded()));
         }
     }
@@ -334,6 +337,41 @@ fn write_all(
     drop(w);
     std::fs::rename(&partial, &path).map_err(|source| DatasetError::Io { path: path.clone(), source })?;
     std::fs::metadata(&path).map(|m| m.len()).map_err(|source| DatasetError::Io { path, source })
+}
+
+/// A `/rl/step` message (schema `wgrl.Step`), serialized straight from the episode's arrays.
+#[derive(serde::Serialize)]
+struct StepMessage<'a> {
+    env: u32,
+    episode: u32,
+    t: u32,
+    obs: &'a [f32],
+    priv_obs: &'a [f32],
+    action: &'a [f32],
+    reward: f32,
+    terminated: bool,
+    truncated: bool,
+    success: bool,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    final_obs: Option<&'a [f32]>,
+}
+
+/// A `/rl/step` message as read back.
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct StepRecord {
+    env: u32,
+    episode: u32,
+    t: usize,
+    obs: Vec<f32>,
+    priv_obs: Vec<f32>,
+    action: Vec<f32>,
+    reward: f32,
+    terminated: bool,
+    truncated: bool,
+    success: bool,
+    #[serde(default)]
+    final_obs: Option<Vec<f32>>,
 }
 
 /// What a collection did.
@@ -444,14 +482,6 @@ impl Dataset {
     }
 }
 
-fn parse_f32s(v: &Value, what: &str, dim: usize) -> Result<Vec<f32>, String> {
-    let a = v.as_array().ok_or_else(|| format!("'{what}' is not an array"))?;
-    if a.len() != dim {
-        return Err(format!("'{what}' has {} values, the channel says {dim}", a.len()));
-    }
-    a.iter().map(|x| x.as_f64().map(|x| x as f32).ok_or_else(|| format!("'{what}' holds a non-number"))).collect()
-}
-
 /// Reads every complete episode of a file. A damaged file is not an error: the complete
 /// episodes before the damage are returned, with `damage` saying what happened.
 pub fn read(path: &Path) -> Result<Dataset, DatasetError> {
@@ -490,40 +520,39 @@ pub fn read(path: &Path) -> Result<Dataset, DatasetError> {
                 }
                 let info =
                     info.as_ref().ok_or_else(|| format(format!("a step message precedes the {STEP_TOPIC} channel")))?;
-                let m: Value =
+                let m: StepRecord =
                     serde_json::from_slice(&data).map_err(|e| format(format!("step message {messages}: {e}")))?;
-                let field = |k: &str| m.get(k).ok_or_else(|| format(format!("step message {messages} lacks '{k}'")));
-                let int = |k: &str| {
-                    field(k).and_then(|v| v.as_u64().ok_or_else(|| format(format!("'{k}' is not an integer"))))
+                let key = (m.env, m.episode);
+                let check = |what: &str, v: &[f32], dim: usize| match v.len() == dim {
+                    true => Ok(()),
+                    false => Err(format(format!(
+                        "step message {messages}: '{what}' has {} values, the channel says {dim}",
+                        v.len()
+                    ))),
                 };
-                let flag = |k: &str| {
-                    field(k).and_then(|v| v.as_bool().ok_or_else(|| format(format!("'{k}' is not a boolean"))))
-                };
-                let key = (int("env")? as u32, int("episode")? as u32);
-                let t = int("t")? as usize;
+                check("obs", &m.obs, info.obs_dim)?;
+                check("priv_obs", &m.priv_obs, info.priv_dim)?;
+                check("action", &m.action, info.action_dim)?;
                 let r = partial.entry(key).or_default();
-                if t != r.rewards.len() {
-                    return Err(format(format!(
-                        "env {} episode {}: step {t} follows step {}",
-                        key.0,
-                        key.1,
-                        r.rewards.len() as i64 - 1
-                    )));
+                if m.t != r.rewards.len() {
+                    let prev = r.rewards.len() as i64 - 1;
+                    return Err(format(format!("env {} episode {}: step {} follows step {prev}", key.0, key.1, m.t)));
                 }
-                let vec = |k: &str, dim| parse_f32s(field(k)?, k, dim).map_err(format);
-                r.obs.extend(vec("obs", info.obs_dim)?);
-                r.priv_obs.extend(vec("priv_obs", info.priv_dim)?);
-                r.actions.extend(vec("action", info.action_dim)?);
-                r.rewards
-                    .push(field("reward")?.as_f64().ok_or_else(|| format("'reward' is not a number".into()))? as f32);
-                r.success.push(flag("success")?);
-                if t == 0 {
+                if m.t == 0 {
                     r.start_step = header.log_time;
                 }
-                let (terminated, truncated) = (flag("terminated")?, flag("truncated")?);
-                if terminated || truncated {
+                r.obs.extend_from_slice(&m.obs);
+                r.priv_obs.extend_from_slice(&m.priv_obs);
+                r.actions.extend_from_slice(&m.action);
+                r.rewards.push(m.reward);
+                r.success.push(m.success);
+                if m.terminated || m.truncated {
+                    let final_obs = m.final_obs.ok_or_else(|| {
+                        format(format!("step message {messages} ends an episode without 'final_obs'"))
+                    })?;
+                    check("final_obs", &final_obs, info.obs_dim)?;
                     let mut r = partial.remove(&key).expect("entry exists");
-                    r.obs.extend(vec("final_obs", info.obs_dim)?);
+                    r.obs.extend_from_slice(&final_obs);
                     let start_step = (r.start_step as f64 * info.control_hz as f64 / 1e9).round() as u64;
                     episodes.push(Episode {
                         env_index: key.0,
@@ -533,7 +562,7 @@ pub fn read(path: &Path) -> Result<Dataset, DatasetError> {
                         actions: r.actions,
                         rewards: r.rewards,
                         success: r.success,
-                        terminated,
+                        terminated: m.terminated,
                         start_step,
                     });
                 }
