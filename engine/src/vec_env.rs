@@ -36,7 +36,8 @@ pub enum Policy {
     Zero,
     /// Uniform within the action bounds, from the counter RNG (identical on both backends).
     Random,
-    /// The env's scripted expert with Gaussian noise of this scale (CPU backend).
+    /// The env's scripted expert, with Gaussian action noise of this scale (a fraction of the
+    /// action range); both backends (the GPU runs its WGSL port).
     Expert {
         noise: f32,
     },
