@@ -1,7 +1,8 @@
-//! `wgrl dataset info PATH [--json]`: what an episode dataset holds.
+//! `wgrl dataset info|filter`: what an episode dataset holds, and the filtered-BC / %BC filters.
 
-use anyhow::Result;
-use wgrl_learn::dataset::{read, summary};
+use anyhow::{bail, Result};
+use serde_json::json;
+use wgrl_learn::dataset::{read, successful, summary, top_fraction, write};
 
 #[derive(clap::Subcommand)]
 pub enum Command {
@@ -10,6 +11,19 @@ pub enum Command {
         path: std::path::PathBuf,
         #[arg(long)]
         json: bool,
+    },
+    /// Keeps the successful episodes (--success) or the top fraction by discounted return.
+    Filter {
+        path: std::path::PathBuf,
+        #[arg(long, conflicts_with = "top_fraction")]
+        success: bool,
+        #[arg(long)]
+        top_fraction: Option<f64>,
+        /// Discount of the return that --top-fraction ranks by.
+        #[arg(long, default_value_t = 0.99)]
+        gamma: f32,
+        #[arg(long)]
+        out: std::path::PathBuf,
     },
 }
 
@@ -39,10 +53,31 @@ pub fn run(command: Command) -> Result<()> {
                     s["truncated"],
                 );
             }
-            if let Some(damage) = &d.damage {
-                eprintln!("warning: {}: damaged file: {damage}", path.display());
-            }
+            warn_damage(&path, &d.damage);
             Ok(())
         }
+        Command::Filter { path, success, top_fraction: fraction, gamma, out } => {
+            let d = read(&path)?;
+            warn_damage(&path, &d.damage);
+            let (kept, rule) = match (success, fraction) {
+                (true, _) => (successful(&d.episodes), "success".to_string()),
+                (false, Some(f)) => (
+                    top_fraction(&d.episodes, f, gamma).map_err(anyhow::Error::msg)?,
+                    format!("top {f} by return (gamma {gamma})"),
+                ),
+                (false, None) => bail!("dataset filter: give --success or --top-fraction F"),
+            };
+            let config = json!({"filtered_from": path, "rule": rule, "episodes_in": d.episodes.len(), "episodes_out": kept.len()});
+            let n = kept.len();
+            write(&out, &d.info, kept, &config)?;
+            println!("{}: kept {n} of {} episodes ({rule}) -> {}", path.display(), d.episodes.len(), out.display());
+            Ok(())
+        }
+    }
+}
+
+fn warn_damage(path: &std::path::Path, damage: &Option<String>) {
+    if let Some(damage) = damage {
+        eprintln!("warning: {}: damaged file: {damage}", path.display());
     }
 }

@@ -234,3 +234,36 @@ fn collect_and_dataset_info() {
     fails_with(&wgrl(&["collect", "--env", "nav", "--out", "x.json"]), "must end in .mcap");
     fails_with(&wgrl(&["dataset", "info", "/nonexistent/file.mcap"]), "/nonexistent/file.mcap");
 }
+
+#[test]
+fn dataset_filter_keeps_successes() {
+    let path = tmp("to-filter.mcap");
+    let o = wgrl(&[
+        "collect",
+        "--env",
+        "nav",
+        "--policy",
+        "expert",
+        "--noise",
+        "1.5",
+        "--episodes",
+        "30",
+        "--num-envs",
+        "16",
+        "--backend",
+        "cpu",
+        "--out",
+        path.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = tmp("filtered.mcap");
+    let o = wgrl(&["dataset", "filter", path.to_str().unwrap(), "--success", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = wgrl(&["dataset", "info", out.to_str().unwrap(), "--json"]);
+    let v: Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(v["success_rate"], 1.0);
+    fails_with(
+        &wgrl(&["dataset", "filter", path.to_str().unwrap(), "--out", out.to_str().unwrap()]),
+        "--success or --top-fraction",
+    );
+}

@@ -173,3 +173,55 @@ fn ctrl_c_leaves_a_valid_file() {
     let d = read(&path).unwrap();
     assert!(d.damage.is_none() && !d.episodes.is_empty(), "{:?}, {} episodes", d.damage, d.episodes.len());
 }
+
+fn synthetic(rewards: &[f32], success: bool) -> wgrl_learn::dataset::Episode {
+    let n = rewards.len();
+    let mut s = vec![false; n];
+    s[n - 1] = success;
+    wgrl_learn::dataset::Episode {
+        env_index: 0,
+        index: 0,
+        obs: vec![0.0; n + 1],
+        priv_obs: vec![0.0; n],
+        actions: vec![0.0; n],
+        rewards: rewards.to_vec(),
+        success: s,
+        terminated: success,
+        start_step: 0,
+    }
+}
+
+#[test]
+fn returns_to_go_by_hand() {
+    use wgrl_learn::dataset::returns_to_go;
+    // G2 = 3, G1 = 2 + 0.5 * 3 = 3.5, G0 = 1 + 0.5 * 3.5 = 2.75.
+    assert_eq!(returns_to_go(&synthetic(&[1.0, 2.0, 3.0], false), 0.5), vec![2.75, 3.5, 3.0]);
+    assert_eq!(returns_to_go(&synthetic(&[-1.0], true), 0.9), vec![-1.0]);
+}
+
+#[test]
+fn filters_keep_exactly_what_they_say() {
+    use wgrl_learn::dataset::{successful, top_fraction, write};
+    let eps: Vec<_> =
+        [(&[1.0f32, 1.0][..], true), (&[5.0][..], false), (&[0.0, 0.0, 9.0][..], true), (&[2.0][..], false)]
+            .iter()
+            .enumerate()
+            .map(|(k, (r, s))| wgrl_learn::dataset::Episode { index: k as u32, ..synthetic(r, *s) })
+            .collect();
+    let idx = |v: Vec<wgrl_learn::dataset::Episode>| v.iter().map(|e| e.index).collect::<Vec<_>>();
+    assert_eq!(idx(successful(&eps)), [0, 2]);
+    // Undiscounted returns 2, 5, 9, 2: the top half is episodes 1 and 2, in file order.
+    assert_eq!(idx(top_fraction(&eps, 0.5, 1.0).unwrap()), [1, 2]);
+    // With gamma 0.5 episode 2 is worth 9 / 4 = 2.25: the top quarter is episode 1 alone.
+    assert_eq!(idx(top_fraction(&eps, 0.25, 0.5).unwrap()), [1]);
+    assert!(top_fraction(&eps, 0.0, 1.0).is_err() && top_fraction(&eps, 1.5, 1.0).is_err());
+
+    // On a real dataset, the filtered file holds exactly the successful episodes.
+    let path = record("nav", "noisy.mcap", 16, 40, Policy::Expert { noise: 1.5 });
+    let d = read(&path).unwrap();
+    let wins = successful(&d.episodes);
+    assert!(!wins.is_empty() && wins.len() < d.episodes.len(), "{} of {}", wins.len(), d.episodes.len());
+    let out = tmp("wins.mcap");
+    write(&out, &d.info, wins.clone(), &serde_json::json!({})).unwrap();
+    assert_eq!(read(&out).unwrap().episodes, wins);
+}

@@ -605,3 +605,46 @@ pub fn summary(d: &Dataset) -> Value {
         "damage": d.damage,
     })
 }
+
+/// Discounted returns-to-go of one episode, `G_t = r_t + γ G_{t+1}` with `G` = 0 after its last
+/// step: episodes are already split at terminations and truncations, and a truncated episode's
+/// tail is not estimated (Cal-QL's Monte-Carlo lower bound uses these).
+pub fn returns_to_go(episode: &Episode, gamma: f32) -> Vec<f32> {
+    let mut g = 0.0f64;
+    let mut out = vec![0.0f32; episode.len()];
+    for (o, &r) in out.iter_mut().zip(&episode.rewards).rev() {
+        g = r as f64 + gamma as f64 * g;
+        *o = g as f32;
+    }
+    out
+}
+
+/// The filtered-BC paper's success filter: the episodes that end in success (y = 1).
+pub fn successful(episodes: &[Episode]) -> Vec<Episode> {
+    episodes.iter().filter(|e| e.succeeded()).cloned().collect()
+}
+
+/// %BC: the top `fraction` of episodes (at least one when there are any) by discounted return
+/// `G_0`, kept in their original order; ties keep the earlier episode.
+pub fn top_fraction(episodes: &[Episode], fraction: f64, gamma: f32) -> Result<Vec<Episode>, String> {
+    if !(fraction > 0.0 && fraction <= 1.0) {
+        return Err(format!("top fraction {fraction} is not in (0, 1]"));
+    }
+    let keep = ((episodes.len() as f64 * fraction).ceil() as usize).min(episodes.len());
+    let mut order: Vec<(usize, f32)> = episodes
+        .iter()
+        .enumerate()
+        .map(|(i, e)| (i, returns_to_go(e, gamma).first().copied().unwrap_or(0.0)))
+        .collect();
+    order.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+    let mut chosen: Vec<usize> = order[..keep].iter().map(|&(i, _)| i).collect();
+    chosen.sort_unstable();
+    Ok(chosen.into_iter().map(|i| episodes[i].clone()).collect())
+}
+
+/// Writes `episodes` of a dataset's run to a new file (a filtered or merged dataset).
+pub fn write(path: &Path, info: &RunInfo, episodes: Vec<Episode>, config: &Value) -> Result<u64, DatasetError> {
+    let mut recorder = Recorder::create(path, info.clone(), config)?;
+    recorder.write(episodes)?;
+    recorder.finish()
+}
