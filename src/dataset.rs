@@ -1,8 +1,9 @@
-//! `wgrl dataset info|filter`: what an episode dataset holds, and the filtered-BC / %BC filters.
+//! `wgrl dataset info|filter|export`: what an episode dataset holds, the filtered-BC / %BC
+//! filters, and NumPy export.
 
 use anyhow::{bail, Result};
 use serde_json::json;
-use wgrl_learn::dataset::{read, successful, summary, top_fraction, write};
+use wgrl_learn::dataset::{export_npz, read, successful, summary, top_fraction, write};
 
 #[derive(clap::Subcommand)]
 pub enum Command {
@@ -22,6 +23,15 @@ pub enum Command {
         /// Discount of the return that --top-fraction ranks by.
         #[arg(long, default_value_t = 0.99)]
         gamma: f32,
+        #[arg(long)]
+        out: std::path::PathBuf,
+    },
+    /// Writes the episodes for readers outside Rust: `--format npz` (NumPy arrays, Minari-style
+    /// observations with each episode's terminal one).
+    Export {
+        path: std::path::PathBuf,
+        #[arg(long, default_value = "npz")]
+        format: String,
         #[arg(long)]
         out: std::path::PathBuf,
     },
@@ -73,7 +83,19 @@ pub fn run(command: Command) -> Result<()> {
             println!("{}: kept {n} of {} episodes ({rule}) -> {}", path.display(), d.episodes.len(), out.display());
             Ok(())
         }
+        Command::Export { path, format, out } => export(&path, &format, &out),
     }
+}
+
+fn export(path: &std::path::Path, format: &str, out: &std::path::Path) -> Result<()> {
+    if format != "npz" {
+        bail!("dataset export: format '{format}' is not supported (supported: npz)");
+    }
+    let d = read(path)?;
+    warn_damage(path, &d.damage);
+    export_npz(&d, out)?;
+    println!("{}: {} episodes, {} steps -> {}", path.display(), d.episodes.len(), d.steps(), out.display());
+    Ok(())
 }
 
 fn warn_damage(path: &std::path::Path, damage: &Option<String>) {

@@ -267,3 +267,34 @@ fn dataset_filter_keeps_successes() {
         "--success or --top-fraction",
     );
 }
+
+#[test]
+fn dataset_export_npz() {
+    let path = tmp("to-export.mcap");
+    let o = wgrl(&["collect", "--env", "pendulum", "--policy", "random", "--episodes", "3", "--num-envs", "3"]);
+    assert!(!o.status.success(), "collect without --out must fail");
+    let o = wgrl(&[
+        "collect",
+        "--env",
+        "pendulum",
+        "--policy",
+        "random",
+        "--episodes",
+        "3",
+        "--num-envs",
+        "3",
+        "--backend",
+        "cpu",
+        "--out",
+        path.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = tmp("export.npz");
+    let o = wgrl(&["dataset", "export", path.to_str().unwrap(), "--format", "npz", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("3 episodes, 600 steps"), "{}", stdout(&o));
+    fails_with(
+        &wgrl(&["dataset", "export", path.to_str().unwrap(), "--format", "hdf5", "--out", out.to_str().unwrap()]),
+        "format 'hdf5' is not supported",
+    );
+}

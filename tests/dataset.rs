@@ -225,3 +225,59 @@ fn filters_keep_exactly_what_they_say() {
     write(&out, &d.info, wins.clone(), &serde_json::json!({})).unwrap();
     assert_eq!(read(&out).unwrap().episodes, wins);
 }
+
+/// An `.npy` member of an `.npz`: (header dict, data bytes).
+fn npy(zip: &mut zip::ZipArchive<std::fs::File>, name: &str) -> (String, Vec<u8>) {
+    use std::io::Read;
+    let mut bytes = Vec::new();
+    zip.by_name(&format!("{name}.npy")).unwrap().read_to_end(&mut bytes).unwrap();
+    assert_eq!(&bytes[..8], b"\x93NUMPY\x01\x00");
+    let len = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
+    assert_eq!((10 + len) % 64, 0, "header not 64-byte aligned");
+    (String::from_utf8(bytes[10..10 + len].to_vec()).unwrap(), bytes[10 + len..].to_vec())
+}
+
+fn f32s(b: &[u8]) -> Vec<f32> {
+    b.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect()
+}
+
+#[test]
+fn npz_export_holds_the_episodes() {
+    let path = record("nav", "export.mcap", 8, 12, Policy::Expert { noise: 0.5 });
+    let d = read(&path).unwrap();
+    let out = tmp("export.npz");
+    wgrl_learn::dataset::export_npz(&d, &out).unwrap();
+    let mut z = zip::ZipArchive::new(std::fs::File::open(&out).unwrap()).unwrap();
+    let steps = d.steps();
+    let (header, obs) = npy(&mut z, "observations");
+    assert!(
+        header.contains("'descr': '<f4'") && header.contains(&format!("'shape': ({}, 22)", steps + 12)),
+        "{header}"
+    );
+    assert_eq!(f32s(&obs), d.episodes.iter().flat_map(|e| e.obs.clone()).collect::<Vec<_>>());
+    let (header, actions) = npy(&mut z, "actions");
+    assert!(header.contains(&format!("'shape': ({steps}, 2)")), "{header}");
+    assert_eq!(f32s(&actions), d.episodes.iter().flat_map(|e| e.actions.clone()).collect::<Vec<_>>());
+    let (_, rewards) = npy(&mut z, "rewards");
+    assert_eq!(f32s(&rewards), d.episodes.iter().flat_map(|e| e.rewards.clone()).collect::<Vec<_>>());
+    let (header, terminations) = npy(&mut z, "terminations");
+    assert!(header.contains("'descr': '|b1'") && terminations.len() == steps);
+    assert_eq!(terminations.iter().filter(|&&b| b == 1).count(), d.episodes.iter().filter(|e| e.terminated).count());
+    let (_, lengths) = npy(&mut z, "episode_lengths");
+    let lengths: Vec<i64> = lengths.chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().unwrap())).collect();
+    assert_eq!(lengths, d.episodes.iter().map(|e| e.len() as i64).collect::<Vec<_>>());
+
+    // NumPy itself reads it, where Python has NumPy (not required on CI).
+    let check = format!(
+        "import numpy as np; z = np.load('{}'); L = z['episode_lengths']; \
+         assert z['observations'].shape == (L.sum() + len(L), 22); assert z['actions'].dtype == np.float32",
+        out.display()
+    );
+    match std::process::Command::new("python3").args(["-c", "import numpy"]).status() {
+        Ok(s) if s.success() => {
+            let s = std::process::Command::new("python3").args(["-c", &check]).status().unwrap();
+            assert!(s.success(), "numpy could not read the export");
+        }
+        _ => eprintln!("SKIP numpy check of the npz export: python3 with numpy not found"),
+    }
+}

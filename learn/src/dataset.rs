@@ -648,3 +648,84 @@ pub fn write(path: &Path, info: &RunInfo, episodes: Vec<Episode>, config: &Value
     recorder.write(episodes)?;
     recorder.finish()
 }
+
+/// One array of an `.npz` file: little-endian data and its NumPy dtype and shape.
+struct NpyArray {
+    name: &'static str,
+    descr: &'static str,
+    shape: Vec<usize>,
+    data: Vec<u8>,
+}
+
+impl NpyArray {
+    fn f32(name: &'static str, rows: usize, cols: usize, v: impl Iterator<Item = f32>) -> Self {
+        let shape = if cols == 1 { vec![rows] } else { vec![rows, cols] };
+        Self { name, descr: "<f4", shape, data: v.flat_map(f32::to_le_bytes).collect() }
+    }
+    fn bools(name: &'static str, v: impl Iterator<Item = bool>) -> Self {
+        let data: Vec<u8> = v.map(u8::from).collect();
+        Self { name, descr: "|b1", shape: vec![data.len()], data }
+    }
+    fn i64s(name: &'static str, v: impl Iterator<Item = i64>) -> Self {
+        let data: Vec<u8> = v.flat_map(i64::to_le_bytes).collect();
+        Self { name, descr: "<i8", shape: vec![data.len() / 8], data }
+    }
+
+    /// The `.npy` (format 1.0) bytes: magic, header dict padded to 64 bytes, data.
+    fn npy(&self) -> Vec<u8> {
+        let shape = match self.shape.as_slice() {
+            [n] => format!("({n},)"),
+            dims => format!("({})", dims.iter().map(usize::to_string).collect::<Vec<_>>().join(", ")),
+        };
+        let mut header = format!("{{'descr': '{}', 'fortran_order': False, 'shape': {shape}, }}", self.descr);
+        let unpadded = 10 + header.len() + 1;
+        header.push_str(&" ".repeat(unpadded.next_multiple_of(64) - unpadded));
+        header.push('\n');
+        let mut out = b"\x93NUMPY\x01\x00".to_vec();
+        out.extend_from_slice(&(header.len() as u16).to_le_bytes());
+        out.extend_from_slice(header.as_bytes());
+        out.extend_from_slice(&self.data);
+        out
+    }
+}
+
+/// Exports a dataset as NumPy `.npz` arrays, Minari-style: `observations` holds each episode's
+/// `len + 1` observations (its terminal one included), the per-step arrays hold `len` rows per
+/// episode, and `episode_lengths` splits them. Written atomically (temporary file, then rename).
+pub fn export_npz(d: &Dataset, path: &Path) -> Result<(), DatasetError> {
+    let eps = &d.episodes;
+    let steps = d.steps();
+    let (od, pd, ad) = (d.info.obs_dim, d.info.priv_dim, d.info.action_dim);
+    // Per step of every episode: whether it is the episode's last step, and how it ended.
+    let ends = || eps.iter().flat_map(|e| (0..e.len()).map(move |t| (t + 1 == e.len(), e.terminated)));
+    let arrays = [
+        NpyArray::f32("observations", steps + eps.len(), od, eps.iter().flat_map(|e| e.obs.iter().copied())),
+        NpyArray::f32("priv_observations", steps, pd, eps.iter().flat_map(|e| e.priv_obs.iter().copied())),
+        NpyArray::f32("actions", steps, ad, eps.iter().flat_map(|e| e.actions.iter().copied())),
+        NpyArray::f32("rewards", steps, 1, eps.iter().flat_map(|e| e.rewards.iter().copied())),
+        NpyArray::bools("terminations", ends().map(|(last, term)| last && term)),
+        NpyArray::bools("truncations", ends().map(|(last, term)| last && !term)),
+        NpyArray::bools("success", eps.iter().flat_map(|e| e.success.iter().copied())),
+        NpyArray::i64s("episode_lengths", eps.iter().map(|e| e.len() as i64)),
+        NpyArray::i64s("episode_env_index", eps.iter().map(|e| e.env_index as i64)),
+        NpyArray::i64s("episode_index", eps.iter().map(|e| e.index as i64)),
+    ];
+    let tmp = PathBuf::from(format!("{}.partial", path.display()));
+    let io = |p: &Path| {
+        let p = p.to_path_buf();
+        move |source| DatasetError::Io { path: p, source }
+    };
+    let zip_err = |e: zip::result::ZipError| DatasetError::Format { path: path.into(), message: e.to_string() };
+    let file = std::fs::File::create(&tmp).map_err(io(&tmp))?;
+    let mut z = zip::ZipWriter::new(BufWriter::new(file));
+    let options =
+        zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Deflated).large_file(true);
+    for a in &arrays {
+        z.start_file(format!("{}.npy", a.name), options).map_err(zip_err)?;
+        std::io::Write::write_all(&mut z, &a.npy()).map_err(io(&tmp))?;
+    }
+    let mut w = z.finish().map_err(zip_err)?;
+    std::io::Write::flush(&mut w).map_err(io(&tmp))?;
+    drop(w);
+    std::fs::rename(&tmp, path).map_err(io(path))
+}
