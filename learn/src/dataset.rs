@@ -192,6 +192,9 @@ impl Recorder {
         let mut w = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .chunk_size(Some(1 << 20))
+            // zstd level 1: most of the ratio of the default level at half the CPU, which the
+            // simulation needs more.
+            .compression_level(1)
             .profile("")
             .library("wgrl")
             .create(BufWriter::new(file))
