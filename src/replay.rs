@@ -41,8 +41,7 @@ struct Case {
 pub fn run(args: Args) -> Result<()> {
     let kind = BackendKind::resolve(args.backend.as_deref().map(str::parse).transpose()?)?;
     let backend = Backend::select(kind)?;
-    // A one-env batch gives the spec (and checks the env name) before the input is read.
-    let spec = wgrl_envs::make(&args.env, 1, args.seed, Backend::Cpu)?.spec().clone();
+    let spec = wgrl_envs::spec(&args.env)?;
     if args.fields {
         for f in spec.state {
             println!("{} {:?}{}", f.name, f.kind, if f.len > 1 { format!("[{}]", f.len) } else { String::new() });
@@ -62,9 +61,9 @@ pub fn run(args: Args) -> Result<()> {
     let cases = items
         .iter()
         .enumerate()
-        .map(|(k, v)| parse_case(v, &spec).with_context(|| format!("input {k}")))
+        .map(|(k, v)| parse_case(v, spec).with_context(|| format!("input {k}")))
         .collect::<Result<Vec<_>>>()?;
-    let results = replay(&args.env, &spec, &cases, args.seed, backend)?;
+    let results = replay(&args.env, spec, &cases, args.seed, backend)?;
     let out = if single { results.into_iter().next().unwrap() } else { Value::Array(results) };
     let text = serde_json::to_string(&out)? + "\n";
     match &args.json {

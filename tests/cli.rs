@@ -22,6 +22,22 @@ fn tmp(name: &str) -> std::path::PathBuf {
     dir.join(name)
 }
 
+/// `wgrl collect` of `episodes` episodes on the CPU backend into `path`; `extra` adds flags.
+fn collect(
+    path: &std::path::Path,
+    env: &str,
+    policy: &str,
+    episodes: usize,
+    num_envs: usize,
+    extra: &[&str],
+) -> Output {
+    let (episodes, num_envs) = (episodes.to_string(), num_envs.to_string());
+    let mut args = vec!["collect", "--env", env, "--policy", policy, "--episodes", &episodes, "--num-envs", &num_envs];
+    args.extend(["--backend", "cpu", "--out", path.to_str().unwrap()]);
+    args.extend(extra);
+    wgrl(&args)
+}
+
 /// Asserts a failure with exactly one line on stderr that contains `needle`.
 fn fails_with(o: &Output, needle: &str) {
     assert!(!o.status.success(), "expected failure, stdout {}", stdout(o));
@@ -208,21 +224,7 @@ fn replay_lists_and_takes_nav_state_fields() {
 #[test]
 fn collect_and_dataset_info() {
     let path = tmp("collected.mcap");
-    let o = wgrl(&[
-        "collect",
-        "--env",
-        "nav",
-        "--policy",
-        "expert",
-        "--episodes",
-        "12",
-        "--num-envs",
-        "8",
-        "--backend",
-        "cpu",
-        "--out",
-        path.to_str().unwrap(),
-    ]);
+    let o = collect(&path, "nav", "expert", 12, 8, &[]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stdout(&o).starts_with("12 episodes"), "{}", stdout(&o));
     let o = wgrl(&["dataset", "info", path.to_str().unwrap(), "--json"]);
@@ -238,23 +240,7 @@ fn collect_and_dataset_info() {
 #[test]
 fn dataset_filter_keeps_successes() {
     let path = tmp("to-filter.mcap");
-    let o = wgrl(&[
-        "collect",
-        "--env",
-        "nav",
-        "--policy",
-        "expert",
-        "--noise",
-        "1.5",
-        "--episodes",
-        "30",
-        "--num-envs",
-        "16",
-        "--backend",
-        "cpu",
-        "--out",
-        path.to_str().unwrap(),
-    ]);
+    let o = collect(&path, "nav", "expert", 30, 16, &["--noise", "1.5"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let out = tmp("filtered.mcap");
     let o = wgrl(&["dataset", "filter", path.to_str().unwrap(), "--success", "--out", out.to_str().unwrap()]);
@@ -273,21 +259,7 @@ fn dataset_export_npz() {
     let path = tmp("to-export.mcap");
     let o = wgrl(&["collect", "--env", "pendulum", "--policy", "random", "--episodes", "3", "--num-envs", "3"]);
     assert!(!o.status.success(), "collect without --out must fail");
-    let o = wgrl(&[
-        "collect",
-        "--env",
-        "pendulum",
-        "--policy",
-        "random",
-        "--episodes",
-        "3",
-        "--num-envs",
-        "3",
-        "--backend",
-        "cpu",
-        "--out",
-        path.to_str().unwrap(),
-    ]);
+    let o = collect(&path, "pendulum", "random", 3, 3, &[]);
     assert!(o.status.success(), "{}", stderr(&o));
     let out = tmp("export.npz");
     let o = wgrl(&["dataset", "export", path.to_str().unwrap(), "--format", "npz", "--out", out.to_str().unwrap()]);

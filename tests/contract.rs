@@ -310,3 +310,12 @@ mod nav {
         bad_input(Nav::default());
     }
 }
+
+#[test]
+fn every_named_env_has_a_spec_and_makes_a_batch() {
+    for name in wgrl_envs::NAMES {
+        assert_eq!(wgrl_envs::spec(name).unwrap().name, *name);
+        assert_eq!(wgrl_envs::make(name, 2, 0, Backend::Cpu).unwrap().spec().name, *name);
+    }
+    assert!(wgrl_envs::spec("cartpole").unwrap_err().to_string().contains("unknown env 'cartpole'"));
+}

@@ -129,10 +129,10 @@ impl GpuContext {
         let adapter = match adapter_filter() {
             Some(want) => {
                 let w = want.to_ascii_lowercase();
-                all.into_iter().find(|a| a.get_info().name.to_ascii_lowercase().contains(&w)).ok_or_else(|| {
-                    let names: Vec<String> = adapters().iter().map(|a| a.get_info().name).collect();
-                    Error::NoAdapter(format!("WGRL_ADAPTER='{want}' matches none of {names:?}"))
-                })?
+                let names: Vec<String> = all.iter().map(|a| a.get_info().name).collect();
+                all.into_iter()
+                    .find(|a| a.get_info().name.to_ascii_lowercase().contains(&w))
+                    .ok_or_else(|| Error::NoAdapter(format!("WGRL_ADAPTER='{want}' matches none of {names:?}")))?
             }
             None => {
                 // Hardware first; a software adapter only when nothing else exists.

@@ -36,28 +36,21 @@ impl<E: Env> CpuRuntime<E> {
         }
     }
 
-    fn block_state(&self, i: usize) -> &[u32] {
+    /// The state words of env `i`'s block.
+    fn block_of(&self, i: usize) -> std::ops::Range<usize> {
         let size = self.words * LANES;
-        &self.state[(i / LANES) * size..(i / LANES + 1) * size]
-    }
-
-    fn lane_state(&self, i: usize) -> E::State {
-        load_lane(self.block_state(i), i % LANES)
-    }
-
-    fn set_lane_state(&mut self, i: usize, s: &E::State) {
-        let size = self.words * LANES;
-        store_lane(&mut self.state[(i / LANES) * size..(i / LANES + 1) * size], i % LANES, s);
+        (i / LANES) * size..(i / LANES + 1) * size
     }
 
     pub(crate) fn get_state(&self) -> Vec<E::State> {
-        (0..self.n).map(|i| self.lane_state(i)).collect()
+        (0..self.n).map(|i| load_lane(&self.state[self.block_of(i)], i % LANES)).collect()
     }
 
     pub(crate) fn set_state(&mut self, env: &E, states: &[E::State]) {
         let (od, pd) = (env.spec().obs_dim(), env.spec().priv_dim());
         for (i, s) in states.iter().enumerate() {
-            self.set_lane_state(i, s);
+            let block = self.block_of(i);
+            store_lane(&mut self.state[block], i % LANES, s);
             env.observe(s, &mut self.out.obs[i * od..(i + 1) * od], &mut self.out.priv_obs[i * pd..(i + 1) * pd]);
         }
     }

@@ -40,13 +40,6 @@ pub struct Block<'a> {
     pub flags: &'a mut [u32],
 }
 
-impl Block<'_> {
-    /// Word `w` of every lane, as f32.
-    pub fn field(&mut self, w: usize) -> &mut [f32] {
-        bytemuck::cast_slice_mut(&mut self.state[w * LANES..(w + 1) * LANES])
-    }
-}
-
 /// A batched environment: the CPU implementation and the WGSL kernel of the same equations.
 pub trait Env: Send + Sync + 'static {
     /// The whole state of one env (also its GPU storage layout: `struct State` in its WGSL,

@@ -228,8 +228,10 @@ impl<E: Env> GpuRuntime<E> {
     }
 
     pub(crate) fn reset(&mut self) {
-        let zero = vec![Episode::default(); self.n];
-        self.ctx.queue.write_buffer(&self.outputs[5], 0, bytemuck::cast_slice(&zero));
+        // Episode bookkeeping back to zero (episode 0 of every env), on the device.
+        let mut enc = self.ctx.device.create_command_encoder(&Default::default());
+        enc.clear_buffer(&self.outputs[5], 0, None);
+        self.ctx.queue.submit([enc.finish()]);
         self.dispatch(&self.reset_pipe, 1);
     }
 

@@ -24,8 +24,7 @@ mod vec_env;
 
 pub use backend::{Backend, BackendKind, GpuContext};
 pub use env::{
-    load_lane, step_lanes, store_lane, Block, Env, StepResult, FLAG_NONFINITE_ACTION, FLAG_SUCCESS, FLAG_TERMINATED,
-    FLAG_TRUNCATED, LANES,
+    step_lanes, Block, Env, StepResult, FLAG_NONFINITE_ACTION, FLAG_SUCCESS, FLAG_TERMINATED, FLAG_TRUNCATED, LANES,
 };
 pub use error::Error;
 pub use gpu::{env_kernel, GpuBuffers};

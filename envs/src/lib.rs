@@ -6,21 +6,29 @@ pub mod pendulum;
 pub use nav::Nav;
 pub use pendulum::Pendulum;
 
-use wgrl_engine::{Backend, BatchEnv, Error, VecEnv};
+use wgrl_engine::{Backend, BatchEnv, EnvSpec, Error, VecEnv};
 
 /// Names of every environment, as the CLI takes them.
 pub const NAMES: &[&str] = &["pendulum", "nav"];
+
+/// The spec of the named env.
+pub fn spec(name: &str) -> Result<&'static EnvSpec, Error> {
+    match name {
+        "pendulum" => Ok(&pendulum::SPEC),
+        "nav" => Ok(&nav::SPEC),
+        _ => Err(unknown(name)),
+    }
+}
+
+fn unknown(name: &str) -> Error {
+    Error::Invalid { field: "env".into(), reason: format!("unknown env '{name}' (known: {})", NAMES.join(", ")) }
+}
 
 /// A batch of `num_envs` envs of the named kind, reset to episode 0 under `seed`.
 pub fn make(name: &str, num_envs: usize, seed: u32, backend: Backend) -> Result<Box<dyn BatchEnv>, Error> {
     Ok(match name {
         "pendulum" => Box::new(VecEnv::new(Pendulum::default(), num_envs, seed, backend)?),
         "nav" => Box::new(VecEnv::new(Nav::default(), num_envs, seed, backend)?),
-        _ => {
-            return Err(Error::Invalid {
-                field: "env".into(),
-                reason: format!("unknown env '{name}' (known: {})", NAMES.join(", ")),
-            })
-        }
+        _ => return Err(unknown(name)),
     })
 }

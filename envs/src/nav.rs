@@ -317,6 +317,8 @@ impl Nav {
                 let across = rx * dy[r] - ry * dx[r];
                 hits |= ((along >= -bound && across.abs() <= bound && along - bound <= t[r]) as u32) << r;
             }
+            // The ray origin in the obstacle's own frame (used by boxes).
+            let (lx, ly) = to_local(s, k, ox, oy);
             while hits != 0 {
                 let r = hits.trailing_zeros() as usize;
                 hits &= hits - 1;
@@ -326,7 +328,6 @@ impl Nav {
                         Ball::new(s.ob_a[k]).cast_local_ray(&ray, t[r], true)
                     }
                     _ => {
-                        let (lx, ly) = to_local(s, k, ox, oy);
                         let (c, sn) = (s.ob_c[k], s.ob_s[k]);
                         let ray = Ray::new(
                             Point2::new(lx, ly),
