@@ -5,6 +5,7 @@ mod collect;
 mod dataset;
 mod info;
 mod replay;
+mod train;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -29,6 +30,10 @@ enum Command {
     /// Looks into episode datasets.
     #[command(subcommand)]
     Dataset(dataset::Command),
+    /// Trains a learner (online, offline or offline-to-online) into a run directory.
+    Train(train::TrainArgs),
+    /// Evaluates a run's checkpoint with the deterministic policy.
+    Eval(train::EvalArgs),
 }
 
 fn main() -> ExitCode {
@@ -53,6 +58,8 @@ fn main() -> ExitCode {
         Command::Replay(a) => replay::run(a),
         Command::Collect(a) => collect::run(a),
         Command::Dataset(c) => dataset::run(c),
+        Command::Train(a) => train::train(a),
+        Command::Eval(a) => train::eval(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,4 +1,19 @@
-//! wgrl-learn: the learning side of wgrl. Today it holds [`dataset`]: episode datasets in MCAP
-//! (recording from a batch of envs, reading back). The burn learners (issue #3) come here too.
+//! wgrl-learn: the learning side of wgrl. burn networks ([`nets`]), losses ([`losses`]),
+//! device-resident replay ([`replay`]), observation normalization ([`normalize`]), the learners
+//! (one file each, config struct at the top), the training loops ([`train`]) and episode
+//! datasets in MCAP ([`dataset`]).
 
+pub mod agent;
+pub mod algo;
+pub mod bc;
+pub mod cql;
 pub mod dataset;
+pub mod iql;
+pub mod losses;
+pub mod nets;
+pub mod normalize;
+pub mod replay;
+pub mod rlpd;
+pub mod sac;
+pub mod td3bc;
+pub mod train;

@@ -1,0 +1,108 @@
+//! What every learner offers the training loops, and the pieces they share: a network with its
+//! optimizer, checkpoint files, and the learner's error type.
+
+use std::path::{Path, PathBuf};
+
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::store::ModuleRecord;
+use burn::tensor::{Bytes, Tensor};
+
+use crate::replay::Batch;
+
+#[derive(Debug, thiserror::Error)]
+pub enum LearnError {
+    #[error("config: {0}")]
+    Config(String),
+    #[error("{path}: {reason}")]
+    File { path: PathBuf, reason: String },
+    #[error(transparent)]
+    Engine(#[from] wgrl_engine::Error),
+    #[error(transparent)]
+    Dataset(#[from] crate::dataset::DatasetError),
+}
+
+impl LearnError {
+    pub fn file(path: &Path, reason: impl std::fmt::Display) -> Self {
+        LearnError::File { path: path.to_path_buf(), reason: reason.to_string() }
+    }
+}
+
+/// Named scalar statistics of an update, left on the device until a log line reads them.
+pub type UpdateStats = Vec<(&'static str, Tensor<1>)>;
+
+/// A learner. Observations reaching it are already normalized; actions are in `[-1, 1]^d`.
+pub trait Agent {
+    /// Actions for a batch of observations: sampled, or the deterministic mode for evaluation.
+    fn act(&self, obs: Tensor<2>, deterministic: bool) -> Tensor<2>;
+    /// One update from `batch`, which holds [`Agent::minibatches`] minibatches of
+    /// [`Agent::batch_size`] rows each (more than one for UTD > 1).
+    fn update(&mut self, batch: &Batch) -> UpdateStats;
+    fn batch_size(&self) -> usize;
+    fn minibatches(&self) -> usize {
+        1
+    }
+    /// Writes every network and optimizer state into `dir` (atomically, file by file).
+    fn save(&self, dir: &Path) -> Result<(), LearnError>;
+    /// Restores what [`Agent::save`] wrote.
+    fn load(&mut self, dir: &Path) -> Result<(), LearnError>;
+}
+
+/// Adam with PyTorch's ε (1e-8), as the reference implementations use.
+pub fn adam() -> ModuleOptimizer {
+    AdamConfig::new().with_epsilon(1e-8).init()
+}
+
+/// A network and its optimizer. The network is held in an `Option` only so that a step can move
+/// it into the optimizer and back without a clone (a clone would defeat in-place updates).
+pub struct Trained<M: Module> {
+    net: Option<M>,
+    optim: ModuleOptimizer,
+    pub lr: f64,
+}
+
+impl<M: Module> Trained<M> {
+    pub fn new(net: M, lr: f64) -> Self {
+        Self { net: Some(net), optim: adam(), lr }
+    }
+
+    pub fn net(&self) -> &M {
+        self.net.as_ref().expect("network present between steps")
+    }
+
+    /// One optimizer step on `loss` (gradients of this network's parameters only).
+    pub fn step(&mut self, loss: Tensor<1>) {
+        let net = self.net.take().expect("network present between steps");
+        let grads = GradientsParams::from_grads(loss.backward(), &net);
+        self.net = Some(self.optim.step(self.lr, net, grads));
+    }
+
+    pub fn save(&self, dir: &Path, name: &str) -> Result<(), LearnError> {
+        save_module(self.net(), &dir.join(format!("{name}.bpk")))?;
+        let path = dir.join(format!("{name}.optim"));
+        let bytes = self.optim.into_bytes().map_err(|e| LearnError::file(&path, format!("{e:?}")))?;
+        wgrl_engine::write_atomic(&path, &bytes).map_err(|e| LearnError::file(&path, e))
+    }
+
+    pub fn load(&mut self, dir: &Path, name: &str) -> Result<(), LearnError> {
+        let net = self.net.take().expect("network present between steps");
+        self.net = Some(load_module(net, &dir.join(format!("{name}.bpk")))?);
+        let path = dir.join(format!("{name}.optim"));
+        let bytes = std::fs::read(&path).map_err(|e| LearnError::file(&path, e))?;
+        let optim = std::mem::replace(&mut self.optim, adam());
+        self.optim =
+            optim.from_bytes(Bytes::from_bytes_vec(bytes)).map_err(|e| LearnError::file(&path, format!("{e:?}")))?;
+        Ok(())
+    }
+}
+
+pub fn save_module<M: Module>(net: &M, path: &Path) -> Result<(), LearnError> {
+    let bytes = net.clone().into_record().into_bytes().map_err(|e| LearnError::file(path, e))?;
+    wgrl_engine::write_atomic(path, &bytes).map_err(|e| LearnError::file(path, e))
+}
+
+pub fn load_module<M: Module>(net: M, path: &Path) -> Result<M, LearnError> {
+    let bytes = std::fs::read(path).map_err(|e| LearnError::file(path, e))?;
+    let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes)).map_err(|e| LearnError::file(path, e))?;
+    net.try_load_record(record).map_err(|e| LearnError::file(path, e))
+}

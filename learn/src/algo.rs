@@ -1,0 +1,135 @@
+//! The algorithm registry: names, resolved configs (defaults with a file's overrides), and
+//! construction.
+
+use burn::tensor::Device;
+use serde::{de::DeserializeOwned, Deserialize, Serialize};
+use serde_json::Value;
+use wgrl_engine::EnvSpec;
+
+use crate::agent::{Agent, LearnError};
+use crate::bc::{Bc, BcConfig};
+use crate::cql::{Cql, CqlConfig};
+use crate::iql::{Iql, IqlConfig};
+use crate::sac::{Sac, SacConfig};
+use crate::td3bc::{Td3Bc, Td3BcConfig};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Algo {
+    Sac,
+    Rlpd,
+    Cql,
+    Calql,
+    Iql,
+    Td3bc,
+    Bc,
+    Fbc,
+}
+
+impl Algo {
+    pub const ALL: [Algo; 8] =
+        [Algo::Sac, Algo::Rlpd, Algo::Cql, Algo::Calql, Algo::Iql, Algo::Td3bc, Algo::Bc, Algo::Fbc];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Algo::Sac => "sac",
+            Algo::Rlpd => "rlpd",
+            Algo::Cql => "cql",
+            Algo::Calql => "calql",
+            Algo::Iql => "iql",
+            Algo::Td3bc => "td3bc",
+            Algo::Bc => "bc",
+            Algo::Fbc => "fbc",
+        }
+    }
+
+    /// Needs a dataset (`train.dataset` or `train.dataset_policy`): the offline learners, and
+    /// RLPD, whose every minibatch is half offline data.
+    pub fn needs_dataset(self) -> bool {
+        !matches!(self, Algo::Sac)
+    }
+}
+
+impl std::str::FromStr for Algo {
+    type Err = LearnError;
+    fn from_str(s: &str) -> Result<Self, LearnError> {
+        Algo::ALL.into_iter().find(|a| a.name() == s).ok_or_else(|| {
+            let names: Vec<_> = Algo::ALL.iter().map(|a| a.name()).collect();
+            LearnError::Config(format!("algo: '{s}' is not one of {}", names.join(", ")))
+        })
+    }
+}
+
+/// Overlays `overrides` (a JSON object from the config file's `[<algo>]` table) on `defaults`
+/// and parses the result; unknown keys are errors that name the key.
+fn overlay<C: Serialize + DeserializeOwned>(algo: Algo, defaults: C, overrides: Value) -> Result<C, LearnError> {
+    let base = serde_json::to_value(defaults).expect("config is JSON");
+    let Value::Object(over) = overrides else {
+        return Err(LearnError::Config(format!("{}: expected a table", algo.name())));
+    };
+    let mut merged = base.clone();
+    for (k, x) in over {
+        if base.get(&k).is_none() {
+            return Err(LearnError::Config(format!("{}.{k}: unknown key", algo.name())));
+        }
+        // One key at a time, so that a bad value's error names its key.
+        let mut single = base.clone();
+        single[&k] = x.clone();
+        serde_json::from_value::<C>(single).map_err(|e| LearnError::Config(format!("{}.{k}: {e}", algo.name())))?;
+        merged[&k] = x;
+    }
+    serde_json::from_value(merged).map_err(|e| LearnError::Config(format!("{}: {e}", algo.name())))
+}
+
+/// The algorithm's full config: its defaults for this env with `overrides` applied, validated.
+pub fn resolve_config(algo: Algo, spec: &EnvSpec, overrides: Value) -> Result<Value, LearnError> {
+    let d = spec.action_dim();
+    fn checked<C: Serialize>(algo: Algo, cfg: C, check: Result<(), LearnError>) -> Result<Value, LearnError> {
+        check.map_err(|e| LearnError::Config(format!("{}.{}", algo.name(), e.to_string().trim_start_matches("config: "))))?;
+        Ok(serde_json::to_value(cfg).expect("JSON"))
+    }
+    match algo {
+        Algo::Sac | Algo::Rlpd => {
+            let defaults = if algo == Algo::Rlpd { crate::rlpd::config(d) } else { SacConfig::default() };
+            let c = overlay(algo, defaults, overrides)?;
+            let check = c.validate();
+            checked(algo, c, check)
+        }
+        Algo::Cql | Algo::Calql => {
+            let defaults = if algo == Algo::Calql { CqlConfig::calql() } else { CqlConfig::default() };
+            let c = overlay(algo, defaults, overrides)?;
+            let check = c.validate();
+            checked(algo, c, check)
+        }
+        Algo::Iql => {
+            let c = overlay(algo, IqlConfig::default(), overrides)?;
+            let check = c.validate();
+            checked(algo, c, check)
+        }
+        Algo::Td3bc => {
+            let c = overlay(algo, Td3BcConfig::default(), overrides)?;
+            let check = c.validate();
+            checked(algo, c, check)
+        }
+        Algo::Bc | Algo::Fbc => {
+            let c = overlay(algo, BcConfig::default(), overrides)?;
+            let check = c.validate();
+            checked(algo, c, check)
+        }
+    }
+}
+
+/// Builds the learner from its resolved config on the autodiff `device`.
+pub fn make(algo: Algo, cfg: &Value, spec: &EnvSpec, device: &Device) -> Result<Box<dyn Agent>, LearnError> {
+    let (od, pd, ad) = (spec.obs_dim(), spec.priv_dim(), spec.action_dim());
+    fn parse<C: DeserializeOwned>(algo: Algo, v: &Value) -> Result<C, LearnError> {
+        C::deserialize(v).map_err(|e| LearnError::Config(format!("{}: {e}", algo.name())))
+    }
+    Ok(match algo {
+        Algo::Sac | Algo::Rlpd => Box::new(Sac::new(parse(algo, cfg)?, od, pd, ad, device)),
+        Algo::Cql | Algo::Calql => Box::new(Cql::new(parse(algo, cfg)?, od, pd, ad, device)),
+        Algo::Iql => Box::new(Iql::new(parse(algo, cfg)?, od, ad, device)),
+        Algo::Td3bc => Box::new(Td3Bc::new(parse(algo, cfg)?, od, ad, device)),
+        Algo::Bc | Algo::Fbc => Box::new(Bc::new(parse(algo, cfg)?, od, ad, device)),
+    })
+}

@@ -1,0 +1,80 @@
+//! Behaviour cloning: a deterministic tanh policy regressed on dataset actions,
+//! `mean (π(s) − a)²` (CORL's `any_percent_bc.py`). Filtered BC (`fbc`) is the same learner on
+//! the episodes a filter keeps: the successful ones (the filtered-BC paper) or the top fraction
+//! by discounted return (%BC); the training loop applies `train.dataset_filter`.
+//! rl-algorithms.md §7.
+
+use std::path::Path;
+
+use burn::tensor::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+
+use crate::agent::{Agent, LearnError, Trained, UpdateStats};
+use crate::nets::DeterministicActor;
+use crate::replay::Batch;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct BcConfig {
+    pub lr: f64,
+    pub hidden: Vec<usize>,
+    pub batch_size: usize,
+}
+
+impl Default for BcConfig {
+    fn default() -> Self {
+        Self { lr: 3e-4, hidden: vec![256, 256], batch_size: 256 }
+    }
+}
+
+impl BcConfig {
+    pub fn validate(&self) -> Result<(), LearnError> {
+        if !(self.lr > 0.0) {
+            return Err(LearnError::Config("lr: must be positive".into()));
+        }
+        if self.batch_size == 0 || self.hidden.is_empty() || self.hidden.contains(&0) {
+            let k = if self.batch_size == 0 { "batch_size" } else { "hidden" };
+            return Err(LearnError::Config(format!("{k}: must be non-empty and positive")));
+        }
+        Ok(())
+    }
+}
+
+pub struct Bc {
+    pub cfg: BcConfig,
+    pub actor: Trained<DeterministicActor>,
+}
+
+impl Bc {
+    pub fn new(cfg: BcConfig, obs_dim: usize, action_dim: usize, device: &Device) -> Self {
+        let actor = DeterministicActor::new(obs_dim, action_dim, &cfg.hidden, device);
+        Self { actor: Trained::new(actor, cfg.lr), cfg }
+    }
+}
+
+impl Agent for Bc {
+    fn act(&self, obs: Tensor<2>, _deterministic: bool) -> Tensor<2> {
+        use burn::module::Module;
+        self.actor.net().valid().forward(obs.inner())
+    }
+
+    fn update(&mut self, b: &Batch) -> UpdateStats {
+        let pred = self.actor.net().forward(b.obs.clone().autodiff());
+        let loss = (pred - b.action.clone().autodiff()).square().mean();
+        let stats = vec![("bc_loss", loss.clone().inner())];
+        self.actor.step(loss);
+        stats
+    }
+
+    fn batch_size(&self) -> usize {
+        self.cfg.batch_size
+    }
+
+    fn save(&self, dir: &Path) -> Result<(), LearnError> {
+        self.actor.save(dir, "actor")
+    }
+
+    fn load(&mut self, dir: &Path) -> Result<(), LearnError> {
+        self.actor.load(dir, "actor")
+    }
+}

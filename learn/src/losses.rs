@@ -1,0 +1,39 @@
+//! Loss pieces shared by the algorithms, each written once (rl-algorithms.md §1–§8).
+
+use burn::tensor::Tensor;
+
+/// IQL's asymmetric L2: `|τ − 1(u < 0)|·u²`, averaged. At τ = 0.5 it is 0.5·MSE.
+pub fn expectile_loss(diff: Tensor<1>, tau: f64) -> Tensor<1> {
+    let weight = diff.clone().lower_elem(0.0).float().mul_scalar(1.0 - 2.0 * tau).add_scalar(tau);
+    (weight * diff.square()).mean()
+}
+
+/// `log Σ_k exp(x_k)` along `dim`, stable (max subtracted), keeping the dimension.
+pub fn logsumexp<const D: usize>(x: Tensor<D>, dim: usize) -> Tensor<D> {
+    let max = x.clone().max_dim(dim).detach();
+    (x - max.clone()).exp().sum_dim(dim).log() + max
+}
+
+/// The action terms CQL pushes down, for one batch: Q values `[E, B, K]` of K actions each, with
+/// the log-density of the proposal that drew each (`[B, K]`, detached). Returns the
+/// importance-sampled `logsumexp_k(Q − log p)` per member and state, `[E, B]` (CQL(H),
+/// `min_q_version = 3`, temperature 1).
+pub fn cql_logsumexp(q: Tensor<3>, log_density: Tensor<2>) -> Tensor<2> {
+    let shifted = q - log_density.unsqueeze_dim::<3>(0);
+    logsumexp(shifted, 2).squeeze_dim(2)
+}
+
+/// Cal-QL's calibration: policy-action Q values `[E, B, K]` are bounded below by the Monte-Carlo
+/// return-to-go `[B]` of the dataset trajectory (a no-op where `mc ≤ Q`).
+pub fn calql_bound(q_policy: Tensor<3>, mc_return: Tensor<1>) -> Tensor<3> {
+    let [e, b, k] = q_policy.dims();
+    let mc = mc_return.reshape([1, b, 1]).expand([e, b, k]);
+    q_policy.max_pair(mc)
+}
+
+/// Σ over ensemble members of each member's MSE against a shared target: `q` `[E, B]`, `y` `[B]`.
+/// Every member gets the gradient of its own MSE, whatever the ensemble size.
+pub fn ensemble_mse(q: Tensor<2>, y: Tensor<1>) -> Tensor<1> {
+    let e = q.dims()[0];
+    (q - y.unsqueeze_dim::<2>(0)).square().mean().mul_scalar(e as f64)
+}

@@ -1,0 +1,254 @@
+//! Networks: one MLP type whose every layer carries a leading *member* axis, so an ensemble of
+//! critics is one batched matmul per layer (`[E, B, in] x [E, in, out]`), and a single network
+//! (an actor, a value function) is the same code with one member.
+
+use burn::module::{Module, Param};
+use burn::tensor::activation::{relu, softplus};
+use burn::tensor::{Device, Distribution, Tensor};
+
+/// `E` independent affine maps applied to `E` batches at once.
+#[derive(Module, Debug)]
+pub struct EnsembleLinear {
+    /// `[E, in, out]`
+    pub weight: Param<Tensor<3>>,
+    /// `[E, 1, out]`
+    pub bias: Param<Tensor<3>>,
+}
+
+impl EnsembleLinear {
+    /// PyTorch's default initialisation (SB3, CleanRL): weight and bias ~ U(±1/√in).
+    pub fn new(members: usize, d_in: usize, d_out: usize, device: &Device) -> Self {
+        let bound = 1.0 / (d_in as f64).sqrt();
+        let u = Distribution::Uniform(-bound, bound);
+        Self {
+            weight: Param::from_tensor(Tensor::random([members, d_in, d_out], u, device)),
+            bias: Param::from_tensor(Tensor::random([members, 1, d_out], u, device)),
+        }
+    }
+
+    pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        x.matmul(self.weight.val()) + self.bias.val()
+    }
+
+    fn polyak(&mut self, online: &Self, tau: f64) {
+        polyak_param(&mut self.weight, &online.weight, tau);
+        polyak_param(&mut self.bias, &online.bias, tau);
+    }
+}
+
+/// Per-member LayerNorm over the feature axis (RLPD's critic: Dense → LayerNorm → ReLU).
+#[derive(Module, Debug)]
+pub struct EnsembleLayerNorm {
+    pub gamma: Param<Tensor<3>>,
+    pub beta: Param<Tensor<3>>,
+}
+
+impl EnsembleLayerNorm {
+    fn new(members: usize, width: usize, device: &Device) -> Self {
+        Self {
+            gamma: Param::from_tensor(Tensor::ones([members, 1, width], device)),
+            beta: Param::from_tensor(Tensor::zeros([members, 1, width], device)),
+        }
+    }
+
+    fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        let (var, mean) = x.clone().var_mean_bias(2);
+        (x - mean) / (var + 1e-5).sqrt() * self.gamma.val() + self.beta.val()
+    }
+
+    fn polyak(&mut self, online: &Self, tau: f64) {
+        polyak_param(&mut self.gamma, &online.gamma, tau);
+        polyak_param(&mut self.beta, &online.beta, tau);
+    }
+}
+
+fn polyak_param(target: &mut Param<Tensor<3>>, online: &Param<Tensor<3>>, tau: f64) {
+    // Targets live on the plain (non-autodiff) device: `inner` drops any graph.
+    let mixed = online.val().inner().mul_scalar(tau) + target.val().inner().mul_scalar(1.0 - tau);
+    *target = Param::initialized(target.id, mixed);
+}
+
+/// Shape of an [`Mlp`]: `members` networks `d_in → hidden… → d_out`, ReLU between layers.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MlpShape {
+    pub members: usize,
+    pub d_in: usize,
+    pub hidden: Vec<usize>,
+    pub d_out: usize,
+    pub layer_norm: bool,
+}
+
+/// An ensemble of `members` MLPs evaluated together.
+#[derive(Module, Debug)]
+pub struct Mlp {
+    pub layers: Vec<EnsembleLinear>,
+    pub norms: Vec<EnsembleLayerNorm>,
+}
+
+impl Mlp {
+    pub fn new(shape: &MlpShape, device: &Device) -> Self {
+        let mut widths = vec![shape.d_in];
+        widths.extend(&shape.hidden);
+        widths.push(shape.d_out);
+        let layers =
+            widths.windows(2).map(|w| EnsembleLinear::new(shape.members, w[0], w[1], device)).collect();
+        let norms = match shape.layer_norm {
+            true => shape.hidden.iter().map(|&h| EnsembleLayerNorm::new(shape.members, h, device)).collect(),
+            false => Vec::new(),
+        };
+        Self { layers, norms }
+    }
+
+    pub fn members(&self) -> usize {
+        self.layers[0].weight.dims()[0]
+    }
+
+    /// `[E, B, in] → [E, B, out]`.
+    pub fn forward(&self, mut x: Tensor<3>) -> Tensor<3> {
+        let last = self.layers.len() - 1;
+        for (i, layer) in self.layers.iter().enumerate() {
+            x = layer.forward(x);
+            if i < last {
+                if let Some(norm) = self.norms.get(i) {
+                    x = norm.forward(x);
+                }
+                x = relu(x);
+            }
+        }
+        x
+    }
+
+    /// The same input `[B, in]` through every member: `[E, B, out]`.
+    pub fn forward_shared(&self, x: Tensor<2>) -> Tensor<3> {
+        let [b, d] = x.dims();
+        self.forward(x.unsqueeze_dim::<3>(0).expand([self.members(), b, d]))
+    }
+
+    /// θ̄ ← τθ + (1−τ)θ̄ for every parameter (τ = 1 copies).
+    pub fn polyak(&mut self, online: &Mlp, tau: f64) {
+        for (t, o) in self.layers.iter_mut().zip(&online.layers) {
+            t.polyak(o, tau);
+        }
+        for (t, o) in self.norms.iter_mut().zip(&online.norms) {
+            t.polyak(o, tau);
+        }
+    }
+}
+
+/// A critic ensemble `Q_j(s, a)` for `j < members`, evaluated as one batched computation.
+#[derive(Module, Debug)]
+pub struct Critic {
+    pub net: Mlp,
+}
+
+impl Critic {
+    pub fn new(members: usize, d_in: usize, hidden: &[usize], layer_norm: bool, device: &Device) -> Self {
+        let shape = MlpShape { members, d_in, hidden: hidden.to_vec(), d_out: 1, layer_norm };
+        Self { net: Mlp::new(&shape, device) }
+    }
+
+    pub fn members(&self) -> usize {
+        self.net.members()
+    }
+
+    /// `input` `[B, in]` (observation and action concatenated) → `[E, B]`.
+    pub fn q(&self, input: Tensor<2>) -> Tensor<2> {
+        self.net.forward_shared(input).squeeze_dim(2)
+    }
+
+    /// Inputs that differ per member, `[E, B, in]` → `[E, B]`.
+    pub fn q_per_member(&self, input: Tensor<3>) -> Tensor<2> {
+        self.net.forward(input).squeeze_dim(2)
+    }
+
+    pub fn polyak(&mut self, online: &Critic, tau: f64) {
+        self.net.polyak(&online.net, tau);
+    }
+}
+
+/// Bounds of the pre-squash log standard deviation (SB3, RLPD).
+pub const LOG_STD_MIN: f64 = -20.0;
+pub const LOG_STD_MAX: f64 = 2.0;
+
+/// A tanh-squashed Gaussian policy over actions in `[-1, 1]^d`, with exact log-probabilities.
+#[derive(Module, Debug)]
+pub struct GaussianActor {
+    pub net: Mlp,
+}
+
+/// A sample of a [`GaussianActor`]: actions in `[-1, 1]` and their log-density `[B]`.
+pub struct ActionSample {
+    pub action: Tensor<2>,
+    pub log_prob: Tensor<1>,
+}
+
+impl GaussianActor {
+    pub fn new(obs_dim: usize, action_dim: usize, hidden: &[usize], device: &Device) -> Self {
+        let shape = MlpShape { members: 1, d_in: obs_dim, hidden: hidden.to_vec(), d_out: 2 * action_dim, layer_norm: false };
+        Self { net: Mlp::new(&shape, device) }
+    }
+
+    /// Pre-squash mean and log-std, `[B, d]` each.
+    pub fn dist(&self, obs: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+        let out: Tensor<2> = self.net.forward(obs.unsqueeze_dim(0)).squeeze_dim(0);
+        let d = out.dims()[1] / 2;
+        let mean = out.clone().narrow(1, 0, d);
+        let log_std = out.narrow(1, d, d).clamp(LOG_STD_MIN, LOG_STD_MAX);
+        (mean, log_std)
+    }
+
+    /// Deterministic action: tanh of the mean (the distribution's mode before squashing).
+    pub fn mode(&self, obs: Tensor<2>) -> Tensor<2> {
+        self.dist(obs).0.tanh()
+    }
+
+    /// A reparameterised sample (gradients flow through `action` and `log_prob`).
+    pub fn sample(&self, obs: Tensor<2>) -> ActionSample {
+        let (mean, log_std) = self.dist(obs);
+        let noise = Tensor::random(mean.shape(), Distribution::Normal(0.0, 1.0), &mean.device());
+        let pre = mean.clone() + log_std.clone().exp() * noise;
+        let log_prob = tanh_gaussian_log_prob(pre.clone(), mean, log_std);
+        ActionSample { action: pre.tanh(), log_prob }
+    }
+
+    /// log π(a|s) of given actions in `(-1, 1)` (dataset actions: clip to ±(1−1e-5) first).
+    pub fn log_prob(&self, obs: Tensor<2>, action: Tensor<2>) -> Tensor<1> {
+        let (mean, log_std) = self.dist(obs);
+        let a = action.clamp(-1.0 + 1e-5, 1.0 - 1e-5);
+        // atanh(a) = ½ ln((1+a)/(1−a))
+        let pre = ((a.clone() + 1.0) / (a.neg() + 1.0)).log() * 0.5;
+        tanh_gaussian_log_prob(pre, mean, log_std)
+    }
+}
+
+/// log-density of `tanh(u)`, `u ~ N(mean, exp(log_std)²)`, at pre-squash `u`, summed over the
+/// action axis: `Σ log N(u) − Σ log(1 − tanh²u)`, with the exact, stable
+/// `log(1 − tanh²u) = 2(log 2 − u − softplus(−2u))`.
+pub fn tanh_gaussian_log_prob(pre: Tensor<2>, mean: Tensor<2>, log_std: Tensor<2>) -> Tensor<1> {
+    let z = (pre.clone() - mean) / log_std.clone().exp();
+    let gauss = z.square() * (-0.5) - log_std - 0.5 * (2.0 * std::f64::consts::PI).ln();
+    let log_det = (softplus(pre.clone().mul_scalar(-2.0), 1.0) + pre).neg().add_scalar(std::f64::consts::LN_2) * 2.0;
+    (gauss - log_det).sum_dim(1).squeeze_dim(1)
+}
+
+/// A deterministic tanh policy (TD3+BC, BC).
+#[derive(Module, Debug)]
+pub struct DeterministicActor {
+    pub net: Mlp,
+}
+
+impl DeterministicActor {
+    pub fn new(obs_dim: usize, action_dim: usize, hidden: &[usize], device: &Device) -> Self {
+        let shape = MlpShape { members: 1, d_in: obs_dim, hidden: hidden.to_vec(), d_out: action_dim, layer_norm: false };
+        Self { net: Mlp::new(&shape, device) }
+    }
+
+    pub fn forward(&self, obs: Tensor<2>) -> Tensor<2> {
+        let out: Tensor<2> = self.net.forward(obs.unsqueeze_dim(0)).squeeze_dim(0);
+        out.tanh()
+    }
+
+    pub fn polyak(&mut self, online: &DeterministicActor, tau: f64) {
+        self.net.polyak(&online.net, tau);
+    }
+}

@@ -1,0 +1,210 @@
+//! Device-resident replay: a ring of transitions stored as tensors on the learner's device, and
+//! the batches sampled from one buffer or, for RLPD, from two at once (half offline, half online
+//! in every update slice).
+
+use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
+
+/// Transitions `[B, ·]`, all on one device. `mask` = 1 − terminated: truncated transitions keep
+/// mask 1 and their `next_obs` is the terminal observation (`final_obs`), not the reset one.
+#[derive(Clone, Debug)]
+pub struct Batch {
+    pub obs: Tensor<2>,
+    pub priv_obs: Tensor<2>,
+    pub action: Tensor<2>,
+    pub reward: Tensor<1>,
+    pub mask: Tensor<1>,
+    pub next_obs: Tensor<2>,
+    pub next_priv_obs: Tensor<2>,
+    /// Monte-Carlo return-to-go of the transition's episode from this step (Cal-QL); zeros where
+    /// unknown (online transitions).
+    pub mc_return: Tensor<1>,
+}
+
+impl Batch {
+    pub fn len(&self) -> usize {
+        self.reward.dims()[0]
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Rows `start..start + len`.
+    pub fn rows(&self, start: usize, len: usize) -> Batch {
+        Batch {
+            obs: self.obs.clone().narrow(0, start, len),
+            priv_obs: self.priv_obs.clone().narrow(0, start, len),
+            action: self.action.clone().narrow(0, start, len),
+            reward: self.reward.clone().narrow(0, start, len),
+            mask: self.mask.clone().narrow(0, start, len),
+            next_obs: self.next_obs.clone().narrow(0, start, len),
+            next_priv_obs: self.next_priv_obs.clone().narrow(0, start, len),
+            mc_return: self.mc_return.clone().narrow(0, start, len),
+        }
+    }
+
+    fn select(&self, idx: Tensor<1, Int>) -> Batch {
+        Batch {
+            obs: self.obs.clone().select(0, idx.clone()),
+            priv_obs: self.priv_obs.clone().select(0, idx.clone()),
+            action: self.action.clone().select(0, idx.clone()),
+            reward: self.reward.clone().select(0, idx.clone()),
+            mask: self.mask.clone().select(0, idx.clone()),
+            next_obs: self.next_obs.clone().select(0, idx.clone()),
+            next_priv_obs: self.next_priv_obs.clone().select(0, idx.clone()),
+            mc_return: self.mc_return.clone().select(0, idx),
+        }
+    }
+
+    /// Host rows into tensors on `device` (`obs`, `next_obs` `[n, od]` …).
+    #[allow(clippy::too_many_arguments)]
+    pub fn from_host(
+        device: &Device,
+        obs: &[f32],
+        priv_obs: &[f32],
+        action: &[f32],
+        reward: &[f32],
+        mask: &[f32],
+        next_obs: &[f32],
+        next_priv_obs: &[f32],
+        mc_return: &[f32],
+    ) -> Batch {
+        let n = reward.len();
+        let t2 = |v: &[f32]| Tensor::<2>::from_data(TensorData::new(v.to_vec(), [n, v.len() / n.max(1)]), device);
+        let t1 = |v: &[f32]| Tensor::<1>::from_data(TensorData::new(v.to_vec(), [n]), device);
+        Batch {
+            obs: t2(obs),
+            priv_obs: t2(priv_obs),
+            action: t2(action),
+            reward: t1(reward),
+            mask: t1(mask),
+            next_obs: t2(next_obs),
+            next_priv_obs: t2(next_priv_obs),
+            mc_return: t1(mc_return),
+        }
+    }
+
+    /// Interleaves two equal-length batches made of `slices` minibatches each, so that minibatch k
+    /// of the result is minibatch k of `a` followed by minibatch k of `b` (RLPD's symmetric
+    /// sampling: every update slice is exactly half `a`, half `b`).
+    pub fn interleave(a: &Batch, b: &Batch, slices: usize) -> Batch {
+        fn mix2(a: Tensor<2>, b: Tensor<2>, s: usize) -> Tensor<2> {
+            let [n, d] = a.dims();
+            let a = a.reshape([s, n / s, d]);
+            let b = b.reshape([s, n / s, d]);
+            Tensor::cat(vec![a, b], 1).reshape([2 * n, d])
+        }
+        fn mix1(a: Tensor<1>, b: Tensor<1>, s: usize) -> Tensor<1> {
+            let n = a.dims()[0];
+            mix2(a.reshape([n, 1]), b.reshape([n, 1]), s).reshape([2 * n])
+        }
+        Batch {
+            obs: mix2(a.obs.clone(), b.obs.clone(), slices),
+            priv_obs: mix2(a.priv_obs.clone(), b.priv_obs.clone(), slices),
+            action: mix2(a.action.clone(), b.action.clone(), slices),
+            reward: mix1(a.reward.clone(), b.reward.clone(), slices),
+            mask: mix1(a.mask.clone(), b.mask.clone(), slices),
+            next_obs: mix2(a.next_obs.clone(), b.next_obs.clone(), slices),
+            next_priv_obs: mix2(a.next_priv_obs.clone(), b.next_priv_obs.clone(), slices),
+            mc_return: mix1(a.mc_return.clone(), b.mc_return.clone(), slices),
+        }
+    }
+}
+
+/// A fixed-capacity ring of transitions on the device. Memory is exactly the stored fields
+/// (observations, next observations, privileged ones, actions, reward, mask, MC return), all f32.
+pub struct Replay {
+    data: Batch,
+    capacity: usize,
+    len: usize,
+    next: usize,
+}
+
+impl Replay {
+    pub fn new(capacity: usize, obs_dim: usize, priv_dim: usize, action_dim: usize, device: &Device) -> Self {
+        assert!(capacity > 0, "replay capacity must be at least 1");
+        let z2 = |d: usize| Tensor::<2>::zeros([capacity, d], device);
+        let z1 = || Tensor::<1>::zeros([capacity], device);
+        let data = Batch {
+            obs: z2(obs_dim),
+            priv_obs: z2(priv_dim),
+            action: z2(action_dim),
+            reward: z1(),
+            mask: z1(),
+            next_obs: z2(obs_dim),
+            next_priv_obs: z2(priv_dim),
+            mc_return: z1(),
+        };
+        Self { data, capacity, len: 0, next: 0 }
+    }
+
+    /// A buffer holding exactly `batch` (an offline dataset).
+    pub fn from_batch(batch: Batch) -> Self {
+        let n = batch.len();
+        Self { data: batch, capacity: n, len: n, next: 0 }
+    }
+
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    /// Bytes of device memory the stored fields take.
+    pub fn bytes(&self) -> usize {
+        let d = &self.data;
+        let per_row = 2 * d.obs.dims()[1] + 2 * d.priv_obs.dims()[1] + d.action.dims()[1] + 3;
+        self.capacity * per_row * 4
+    }
+
+    /// Appends `batch` (oldest rows are overwritten once full); stays on the device.
+    pub fn push(&mut self, batch: &Batch) {
+        let mut n = batch.len();
+        let mut src = 0;
+        if n > self.capacity {
+            // Only the last `capacity` rows survive.
+            src = n - self.capacity;
+            n = self.capacity;
+        }
+        while n > 0 {
+            let run = n.min(self.capacity - self.next);
+            let rows = batch.rows(src, run);
+            let at = self.next..self.next + run;
+            let d = &mut self.data;
+            d.obs = d.obs.clone().slice_assign([at.clone()], rows.obs);
+            d.priv_obs = d.priv_obs.clone().slice_assign([at.clone()], rows.priv_obs);
+            d.action = d.action.clone().slice_assign([at.clone()], rows.action);
+            d.reward = d.reward.clone().slice_assign([at.clone()], rows.reward);
+            d.mask = d.mask.clone().slice_assign([at.clone()], rows.mask);
+            d.next_obs = d.next_obs.clone().slice_assign([at.clone()], rows.next_obs);
+            d.next_priv_obs = d.next_priv_obs.clone().slice_assign([at.clone()], rows.next_priv_obs);
+            d.mc_return = d.mc_return.clone().slice_assign([at], rows.mc_return);
+            self.next = (self.next + run) % self.capacity;
+            self.len = (self.len + run).min(self.capacity);
+            src += run;
+            n -= run;
+        }
+    }
+
+    /// `count` transitions drawn uniformly with replacement (indices drawn on the device).
+    pub fn sample(&self, count: usize) -> Batch {
+        assert!(self.len > 0, "sampling from an empty replay buffer");
+        let device = self.data.reward.device();
+        let idx = Tensor::<1>::random([count], Distribution::Uniform(0.0, self.len as f64), &device)
+            .floor()
+            .int()
+            .clamp(0, self.len as i64 - 1);
+        self.data.select(idx)
+    }
+
+    /// Everything stored, in ring order (tests; small buffers).
+    pub fn contents(&self) -> Batch {
+        self.data.rows(0, self.len)
+    }
+}

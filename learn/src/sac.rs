@@ -1,0 +1,290 @@
+//! SAC (Haarnoja et al. 2018) with a critic ensemble, and the options RLPD and the manipulation
+//! paper add: a random subset of target critics (REDQ), LayerNorm critics, UTD > 1, mean-Q actor,
+//! and the paper's actor loss (its Eq. 7: Q normalized by 1/avg|Q|, entropy, BC on data actions).
+//! rl-algorithms.md §1, §2.
+
+use std::path::Path;
+
+use burn::module::{Module, Param};
+use burn::tensor::{Device, Distribution, Tensor};
+use serde::{Deserialize, Serialize};
+
+use crate::agent::{Agent, LearnError, Trained, UpdateStats};
+use crate::losses::ensemble_mse;
+use crate::nets::{Critic, GaussianActor};
+use crate::replay::Batch;
+
+/// Every field has a default (SB3 / jaxrl, rl-algorithms.md §1); unknown keys are errors
+/// (checked by [`crate::algo`] against these fields, so that CQL can flatten this struct into
+/// its own).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SacConfig {
+    pub gamma: f64,
+    /// Polyak rate of the target critics, applied after every critic step.
+    pub tau: f64,
+    pub actor_lr: f64,
+    pub critic_lr: f64,
+    pub alpha_lr: f64,
+    pub hidden: Vec<usize>,
+    pub batch_size: usize,
+    /// Critic ensemble size.
+    pub num_qs: usize,
+    /// Target = min over a random subset of this many target critics (= num_qs: all of them).
+    pub num_min_qs: usize,
+    pub critic_layer_norm: bool,
+    /// Actor objective over the ensemble: "min" (SAC) or "mean" (RLPD).
+    pub actor_q: String,
+    pub init_alpha: f64,
+    /// Entropy target; `None` means −action_dim.
+    pub target_entropy: Option<f64>,
+    /// Subtract α·log π(a'|s') in the backup.
+    pub backup_entropy: bool,
+    /// Critic updates per actor update, each on its own minibatch (RLPD's UTD ratio).
+    pub utd: usize,
+    /// Scale the actor's Q term by 1/avg|Q| (the manipulation paper's λ, after TD3+BC).
+    pub actor_q_normalize: bool,
+    /// Weight η of ‖a* − a_data‖₂ in the actor loss (the manipulation paper's Eq. 7); 0 is off.
+    pub actor_bc_weight: f64,
+    /// The critic sees the privileged observation next to the policy observation.
+    pub privileged_critic: bool,
+}
+
+impl Default for SacConfig {
+    fn default() -> Self {
+        Self {
+            gamma: 0.99,
+            tau: 0.005,
+            actor_lr: 3e-4,
+            critic_lr: 3e-4,
+            alpha_lr: 3e-4,
+            hidden: vec![256, 256],
+            batch_size: 256,
+            num_qs: 2,
+            num_min_qs: 2,
+            critic_layer_norm: false,
+            actor_q: "min".into(),
+            init_alpha: 1.0,
+            target_entropy: None,
+            backup_entropy: true,
+            utd: 1,
+            actor_q_normalize: false,
+            actor_bc_weight: 0.0,
+            privileged_critic: false,
+        }
+    }
+}
+
+impl SacConfig {
+    pub fn validate(&self) -> Result<(), LearnError> {
+        let bad = |key: &str, why: &str| Err(LearnError::Config(format!("{key}: {why}")));
+        if !(0.0..=1.0).contains(&self.gamma) {
+            return bad("gamma", "must be in [0, 1]");
+        }
+        if !(0.0..=1.0).contains(&self.tau) {
+            return bad("tau", "must be in [0, 1]");
+        }
+        if self.num_qs == 0 {
+            return bad("num_qs", "must be at least 1");
+        }
+        if self.num_min_qs == 0 || self.num_min_qs > self.num_qs {
+            return bad("num_min_qs", "must be in 1..=num_qs");
+        }
+        if self.actor_q != "min" && self.actor_q != "mean" {
+            return bad("actor_q", "must be \"min\" or \"mean\"");
+        }
+        if self.batch_size == 0 || self.utd == 0 {
+            return bad(if self.utd == 0 { "utd" } else { "batch_size" }, "must be at least 1");
+        }
+        if self.hidden.is_empty() || self.hidden.contains(&0) {
+            return bad("hidden", "needs at least one layer, every width ≥ 1");
+        }
+        for (k, v) in [("actor_lr", self.actor_lr), ("critic_lr", self.critic_lr), ("alpha_lr", self.alpha_lr)] {
+            if !(v > 0.0 && v.is_finite()) {
+                return bad(k, "must be a positive number");
+            }
+        }
+        if self.init_alpha <= 0.0 {
+            return bad("init_alpha", "must be positive");
+        }
+        Ok(())
+    }
+}
+
+/// The entropy temperature, α = exp(log α), learned as a one-parameter module.
+#[derive(Module, Debug)]
+pub struct Temperature {
+    pub log_alpha: Param<Tensor<1>>,
+}
+
+impl Temperature {
+    pub fn new(init: f64, device: &Device) -> Self {
+        Self { log_alpha: Param::from_tensor(Tensor::from_floats([init.ln() as f32], device)) }
+    }
+    /// α as a constant on the plain device.
+    pub fn alpha(&self) -> Tensor<1> {
+        self.log_alpha.val().inner().exp()
+    }
+}
+
+/// The networks of a SAC-family learner and the steps they share (CQL and Cal-QL build on it).
+pub struct Sac {
+    pub cfg: SacConfig,
+    pub actor: Trained<GaussianActor>,
+    pub critic: Trained<Critic>,
+    /// Target critics, on the plain device.
+    pub target: Critic,
+    pub temperature: Trained<Temperature>,
+    pub target_entropy: f64,
+}
+
+impl Sac {
+    /// `device` must be an autodiff device.
+    pub fn new(cfg: SacConfig, obs_dim: usize, priv_dim: usize, action_dim: usize, device: &Device) -> Self {
+        let critic_in = obs_dim + if cfg.privileged_critic { priv_dim } else { 0 } + action_dim;
+        let critic = Critic::new(cfg.num_qs, critic_in, &cfg.hidden, cfg.critic_layer_norm, device);
+        let target = critic.valid();
+        let actor = GaussianActor::new(obs_dim, action_dim, &cfg.hidden, device);
+        let target_entropy = cfg.target_entropy.unwrap_or(-(action_dim as f64));
+        Self {
+            actor: Trained::new(actor, cfg.actor_lr),
+            critic: Trained::new(critic, cfg.critic_lr),
+            target,
+            temperature: Trained::new(Temperature::new(cfg.init_alpha, device), cfg.alpha_lr),
+            target_entropy,
+            cfg,
+        }
+    }
+
+    /// Critic input: observation (and privileged observation) with the action.
+    pub fn critic_input(&self, obs: &Tensor<2>, priv_obs: &Tensor<2>, action: Tensor<2>) -> Tensor<2> {
+        match self.cfg.privileged_critic {
+            true => Tensor::cat(vec![obs.clone(), priv_obs.clone(), action], 1),
+            false => Tensor::cat(vec![obs.clone(), action], 1),
+        }
+    }
+
+    /// The TD target `r + γ·m·(min_{j∈S} Q̄_j(s', a') − α·log π(a'|s'))`, `[B]`, a constant on the
+    /// plain device (S: a random subset of `num_min_qs` target critics).
+    pub fn td_target(&self, b: &Batch) -> Tensor<1> {
+        let actor = self.actor.net().valid();
+        let next = actor.sample(b.next_obs.clone().inner());
+        let input = self.critic_input(&b.next_obs.clone().inner(), &b.next_priv_obs.clone().inner(), next.action);
+        let mut q = self.target.q(input);
+        let e = self.cfg.num_qs;
+        if self.cfg.num_min_qs < e {
+            let device = q.device();
+            let subset = Tensor::<1>::random([e], Distribution::Default, &device).argsort(0).narrow(0, 0, self.cfg.num_min_qs);
+            q = q.select(0, subset);
+        }
+        let mut v: Tensor<1> = q.min_dim(0).squeeze_dim(0);
+        if self.cfg.backup_entropy {
+            v = v - next.log_prob * self.temperature.net().alpha();
+        }
+        b.reward.clone().inner() + b.mask.clone().inner() * v * self.cfg.gamma
+    }
+
+    /// Q of every critic at the batch's state-action pairs, `[E, B]` (tracked).
+    pub fn q_data(&self, b: &Batch) -> Tensor<2> {
+        self.critic.net().q(self.critic_input(&b.obs, &b.priv_obs, b.action.clone()))
+    }
+
+    /// One critic step on `loss`, then Polyak-average the targets.
+    pub fn critic_step(&mut self, loss: Tensor<1>) {
+        self.critic.step(loss);
+        self.target.polyak(self.critic.net(), self.cfg.tau);
+    }
+
+    /// One actor step and one temperature step on minibatch `b`.
+    pub fn actor_step(&mut self, b: &Batch, stats: &mut UpdateStats) {
+        let obs = b.obs.clone().autodiff();
+        let sample = self.actor.net().sample(obs.clone());
+        let critic = self.critic.net().clone().no_grad();
+        let q = critic.q(self.critic_input(&obs, &b.priv_obs.clone().autodiff(), sample.action.clone()));
+        let q: Tensor<1> = match self.cfg.actor_q.as_str() {
+            "mean" => q.mean_dim(0).squeeze_dim(0),
+            _ => q.min_dim(0).squeeze_dim(0),
+        };
+        let alpha = self.temperature.net().alpha().autodiff();
+        let mut q_term = q.mean();
+        if self.cfg.actor_q_normalize {
+            q_term = q_term.clone() / q_term.detach().abs().add_scalar(1e-6);
+        }
+        let entropy_term = (sample.log_prob.clone() * alpha).mean();
+        let mut loss = entropy_term - q_term;
+        if self.cfg.actor_bc_weight > 0.0 {
+            let dist = (sample.action.clone() - b.action.clone().autodiff()).square().sum_dim(1).sqrt();
+            loss = loss + dist.mean() * self.cfg.actor_bc_weight;
+        }
+        stats.push(("actor_loss", loss.clone().inner()));
+        self.actor.step(loss);
+        let log_prob = sample.log_prob.inner().detach();
+        stats.push(("entropy", log_prob.clone().mean().neg()));
+        let log_alpha = self.temperature.net().log_alpha.val();
+        let alpha_loss = (log_alpha * (log_prob.add_scalar(self.target_entropy)).autodiff()).mean().neg();
+        self.temperature.step(alpha_loss);
+        stats.push(("alpha", self.temperature.net().alpha()));
+    }
+
+    pub fn save(&self, dir: &Path) -> Result<(), LearnError> {
+        self.actor.save(dir, "actor")?;
+        self.critic.save(dir, "critic")?;
+        self.temperature.save(dir, "temperature")?;
+        crate::agent::save_module(&self.target, &dir.join("target.bpk"))
+    }
+
+    pub fn load(&mut self, dir: &Path) -> Result<(), LearnError> {
+        self.actor.load(dir, "actor")?;
+        self.critic.load(dir, "critic")?;
+        self.temperature.load(dir, "temperature")?;
+        self.target = crate::agent::load_module(self.target.clone(), &dir.join("target.bpk"))?;
+        Ok(())
+    }
+
+    /// `utd` critic steps, each on its own minibatch, then one actor and temperature step on the
+    /// last minibatch (RLPD's `update`; with utd = 1 the SAC update).
+    pub fn update_sac(&mut self, batch: &Batch) -> UpdateStats {
+        let bs = self.cfg.batch_size;
+        let mut stats = UpdateStats::new();
+        let mut last = None;
+        for k in 0..self.cfg.utd {
+            let b = batch.rows(k * bs, bs);
+            let y = self.td_target(&b).autodiff();
+            let q = self.q_data(&b);
+            let loss = ensemble_mse(q.clone(), y);
+            if k + 1 == self.cfg.utd {
+                stats.push(("critic_loss", loss.clone().inner()));
+                stats.push(("q_mean", q.inner().mean()));
+            }
+            self.critic_step(loss);
+            last = Some(b);
+        }
+        self.actor_step(&last.expect("utd ≥ 1"), &mut stats);
+        stats
+    }
+}
+
+impl Agent for Sac {
+    fn act(&self, obs: Tensor<2>, deterministic: bool) -> Tensor<2> {
+        let actor = self.actor.net().valid();
+        match deterministic {
+            true => actor.mode(obs.inner()),
+            false => actor.sample(obs.inner()).action,
+        }
+    }
+    fn update(&mut self, batch: &Batch) -> UpdateStats {
+        self.update_sac(batch)
+    }
+    fn batch_size(&self) -> usize {
+        self.cfg.batch_size
+    }
+    fn minibatches(&self) -> usize {
+        self.cfg.utd
+    }
+    fn save(&self, dir: &Path) -> Result<(), LearnError> {
+        Sac::save(self, dir)
+    }
+    fn load(&mut self, dir: &Path) -> Result<(), LearnError> {
+        Sac::load(self, dir)
+    }
+}

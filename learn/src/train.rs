@@ -1,0 +1,718 @@
+//! Training loops (online, offline, offline-to-online), deterministic evaluation on separate
+//! envs, and the run directory: `config.json` (resolved), `metrics.jsonl`, `checkpoint/`,
+//! `summary.json`.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use burn::tensor::{Device, Distribution, Tensor, TensorData};
+use serde::{Deserialize, Serialize};
+use serde_json::{json, Value};
+use wgrl_engine::{Backend, EnvSpec};
+
+use crate::agent::{Agent, LearnError};
+use crate::algo::{self, Algo};
+use crate::dataset;
+use crate::normalize::{Normalizer, NormalizerState};
+use crate::replay::{Batch, Replay};
+
+/// The loop's settings (`[train]` in a config file). Every field has a default; unknown keys are
+/// errors.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LoopConfig {
+    /// Online env steps, summed over the parallel envs (0: offline only).
+    pub env_steps: u64,
+    /// Updates from the dataset alone before any online step (offline RL, or pretraining).
+    pub offline_updates: u64,
+    pub num_envs: usize,
+    pub seed: u64,
+    /// Env steps with uniform random actions before the first update (online from scratch).
+    pub learning_starts: u64,
+    /// Online replay capacity, in transitions.
+    pub buffer_size: usize,
+    /// Agent updates per online env transition (each update may hold several minibatches: UTD).
+    pub updates_per_step: f64,
+    /// Evaluate every this many env steps (online) or updates (offline).
+    pub eval_every: u64,
+    pub eval_episodes: usize,
+    /// Write a metrics line every this many env steps (online) or updates (offline).
+    pub log_every: u64,
+    /// Checkpoint every this many env steps (online) or updates (offline); 0: only at the end.
+    pub checkpoint_every: u64,
+    /// Normalize observations with running statistics (frozen after the offline phase).
+    pub normalize_obs: bool,
+    /// An MCAP dataset (`wgrl collect`) for offline training and 50/50 online batches.
+    pub dataset: Option<PathBuf>,
+    /// Or collect one in memory first: "expert", "random" or "zero" ("" = none).
+    pub dataset_policy: String,
+    pub dataset_noise: f32,
+    pub dataset_episodes: usize,
+    /// Keep only successful episodes (filtered BC) or the top fraction by discounted return.
+    pub dataset_filter: String,
+    /// Online minibatches are half offline, half online (RLPD, CopRL, LiReN). Unset: on for
+    /// every algorithm given a dataset except plain SAC.
+    pub mix_offline: Option<bool>,
+}
+
+impl Default for LoopConfig {
+    fn default() -> Self {
+        Self {
+            env_steps: 100_000,
+            offline_updates: 0,
+            num_envs: 1,
+            seed: 0,
+            learning_starts: 5_000,
+            buffer_size: 1_000_000,
+            updates_per_step: 1.0,
+            eval_every: 5_000,
+            eval_episodes: 10,
+            log_every: 1_000,
+            checkpoint_every: 0,
+            normalize_obs: false,
+            dataset: None,
+            dataset_policy: String::new(),
+            dataset_noise: 0.0,
+            dataset_episodes: 100,
+            dataset_filter: String::new(),
+            mix_offline: None,
+        }
+    }
+}
+
+impl LoopConfig {
+    fn validate(&self) -> Result<(), LearnError> {
+        let bad = |key: &str, why: &str| Err(LearnError::Config(format!("train.{key}: {why}")));
+        if self.num_envs == 0 {
+            return bad("num_envs", "must be at least 1");
+        }
+        if self.buffer_size == 0 {
+            return bad("buffer_size", "must be at least 1");
+        }
+        if !(self.updates_per_step >= 0.0 && self.updates_per_step.is_finite()) {
+            return bad("updates_per_step", "must be a non-negative number");
+        }
+        if self.eval_episodes == 0 {
+            return bad("eval_episodes", "must be at least 1");
+        }
+        if self.eval_every == 0 || self.log_every == 0 {
+            return bad(if self.eval_every == 0 { "eval_every" } else { "log_every" }, "must be at least 1");
+        }
+        if !["", "expert", "random", "zero"].contains(&self.dataset_policy.as_str()) {
+            return bad("dataset_policy", "must be \"expert\", \"random\", \"zero\" or empty");
+        }
+        if self.dataset.is_some() && !self.dataset_policy.is_empty() {
+            return bad("dataset_policy", "give either a dataset file or a policy to collect one, not both");
+        }
+        parse_filter(&self.dataset_filter)?;
+        Ok(())
+    }
+
+    fn has_dataset(&self) -> bool {
+        self.dataset.is_some() || !self.dataset_policy.is_empty()
+    }
+}
+
+enum Filter {
+    All,
+    Success,
+    Top(f64),
+}
+
+fn parse_filter(s: &str) -> Result<Filter, LearnError> {
+    match s {
+        "" => Ok(Filter::All),
+        "success" => Ok(Filter::Success),
+        _ => match s.strip_prefix("top:").and_then(|f| f.parse::<f64>().ok()) {
+            Some(f) if f > 0.0 && f <= 1.0 => Ok(Filter::Top(f)),
+            _ => Err(LearnError::Config(format!(
+                "train.dataset_filter: '{s}' is not \"\", \"success\" or \"top:F\" with 0 < F ≤ 1"
+            ))),
+        },
+    }
+}
+
+/// Everything a run was asked to do, as `config.json` records it.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RunConfig {
+    pub env: String,
+    pub algo: Algo,
+    pub backend: String,
+    pub train: LoopConfig,
+    /// The algorithm's resolved config (its defaults with the file's overrides).
+    pub algo_config: Value,
+}
+
+impl RunConfig {
+    /// From an optional TOML text with `[train]` and `[<algo>]` tables; unknown tables or keys
+    /// are errors naming them.
+    pub fn from_toml(env: &str, algo: Algo, backend: &str, text: Option<&str>) -> Result<Self, LearnError> {
+        let mut table: toml::Table = match text {
+            Some(t) => t.parse().map_err(|e: toml::de::Error| LearnError::Config(e.message().to_string()))?,
+            None => toml::Table::new(),
+        };
+        let train_v = table.remove("train").unwrap_or(toml::Value::Table(Default::default()));
+        let algo_v = table.remove(algo.name()).unwrap_or(toml::Value::Table(Default::default()));
+        if let Some(key) = table.keys().next() {
+            return Err(LearnError::Config(format!(
+                "unknown table or key '{key}' (expected [train] and [{}])",
+                algo.name()
+            )));
+        }
+        let mut train: LoopConfig =
+            train_v.try_into().map_err(|e: toml::de::Error| LearnError::Config(format!("train: {}", e.message())))?;
+        if algo == Algo::Fbc && train.dataset_filter.is_empty() {
+            // Filtered BC without a stated filter keeps the successful episodes (the paper's y = 1).
+            train.dataset_filter = "success".into();
+        }
+        let spec = wgrl_envs::spec(env)?;
+        let algo_config = algo::resolve_config(algo, &spec, serde_json::to_value(algo_v).expect("TOML is JSON"))?;
+        let cfg = RunConfig { env: env.into(), algo, backend: backend.into(), train, algo_config };
+        cfg.train.validate()?;
+        if cfg.algo.needs_dataset() && !cfg.train.has_dataset() {
+            return Err(LearnError::Config(format!(
+                "algo {} learns from data: set train.dataset or train.dataset_policy",
+                algo.name()
+            )));
+        }
+        Ok(cfg)
+    }
+}
+
+/// Mean, spread and success of deterministic evaluation episodes.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct EvalResult {
+    pub episodes: usize,
+    pub return_mean: f64,
+    pub return_std: f64,
+    pub success_rate: f64,
+}
+
+/// The learner's devices: the autodiff one for training, the plain one for everything else.
+#[derive(Clone, Debug)]
+pub struct Devices {
+    pub train: Device,
+    pub plain: Device,
+}
+
+impl Devices {
+    /// burn's CPU backend (flex), for the CPU simulation backend.
+    pub fn cpu(seed: u64) -> Self {
+        let plain = Device::flex();
+        plain.seed(seed);
+        Self { train: plain.clone().autodiff(), plain }
+    }
+}
+
+/// Maps actions in `[-1, 1]` to the env's bounds, in place.
+fn scale_actions(spec: &EnvSpec, a: &mut [f32]) {
+    let d = spec.action_dim();
+    for row in a.chunks_mut(d) {
+        for (x, b) in row.iter_mut().zip(spec.actions) {
+            *x = b.low + (x.clamp(-1.0, 1.0) + 1.0) * 0.5 * (b.high - b.low);
+        }
+    }
+}
+
+/// Env-unit actions back to `[-1, 1]` (dataset actions).
+fn unscale_actions(spec: &EnvSpec, a: &mut [f32]) {
+    let d = spec.action_dim();
+    for row in a.chunks_mut(d) {
+        for (x, b) in row.iter_mut().zip(spec.actions) {
+            *x = ((*x - b.low) / (b.high - b.low) * 2.0 - 1.0).clamp(-1.0, 1.0);
+        }
+    }
+}
+
+fn host(t: Tensor<2>) -> Vec<f32> {
+    t.into_data().try_into_vec::<f32>().expect("f32 tensor")
+}
+
+fn obs_tensor(out_obs: &[f32], n: usize, device: &Device) -> Tensor<2> {
+    Tensor::from_data(TensorData::new(out_obs.to_vec(), [n, out_obs.len() / n]), device)
+}
+
+/// Runs every one of `episodes` envs (seeded apart from training) for one episode with the
+/// deterministic policy and reports their returns and success.
+pub fn evaluate(
+    agent: &dyn Agent,
+    norm: &Normalizer,
+    env_name: &str,
+    episodes: usize,
+    seed: u32,
+    backend: Backend,
+    devices: &Devices,
+) -> Result<EvalResult, LearnError> {
+    let mut env = wgrl_envs::make(env_name, episodes, seed, backend)?;
+    let spec = env.spec().clone();
+    let mut returns: Vec<Option<(f64, bool)>> = vec![None; episodes];
+    let limit = spec.max_episode_steps as usize + 1;
+    for _ in 0..limit {
+        let obs = obs_tensor(&env.outputs()?.obs, episodes, &devices.plain);
+        let mut actions = host(agent.act(norm.apply(obs), true));
+        scale_actions(&spec, &mut actions);
+        env.step(&actions)?;
+        let out = env.outputs()?;
+        for (i, r) in returns.iter_mut().enumerate() {
+            if r.is_none() && out.done(i) {
+                *r = Some((out.episodes[i].final_return as f64, out.success(i)));
+            }
+        }
+        if returns.iter().all(Option::is_some) {
+            break;
+        }
+    }
+    let done: Vec<(f64, bool)> = returns.into_iter().flatten().collect();
+    let n = done.len().max(1) as f64;
+    let mean = done.iter().map(|r| r.0).sum::<f64>() / n;
+    let var = done.iter().map(|r| (r.0 - mean).powi(2)).sum::<f64>() / n;
+    Ok(EvalResult {
+        episodes: done.len(),
+        return_mean: mean,
+        return_std: var.sqrt(),
+        success_rate: done.iter().filter(|r| r.1).count() as f64 / n,
+    })
+}
+
+/// Turns complete episodes into transitions on `device`: mask 0 only at a terminated episode's
+/// last step; `next_obs` of a truncated last step is its terminal observation; MC returns-to-go
+/// per episode (split at terminations and truncations alike).
+pub fn episodes_to_batch(spec: &EnvSpec, episodes: &[dataset::Episode], gamma: f32, device: &Device) -> Batch {
+    let (od, pd) = (spec.obs_dim(), spec.priv_dim());
+    let mut cols: [Vec<f32>; 8] = Default::default();
+    for e in episodes {
+        let n = e.len();
+        cols[0].extend_from_slice(&e.obs[..n * od]);
+        cols[1].extend_from_slice(&e.priv_obs);
+        let mut a = e.actions.clone();
+        unscale_actions(spec, &mut a);
+        cols[2].extend_from_slice(&a);
+        cols[3].extend_from_slice(&e.rewards);
+        cols[4].extend((0..n).map(|t| if t + 1 == n && e.terminated { 0.0 } else { 1.0 }));
+        cols[5].extend_from_slice(&e.obs[od..(n + 1) * od]);
+        // The dataset holds no privileged observation after the last step: repeat the last one
+        // (only privileged critics read it, and only at truncated episode ends).
+        cols[6].extend_from_slice(&e.priv_obs[pd..]);
+        cols[6].extend_from_slice(&e.priv_obs[(n - 1) * pd..]);
+        cols[7].extend(dataset::returns_to_go(e, gamma));
+    }
+    Batch::from_host(device, &cols[0], &cols[1], &cols[2], &cols[3], &cols[4], &cols[5], &cols[6], &cols[7])
+}
+
+/// What `summary.json` holds.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Summary {
+    pub env: String,
+    pub algo: String,
+    pub seed: u64,
+    pub env_steps: u64,
+    pub updates: u64,
+    pub wall_seconds: f64,
+    pub eval_return_mean: f64,
+    pub eval_return_std: f64,
+    pub eval_success_rate: f64,
+    /// Bytes copied from the device to the host per online env step (0 with no online phase).
+    pub readback_bytes_per_env_step: f64,
+}
+
+/// Where a run stands, as its checkpoint records it.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct Progress {
+    env_steps: u64,
+    updates: u64,
+    offline_updates_done: u64,
+    wall_seconds: f64,
+    normalizer: NormalizerState,
+}
+
+/// Hooks the CLI gives a run: a progress line and an interrupt flag.
+pub trait Observer {
+    fn progress(&mut self, _phase: &str, _done: u64, _total: u64, _line: &str) {}
+    fn stop_requested(&self) -> bool {
+        false
+    }
+}
+
+/// Does nothing (tests, library callers).
+pub struct Quiet;
+impl Observer for Quiet {}
+
+/// A training run in `dir`.
+pub struct Trainer {
+    cfg: RunConfig,
+    dir: PathBuf,
+    spec: EnvSpec,
+    backend: Backend,
+    devices: Devices,
+    agent: Box<dyn Agent>,
+    norm: Normalizer,
+    progress: Progress,
+    metrics: std::fs::File,
+    started: Instant,
+    last_eval: Option<EvalResult>,
+    readback_bytes: u64,
+    online_env_steps: u64,
+}
+
+impl Trainer {
+    /// Starts a run in `dir` (created), or continues the one there when `resume` is set.
+    pub fn new(cfg: RunConfig, dir: &Path, backend: Backend, resume: bool) -> Result<Self, LearnError> {
+        let spec = wgrl_envs::spec(&cfg.env)?.clone();
+        if !matches!(backend, Backend::Cpu) {
+            return Err(LearnError::Config(
+                "backend: training runs on the cpu backend (burn flex) for now; the shared-device GPU path is not built yet"
+                    .into(),
+            ));
+        }
+        let devices = Devices::cpu(cfg.train.seed);
+        std::fs::create_dir_all(dir).map_err(|e| LearnError::file(dir, e))?;
+        let mut agent = algo::make(cfg.algo, &cfg.algo_config, &spec, &devices.train)?;
+        let mut norm = Normalizer::new(spec.obs_dim(), cfg.train.normalize_obs, &devices.plain);
+        let mut progress = Progress {
+            env_steps: 0,
+            updates: 0,
+            offline_updates_done: 0,
+            wall_seconds: 0.0,
+            normalizer: norm.state(),
+        };
+        if resume {
+            let ck = checkpoint_dir(dir)?;
+            agent.load(&ck)?;
+            let path = ck.join("progress.json");
+            let text = std::fs::read_to_string(&path).map_err(|e| LearnError::file(&path, e))?;
+            progress = serde_json::from_str(&text).map_err(|e| LearnError::file(&path, e))?;
+            norm = Normalizer::from_state(&progress.normalizer, &devices.plain);
+        }
+        let config_path = dir.join("config.json");
+        let text = serde_json::to_string_pretty(&cfg).expect("JSON");
+        wgrl_engine::write_atomic(&config_path, text.as_bytes()).map_err(|e| LearnError::file(&config_path, e))?;
+        let metrics_path = dir.join("metrics.jsonl");
+        let metrics = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&metrics_path)
+            .map_err(|e| LearnError::file(&metrics_path, e))?;
+        Ok(Self {
+            cfg,
+            dir: dir.to_path_buf(),
+            spec,
+            backend,
+            devices,
+            agent,
+            norm,
+            progress,
+            metrics,
+            started: Instant::now(),
+            last_eval: None,
+            readback_bytes: 0,
+            online_env_steps: 0,
+        })
+    }
+
+    pub fn agent(&self) -> &dyn Agent {
+        self.agent.as_ref()
+    }
+
+    fn wall(&self) -> f64 {
+        self.progress.wall_seconds + self.started.elapsed().as_secs_f64()
+    }
+
+    fn eval(&mut self) -> Result<EvalResult, LearnError> {
+        let seed = (self.cfg.train.seed as u32) ^ 0x5eed_e7a1;
+        let r = evaluate(
+            self.agent.as_ref(),
+            &self.norm,
+            &self.cfg.env,
+            self.cfg.train.eval_episodes,
+            seed,
+            self.backend,
+            &self.devices,
+        )?;
+        self.last_eval = Some(r.clone());
+        Ok(r)
+    }
+
+    fn log(&mut self, phase: &str, stats: &crate::agent::UpdateStats, eval: Option<&EvalResult>) -> Result<(), LearnError> {
+        let mut line = json!({
+            "phase": phase,
+            "env_steps": self.progress.env_steps,
+            "updates": self.progress.updates,
+            "wall_seconds": self.wall(),
+        });
+        for (name, t) in stats {
+            line[*name] = json!(t.clone().into_scalar::<f32>() as f64);
+        }
+        if let Some(e) = eval {
+            line["eval_return"] = json!(e.return_mean);
+            line["eval_return_std"] = json!(e.return_std);
+            line["eval_success"] = json!(e.success_rate);
+        }
+        let path = self.dir.join("metrics.jsonl");
+        writeln!(self.metrics, "{line}").map_err(|e| LearnError::file(&path, e))
+    }
+
+    /// Writes `checkpoint/` atomically: into `checkpoint.tmp/`, then swapped in.
+    pub fn checkpoint(&mut self) -> Result<(), LearnError> {
+        let tmp = self.dir.join("checkpoint.tmp");
+        let _ = std::fs::remove_dir_all(&tmp);
+        std::fs::create_dir_all(&tmp).map_err(|e| LearnError::file(&tmp, e))?;
+        self.agent.save(&tmp)?;
+        self.progress.normalizer = self.norm.state();
+        let mut p = self.progress.clone();
+        p.wall_seconds = self.wall();
+        let path = tmp.join("progress.json");
+        let text = serde_json::to_string_pretty(&p).expect("JSON");
+        wgrl_engine::write_atomic(&path, text.as_bytes()).map_err(|e| LearnError::file(&path, e))?;
+        let ck = self.dir.join("checkpoint");
+        let old = self.dir.join("checkpoint.old");
+        let _ = std::fs::remove_dir_all(&old);
+        if ck.exists() {
+            std::fs::rename(&ck, &old).map_err(|e| LearnError::file(&ck, e))?;
+        }
+        std::fs::rename(&tmp, &ck).map_err(|e| LearnError::file(&ck, e))?;
+        let _ = std::fs::remove_dir_all(&old);
+        Ok(())
+    }
+
+    /// The dataset the config names (read or collected), filtered, as one offline buffer.
+    fn offline_buffer(&mut self) -> Result<Option<Replay>, LearnError> {
+        let t = &self.cfg.train;
+        let episodes = if let Some(path) = &t.dataset {
+            let d = dataset::read(path)?;
+            if d.info.env != self.cfg.env {
+                return Err(LearnError::Config(format!(
+                    "train.dataset: {} holds env '{}', not '{}'",
+                    path.display(),
+                    d.info.env,
+                    self.cfg.env
+                )));
+            }
+            d.episodes
+        } else if !t.dataset_policy.is_empty() {
+            let path = self.dir.join("dataset.mcap");
+            if !path.exists() {
+                let policy: wgrl_engine::Policy = match t.dataset_policy.as_str() {
+                    "expert" => wgrl_engine::Policy::Expert { noise: t.dataset_noise },
+                    p => p.parse()?,
+                };
+                let n = t.dataset_episodes.min(1024);
+                let mut env = wgrl_envs::make(&self.cfg.env, n, (t.seed as u32) ^ 0xda7a, self.backend)?;
+                let info = dataset::RunInfo::new(env.spec(), env.seed(), &t.dataset_policy, t.dataset_noise);
+                let mut rec = dataset::Recorder::create(&path, info, &json!({"collected_by": "wgrl train"}))?;
+                let stop = std::sync::atomic::AtomicBool::new(false);
+                dataset::collect(env.as_mut(), policy, t.dataset_episodes, &mut rec, &stop)?;
+                rec.finish()?;
+            }
+            dataset::read(&path)?.episodes
+        } else {
+            return Ok(None);
+        };
+        let episodes = match parse_filter(&t.dataset_filter)? {
+            Filter::All => episodes,
+            Filter::Success => dataset::successful(&episodes),
+            Filter::Top(f) => dataset::top_fraction(&episodes, f, 0.99).map_err(LearnError::Config)?,
+        };
+        if episodes.is_empty() {
+            return Err(LearnError::Config("train.dataset: no episodes left after filtering".into()));
+        }
+        let gamma = self.cfg.algo_config.get("gamma").and_then(Value::as_f64).unwrap_or(0.99) as f32;
+        let batch = episodes_to_batch(&self.spec, &episodes, gamma, &self.devices.plain);
+        if self.cfg.train.normalize_obs && !self.norm.frozen {
+            self.norm.update(&batch.obs);
+        }
+        Ok(Some(Replay::from_batch(batch)))
+    }
+
+    fn normalized(&self, mut b: Batch) -> Batch {
+        b.obs = self.norm.apply(b.obs);
+        b.next_obs = self.norm.apply(b.next_obs);
+        b
+    }
+
+    /// Runs the offline phase (if any), then the online phase (if any); writes `summary.json`.
+    pub fn run(&mut self, observer: &mut dyn Observer) -> Result<Summary, LearnError> {
+        let offline = self.offline_buffer()?;
+        let bs = self.agent.batch_size();
+        let mb = self.agent.minibatches();
+        let t = self.cfg.train.clone();
+        if let Some(off) = &offline {
+            while self.progress.offline_updates_done < t.offline_updates {
+                if observer.stop_requested() {
+                    break;
+                }
+                let batch = self.normalized(off.sample(bs * mb));
+                let stats = self.agent.update(&batch);
+                self.progress.updates += 1;
+                self.progress.offline_updates_done += 1;
+                let k = self.progress.offline_updates_done;
+                let eval = if k % t.eval_every == 0 || k == t.offline_updates { Some(self.eval()?) } else { None };
+                if k % t.log_every == 0 || eval.is_some() {
+                    self.log("offline", &stats, eval.as_ref())?;
+                    let line = self.status_line();
+                    observer.progress("offline", k, t.offline_updates, &line);
+                }
+                if t.checkpoint_every > 0 && k % t.checkpoint_every == 0 {
+                    self.checkpoint()?;
+                }
+            }
+        }
+        // Fine-tuning keeps the statistics the offline data gave (the filtered-BC paper's finding).
+        if offline.is_some() {
+            self.norm.frozen = true;
+        }
+        if t.env_steps > self.progress.env_steps && !observer.stop_requested() {
+            let mix = t.mix_offline.unwrap_or(self.cfg.algo != Algo::Sac);
+            self.online(offline.as_ref().filter(|_| mix), observer)?;
+        }
+        self.checkpoint()?;
+        let eval = match self.last_eval.clone() {
+            Some(e) => e,
+            None => self.eval()?,
+        };
+        let summary = Summary {
+            env: self.cfg.env.clone(),
+            algo: self.cfg.algo.name().into(),
+            seed: t.seed,
+            env_steps: self.progress.env_steps,
+            updates: self.progress.updates,
+            wall_seconds: self.wall(),
+            eval_return_mean: eval.return_mean,
+            eval_return_std: eval.return_std,
+            eval_success_rate: eval.success_rate,
+            readback_bytes_per_env_step: match self.online_env_steps {
+                0 => 0.0,
+                n => self.readback_bytes as f64 / n as f64,
+            },
+        };
+        let path = self.dir.join("summary.json");
+        let text = serde_json::to_string_pretty(&summary).expect("JSON");
+        wgrl_engine::write_atomic(&path, text.as_bytes()).map_err(|e| LearnError::file(&path, e))?;
+        Ok(summary)
+    }
+
+    fn status_line(&self) -> String {
+        match &self.last_eval {
+            Some(e) => format!("eval return {:.1} success {:.2}", e.return_mean, e.success_rate),
+            None => String::new(),
+        }
+    }
+
+    fn online(&mut self, offline: Option<&Replay>, observer: &mut dyn Observer) -> Result<(), LearnError> {
+        let t = self.cfg.train.clone();
+        let (n, spec) = (t.num_envs, self.spec.clone());
+        let (od, pd, ad) = (spec.obs_dim(), spec.priv_dim(), spec.action_dim());
+        let seed = (t.seed as u32).wrapping_add(self.progress.env_steps as u32);
+        let mut env = wgrl_envs::make(&self.cfg.env, n, seed, self.backend)?;
+        let mut replay = Replay::new(t.buffer_size.max(n), od, pd, ad, &self.devices.plain);
+        let (bs, mb) = (self.agent.batch_size(), self.agent.minibatches());
+        let mut next_obs = vec![0.0f32; n * od];
+        let mut mask = vec![0.0f32; n];
+        let zeros = vec![0.0f32; n];
+        let mut owed_updates = 0.0f64;
+        let mut stats = Vec::new();
+        // Uniform random actions first, unless the agent was pretrained (offline, or resumed).
+        let pretrained = t.offline_updates > 0 || self.progress.updates > 0;
+        let random_phase = if pretrained { 0 } else { t.learning_starts };
+        let start_steps = self.progress.env_steps;
+        while self.progress.env_steps < t.env_steps {
+            if observer.stop_requested() {
+                break;
+            }
+            let out = env.outputs()?;
+            let obs = obs_tensor(&out.obs, n, &self.devices.plain);
+            let priv_obs = obs_tensor(&out.priv_obs, n, &self.devices.plain);
+            self.norm.update(&obs);
+            let action = if self.progress.env_steps < random_phase {
+                Tensor::<2>::random([n, ad], Distribution::Uniform(-1.0, 1.0), &self.devices.plain)
+            } else {
+                self.agent.act(self.norm.apply(obs.clone()), false)
+            };
+            let mut env_action = host(action.clone());
+            scale_actions(&spec, &mut env_action);
+            env.step(&env_action)?;
+            let out = env.outputs()?;
+            for i in 0..n {
+                let src = if out.done(i) { &out.final_obs } else { &out.obs };
+                next_obs[i * od..(i + 1) * od].copy_from_slice(&src[i * od..(i + 1) * od]);
+                mask[i] = if out.terminated(i) { 0.0 } else { 1.0 };
+            }
+            // The env gives no privileged observation of a terminal state: the reset one stands
+            // in at episode ends (privileged critics only; see the issue note).
+            let batch = Batch {
+                obs,
+                priv_obs,
+                action,
+                reward: Tensor::from_data(TensorData::new(out.reward.clone(), [n]), &self.devices.plain),
+                mask: Tensor::from_data(TensorData::new(mask.clone(), [n]), &self.devices.plain),
+                next_obs: obs_tensor(&next_obs, n, &self.devices.plain),
+                next_priv_obs: obs_tensor(&out.priv_obs, n, &self.devices.plain),
+                mc_return: Tensor::from_data(TensorData::new(zeros.clone(), [n]), &self.devices.plain),
+            };
+            replay.push(&batch);
+            self.progress.env_steps += n as u64;
+            self.online_env_steps += n as u64;
+            if self.progress.env_steps >= random_phase.min(t.env_steps) && replay.len() >= bs / 2 {
+                owed_updates += t.updates_per_step * n as f64;
+                while owed_updates >= 1.0 {
+                    owed_updates -= 1.0;
+                    let sample = match offline {
+                        Some(off) => {
+                            let half = bs / 2;
+                            Batch::interleave(&off.sample(half * mb), &replay.sample(half * mb), mb)
+                        }
+                        None => replay.sample(bs * mb),
+                    };
+                    stats = self.agent.update(&self.normalized(sample));
+                    self.progress.updates += 1;
+                }
+            }
+            let (s, prev) = (self.progress.env_steps, self.progress.env_steps - n as u64);
+            let crossed = |every: u64| s / every != prev / every || s >= t.env_steps;
+            let eval = if crossed(t.eval_every) { Some(self.eval()?) } else { None };
+            if crossed(t.log_every) || eval.is_some() {
+                self.log("online", &stats, eval.as_ref())?;
+                let line = self.status_line();
+                observer.progress("online", s - start_steps, t.env_steps - start_steps, &line);
+            }
+            if t.checkpoint_every > 0 && crossed(t.checkpoint_every) {
+                self.checkpoint()?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The checkpoint directory of run `dir` (a swap interrupted between its two renames leaves
+/// `checkpoint.old`, which is then the latest complete one).
+pub fn checkpoint_dir(dir: &Path) -> Result<PathBuf, LearnError> {
+    for name in ["checkpoint", "checkpoint.old"] {
+        let p = dir.join(name);
+        if p.join("progress.json").exists() {
+            return Ok(p);
+        }
+    }
+    Err(LearnError::file(dir, "holds no checkpoint (checkpoint/progress.json)"))
+}
+
+/// Reads a run's `config.json`.
+pub fn read_run_config(dir: &Path) -> Result<RunConfig, LearnError> {
+    let path = dir.join("config.json");
+    let text = std::fs::read_to_string(&path).map_err(|e| LearnError::file(&path, e))?;
+    serde_json::from_str(&text).map_err(|e| LearnError::file(&path, e))
+}
+
+/// Loads the policy of run `dir` and evaluates it on `episodes` fresh envs.
+pub fn evaluate_checkpoint(dir: &Path, episodes: usize, seed: u32, backend: Backend) -> Result<EvalResult, LearnError> {
+    let cfg = read_run_config(dir)?;
+    let spec = wgrl_envs::spec(&cfg.env)?;
+    let devices = Devices::cpu(seed as u64);
+    let mut agent = algo::make(cfg.algo, &cfg.algo_config, &spec, &devices.train)?;
+    let ck = checkpoint_dir(dir)?;
+    agent.load(&ck)?;
+    let path = ck.join("progress.json");
+    let text = std::fs::read_to_string(&path).map_err(|e| LearnError::file(&path, e))?;
+    let progress: Progress = serde_json::from_str(&text).map_err(|e| LearnError::file(&path, e))?;
+    let norm = Normalizer::from_state(&progress.normalizer, &devices.plain);
+    evaluate(agent.as_ref(), &norm, &cfg.env, episodes, seed, backend, &devices)
+}

@@ -1,0 +1,289 @@
+//! The learners' pieces against hand-computed values, and small seeded runs on burn's CPU
+//! backend (flex): losses, the tanh-Gaussian density, Polyak, the batched ensemble, replay,
+//! RLPD's symmetric batches, config errors, checkpoint round trips.
+
+use burn::tensor::{Device, Tensor, TensorData};
+use wgrl_learn::algo::{self, Algo};
+use wgrl_learn::losses::{calql_bound, cql_logsumexp, expectile_loss};
+use wgrl_learn::nets::{tanh_gaussian_log_prob, Critic, GaussianActor, Mlp, MlpShape};
+use wgrl_learn::replay::{Batch, Replay};
+use wgrl_learn::train::RunConfig;
+
+fn device() -> Device {
+    let d = Device::flex();
+    d.seed(7);
+    d
+}
+
+fn t1(v: &[f32], d: &Device) -> Tensor<1> {
+    Tensor::from_data(TensorData::new(v.to_vec(), [v.len()]), d)
+}
+
+fn vec1(t: Tensor<1>) -> Vec<f32> {
+    t.into_data().try_into_vec::<f32>().unwrap()
+}
+
+fn vec_any<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().try_into_vec::<f32>().unwrap()
+}
+
+fn scalar(t: Tensor<1>) -> f64 {
+    vec1(t)[0] as f64
+}
+
+#[test]
+fn expectile_at_one_half_is_half_the_mse() {
+    let d = device();
+    let u = [-2.0f32, -0.5, 0.0, 0.25, 3.0];
+    let mse = u.iter().map(|x| (x * x) as f64).sum::<f64>() / u.len() as f64;
+    assert!((scalar(expectile_loss(t1(&u, &d), 0.5)) - 0.5 * mse).abs() < 1e-6);
+    // τ = 0.9 weighs positive residuals by 0.9 and negative ones by 0.1.
+    let want = u.iter().map(|&x| if x < 0.0 { 0.1 } else { 0.9 } * (x * x) as f64).sum::<f64>() / u.len() as f64;
+    assert!((scalar(expectile_loss(t1(&u, &d), 0.9)) - want).abs() < 1e-5);
+}
+
+#[test]
+fn cql_logsumexp_of_a_constant_q_matches_float64() {
+    // With Q = c for every sampled action: c + log Σ_k exp(−log p_k) = c + log Σ_k 1/p_k.
+    let d = device();
+    let c = 3.5f64;
+    let log_p = [-0.693_147f32, -0.693_147, 0.2, -1.7, 0.9, -3.0];
+    let q = Tensor::<3>::full([2, 1, log_p.len()], c, &d);
+    let lp = Tensor::<2>::from_data(TensorData::new(log_p.to_vec(), [1, log_p.len()]), &d);
+    let got = vec_any(cql_logsumexp(q, lp));
+    let want = c + log_p.iter().map(|&l| (-(l as f64)).exp()).sum::<f64>().ln();
+    for g in got {
+        assert!((g as f64 - want).abs() < 1e-5, "{g} vs {want}");
+    }
+    // Large values do not overflow (the max is subtracted first).
+    let q = Tensor::<3>::full([1, 1, 3], 1e4, &d);
+    let lp = Tensor::<2>::zeros([1, 3], &d);
+    let got = vec_any(cql_logsumexp(q, lp))[0] as f64;
+    assert!((got - (1e4 + 3f64.ln())).abs() < 1e-2, "{got}");
+}
+
+#[test]
+fn calql_bound_is_a_no_op_where_the_mc_return_is_below_q() {
+    let d = device();
+    let q = Tensor::<3>::from_data(TensorData::new(vec![1.0f32, 2.0, 3.0, -1.0, 0.5, 4.0], [1, 2, 3]), &d);
+    let below = t1(&[0.0, -2.0], &d);
+    assert_eq!(vec_any(calql_bound(q.clone(), below)), vec![1.0, 2.0, 3.0, -1.0, 0.5, 4.0]);
+    let mixed = t1(&[2.5, 0.0], &d);
+    assert_eq!(vec_any(calql_bound(q, mixed)), vec![2.5, 2.5, 3.0, 0.0, 0.5, 4.0]);
+}
+
+#[test]
+fn tanh_gaussian_log_prob_matches_the_density_of_the_squashed_normal() {
+    let d = device();
+    let (m, s) = (0.3f64, 0.7f64);
+    let us: Vec<f32> = (-20..=20).map(|i| i as f32 * 0.15).collect();
+    let n = us.len();
+    let pre = Tensor::<2>::from_data(TensorData::new(us.clone(), [n, 1]), &d);
+    let mean = Tensor::<2>::full([n, 1], m, &d);
+    let log_std = Tensor::<2>::full([n, 1], s.ln(), &d);
+    let got = vec1(tanh_gaussian_log_prob(pre, mean, log_std));
+    for (u, g) in us.iter().zip(got) {
+        let u = *u as f64;
+        let a = u.tanh();
+        // p(a) = N(atanh a; m, s) / (1 − a²)
+        let normal = (-(u - m).powi(2) / (2.0 * s * s)).exp() / (s * (2.0 * std::f64::consts::PI).sqrt());
+        let want = (normal / (1.0 - a * a)).ln();
+        assert!((g as f64 - want).abs() < 1e-4 * want.abs().max(1.0), "u {u}: {g} vs {want}");
+    }
+    // It is a density: the integral over a ∈ (−1, 1) is 1 (midpoint rule in u, da = (1 − a²) du).
+    let du = 1e-3f64;
+    let total: f64 = (-8000..8000)
+        .map(|i| {
+            let u = (i as f64 + 0.5) * du;
+            (-(u - m).powi(2) / (2.0 * s * s)).exp() / (s * (2.0 * std::f64::consts::PI).sqrt()) * du
+        })
+        .sum();
+    assert!((total - 1.0).abs() < 1e-6);
+}
+
+#[test]
+fn actor_log_prob_of_its_own_samples_agrees_with_the_sampling_path() {
+    let d = device().autodiff();
+    let actor = GaussianActor::new(3, 2, &[16], &d);
+    let obs = Tensor::<2>::random([64, 3], burn::tensor::Distribution::Normal(0.0, 1.0), &d);
+    let s = actor.sample(obs.clone());
+    let again = actor.log_prob(obs, s.action.clone());
+    let (a, b) = (vec1(s.log_prob.inner()), vec1(again.inner()));
+    let actions = vec_any(s.action.inner());
+    for i in 0..a.len() {
+        // atanh is ill-conditioned near ±1, where the clip to ±(1 − 1e-5) applies.
+        if actions[2 * i].abs() < 0.999 && actions[2 * i + 1].abs() < 0.999 {
+            assert!((a[i] - b[i]).abs() < 2e-3 * a[i].abs().max(1.0), "{} vs {}", a[i], b[i]);
+        }
+    }
+}
+
+#[test]
+fn polyak_with_tau_one_copies_and_with_tau_zero_keeps() {
+    let d = device();
+    let shape = MlpShape { members: 3, d_in: 4, hidden: vec![8], d_out: 1, layer_norm: true };
+    let online = Mlp::new(&shape, &d);
+    let mut target = Mlp::new(&shape, &d);
+    let before = vec_any(target.layers[0].weight.val());
+    target.polyak(&online, 0.0);
+    assert_eq!(vec_any(target.layers[0].weight.val()), before);
+    target.polyak(&online, 1.0);
+    for (t, o) in target.layers.iter().zip(&online.layers) {
+        assert_eq!(vec_any(t.weight.val()), vec_any(o.weight.val()));
+        assert_eq!(vec_any(t.bias.val()), vec_any(o.bias.val()));
+    }
+    // τ = 0.25 mixes: θ̄ = 0.25 θ + 0.75 θ̄.
+    let mut mixed = Mlp::new(&shape, &d);
+    let old = vec_any(mixed.layers[1].weight.val());
+    mixed.polyak(&online, 0.25);
+    let new = vec_any(mixed.layers[1].weight.val());
+    for ((n, o), t) in new.iter().zip(&old).zip(vec_any(online.layers[1].weight.val())) {
+        assert!((n - (0.25 * t + 0.75 * o)).abs() < 1e-6);
+    }
+}
+
+#[test]
+fn the_batched_ensemble_equals_its_members_evaluated_one_by_one() {
+    let d = device();
+    let critic = Critic::new(4, 5, &[16, 16], true, &d);
+    let x = Tensor::<2>::random([7, 5], burn::tensor::Distribution::Normal(0.0, 1.0), &d);
+    let all = vec_any(critic.q(x.clone()));
+    for j in 0..4 {
+        // Member j alone: slice its parameters out into a one-member network.
+        let mut one = Critic::new(1, 5, &[16, 16], true, &d).net;
+        for (l, src) in one.layers.iter_mut().zip(&critic.net.layers) {
+            l.weight = burn::module::Param::from_tensor(src.weight.val().narrow(0, j, 1));
+            l.bias = burn::module::Param::from_tensor(src.bias.val().narrow(0, j, 1));
+        }
+        for (n, src) in one.norms.iter_mut().zip(&critic.net.norms) {
+            n.gamma = burn::module::Param::from_tensor(src.gamma.val().narrow(0, j, 1));
+            n.beta = burn::module::Param::from_tensor(src.beta.val().narrow(0, j, 1));
+        }
+        let alone = vec_any(one.forward(x.clone().unsqueeze_dim(0)));
+        for (a, b) in alone.iter().zip(&all[j * 7..(j + 1) * 7]) {
+            assert!((a - b).abs() < 1e-5);
+        }
+    }
+}
+
+fn rows(d: &Device, n: usize, base: f32, reward: f32) -> Batch {
+    let v = |w: usize, off: f32| (0..n * w).map(|i| base + off + i as f32).collect::<Vec<_>>();
+    Batch::from_host(
+        d,
+        &v(3, 0.0),
+        &v(2, 0.5),
+        &v(1, 0.25),
+        &vec![reward; n],
+        &vec![1.0; n],
+        &v(3, 100.0),
+        &v(2, 100.5),
+        &vec![0.0; n],
+    )
+}
+
+#[test]
+fn replay_stores_what_was_pushed_and_overwrites_the_oldest_when_full() {
+    let d = device();
+    let mut r = Replay::new(10, 3, 2, 1, &d);
+    let a = rows(&d, 6, 0.0, 1.0);
+    r.push(&a);
+    assert_eq!(r.len(), 6);
+    let c = r.contents();
+    assert_eq!(vec_any(c.obs), vec_any(a.obs.clone()));
+    assert_eq!(vec_any(c.next_priv_obs), vec_any(a.next_priv_obs.clone()));
+    let b = rows(&d, 6, 1000.0, 2.0);
+    r.push(&b);
+    assert_eq!(r.len(), 10);
+    // Slots 0..2 now hold b's last two rows, 2..6 a's last four, 6..10 b's first four.
+    let rew = vec_any(r.contents().reward);
+    assert_eq!(rew, vec![2.0, 2.0, 1.0, 1.0, 1.0, 1.0, 2.0, 2.0, 2.0, 2.0]);
+    let obs = vec_any(r.contents().obs);
+    assert_eq!(&obs[0..3], &vec_any(b.obs.clone().narrow(0, 4, 1))[..]);
+    assert_eq!(&obs[6 * 3..7 * 3], &vec_any(b.obs.narrow(0, 0, 1))[..]);
+    assert_eq!(r.bytes(), 10 * (2 * 3 + 2 * 2 + 1 + 3) * 4);
+    // Sampling draws stored rows only.
+    let s = r.sample(500);
+    assert!(vec_any(s.reward).iter().all(|&x| x == 1.0 || x == 2.0));
+}
+
+#[test]
+fn rlpd_minibatches_are_exactly_half_offline() {
+    let d = device();
+    let offline = Replay::from_batch(rows(&d, 50, 0.0, 1.0));
+    let mut online = Replay::new(100, 3, 2, 1, &d);
+    online.push(&rows(&d, 40, 5000.0, 0.0));
+    let (bs, slices) = (16, 5);
+    let mixed = Batch::interleave(&offline.sample(bs / 2 * slices), &online.sample(bs / 2 * slices), slices);
+    assert_eq!(mixed.len(), bs * slices);
+    for k in 0..slices {
+        let r = vec_any(mixed.rows(k * bs, bs).reward);
+        assert_eq!(r.iter().filter(|&&x| x == 1.0).count(), bs / 2, "slice {k}: {r:?}");
+        // Rows stay whole: the observation of an offline row is an offline observation.
+        let o = vec_any(mixed.rows(k * bs, bs).obs);
+        for (i, &x) in r.iter().enumerate() {
+            assert_eq!(x == 1.0, o[i * 3] < 5000.0);
+        }
+    }
+}
+
+#[test]
+fn config_errors_name_the_key() {
+    let err = |text: &str, algo: Algo| RunConfig::from_toml("pendulum", algo, "cpu", Some(text)).unwrap_err().to_string();
+    assert!(err("[sac]\nlearning_rate = 1.0\n", Algo::Sac).contains("sac.learning_rate: unknown key"));
+    assert!(err("[sac]\ngamma = 2.0\n", Algo::Sac).contains("sac.gamma"));
+    assert!(err("[train]\nnum_env = 4\n", Algo::Sac).contains("num_env"));
+    assert!(err("[iql]\nexpectile = 1.5\n", Algo::Iql).contains("expectile"));
+    assert!(err("[sacc]\n", Algo::Sac).contains("'sacc'"));
+    assert!(err("[train]\ndataset_filter = \"best\"\n", Algo::Sac).contains("dataset_filter"));
+    assert!(err("[sac]\nhidden = \"big\"\n", Algo::Sac).contains("hidden"));
+    // Offline learners need data.
+    assert!(RunConfig::from_toml("pendulum", Algo::Iql, "cpu", None).unwrap_err().to_string().contains("dataset"));
+    // Defaults resolve, and RLPD's differ from SAC's.
+    let rlpd = RunConfig::from_toml("pendulum", Algo::Rlpd, "cpu", Some("[train]\ndataset_policy = \"expert\"\n")).unwrap();
+    assert_eq!(rlpd.algo_config["num_qs"], 10);
+    assert_eq!(rlpd.algo_config["utd"], 20);
+    assert_eq!(rlpd.algo_config["critic_layer_norm"], true);
+}
+
+#[test]
+fn every_algorithm_updates_saves_and_loads_to_identical_actions() {
+    let spec = wgrl_envs::spec("pendulum").unwrap();
+    let d = device().autodiff();
+    let small = serde_json::json!({"hidden": [16, 16], "batch_size": 8});
+    let mut offline = Replay::new(64, 3, 2, 1, &d.clone().inner());
+    let mut b = rows(&d.clone().inner(), 64, 0.0, -1.0);
+    b.obs = b.obs.clone() / 100.0;
+    b.next_obs = b.next_obs.clone() / 100.0;
+    b.action = b.action.clone().clamp(-0.9, 0.9) / 100.0;
+    offline.push(&b);
+    let obs = Tensor::<2>::random([5, 3], burn::tensor::Distribution::Normal(0.0, 1.0), &d.clone().inner());
+    for algo in Algo::ALL {
+        let mut overrides = small.clone();
+        if matches!(algo, Algo::Rlpd) {
+            overrides["utd"] = 2.into();
+        }
+        let cfg = algo::resolve_config(algo, &spec, overrides).unwrap();
+        let mut agent = algo::make(algo, &cfg, &spec, &d).unwrap();
+        for _ in 0..3 {
+            let stats = agent.update(&offline.sample(agent.batch_size() * agent.minibatches()));
+            for (name, v) in stats {
+                assert!(scalar(v).is_finite(), "{}: {name} is not finite", algo.name());
+            }
+        }
+        let dir = std::env::temp_dir().join(format!("wgrl-ck-{}-{}", algo.name(), std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        agent.save(&dir).unwrap();
+        let mut fresh = algo::make(algo, &cfg, &spec, &d).unwrap();
+        let before = vec_any(fresh.act(obs.clone(), true));
+        fresh.load(&dir).unwrap();
+        let (a, b) = (vec_any(agent.act(obs.clone(), true)), vec_any(fresh.act(obs.clone(), true)));
+        assert_eq!(a, b, "{}: loaded policy differs", algo.name());
+        assert_ne!(a, before, "{}: loading changed nothing", algo.name());
+        // The restored optimizer state carries on.
+        let batch = offline.sample(fresh.batch_size() * fresh.minibatches());
+        for (name, v) in fresh.update(&batch) {
+            assert!(scalar(v).is_finite(), "{}: {name} after load", algo.name());
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -1,0 +1,159 @@
+//! `wgrl train` and `wgrl eval`: a learner on an env, online, offline or offline-to-online, into a
+//! run directory; and deterministic evaluation of a run's checkpoint.
+
+use anyhow::{bail, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use wgrl_engine::{Backend, BackendKind};
+use wgrl_learn::algo::Algo;
+use wgrl_learn::train::{evaluate_checkpoint, Observer, RunConfig, Trainer};
+
+#[derive(clap::Args)]
+pub struct TrainArgs {
+    #[arg(long)]
+    env: String,
+    /// sac or rlpd.
+    #[arg(long)]
+    algo: String,
+    /// A TOML file with `[train]` and `[<algo>]` tables (see configs/).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Online env steps (overrides train.env_steps).
+    #[arg(long)]
+    steps: Option<u64>,
+    #[arg(long)]
+    seed: Option<u64>,
+    #[arg(long)]
+    num_envs: Option<usize>,
+    /// cpu, gpu or auto (default: WGRL_BACKEND, else auto).
+    #[arg(long)]
+    backend: Option<String>,
+    /// The run directory.
+    #[arg(long, default_value = "runs/latest")]
+    out: PathBuf,
+    /// Continue the run in this directory from its last checkpoint.
+    #[arg(long)]
+    resume: Option<PathBuf>,
+}
+
+struct Bar {
+    bar: ProgressBar,
+    stop: Arc<AtomicBool>,
+    phase: String,
+}
+
+impl Observer for Bar {
+    fn progress(&mut self, phase: &str, done: u64, total: u64, line: &str) {
+        if self.phase != phase {
+            self.phase = phase.into();
+            self.bar.set_length(total);
+            self.bar.reset_elapsed();
+            self.bar.set_prefix(phase.to_string());
+        }
+        self.bar.set_position(done);
+        self.bar.set_message(line.to_string());
+    }
+    fn stop_requested(&self) -> bool {
+        self.stop.load(Ordering::Relaxed)
+    }
+}
+
+/// The simulation backend of a run. `auto` means the CPU backend here: the learners run on burn's
+/// CPU backend today, and the shared-device GPU path is not built yet.
+fn backend(arg: Option<&str>) -> Result<Backend> {
+    let kind = BackendKind::resolve(arg.map(str::parse).transpose()?)?;
+    let kind = if kind == BackendKind::Auto { BackendKind::Cpu } else { kind };
+    Ok(Backend::select(kind)?)
+}
+
+pub fn train(args: TrainArgs) -> Result<()> {
+    let algo: Algo = args.algo.parse()?;
+    let backend = backend(args.backend.as_deref())?;
+    let (mut cfg, dir, resume) = match &args.resume {
+        Some(dir) => {
+            if args.config.is_some() {
+                bail!("--resume continues a run with its own config.json; drop --config");
+            }
+            (wgrl_learn::train::read_run_config(dir)?, dir.clone(), true)
+        }
+        None => {
+            let text = match &args.config {
+                Some(p) => Some(std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?),
+                None => None,
+            };
+            let cfg = RunConfig::from_toml(&args.env, algo, backend.name(), text.as_deref())
+                .with_context(|| match &args.config {
+                    Some(p) => format!("{}", p.display()),
+                    None => "defaults".into(),
+                })?;
+            (cfg, args.out.clone(), false)
+        }
+    };
+    if resume && (cfg.env != args.env || cfg.algo != algo) {
+        bail!("--resume {}: that run is {} on {}, not {} on {}", dir.display(), cfg.algo.name(), cfg.env, args.algo, args.env);
+    }
+    if let Some(s) = args.steps {
+        cfg.train.env_steps = s;
+    }
+    if let Some(s) = args.seed {
+        cfg.train.seed = s;
+    }
+    if let Some(n) = args.num_envs {
+        if n == 0 {
+            bail!("--num-envs must be at least 1");
+        }
+        cfg.train.num_envs = n;
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed)).context("installing the Ctrl-C handler")?;
+    let bar = ProgressBar::new(cfg.train.env_steps.max(cfg.train.offline_updates));
+    bar.set_style(
+        ProgressStyle::with_template("{prefix:>7} [{bar:30}] {pos}/{len} {per_sec} eta {eta} {msg}")
+            .expect("template")
+            .progress_chars("=> "),
+    );
+    let mut observer = Bar { bar, stop, phase: String::new() };
+    let mut trainer = Trainer::new(cfg, &dir, backend, resume)?;
+    let summary = trainer.run(&mut observer)?;
+    observer.bar.finish_and_clear();
+    println!("{}", serde_json::to_string_pretty(&summary)?);
+    eprintln!("run directory: {}", dir.display());
+    Ok(())
+}
+
+#[derive(clap::Args)]
+pub struct EvalArgs {
+    #[arg(long)]
+    env: String,
+    /// A run directory written by `wgrl train`.
+    #[arg(long)]
+    checkpoint: PathBuf,
+    #[arg(long, default_value_t = 20)]
+    episodes: usize,
+    #[arg(long, default_value_t = 1_000_003)]
+    seed: u32,
+    #[arg(long)]
+    backend: Option<String>,
+}
+
+pub fn eval(args: EvalArgs) -> Result<()> {
+    if args.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let cfg = wgrl_learn::train::read_run_config(&args.checkpoint)?;
+    if cfg.env != args.env {
+        bail!("--checkpoint {}: that run trained on '{}', not '{}'", args.checkpoint.display(), cfg.env, args.env);
+    }
+    let backend = backend(args.backend.as_deref())?;
+    let r = evaluate_checkpoint(&args.checkpoint, args.episodes, args.seed, backend)?;
+    let out = serde_json::json!({
+        "env": cfg.env, "algo": cfg.algo.name(), "checkpoint": args.checkpoint,
+        "eval_episodes": r.episodes, "eval_return_mean": r.return_mean, "eval_return_std": r.return_std,
+        "eval_success_rate": r.success_rate,
+    });
+    println!("{}", serde_json::to_string_pretty(&out)?);
+    Ok(())
+}
