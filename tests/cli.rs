@@ -1,4 +1,5 @@
-//! Smoke tests of the `wgrl` binary: info, bench, replay, and one-line errors.
+//! Smoke tests of the `wgrl` binary: info, bench, replay, collect, dataset, train, eval, and
+//! one-line errors.
 
 use serde_json::Value;
 use std::process::{Command, Output};
@@ -269,4 +270,47 @@ fn dataset_export_npz() {
         &wgrl(&["dataset", "export", path.to_str().unwrap(), "--format", "hdf5", "--out", out.to_str().unwrap()]),
         "format 'hdf5' is not supported",
     );
+}
+
+#[test]
+fn train_eval_and_resume() {
+    let config = tmp("tiny-sac.toml");
+    std::fs::write(
+        &config,
+        "[train]\nlearning_starts = 100\neval_every = 300\neval_episodes = 2\nlog_every = 100\n\
+         [sac]\nhidden = [16]\nbatch_size = 32\n",
+    )
+    .unwrap();
+    let run = tmp("run-sac");
+    let (c, r) = (config.to_str().unwrap(), run.to_str().unwrap());
+    let o = wgrl(&["train", "--env", "pendulum", "--algo", "sac", "--config", c, "--steps", "300", "--out", r]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let summary: Value = serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(serde_json::from_str::<Value>(&stdout(&o)).unwrap(), summary);
+    for k in ["env", "algo", "seed", "env_steps", "updates", "wall_seconds", "eval_return_mean", "eval_return_std", "eval_success_rate"] {
+        assert!(summary.get(k).is_some(), "summary lacks {k}");
+    }
+    assert_eq!((summary["env"].as_str(), summary["algo"].as_str(), summary["env_steps"].as_u64()), (Some("pendulum"), Some("sac"), Some(300)));
+    let config_json: Value = serde_json::from_str(&std::fs::read_to_string(run.join("config.json")).unwrap()).unwrap();
+    assert_eq!(config_json["algo_config"]["batch_size"], 32);
+    assert_eq!(config_json["algo_config"]["gamma"], 0.99);
+
+    let o = wgrl(&["eval", "--env", "pendulum", "--checkpoint", r, "--episodes", "3"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let e: Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(e["eval_episodes"], 3);
+    assert!(e["eval_return_mean"].as_f64().unwrap() < 0.0);
+
+    let o = wgrl(&["train", "--env", "pendulum", "--algo", "sac", "--resume", r, "--steps", "400"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let again: Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(again["env_steps"], 400);
+
+    fails_with(&wgrl(&["eval", "--env", "nav", "--checkpoint", r]), "trained on 'pendulum'");
+    fails_with(&wgrl(&["train", "--env", "pendulum", "--algo", "ppo"]), "'ppo' is not one of");
+    std::fs::write(&config, "[sac]\nlearning_rat = 0.1\n").unwrap();
+    fails_with(&wgrl(&["train", "--env", "pendulum", "--algo", "sac", "--config", c, "--out", r]), "sac.learning_rat: unknown key");
+    std::fs::write(&config, "[train]\nbuffer_size = -3\n").unwrap();
+    fails_with(&wgrl(&["train", "--env", "pendulum", "--algo", "sac", "--config", c, "--out", r]), "buffer_size");
+    fails_with(&wgrl(&["train", "--env", "pendulum", "--algo", "cql", "--out", r]), "learns from data");
 }

@@ -9,6 +9,7 @@ pub mod bc;
 pub mod cql;
 pub mod dataset;
 pub mod iql;
+pub mod link;
 pub mod losses;
 pub mod nets;
 pub mod normalize;

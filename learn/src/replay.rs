@@ -114,7 +114,9 @@ impl Batch {
 /// A fixed-capacity ring of transitions on the device. Memory is exactly the stored fields
 /// (observations, next observations, privileged ones, actions, reward, mask, MC return), all f32.
 pub struct Replay {
-    data: Batch,
+    /// `None` only inside [`Replay::push`], which moves the tensors out so that burn can write
+    /// into them in place (a second reference would make every push copy the whole buffer).
+    data: Option<Batch>,
     capacity: usize,
     len: usize,
     next: usize,
@@ -135,13 +137,13 @@ impl Replay {
             next_priv_obs: z2(priv_dim),
             mc_return: z1(),
         };
-        Self { data, capacity, len: 0, next: 0 }
+        Self { data: Some(data), capacity, len: 0, next: 0 }
     }
 
     /// A buffer holding exactly `batch` (an offline dataset).
     pub fn from_batch(batch: Batch) -> Self {
         let n = batch.len();
-        Self { data: batch, capacity: n, len: n, next: 0 }
+        Self { data: Some(batch), capacity: n, len: n, next: 0 }
     }
 
     pub fn len(&self) -> usize {
@@ -158,7 +160,7 @@ impl Replay {
 
     /// Bytes of device memory the stored fields take.
     pub fn bytes(&self) -> usize {
-        let d = &self.data;
+        let d = self.data();
         let per_row = 2 * d.obs.dims()[1] + 2 * d.priv_obs.dims()[1] + d.action.dims()[1] + 3;
         self.capacity * per_row * 4
     }
@@ -176,15 +178,17 @@ impl Replay {
             let run = n.min(self.capacity - self.next);
             let rows = batch.rows(src, run);
             let at = self.next..self.next + run;
-            let d = &mut self.data;
-            d.obs = d.obs.clone().slice_assign([at.clone()], rows.obs);
-            d.priv_obs = d.priv_obs.clone().slice_assign([at.clone()], rows.priv_obs);
-            d.action = d.action.clone().slice_assign([at.clone()], rows.action);
-            d.reward = d.reward.clone().slice_assign([at.clone()], rows.reward);
-            d.mask = d.mask.clone().slice_assign([at.clone()], rows.mask);
-            d.next_obs = d.next_obs.clone().slice_assign([at.clone()], rows.next_obs);
-            d.next_priv_obs = d.next_priv_obs.clone().slice_assign([at.clone()], rows.next_priv_obs);
-            d.mc_return = d.mc_return.clone().slice_assign([at], rows.mc_return);
+            let d = self.data.take().expect("replay data");
+            self.data = Some(Batch {
+                obs: d.obs.slice_assign([at.clone()], rows.obs),
+                priv_obs: d.priv_obs.slice_assign([at.clone()], rows.priv_obs),
+                action: d.action.slice_assign([at.clone()], rows.action),
+                reward: d.reward.slice_assign([at.clone()], rows.reward),
+                mask: d.mask.slice_assign([at.clone()], rows.mask),
+                next_obs: d.next_obs.slice_assign([at.clone()], rows.next_obs),
+                next_priv_obs: d.next_priv_obs.slice_assign([at.clone()], rows.next_priv_obs),
+                mc_return: d.mc_return.slice_assign([at], rows.mc_return),
+            });
             self.next = (self.next + run) % self.capacity;
             self.len = (self.len + run).min(self.capacity);
             src += run;
@@ -195,16 +199,20 @@ impl Replay {
     /// `count` transitions drawn uniformly with replacement (indices drawn on the device).
     pub fn sample(&self, count: usize) -> Batch {
         assert!(self.len > 0, "sampling from an empty replay buffer");
-        let device = self.data.reward.device();
+        let device = self.data().reward.device();
         let idx = Tensor::<1>::random([count], Distribution::Uniform(0.0, self.len as f64), &device)
             .floor()
             .int()
             .clamp(0, self.len as i64 - 1);
-        self.data.select(idx)
+        self.data().select(idx)
     }
 
-    /// Everything stored, in ring order (tests; small buffers).
+    fn data(&self) -> &Batch {
+        self.data.as_ref().expect("replay data")
+    }
+
+    /// Everything stored, in storage order (tests; small buffers).
     pub fn contents(&self) -> Batch {
-        self.data.rows(0, self.len)
+        self.data().rows(0, self.len)
     }
 }

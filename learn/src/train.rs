@@ -15,6 +15,7 @@ use crate::agent::{Agent, LearnError};
 use crate::algo::{self, Algo};
 use crate::dataset;
 use crate::normalize::{Normalizer, NormalizerState};
+use crate::link::Link;
 use crate::replay::{Batch, Replay};
 
 /// The loop's settings (`[train]` in a config file). Every field has a default; unknown keys are
@@ -187,6 +188,9 @@ pub struct EvalResult {
     pub return_mean: f64,
     pub return_std: f64,
     pub success_rate: f64,
+    /// Bytes this evaluation read back from the learner's device.
+    #[serde(skip)]
+    pub readback_bytes: u64,
 }
 
 /// The learner's devices: the autodiff one for training, the plain one for everything else.
@@ -197,21 +201,52 @@ pub struct Devices {
 }
 
 impl Devices {
-    /// burn's CPU backend (flex), for the CPU simulation backend.
-    pub fn cpu(seed: u64) -> Self {
-        let plain = Device::flex();
+    /// burn's CPU backend (flex) beside the CPU simulation; burn's wgpu backend on the engine's
+    /// own device beside the GPU simulation.
+    pub fn for_backend(backend: Backend, seed: u64) -> Result<Self, LearnError> {
+        let plain = match backend {
+            Backend::Cpu => {
+                single_threaded_flex();
+                Device::flex()
+            }
+            Backend::Gpu(ctx) => crate::link::burn_device(ctx)?,
+        };
         plain.seed(seed);
-        Self { train: plain.clone().autodiff(), plain }
+        Ok(Self { train: plain.clone().autodiff(), plain })
     }
 }
 
-/// Maps actions in `[-1, 1]` to the env's bounds, in place.
-fn scale_actions(spec: &EnvSpec, a: &mut [f32]) {
-    let d = spec.action_dim();
-    for row in a.chunks_mut(d) {
-        for (x, b) in row.iter_mut().zip(spec.actions) {
-            *x = b.low + (x.clamp(-1.0, 1.0) + 1.0) * 0.5 * (b.high - b.low);
+/// burn's CPU backend splits kernels over rayon's global pool. For the learners' sizes (batch
+/// 256, 2x256 layers) the hand-offs cost more than the second core gives: one thread measured
+/// 8.0 s against 11.0 s for 1000 SAC updates on the 2-core build machine. `RAYON_NUM_THREADS`
+/// still decides when set.
+fn single_threaded_flex() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+            // Fails only if the pool already exists, which then keeps its size.
+            let _ = rayon::ThreadPoolBuilder::new().num_threads(1).build_global();
         }
+    });
+}
+
+/// Maps policy actions in `[-1, 1]` to the env's bounds, on the device.
+struct ActionScale {
+    low: Tensor<2>,
+    range: Tensor<2>,
+}
+
+impl ActionScale {
+    fn new(spec: &EnvSpec, device: &Device) -> Self {
+        let row = |f: &dyn Fn(&wgrl_engine::ActionBound) -> f32| {
+            let v: Vec<f32> = spec.actions.iter().map(f).collect();
+            Tensor::<2>::from_data(TensorData::new(v, [1, spec.action_dim()]), device)
+        };
+        Self { low: row(&|b| b.low), range: row(&|b| b.high - b.low) }
+    }
+
+    fn apply(&self, a: Tensor<2>) -> Tensor<2> {
+        (a.clamp(-1.0, 1.0) + 1.0) * 0.5 * self.range.clone() + self.low.clone()
     }
 }
 
@@ -225,16 +260,9 @@ fn unscale_actions(spec: &EnvSpec, a: &mut [f32]) {
     }
 }
 
-fn host(t: Tensor<2>) -> Vec<f32> {
-    t.into_data().try_into_vec::<f32>().expect("f32 tensor")
-}
-
-fn obs_tensor(out_obs: &[f32], n: usize, device: &Device) -> Tensor<2> {
-    Tensor::from_data(TensorData::new(out_obs.to_vec(), [n, out_obs.len() / n]), device)
-}
-
 /// Runs every one of `episodes` envs (seeded apart from training) for one episode with the
-/// deterministic policy and reports their returns and success.
+/// deterministic policy and reports their returns and success. Episode results are accumulated
+/// on the device and read back once at the end.
 pub fn evaluate(
     agent: &dyn Agent,
     norm: &Normalizer,
@@ -246,24 +274,36 @@ pub fn evaluate(
 ) -> Result<EvalResult, LearnError> {
     let mut env = wgrl_envs::make(env_name, episodes, seed, backend)?;
     let spec = env.spec().clone();
-    let mut returns: Vec<Option<(f64, bool)>> = vec![None; episodes];
+    let mut link = Link::new(env.as_mut(), &devices.plain)?;
+    let scale = ActionScale::new(&spec, &devices.plain);
+    let (mut obs, _) = link.observe(env.as_mut())?;
+    let zeros = || Tensor::<1>::zeros([episodes], &devices.plain);
+    let (mut finished, mut returns, mut successes) = (zeros(), zeros(), zeros());
+    // Every episode ends by the time limit; the check for an earlier end reads 4 bytes.
     let limit = spec.max_episode_steps as usize + 1;
-    for _ in 0..limit {
-        let obs = obs_tensor(&env.outputs()?.obs, episodes, &devices.plain);
-        let mut actions = host(agent.act(norm.apply(obs), true));
-        scale_actions(&spec, &mut actions);
-        env.step(&actions)?;
-        let out = env.outputs()?;
-        for (i, r) in returns.iter_mut().enumerate() {
-            if r.is_none() && out.done(i) {
-                *r = Some((out.episodes[i].final_return as f64, out.success(i)));
+    let mut readback_bytes = 0u64;
+    for step in 1..=limit {
+        let action = scale.apply(agent.act(norm.apply(obs), true));
+        let s = link.step(env.as_mut(), action)?;
+        let first = s.done * (finished.clone().neg() + 1.0);
+        returns = returns + first.clone() * s.final_return;
+        successes = successes + first.clone() * s.success;
+        finished = finished + first;
+        obs = s.obs;
+        if step % 25 == 0 {
+            readback_bytes += 4;
+            if finished.clone().sum().into_scalar::<f32>() as usize == episodes {
+                break;
             }
         }
-        if returns.iter().all(Option::is_some) {
-            break;
-        }
     }
-    let done: Vec<(f64, bool)> = returns.into_iter().flatten().collect();
+    readback_bytes += 3 * 4 * episodes as u64;
+    let host = |t: Tensor<1>| t.into_data().try_into_vec::<f32>().expect("f32");
+    let (finished, returns, successes) = (host(finished), host(returns), host(successes));
+    let done: Vec<(f64, bool)> = (0..episodes)
+        .filter(|&i| finished[i] > 0.5)
+        .map(|i| (returns[i] as f64, successes[i] > 0.5))
+        .collect();
     let n = done.len().max(1) as f64;
     let mean = done.iter().map(|r| r.0).sum::<f64>() / n;
     let var = done.iter().map(|r| (r.0 - mean).powi(2)).sum::<f64>() / n;
@@ -272,6 +312,7 @@ pub fn evaluate(
         return_mean: mean,
         return_std: var.sqrt(),
         success_rate: done.iter().filter(|r| r.1).count() as f64 / n,
+        readback_bytes,
     })
 }
 
@@ -312,8 +353,9 @@ pub struct Summary {
     pub eval_return_mean: f64,
     pub eval_return_std: f64,
     pub eval_success_rate: f64,
-    /// Bytes copied from the device to the host per online env step (0 with no online phase).
-    pub readback_bytes_per_env_step: f64,
+    /// Bytes read back from the GPU to the host per online env step: the logged statistics and
+    /// evaluation results, amortised (null on the CPU backend, where everything is host memory).
+    pub readback_bytes_per_env_step: Option<f64>,
 }
 
 /// Where a run stands, as its checkpoint records it.
@@ -353,19 +395,46 @@ pub struct Trainer {
     last_eval: Option<EvalResult>,
     readback_bytes: u64,
     online_env_steps: u64,
+    /// Training episodes finished since the last log line, summed on the device.
+    train_episodes: EpisodeSums,
+}
+
+/// Return, count and successes of finished episodes, accumulated on the device.
+#[derive(Default)]
+struct EpisodeSums {
+    sums: Option<[Tensor<1>; 3]>,
+}
+
+impl EpisodeSums {
+    fn add(&mut self, s: &crate::link::Step) {
+        let new = [
+            (s.done.clone() * s.final_return.clone()).sum(),
+            s.done.clone().sum(),
+            (s.done.clone() * s.success.clone()).sum(),
+        ];
+        self.sums = Some(match self.sums.take() {
+            None => new,
+            Some([r, c, k]) => {
+                let [nr, nc, nk] = new;
+                [r + nr, c + nc, k + nk]
+            }
+        });
+    }
+
+    /// `train_return_sum`, `train_episodes`, `train_successes` since the last call.
+    fn take(&mut self) -> Vec<(&'static str, Tensor<1>)> {
+        match self.sums.take() {
+            None => Vec::new(),
+            Some([r, c, k]) => vec![("train_return_sum", r), ("train_episodes", c), ("train_successes", k)],
+        }
+    }
 }
 
 impl Trainer {
     /// Starts a run in `dir` (created), or continues the one there when `resume` is set.
     pub fn new(cfg: RunConfig, dir: &Path, backend: Backend, resume: bool) -> Result<Self, LearnError> {
         let spec = wgrl_envs::spec(&cfg.env)?.clone();
-        if !matches!(backend, Backend::Cpu) {
-            return Err(LearnError::Config(
-                "backend: training runs on the cpu backend (burn flex) for now; the shared-device GPU path is not built yet"
-                    .into(),
-            ));
-        }
-        let devices = Devices::cpu(cfg.train.seed);
+        let devices = Devices::for_backend(backend, cfg.train.seed)?;
         std::fs::create_dir_all(dir).map_err(|e| LearnError::file(dir, e))?;
         let mut agent = algo::make(cfg.algo, &cfg.algo_config, &spec, &devices.train)?;
         let mut norm = Normalizer::new(spec.obs_dim(), cfg.train.normalize_obs, &devices.plain);
@@ -407,6 +476,7 @@ impl Trainer {
             last_eval: None,
             readback_bytes: 0,
             online_env_steps: 0,
+            train_episodes: EpisodeSums::default(),
         })
     }
 
@@ -429,6 +499,7 @@ impl Trainer {
             self.backend,
             &self.devices,
         )?;
+        self.readback_bytes += r.readback_bytes;
         self.last_eval = Some(r.clone());
         Ok(r)
     }
@@ -440,8 +511,9 @@ impl Trainer {
             "updates": self.progress.updates,
             "wall_seconds": self.wall(),
         });
-        for (name, t) in stats {
-            line[*name] = json!(t.clone().into_scalar::<f32>() as f64);
+        for (name, t) in stats.iter().cloned().chain(self.train_episodes.take()) {
+            line[name] = json!(t.into_scalar::<f32>() as f64);
+            self.readback_bytes += 4;
         }
         if let Some(e) = eval {
             line["eval_return"] = json!(e.return_mean);
@@ -580,9 +652,9 @@ impl Trainer {
             eval_return_mean: eval.return_mean,
             eval_return_std: eval.return_std,
             eval_success_rate: eval.success_rate,
-            readback_bytes_per_env_step: match self.online_env_steps {
-                0 => 0.0,
-                n => self.readback_bytes as f64 / n as f64,
+            readback_bytes_per_env_step: match (self.backend, self.online_env_steps) {
+                (Backend::Cpu, _) | (_, 0) => None,
+                (_, n) => Some(self.readback_bytes as f64 / n as f64),
             },
         };
         let path = self.dir.join("summary.json");
@@ -602,54 +674,46 @@ impl Trainer {
         let t = self.cfg.train.clone();
         let (n, spec) = (t.num_envs, self.spec.clone());
         let (od, pd, ad) = (spec.obs_dim(), spec.priv_dim(), spec.action_dim());
+        let plain = self.devices.plain.clone();
         let seed = (t.seed as u32).wrapping_add(self.progress.env_steps as u32);
         let mut env = wgrl_envs::make(&self.cfg.env, n, seed, self.backend)?;
-        let mut replay = Replay::new(t.buffer_size.max(n), od, pd, ad, &self.devices.plain);
+        let mut link = Link::new(env.as_mut(), &plain)?;
+        let scale = ActionScale::new(&spec, &plain);
+        let mut replay = Replay::new(t.buffer_size.max(n), od, pd, ad, &plain);
         let (bs, mb) = (self.agent.batch_size(), self.agent.minibatches());
-        let mut next_obs = vec![0.0f32; n * od];
-        let mut mask = vec![0.0f32; n];
-        let zeros = vec![0.0f32; n];
+        let no_mc_return = Tensor::<1>::zeros([n], &plain);
         let mut owed_updates = 0.0f64;
         let mut stats = Vec::new();
         // Uniform random actions first, unless the agent was pretrained (offline, or resumed).
         let pretrained = t.offline_updates > 0 || self.progress.updates > 0;
         let random_phase = if pretrained { 0 } else { t.learning_starts };
         let start_steps = self.progress.env_steps;
+        let (mut obs, mut priv_obs) = link.observe(env.as_mut())?;
         while self.progress.env_steps < t.env_steps {
             if observer.stop_requested() {
                 break;
             }
-            let out = env.outputs()?;
-            let obs = obs_tensor(&out.obs, n, &self.devices.plain);
-            let priv_obs = obs_tensor(&out.priv_obs, n, &self.devices.plain);
             self.norm.update(&obs);
             let action = if self.progress.env_steps < random_phase {
-                Tensor::<2>::random([n, ad], Distribution::Uniform(-1.0, 1.0), &self.devices.plain)
+                Tensor::<2>::random([n, ad], Distribution::Uniform(-1.0, 1.0), &plain)
             } else {
                 self.agent.act(self.norm.apply(obs.clone()), false)
             };
-            let mut env_action = host(action.clone());
-            scale_actions(&spec, &mut env_action);
-            env.step(&env_action)?;
-            let out = env.outputs()?;
-            for i in 0..n {
-                let src = if out.done(i) { &out.final_obs } else { &out.obs };
-                next_obs[i * od..(i + 1) * od].copy_from_slice(&src[i * od..(i + 1) * od]);
-                mask[i] = if out.terminated(i) { 0.0 } else { 1.0 };
-            }
-            // The env gives no privileged observation of a terminal state: the reset one stands
-            // in at episode ends (privileged critics only; see the issue note).
-            let batch = Batch {
+            let step = link.step(env.as_mut(), scale.apply(action.clone()))?;
+            self.train_episodes.add(&step);
+            // The env gives no privileged observation of a terminal state: the next episode's
+            // first one stands in where an episode ended (privileged critics only).
+            replay.push(&Batch {
                 obs,
                 priv_obs,
                 action,
-                reward: Tensor::from_data(TensorData::new(out.reward.clone(), [n]), &self.devices.plain),
-                mask: Tensor::from_data(TensorData::new(mask.clone(), [n]), &self.devices.plain),
-                next_obs: obs_tensor(&next_obs, n, &self.devices.plain),
-                next_priv_obs: obs_tensor(&out.priv_obs, n, &self.devices.plain),
-                mc_return: Tensor::from_data(TensorData::new(zeros.clone(), [n]), &self.devices.plain),
-            };
-            replay.push(&batch);
+                reward: step.reward,
+                mask: step.mask,
+                next_obs: step.next_obs,
+                next_priv_obs: step.priv_obs.clone(),
+                mc_return: no_mc_return.clone(),
+            });
+            (obs, priv_obs) = (step.obs, step.priv_obs);
             self.progress.env_steps += n as u64;
             self.online_env_steps += n as u64;
             if self.progress.env_steps >= random_phase.min(t.env_steps) && replay.len() >= bs / 2 {
@@ -706,7 +770,7 @@ pub fn read_run_config(dir: &Path) -> Result<RunConfig, LearnError> {
 pub fn evaluate_checkpoint(dir: &Path, episodes: usize, seed: u32, backend: Backend) -> Result<EvalResult, LearnError> {
     let cfg = read_run_config(dir)?;
     let spec = wgrl_envs::spec(&cfg.env)?;
-    let devices = Devices::cpu(seed as u64);
+    let devices = Devices::for_backend(backend, seed as u64)?;
     let mut agent = algo::make(cfg.algo, &cfg.algo_config, &spec, &devices.train)?;
     let ck = checkpoint_dir(dir)?;
     agent.load(&ck)?;
