@@ -83,8 +83,10 @@ pub fn train(args: TrainArgs) -> Result<()> {
                 Some(p) => Some(std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?),
                 None => None,
             };
-            let cfg = RunConfig::from_toml(&args.env, algo, backend.name(), text.as_deref())
-                .with_context(|| match &args.config {
+            let cfg =
+                RunConfig::from_toml(&args.env, algo, backend.name(), text.as_deref()).with_context(|| match &args
+                    .config
+                {
                     Some(p) => format!("{}", p.display()),
                     None => "defaults".into(),
                 })?;
@@ -92,7 +94,14 @@ pub fn train(args: TrainArgs) -> Result<()> {
         }
     };
     if resume && (cfg.env != args.env || cfg.algo != algo) {
-        bail!("--resume {}: that run is {} on {}, not {} on {}", dir.display(), cfg.algo.name(), cfg.env, args.algo, args.env);
+        bail!(
+            "--resume {}: that run is {} on {}, not {} on {}",
+            dir.display(),
+            cfg.algo.name(),
+            cfg.env,
+            args.algo,
+            args.env
+        );
     }
     if let Some(s) = args.steps {
         cfg.train.env_steps = s;

@@ -287,10 +287,23 @@ fn train_eval_and_resume() {
     assert!(o.status.success(), "{}", stderr(&o));
     let summary: Value = serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
     assert_eq!(serde_json::from_str::<Value>(&stdout(&o)).unwrap(), summary);
-    for k in ["env", "algo", "seed", "env_steps", "updates", "wall_seconds", "eval_return_mean", "eval_return_std", "eval_success_rate"] {
+    for k in [
+        "env",
+        "algo",
+        "seed",
+        "env_steps",
+        "updates",
+        "wall_seconds",
+        "eval_return_mean",
+        "eval_return_std",
+        "eval_success_rate",
+    ] {
         assert!(summary.get(k).is_some(), "summary lacks {k}");
     }
-    assert_eq!((summary["env"].as_str(), summary["algo"].as_str(), summary["env_steps"].as_u64()), (Some("pendulum"), Some("sac"), Some(300)));
+    assert_eq!(
+        (summary["env"].as_str(), summary["algo"].as_str(), summary["env_steps"].as_u64()),
+        (Some("pendulum"), Some("sac"), Some(300))
+    );
     let config_json: Value = serde_json::from_str(&std::fs::read_to_string(run.join("config.json")).unwrap()).unwrap();
     assert_eq!(config_json["algo_config"]["batch_size"], 32);
     assert_eq!(config_json["algo_config"]["gamma"], 0.99);
@@ -309,7 +322,10 @@ fn train_eval_and_resume() {
     fails_with(&wgrl(&["eval", "--env", "nav", "--checkpoint", r]), "trained on 'pendulum'");
     fails_with(&wgrl(&["train", "--env", "pendulum", "--algo", "ppo"]), "'ppo' is not one of");
     std::fs::write(&config, "[sac]\nlearning_rat = 0.1\n").unwrap();
-    fails_with(&wgrl(&["train", "--env", "pendulum", "--algo", "sac", "--config", c, "--out", r]), "sac.learning_rat: unknown key");
+    fails_with(
+        &wgrl(&["train", "--env", "pendulum", "--algo", "sac", "--config", c, "--out", r]),
+        "sac.learning_rat: unknown key",
+    );
     std::fs::write(&config, "[train]\nbuffer_size = -3\n").unwrap();
     fails_with(&wgrl(&["train", "--env", "pendulum", "--algo", "sac", "--config", c, "--out", r]), "buffer_size");
     fails_with(&wgrl(&["train", "--env", "pendulum", "--algo", "cql", "--out", r]), "learns from data");

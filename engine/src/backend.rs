@@ -148,11 +148,14 @@ impl GpuContext {
             }
         };
         let info = adapter.get_info();
-        // Take what the adapter offers: large batches need big storage bindings.
+        // Take what the adapter offers: large batches need big storage bindings, and burn's
+        // kernels on this same device use optional features (64-bit integers among them). As
+        // cubecl does, leave out mappable primary buffers (slow on discrete GPUs).
         let limits = adapter.limits();
+        let features = adapter.features().difference(wgpu::Features::MAPPABLE_PRIMARY_BUFFERS);
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("wgrl"),
-            required_features: wgpu::Features::empty(),
+            required_features: features,
             required_limits: limits,
             experimental_features: wgpu::ExperimentalFeatures::disabled(),
             memory_hints: wgpu::MemoryHints::Performance,

@@ -60,59 +60,61 @@ impl std::str::FromStr for Algo {
     }
 }
 
-/// Overlays `overrides` (a JSON object from the config file's `[<algo>]` table) on `defaults`
-/// and parses the result; unknown keys are errors that name the key.
-fn overlay<C: Serialize + DeserializeOwned>(algo: Algo, defaults: C, overrides: Value) -> Result<C, LearnError> {
+/// Overlays `overrides` (a JSON object from a config file's `[section]` table) on `defaults`
+/// and parses the result; unknown keys and bad values are errors that name the key.
+pub fn overlay<C: Serialize + DeserializeOwned>(section: &str, defaults: C, overrides: Value) -> Result<C, LearnError> {
     let base = serde_json::to_value(defaults).expect("config is JSON");
     let Value::Object(over) = overrides else {
-        return Err(LearnError::Config(format!("{}: expected a table", algo.name())));
+        return Err(LearnError::Config(format!("{section}: expected a table")));
     };
     let mut merged = base.clone();
     for (k, x) in over {
         if base.get(&k).is_none() {
-            return Err(LearnError::Config(format!("{}.{k}: unknown key", algo.name())));
+            return Err(LearnError::Config(format!("{section}.{k}: unknown key")));
         }
         // One key at a time, so that a bad value's error names its key.
         let mut single = base.clone();
         single[&k] = x.clone();
-        serde_json::from_value::<C>(single).map_err(|e| LearnError::Config(format!("{}.{k}: {e}", algo.name())))?;
+        serde_json::from_value::<C>(single).map_err(|e| LearnError::Config(format!("{section}.{k}: {e}")))?;
         merged[&k] = x;
     }
-    serde_json::from_value(merged).map_err(|e| LearnError::Config(format!("{}: {e}", algo.name())))
+    serde_json::from_value(merged).map_err(|e| LearnError::Config(format!("{section}: {e}")))
 }
 
 /// The algorithm's full config: its defaults for this env with `overrides` applied, validated.
 pub fn resolve_config(algo: Algo, spec: &EnvSpec, overrides: Value) -> Result<Value, LearnError> {
     let d = spec.action_dim();
     fn checked<C: Serialize>(algo: Algo, cfg: C, check: Result<(), LearnError>) -> Result<Value, LearnError> {
-        check.map_err(|e| LearnError::Config(format!("{}.{}", algo.name(), e.to_string().trim_start_matches("config: "))))?;
+        check.map_err(|e| {
+            LearnError::Config(format!("{}.{}", algo.name(), e.to_string().trim_start_matches("config: ")))
+        })?;
         Ok(serde_json::to_value(cfg).expect("JSON"))
     }
     match algo {
         Algo::Sac | Algo::Rlpd => {
             let defaults = if algo == Algo::Rlpd { crate::rlpd::config(d) } else { SacConfig::default() };
-            let c = overlay(algo, defaults, overrides)?;
+            let c = overlay(algo.name(), defaults, overrides)?;
             let check = c.validate();
             checked(algo, c, check)
         }
         Algo::Cql | Algo::Calql => {
             let defaults = if algo == Algo::Calql { CqlConfig::calql() } else { CqlConfig::default() };
-            let c = overlay(algo, defaults, overrides)?;
+            let c = overlay(algo.name(), defaults, overrides)?;
             let check = c.validate();
             checked(algo, c, check)
         }
         Algo::Iql => {
-            let c = overlay(algo, IqlConfig::default(), overrides)?;
+            let c = overlay(algo.name(), IqlConfig::default(), overrides)?;
             let check = c.validate();
             checked(algo, c, check)
         }
         Algo::Td3bc => {
-            let c = overlay(algo, Td3BcConfig::default(), overrides)?;
+            let c = overlay(algo.name(), Td3BcConfig::default(), overrides)?;
             let check = c.validate();
             checked(algo, c, check)
         }
         Algo::Bc | Algo::Fbc => {
-            let c = overlay(algo, BcConfig::default(), overrides)?;
+            let c = overlay(algo.name(), BcConfig::default(), overrides)?;
             let check = c.validate();
             checked(algo, c, check)
         }

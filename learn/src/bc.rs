@@ -29,7 +29,7 @@ impl Default for BcConfig {
 
 impl BcConfig {
     pub fn validate(&self) -> Result<(), LearnError> {
-        if !(self.lr > 0.0) {
+        if self.lr.is_nan() || self.lr <= 0.0 {
             return Err(LearnError::Config("lr: must be positive".into()));
         }
         if self.batch_size == 0 || self.hidden.is_empty() || self.hidden.contains(&0) {

@@ -59,7 +59,7 @@ impl CqlConfig {
         if self.n_actions == 0 {
             return Err(LearnError::Config("n_actions: must be at least 1".into()));
         }
-        if !(self.cql_alpha >= 0.0) {
+        if self.cql_alpha.is_nan() || self.cql_alpha < 0.0 {
             return Err(LearnError::Config("cql_alpha: must be non-negative".into()));
         }
         if self.target_gap.is_some() && self.cql_alpha <= 0.0 {
@@ -120,10 +120,8 @@ impl Cql {
             q_next = calql_bound(q_next, mc);
         }
         let log_unif = Tensor::<2>::full([bs, k], ad as f64 * 0.5f64.ln(), &device);
-        let densities = Tensor::cat(
-            vec![log_unif, at_s.log_prob.reshape([bs, k]), at_next.log_prob.reshape([bs, k])],
-            1,
-        );
+        let densities =
+            Tensor::cat(vec![log_unif, at_s.log_prob.reshape([bs, k]), at_next.log_prob.reshape([bs, k])], 1);
         let lse = cql_logsumexp(Tensor::cat(vec![q_unif, q_s, q_next], 2), densities);
         let gap: Tensor<1> = (lse - q_data.clone()).mean_dim(1).squeeze_dim(1);
         (gap, q_data, bound_rate)

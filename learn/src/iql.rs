@@ -55,7 +55,7 @@ impl IqlConfig {
         if !(self.expectile > 0.0 && self.expectile < 1.0) {
             return bad("expectile", "must be in (0, 1)");
         }
-        if !(self.beta >= 0.0) {
+        if self.beta.is_nan() || self.beta < 0.0 {
             return bad("beta", "must be non-negative");
         }
         if !(0.0..=1.0).contains(&self.gamma) || !(0.0..=1.0).contains(&self.tau) {
@@ -80,7 +80,8 @@ impl Iql {
     pub fn new(cfg: IqlConfig, obs_dim: usize, action_dim: usize, device: &Device) -> Self {
         let critic = Critic::new(2, obs_dim + action_dim, &cfg.hidden, false, device);
         let target = critic.valid();
-        let value_shape = MlpShape { members: 1, d_in: obs_dim, hidden: cfg.hidden.clone(), d_out: 1, layer_norm: false };
+        let value_shape =
+            MlpShape { members: 1, d_in: obs_dim, hidden: cfg.hidden.clone(), d_out: 1, layer_norm: false };
         Self {
             actor: Trained::new(GaussianActor::new(obs_dim, action_dim, &cfg.hidden, device), cfg.actor_lr),
             critic: Trained::new(critic, cfg.critic_lr),

@@ -32,14 +32,14 @@ pub struct Step {
 /// Moves observations and actions between a batch of envs and the learner's device.
 pub enum Link {
     Host(HostLink),
-    Device(DeviceLink),
+    Device(Box<DeviceLink>),
 }
 
 impl Link {
     pub fn new(env: &mut dyn BatchEnv, device: &Device) -> Result<Self, LearnError> {
         Ok(match env.backend() {
             Backend::Cpu => Link::Host(HostLink { device: device.clone() }),
-            Backend::Gpu(_) => Link::Device(DeviceLink::new(env, device)?),
+            Backend::Gpu(_) => Link::Device(Box::new(DeviceLink::new(env, device)?)),
         })
     }
 

@@ -90,8 +90,7 @@ impl Mlp {
         let mut widths = vec![shape.d_in];
         widths.extend(&shape.hidden);
         widths.push(shape.d_out);
-        let layers =
-            widths.windows(2).map(|w| EnsembleLinear::new(shape.members, w[0], w[1], device)).collect();
+        let layers = widths.windows(2).map(|w| EnsembleLinear::new(shape.members, w[0], w[1], device)).collect();
         let norms = match shape.layer_norm {
             true => shape.hidden.iter().map(|&h| EnsembleLayerNorm::new(shape.members, h, device)).collect(),
             false => Vec::new(),
@@ -184,7 +183,8 @@ pub struct ActionSample {
 
 impl GaussianActor {
     pub fn new(obs_dim: usize, action_dim: usize, hidden: &[usize], device: &Device) -> Self {
-        let shape = MlpShape { members: 1, d_in: obs_dim, hidden: hidden.to_vec(), d_out: 2 * action_dim, layer_norm: false };
+        let shape =
+            MlpShape { members: 1, d_in: obs_dim, hidden: hidden.to_vec(), d_out: 2 * action_dim, layer_norm: false };
         Self { net: Mlp::new(&shape, device) }
     }
 
@@ -239,7 +239,8 @@ pub struct DeterministicActor {
 
 impl DeterministicActor {
     pub fn new(obs_dim: usize, action_dim: usize, hidden: &[usize], device: &Device) -> Self {
-        let shape = MlpShape { members: 1, d_in: obs_dim, hidden: hidden.to_vec(), d_out: action_dim, layer_norm: false };
+        let shape =
+            MlpShape { members: 1, d_in: obs_dim, hidden: hidden.to_vec(), d_out: action_dim, layer_norm: false };
         Self { net: Mlp::new(&shape, device) }
     }
 

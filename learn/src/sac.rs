@@ -174,7 +174,8 @@ impl Sac {
         let e = self.cfg.num_qs;
         if self.cfg.num_min_qs < e {
             let device = q.device();
-            let subset = Tensor::<1>::random([e], Distribution::Default, &device).argsort(0).narrow(0, 0, self.cfg.num_min_qs);
+            let subset =
+                Tensor::<1>::random([e], Distribution::Default, &device).argsort(0).narrow(0, 0, self.cfg.num_min_qs);
             q = q.select(0, subset);
         }
         let mut v: Tensor<1> = q.min_dim(0).squeeze_dim(0);

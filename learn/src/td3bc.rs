@@ -57,7 +57,7 @@ impl Td3BcConfig {
         if self.policy_freq == 0 {
             return bad("policy_freq", "must be at least 1");
         }
-        if !(self.alpha >= 0.0) {
+        if self.alpha.is_nan() || self.alpha < 0.0 {
             return bad("alpha", "must be non-negative");
         }
         if self.batch_size == 0 || self.hidden.is_empty() || self.hidden.contains(&0) {
@@ -100,7 +100,8 @@ impl Agent for Td3Bc {
         match deterministic {
             true => a,
             false => {
-                let noise = Tensor::random(a.shape(), Distribution::Normal(0.0, self.cfg.exploration_noise), &a.device());
+                let noise =
+                    Tensor::random(a.shape(), Distribution::Normal(0.0, self.cfg.exploration_noise), &a.device());
                 (a + noise).clamp(-1.0, 1.0)
             }
         }
@@ -121,7 +122,7 @@ impl Agent for Td3Bc {
         stats.push(("q_mean", q.inner().mean()));
         self.critic.step(critic_loss);
         self.steps += 1;
-        if self.steps % self.cfg.policy_freq as u64 == 0 {
+        if self.steps.is_multiple_of(self.cfg.policy_freq as u64) {
             let obs = b.obs.clone().autodiff();
             let pi = self.actor.net().forward(obs.clone());
             let critic = self.critic.net().clone().no_grad();

@@ -14,14 +14,14 @@ use wgrl_engine::{Backend, EnvSpec};
 use crate::agent::{Agent, LearnError};
 use crate::algo::{self, Algo};
 use crate::dataset;
-use crate::normalize::{Normalizer, NormalizerState};
 use crate::link::Link;
+use crate::normalize::{Normalizer, NormalizerState};
 use crate::replay::{Batch, Replay};
 
 /// The loop's settings (`[train]` in a config file). Every field has a default; unknown keys are
-/// errors.
+/// errors ([`algo::overlay`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+#[serde(default)]
 pub struct LoopConfig {
     /// Online env steps, summed over the parallel envs (0: offline only).
     pub env_steps: u64,
@@ -161,14 +161,14 @@ impl RunConfig {
                 algo.name()
             )));
         }
-        let mut train: LoopConfig =
-            train_v.try_into().map_err(|e: toml::de::Error| LearnError::Config(format!("train: {}", e.message())))?;
+        let json = |v: toml::Value| serde_json::to_value(v).expect("TOML is JSON");
+        let mut train: LoopConfig = algo::overlay("train", LoopConfig::default(), json(train_v))?;
         if algo == Algo::Fbc && train.dataset_filter.is_empty() {
             // Filtered BC without a stated filter keeps the successful episodes (the paper's y = 1).
             train.dataset_filter = "success".into();
         }
         let spec = wgrl_envs::spec(env)?;
-        let algo_config = algo::resolve_config(algo, &spec, serde_json::to_value(algo_v).expect("TOML is JSON"))?;
+        let algo_config = algo::resolve_config(algo, spec, json(algo_v))?;
         let cfg = RunConfig { env: env.into(), algo, backend: backend.into(), train, algo_config };
         cfg.train.validate()?;
         if cfg.algo.needs_dataset() && !cfg.train.has_dataset() {
@@ -300,10 +300,8 @@ pub fn evaluate(
     readback_bytes += 3 * 4 * episodes as u64;
     let host = |t: Tensor<1>| t.into_data().try_into_vec::<f32>().expect("f32");
     let (finished, returns, successes) = (host(finished), host(returns), host(successes));
-    let done: Vec<(f64, bool)> = (0..episodes)
-        .filter(|&i| finished[i] > 0.5)
-        .map(|i| (returns[i] as f64, successes[i] > 0.5))
-        .collect();
+    let done: Vec<(f64, bool)> =
+        (0..episodes).filter(|&i| finished[i] > 0.5).map(|i| (returns[i] as f64, successes[i] > 0.5)).collect();
     let n = done.len().max(1) as f64;
     let mean = done.iter().map(|r| r.0).sum::<f64>() / n;
     let var = done.iter().map(|r| (r.0 - mean).powi(2)).sum::<f64>() / n;
@@ -438,13 +436,8 @@ impl Trainer {
         std::fs::create_dir_all(dir).map_err(|e| LearnError::file(dir, e))?;
         let mut agent = algo::make(cfg.algo, &cfg.algo_config, &spec, &devices.train)?;
         let mut norm = Normalizer::new(spec.obs_dim(), cfg.train.normalize_obs, &devices.plain);
-        let mut progress = Progress {
-            env_steps: 0,
-            updates: 0,
-            offline_updates_done: 0,
-            wall_seconds: 0.0,
-            normalizer: norm.state(),
-        };
+        let mut progress =
+            Progress { env_steps: 0, updates: 0, offline_updates_done: 0, wall_seconds: 0.0, normalizer: norm.state() };
         if resume {
             let ck = checkpoint_dir(dir)?;
             agent.load(&ck)?;
@@ -504,7 +497,12 @@ impl Trainer {
         Ok(r)
     }
 
-    fn log(&mut self, phase: &str, stats: &crate::agent::UpdateStats, eval: Option<&EvalResult>) -> Result<(), LearnError> {
+    fn log(
+        &mut self,
+        phase: &str,
+        stats: &crate::agent::UpdateStats,
+        eval: Option<&EvalResult>,
+    ) -> Result<(), LearnError> {
         let mut line = json!({
             "phase": phase,
             "env_steps": self.progress.env_steps,
@@ -618,13 +616,14 @@ impl Trainer {
                 self.progress.updates += 1;
                 self.progress.offline_updates_done += 1;
                 let k = self.progress.offline_updates_done;
-                let eval = if k % t.eval_every == 0 || k == t.offline_updates { Some(self.eval()?) } else { None };
-                if k % t.log_every == 0 || eval.is_some() {
+                let eval =
+                    if k.is_multiple_of(t.eval_every) || k == t.offline_updates { Some(self.eval()?) } else { None };
+                if k.is_multiple_of(t.log_every) || eval.is_some() {
                     self.log("offline", &stats, eval.as_ref())?;
                     let line = self.status_line();
                     observer.progress("offline", k, t.offline_updates, &line);
                 }
-                if t.checkpoint_every > 0 && k % t.checkpoint_every == 0 {
+                if t.checkpoint_every > 0 && k.is_multiple_of(t.checkpoint_every) {
                     self.checkpoint()?;
                 }
             }
@@ -771,7 +770,7 @@ pub fn evaluate_checkpoint(dir: &Path, episodes: usize, seed: u32, backend: Back
     let cfg = read_run_config(dir)?;
     let spec = wgrl_envs::spec(&cfg.env)?;
     let devices = Devices::for_backend(backend, seed as u64)?;
-    let mut agent = algo::make(cfg.algo, &cfg.algo_config, &spec, &devices.train)?;
+    let mut agent = algo::make(cfg.algo, &cfg.algo_config, spec, &devices.train)?;
     let ck = checkpoint_dir(dir)?;
     agent.load(&ck)?;
     let path = ck.join("progress.json");

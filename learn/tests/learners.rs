@@ -47,7 +47,7 @@ fn cql_logsumexp_of_a_constant_q_matches_float64() {
     // With Q = c for every sampled action: c + log Σ_k exp(−log p_k) = c + log Σ_k 1/p_k.
     let d = device();
     let c = 3.5f64;
-    let log_p = [-0.693_147f32, -0.693_147, 0.2, -1.7, 0.9, -3.0];
+    let log_p = [-0.5f32, -0.25, 0.2, -1.7, 0.9, -3.0];
     let q = Tensor::<3>::full([2, 1, log_p.len()], c, &d);
     let lp = Tensor::<2>::from_data(TensorData::new(log_p.to_vec(), [1, log_p.len()]), &d);
     let got = vec_any(cql_logsumexp(q, lp));
@@ -228,7 +228,8 @@ fn rlpd_minibatches_are_exactly_half_offline() {
 
 #[test]
 fn config_errors_name_the_key() {
-    let err = |text: &str, algo: Algo| RunConfig::from_toml("pendulum", algo, "cpu", Some(text)).unwrap_err().to_string();
+    let err =
+        |text: &str, algo: Algo| RunConfig::from_toml("pendulum", algo, "cpu", Some(text)).unwrap_err().to_string();
     assert!(err("[sac]\nlearning_rate = 1.0\n", Algo::Sac).contains("sac.learning_rate: unknown key"));
     assert!(err("[sac]\ngamma = 2.0\n", Algo::Sac).contains("sac.gamma"));
     assert!(err("[train]\nnum_env = 4\n", Algo::Sac).contains("num_env"));
@@ -239,7 +240,8 @@ fn config_errors_name_the_key() {
     // Offline learners need data.
     assert!(RunConfig::from_toml("pendulum", Algo::Iql, "cpu", None).unwrap_err().to_string().contains("dataset"));
     // Defaults resolve, and RLPD's differ from SAC's.
-    let rlpd = RunConfig::from_toml("pendulum", Algo::Rlpd, "cpu", Some("[train]\ndataset_policy = \"expert\"\n")).unwrap();
+    let rlpd =
+        RunConfig::from_toml("pendulum", Algo::Rlpd, "cpu", Some("[train]\ndataset_policy = \"expert\"\n")).unwrap();
     assert_eq!(rlpd.algo_config["num_qs"], 10);
     assert_eq!(rlpd.algo_config["utd"], 20);
     assert_eq!(rlpd.algo_config["critic_layer_norm"], true);
@@ -262,8 +264,8 @@ fn every_algorithm_updates_saves_and_loads_to_identical_actions() {
         if matches!(algo, Algo::Rlpd) {
             overrides["utd"] = 2.into();
         }
-        let cfg = algo::resolve_config(algo, &spec, overrides).unwrap();
-        let mut agent = algo::make(algo, &cfg, &spec, &d).unwrap();
+        let cfg = algo::resolve_config(algo, spec, overrides).unwrap();
+        let mut agent = algo::make(algo, &cfg, spec, &d).unwrap();
         for _ in 0..3 {
             let stats = agent.update(&offline.sample(agent.batch_size() * agent.minibatches()));
             for (name, v) in stats {
@@ -273,7 +275,7 @@ fn every_algorithm_updates_saves_and_loads_to_identical_actions() {
         let dir = std::env::temp_dir().join(format!("wgrl-ck-{}-{}", algo.name(), std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         agent.save(&dir).unwrap();
-        let mut fresh = algo::make(algo, &cfg, &spec, &d).unwrap();
+        let mut fresh = algo::make(algo, &cfg, spec, &d).unwrap();
         let before = vec_any(fresh.act(obs.clone(), true));
         fresh.load(&dir).unwrap();
         let (a, b) = (vec_any(agent.act(obs.clone(), true)), vec_any(fresh.act(obs.clone(), true)));

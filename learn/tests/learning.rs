@@ -4,7 +4,7 @@
 
 use wgrl_engine::Backend;
 use wgrl_learn::algo::Algo;
-use wgrl_learn::train::{evaluate_checkpoint, read_run_config, RunConfig, Quiet, Trainer};
+use wgrl_learn::train::{evaluate_checkpoint, read_run_config, Quiet, RunConfig, Trainer};
 
 fn run_dir(name: &str) -> std::path::PathBuf {
     let d = std::env::temp_dir().join(format!("wgrl-learning-{name}-{}", std::process::id()));
@@ -75,8 +75,9 @@ fn resume_continues_from_the_checkpoint() {
     let mut more = read_run_config(&dir).unwrap();
     more.train.env_steps = 600;
     let second = Trainer::new(more, &dir, Backend::Cpu, true).unwrap().run(&mut Quiet).unwrap();
-    // 200 more env steps, each with an update (no second random phase after a resume).
-    assert_eq!((second.env_steps, second.updates), (600, 501));
+    // 200 more env steps and no second random phase. The checkpoint holds no replay buffer, so
+    // updates resume once the new one holds half a batch (16): one per step from its 16th on.
+    assert_eq!((second.env_steps, second.updates), (600, 301 + 200 - 15));
     assert!(second.wall_seconds >= first.wall_seconds);
     let lines = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
     assert!(lines.lines().count() >= 6, "{lines}");
