@@ -120,6 +120,7 @@ fn sac_trains_on_the_gpu_path_and_reads_back_a_constant() {
         by_n.push(s.readback_bytes_per_env_step.expect("gpu run reports its readback"));
         std::fs::remove_dir_all(&dir).unwrap();
     }
+    eprintln!("readback bytes per env step at N = 8, 32: {by_n:?}");
     // The same log and eval schedule reads back the same bytes whatever N: nothing per env.
     assert_eq!(by_n[0], by_n[1], "{by_n:?}");
     assert!(by_n[0] < 2.0, "{by_n:?} bytes per env step");
