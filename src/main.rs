@@ -8,6 +8,11 @@ mod replay;
 mod train;
 
 use clap::{Parser, Subcommand};
+
+// burn's CPU backend allocates and frees megabyte-sized temporaries on every op; glibc's malloc
+// returns them to the kernel each time (page faults were 11 % of an RLPD profile).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 use std::process::ExitCode;
 
 #[derive(Parser)]
