@@ -218,16 +218,32 @@ impl Devices {
 
 /// burn's CPU backend splits kernels over rayon's global pool. For the learners' sizes (batch
 /// 256, 2x256 layers) the hand-offs cost more than the second core gives: one thread measured
-/// 8.0 s against 11.0 s for 1000 SAC updates on the 2-core build machine. `RAYON_NUM_THREADS`
-/// still decides when set.
+/// 8.0 s against 11.0 s for 1000 SAC updates on the 2-core build machine, so one thread unless
+/// `RAYON_NUM_THREADS` says otherwise. Its threads, and this one, flush denormals to zero:
+/// after about a thousand updates tiny gradients and Adam moments turn denormal, and the same
+/// 1000 SAC updates then took 14.7 s instead of 7.7 s.
 fn single_threaded_flex() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
+        flush_denormals();
+        let mut pool = rayon::ThreadPoolBuilder::new().start_handler(|_| flush_denormals());
         if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-            // Fails only if the pool already exists, which then keeps its size.
-            let _ = rayon::ThreadPoolBuilder::new().num_threads(1).build_global();
+            pool = pool.num_threads(1);
         }
+        // Fails only if the pool already exists, which then keeps its settings.
+        let _ = pool.build_global();
     });
+}
+
+/// Sets the FTZ and DAZ bits of this thread's MXCSR (x86-64; elsewhere nothing).
+fn flush_denormals() {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: only the flush-to-zero (bit 15) and denormals-are-zero (bit 6) modes change.
+    #[allow(deprecated)]
+    unsafe {
+        use std::arch::x86_64::{_mm_getcsr, _mm_setcsr};
+        _mm_setcsr(_mm_getcsr() | 0x8040);
+    }
 }
 
 /// Maps policy actions in `[-1, 1]` to the env's bounds, on the device.
