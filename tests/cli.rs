@@ -330,3 +330,37 @@ fn train_eval_and_resume() {
     fails_with(&wgrl(&["train", "--env", "pendulum", "--algo", "sac", "--config", c, "--out", r]), "buffer_size");
     fails_with(&wgrl(&["train", "--env", "pendulum", "--algo", "cql", "--out", r]), "learns from data");
 }
+
+#[test]
+fn ctrl_c_during_training_leaves_a_checkpoint_and_a_summary() {
+    let config = tmp("ctrl-c.toml");
+    std::fs::write(
+        &config,
+        "[train]\nlearning_starts = 50\nlog_every = 50\neval_episodes = 2\n[sac]\nhidden = [16]\nbatch_size = 16\n",
+    )
+    .unwrap();
+    let run = tmp("run-ctrl-c");
+    let child = Command::new(env!("CARGO_BIN_EXE_wgrl"))
+        .args(["train", "--env", "pendulum", "--algo", "sac", "--steps", "100000000"])
+        .args(["--config", config.to_str().unwrap(), "--out", run.to_str().unwrap()])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // metrics.jsonl is opened after the Ctrl-C handler is installed; wait for a line in it.
+    let metrics = run.join("metrics.jsonl");
+    let start = std::time::Instant::now();
+    while std::fs::read_to_string(&metrics).map_or(true, |t| t.lines().count() < 2)
+        && start.elapsed() < std::time::Duration::from_secs(120)
+    {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    assert!(Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap().success());
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "train after Ctrl-C: {:?} {}", out.status, stderr(&out));
+    let summary: Value = serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    let steps = summary["env_steps"].as_u64().unwrap();
+    assert!(steps >= 100 && steps < 100_000_000, "{summary}");
+    let o = wgrl(&["eval", "--env", "pendulum", "--checkpoint", run.to_str().unwrap(), "--episodes", "2"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
