@@ -360,7 +360,7 @@ fn ctrl_c_during_training_leaves_a_checkpoint_and_a_summary() {
     assert!(out.status.success(), "train after Ctrl-C: {:?} {}", out.status, stderr(&out));
     let summary: Value = serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
     let steps = summary["env_steps"].as_u64().unwrap();
-    assert!(steps >= 100 && steps < 100_000_000, "{summary}");
+    assert!((100..100_000_000).contains(&steps), "{summary}");
     let o = wgrl(&["eval", "--env", "pendulum", "--checkpoint", run.to_str().unwrap(), "--episodes", "2"]);
     assert!(o.status.success(), "{}", stderr(&o));
 }
