@@ -60,12 +60,11 @@ impl Observer for Bar {
     }
 }
 
-/// The simulation backend of a run. `auto` means the CPU backend here: the learners run on burn's
-/// CPU backend today, and the shared-device GPU path is not built yet.
+/// The simulation backend of a run, chosen as everywhere in wgrl (`auto`: a hardware GPU if
+/// there is one, else the CPU); the learners follow it (burn's wgpu backend on the same device,
+/// or flex on the CPU).
 fn backend(arg: Option<&str>) -> Result<Backend> {
-    let kind = BackendKind::resolve(arg.map(str::parse).transpose()?)?;
-    let kind = if kind == BackendKind::Auto { BackendKind::Cpu } else { kind };
-    Ok(Backend::select(kind)?)
+    Ok(Backend::select(BackendKind::resolve(arg.map(str::parse).transpose()?)?)?)
 }
 
 pub fn train(args: TrainArgs) -> Result<()> {
