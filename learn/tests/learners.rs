@@ -289,3 +289,33 @@ fn every_algorithm_updates_saves_and_loads_to_identical_actions() {
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
+
+#[test]
+fn a_privileged_critic_reads_the_privileged_observation() {
+    // nav: obs 22, privileged 4; with privileged_critic the critic's input is obs ⊕ priv ⊕ action.
+    let spec = wgrl_envs::spec("nav").unwrap();
+    let d = device().autodiff();
+    for algo in [Algo::Sac, Algo::Cql] {
+        let overrides = serde_json::json!({"hidden": [8], "batch_size": 4, "privileged_critic": true});
+        let cfg = algo::resolve_config(algo, spec, overrides).unwrap();
+        let sac = wgrl_learn::sac::Sac::new(serde_json::from_value(cfg.clone()).unwrap(), 22, 4, 2, &d);
+        assert_eq!(sac.critic.net().net.layers[0].weight.dims(), [2, 22 + 4 + 2, 8]);
+        let mut agent = algo::make(algo, &cfg, spec, &d).unwrap();
+        let plain = d.clone().inner();
+        let v = |n: usize, w: usize| (0..n * w).map(|i| (i % 7) as f32 * 0.1).collect::<Vec<_>>();
+        let b = Batch::from_host(
+            &plain,
+            &v(4, 22),
+            &v(4, 4),
+            &v(4, 2),
+            &[0.5; 4],
+            &[1.0; 4],
+            &v(4, 22),
+            &v(4, 4),
+            &[0.0; 4],
+        );
+        for (name, s) in agent.update(&b) {
+            assert!(scalar(s).is_finite(), "{}: {name}", algo.name());
+        }
+    }
+}
