@@ -81,43 +81,29 @@ pub fn overlay<C: Serialize + DeserializeOwned>(section: &str, defaults: C, over
     serde_json::from_value(merged).map_err(|e| LearnError::Config(format!("{section}: {e}")))
 }
 
+/// An algorithm's config: serializable, with defaults, and able to say what is wrong with it.
+pub trait AlgoConfig: Serialize + DeserializeOwned {
+    /// `key: what is wrong` for the first bad field.
+    fn validate(&self) -> Result<(), String>;
+}
+
+/// `defaults` with `overrides` applied, checked, as JSON.
+fn resolve<C: AlgoConfig>(algo: Algo, defaults: C, overrides: Value) -> Result<Value, LearnError> {
+    let cfg = overlay(algo.name(), defaults, overrides)?;
+    cfg.validate().map_err(|e| LearnError::Config(format!("{}.{e}", algo.name())))?;
+    Ok(serde_json::to_value(cfg).expect("JSON"))
+}
+
 /// The algorithm's full config: its defaults for this env with `overrides` applied, validated.
 pub fn resolve_config(algo: Algo, spec: &EnvSpec, overrides: Value) -> Result<Value, LearnError> {
-    let d = spec.action_dim();
-    fn checked<C: Serialize>(algo: Algo, cfg: C, check: Result<(), LearnError>) -> Result<Value, LearnError> {
-        check.map_err(|e| {
-            LearnError::Config(format!("{}.{}", algo.name(), e.to_string().trim_start_matches("config: ")))
-        })?;
-        Ok(serde_json::to_value(cfg).expect("JSON"))
-    }
     match algo {
-        Algo::Sac | Algo::Rlpd => {
-            let defaults = if algo == Algo::Rlpd { crate::rlpd::config(d) } else { SacConfig::default() };
-            let c = overlay(algo.name(), defaults, overrides)?;
-            let check = c.validate();
-            checked(algo, c, check)
-        }
-        Algo::Cql | Algo::Calql => {
-            let defaults = if algo == Algo::Calql { CqlConfig::calql() } else { CqlConfig::default() };
-            let c = overlay(algo.name(), defaults, overrides)?;
-            let check = c.validate();
-            checked(algo, c, check)
-        }
-        Algo::Iql => {
-            let c = overlay(algo.name(), IqlConfig::default(), overrides)?;
-            let check = c.validate();
-            checked(algo, c, check)
-        }
-        Algo::Td3bc => {
-            let c = overlay(algo.name(), Td3BcConfig::default(), overrides)?;
-            let check = c.validate();
-            checked(algo, c, check)
-        }
-        Algo::Bc | Algo::Fbc => {
-            let c = overlay(algo.name(), BcConfig::default(), overrides)?;
-            let check = c.validate();
-            checked(algo, c, check)
-        }
+        Algo::Sac => resolve(algo, SacConfig::default(), overrides),
+        Algo::Rlpd => resolve(algo, crate::rlpd::config(spec.action_dim()), overrides),
+        Algo::Cql => resolve(algo, CqlConfig::default(), overrides),
+        Algo::Calql => resolve(algo, CqlConfig::calql(), overrides),
+        Algo::Iql => resolve(algo, IqlConfig::default(), overrides),
+        Algo::Td3bc => resolve(algo, Td3BcConfig::default(), overrides),
+        Algo::Bc | Algo::Fbc => resolve(algo, BcConfig::default(), overrides),
     }
 }
 

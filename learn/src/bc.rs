@@ -10,6 +10,7 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::agent::{Agent, LearnError, Trained, UpdateStats};
+use crate::algo::AlgoConfig;
 use crate::nets::DeterministicActor;
 use crate::replay::Batch;
 
@@ -27,14 +28,14 @@ impl Default for BcConfig {
     }
 }
 
-impl BcConfig {
-    pub fn validate(&self) -> Result<(), LearnError> {
+impl AlgoConfig for BcConfig {
+    fn validate(&self) -> Result<(), String> {
         if self.lr.is_nan() || self.lr <= 0.0 {
-            return Err(LearnError::Config("lr: must be positive".into()));
+            return Err("lr: must be positive".into());
         }
         if self.batch_size == 0 || self.hidden.is_empty() || self.hidden.contains(&0) {
             let k = if self.batch_size == 0 { "batch_size" } else { "hidden" };
-            return Err(LearnError::Config(format!("{k}: must be non-empty and positive")));
+            return Err(format!("{k}: must be non-empty and positive"));
         }
         Ok(())
     }

@@ -14,7 +14,9 @@ use burn::tensor::{Device, Distribution, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::agent::{Agent, LearnError, Trained, UpdateStats};
+use crate::algo::AlgoConfig;
 use crate::losses::{calql_bound, cql_logsumexp, ensemble_mse};
+use crate::nets::GaussianActor;
 use crate::replay::Batch;
 use crate::sac::{Sac, SacConfig};
 
@@ -53,17 +55,19 @@ impl CqlConfig {
     pub fn calql() -> Self {
         Self { calql: true, ..Self::default() }
     }
+}
 
-    pub fn validate(&self) -> Result<(), LearnError> {
+impl AlgoConfig for CqlConfig {
+    fn validate(&self) -> Result<(), String> {
         self.sac.validate()?;
         if self.n_actions == 0 {
-            return Err(LearnError::Config("n_actions: must be at least 1".into()));
+            return Err("n_actions: must be at least 1".into());
         }
         if self.cql_alpha.is_nan() || self.cql_alpha < 0.0 {
-            return Err(LearnError::Config("cql_alpha: must be non-negative".into()));
+            return Err("cql_alpha: must be non-negative".into());
         }
         if self.target_gap.is_some() && self.cql_alpha <= 0.0 {
-            return Err(LearnError::Config("cql_alpha: must be positive when target_gap (Lagrange) is set".into()));
+            return Err("cql_alpha: must be positive when target_gap (Lagrange) is set".into());
         }
         Ok(())
     }
@@ -91,7 +95,7 @@ impl Cql {
 
     /// The conservative gap per critic, `[E]`: mean over states of the logsumexp term minus the
     /// data Q. Returns it with the data Q values `[E, B]` (one batched critic pass for all).
-    pub fn conservative_gap(&self, b: &Batch) -> (Tensor<1>, Tensor<2>, Tensor<1>) {
+    pub fn conservative_gap(&self, actor: &GaussianActor, b: &Batch) -> (Tensor<1>, Tensor<2>, Tensor<1>) {
         let (bs, k) = (b.len(), self.cfg.n_actions);
         let ad = b.action.dims()[1];
         let device = b.obs.device();
@@ -100,7 +104,6 @@ impl Cql {
             x.clone().unsqueeze_dim::<3>(1).expand([bs, k, d]).reshape([bs * k, d])
         };
         let (obs_k, priv_k) = (repeat(&b.obs), repeat(&b.priv_obs));
-        let actor = self.sac.actor.net().valid();
         let uniform = Tensor::<2>::random([bs * k, ad], Distribution::Uniform(-1.0, 1.0), &device);
         let at_s = actor.sample(obs_k.clone());
         let at_next = actor.sample(repeat(&b.next_obs));
@@ -127,9 +130,9 @@ impl Cql {
         (gap, q_data, bound_rate)
     }
 
-    fn critic_update(&mut self, b: &Batch, stats: &mut UpdateStats, log: bool) {
-        let y = self.sac.td_target(b).autodiff();
-        let (gap, q_data, bound_rate) = self.conservative_gap(b);
+    fn critic_update(&mut self, actor: &GaussianActor, b: &Batch, stats: &mut UpdateStats, log: bool) {
+        let y = self.sac.td_target(actor, b).autodiff();
+        let (gap, q_data, bound_rate) = self.conservative_gap(actor, b);
         let td = ensemble_mse(q_data.clone(), y);
         let weight = match self.cfg.target_gap {
             Some(_) => self.multiplier.net().log_value.val().inner().exp().clamp(0.0, 1e6),
@@ -164,8 +167,9 @@ impl Agent for Cql {
         let bs = self.cfg.sac.batch_size;
         let mut stats = UpdateStats::new();
         let utd = self.cfg.sac.utd;
+        let actor = self.sac.actor.net().valid();
         for k in 0..utd {
-            self.critic_update(&batch.rows(k * bs, bs), &mut stats, k + 1 == utd);
+            self.critic_update(&actor, &batch.rows(k * bs, bs), &mut stats, k + 1 == utd);
         }
         self.sac.actor_step(&batch.rows((utd - 1) * bs, bs), &mut stats);
         stats

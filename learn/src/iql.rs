@@ -10,6 +10,7 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::agent::{save_module, Agent, LearnError, Trained, UpdateStats};
+use crate::algo::AlgoConfig;
 use crate::losses::{ensemble_mse, expectile_loss};
 use crate::nets::{Critic, GaussianActor, Mlp, MlpShape};
 use crate::replay::Batch;
@@ -49,9 +50,9 @@ impl Default for IqlConfig {
     }
 }
 
-impl IqlConfig {
-    pub fn validate(&self) -> Result<(), LearnError> {
-        let bad = |k: &str, w: &str| Err(LearnError::Config(format!("{k}: {w}")));
+impl AlgoConfig for IqlConfig {
+    fn validate(&self) -> Result<(), String> {
+        let bad = |k: &str, w: &str| Err(format!("{k}: {w}"));
         if !(self.expectile > 0.0 && self.expectile < 1.0) {
             return bad("expectile", "must be in (0, 1)");
         }
@@ -99,11 +100,7 @@ impl Iql {
 
 impl Agent for Iql {
     fn act(&self, obs: Tensor<2>, deterministic: bool) -> Tensor<2> {
-        let actor = self.actor.net().valid();
-        match deterministic {
-            true => actor.mode(obs.inner()),
-            false => actor.sample(obs.inner()).action,
-        }
+        self.actor.net().act(obs, deterministic)
     }
 
     fn update(&mut self, b: &Batch) -> UpdateStats {

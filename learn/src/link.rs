@@ -10,6 +10,7 @@ use burn::tensor::{Device, Int, Tensor, TensorData};
 use wgrl_engine::{Backend, BatchEnv, GpuContext, FLAG_SUCCESS, FLAG_TERMINATED, FLAG_TRUNCATED};
 
 use crate::agent::LearnError;
+use crate::replay::Batch;
 
 /// What one step of N envs gives the learner, all `[N]` or `[N, dim]` tensors on its plain
 /// device.
@@ -27,6 +28,24 @@ pub struct Step {
     pub success: Tensor<1>,
     /// The finished episode's return where `done`.
     pub final_return: Tensor<1>,
+}
+
+impl Step {
+    /// The transitions this step completes: from `obs`/`priv_obs` (what the policy saw) under
+    /// `action` (as stored: in `[-1, 1]`). The env gives no privileged observation of a terminal
+    /// state, so where an episode ended the next one's first stands in (privileged critics only).
+    pub fn transition(&self, obs: Tensor<2>, priv_obs: Tensor<2>, action: Tensor<2>, mc_return: Tensor<1>) -> Batch {
+        Batch {
+            obs,
+            priv_obs,
+            action,
+            reward: self.reward.clone(),
+            mask: self.mask.clone(),
+            next_obs: self.next_obs.clone(),
+            next_priv_obs: self.priv_obs.clone(),
+            mc_return,
+        }
+    }
 }
 
 /// Moves observations and actions between a batch of envs and the learner's device.
@@ -64,8 +83,9 @@ pub struct HostLink {
     device: Device,
 }
 
-fn t2(v: &[f32], n: usize, device: &Device) -> Tensor<2> {
-    Tensor::from_data(TensorData::new(v.to_vec(), [n, v.len() / n]), device)
+fn t2(v: Vec<f32>, n: usize, device: &Device) -> Tensor<2> {
+    let d = v.len() / n;
+    Tensor::from_data(TensorData::new(v, [n, d]), device)
 }
 
 fn t1(v: Vec<f32>, device: &Device) -> Tensor<1> {
@@ -77,7 +97,7 @@ impl HostLink {
     fn observe(&mut self, env: &mut dyn BatchEnv) -> Result<(Tensor<2>, Tensor<2>), LearnError> {
         let n = env.num_envs();
         let out = env.outputs()?;
-        Ok((t2(&out.obs, n, &self.device), t2(&out.priv_obs, n, &self.device)))
+        Ok((t2(out.obs.clone(), n, &self.device), t2(out.priv_obs.clone(), n, &self.device)))
     }
 
     fn step(&mut self, env: &mut dyn BatchEnv, action: Tensor<2>) -> Result<Step, LearnError> {
@@ -92,11 +112,11 @@ impl HostLink {
         let d = &self.device;
         let flag = |bit: u32| out.flags.iter().map(|&f| if f & bit != 0 { 1.0 } else { 0.0 }).collect::<Vec<f32>>();
         Ok(Step {
-            obs: t2(&out.obs, n, d),
-            priv_obs: t2(&out.priv_obs, n, d),
+            obs: t2(out.obs.clone(), n, d),
+            priv_obs: t2(out.priv_obs.clone(), n, d),
             reward: t1(out.reward.clone(), d),
             mask: t1(flag(FLAG_TERMINATED).into_iter().map(|t| 1.0 - t).collect(), d),
-            next_obs: t2(&next_obs, n, d),
+            next_obs: t2(next_obs, n, d),
             done: t1(flag(FLAG_TERMINATED | FLAG_TRUNCATED), d),
             success: t1(flag(FLAG_SUCCESS), d),
             final_return: t1(out.episodes.iter().map(|e| e.final_return).collect(), d),
@@ -149,7 +169,6 @@ const FINAL_RETURN: usize = std::mem::offset_of!(wgrl_engine::Episode, final_ret
 /// Persistent tensors the env's outputs are copied into each step, with their buffers.
 pub struct DeviceLink {
     ctx: &'static GpuContext,
-    device: Device,
     n: usize,
     obs: (Tensor<2>, Resource),
     priv_obs: (Tensor<2>, Resource),
@@ -182,7 +201,6 @@ impl DeviceLink {
         let (rr, fr) = (resource(&reward), resource_int(&flags));
         Ok(Self {
             ctx,
-            device: device.clone(),
             n,
             obs: f2(spec.obs_dim()),
             priv_obs: f2(spec.priv_dim()),
@@ -250,9 +268,5 @@ impl DeviceLink {
             success: bit(FLAG_SUCCESS),
             final_return: self.episodes.0.clone().narrow(1, FINAL_RETURN, 1).reshape([n]),
         })
-    }
-
-    pub fn device(&self) -> &Device {
-        &self.device
     }
 }

@@ -202,6 +202,15 @@ impl GaussianActor {
         self.dist(obs).0.tanh()
     }
 
+    /// Actions for the env, without gradients: the mode for evaluation, else a sample.
+    pub fn act(&self, obs: Tensor<2>, deterministic: bool) -> Tensor<2> {
+        let actor = self.valid();
+        match deterministic {
+            true => actor.mode(obs.inner()),
+            false => actor.sample(obs.inner()).action,
+        }
+    }
+
     /// A reparameterised sample (gradients flow through `action` and `log_prob`).
     pub fn sample(&self, obs: Tensor<2>) -> ActionSample {
         let (mean, log_std) = self.dist(obs);

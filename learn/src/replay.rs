@@ -154,10 +154,6 @@ impl Replay {
         self.len == 0
     }
 
-    pub fn capacity(&self) -> usize {
-        self.capacity
-    }
-
     /// Bytes of device memory the stored fields take.
     pub fn bytes(&self) -> usize {
         let d = self.data();

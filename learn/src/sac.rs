@@ -10,6 +10,7 @@ use burn::tensor::{Device, Distribution, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::agent::{Agent, LearnError, Trained, UpdateStats};
+use crate::algo::AlgoConfig;
 use crate::losses::ensemble_mse;
 use crate::nets::{Critic, GaussianActor};
 use crate::replay::Batch;
@@ -75,9 +76,9 @@ impl Default for SacConfig {
     }
 }
 
-impl SacConfig {
-    pub fn validate(&self) -> Result<(), LearnError> {
-        let bad = |key: &str, why: &str| Err(LearnError::Config(format!("{key}: {why}")));
+impl AlgoConfig for SacConfig {
+    fn validate(&self) -> Result<(), String> {
+        let bad = |key: &str, why: &str| Err(format!("{key}: {why}"));
         if !(0.0..=1.0).contains(&self.gamma) {
             return bad("gamma", "must be in [0, 1]");
         }
@@ -165,9 +166,9 @@ impl Sac {
     }
 
     /// The TD target `r + γ·m·(min_{j∈S} Q̄_j(s', a') − α·log π(a'|s'))`, `[B]`, a constant on the
-    /// plain device (S: a random subset of `num_min_qs` target critics).
-    pub fn td_target(&self, b: &Batch) -> Tensor<1> {
-        let actor = self.actor.net().valid();
+    /// plain device (S: a random subset of `num_min_qs` target critics). `actor` is the current
+    /// actor without autodiff (`valid()`), made once per update: critic steps do not change it.
+    pub fn td_target(&self, actor: &GaussianActor, b: &Batch) -> Tensor<1> {
         let next = actor.sample(b.next_obs.clone().inner());
         let input = self.critic_input(&b.next_obs.clone().inner(), &b.next_priv_obs.clone().inner(), next.action);
         let mut q = self.target.q(input);
@@ -248,9 +249,10 @@ impl Sac {
         let bs = self.cfg.batch_size;
         let mut stats = UpdateStats::new();
         let mut last = None;
+        let actor = self.actor.net().valid();
         for k in 0..self.cfg.utd {
             let b = batch.rows(k * bs, bs);
-            let y = self.td_target(&b).autodiff();
+            let y = self.td_target(&actor, &b).autodiff();
             let q = self.q_data(&b);
             let loss = ensemble_mse(q.clone(), y);
             if k + 1 == self.cfg.utd {
@@ -267,11 +269,7 @@ impl Sac {
 
 impl Agent for Sac {
     fn act(&self, obs: Tensor<2>, deterministic: bool) -> Tensor<2> {
-        let actor = self.actor.net().valid();
-        match deterministic {
-            true => actor.mode(obs.inner()),
-            false => actor.sample(obs.inner()).action,
-        }
+        self.actor.net().act(obs, deterministic)
     }
     fn update(&mut self, batch: &Batch) -> UpdateStats {
         self.update_sac(batch)

@@ -10,6 +10,7 @@ use burn::tensor::{Device, Distribution, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::agent::{load_module, save_module, Agent, LearnError, Trained, UpdateStats};
+use crate::algo::AlgoConfig;
 use crate::losses::ensemble_mse;
 use crate::nets::{Critic, DeterministicActor};
 use crate::replay::Batch;
@@ -51,9 +52,9 @@ impl Default for Td3BcConfig {
     }
 }
 
-impl Td3BcConfig {
-    pub fn validate(&self) -> Result<(), LearnError> {
-        let bad = |k: &str, w: &str| Err(LearnError::Config(format!("{k}: {w}")));
+impl AlgoConfig for Td3BcConfig {
+    fn validate(&self) -> Result<(), String> {
+        let bad = |k: &str, w: &str| Err(format!("{k}: {w}"));
         if self.policy_freq == 0 {
             return bad("policy_freq", "must be at least 1");
         }

@@ -489,10 +489,6 @@ impl Trainer {
         })
     }
 
-    pub fn agent(&self) -> &dyn Agent {
-        self.agent.as_ref()
-    }
-
     fn wall(&self) -> f64 {
         self.progress.wall_seconds + self.started.elapsed().as_secs_f64()
     }
@@ -716,18 +712,7 @@ impl Trainer {
             };
             let step = link.step(env.as_mut(), scale.apply(action.clone()))?;
             self.train_episodes.add(&step);
-            // The env gives no privileged observation of a terminal state: the next episode's
-            // first one stands in where an episode ended (privileged critics only).
-            replay.push(&Batch {
-                obs,
-                priv_obs,
-                action,
-                reward: step.reward,
-                mask: step.mask,
-                next_obs: step.next_obs,
-                next_priv_obs: step.priv_obs.clone(),
-                mc_return: no_mc_return.clone(),
-            });
+            replay.push(&step.transition(obs, priv_obs, action, no_mc_return.clone()));
             (obs, priv_obs) = (step.obs, step.priv_obs);
             self.progress.env_steps += n as u64;
             self.online_env_steps += n as u64;

@@ -7,7 +7,7 @@ use wgrl_engine::testing::gpu_or_skip;
 use wgrl_engine::Backend;
 use wgrl_learn::algo::Algo;
 use wgrl_learn::link::{burn_device, Link};
-use wgrl_learn::replay::{Batch, Replay};
+use wgrl_learn::replay::Replay;
 use wgrl_learn::train::{Quiet, RunConfig, Trainer};
 
 fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
@@ -43,16 +43,7 @@ fn replay_on_the_gpu_holds_exactly_what_the_env_produced() {
         want.3.extend_from_slice(&next);
         want.4.extend((0..n).map(|i| if out.terminated(i) { 0.0 } else { 1.0 }));
         want_obs = out.obs.clone();
-        replay.push(&Batch {
-            obs,
-            priv_obs,
-            action,
-            reward: step.reward,
-            mask: step.mask,
-            next_obs: step.next_obs,
-            next_priv_obs: step.priv_obs.clone(),
-            mc_return: Tensor::zeros([n], &device),
-        });
+        replay.push(&step.transition(obs, priv_obs, action, Tensor::zeros([n], &device)));
         (obs, priv_obs) = (step.obs, step.priv_obs);
     }
     let got = replay.contents();
