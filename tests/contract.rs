@@ -311,6 +311,58 @@ mod nav {
     }
 }
 
+mod insert {
+    use super::*;
+    use wgrl_envs::Insert;
+
+    /// States of the expert's episodes (grasped, carried, at the mouth, in the hole) and of
+    /// random ones, so the contact and grasp branches are all visited.
+    fn states(env: &Insert) -> Vec<wgrl_envs::insert::State> {
+        let mut v = VecEnv::new(env.clone(), 5120, 21, Backend::Cpu).unwrap();
+        let mut out = Vec::new();
+        for noise in [0.0, 0.3] {
+            v.reset();
+            for _ in 0..4 {
+                v.step_policy(Policy::Expert { noise }, 9).unwrap();
+                out.extend(v.get_state().unwrap().into_iter().step_by(8));
+            }
+        }
+        out.extend(visited_states(env, 5120, 23, 5));
+        out
+    }
+
+    #[test]
+    fn cpu_gpu_parity() {
+        for env in [Insert::top(), Insert::side()] {
+            parity(env.clone(), states(&env), 1e-4);
+        }
+    }
+
+    #[test]
+    fn same_episodes_on_both_backends() {
+        same_episodes(Insert::top(), 2048, 30, 1e-4, 0.0);
+        same_episodes(Insert::side(), 2048, 30, 1e-4, 0.0);
+    }
+
+    #[test]
+    fn autoreset_conformance() {
+        autoreset(Insert::top(), 16, 450);
+        autoreset(Insert::side(), 16, 550);
+    }
+
+    #[test]
+    fn deterministic() {
+        determinism(Insert::top(), 64, 120);
+        determinism(Insert::side(), 64, 120);
+    }
+
+    #[test]
+    fn bad_input_is_refused_or_clipped() {
+        bad_input(Insert::top());
+        bad_input(Insert::side());
+    }
+}
+
 #[test]
 fn every_named_env_has_a_spec_and_makes_a_batch() {
     for name in wgrl_envs::NAMES {

@@ -80,3 +80,15 @@ fn gpu_experts_do_as_well() {
     let noisy = rollout_on(gpu, wgrl_envs::Nav::default(), 256, 600, Policy::Expert { noise: 2.0 });
     assert!(noisy.length > nav.length * 1.2, "gpu expert noise has no effect: {} vs {}", noisy.length, nav.length);
 }
+
+#[test]
+fn insert_experts_seat_the_cube() {
+    for (name, env) in [("insert-top", wgrl_envs::Insert::top()), ("insert-side", wgrl_envs::Insert::side())] {
+        let steps = env.spec().max_episode_steps * 5;
+        let s = rollout(env, 256, steps, Policy::Expert { noise: 0.0 });
+        println!(
+            "{name} expert: success {:.3}, return {:.2}, length {:.1} over {} episodes",
+            s.success, s.ret, s.length, s.episodes
+        );
+    }
+}

@@ -25,9 +25,11 @@ fn every_wgsl_file_validates() {
                 // The runtime needs an env around it: it is validated inside every env kernel.
                 ("common", "runtime") => continue,
                 ("common", _) => shader::compose(&name, &src).unwrap(),
+                // Env kernels are validated below, as their envs compose them.
                 _ => {
-                    assert!(wgrl_envs::NAMES.contains(&name.as_str()), "shaders/envs/{name}.wgsl belongs to no env");
-                    shader::compose_env(&name, &src).unwrap()
+                    let used = wgrl_envs::NAMES.iter().any(|n| wgrl_envs::wgsl(n).unwrap().contains(&src));
+                    assert!(used, "shaders/envs/{name}.wgsl belongs to no env");
+                    continue;
                 }
             };
             shader::validate(&name, &wgsl).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
@@ -35,6 +37,10 @@ fn every_wgsl_file_validates() {
         }
     }
     assert!(seen >= 4, "found only {seen} shaders under {SHADERS}");
+    for name in wgrl_envs::NAMES {
+        let wgsl = shader::compose_env(name, wgrl_envs::wgsl(name).unwrap()).unwrap();
+        shader::validate(name, &wgsl).unwrap_or_else(|e| panic!("{name}: {e}"));
+    }
 }
 
 /// Asserts that WGSL `name` has Rust's size and the given member offsets.
@@ -84,4 +90,21 @@ fn nav_layouts_match_rust() {
         min_obstacles, max_obstacles, circle_r_min, circle_r_max, box_half_min, box_half_max, keep_r_min, keep_r_max,
         spawn_margin, min_goal_dist, w_progress, w_collision, w_keepout);
     same_layout(&m, "Params", size_of::<Params>(), params);
+}
+
+#[test]
+fn insert_layouts_match_rust() {
+    use wgrl_envs::arm::Arm;
+    use wgrl_envs::insert::{Params, State};
+    for env in [wgrl_envs::Insert::top(), wgrl_envs::Insert::side()] {
+        let m = kernel(&env);
+        same_layout(&m, "Arm", size_of::<Arm>(), offsets!(Arm; pos, yaw, pitch, vel, width, held));
+        let state = offsets!(State; arm, cube, cube_yaw, cube_pitch, cube_vz, grasp, hole, hole_yaw, tilt, cube_half,
+            clearance, friction, hole_depth, max_stage, contact);
+        same_layout(&m, "State", size_of::<State>(), state);
+        let params = offsets!(Params; dt, cube_half_min, cube_half_max, clearance_min, clearance_max, friction_min,
+            friction_max, depth_min, depth_max, tilt_min, tilt_max, hole_yaw_max, seat_tol, pos_tol, ori_tol, w_stage,
+            w_success, w_dense, w_contact, sigma_pos, sigma_rot);
+        same_layout(&m, "Params", size_of::<Params>(), params);
+    }
 }

@@ -68,6 +68,32 @@ pub fn clip(x: f32, lo: f32, hi: f32) -> f32 {
     }
 }
 
+/// arccos on [-1, 1] (inputs outside are clamped), to 7e-5 rad (Abramowitz & Stegun 4.4.45).
+/// A polynomial, so both backends agree (WGSL's `acos` precision is driver-defined).
+#[inline(always)]
+pub fn acos(x: f32) -> f32 {
+    let a = clip(x, -1.0, 1.0).abs();
+    let r = (1.0 - a).sqrt() * (1.570_728_8 + a * (-0.212_114_4 + a * (0.074_261_0 + a * -0.018_729_3)));
+    if x < 0.0 {
+        std::f32::consts::PI - r
+    } else {
+        r
+    }
+}
+
+/// arcsin on [0, 1] (inputs outside are clamped): a series below 1/2, where it is exact to
+/// 6e-5 and well conditioned near 0, else through [`acos`].
+#[inline(always)]
+pub fn asin(x: f32) -> f32 {
+    let x = clip(x, 0.0, 1.0);
+    let z = x * x;
+    if x < 0.5 {
+        x * (1.0 + z * (1.0 / 6.0 + z * (3.0 / 40.0 + z * (15.0 / 336.0))))
+    } else {
+        std::f32::consts::FRAC_PI_2 - acos(x)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -96,6 +122,17 @@ mod tests {
             let want = ((x as f64 + std::f64::consts::PI).rem_euclid(tau)) - std::f64::consts::PI;
             assert!((angle_normalize(x) as f64 - want).abs() < 1e-5, "{x}");
         }
+    }
+
+    #[test]
+    fn acos_is_within_1e4_of_std() {
+        let worst =
+            (0..=20_000).map(|i| -1.0 + i as f32 / 10_000.0).map(|x| (acos(x) - x.acos()).abs()).fold(0.0, f32::max);
+        assert!(worst < 1e-4, "worst {worst}");
+        assert_eq!(acos(2.0), 0.0);
+        let worst = (0..=10_000).map(|i| i as f32 / 10_000.0).map(|x| (asin(x) - x.asin()).abs()).fold(0.0, f32::max);
+        assert!(worst < 1e-4, "asin worst {worst}");
+        assert_eq!(asin(1e-6), 1e-6);
     }
 
     #[test]

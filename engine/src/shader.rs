@@ -9,6 +9,7 @@ pub const COMMON: &[(&str, &str)] = &[
     ("common/rng", include_str!("../../shaders/common/rng.wgsl")),
     ("common/math", include_str!("../../shaders/common/math.wgsl")),
     ("common/geometry", include_str!("../../shaders/common/geometry.wgsl")),
+    ("common/arm", include_str!("../../shaders/common/arm.wgsl")),
     ("common/runtime", include_str!("../../shaders/common/runtime.wgsl")),
 ];
 

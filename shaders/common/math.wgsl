@@ -45,3 +45,20 @@ fn clip(x: f32, lo: f32, hi: f32) -> f32 {
 fn is_finite(x: f32) -> bool {
     return (bitcast<u32>(x) & 0x7f800000u) != 0x7f800000u;
 }
+
+// arccos to 7e-5 rad (Abramowitz & Stegun 4.4.45), as math::acos.
+fn acos_poly(x: f32) -> f32 {
+    let a = abs(clip(x, -1.0, 1.0));
+    let r = sqrt(1.0 - a) * (1.5707288 + a * (-0.2121144 + a * (0.074261 + a * -0.0187293)));
+    return select(r, PI - r, x < 0.0);
+}
+
+// arcsin on [0, 1], as math::asin.
+fn asin_poly(x_in: f32) -> f32 {
+    let x = clip(x_in, 0.0, 1.0);
+    let z = x * x;
+    if x < 0.5 {
+        return x * (1.0 + z * (1.0 / 6.0 + z * (3.0 / 40.0 + z * (15.0 / 336.0))));
+    }
+    return 1.57079632679490 - acos_poly(x);
+}

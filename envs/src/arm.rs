@@ -1,0 +1,301 @@
+//! The arm model shared by the manipulation envs: an end-effector-level parallel gripper, as in
+//! most learning benchmarks (no joints: the tool-centre point is commanded directly).
+//!
+//! - Pose: tool-centre point (TCP, between the fingertips) and orientation `Rz(yaw) Ry(pitch)`.
+//!   At yaw = pitch = 0 the fingers point down (-z) and close along world x.
+//! - Command per control step, each in [-1, 1]: TCP velocity (× `V_MAX`), yaw and pitch rates
+//!   (× `ROT_RATE`), gripper (> 0 closes, otherwise opens). Velocity follows the command under
+//!   an acceleration limit; the TCP stays in the workspace box; rotations stay in their ranges.
+//! - The fingers close at `WIDTH_RATE` and stop on a grasped object. A box object is grasped when
+//!   the closing fingers reach its width while it sits between them, centred along the closing
+//!   axis within `CENTRE_TOL` and squared to the fingers within `SQUARE_TOL`; it is then held
+//!   with its pose relative to the TCP (the fingers square it up). A badly centred or skewed
+//!   object is not grasped: the fingers close on nothing.
+//!
+//! `shaders/common/arm.wgsl` is the same model, function for function.
+
+use wgrl_engine::math::{clip, sincos};
+
+pub type V3 = [f32; 3];
+/// Row-major 3x3 matrix: `m[row][col]`.
+pub type M3 = [[f32; 3]; 3];
+
+/// Top TCP speed per axis (m/s) at a command of 1.
+pub const V_MAX: f32 = 0.25;
+/// Acceleration limit per axis (m/s²).
+pub const ACC_MAX: f32 = 4.0;
+/// Top yaw and pitch rate (rad/s) at a command of 1.
+pub const ROT_RATE: f32 = 1.5;
+pub const WIDTH_OPEN: f32 = 0.085;
+/// Finger speed (m/s, the sum of both fingers).
+pub const WIDTH_RATE: f32 = 0.25;
+/// The TCP's reachable box (m): x, y, z lower and upper bounds.
+pub const WORKSPACE_LO: V3 = [-0.35, -0.35, 0.005];
+pub const WORKSPACE_HI: V3 = [0.35, 0.35, 0.40];
+pub const YAW_LIMIT: f32 = 1.6;
+pub const PITCH_LO: f32 = 0.0;
+pub const PITCH_HI: f32 = 1.2;
+/// Largest offset along the closing axis that the fingers centre (m).
+pub const CENTRE_TOL: f32 = 0.008;
+/// Largest skew (as the object's extent along the closing axis over its half width) that the
+/// fingers square up: 1.25 is about 14°.
+pub const SQUARE_TOL: f32 = 1.25;
+/// The fingers' reach along their own axes from the TCP (m): sideways, and up the fingers.
+pub const FINGER_HALF_WIDTH: f32 = 0.012;
+pub const FINGER_LENGTH: f32 = 0.04;
+
+/// The arm's state: a plain value inside each manipulation env's state.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Arm {
+    pub pos: V3,
+    pub yaw: f32,
+    pub pitch: f32,
+    pub vel: V3,
+    pub width: f32,
+    /// 1 while an object is held.
+    pub held: u32,
+}
+
+/// One control step's command, already scaled from the normalized action.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Command {
+    pub vel: V3,
+    pub yaw_rate: f32,
+    pub pitch_rate: f32,
+    pub close: bool,
+}
+
+impl Command {
+    /// From normalized actions in [-1, 1] (clipped here): translation, pitch rate (if the task
+    /// has that axis), yaw rate, gripper.
+    pub fn from_action(t: &[f32], pitch: f32, yaw: f32, grip: f32) -> Self {
+        Self {
+            vel: [clip(t[0], -1.0, 1.0) * V_MAX, clip(t[1], -1.0, 1.0) * V_MAX, clip(t[2], -1.0, 1.0) * V_MAX],
+            yaw_rate: clip(yaw, -1.0, 1.0) * ROT_RATE,
+            pitch_rate: clip(pitch, -1.0, 1.0) * ROT_RATE,
+            close: grip > 0.0,
+        }
+    }
+}
+
+impl Arm {
+    /// An open gripper at rest.
+    pub fn at(pos: V3, yaw: f32, pitch: f32) -> Self {
+        Self { pos, yaw, pitch, vel: [0.0; 3], width: WIDTH_OPEN, held: 0 }
+    }
+
+    pub fn rot(&self) -> M3 {
+        rot(self.yaw, self.pitch)
+    }
+
+    /// The pose this arm moves to in one substep of `h` seconds, before contacts: velocity
+    /// toward the command under the acceleration limit, then the workspace and rotation ranges
+    /// (a clamped axis stops).
+    #[inline(always)]
+    pub fn drive(&self, cmd: &Command, h: f32) -> Arm {
+        let mut a = *self;
+        for k in 0..3 {
+            let v = self.vel[k] + clip(cmd.vel[k] - self.vel[k], -ACC_MAX * h, ACC_MAX * h);
+            let p = self.pos[k] + v * h;
+            a.pos[k] = clip(p, WORKSPACE_LO[k], WORKSPACE_HI[k]);
+            a.vel[k] = if a.pos[k] == p { v } else { 0.0 };
+        }
+        a.yaw = clip(self.yaw + cmd.yaw_rate * h, -YAW_LIMIT, YAW_LIMIT);
+        a.pitch = clip(self.pitch + cmd.pitch_rate * h, PITCH_LO, PITCH_HI);
+        a
+    }
+
+    /// Finger width after `h` seconds toward open or closed, stopping at `stop` when closing
+    /// on a held object.
+    #[inline(always)]
+    pub fn fingers(&self, close: bool, stop: f32, h: f32) -> f32 {
+        if close {
+            (self.width - WIDTH_RATE * h).max(stop)
+        } else {
+            (self.width + WIDTH_RATE * h).min(WIDTH_OPEN)
+        }
+    }
+}
+
+/// Where a box object sits between the fingers, and whether closing fingers grasp it.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Grip {
+    /// The object's centre in the gripper frame.
+    pub local: V3,
+    /// The object's extent along the closing axis (its full width there).
+    pub width: f32,
+    /// Between the fingers, centred and square enough to be grasped.
+    pub graspable: bool,
+}
+
+/// The object (centre `pos`, rotation `r`, half extents `half`) seen from the gripper.
+#[inline(always)]
+pub fn grip(arm_rot: &M3, tcp: &V3, pos: &V3, r: &M3, half: &V3) -> Grip {
+    let local = mul_t(arm_rot, &sub(pos, tcp));
+    let rel = mul_tm(arm_rot, r);
+    let extent = rel[0][0].abs() * half[0] + rel[0][1].abs() * half[1] + rel[0][2].abs() * half[2];
+    let square = extent <= SQUARE_TOL * half[0].min(half[1]).min(half[2]);
+    let between = local[0].abs() <= CENTRE_TOL
+        && local[1].abs() <= FINGER_HALF_WIDTH + extent_along(&rel, half, 1)
+        && local[2] >= -extent_along(&rel, half, 2)
+        && local[2] <= FINGER_LENGTH;
+    Grip { local, width: 2.0 * extent, graspable: square && between }
+}
+
+/// Half extent along gripper axis `k` of a box with rotation `rel` in the gripper frame.
+#[inline(always)]
+fn extent_along(rel: &M3, half: &V3, k: usize) -> f32 {
+    rel[k][0].abs() * half[0] + rel[k][1].abs() * half[1] + rel[k][2].abs() * half[2]
+}
+
+/// `Rz(yaw) Ry(pitch)`.
+#[inline(always)]
+pub fn rot(yaw: f32, pitch: f32) -> M3 {
+    let (sy, cy) = sincos(yaw);
+    let (sp, cp) = sincos(pitch);
+    [[cy * cp, -sy, cy * sp], [sy * cp, cy, sy * sp], [-sp, 0.0, cp]]
+}
+
+#[inline(always)]
+pub fn add(a: &V3, b: &V3) -> V3 {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+
+#[inline(always)]
+pub fn sub(a: &V3, b: &V3) -> V3 {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+#[inline(always)]
+pub fn scale(a: &V3, k: f32) -> V3 {
+    [a[0] * k, a[1] * k, a[2] * k]
+}
+
+#[inline(always)]
+pub fn dot(a: &V3, b: &V3) -> f32 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+#[inline(always)]
+pub fn norm(a: &V3) -> f32 {
+    dot(a, a).sqrt()
+}
+
+/// `m v`.
+#[inline(always)]
+pub fn mul(m: &M3, v: &V3) -> V3 {
+    [dot(&m[0], v), dot(&m[1], v), dot(&m[2], v)]
+}
+
+/// `mᵀ v`.
+#[inline(always)]
+pub fn mul_t(m: &M3, v: &V3) -> V3 {
+    [
+        m[0][0] * v[0] + m[1][0] * v[1] + m[2][0] * v[2],
+        m[0][1] * v[0] + m[1][1] * v[1] + m[2][1] * v[2],
+        m[0][2] * v[0] + m[1][2] * v[1] + m[2][2] * v[2],
+    ]
+}
+
+/// `aᵀ b`.
+#[inline(always)]
+pub fn mul_tm(a: &M3, b: &M3) -> M3 {
+    let col = |c: usize| mul_t(a, &[b[0][c], b[1][c], b[2][c]]);
+    let (c0, c1, c2) = (col(0), col(1), col(2));
+    [[c0[0], c1[0], c2[0]], [c0[1], c1[1], c2[1]], [c0[2], c1[2], c2[2]]]
+}
+
+/// Half extents along the frame's axes of a cube of half size `h` with rotation `rel` in it.
+#[inline(always)]
+pub fn cube_extents(rel: &M3, h: f32) -> V3 {
+    let row = |r: usize| (rel[r][0].abs() + rel[r][1].abs() + rel[r][2].abs()) * h;
+    [row(0), row(1), row(2)]
+}
+
+/// The angle of the rotation `rel` (the SO(3) distance ‖log rel‖), from the chord
+/// ‖rel − I‖ = 2√2 sin(θ/2): unlike the trace formula it stays accurate for small angles.
+#[inline(always)]
+pub fn angle(rel: &M3) -> f32 {
+    let d = |i: usize| (rel[i][i] - 1.0) * (rel[i][i] - 1.0);
+    let off = rel[0][1] * rel[0][1] + rel[0][2] * rel[0][2] + rel[1][0] * rel[1][0];
+    let off = off + rel[1][2] * rel[1][2] + rel[2][0] * rel[2][0] + rel[2][1] * rel[2][1];
+    chord_angle(d(0) + d(1) + d(2) + off)
+}
+
+/// The angle between a cube's orientation and a frame, up to the cube's symmetry: the angle of
+/// `rel` with its rows matched to their largest entries (for errors under 45°).
+#[inline(always)]
+pub fn cube_angle(rel: &M3) -> f32 {
+    let row = |r: usize| {
+        let (a, b, c) = (rel[r][0].abs(), rel[r][1].abs(), rel[r][2].abs());
+        // (largest, sum of squares of the other two)
+        if a >= b && a >= c {
+            (a, b * b + c * c)
+        } else if b >= c {
+            (b, a * a + c * c)
+        } else {
+            (c, a * a + b * b)
+        }
+    };
+    let (r0, r1, r2) = (row(0), row(1), row(2));
+    let d = (r0.0 - 1.0) * (r0.0 - 1.0) + (r1.0 - 1.0) * (r1.0 - 1.0) + (r2.0 - 1.0) * (r2.0 - 1.0);
+    chord_angle(d + r0.1 + r1.1 + r2.1)
+}
+
+/// θ from the squared chord ‖R − I‖² = 8 sin²(θ/2).
+#[inline(always)]
+fn chord_angle(sq: f32) -> f32 {
+    2.0 * wgrl_engine::math::asin(sq.sqrt() * (0.25 * std::f32::consts::SQRT_2))
+}
+
+/// `a` shifted by a multiple of 90° to lie within 45° of `near` (a cube's yaw symmetry).
+#[inline(always)]
+pub fn nearest_quarter(a: f32, near: f32) -> f32 {
+    let q = std::f32::consts::FRAC_PI_2;
+    a - q * wgrl_engine::math::floor((a - near) / q + 0.5)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rotation_columns_are_the_gripper_axes() {
+        let r = rot(0.3, 0.5);
+        // Orthonormal, and the fingers (-z column) point down at pitch 0.
+        let rtr = mul_tm(&r, &r);
+        for i in 0..3 {
+            for j in 0..3 {
+                assert!((rtr[i][j] - if i == j { 1.0 } else { 0.0 }).abs() < 1e-6);
+            }
+        }
+        assert_eq!(mul(&rot(0.0, 0.0), &[0.0, 0.0, -1.0]), [0.0, 0.0, -1.0]);
+        assert!((angle(&mul_tm(&rot(0.0, 0.0), &rot(0.4, 0.0))) - 0.4).abs() < 1e-4);
+        assert!(cube_angle(&mul_tm(&rot(0.0, 0.0), &rot(std::f32::consts::FRAC_PI_2 + 0.1, 0.0))) < 0.1001);
+        assert!((nearest_quarter(1.5, 0.0) - (1.5 - std::f32::consts::FRAC_PI_2)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn drive_respects_acceleration_and_workspace() {
+        let a = Arm::at([0.0, 0.0, 0.1], 0.0, 0.0);
+        let cmd = Command::from_action(&[1.0, 0.0, -1.0], 0.0, 0.0, 1.0);
+        let b = a.drive(&cmd, 0.025);
+        assert!((b.vel[0] - ACC_MAX * 0.025).abs() < 1e-6 && (b.pos[0] - ACC_MAX * 0.025 * 0.025).abs() < 1e-7);
+        let mut c = Arm::at([0.0, 0.0, 0.006], 0.0, 0.0);
+        c.vel[2] = -0.2;
+        let c = c.drive(&cmd, 0.025);
+        assert_eq!((c.pos[2], c.vel[2]), (WORKSPACE_LO[2], 0.0));
+    }
+
+    #[test]
+    fn only_a_centred_square_object_is_graspable() {
+        let arm = Arm::at([0.0, 0.0, 0.02], 0.0, 0.0);
+        let half = [0.02; 3];
+        let at = |x: f32, yaw: f32| grip(&arm.rot(), &arm.pos, &[x, 0.0, 0.02], &rot(yaw, 0.0), &half);
+        assert!(at(0.0, 0.0).graspable && (at(0.0, 0.0).width - 0.04).abs() < 1e-6);
+        assert!(at(CENTRE_TOL - 1e-4, 0.0).graspable && !at(CENTRE_TOL + 1e-4, 0.0).graspable);
+        assert!(at(0.0, 0.2).graspable && !at(0.0, 0.3).graspable, "skew tolerance is about 14°");
+        assert!(at(0.0, std::f32::consts::FRAC_PI_2).graspable, "a cube is square every 90°");
+    }
+}

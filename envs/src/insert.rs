@@ -1,0 +1,659 @@
+//! `insert-top` and `insert-side`: grasp a cube from the table and insert it into the square hole
+//! of a container (the manipulation paper's first two tasks). The two differ only in the
+//! container's tilt: upright for `insert-top` (the gripper needs position and yaw), tilted by
+//! 30°–60° about a horizontal axis for `insert-side` (the gripper must also pitch to the hole's
+//! axis and move in along it).
+//!
+//! - Arm: [`crate::arm`], at 10 Hz with 4 physics substeps.
+//! - Actions: TCP velocity x, y, z, (pitch rate, side only), yaw rate, gripper; all in [-1, 1].
+//! - obs (20): TCP position, yaw, pitch, TCP velocity, finger width, held flag, cube position, yaw
+//!   and pitch, hole entry centre, hole yaw and tilt.
+//! - privileged obs (16): contact (how far this step's held-cube motion was stopped, m), in-hole
+//!   flag, insertion depth of the cube's deepest point, the cube's lateral offset from the hole
+//!   axis (2), its orientation error, clearance, friction, cube half size, stage, and the stage's
+//!   end-effector sub-goal (position, yaw, pitch).
+//! - Contacts (in the hole's frame; the cube is a box, the container a block with a square hole):
+//!   a cube that does not fit the hole is stopped on the container's top face; inside the hole
+//!   the walls stop lateral motion and a rotation that would not fit, and friction against a
+//!   wall resists insertion (pushed sideways, the cube jams); the hole's bottom and the table
+//!   stop it. A released cube falls under gravity onto whatever supports it.
+//! - Stages: 0 reach and grasp, 1 carry to the hole, 2 aligned at the hole's mouth, 3 in the hole.
+//!   Reward: `w_stage` per stage reached for the first time, `w_success` on success, `w_dense`
+//!   times the dense term r_p + r_p·r_o toward the stage's sub-goal (the paper's Eqs. 8–10), minus
+//!   `w_contact` per metre of stopped motion.
+//! - Success (terminates): the cube in the hole with its deepest point within `seat_tol` of the
+//!   bottom, its centre within `pos_tol` of the hole's axis and its orientation within `ori_tol`
+//!   of the hole's (up to the cube's symmetry). Truncated at 200 (top) or 250 (side) steps.
+//!
+//! Simplified: the fingers do not collide with anything (only the held cube does); a released
+//! cube keeps its orientation (it does not topple); the container is fixed.
+//! `shaders/envs/insert.wgsl` is the same model, line by line.
+
+use crate::arm::{
+    self, add, cube_angle, cube_extents, mul, mul_t, mul_tm, nearest_quarter, norm, rot, sub, Arm, Command, M3, V3,
+};
+use wgrl_engine::math::clip;
+use wgrl_engine::rng::Draws;
+use wgrl_engine::{step_lanes, ActionBound, Block, Env, EnvSpec, StateField, StepResult};
+
+/// A margin so that a state resting exactly on a contact (where the last step clamped it) is
+/// classified the same way by both backends.
+const EPS: f32 = 1e-5;
+pub const SUBSTEPS: u32 = 4;
+pub const GRAVITY: f32 = 9.81;
+/// Half size of the container's top face (m).
+pub const BLOCK_HALF: f32 = 0.06;
+/// The container's body reaches this far below the hole's bottom (m).
+pub const BODY_EXTRA: f32 = 0.02;
+/// A falling cube stops when a contact pushes it back by more than this (m) in a substep; a
+/// threshold, not `> 0`, so rounding on a resting contact cannot decide it.
+const CONTACT_STOP: f32 = 1e-6;
+
+pub const STAGE_REACH: u32 = 0;
+pub const STAGE_CARRY: u32 = 1;
+pub const STAGE_ALIGNED: u32 = 2;
+pub const STAGE_INSERT: u32 = 3;
+
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct State {
+    pub arm: Arm,
+    pub cube: V3,
+    pub cube_yaw: f32,
+    pub cube_pitch: f32,
+    /// Vertical speed of a falling cube.
+    pub cube_vz: f32,
+    /// The held cube's centre in the gripper frame.
+    pub grasp: V3,
+    /// Centre of the hole's entry face.
+    pub hole: V3,
+    pub hole_yaw: f32,
+    pub tilt: f32,
+    pub cube_half: f32,
+    pub clearance: f32,
+    pub friction: f32,
+    pub hole_depth: f32,
+    /// Highest stage reached this episode (stage rewards are paid once).
+    pub max_stage: u32,
+    /// Held-cube motion stopped by contacts in the last step (m).
+    pub contact: f32,
+}
+
+/// Physical parameters, randomization ranges and reward weights: the one place they are set.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Params {
+    pub dt: f32,
+    pub cube_half_min: f32,
+    pub cube_half_max: f32,
+    pub clearance_min: f32,
+    pub clearance_max: f32,
+    pub friction_min: f32,
+    pub friction_max: f32,
+    pub depth_min: f32,
+    pub depth_max: f32,
+    pub tilt_min: f32,
+    pub tilt_max: f32,
+    pub hole_yaw_max: f32,
+    pub seat_tol: f32,
+    pub pos_tol: f32,
+    pub ori_tol: f32,
+    pub w_stage: f32,
+    pub w_success: f32,
+    pub w_dense: f32,
+    pub w_contact: f32,
+    pub sigma_pos: f32,
+    pub sigma_rot: f32,
+    pub _pad: [f32; 3],
+}
+
+impl Params {
+    /// `insert-top`: an upright container.
+    pub fn top() -> Self {
+        Self {
+            dt: 0.1,
+            cube_half_min: 0.018,
+            cube_half_max: 0.024,
+            clearance_min: 0.002,
+            clearance_max: 0.004,
+            friction_min: 0.3,
+            friction_max: 0.8,
+            depth_min: 0.03,
+            depth_max: 0.04,
+            tilt_min: 0.0,
+            tilt_max: 0.0,
+            hole_yaw_max: 0.5,
+            seat_tol: 0.003,
+            pos_tol: 0.0025,
+            ori_tol: 0.1,
+            w_stage: 1.0,
+            w_success: 10.0,
+            w_dense: 0.1,
+            w_contact: 10.0,
+            sigma_pos: 0.1,
+            sigma_rot: 0.5,
+            _pad: [0.0; 3],
+        }
+    }
+
+    /// `insert-side`: the container tilted by 30°–60°.
+    pub fn side() -> Self {
+        Self { tilt_min: std::f32::consts::FRAC_PI_6, tilt_max: std::f32::consts::FRAC_PI_3, ..Self::top() }
+    }
+}
+
+const A: ActionBound = ActionBound { name: "", low: -1.0, high: 1.0 };
+const OBS: &[&str] = &[
+    "tcp_x",
+    "tcp_y",
+    "tcp_z",
+    "tcp_yaw",
+    "tcp_pitch",
+    "tcp_vx",
+    "tcp_vy",
+    "tcp_vz",
+    "finger_width",
+    "held",
+    "cube_x",
+    "cube_y",
+    "cube_z",
+    "cube_yaw",
+    "cube_pitch",
+    "hole_x",
+    "hole_y",
+    "hole_z",
+    "hole_yaw",
+    "hole_tilt",
+];
+const PRIV: &[&str] = &[
+    "contact",
+    "in_hole",
+    "insert_depth",
+    "hole_offset_u",
+    "hole_offset_v",
+    "orientation_error",
+    "clearance",
+    "friction",
+    "cube_half",
+    "stage",
+    "subgoal_x",
+    "subgoal_y",
+    "subgoal_z",
+    "subgoal_yaw",
+    "subgoal_pitch",
+    "max_stage",
+];
+const STATE: &[StateField] = &[
+    StateField::f32s("arm.pos", 3),
+    StateField::f32("arm.yaw"),
+    StateField::f32("arm.pitch"),
+    StateField::f32s("arm.vel", 3),
+    StateField::f32("arm.width"),
+    StateField::u32("arm.held"),
+    StateField::f32s("cube", 3),
+    StateField::f32("cube_yaw"),
+    StateField::f32("cube_pitch"),
+    StateField::f32("cube_vz"),
+    StateField::f32s("grasp", 3),
+    StateField::f32s("hole", 3),
+    StateField::f32("hole_yaw"),
+    StateField::f32("tilt"),
+    StateField::f32("cube_half"),
+    StateField::f32("clearance"),
+    StateField::f32("friction"),
+    StateField::f32("hole_depth"),
+    StateField::u32("max_stage"),
+    StateField::f32("contact"),
+];
+
+pub const SPEC_TOP: EnvSpec = EnvSpec {
+    name: "insert-top",
+    obs: OBS,
+    priv_obs: PRIV,
+    actions: &[
+        ActionBound { name: "vx", ..A },
+        ActionBound { name: "vy", ..A },
+        ActionBound { name: "vz", ..A },
+        ActionBound { name: "yaw_rate", ..A },
+        ActionBound { name: "gripper", ..A },
+    ],
+    control_hz: 10.0,
+    max_episode_steps: 200,
+    state: STATE,
+};
+
+pub const SPEC_SIDE: EnvSpec = EnvSpec {
+    name: "insert-side",
+    obs: OBS,
+    priv_obs: PRIV,
+    actions: &[
+        ActionBound { name: "vx", ..A },
+        ActionBound { name: "vy", ..A },
+        ActionBound { name: "vz", ..A },
+        ActionBound { name: "pitch_rate", ..A },
+        ActionBound { name: "yaw_rate", ..A },
+        ActionBound { name: "gripper", ..A },
+    ],
+    control_hz: 10.0,
+    max_episode_steps: 250,
+    state: STATE,
+};
+
+/// Where the cube is relative to the hole.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct HoleView {
+    /// Cube centre in the hole frame (u, v lateral; the third axis points out of the hole).
+    pub q: V3,
+    /// The cube's half extents along the hole frame's axes.
+    pub e: V3,
+    /// Depth of the cube's deepest point below the entry face.
+    pub deep: f32,
+    pub in_hole: bool,
+    /// Orientation error to the hole's frame, up to the cube's symmetry.
+    pub angle: f32,
+}
+
+/// The outcome of moving the cube toward a proposed pose against the container and the table.
+struct Resolved {
+    pos: V3,
+    /// The proposed rotation would not fit the hole: the previous one is kept.
+    rotated_back: bool,
+    /// Motion stopped along contact normals (m).
+    cut: f32,
+}
+
+#[derive(Clone, Debug)]
+pub struct Insert {
+    pub params: Params,
+    side: bool,
+}
+
+impl Insert {
+    pub fn top() -> Self {
+        Self { params: Params::top(), side: false }
+    }
+    pub fn side() -> Self {
+        Self { params: Params::side(), side: true }
+    }
+
+    pub fn hole_rot(s: &State) -> M3 {
+        rot(s.hole_yaw, s.tilt)
+    }
+
+    /// The cube at `pos` with rotation `r`, seen from the hole.
+    #[inline(always)]
+    pub fn view(s: &State, pos: &V3, r: &M3) -> HoleView {
+        let rh = Self::hole_rot(s);
+        let q = mul_t(&rh, &sub(pos, &s.hole));
+        let rel = mul_tm(&rh, r);
+        let e = cube_extents(&rel, s.cube_half);
+        let w = s.cube_half + s.clearance;
+        let deep = e[2] - q[2];
+        let in_hole = deep > EPS && q[0].abs() + e[0] <= w + EPS && q[1].abs() + e[1] <= w + EPS;
+        HoleView { q, e, deep, in_hole, angle: cube_angle(&rel) }
+    }
+
+    pub fn cube_rot(s: &State) -> M3 {
+        rot(s.cube_yaw, s.cube_pitch)
+    }
+
+    /// Moves the cube from its current pose toward `pos` with rotation `r`, stopping it on
+    /// contacts (see the module docs).
+    #[inline(always)]
+    fn resolve(&self, s: &State, pos: &V3, r: &M3) -> Resolved {
+        let rh = Self::hole_rot(s);
+        let prev = Self::view(s, &s.cube, &Self::cube_rot(s));
+        let w = s.cube_half + s.clearance;
+        let prev_beside = prev.deep > EPS && !prev.in_hole;
+        let mut rotated_back = false;
+        let mut e = cube_extents(&mul_tm(&rh, r), s.cube_half);
+        if prev.in_hole && (e[0] > w || e[1] > w) {
+            rotated_back = true;
+            e = prev.e;
+        }
+        let mut q = mul_t(&rh, &sub(pos, &s.hole));
+        let mut cut = 0.0;
+        let deep = e[2] - q[2];
+        let fits = q[0].abs() + e[0] <= w + EPS && q[1].abs() + e[1] <= w + EPS;
+        if prev.in_hole || (deep > EPS && fits && !prev_beside) {
+            // Inside: the walls stop lateral motion, and friction against them resists insertion.
+            let (lu, lv) = ((w - e[0]).max(0.0), (w - e[1]).max(0.0));
+            let (u, v) = (clip(q[0], -lu, lu), clip(q[1], -lv, lv));
+            let lateral = (u - q[0]).abs() + (v - q[1]).abs();
+            q[0] = u;
+            q[1] = v;
+            let inward = prev.q[2] - q[2];
+            if inward > 0.0 {
+                q[2] += inward.min(s.friction * lateral);
+            }
+            let bottom = (e[2] - q[2] - s.hole_depth).max(0.0);
+            q[2] += bottom;
+            cut += lateral + bottom;
+        } else if deep > EPS && deep - 2.0 * e[2] < s.hole_depth + BODY_EXTRA {
+            // Level with the container's body: over its footprint means on its top or at its side.
+            let over = q[0].abs() - e[0] < BLOCK_HALF - EPS && q[1].abs() - e[1] < BLOCK_HALF - EPS;
+            if over && prev_beside {
+                // Beside the container: its side wall pushes back along the axis it was clear on.
+                if prev.q[0].abs() - prev.e[0] >= BLOCK_HALF - EPS {
+                    let u = (BLOCK_HALF + e[0]).copysign(prev.q[0]);
+                    cut += (u - q[0]).abs();
+                    q[0] = u;
+                } else {
+                    let v = (BLOCK_HALF + e[1]).copysign(prev.q[1]);
+                    cut += (v - q[1]).abs();
+                    q[1] = v;
+                }
+            } else if over {
+                // On the top face.
+                cut += deep;
+                q[2] = e[2];
+            }
+        }
+        let mut p = add(&s.hole, &mul(&rh, &q));
+        let world = if rotated_back { Self::cube_rot(s) } else { *r };
+        let ez = cube_extents(&world, s.cube_half)[2];
+        if p[2] < ez {
+            cut += ez - p[2];
+            p[2] = ez;
+        }
+        Resolved { pos: p, rotated_back, cut }
+    }
+
+    /// One physics substep; returns the held cube's stopped motion.
+    #[inline(always)]
+    fn substep(&self, s: &mut State, cmd: &Command, h: f32) -> f32 {
+        let mut next = s.arm.drive(cmd, h);
+        let mut cut = 0.0;
+        if s.arm.held == 1 && cmd.close {
+            let r = next.rot();
+            let c = self.resolve(s, &add(&next.pos, &mul(&r, &s.grasp)), &r);
+            if c.rotated_back {
+                next.yaw = s.arm.yaw;
+                next.pitch = s.arm.pitch;
+            }
+            let r = next.rot();
+            next.pos = sub(&c.pos, &mul(&r, &s.grasp));
+            for k in 0..3 {
+                next.vel[k] = (next.pos[k] - s.arm.pos[k]) / h;
+            }
+            s.cube = c.pos;
+            s.cube_yaw = next.yaw;
+            s.cube_pitch = next.pitch;
+            s.cube_vz = 0.0;
+            cut = c.cut;
+        } else {
+            // Opening releases a held cube; closing fingers grasp one they reach.
+            next.held = 0;
+            next.width = s.arm.fingers(cmd.close, 0.0, h);
+            let half = [s.cube_half; 3];
+            let g = arm::grip(&next.rot(), &next.pos, &s.cube, &Self::cube_rot(s), &half);
+            if cmd.close && s.arm.held == 0 && g.graspable && s.arm.width >= g.width && next.width <= g.width {
+                next.held = 1;
+                next.width = g.width;
+                s.grasp = [0.0, g.local[1], g.local[2]];
+                s.cube = add(&next.pos, &mul(&next.rot(), &s.grasp));
+                s.cube_yaw = next.yaw;
+                s.cube_pitch = next.pitch;
+                s.cube_vz = 0.0;
+            } else {
+                s.cube_vz -= GRAVITY * h;
+                let r = Self::cube_rot(s);
+                let c = self.resolve(s, &[s.cube[0], s.cube[1], s.cube[2] + s.cube_vz * h], &r);
+                if c.cut > CONTACT_STOP {
+                    s.cube_vz = 0.0;
+                }
+                s.cube = c.pos;
+            }
+        }
+        s.arm = next;
+        cut
+    }
+
+    /// The stage a state is in (module docs).
+    #[inline(always)]
+    pub fn stage(&self, s: &State, v: &HoleView) -> u32 {
+        if v.in_hole {
+            STAGE_INSERT
+        } else if s.arm.held == 1 {
+            let mouth = v.q[0].abs() <= 0.005 && v.q[1].abs() <= 0.005 && v.deep > -0.05 && v.angle <= 0.15;
+            if mouth {
+                STAGE_ALIGNED
+            } else {
+                STAGE_CARRY
+            }
+        } else {
+            STAGE_REACH
+        }
+    }
+
+    /// The success rule (module docs), written once.
+    #[inline(always)]
+    pub fn success(&self, s: &State, v: &HoleView) -> bool {
+        let p = &self.params;
+        v.in_hole
+            && v.deep >= s.hole_depth - p.seat_tol
+            && (v.q[0] * v.q[0] + v.q[1] * v.q[1]).sqrt() <= p.pos_tol
+            && v.angle <= p.ori_tol
+    }
+
+    /// The gripper orientation that squares the cube to the hole: the hole's own, or for an
+    /// upright hole any quarter turn of it (the nearest to the arm's yaw). A quarter turn about
+    /// a tilted hole's axis needs a roll the arm does not have.
+    fn aligned_rot(s: &State) -> (f32, f32) {
+        let yaw = if s.tilt > 0.0 { s.hole_yaw } else { nearest_quarter(s.hole_yaw, s.arm.yaw) };
+        (yaw, s.tilt)
+    }
+
+    /// The end-effector pose (position, yaw, pitch) that ends `stage`: at the cube for reaching,
+    /// the cube at the hole's mouth for carrying, seated for aligning and inserting.
+    pub fn subgoal(&self, s: &State, stage: u32) -> (V3, f32, f32) {
+        let grasp = if s.arm.held == 1 { s.grasp } else { [0.0; 3] };
+        if stage == STAGE_REACH {
+            return (s.cube, nearest_quarter(s.cube_yaw, s.arm.yaw), s.cube_pitch);
+        }
+        let (yaw, pitch) = Self::aligned_rot(s);
+        let r = rot(yaw, pitch);
+        let out = [r[0][2], r[1][2], r[2][2]];
+        let along = if stage == STAGE_CARRY { s.cube_half + 0.03 } else { s.cube_half - s.hole_depth };
+        let cube = add(&s.hole, &arm::scale(&out, along));
+        (sub(&cube, &mul(&r, &grasp)), yaw, pitch)
+    }
+
+    fn step_one(&self, s: &mut State, a: &[f32]) -> StepResult {
+        let p = &self.params;
+        let (pitch, yaw, grip) = if self.side { (a[3], a[4], a[5]) } else { (0.0, a[3], a[4]) };
+        let cmd = Command::from_action(a, pitch, yaw, grip);
+        let h = p.dt / SUBSTEPS as f32;
+        let mut cut = 0.0;
+        for _ in 0..SUBSTEPS {
+            cut += self.substep(s, &cmd, h);
+        }
+        s.contact = cut;
+        let v = Self::view(s, &s.cube, &Self::cube_rot(s));
+        let stage = self.stage(s, &v);
+        let new_stages = stage.saturating_sub(s.max_stage);
+        s.max_stage = s.max_stage.max(stage);
+        let success = self.success(s, &v);
+        let (goal, gyaw, gpitch) = self.subgoal(s, stage);
+        let d_p = norm(&sub(&s.arm.pos, &goal));
+        let d_r = arm::angle(&mul_tm(&rot(gyaw, gpitch), &s.arm.rot()));
+        let r_p = (-d_p / p.sigma_pos).exp();
+        let dense = r_p + r_p * (-d_r / p.sigma_rot).exp();
+        let reward = p.w_stage * new_stages as f32 + if success { p.w_success } else { 0.0 } + p.w_dense * dense
+            - p.w_contact * cut;
+        StepResult { reward, terminated: success, success }
+    }
+}
+
+impl Env for Insert {
+    type State = State;
+    type Params = Params;
+
+    fn spec(&self) -> &EnvSpec {
+        if self.side {
+            &SPEC_SIDE
+        } else {
+            &SPEC_TOP
+        }
+    }
+    fn params(&self) -> Params {
+        self.params
+    }
+    fn wgsl(&self) -> &'static str {
+        if self.side {
+            concat!(
+                "const ACT_DIM: u32 = 6u;\nconst SIDE: bool = true;\n",
+                include_str!("../../shaders/envs/insert.wgsl")
+            )
+        } else {
+            concat!(
+                "const ACT_DIM: u32 = 5u;\nconst SIDE: bool = false;\n",
+                include_str!("../../shaders/envs/insert.wgsl")
+            )
+        }
+    }
+
+    fn reset(&self, d: &mut Draws) -> State {
+        let p = &self.params;
+        let cube_half = d.uniform(p.cube_half_min, p.cube_half_max);
+        let cube = [d.uniform(-0.2, -0.05), d.uniform(-0.15, 0.15), cube_half];
+        let cube_yaw = d.uniform(-std::f32::consts::FRAC_PI_4, std::f32::consts::FRAC_PI_4);
+        let tilt = d.uniform(p.tilt_min, p.tilt_max);
+        let hole_yaw = d.uniform(-p.hole_yaw_max, p.hole_yaw_max);
+        let hole_depth = d.uniform(p.depth_min, p.depth_max);
+        // The container's body rests on the table (its lowest edge touches it).
+        let (st, ct) = wgrl_engine::math::sincos(tilt);
+        let hole = [d.uniform(0.06, 0.16), d.uniform(-0.12, 0.12), (hole_depth + BODY_EXTRA) * ct + BLOCK_HALF * st];
+        let arm = Arm::at([d.uniform(-0.03, 0.03), d.uniform(-0.03, 0.03), d.uniform(0.17, 0.23)], 0.0, 0.0);
+        State {
+            arm,
+            cube,
+            cube_yaw,
+            cube_pitch: 0.0,
+            cube_vz: 0.0,
+            grasp: [0.0; 3],
+            hole,
+            hole_yaw,
+            tilt,
+            cube_half,
+            clearance: d.uniform(p.clearance_min, p.clearance_max),
+            friction: d.uniform(p.friction_min, p.friction_max),
+            hole_depth,
+            max_stage: 0,
+            contact: 0.0,
+        }
+    }
+
+    fn observe(&self, s: &State, obs: &mut [f32], priv_obs: &mut [f32]) {
+        let a = &s.arm;
+        obs.copy_from_slice(&[
+            a.pos[0],
+            a.pos[1],
+            a.pos[2],
+            a.yaw,
+            a.pitch,
+            a.vel[0],
+            a.vel[1],
+            a.vel[2],
+            a.width,
+            a.held as f32,
+            s.cube[0],
+            s.cube[1],
+            s.cube[2],
+            s.cube_yaw,
+            s.cube_pitch,
+            s.hole[0],
+            s.hole[1],
+            s.hole[2],
+            s.hole_yaw,
+            s.tilt,
+        ]);
+        let v = Self::view(s, &s.cube, &Self::cube_rot(s));
+        let stage = self.stage(s, &v);
+        let (goal, gyaw, gpitch) = self.subgoal(s, stage);
+        priv_obs.copy_from_slice(&[
+            s.contact,
+            v.in_hole as u32 as f32,
+            v.deep,
+            v.q[0],
+            v.q[1],
+            v.angle,
+            s.clearance,
+            s.friction,
+            s.cube_half,
+            stage as f32,
+            goal[0],
+            goal[1],
+            goal[2],
+            gyaw,
+            gpitch,
+            s.max_stage as f32,
+        ]);
+    }
+
+    #[inline(always)]
+    fn step_block(&self, block: Block<'_>) {
+        step_lanes(self, block, |s, a, obs, priv_obs| {
+            let r = self.step_one(s, a);
+            self.observe(s, obs, priv_obs);
+            r
+        });
+    }
+
+    /// A state machine: line the open fingers up over the cube (yaw to its nearest face), descend,
+    /// close; carry the cube above the hole's mouth squared to the hole, then move in along the
+    /// hole's axis. A failed grasp (fingers closed past the cube) opens and tries again.
+    fn expert(&self, s: &State, noise: f32, d: &mut Draws, action: &mut [f32]) {
+        let a = &s.arm;
+        let (target, yaw, pitch, close) = if a.held == 1 {
+            let (yaw, pitch) = Self::aligned_rot(s);
+            let v = Self::view(s, &s.cube, &Self::cube_rot(s));
+            // Move in once on the axis at the mouth (more loosely once on the way in).
+            let tol = if v.deep > -0.028 { 0.003 } else { 0.0015 };
+            let on_axis = (v.q[0] * v.q[0] + v.q[1] * v.q[1]).sqrt() < tol && v.angle < 0.03;
+            let stage = if v.in_hole || (on_axis && v.deep > -(0.035 + 2.0 * s.cube_half)) {
+                STAGE_INSERT
+            } else {
+                STAGE_CARRY
+            };
+            let (mut goal, _, _) = self.subgoal(s, stage);
+            if stage == STAGE_INSERT {
+                // Along the axis a centimetre at a time, correcting sideways on the way.
+                let r = rot(yaw, pitch);
+                let out = [r[0][2], r[1][2], r[2][2]];
+                let along = (v.q[2] - 0.01).max(s.cube_half - s.hole_depth);
+                goal = sub(&add(&s.hole, &arm::scale(&out, along)), &mul(&r, &s.grasp));
+            }
+            // Carry high until over the mouth, so the cube clears the container.
+            let (dx, dy) = (goal[0] - a.pos[0], goal[1] - a.pos[1]);
+            if stage == STAGE_CARRY && (dx * dx + dy * dy).sqrt() > 0.02 {
+                goal[2] = goal[2].max(s.hole[2] + 0.08);
+            }
+            (goal, yaw, pitch, true)
+        } else {
+            let yaw = nearest_quarter(s.cube_yaw, a.yaw);
+            let (dx, dy) = (s.cube[0] - a.pos[0], s.cube[1] - a.pos[1]);
+            let lined_up = (dx * dx + dy * dy).sqrt() < 0.003 && (yaw - a.yaw).abs() < 0.05;
+            let low = a.pos[2] - s.cube[2] < 0.004;
+            let mut goal = s.cube;
+            if !lined_up {
+                goal[2] += 0.04;
+            }
+            // Close once down over the cube; open again if the fingers closed past it.
+            (goal, yaw, s.cube_pitch, lined_up && low && a.width >= 2.0 * s.cube_half)
+        };
+        // Scaled as a whole (not clipped per axis), so the TCP moves straight at the target.
+        let v = arm::scale(&sub(&target, &a.pos), 5.0 / arm::V_MAX);
+        let fast = v[0].abs().max(v[1].abs()).max(v[2].abs()).max(1.0);
+        for k in 0..3 {
+            action[k] = v[k] / fast + noise * d.normal();
+        }
+        let rot_gain = 5.0 / arm::ROT_RATE;
+        let (ky, kg) = if self.side { (4, 5) } else { (3, 4) };
+        if self.side {
+            action[3] = clip((pitch - a.pitch) * rot_gain, -1.0, 1.0) + noise * d.normal();
+        }
+        action[ky] = clip((yaw - a.yaw) * rot_gain, -1.0, 1.0) + noise * d.normal();
+        action[kg] = if close { 1.0 } else { -1.0 } + noise * d.normal();
+    }
+}

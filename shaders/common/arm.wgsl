@@ -1,0 +1,156 @@
+// The arm model shared by the manipulation envs: the same as envs/src/arm.rs, function for
+// function. Vectors in the state are array<f32, 3> (4-byte aligned, as in Rust); the math here
+// uses vec3 and mat3x3 (column-major: m[c] is column c).
+#import common/math
+
+const ARM_V_MAX: f32 = 0.25;
+const ARM_ACC_MAX: f32 = 4.0;
+const ARM_ROT_RATE: f32 = 1.5;
+const ARM_WIDTH_OPEN: f32 = 0.085;
+const ARM_WIDTH_RATE: f32 = 0.25;
+const ARM_WORKSPACE_LO: vec3<f32> = vec3<f32>(-0.35, -0.35, 0.005);
+const ARM_WORKSPACE_HI: vec3<f32> = vec3<f32>(0.35, 0.35, 0.40);
+const ARM_YAW_LIMIT: f32 = 1.6;
+const ARM_PITCH_LO: f32 = 0.0;
+const ARM_PITCH_HI: f32 = 1.2;
+const ARM_CENTRE_TOL: f32 = 0.008;
+const ARM_SQUARE_TOL: f32 = 1.25;
+const ARM_FINGER_HALF_WIDTH: f32 = 0.012;
+const ARM_FINGER_LENGTH: f32 = 0.04;
+const FRAC_PI_2: f32 = 1.57079632679490;
+
+struct Arm {
+    pos: array<f32, 3>,
+    yaw: f32,
+    pitch: f32,
+    vel: array<f32, 3>,
+    width: f32,
+    held: u32,
+}
+
+struct Command {
+    vel: vec3<f32>,
+    yaw_rate: f32,
+    pitch_rate: f32,
+    close: bool,
+}
+
+struct Grip {
+    local: vec3<f32>,
+    width: f32,
+    graspable: bool,
+}
+
+fn v3(a: array<f32, 3>) -> vec3<f32> {
+    return vec3<f32>(a[0], a[1], a[2]);
+}
+
+fn a3(v: vec3<f32>) -> array<f32, 3> {
+    return array<f32, 3>(v.x, v.y, v.z);
+}
+
+fn command_from_action(t: vec3<f32>, pitch: f32, yaw: f32, grip: f32) -> Command {
+    let v = vec3<f32>(clip(t.x, -1.0, 1.0), clip(t.y, -1.0, 1.0), clip(t.z, -1.0, 1.0)) * ARM_V_MAX;
+    return Command(v, clip(yaw, -1.0, 1.0) * ARM_ROT_RATE, clip(pitch, -1.0, 1.0) * ARM_ROT_RATE, grip > 0.0);
+}
+
+fn arm_at(pos: vec3<f32>, yaw: f32, pitch: f32) -> Arm {
+    return Arm(a3(pos), yaw, pitch, array<f32, 3>(0.0, 0.0, 0.0), ARM_WIDTH_OPEN, 0u);
+}
+
+// Rz(yaw) Ry(pitch), as arm::rot (columns: the gripper's x, y and z axes).
+fn rot(yaw: f32, pitch: f32) -> mat3x3<f32> {
+    let y = sincos(yaw);
+    let p = sincos(pitch);
+    return mat3x3<f32>(
+        vec3<f32>(y.y * p.y, y.x * p.y, -p.x),
+        vec3<f32>(-y.x, y.y, 0.0),
+        vec3<f32>(y.y * p.x, y.x * p.x, p.y),
+    );
+}
+
+fn arm_rot(a: Arm) -> mat3x3<f32> {
+    return rot(a.yaw, a.pitch);
+}
+
+fn arm_drive(arm: Arm, cmd: Command, h: f32) -> Arm {
+    var a = arm;
+    let lo = ARM_WORKSPACE_LO;
+    let hi = ARM_WORKSPACE_HI;
+    let vc = cmd.vel;
+    for (var k = 0u; k < 3u; k = k + 1u) {
+        let v = arm.vel[k] + clip(vc[k] - arm.vel[k], -ARM_ACC_MAX * h, ARM_ACC_MAX * h);
+        let p = arm.pos[k] + v * h;
+        a.pos[k] = clip(p, lo[k], hi[k]);
+        a.vel[k] = select(0.0, v, a.pos[k] == p);
+    }
+    a.yaw = clip(arm.yaw + cmd.yaw_rate * h, -ARM_YAW_LIMIT, ARM_YAW_LIMIT);
+    a.pitch = clip(arm.pitch + cmd.pitch_rate * h, ARM_PITCH_LO, ARM_PITCH_HI);
+    return a;
+}
+
+fn arm_fingers(a: Arm, close: bool, stop: f32, h: f32) -> f32 {
+    if close {
+        return max(a.width - ARM_WIDTH_RATE * h, stop);
+    }
+    return min(a.width + ARM_WIDTH_RATE * h, ARM_WIDTH_OPEN);
+}
+
+// Half extent along gripper axis k of a box with rotation rel (in the gripper frame).
+fn extent_along(rel: mat3x3<f32>, half: vec3<f32>, k: u32) -> f32 {
+    return abs(rel[0][k]) * half.x + abs(rel[1][k]) * half.y + abs(rel[2][k]) * half.z;
+}
+
+fn grip(arm_r: mat3x3<f32>, tcp: vec3<f32>, pos: vec3<f32>, r: mat3x3<f32>, half: vec3<f32>) -> Grip {
+    let local = transpose(arm_r) * (pos - tcp);
+    let rel = transpose(arm_r) * r;
+    let extent = extent_along(rel, half, 0u);
+    let square = extent <= ARM_SQUARE_TOL * min(min(half.x, half.y), half.z);
+    let between = abs(local.x) <= ARM_CENTRE_TOL && abs(local.y) <= ARM_FINGER_HALF_WIDTH + extent_along(rel, half, 1u)
+        && local.z >= -extent_along(rel, half, 2u) && local.z <= ARM_FINGER_LENGTH;
+    return Grip(local, 2.0 * extent, square && between);
+}
+
+// Half extents along the frame's axes of a cube of half size h with rotation rel in it.
+fn cube_extents(rel: mat3x3<f32>, h: f32) -> vec3<f32> {
+    let a = abs(rel[0]) + abs(rel[1]) + abs(rel[2]);
+    return a * h;
+}
+
+// The angle of a rotation from its chord ‖rel − I‖, as arm::angle.
+fn rot_angle(rel: mat3x3<f32>) -> f32 {
+    let d = (rel[0][0] - 1.0) * (rel[0][0] - 1.0) + (rel[1][1] - 1.0) * (rel[1][1] - 1.0) + (rel[2][2] - 1.0) * (rel[2][2] - 1.0);
+    var off = rel[1][0] * rel[1][0] + rel[2][0] * rel[2][0] + rel[0][1] * rel[0][1];
+    off = off + rel[2][1] * rel[2][1] + rel[0][2] * rel[0][2] + rel[1][2] * rel[1][2];
+    return chord_angle(d + off);
+}
+
+// (largest |entry| of row r, sum of squares of the other two), as in arm::cube_angle.
+fn row_split(rel: mat3x3<f32>, r: u32) -> vec2<f32> {
+    let a = abs(rel[0][r]);
+    let b = abs(rel[1][r]);
+    let c = abs(rel[2][r]);
+    if a >= b && a >= c {
+        return vec2<f32>(a, b * b + c * c);
+    }
+    if b >= c {
+        return vec2<f32>(b, a * a + c * c);
+    }
+    return vec2<f32>(c, a * a + b * b);
+}
+
+fn cube_angle(rel: mat3x3<f32>) -> f32 {
+    let r0 = row_split(rel, 0u);
+    let r1 = row_split(rel, 1u);
+    let r2 = row_split(rel, 2u);
+    let d = (r0.x - 1.0) * (r0.x - 1.0) + (r1.x - 1.0) * (r1.x - 1.0) + (r2.x - 1.0) * (r2.x - 1.0);
+    return chord_angle(d + r0.y + r1.y + r2.y);
+}
+
+fn chord_angle(sq: f32) -> f32 {
+    return 2.0 * asin_poly(sqrt(sq) * (0.25 * 1.41421356237310));
+}
+
+fn nearest_quarter(a: f32, near: f32) -> f32 {
+    return a - FRAC_PI_2 * floor((a - near) / FRAC_PI_2 + 0.5);
+}
