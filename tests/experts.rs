@@ -81,14 +81,32 @@ fn gpu_experts_do_as_well() {
     assert!(noisy.length > nav.length * 1.2, "gpu expert noise has no effect: {} vs {}", noisy.length, nav.length);
 }
 
-#[test]
-fn insert_experts_seat_the_cube() {
-    for (name, env) in [("insert-top", wgrl_envs::Insert::top()), ("insert-side", wgrl_envs::Insert::side())] {
-        let steps = env.spec().max_episode_steps * 5;
-        let s = rollout(env, 256, steps, Policy::Expert { noise: 0.0 });
+/// Success rate over noise levels for a task (at least 1000 episodes without noise), printed as
+/// the curve the note reports.
+fn noise_curve<E: Env + Clone>(name: &str, env: E, n: usize, noises: &[f32]) -> Vec<Stats> {
+    let steps = env.spec().max_episode_steps * 5;
+    let curve: Vec<Stats> =
+        noises.iter().map(|&noise| rollout(env.clone(), n, steps, Policy::Expert { noise })).collect();
+    for (noise, s) in noises.iter().zip(&curve) {
         println!(
-            "{name} expert: success {:.3}, return {:.2}, length {:.1} over {} episodes",
+            "{name} expert, noise {noise}: success {:.3}, return {:.2}, length {:.1} over {} episodes",
             s.success, s.ret, s.length, s.episodes
         );
+    }
+    assert!(curve[0].episodes >= 1000, "{name}: only {} episodes", curve[0].episodes);
+    assert!(curve[0].success >= 0.9, "{name}: expert success {}", curve[0].success);
+    let last = curve.last().unwrap();
+    assert!(last.success < curve[0].success - 0.2, "{name}: noise does not degrade the expert");
+    curve
+}
+
+#[test]
+fn insert_experts_seat_the_cube() {
+    let noises = [0.0, 0.05, 0.1, 0.15, 0.2];
+    noise_curve("insert-top", wgrl_envs::Insert::top(), 256, &noises);
+    noise_curve("insert-side", wgrl_envs::Insert::side(), 256, &noises);
+    for env in [wgrl_envs::Insert::top(), wgrl_envs::Insert::side()] {
+        let random = rollout(env, 256, 1000, Policy::Random);
+        assert!(random.success < 0.01, "random play inserts {}", random.success);
     }
 }

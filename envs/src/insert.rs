@@ -128,7 +128,7 @@ impl Params {
             ori_tol: 0.1,
             w_stage: 1.0,
             w_success: 10.0,
-            w_dense: 0.1,
+            w_dense: 0.01,
             w_contact: 10.0,
             sigma_pos: 0.1,
             sigma_rot: 0.5,
@@ -254,12 +254,13 @@ pub struct HoleView {
 }
 
 /// The outcome of moving the cube toward a proposed pose against the container and the table.
-struct Resolved {
-    pos: V3,
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Resolved {
+    pub pos: V3,
     /// The proposed rotation would not fit the hole: the previous one is kept.
-    rotated_back: bool,
+    pub rotated_back: bool,
     /// Motion stopped along contact normals (m).
-    cut: f32,
+    pub cut: f32,
 }
 
 #[derive(Clone, Debug)]
@@ -300,7 +301,7 @@ impl Insert {
     /// Moves the cube from its current pose toward `pos` with rotation `r`, stopping it on
     /// contacts (see the module docs).
     #[inline(always)]
-    fn resolve(&self, s: &State, pos: &V3, r: &M3) -> Resolved {
+    pub fn resolve(&self, s: &State, pos: &V3, r: &M3) -> Resolved {
         let rh = Self::hole_rot(s);
         let prev = Self::view(s, &s.cube, &Self::cube_rot(s));
         let w = s.cube_half + s.clearance;
@@ -311,7 +312,8 @@ impl Insert {
             rotated_back = true;
             e = prev.e;
         }
-        let mut q = mul_t(&rh, &sub(pos, &s.hole));
+        let q0 = mul_t(&rh, &sub(pos, &s.hole));
+        let mut q = q0;
         let mut cut = 0.0;
         let deep = e[2] - q[2];
         let fits = q[0].abs() + e[0] <= w + EPS && q[1].abs() + e[1] <= w + EPS;
@@ -349,7 +351,8 @@ impl Insert {
                 q[2] = e[2];
             }
         }
-        let mut p = add(&s.hole, &mul(&rh, &q));
+        // Moved by the correction only (an untouched pose stays bit for bit what was proposed).
+        let mut p = add(pos, &mul(&rh, &sub(&q, &q0)));
         let world = if rotated_back { Self::cube_rot(s) } else { *r };
         let ez = cube_extents(&world, s.cube_half)[2];
         if p[2] < ez {
@@ -608,9 +611,8 @@ impl Env for Insert {
         let (target, yaw, pitch, close) = if a.held == 1 {
             let (yaw, pitch) = Self::aligned_rot(s);
             let v = Self::view(s, &s.cube, &Self::cube_rot(s));
-            // Move in once on the axis at the mouth (more loosely once on the way in).
-            let tol = if v.deep > -0.028 { 0.003 } else { 0.0015 };
-            let on_axis = (v.q[0] * v.q[0] + v.q[1] * v.q[1]).sqrt() < tol && v.angle < 0.03;
+            // Move in once near the axis at the mouth, centring on the way.
+            let on_axis = (v.q[0] * v.q[0] + v.q[1] * v.q[1]).sqrt() < 0.004 && v.angle < 0.05;
             let stage = if v.in_hole || (on_axis && v.deep > -(0.035 + 2.0 * s.cube_half)) {
                 STAGE_INSERT
             } else {
@@ -633,8 +635,11 @@ impl Env for Insert {
         } else {
             let yaw = nearest_quarter(s.cube_yaw, a.yaw);
             let (dx, dy) = (s.cube[0] - a.pos[0], s.cube[1] - a.pos[1]);
-            let lined_up = (dx * dx + dy * dy).sqrt() < 0.003 && (yaw - a.yaw).abs() < 0.05;
-            let low = a.pos[2] - s.cube[2] < 0.004;
+            // Tighter to start closing than to go on closing, so jitter does not restart it.
+            let closing = a.width < arm::WIDTH_OPEN - 0.001 && a.width >= 2.0 * s.cube_half;
+            let (tol, yaw_tol) = if closing { (0.007, 0.15) } else { (0.004, 0.08) };
+            let lined_up = (dx * dx + dy * dy).sqrt() < tol && (yaw - a.yaw).abs() < yaw_tol;
+            let low = a.pos[2] - s.cube[2] < if closing { 0.01 } else { 0.005 };
             let mut goal = s.cube;
             if !lined_up {
                 goal[2] += 0.04;

@@ -121,7 +121,8 @@ fn resolve(s: State, pos: vec3<f32>, r: mat3x3<f32>) -> Resolved {
         rotated_back = true;
         e = prev.e;
     }
-    var q = transpose(rh) * (pos - v3(s.hole));
+    let q0 = transpose(rh) * (pos - v3(s.hole));
+    var q = q0;
     var cut = 0.0;
     let deep = e.z - q.z;
     let fits = abs(q.x) + e.x <= w + EPS && abs(q.y) + e.y <= w + EPS;
@@ -157,7 +158,7 @@ fn resolve(s: State, pos: vec3<f32>, r: mat3x3<f32>) -> Resolved {
             q.z = e.z;
         }
     }
-    var p = v3(s.hole) + rh * q;
+    var p = pos + rh * (q - q0);
     var world = r;
     if rotated_back {
         world = cube_rot(s);
@@ -372,8 +373,7 @@ fn env_expert(s: State, noise: f32, r: ptr<function, Rng>) -> array<f32, ACT_DIM
         yaw = aligned_yaw(s);
         pitch = s.tilt;
         let v = view(s, v3(s.cube), cube_rot(s));
-        let tol = select(0.0015, 0.003, v.deep > -0.028);
-        let on_axis = sqrt(v.q.x * v.q.x + v.q.y * v.q.y) < tol && v.angle < 0.03;
+        let on_axis = sqrt(v.q.x * v.q.x + v.q.y * v.q.y) < 0.004 && v.angle < 0.05;
         let insert = v.in_hole || (on_axis && v.deep > -(0.035 + 2.0 * s.cube_half));
         let stage = select(STAGE_CARRY, STAGE_INSERT, insert);
         goal = subgoal(s, stage).pos;
@@ -393,8 +393,11 @@ fn env_expert(s: State, noise: f32, r: ptr<function, Rng>) -> array<f32, ACT_DIM
         pitch = s.cube_pitch;
         let dx = s.cube[0] - a.pos[0];
         let dy = s.cube[1] - a.pos[1];
-        let lined_up = sqrt(dx * dx + dy * dy) < 0.003 && abs(yaw - a.yaw) < 0.05;
-        let low = a.pos[2] - s.cube[2] < 0.004;
+        let closing = a.width < ARM_WIDTH_OPEN - 0.001 && a.width >= 2.0 * s.cube_half;
+        let tol = select(0.004, 0.007, closing);
+        let yaw_tol = select(0.08, 0.15, closing);
+        let lined_up = sqrt(dx * dx + dy * dy) < tol && abs(yaw - a.yaw) < yaw_tol;
+        let low = a.pos[2] - s.cube[2] < select(0.005, 0.01, closing);
         goal = v3(s.cube);
         if !lined_up {
             goal.z = goal.z + 0.04;

@@ -1,0 +1,222 @@
+//! The manipulation envs' own rules: success just inside and just outside each tolerance, the
+//! contact model held against parry3d, grasping, jamming.
+
+mod common;
+
+use common::TestRng;
+use parry3d::na::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use parry3d::shape::Cuboid;
+use wgrl_engine::{Backend, BatchEnv, Env, Policy, VecEnv};
+use wgrl_envs::arm::{self, add, mul, rot, Arm, M3, V3};
+use wgrl_envs::insert::{self, Insert, State, BLOCK_HALF, BODY_EXTRA};
+
+mod insert_rules {
+    use super::*;
+
+    /// A container at a fixed pose, and the cube at `q` in the hole's frame, rotated from the
+    /// hole's orientation by `yaw_err` about the hole's axis (exactly, for the top task).
+    fn with_cube(tilt: f32, q: V3, yaw_err: f32) -> State {
+        let mut s = State {
+            hole: [0.1, 0.0, 0.06],
+            hole_yaw: 0.2,
+            tilt,
+            cube_half: 0.02,
+            clearance: 0.003,
+            friction: 0.5,
+            hole_depth: 0.035,
+            ..Default::default()
+        };
+        s.cube = add(&s.hole, &mul(&Insert::hole_rot(&s), &q));
+        s.cube_yaw = s.hole_yaw + yaw_err;
+        s.cube_pitch = tilt;
+        s.arm = Arm::at([0.0, 0.0, 0.2], 0.0, 0.0);
+        s
+    }
+
+    fn success(env: &Insert, s: &State) -> bool {
+        env.success(s, &Insert::view(s, &s.cube, &Insert::cube_rot(s)))
+    }
+
+    #[test]
+    fn seated_means_near_the_bottom() {
+        let env = Insert::top();
+        let tol = env.params.seat_tol;
+        // The cube's centre sits half a cube above its deepest point.
+        let at = |deep: f32| with_cube(0.0, [0.0, 0.0, 0.02 - deep], 0.0);
+        assert!(success(&env, &at(0.035)));
+        assert!(success(&env, &at(0.035 - tol + 1e-4)));
+        assert!(!success(&env, &at(0.035 - tol - 1e-4)));
+        assert!(!success(&env, &at(0.0)), "at the mouth is not inserted");
+    }
+
+    #[test]
+    fn centred_within_the_position_tolerance() {
+        let env = Insert::top();
+        let tol = env.params.pos_tol;
+        let at = |u: f32, v: f32| with_cube(0.0, [u, v, 0.02 - 0.035], 0.0);
+        assert!(success(&env, &at(tol - 1e-4, 0.0)));
+        assert!(!success(&env, &at(tol + 1e-4, 0.0)));
+        let d = (tol - 1e-4) / std::f32::consts::SQRT_2;
+        assert!(success(&env, &at(d, d)));
+        let d = (tol + 1e-4) / std::f32::consts::SQRT_2;
+        assert!(!success(&env, &at(d, d)), "the tolerance is on the distance, not per axis");
+    }
+
+    #[test]
+    fn oriented_within_the_orientation_tolerance() {
+        let env = Insert::top();
+        let tol = env.params.ori_tol;
+        // 0.1 rad of yaw does not fit 3 mm of clearance, so widen the hole for this test.
+        let at = |yaw: f32| {
+            let mut s = with_cube(0.0, [0.0, 0.0, 0.02 - 0.035], yaw);
+            s.clearance = 0.006;
+            s
+        };
+        assert!(success(&env, &at(tol - 0.005)));
+        assert!(!success(&env, &at(tol + 0.005)));
+        assert!(success(&env, &at(std::f32::consts::FRAC_PI_2)), "a quarter turn is the same cube");
+        // The side task's tolerance is about the tilted axis too.
+        let side = Insert::side();
+        assert!(success(&side, &with_cube(0.7, [0.0, 0.0, 0.02 - 0.035], 0.0)));
+        let mut tilted = with_cube(0.7, [0.0, 0.0, 0.02 - 0.035], 0.0);
+        tilted.clearance = 0.006;
+        tilted.cube_pitch = 0.7 + tol + 0.01;
+        assert!(!success(&side, &tilted));
+    }
+
+    #[test]
+    fn a_cube_pressed_on_a_wall_jams() {
+        let env = Insert::top();
+        // In the hole, pushed down and sideways into the wall: friction holds it.
+        let s = with_cube(0.0, [0.0029, 0.0, 0.02 - 0.01], 0.0);
+        let r = Insert::cube_rot(&s);
+        let rh = Insert::hole_rot(&s);
+        let push = |lateral: f32, down: f32| {
+            let q = [0.0029 + lateral, 0.0, 0.02 - 0.01 - down];
+            env.resolve(&s, &add(&s.hole, &mul(&rh, &q)), &r)
+        };
+        let straight = push(0.0, 0.002);
+        let sideways = push(0.004, 0.002);
+        let depth = |p: &V3| -arm::mul_t(&rh, &arm::sub(p, &s.hole))[2];
+        assert!((depth(&straight.pos) - (0.01 - 0.02 + 0.002)).abs() < 1e-6, "straight in moves in");
+        assert!(depth(&sideways.pos) < depth(&straight.pos) - 0.0019, "friction stops the sideways push");
+        assert!(sideways.cut > 0.004 - 0.0002);
+    }
+}
+
+/// The container's solid parts in the hole frame: four walls around the hole and its bottom.
+fn container(s: &State) -> Vec<(Isometry3<f32>, Cuboid)> {
+    let (w, b, depth) = (s.cube_half + s.clearance, BLOCK_HALF, s.hole_depth);
+    let body = depth + BODY_EXTRA;
+    let slab = |cx: f32, cy: f32, cz: f32, hx: f32, hy: f32, hz: f32| {
+        (Isometry3::translation(cx, cy, cz), Cuboid::new(Vector3::new(hx, hy, hz)))
+    };
+    let wall = (b - w) / 2.0;
+    vec![
+        slab(w + wall, 0.0, -body / 2.0, wall, b, body / 2.0),
+        slab(-w - wall, 0.0, -body / 2.0, wall, b, body / 2.0),
+        slab(0.0, w + wall, -body / 2.0, w, wall, body / 2.0),
+        slab(0.0, -w - wall, -body / 2.0, w, wall, body / 2.0),
+        slab(0.0, 0.0, -(depth + body) / 2.0, w, w, (body - depth) / 2.0),
+    ]
+}
+
+fn iso(p: &V3, r: &M3) -> Isometry3<f32> {
+    let m = Matrix3::new(r[0][0], r[0][1], r[0][2], r[1][0], r[1][1], r[1][2], r[2][0], r[2][1], r[2][2]);
+    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m));
+    Isometry3::from_parts(Translation3::new(p[0], p[1], p[2]), q)
+}
+
+/// Whether a cube (shrunk by `shrink`) at `pos`, `r` touches the container or the table.
+fn touches(s: &State, pos: &V3, r: &M3, shrink: f32) -> bool {
+    touches_container(s, pos, r, shrink) || pos[2] < arm::cube_extents(r, s.cube_half)[2] - shrink
+}
+
+fn touches_container(s: &State, pos: &V3, r: &M3, shrink: f32) -> bool {
+    let rh = Insert::hole_rot(s);
+    let q = arm::mul_t(&rh, &arm::sub(pos, &s.hole));
+    let cube = Cuboid::new(Vector3::repeat(s.cube_half - shrink));
+    let at = iso(&q, &arm::mul_tm(&rh, r));
+    container(s).iter().any(|(p, c)| parry3d::query::intersection_test(p, c, &at, &cube).unwrap())
+}
+
+/// States from expert and random episodes of both tasks (at the container, in the hole, on it).
+fn visited(env: &Insert) -> Vec<State> {
+    let mut v = VecEnv::new(env.clone(), 2048, 3, Backend::Cpu).unwrap();
+    let mut out = Vec::new();
+    for policy in [Policy::Expert { noise: 0.0 }, Policy::Expert { noise: 0.4 }, Policy::Random] {
+        v.reset();
+        for _ in 0..6 {
+            v.step_policy(policy, 7).unwrap();
+            out.extend(v.get_state().unwrap());
+        }
+    }
+    out
+}
+
+#[test]
+fn contacts_never_let_the_cube_into_the_container_and_leave_free_motion_alone() {
+    for env in [Insert::top(), Insert::side()] {
+        let name = env.spec().name;
+        let mut rng = TestRng(77);
+        let (mut cases, mut free, mut free_kept, mut near) = (0, 0, 0, 0);
+        for s in visited(&env) {
+            if touches(&s, &s.cube, &Insert::cube_rot(&s), 5e-4) {
+                continue; // (a start state resting exactly on the table is fine; a deep one is not)
+            }
+            for _ in 0..4 {
+                let d = [rng.uniform(-0.01, 0.01), rng.uniform(-0.01, 0.01), rng.uniform(-0.01, 0.01)];
+                let (yaw, pitch) =
+                    (s.cube_yaw + rng.uniform(-0.1, 0.1), (s.cube_pitch + rng.uniform(-0.1, 0.1)).max(0.0));
+                let (pos, r) = (add(&s.cube, &d), rot(yaw, pitch));
+                let out = env.resolve(&s, &pos, &r);
+                let kept = if out.rotated_back { Insert::cube_rot(&s) } else { r };
+                cases += 1;
+                assert!(
+                    !touches(&s, &out.pos, &kept, 5e-4),
+                    "{name}: resolved into the container: {s:?} -> {pos:?} {yaw} {pitch} gave {out:?}"
+                );
+                near += touches_container(&s, &pos, &r, -5e-4) as usize;
+                if !touches(&s, &pos, &r, -5e-4) {
+                    free += 1;
+                    free_kept += (out.cut == 0.0 && out.pos == pos && !out.rotated_back) as usize;
+                }
+            }
+        }
+        let kept = free_kept as f64 / free as f64;
+        println!("{name}: {cases} proposed motions ({near} against the container); {free} free by parry3d, {kept:.4} of them left alone");
+        assert!(near > cases / 50, "{name}: too few cases against the container");
+        // The model is conservative only for cubes tilted across the hole's edge.
+        assert!(kept > 0.99, "{name}: free motion stopped in {:.4} of cases", 1.0 - kept);
+    }
+}
+
+#[test]
+fn expert_states_only_touch_where_they_rest() {
+    // Nothing the expert or random play reaches is inside the container or the table.
+    for env in [Insert::top(), Insert::side()] {
+        let bad = visited(&env).iter().filter(|s| touches(s, &s.cube, &Insert::cube_rot(s), 5e-4)).count();
+        assert_eq!(bad, 0, "{}: {bad} states with the cube inside something", env.spec().name);
+    }
+}
+
+#[test]
+fn stages_and_subgoals_follow_the_expert() {
+    let env = Insert::side();
+    let mut v = VecEnv::new(env.clone(), 64, 5, Backend::Cpu).unwrap();
+    let mut seen = [false; 4];
+    for _ in 0..80 {
+        v.step_policy(Policy::Expert { noise: 0.0 }, 1).unwrap();
+        let out = v.outputs().unwrap();
+        for i in 0..64 {
+            let p = &out.priv_obs[i * 16..(i + 1) * 16];
+            seen[p[9] as usize] = true;
+            assert!(p[15] >= p[9] || out.done(i), "max_stage below stage");
+        }
+    }
+    assert_eq!(seen, [true; 4], "every stage is visited");
+    let s = v.get_state().unwrap()[0];
+    let (goal, yaw, pitch) = env.subgoal(&s, insert::STAGE_ALIGNED);
+    assert!((pitch - s.tilt).abs() < 1e-6 && (yaw - s.hole_yaw).abs() < 1e-6, "aligned means the hole's frame");
+    assert!(goal[2] < s.hole[2] + 0.02, "the insert sub-goal is at the bottom of the hole");
+}
