@@ -284,9 +284,14 @@ impl Insert {
     /// The cube at `pos` with rotation `r`, seen from the hole.
     #[inline(always)]
     pub fn view(s: &State, pos: &V3, r: &M3) -> HoleView {
-        let rh = Self::hole_rot(s);
-        let q = mul_t(&rh, &sub(pos, &s.hole));
-        let rel = mul_tm(&rh, r);
+        Self::view_in(&Self::hole_rot(s), s, pos, r)
+    }
+
+    /// [`Self::view`] with the hole's rotation `rh` already known.
+    #[inline(always)]
+    fn view_in(rh: &M3, s: &State, pos: &V3, r: &M3) -> HoleView {
+        let q = mul_t(rh, &sub(pos, &s.hole));
+        let rel = mul_tm(rh, r);
         let e = cube_extents(&rel, s.cube_half);
         let w = s.cube_half + s.clearance;
         let deep = e[2] - q[2];
@@ -299,20 +304,19 @@ impl Insert {
     }
 
     /// Moves the cube from its current pose toward `pos` with rotation `r`, stopping it on
-    /// contacts (see the module docs).
+    /// contacts (see the module docs). `rh` is the hole's rotation ([`Self::hole_rot`]).
     #[inline(always)]
-    pub fn resolve(&self, s: &State, pos: &V3, r: &M3) -> Resolved {
-        let rh = Self::hole_rot(s);
-        let prev = Self::view(s, &s.cube, &Self::cube_rot(s));
+    pub fn resolve(&self, s: &State, rh: &M3, pos: &V3, r: &M3) -> Resolved {
+        let prev = Self::view_in(rh, s, &s.cube, &Self::cube_rot(s));
         let w = s.cube_half + s.clearance;
         let prev_beside = prev.deep > EPS && !prev.in_hole;
         let mut rotated_back = false;
-        let mut e = cube_extents(&mul_tm(&rh, r), s.cube_half);
+        let mut e = cube_extents(&mul_tm(rh, r), s.cube_half);
         if prev.in_hole && (e[0] > w || e[1] > w) {
             rotated_back = true;
             e = prev.e;
         }
-        let q0 = mul_t(&rh, &sub(pos, &s.hole));
+        let q0 = mul_t(rh, &sub(pos, &s.hole));
         let mut q = q0;
         let mut cut = 0.0;
         let deep = e[2] - q[2];
@@ -352,7 +356,7 @@ impl Insert {
             }
         }
         // Moved by the correction only (an untouched pose stays bit for bit what was proposed).
-        let mut p = add(pos, &mul(&rh, &sub(&q, &q0)));
+        let mut p = add(pos, &mul(rh, &sub(&q, &q0)));
         let world = if rotated_back { Self::cube_rot(s) } else { *r };
         let ez = cube_extents(&world, s.cube_half)[2];
         if p[2] < ez {
@@ -364,12 +368,12 @@ impl Insert {
 
     /// One physics substep; returns the held cube's stopped motion.
     #[inline(always)]
-    fn substep(&self, s: &mut State, cmd: &Command, h: f32) -> f32 {
+    fn substep(&self, s: &mut State, rh: &M3, cmd: &Command, h: f32) -> f32 {
         let mut next = s.arm.drive(cmd, h);
         let mut cut = 0.0;
         if s.arm.held == 1 && cmd.close {
             let r = next.rot();
-            let c = self.resolve(s, &add(&next.pos, &mul(&r, &s.grasp)), &r);
+            let c = self.resolve(s, rh, &add(&next.pos, &mul(&r, &s.grasp)), &r);
             if c.rotated_back {
                 next.yaw = s.arm.yaw;
                 next.pitch = s.arm.pitch;
@@ -401,7 +405,7 @@ impl Insert {
             } else {
                 s.cube_vz -= GRAVITY * h;
                 let r = Self::cube_rot(s);
-                let c = self.resolve(s, &[s.cube[0], s.cube[1], s.cube[2] + s.cube_vz * h], &r);
+                let c = self.resolve(s, rh, &[s.cube[0], s.cube[1], s.cube[2] + s.cube_vz * h], &r);
                 if c.cut > CONTACT_STOP {
                     s.cube_vz = 0.0;
                 }
@@ -462,30 +466,92 @@ impl Insert {
         (sub(&cube, &mul(&r, &grasp)), yaw, pitch)
     }
 
-    fn step_one(&self, s: &mut State, a: &[f32]) -> StepResult {
+    /// Where a state stands: its view of the hole, stage and the stage's sub-goal.
+    #[inline(always)]
+    fn now(&self, s: &State, rh: &M3) -> Now {
+        let view = Self::view_in(rh, s, &s.cube, &Self::cube_rot(s));
+        let stage = self.stage(s, &view);
+        Now { view, stage, goal: self.subgoal(s, stage) }
+    }
+
+    #[inline(always)]
+    fn step_one(&self, s: &mut State, a: &[f32]) -> (StepResult, Now) {
         let p = &self.params;
         let (pitch, yaw, grip) = if self.side { (a[3], a[4], a[5]) } else { (0.0, a[3], a[4]) };
         let cmd = Command::from_action(a, pitch, yaw, grip);
         let h = p.dt / SUBSTEPS as f32;
+        let rh = Self::hole_rot(s);
         let mut cut = 0.0;
         for _ in 0..SUBSTEPS {
-            cut += self.substep(s, &cmd, h);
+            cut += self.substep(s, &rh, &cmd, h);
         }
         s.contact = cut;
-        let v = Self::view(s, &s.cube, &Self::cube_rot(s));
-        let stage = self.stage(s, &v);
-        let new_stages = stage.saturating_sub(s.max_stage);
-        s.max_stage = s.max_stage.max(stage);
-        let success = self.success(s, &v);
-        let (goal, gyaw, gpitch) = self.subgoal(s, stage);
+        let now = self.now(s, &rh);
+        let new_stages = now.stage.saturating_sub(s.max_stage);
+        s.max_stage = s.max_stage.max(now.stage);
+        let success = self.success(s, &now.view);
+        let (goal, gyaw, gpitch) = now.goal;
         let d_p = norm(&sub(&s.arm.pos, &goal));
         let d_r = arm::angle(&mul_tm(&rot(gyaw, gpitch), &s.arm.rot()));
         let r_p = (-d_p / p.sigma_pos).exp();
         let dense = r_p + r_p * (-d_r / p.sigma_rot).exp();
         let reward = p.w_stage * new_stages as f32 + if success { p.w_success } else { 0.0 } + p.w_dense * dense
             - p.w_contact * cut;
-        StepResult { reward, terminated: success, success }
+        (StepResult { reward, terminated: success, success }, now)
     }
+
+    #[inline(always)]
+    fn observe_now(&self, s: &State, now: &Now, obs: &mut [f32], priv_obs: &mut [f32]) {
+        let a = &s.arm;
+        obs.copy_from_slice(&[
+            a.pos[0],
+            a.pos[1],
+            a.pos[2],
+            a.yaw,
+            a.pitch,
+            a.vel[0],
+            a.vel[1],
+            a.vel[2],
+            a.width,
+            a.held as f32,
+            s.cube[0],
+            s.cube[1],
+            s.cube[2],
+            s.cube_yaw,
+            s.cube_pitch,
+            s.hole[0],
+            s.hole[1],
+            s.hole[2],
+            s.hole_yaw,
+            s.tilt,
+        ]);
+        let (v, (goal, gyaw, gpitch)) = (&now.view, now.goal);
+        priv_obs.copy_from_slice(&[
+            s.contact,
+            v.in_hole as u32 as f32,
+            v.deep,
+            v.q[0],
+            v.q[1],
+            v.angle,
+            s.clearance,
+            s.friction,
+            s.cube_half,
+            now.stage as f32,
+            goal[0],
+            goal[1],
+            goal[2],
+            gyaw,
+            gpitch,
+            s.max_stage as f32,
+        ]);
+    }
+}
+
+/// See [`Insert::now`].
+struct Now {
+    view: HoleView,
+    stage: u32,
+    goal: (V3, f32, f32),
 }
 
 impl Env for Insert {
@@ -548,57 +614,14 @@ impl Env for Insert {
     }
 
     fn observe(&self, s: &State, obs: &mut [f32], priv_obs: &mut [f32]) {
-        let a = &s.arm;
-        obs.copy_from_slice(&[
-            a.pos[0],
-            a.pos[1],
-            a.pos[2],
-            a.yaw,
-            a.pitch,
-            a.vel[0],
-            a.vel[1],
-            a.vel[2],
-            a.width,
-            a.held as f32,
-            s.cube[0],
-            s.cube[1],
-            s.cube[2],
-            s.cube_yaw,
-            s.cube_pitch,
-            s.hole[0],
-            s.hole[1],
-            s.hole[2],
-            s.hole_yaw,
-            s.tilt,
-        ]);
-        let v = Self::view(s, &s.cube, &Self::cube_rot(s));
-        let stage = self.stage(s, &v);
-        let (goal, gyaw, gpitch) = self.subgoal(s, stage);
-        priv_obs.copy_from_slice(&[
-            s.contact,
-            v.in_hole as u32 as f32,
-            v.deep,
-            v.q[0],
-            v.q[1],
-            v.angle,
-            s.clearance,
-            s.friction,
-            s.cube_half,
-            stage as f32,
-            goal[0],
-            goal[1],
-            goal[2],
-            gyaw,
-            gpitch,
-            s.max_stage as f32,
-        ]);
+        self.observe_now(s, &self.now(s, &Self::hole_rot(s)), obs, priv_obs);
     }
 
     #[inline(always)]
     fn step_block(&self, block: Block<'_>) {
         step_lanes(self, block, |s, a, obs, priv_obs| {
-            let r = self.step_one(s, a);
-            self.observe(s, obs, priv_obs);
+            let (r, now) = self.step_one(s, a);
+            self.observe_now(s, &now, obs, priv_obs);
             r
         });
     }
