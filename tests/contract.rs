@@ -315,26 +315,10 @@ mod insert {
     use super::*;
     use wgrl_envs::Insert;
 
-    /// States of the expert's episodes (grasped, carried, at the mouth, in the hole) and of
-    /// random ones, so the contact and grasp branches are all visited.
-    fn states(env: &Insert) -> Vec<wgrl_envs::insert::State> {
-        let mut v = VecEnv::new(env.clone(), 5120, 21, Backend::Cpu).unwrap();
-        let mut out = Vec::new();
-        for noise in [0.0, 0.3] {
-            v.reset();
-            for _ in 0..4 {
-                v.step_policy(Policy::Expert { noise }, 9).unwrap();
-                out.extend(v.get_state().unwrap().into_iter().step_by(8));
-            }
-        }
-        out.extend(visited_states(env, 5120, 23, 5));
-        out
-    }
-
     #[test]
     fn cpu_gpu_parity() {
         for env in [Insert::top(), Insert::side()] {
-            parity(env.clone(), states(&env), 1e-4);
+            parity(env.clone(), expert_and_random_states(&env, 5120), 1e-4);
         }
     }
 
@@ -360,6 +344,52 @@ mod insert {
     fn bad_input_is_refused_or_clipped() {
         bad_input(Insert::top());
         bad_input(Insert::side());
+    }
+}
+
+/// States of expert episodes with and without noise (grasping, pulling, bound, coasting) and of
+/// random play.
+fn expert_and_random_states<E: Env + Clone>(env: &E, n: usize) -> Vec<E::State> {
+    let mut v = VecEnv::new(env.clone(), n, 21, Backend::Cpu).unwrap();
+    let mut out = Vec::new();
+    for noise in [0.0, 0.3] {
+        v.reset();
+        for _ in 0..4 {
+            v.step_policy(Policy::Expert { noise }, 9).unwrap();
+            out.extend(v.get_state().unwrap().into_iter().step_by(8));
+        }
+    }
+    out.extend(visited_states(env, n, 23, 5));
+    out
+}
+
+mod drawer {
+    use super::*;
+    use wgrl_envs::Drawer;
+
+    #[test]
+    fn cpu_gpu_parity() {
+        parity(Drawer::default(), expert_and_random_states(&Drawer::default(), 5120), 1e-4);
+    }
+
+    #[test]
+    fn same_episodes_on_both_backends() {
+        same_episodes(Drawer::default(), 2048, 30, 1e-4, 0.0);
+    }
+
+    #[test]
+    fn autoreset_conformance() {
+        autoreset(Drawer::default(), 16, 350);
+    }
+
+    #[test]
+    fn deterministic() {
+        determinism(Drawer::default(), 64, 120);
+    }
+
+    #[test]
+    fn bad_input_is_refused_or_clipped() {
+        bad_input(Drawer::default());
     }
 }
 

@@ -110,3 +110,10 @@ fn insert_experts_seat_the_cube() {
         assert!(random.success < 0.01, "random play inserts {}", random.success);
     }
 }
+
+#[test]
+fn drawer_expert_opens_the_drawer() {
+    noise_curve("drawer", wgrl_envs::Drawer::default(), 256, &[0.0, 0.1, 0.15, 0.2, 0.3]);
+    let random = rollout(wgrl_envs::Drawer::default(), 256, 600, Policy::Random);
+    assert!(random.success < 0.01, "random play opens the drawer {}", random.success);
+}

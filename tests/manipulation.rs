@@ -220,3 +220,111 @@ fn stages_and_subgoals_follow_the_expert() {
     assert!((pitch - s.tilt).abs() < 1e-6 && (yaw - s.hole_yaw).abs() < 1e-6, "aligned means the hole's frame");
     assert!(goal[2] < s.hole[2] + 0.02, "the insert sub-goal is at the bottom of the hole");
 }
+
+mod drawer_rules {
+    use super::*;
+    use wgrl_envs::drawer::{self, Drawer, State};
+
+    /// A held handle of a drawer 5 cm open, the hand `lateral` off the handle's line and `yaw_err`
+    /// off square.
+    fn held(lateral: f32, yaw_err: f32) -> State {
+        let mut s = State {
+            front: [0.2, 0.0, 0.1],
+            yaw: 0.2,
+            travel: 0.2,
+            opening: 0.05,
+            friction: 0.5,
+            handle_r: 0.008,
+            handle_half: 0.05,
+            ..Default::default()
+        };
+        let (_, bar) = drawer::axes(&s);
+        let pos = add(&drawer::handle(&s, s.opening), &arm::scale(&bar, lateral));
+        s.arm = Arm { held: 1, width: 0.016, ..Arm::at(pos, s.yaw + yaw_err, 0.0) };
+        s
+    }
+
+    /// One step pulling along the drawer's axis at full speed; the state after it and its
+    /// privileged observation.
+    fn pull(s: State, along: f32, sideways: f32) -> (State, Vec<f32>) {
+        let (out, bar) = drawer::axes(&s);
+        let v = add(&arm::scale(&out, along), &arm::scale(&bar, sideways));
+        let mut e = VecEnv::new(Drawer::default(), 1, 0, Backend::Cpu).unwrap();
+        e.set_state(&[s]).unwrap();
+        e.step(&[v[0], v[1], v[2], 0.0, 1.0]).unwrap();
+        (e.get_state().unwrap()[0], e.outputs().unwrap().priv_obs.clone())
+    }
+
+    #[test]
+    fn a_straight_pull_opens_it() {
+        let (s, p) = pull(held(0.0, 0.0), 1.0, 0.0);
+        // Velocity ramps up to 0.25 m/s under the acceleration limit over four 25 ms substeps:
+        // about 2 cm.
+        assert!(s.opening > 0.05 + 0.019 && s.opening < 0.05 + 0.022, "opening {}", s.opening);
+        assert_eq!((s.arm.held, p[0]), (1, 0.0));
+    }
+
+    #[test]
+    fn a_sideways_offset_or_a_skewed_hand_binds_it() {
+        let (s, p) = pull(held(0.015, 0.0), 1.0, 0.0);
+        assert_eq!((s.opening, p[0], s.arm.held), (0.05, 1.0, 1), "friction 0.5 x 15 mm beats a 6 mm pull");
+        let (s, p) = pull(held(0.0, 0.3), 1.0, 0.0);
+        assert_eq!((s.opening, p[0]), (0.05, 1.0), "a 0.3 rad skew acts as 15 mm of offset");
+        // Relieved (hand back on the line), it follows again.
+        let (s, _) = pull(held(0.015, 0.0), 1.0, 0.0);
+        let (s, _) = pull(s, 0.3, -0.5);
+        let (s, p) = pull(s, 1.0, 0.0);
+        assert!(s.opening > 0.051 && p[0] == 0.0, "still bound: {s:?}");
+    }
+
+    #[test]
+    fn straying_past_the_compliance_loses_the_grasp() {
+        let (s, _) = pull(held(0.019, 0.0), 0.0, 1.0);
+        assert_eq!(s.arm.held, 0, "moving a further 5 mm sideways slips off");
+    }
+
+    #[test]
+    fn a_released_drawer_coasts_to_rest() {
+        let mut s = held(0.0, 0.0);
+        s.arm.held = 0;
+        s.arm.pos[2] += 0.1;
+        s.speed = 0.2;
+        let (s1, _) = pull(s, 0.0, 0.0);
+        assert!(s1.opening > 0.05 && s1.speed < 0.2 && s1.speed > 0.0);
+        let mut s = s1;
+        for _ in 0..5 {
+            s = pull(s, 0.0, 0.0).0;
+        }
+        assert_eq!(s.speed, 0.0);
+    }
+
+    #[test]
+    fn open_and_at_rest_is_success() {
+        let env = Drawer::default();
+        let at = |frac: f32, speed: f32| State { opening: frac * 0.2, speed, ..held(0.0, 0.0) };
+        let f = env.params.open_frac;
+        assert!(env.success(&at(f + 1e-3, 0.0)));
+        assert!(!env.success(&at(f - 1e-3, 0.0)));
+        assert!(env.success(&at(1.0, env.params.rest_speed - 1e-3)));
+        assert!(!env.success(&at(1.0, env.params.rest_speed + 1e-3)), "still moving is not done");
+    }
+
+    #[test]
+    fn only_a_centred_square_hand_grasps_the_bar() {
+        let s = held(0.0, 0.0);
+        let a = |across: f32, yaw_err: f32, up: f32| {
+            let (out, _) = drawer::axes(&s);
+            let p = add(&drawer::handle(&s, s.opening), &arm::scale(&out, across));
+            drawer::bar_grip(&s, &Arm::at([p[0], p[1], p[2] + up], s.yaw + yaw_err, 0.0))
+        };
+        assert!(a(0.0, 0.0, 0.0).graspable && (a(0.0, 0.0, 0.0).width - 0.016).abs() < 1e-6);
+        assert!(a(arm::CENTRE_TOL - 1e-4, 0.0, 0.0).graspable && !a(arm::CENTRE_TOL + 1e-4, 0.0, 0.0).graspable);
+        assert!(a(0.0, 0.42, 0.0).graspable && !a(0.0, 0.46, 0.0).graspable, "25° of skew");
+        assert!(a(0.0, std::f32::consts::PI, 0.0).graspable, "a half turn is the same grip");
+        assert!(!a(0.0, 0.0, 0.009).graspable, "fingertips above the bar miss it");
+        assert!(
+            a(0.0, 0.0, -0.03).graspable && !a(0.0, 0.0, -0.045).graspable,
+            "the bar must be within the fingers' length"
+        );
+    }
+}

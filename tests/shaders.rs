@@ -108,3 +108,16 @@ fn insert_layouts_match_rust() {
         same_layout(&m, "Params", size_of::<Params>(), params);
     }
 }
+
+#[test]
+fn drawer_layouts_match_rust() {
+    use wgrl_envs::drawer::{Params, State};
+    let m = kernel(&wgrl_envs::Drawer::default());
+    let state = offsets!(State; arm, front, yaw, travel, opening, speed, friction, handle_r, handle_half, grasp_along,
+        grasp_up, bound, lateral, max_stage);
+    same_layout(&m, "State", size_of::<State>(), state);
+    let params = offsets!(Params; dt, yaw_max, travel_min, travel_max, friction_min, friction_max, handle_r_min,
+        handle_r_max, height_min, height_max, coast_decel, slip_offset, open_frac, rest_speed, w_stage, w_success,
+        w_dense, w_bind, sigma_pos, sigma_rot);
+    same_layout(&m, "Params", size_of::<Params>(), params);
+}

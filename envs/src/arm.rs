@@ -256,6 +256,13 @@ pub fn nearest_quarter(a: f32, near: f32) -> f32 {
     a - q * wgrl_engine::math::floor((a - near) / q + 0.5)
 }
 
+/// `a` shifted by a multiple of 180° to lie within 90° of `near` (a parallel gripper's symmetry).
+#[inline(always)]
+pub fn nearest_half(a: f32, near: f32) -> f32 {
+    let h = std::f32::consts::PI;
+    a - h * wgrl_engine::math::floor((a - near) / h + 0.5)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,10 +1,12 @@
 //! wgrl-envs: one module per environment, each paired with `shaders/envs/<name>.wgsl`.
 
 pub mod arm;
+pub mod drawer;
 pub mod insert;
 pub mod nav;
 pub mod pendulum;
 
+pub use drawer::Drawer;
 pub use insert::Insert;
 pub use nav::Nav;
 pub use pendulum::Pendulum;
@@ -12,7 +14,7 @@ pub use pendulum::Pendulum;
 use wgrl_engine::{Backend, BatchEnv, EnvSpec, Error, VecEnv};
 
 /// Names of every environment, as the CLI takes them.
-pub const NAMES: &[&str] = &["pendulum", "nav", "insert-top", "insert-side"];
+pub const NAMES: &[&str] = &["pendulum", "nav", "insert-top", "insert-side", "drawer"];
 
 /// The spec of the named env.
 pub fn spec(name: &str) -> Result<&'static EnvSpec, Error> {
@@ -21,6 +23,7 @@ pub fn spec(name: &str) -> Result<&'static EnvSpec, Error> {
         "nav" => Ok(&nav::SPEC),
         "insert-top" => Ok(&insert::SPEC_TOP),
         "insert-side" => Ok(&insert::SPEC_SIDE),
+        "drawer" => Ok(&drawer::SPEC),
         _ => Err(unknown(name)),
     }
 }
@@ -37,6 +40,7 @@ pub fn wgsl(name: &str) -> Result<&'static str, Error> {
         "nav" => Nav::default().wgsl(),
         "insert-top" => Insert::top().wgsl(),
         "insert-side" => Insert::side().wgsl(),
+        "drawer" => Drawer::default().wgsl(),
         _ => return Err(unknown(name)),
     })
 }
@@ -48,6 +52,7 @@ pub fn make(name: &str, num_envs: usize, seed: u32, backend: Backend) -> Result<
         "nav" => Box::new(VecEnv::new(Nav::default(), num_envs, seed, backend)?),
         "insert-top" => Box::new(VecEnv::new(Insert::top(), num_envs, seed, backend)?),
         "insert-side" => Box::new(VecEnv::new(Insert::side(), num_envs, seed, backend)?),
+        "drawer" => Box::new(VecEnv::new(Drawer::default(), num_envs, seed, backend)?),
         _ => return Err(unknown(name)),
     })
 }

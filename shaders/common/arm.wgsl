@@ -154,3 +154,7 @@ fn chord_angle(sq: f32) -> f32 {
 fn nearest_quarter(a: f32, near: f32) -> f32 {
     return a - FRAC_PI_2 * floor((a - near) / FRAC_PI_2 + 0.5);
 }
+
+fn nearest_half(a: f32, near: f32) -> f32 {
+    return a - PI * floor((a - near) / PI + 0.5);
+}
