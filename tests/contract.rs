@@ -393,6 +393,43 @@ mod drawer {
     }
 }
 
+mod handover {
+    use super::*;
+    use wgrl_envs::Handover;
+
+    #[test]
+    fn cpu_gpu_parity() {
+        // Expert states at 30 Hz take longer to reach the handover: sample later too.
+        let mut states = expert_and_random_states(&Handover::default(), 4096);
+        let mut v = VecEnv::new(Handover::default(), 2048, 29, Backend::Cpu).unwrap();
+        for _ in 0..4 {
+            v.step_policy(Policy::Expert { noise: 0.05 }, 40).unwrap();
+            states.extend(v.get_state().unwrap().into_iter().step_by(4));
+        }
+        parity(Handover::default(), states, 1e-4);
+    }
+
+    #[test]
+    fn same_episodes_on_both_backends() {
+        same_episodes(Handover::default(), 2048, 30, 1e-4, 0.0);
+    }
+
+    #[test]
+    fn autoreset_conformance() {
+        autoreset(Handover::default(), 16, 950);
+    }
+
+    #[test]
+    fn deterministic() {
+        determinism(Handover::default(), 64, 200);
+    }
+
+    #[test]
+    fn bad_input_is_refused_or_clipped() {
+        bad_input(Handover::default());
+    }
+}
+
 #[test]
 fn every_named_env_has_a_spec_and_makes_a_batch() {
     for name in wgrl_envs::NAMES {

@@ -81,6 +81,22 @@ fn gpu_experts_do_as_well() {
     assert!(noisy.length > nav.length * 1.2, "gpu expert noise has no effect: {} vs {}", noisy.length, nav.length);
 }
 
+#[test]
+fn gpu_manipulation_experts_do_as_well() {
+    let Some(gpu) = common::gpu("manipulation experts on the gpu") else { return };
+    let expert = Policy::Expert { noise: 0.0 };
+    let runs = [
+        ("insert-top", rollout_on(gpu, wgrl_envs::Insert::top(), 64, 300, expert)),
+        ("insert-side", rollout_on(gpu, wgrl_envs::Insert::side(), 64, 300, expert)),
+        ("drawer", rollout_on(gpu, wgrl_envs::Drawer::default(), 64, 300, expert)),
+        ("handover", rollout_on(gpu, wgrl_envs::Handover::default(), 64, 900, expert)),
+    ];
+    for (name, s) in runs {
+        println!("gpu: {name} expert success {:.3} over {} episodes", s.success, s.episodes);
+        assert!(s.success >= 0.9 && s.episodes >= 64, "gpu {name} expert: {} over {}", s.success, s.episodes);
+    }
+}
+
 /// Success rate over noise levels for a task (at least 1000 episodes without noise), printed as
 /// the curve the note reports.
 fn noise_curve<E: Env + Clone>(name: &str, env: E, n: usize, noises: &[f32]) -> Vec<Stats> {
@@ -116,4 +132,11 @@ fn drawer_expert_opens_the_drawer() {
     noise_curve("drawer", wgrl_envs::Drawer::default(), 256, &[0.0, 0.1, 0.15, 0.2, 0.3]);
     let random = rollout(wgrl_envs::Drawer::default(), 256, 600, Policy::Random);
     assert!(random.success < 0.01, "random play opens the drawer {}", random.success);
+}
+
+#[test]
+fn handover_expert_passes_the_bar() {
+    noise_curve("handover", wgrl_envs::Handover::default(), 256, &[0.0, 0.1, 0.15, 0.2, 0.3]);
+    let random = rollout(wgrl_envs::Handover::default(), 256, 1000, Policy::Random);
+    assert!(random.success < 0.01, "random play hands over {}", random.success);
 }

@@ -328,3 +328,86 @@ mod drawer_rules {
         );
     }
 }
+
+mod handover_rules {
+    use super::*;
+    use wgrl_envs::handover::{self, Handover, State, LEADER_A, LEADER_B};
+
+    /// The bar at the handover zone held by A (and by B too if `both`).
+    fn held(both: bool) -> State {
+        let mut s = State {
+            bar: handover::HANDOVER,
+            half: [0.015, 0.08, 0.015],
+            zone: [0.0, 0.2],
+            zone_r: 0.05,
+            leader: LEADER_A,
+            ..Default::default()
+        };
+        s.grip_a = handover::grasp_site(&s, 0);
+        s.a = Arm { held: 1, width: 0.03, ..Arm::at(add(&s.bar, &s.grip_a), 0.0, 0.0) };
+        s.b = Arm::at(handover::HOME_B, 0.0, 0.0);
+        if both {
+            s.grip_b = handover::grasp_site(&s, 1);
+            s.b = Arm { held: 1, width: 0.03, ..Arm::at(add(&s.bar, &s.grip_b), 0.0, 0.0) };
+            s.handed = 1;
+        }
+        s
+    }
+
+    fn step(s: State, a: [f32; 10]) -> (State, f32, u32) {
+        let mut e = VecEnv::new(Handover::default(), 1, 0, Backend::Cpu).unwrap();
+        e.set_state(&[s]).unwrap();
+        e.step(&a).unwrap();
+        let (reward, flags) = (e.outputs().unwrap().reward[0], e.outputs().unwrap().flags[0]);
+        (e.get_state().unwrap()[0], reward, flags)
+    }
+
+    const HOLD: [f32; 10] = [0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+
+    #[test]
+    fn letting_go_in_the_air_is_a_drop() {
+        let mut a = HOLD;
+        a[4] = -1.0;
+        let (s, r, flags) = step(held(false), a);
+        let p = Handover::default().params;
+        assert_eq!(flags & wgrl_engine::FLAG_TERMINATED, wgrl_engine::FLAG_TERMINATED, "a drop ends the episode");
+        assert_eq!(flags & wgrl_engine::FLAG_SUCCESS, 0);
+        assert!(r < -p.w_drop + 0.1, "drop penalty: reward {r}");
+        assert_eq!(s.a.held, 0);
+    }
+
+    #[test]
+    fn when_the_leader_lets_go_the_follower_leads() {
+        let mut a = HOLD;
+        a[4] = -1.0;
+        a[7] = 1.0; // B lifts
+        let (s, _, flags) = step(held(true), a);
+        assert_eq!((s.leader, s.a.held, s.b.held, flags & wgrl_engine::FLAG_TERMINATED), (LEADER_B, 0, 1, 0));
+        assert!(s.bar[2] > handover::HANDOVER[2], "the bar goes up with B");
+    }
+
+    #[test]
+    fn a_follower_pulled_away_slips() {
+        let mut a = HOLD;
+        a[6] = 1.0; // B pulls away along +y, speeding up: 3, 11, then 19 mm away after 1, 2, 3 steps
+        let (s, _, _) = step(held(true), a);
+        let (s, _, _) = step(s, a);
+        assert_eq!(s.b.held, 1, "11 mm is within the compliance");
+        let (s, _, _) = step(s, a);
+        assert_eq!((s.b.held, s.a.held, s.leader), (0, 1, LEADER_A), "past 15 mm B slips off");
+    }
+
+    #[test]
+    fn success_needs_a_handover_and_the_zone() {
+        let env = Handover::default();
+        let resting =
+            |handed: u32, y: f32| State { bar: [0.0, y, 0.015], leader: handover::LEADER_NONE, handed, ..held(false) };
+        assert!(env.success(&resting(1, 0.2)));
+        assert!(env.success(&resting(1, 0.2 + 0.05 - 1e-3)));
+        assert!(!env.success(&resting(1, 0.2 + 0.05 + 1e-3)), "outside the zone");
+        assert!(!env.success(&resting(0, 0.2)), "placed by A alone is not a handover");
+        let mut lifted = resting(1, 0.2);
+        lifted.bar[2] += 0.005;
+        assert!(!env.success(&lifted), "not resting");
+    }
+}

@@ -121,3 +121,15 @@ fn drawer_layouts_match_rust() {
         w_dense, w_bind, sigma_pos, sigma_rot);
     same_layout(&m, "Params", size_of::<Params>(), params);
 }
+
+#[test]
+fn handover_layouts_match_rust() {
+    use wgrl_envs::handover::{Params, State};
+    let m = kernel(&wgrl_envs::Handover::default());
+    let state = offsets!(State; a, b, bar, bar_yaw, bar_vz, grip_a, rel_a, grip_b, rel_b, half, zone, zone_r, leader,
+        handed, max_stage, contact);
+    same_layout(&m, "State", size_of::<State>(), state);
+    let params = offsets!(Params; dt, half_x_min, half_x_max, half_y_min, half_y_max, zone_r, slip_offset, slip_yaw,
+        drop_height, rest_height, w_stage, w_success, w_dense, w_drop, sigma_pos, sigma_rot);
+    same_layout(&m, "Params", size_of::<Params>(), params);
+}

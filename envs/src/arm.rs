@@ -8,8 +8,8 @@
 //!   an acceleration limit; the TCP stays in the workspace box; rotations stay in their ranges.
 //! - The fingers close at `WIDTH_RATE` and stop on a grasped object. A box object is grasped when
 //!   the closing fingers reach its width while it sits between them, centred along the closing
-//!   axis within `CENTRE_TOL` and squared to the fingers within `SQUARE_TOL`; it is then held
-//!   with its pose relative to the TCP (the fingers square it up). A badly centred or skewed
+//!   axis within `CENTRE_TOL` and with one of its axes within 14° of the closing axis
+//!   (`SQUARE_COS`); it is then held with its pose relative to the TCP (the fingers square it). A badly centred or skewed
 //!   object is not grasped: the fingers close on nothing.
 //!
 //! `shaders/common/arm.wgsl` is the same model, function for function.
@@ -37,9 +37,9 @@ pub const PITCH_LO: f32 = 0.0;
 pub const PITCH_HI: f32 = 1.2;
 /// Largest offset along the closing axis that the fingers centre (m).
 pub const CENTRE_TOL: f32 = 0.008;
-/// Largest skew (as the object's extent along the closing axis over its half width) that the
-/// fingers square up: 1.25 is about 14°.
-pub const SQUARE_TOL: f32 = 1.25;
+/// cos 14°: the largest skew between the closing axis and the object's nearest axis that the
+/// fingers square up.
+pub const SQUARE_COS: f32 = 0.970;
 /// The fingers' reach along their own axes from the TCP (m): sideways, and up the fingers.
 pub const FINGER_HALF_WIDTH: f32 = 0.012;
 pub const FINGER_LENGTH: f32 = 0.04;
@@ -123,8 +123,11 @@ impl Arm {
 pub struct Grip {
     /// The object's centre in the gripper frame.
     pub local: V3,
-    /// The object's extent along the closing axis (its full width there).
+    /// The object's extent along the closing axis (its full width there): where closing
+    /// fingers first touch it.
     pub width: f32,
+    /// Its width across the fingers once squared up (what a grasp holds).
+    pub held_width: f32,
     /// Between the fingers, centred and square enough to be grasped.
     pub graspable: bool,
 }
@@ -135,12 +138,21 @@ pub fn grip(arm_rot: &M3, tcp: &V3, pos: &V3, r: &M3, half: &V3) -> Grip {
     let local = mul_t(arm_rot, &sub(pos, tcp));
     let rel = mul_tm(arm_rot, r);
     let extent = rel[0][0].abs() * half[0] + rel[0][1].abs() * half[1] + rel[0][2].abs() * half[2];
-    let square = extent <= SQUARE_TOL * half[0].min(half[1]).min(half[2]);
+    // The object's axis nearest the closing axis.
+    let (c0, c1, c2) = (rel[0][0].abs(), rel[0][1].abs(), rel[0][2].abs());
+    let (cos_skew, across) = if c0 >= c1 && c0 >= c2 {
+        (c0, half[0])
+    } else if c1 >= c2 {
+        (c1, half[1])
+    } else {
+        (c2, half[2])
+    };
+    let square = cos_skew >= SQUARE_COS;
     let between = local[0].abs() <= CENTRE_TOL
         && local[1].abs() <= FINGER_HALF_WIDTH + extent_along(&rel, half, 1)
         && local[2] >= -extent_along(&rel, half, 2)
         && local[2] <= FINGER_LENGTH;
-    Grip { local, width: 2.0 * extent, graspable: square && between }
+    Grip { local, width: 2.0 * extent, held_width: 2.0 * across, graspable: square && between }
 }
 
 /// Half extent along gripper axis `k` of a box with rotation `rel` in the gripper frame.
@@ -303,6 +315,10 @@ mod tests {
         assert!(at(0.0, 0.0).graspable && (at(0.0, 0.0).width - 0.04).abs() < 1e-6);
         assert!(at(CENTRE_TOL - 1e-4, 0.0).graspable && !at(CENTRE_TOL + 1e-4, 0.0).graspable);
         assert!(at(0.0, 0.2).graspable && !at(0.0, 0.3).graspable, "skew tolerance is about 14°");
+        assert!((at(0.0, 0.2).held_width - 0.04).abs() < 1e-6 && at(0.0, 0.2).width > 0.045);
+        // A long bar across the fingers: the same skew tolerance, and its short side is held.
+        let bar = |yaw: f32| grip(&arm.rot(), &arm.pos, &[0.0, 0.03, 0.02], &rot(yaw, 0.0), &[0.015, 0.08, 0.02]);
+        assert!(bar(0.2).graspable && !bar(0.3).graspable && (bar(0.2).held_width - 0.03).abs() < 1e-6);
         assert!(at(0.0, std::f32::consts::FRAC_PI_2).graspable, "a cube is square every 90°");
     }
 }

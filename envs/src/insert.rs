@@ -396,7 +396,7 @@ impl Insert {
             let g = arm::grip(&next.rot(), &next.pos, &s.cube, &Self::cube_rot(s), &half);
             if cmd.close && s.arm.held == 0 && g.graspable && s.arm.width >= g.width && next.width <= g.width {
                 next.held = 1;
-                next.width = g.width;
+                next.width = g.held_width;
                 s.grasp = [0.0, g.local[1], g.local[2]];
                 s.cube = add(&next.pos, &mul(&next.rot(), &s.grasp));
                 s.cube_yaw = next.yaw;

@@ -2,11 +2,13 @@
 
 pub mod arm;
 pub mod drawer;
+pub mod handover;
 pub mod insert;
 pub mod nav;
 pub mod pendulum;
 
 pub use drawer::Drawer;
+pub use handover::Handover;
 pub use insert::Insert;
 pub use nav::Nav;
 pub use pendulum::Pendulum;
@@ -14,7 +16,7 @@ pub use pendulum::Pendulum;
 use wgrl_engine::{Backend, BatchEnv, EnvSpec, Error, VecEnv};
 
 /// Names of every environment, as the CLI takes them.
-pub const NAMES: &[&str] = &["pendulum", "nav", "insert-top", "insert-side", "drawer"];
+pub const NAMES: &[&str] = &["pendulum", "nav", "insert-top", "insert-side", "drawer", "handover"];
 
 /// The spec of the named env.
 pub fn spec(name: &str) -> Result<&'static EnvSpec, Error> {
@@ -24,6 +26,7 @@ pub fn spec(name: &str) -> Result<&'static EnvSpec, Error> {
         "insert-top" => Ok(&insert::SPEC_TOP),
         "insert-side" => Ok(&insert::SPEC_SIDE),
         "drawer" => Ok(&drawer::SPEC),
+        "handover" => Ok(&handover::SPEC),
         _ => Err(unknown(name)),
     }
 }
@@ -41,6 +44,7 @@ pub fn wgsl(name: &str) -> Result<&'static str, Error> {
         "insert-top" => Insert::top().wgsl(),
         "insert-side" => Insert::side().wgsl(),
         "drawer" => Drawer::default().wgsl(),
+        "handover" => Handover::default().wgsl(),
         _ => return Err(unknown(name)),
     })
 }
@@ -53,6 +57,7 @@ pub fn make(name: &str, num_envs: usize, seed: u32, backend: Backend) -> Result<
         "insert-top" => Box::new(VecEnv::new(Insert::top(), num_envs, seed, backend)?),
         "insert-side" => Box::new(VecEnv::new(Insert::side(), num_envs, seed, backend)?),
         "drawer" => Box::new(VecEnv::new(Drawer::default(), num_envs, seed, backend)?),
+        "handover" => Box::new(VecEnv::new(Handover::default(), num_envs, seed, backend)?),
         _ => return Err(unknown(name)),
     })
 }

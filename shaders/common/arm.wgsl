@@ -14,7 +14,7 @@ const ARM_YAW_LIMIT: f32 = 1.6;
 const ARM_PITCH_LO: f32 = 0.0;
 const ARM_PITCH_HI: f32 = 1.2;
 const ARM_CENTRE_TOL: f32 = 0.008;
-const ARM_SQUARE_TOL: f32 = 1.25;
+const ARM_SQUARE_COS: f32 = 0.970;
 const ARM_FINGER_HALF_WIDTH: f32 = 0.012;
 const ARM_FINGER_LENGTH: f32 = 0.04;
 const FRAC_PI_2: f32 = 1.57079632679490;
@@ -38,6 +38,7 @@ struct Command {
 struct Grip {
     local: vec3<f32>,
     width: f32,
+    held_width: f32,
     graspable: bool,
 }
 
@@ -105,10 +106,22 @@ fn grip(arm_r: mat3x3<f32>, tcp: vec3<f32>, pos: vec3<f32>, r: mat3x3<f32>, half
     let local = transpose(arm_r) * (pos - tcp);
     let rel = transpose(arm_r) * r;
     let extent = extent_along(rel, half, 0u);
-    let square = extent <= ARM_SQUARE_TOL * min(min(half.x, half.y), half.z);
+    let c0 = abs(rel[0][0]);
+    let c1 = abs(rel[1][0]);
+    let c2 = abs(rel[2][0]);
+    var cos_skew = c2;
+    var across = half.z;
+    if c0 >= c1 && c0 >= c2 {
+        cos_skew = c0;
+        across = half.x;
+    } else if c1 >= c2 {
+        cos_skew = c1;
+        across = half.y;
+    }
+    let square = cos_skew >= ARM_SQUARE_COS;
     let between = abs(local.x) <= ARM_CENTRE_TOL && abs(local.y) <= ARM_FINGER_HALF_WIDTH + extent_along(rel, half, 1u)
         && local.z >= -extent_along(rel, half, 2u) && local.z <= ARM_FINGER_LENGTH;
-    return Grip(local, 2.0 * extent, square && between);
+    return Grip(local, 2.0 * extent, 2.0 * across, square && between);
 }
 
 // Half extents along the frame's axes of a cube of half size h with rotation rel in it.

@@ -200,7 +200,7 @@ fn substep(s: ptr<function, State>, cmd: Command, h: f32) -> f32 {
         let g = grip(arm_rot(next), v3(next.pos), v3((*s).cube), cube_rot(*s), half);
         if cmd.close && arm.held == 0u && g.graspable && arm.width >= g.width && next.width <= g.width {
             next.held = 1u;
-            next.width = g.width;
+            next.width = g.held_width;
             let local = vec3<f32>(0.0, g.local.y, g.local.z);
             (*s).grasp = a3(local);
             (*s).cube = a3(v3(next.pos) + arm_rot(next) * local);
