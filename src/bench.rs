@@ -49,6 +49,9 @@ struct Record {
     env_steps_per_sec: f64,
     startup_seconds: f64,
     policy: String,
+    /// Episodes finished during the run (warm-up included), and the share that succeeded.
+    episodes: u64,
+    success_rate: Option<f64>,
     mode: String,
 }
 
@@ -69,15 +72,15 @@ pub fn run(args: Args, process_start: Instant) -> Result<()> {
         bail!("--num-envs: batch sizes must be at least 1");
     }
     println!(
-        "{:<10} {:<4} {:<34} {:>9} {:>9} {:>8} {:>14} {:>9}  mode",
-        "env", "back", "adapter", "num_envs", "steps", "seconds", "env-steps/s", "startup"
+        "{:<11} {:<4} {:<34} {:>9} {:>9} {:>8} {:>14} {:>9} {:>9} {:>8}  mode",
+        "env", "back", "adapter", "num_envs", "steps", "seconds", "env-steps/s", "startup", "episodes", "success"
     );
     let mut records = Vec::new();
     for name in envs {
         for &n in &args.num_envs {
             let r = bench_one(name, n, &args, backend, policy, ready)?;
             println!(
-                "{:<10} {:<4} {:<34} {:>9} {:>9} {:>8.3} {:>14.4e} {:>9.3}  {}",
+                "{:<11} {:<4} {:<34} {:>9} {:>9} {:>8.3} {:>14.4e} {:>9.3} {:>9} {:>8}  {}",
                 r.env,
                 r.backend,
                 truncate(&r.adapter, 34),
@@ -86,6 +89,8 @@ pub fn run(args: Args, process_start: Instant) -> Result<()> {
                 r.seconds,
                 r.env_steps_per_sec,
                 r.startup_seconds,
+                r.episodes,
+                r.success_rate.map_or("-".to_string(), |x| format!("{x:.3}")),
                 r.mode
             );
             records.push(r);
@@ -156,6 +161,10 @@ fn bench_one(name: &str, n: usize, args: &Args, backend: Backend, policy: Policy
     env.sync()?;
     let seconds = start.elapsed().as_secs_f64();
     bar.finish_and_clear();
+    // One readback of the per-env episode counters, after the clock stopped.
+    let counters = &env.outputs()?.episodes;
+    let episodes: u64 = counters.iter().map(|e| e.index as u64).sum();
+    let successes: u64 = counters.iter().map(|e| e.successes as u64).sum();
     Ok(Record {
         env: name.to_string(),
         backend: backend.name().to_string(),
@@ -166,6 +175,8 @@ fn bench_one(name: &str, n: usize, args: &Args, backend: Backend, policy: Policy
         env_steps_per_sec: (steps as f64 * n as f64) / seconds,
         startup_seconds: startup.as_secs_f64(),
         policy: args.policy.clone(),
+        episodes,
+        success_rate: (episodes > 0).then(|| successes as f64 / episodes as f64),
         mode,
     })
 }

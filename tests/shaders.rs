@@ -68,7 +68,12 @@ macro_rules! offsets {
 fn runtime_structs_match_rust() {
     use wgrl_engine::Episode;
     let m = kernel(&wgrl_envs::Pendulum::default());
-    same_layout(&m, "Episode", size_of::<Episode>(), offsets!(Episode; index, length, ret, final_length, final_return));
+    same_layout(
+        &m,
+        "Episode",
+        size_of::<Episode>(),
+        offsets!(Episode; index, length, ret, final_length, final_return, successes),
+    );
 }
 
 #[test]

@@ -1,7 +1,7 @@
 //! The CPU backend: envs stored in blocks of `LANES` (structure of arrays within a block),
 //! blocks stepped in parallel on the engine's worker pool. Nothing is allocated per step.
 
-use crate::env::{load_lane, store_lane, Block, Env, FLAG_TERMINATED, FLAG_TRUNCATED, LANES};
+use crate::env::{load_lane, store_lane, Block, Env, FLAG_SUCCESS, FLAG_TERMINATED, FLAG_TRUNCATED, LANES};
 use crate::math::clip;
 use crate::pool::Pool;
 use crate::rng::{Draws, STREAM_EXPERT, STREAM_POLICY};
@@ -241,6 +241,7 @@ fn block_pass<E: Env>(job: BlockJob<'_, E>) {
         let e = &mut episodes[l];
         e.final_length = e.length;
         e.final_return = e.ret;
+        e.successes += (flags[l] & FLAG_SUCCESS != 0) as u32;
         e.index += 1;
         e.length = 0;
         e.ret = 0.0;

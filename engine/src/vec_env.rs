@@ -28,6 +28,8 @@ pub struct Episode {
     pub final_length: u32,
     /// Return of the last finished episode.
     pub final_return: f32,
+    /// Finished episodes that ended in success, since the last host reset.
+    pub successes: u32,
 }
 
 /// Actions chosen by the runtime itself, next to the simulation (no host round trip).

@@ -161,7 +161,8 @@ fn resource_int(t: &Tensor<1, Int>) -> Resource {
     resource_of(t.clone().try_into_primitive::<burn::backend::Wgpu>().expect("tensor on burn's wgpu device"))
 }
 
-/// 4-byte words of the engine's `Episode` record (index, length, ret, final_length, final_return).
+/// 4-byte words of the engine's `Episode` record (index, length, ret, final_length, final_return,
+/// successes).
 const EPISODE_WORDS: usize = std::mem::size_of::<wgrl_engine::Episode>() / 4;
 /// Column of `final_return` in it.
 const FINAL_RETURN: usize = std::mem::offset_of!(wgrl_engine::Episode, final_return) / 4;

@@ -35,6 +35,7 @@ struct Episode {
     ret: f32,
     final_length: u32,
     final_return: f32,
+    successes: u32,
 }
 
 struct StepResult {
@@ -121,6 +122,7 @@ fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
         }
         e.final_length = e.length;
         e.final_return = e.ret;
+        e.successes = e.successes + select(0u, 1u, (f & FLAG_SUCCESS) != 0u);
         e.index = e.index + 1u;
         e.length = 0u;
         e.ret = 0.0;
