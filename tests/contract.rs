@@ -438,3 +438,38 @@ fn every_named_env_has_a_spec_and_makes_a_batch() {
     }
     assert!(wgrl_envs::spec("cartpole").unwrap_err().to_string().contains("unknown env 'cartpole'"));
 }
+
+#[test]
+fn every_env_describes_its_scene() {
+    use wgrl_engine::Shape;
+    for name in wgrl_envs::NAMES {
+        let mut v = wgrl_envs::make(name, 8, 3, Backend::Cpu).unwrap();
+        v.step_policy(Policy::Expert { noise: 0.0 }, 20).unwrap();
+        let scenes = v.scenes().unwrap();
+        assert_eq!(scenes.len(), 8);
+        for scene in &scenes {
+            assert!(scene.len() >= 3, "{name}: {} primitives", scene.len());
+            for p in scene {
+                let sizes: Vec<f32> = match &p.shape {
+                    Shape::Cuboid { half } => half.to_vec(),
+                    Shape::Sphere { radius } => vec![*radius],
+                    Shape::Cylinder { radius, half_height } | Shape::Capsule { radius, half_height } => {
+                        vec![*radius, *half_height]
+                    }
+                    Shape::Polyline { points, radius } => points.iter().flatten().copied().chain([*radius]).collect(),
+                };
+                assert!(sizes.iter().all(|x| x.is_finite() && *x >= 0.0), "{name}: bad size in {p:?}");
+                assert!(p.pos.iter().chain(&p.rot).all(|x| x.is_finite()), "{name}: {p:?}");
+                assert!((p.rot.iter().map(|x| x * x).sum::<f32>() - 1.0).abs() < 1e-4, "{name}: rotation not unit");
+                assert!(p.color.iter().all(|c| (0.0..=1.0).contains(c)));
+            }
+        }
+        // The scene follows the state: after more steps it changes.
+        v.step_policy(Policy::Random, 5).unwrap();
+        assert_ne!(v.scenes().unwrap(), scenes, "{name}: scene does not follow the state");
+        let words = v.state_words().unwrap();
+        let w = v.spec().state_words();
+        assert_eq!(v.scene_of(&words[..w]).unwrap(), v.scenes().unwrap()[0]);
+        assert!(v.scene_of(&words[..w - 1]).unwrap_err().to_string().contains("words given"));
+    }
+}

@@ -62,6 +62,8 @@ pub trait Env: Send + Sync + 'static {
     fn step_block(&self, block: Block<'_>);
     /// The scripted expert's action for a state; `noise` scales Gaussian action noise.
     fn expert(&self, state: &Self::State, noise: f32, draws: &mut Draws, action: &mut [f32]);
+    /// What the state looks like, as primitives appended to `out` (for rendering and logs).
+    fn scene(&self, state: &Self::State, out: &mut Vec<crate::scene::Primitive>);
 }
 
 /// Lane `l` of a block's field-major state words, as a state value.

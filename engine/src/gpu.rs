@@ -406,6 +406,9 @@ fn env_expert(s: State, noise: f32, r: ptr<function, Rng>) -> array<f32, ACT_DIM
             unreachable!("GPU only")
         }
         fn expert(&self, _: &TinyState, _: f32, _: &mut crate::rng::Draws, _: &mut [f32]) {}
+        fn scene(&self, s: &TinyState, out: &mut Vec<crate::Primitive>) {
+            out.push(crate::Primitive::sphere([s.x, 0.0, 0.0], 0.1, [1.0; 4]));
+        }
     }
 
     /// Actions that reach the kernel from a device buffer (a learner's, not checked on the host)

@@ -11,6 +11,7 @@ use crate::backend::Backend;
 use crate::cpu::CpuRuntime;
 use crate::env::{Env, FLAG_SUCCESS, FLAG_TERMINATED, FLAG_TRUNCATED};
 use crate::gpu::{GpuBuffers, GpuRuntime};
+use crate::scene::Primitive;
 use crate::spec::EnvSpec;
 use crate::Error;
 
@@ -222,6 +223,10 @@ pub trait BatchEnv {
     /// Every env's state as 4-byte words, `[N, state_words]`.
     fn state_words(&mut self) -> Result<Vec<u32>, Error>;
     fn set_state_words(&mut self, words: &[u32]) -> Result<(), Error>;
+    /// The scene of every env's current state (on the GPU, one readback of the states).
+    fn scenes(&mut self) -> Result<Vec<Vec<Primitive>>, Error>;
+    /// The scene of one state given as its words (a recorded or hand-made state).
+    fn scene_of(&self, words: &[u32]) -> Result<Vec<Primitive>, Error>;
 }
 
 impl<E: Env> BatchEnv for VecEnv<E> {
@@ -299,5 +304,29 @@ impl<E: Env> BatchEnv for VecEnv<E> {
         }
         let states: Vec<E::State> = bytemuck::pod_collect_to_vec(words);
         self.set_state(&states)
+    }
+    fn scenes(&mut self) -> Result<Vec<Vec<Primitive>>, Error> {
+        Ok(self
+            .get_state()?
+            .iter()
+            .map(|st| {
+                let mut out = Vec::new();
+                self.env.scene(st, &mut out);
+                out
+            })
+            .collect())
+    }
+    fn scene_of(&self, words: &[u32]) -> Result<Vec<Primitive>, Error> {
+        let w = self.env.spec().state_words();
+        if words.len() != w {
+            return Err(Error::Invalid {
+                field: "state".into(),
+                reason: format!("{} words given, {} has {w}", words.len(), self.env.spec().name),
+            });
+        }
+        let state: E::State = bytemuck::pod_read_unaligned(bytemuck::cast_slice(words));
+        let mut out = Vec::new();
+        self.env.scene(&state, &mut out);
+        Ok(out)
     }
 }

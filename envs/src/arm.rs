@@ -275,6 +275,21 @@ pub fn nearest_half(a: f32, near: f32) -> f32 {
     a - h * wgrl_engine::math::floor((a - near) / h + 0.5)
 }
 
+/// The gripper as primitives: two fingers at the current width and the palm above them.
+pub fn scene(arm: &Arm, color: [f32; 4], out: &mut Vec<wgrl_engine::Primitive>) {
+    use wgrl_engine::{scene, Primitive};
+    let r = arm.rot();
+    let q = scene::yaw_pitch(arm.yaw, arm.pitch);
+    let (x, z) = ([r[0][0], r[1][0], r[2][0]], [r[0][2], r[1][2], r[2][2]]);
+    let finger = [0.004, FINGER_HALF_WIDTH, 0.5 * FINGER_LENGTH];
+    for side in [-1.0, 1.0] {
+        let c = add(&add(&arm.pos, &scale(&x, side * (0.5 * arm.width + finger[0]))), &scale(&z, finger[2]));
+        out.push(Primitive::cuboid(c, q, finger, color));
+    }
+    let palm = [0.5 * WIDTH_OPEN + 2.0 * finger[0], FINGER_HALF_WIDTH + 0.004, 0.01];
+    out.push(Primitive::cuboid(add(&arm.pos, &scale(&z, FINGER_LENGTH + palm[2])), q, palm, color));
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

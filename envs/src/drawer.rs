@@ -31,7 +31,8 @@
 use crate::arm::{self, add, dot, mul_tm, nearest_half, norm, rot, scale, sub, Arm, Command, V3};
 use wgrl_engine::math::{clip, sincos};
 use wgrl_engine::rng::Draws;
-use wgrl_engine::{step_lanes, ActionBound, Block, Env, EnvSpec, StateField, StepResult};
+use wgrl_engine::scene::{self, colors, IDENTITY};
+use wgrl_engine::{step_lanes, ActionBound, Block, Env, EnvSpec, Primitive, StateField, StepResult};
 
 pub const SUBSTEPS: u32 = 4;
 /// The handle stands this far out from the drawer's front (m).
@@ -506,5 +507,30 @@ impl Env for Drawer {
         }
         action[3] = clip((yaw - a.yaw) * (5.0 / arm::ROT_RATE), -1.0, 1.0) + noise * d.normal();
         action[4] = if close { 1.0 } else { -1.0 } + noise * d.normal();
+    }
+
+    /// The table, the cabinet behind the drawer's front, the drawer (its front and the part of
+    /// its tray that is out), the handle bar and the gripper.
+    fn scene(&self, s: &State, out: &mut Vec<Primitive>) {
+        out.push(Primitive::cuboid([0.0, 0.0, -0.02], IDENTITY, [0.4, 0.4, 0.02], colors::TABLE));
+        let (outward, _) = axes(s);
+        let q = scene::yaw_pitch(s.yaw, 0.0);
+        let depth = 0.25;
+        let cabinet = add(&s.front, &scale(&outward, -0.5 * depth - 0.012));
+        out.push(Primitive::cuboid(cabinet, q, [0.5 * depth, 0.14, 0.09], colors::FIXTURE));
+        let front = add(&s.front, &scale(&outward, s.opening));
+        out.push(Primitive::cuboid(front, q, [0.01, 0.12, 0.05], colors::OBJECT));
+        if s.opening > 0.0 {
+            let tray = add(&s.front, &scale(&outward, 0.5 * s.opening - 0.01));
+            out.push(Primitive::cuboid(
+                [tray[0], tray[1], tray[2] - 0.01],
+                q,
+                [0.5 * s.opening, 0.11, 0.035],
+                colors::OBJECT,
+            ));
+        }
+        let along_bar = scene::compose(q, scene::about_x(-std::f32::consts::FRAC_PI_2));
+        out.push(Primitive::cylinder(handle(s, s.opening), along_bar, s.handle_r, s.handle_half, colors::FIXTURE));
+        arm::scene(&s.arm, colors::ROBOT, out);
     }
 }

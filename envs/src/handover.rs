@@ -29,7 +29,8 @@
 use crate::arm::{self, add, mul, mul_t, mul_tm, nearest_half, norm, rot, scale, sub, Arm, Command, V3};
 use wgrl_engine::math::clip;
 use wgrl_engine::rng::Draws;
-use wgrl_engine::{step_lanes, ActionBound, Block, Env, EnvSpec, StateField, StepResult};
+use wgrl_engine::scene::{self, colors, IDENTITY};
+use wgrl_engine::{step_lanes, ActionBound, Block, Env, EnvSpec, Primitive, StateField, StepResult};
 
 pub const SUBSTEPS: u32 = 2;
 pub const GRAVITY: f32 = 9.81;
@@ -599,5 +600,14 @@ impl Env for Handover {
         }
         Self::drive_to(&s.a, &ga.0, ga.1, ga.2, noise, d, &mut action[0..5]);
         Self::drive_to(&s.b, &gb.0, gb.1, gb.2, noise, d, &mut action[5..10]);
+    }
+
+    /// The table, the target zone (a green disc), the bar and both grippers (A blue, B green).
+    fn scene(&self, s: &State, out: &mut Vec<Primitive>) {
+        out.push(Primitive::cuboid([0.0, 0.0, -0.02], IDENTITY, [0.4, 0.4, 0.02], colors::TABLE));
+        out.push(Primitive::cylinder([s.zone[0], s.zone[1], 0.001], IDENTITY, s.zone_r, 0.001, colors::GOAL));
+        out.push(Primitive::cuboid(s.bar, scene::yaw_pitch(s.bar_yaw, 0.0), s.half, colors::OBJECT));
+        arm::scene(&s.a, colors::ROBOT, out);
+        arm::scene(&s.b, colors::ROBOT_B, out);
     }
 }

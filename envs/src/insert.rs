@@ -34,7 +34,8 @@ use crate::arm::{
 };
 use wgrl_engine::math::clip;
 use wgrl_engine::rng::Draws;
-use wgrl_engine::{step_lanes, ActionBound, Block, Env, EnvSpec, StateField, StepResult};
+use wgrl_engine::scene::{self, colors, IDENTITY};
+use wgrl_engine::{step_lanes, ActionBound, Block, Env, EnvSpec, Primitive, StateField, StepResult};
 
 /// A margin so that a state resting exactly on a contact (where the last step clamped it) is
 /// classified the same way by both backends.
@@ -683,5 +684,28 @@ impl Env for Insert {
         }
         action[ky] = clip((yaw - a.yaw) * rot_gain, -1.0, 1.0) + noise * d.normal();
         action[kg] = if close { 1.0 } else { -1.0 } + noise * d.normal();
+    }
+
+    /// The table, the container (four walls round the hole and its bottom, in the hole's
+    /// frame), the cube and the gripper.
+    fn scene(&self, s: &State, out: &mut Vec<Primitive>) {
+        out.push(Primitive::cuboid([0.0, 0.0, -0.02], IDENTITY, [0.4, 0.4, 0.02], colors::TABLE));
+        let (rh, q) = (Self::hole_rot(s), scene::yaw_pitch(s.hole_yaw, s.tilt));
+        let (w, b, depth) = (s.cube_half + s.clearance, BLOCK_HALF, s.hole_depth);
+        let body = depth + BODY_EXTRA;
+        let wall = 0.5 * (b - w);
+        let parts = [
+            ([w + wall, 0.0, -0.5 * body], [wall, b, 0.5 * body]),
+            ([-w - wall, 0.0, -0.5 * body], [wall, b, 0.5 * body]),
+            ([0.0, w + wall, -0.5 * body], [w, wall, 0.5 * body]),
+            ([0.0, -w - wall, -0.5 * body], [w, wall, 0.5 * body]),
+            ([0.0, 0.0, -0.5 * (depth + body)], [w, w, 0.5 * (body - depth)]),
+        ];
+        for (centre, half) in parts {
+            out.push(Primitive::cuboid(add(&s.hole, &mul(&rh, &centre)), q, half, colors::FIXTURE));
+        }
+        let cube = scene::yaw_pitch(s.cube_yaw, s.cube_pitch);
+        out.push(Primitive::cuboid(s.cube, cube, [s.cube_half; 3], colors::OBJECT));
+        arm::scene(&s.arm, colors::ROBOT, out);
     }
 }

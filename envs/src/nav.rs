@@ -24,7 +24,8 @@ use parry2d::query::{PointQuery, Ray, RayCast};
 use parry2d::shape::{Ball, Cuboid};
 use wgrl_engine::math::{angle_normalize, clip, sincos};
 use wgrl_engine::rng::Draws;
-use wgrl_engine::{step_lanes, ActionBound, Block, Env, EnvSpec, StateField, StepResult};
+use wgrl_engine::scene::{self, colors, IDENTITY};
+use wgrl_engine::{step_lanes, ActionBound, Block, Env, EnvSpec, Primitive, StateField, StepResult};
 
 pub const RAYS: usize = 16;
 pub const MAX_OBSTACLES: usize = 8;
@@ -567,5 +568,48 @@ impl Env for Nav {
         };
         action[0] = v + noise * (V_MAX - V_MIN) * 0.5 * d.normal();
         action[1] = w + noise * W_MAX * d.normal();
+    }
+
+    /// The arena's floor and walls, obstacles (0.5 m tall), keepout zones (flat, red), the goal
+    /// pose (a green disc and an arrow) and the robot (a disc with a heading marker).
+    fn scene(&self, s: &State, out: &mut Vec<Primitive>) {
+        let p = &self.params;
+        let a = p.arena_half;
+        out.push(Primitive::cuboid([0.0, 0.0, -0.01], IDENTITY, [a, a, 0.01], colors::FLOOR));
+        for (x, y, hx, hy) in
+            [(a + 0.05, 0.0, 0.05, a), (-a - 0.05, 0.0, 0.05, a), (0.0, a + 0.05, a, 0.05), (0.0, -a - 0.05, a, 0.05)]
+        {
+            out.push(Primitive::cuboid([x, y, 0.15], IDENTITY, [hx, hy, 0.15], colors::FIXTURE));
+        }
+        for k in 0..MAX_OBSTACLES {
+            let at = [s.ob_x[k], s.ob_y[k], 0.25];
+            match s.ob_kind[k] {
+                KIND_CIRCLE => out.push(Primitive::cylinder(at, IDENTITY, s.ob_a[k], 0.25, colors::FIXTURE)),
+                KIND_BOX => {
+                    let q = scene::yaw_pitch(s.ob_s[k].atan2(s.ob_c[k]), 0.0);
+                    out.push(Primitive::cuboid(at, q, [s.ob_a[k], s.ob_b[k], 0.25], colors::FIXTURE));
+                }
+                _ => {}
+            }
+        }
+        for z in 0..KEEPOUTS {
+            if s.keep_r[z] > 0.0 {
+                out.push(Primitive::cylinder(
+                    [s.keep_x[z], s.keep_y[z], 0.002],
+                    IDENTITY,
+                    s.keep_r[z],
+                    0.002,
+                    colors::KEEPOUT,
+                ));
+            }
+        }
+        let (gs, gc) = sincos(s.goal_heading);
+        out.push(Primitive::cylinder([s.goal_x, s.goal_y, 0.003], IDENTITY, p.goal_radius, 0.003, colors::GOAL));
+        let arrow = [s.goal_x + 0.3 * gc, s.goal_y + 0.3 * gs, 0.01];
+        out.push(Primitive::cuboid(arrow, scene::yaw_pitch(s.goal_heading, 0.0), [0.3, 0.04, 0.01], colors::GOAL));
+        let (hs, hc) = sincos(s.heading);
+        out.push(Primitive::cylinder([s.x, s.y, 0.1], IDENTITY, p.robot_radius, 0.1, colors::ROBOT));
+        let nose = [s.x + 0.12 * hc, s.y + 0.12 * hs, 0.22];
+        out.push(Primitive::cuboid(nose, scene::yaw_pitch(s.heading, 0.0), [0.08, 0.03, 0.02], colors::OBJECT));
     }
 }

@@ -9,7 +9,8 @@
 
 use wgrl_engine::math::{angle_normalize, clip, sin, sincos};
 use wgrl_engine::rng::Draws;
-use wgrl_engine::{ActionBound, Block, Env, EnvSpec, StateField};
+use wgrl_engine::scene::{self, colors};
+use wgrl_engine::{ActionBound, Block, Env, EnvSpec, Primitive, StateField};
 
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
@@ -129,5 +130,17 @@ impl Env for Pendulum {
             p.max_torque * pump.signum()
         };
         action[0] = clip(u + noise * p.max_torque * d.normal(), -p.max_torque, p.max_torque);
+    }
+
+    /// A rod of length l from a pivot 1.2 m up, swinging in the x-z plane (θ = 0 upright).
+    fn scene(&self, s: &State, out: &mut Vec<Primitive>) {
+        let l = self.params.l;
+        let (sn, cs) = sincos(s.theta);
+        let pivot = [0.0, 0.0, 1.2];
+        let dir = [-sn, 0.0, cs];
+        let at = |t: f32| [pivot[0] + dir[0] * t, pivot[1], pivot[2] + dir[2] * t];
+        out.push(Primitive::capsule(at(0.5 * l), scene::about_y(-s.theta), 0.04, 0.5 * l, colors::ROBOT));
+        out.push(Primitive::sphere(pivot, 0.06, colors::FIXTURE));
+        out.push(Primitive::sphere(at(l), 0.08, colors::OBJECT));
     }
 }
