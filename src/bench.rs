@@ -33,6 +33,13 @@ pub struct Args {
     noise: f32,
     #[arg(long, default_value_t = 0)]
     seed: u32,
+    /// Also render every env every step at this size (WxH), one submit per step, and count
+    /// rendered env-frames (needs a wgpu adapter; the simulation runs on --backend).
+    #[arg(long)]
+    render: Option<String>,
+    /// Camera for --render: third or wrist.
+    #[arg(long, default_value = "third")]
+    camera: String,
     /// Also write the records as a JSON array here.
     #[arg(long)]
     json: Option<std::path::PathBuf>,
@@ -113,13 +120,26 @@ fn bench_one(name: &str, n: usize, args: &Args, backend: Backend, policy: Policy
     env.step_policy(policy, 1)?;
     env.sync()?;
     let startup = ready + t0.elapsed();
-    let per_call = match backend {
-        Backend::Gpu(_) => STEPS_PER_SUBMIT,
-        Backend::Cpu => 1,
+    let view: wgrl_engine::View = args.camera.parse()?;
+    let mut renderer = match &args.render {
+        Some(size) => {
+            let (w, h) = size
+                .split_once('x')
+                .and_then(|(a, b)| Some((a.parse::<u32>().ok()?, b.parse::<u32>().ok()?)))
+                .with_context(|| format!("--render {size}: expected WxH"))?;
+            Some(wgrl_engine::render::Renderer::new(wgrl_engine::GpuContext::get()?, w, h, n)?)
+        }
+        None => None,
     };
-    let mode = match backend {
-        Backend::Gpu(_) => format!("{per_call} steps per submit, policy on device"),
-        Backend::Cpu => "policy in the step pass".to_string(),
+    // Rendering looks at every step; the simulation alone runs many steps per GPU submit.
+    let per_call = match backend {
+        Backend::Gpu(_) if renderer.is_none() => STEPS_PER_SUBMIT,
+        _ => 1,
+    };
+    let mode = match (&args.render, backend) {
+        (Some(size), _) => format!("rendered {size} every step, one submit per frame"),
+        (None, Backend::Gpu(_)) => format!("{per_call} steps per submit, policy on device"),
+        (None, Backend::Cpu) => "policy in the step pass".to_string(),
     };
     let bar = indicatif::ProgressBar::hidden();
     let start = Instant::now();
@@ -134,6 +154,12 @@ fn bench_one(name: &str, n: usize, args: &Args, backend: Backend, policy: Policy
             Some(total) => per_call.min(total - steps),
             None => per_call,
         };
+        if let Some(r) = &mut renderer {
+            let scenes = env.scenes()?;
+            let cameras: Option<Vec<_>> = env.cameras(view)?.into_iter().collect();
+            let cameras = cameras.with_context(|| format!("{name} has no {view:?} camera"))?;
+            r.render(&scenes, &cameras)?;
+        }
         env.step_policy(policy, chunk as u32)?;
         if per_call > 1 {
             // Wait for each GPU submit, so the clock sees the device's progress.

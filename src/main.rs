@@ -4,6 +4,7 @@ mod bench;
 mod collect;
 mod dataset;
 mod info;
+mod render;
 mod replay;
 mod train;
 
@@ -32,6 +33,8 @@ enum Command {
     Replay(replay::Args),
     /// Records complete episodes of a policy to an MCAP file.
     Collect(collect::Args),
+    /// Renders episodes offscreen to GIF, PNG frames or MCAP images.
+    Render(render::Args),
     /// Looks into episode datasets.
     #[command(subcommand)]
     Dataset(dataset::Command),
@@ -62,6 +65,7 @@ fn main() -> ExitCode {
         Command::Bench(a) => bench::run(a, started),
         Command::Replay(a) => replay::run(a),
         Command::Collect(a) => collect::run(a),
+        Command::Render(a) => render::run(a),
         Command::Dataset(c) => dataset::run(c),
         Command::Train(a) => train::train(a),
         Command::Eval(a) => train::eval(a),

@@ -16,7 +16,7 @@ fn kernel<E: Env>(env: &E) -> naga::Module {
 #[test]
 fn every_wgsl_file_validates() {
     let mut seen = 0;
-    for dir in ["common", "envs"] {
+    for dir in ["common", "envs", "render"] {
         for entry in std::fs::read_dir(format!("{SHADERS}/{dir}")).unwrap() {
             let path = entry.unwrap().path();
             let name = path.file_stem().unwrap().to_str().unwrap().to_string();

@@ -64,6 +64,8 @@ pub trait Env: Send + Sync + 'static {
     fn expert(&self, state: &Self::State, noise: f32, draws: &mut Draws, action: &mut [f32]);
     /// What the state looks like, as primitives appended to `out` (for rendering and logs).
     fn scene(&self, state: &Self::State, out: &mut Vec<crate::scene::Primitive>);
+    /// The camera of `view` for a state; `None` where the env has no such camera.
+    fn camera(&self, state: &Self::State, view: crate::scene::View) -> Option<crate::scene::Camera>;
 }
 
 /// Lane `l` of a block's field-major state words, as a state value.

@@ -409,6 +409,9 @@ fn env_expert(s: State, noise: f32, r: ptr<function, Rng>) -> array<f32, ACT_DIM
         fn scene(&self, s: &TinyState, out: &mut Vec<crate::Primitive>) {
             out.push(crate::Primitive::sphere([s.x, 0.0, 0.0], 0.1, [1.0; 4]));
         }
+        fn camera(&self, _: &TinyState, _: crate::scene::View) -> Option<crate::scene::Camera> {
+            None
+        }
     }
 
     /// Actions that reach the kernel from a device buffer (a learner's, not checked on the host)

@@ -8,6 +8,7 @@
 //!   `final_obs`, `terminated` vs `truncated`, and per-episode return, length and success.
 //! - [`rng`]: the counter-based RNG, bit-identical on both backends.
 //! - [`shader`]: WGSL composition (`#import`) and naga validation.
+//! - [`render`]: offscreen rendering of scenes, a batch of envs per submit into a tiled atlas.
 //! - [`scene`]: scene descriptions (coloured primitives with poses) for rendering and logs.
 
 pub mod backend;
@@ -17,6 +18,7 @@ mod error;
 mod gpu;
 pub mod math;
 mod pool;
+pub mod render;
 pub mod rng;
 pub mod scene;
 pub mod shader;
@@ -30,7 +32,7 @@ pub use env::{
 };
 pub use error::Error;
 pub use gpu::{env_kernel, GpuBuffers};
-pub use scene::{Primitive, Shape};
+pub use scene::{Camera, Primitive, Shape, View};
 pub use spec::{ActionBound, EnvSpec, FieldKind, StateField};
 pub use vec_env::{BatchEnv, Episode, Outputs, Policy, VecEnv};
 

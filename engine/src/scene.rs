@@ -90,6 +90,85 @@ impl Primitive {
     }
 }
 
+/// Which camera to look through: the env's fixed third-person view, or one on the gripper (the
+/// manipulation paper's wrist camera; arm envs only).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum View {
+    Third,
+    Wrist,
+}
+
+impl std::str::FromStr for View {
+    type Err = crate::Error;
+    fn from_str(s: &str) -> Result<Self, crate::Error> {
+        match s {
+            "third" => Ok(View::Third),
+            "wrist" => Ok(View::Wrist),
+            _ => Err(crate::Error::Invalid { field: "camera".into(), reason: format!("'{s}' is not third or wrist") }),
+        }
+    }
+}
+
+/// A pinhole camera.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Camera {
+    pub eye: [f32; 3],
+    pub target: [f32; 3],
+    pub up: [f32; 3],
+    /// Vertical field of view (rad).
+    pub fov_y: f32,
+}
+
+fn sub3(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+}
+fn dot3(a: [f32; 3], b: [f32; 3]) -> f32 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+fn unit(a: [f32; 3]) -> [f32; 3] {
+    let n = dot3(a, a).sqrt();
+    [a[0] / n, a[1] / n, a[2] / n]
+}
+
+impl Camera {
+    /// Looking from `eye` at `target`, z up, 50° field of view.
+    pub fn looking(eye: [f32; 3], target: [f32; 3]) -> Self {
+        Self { eye, target, up: [0.0, 0.0, 1.0], fov_y: 50f32.to_radians() }
+    }
+
+    /// The view-projection matrix for WebGPU clip space (depth in [0, 1]), column-major.
+    pub fn view_proj(&self, aspect: f32) -> [[f32; 4]; 4] {
+        let (near, far) = (0.01f32, 50.0f32);
+        let fwd = unit(sub3(self.target, self.eye));
+        let side = unit(cross(fwd, self.up));
+        let up = cross(side, fwd);
+        let e = self.eye;
+        let view = [
+            [side[0], up[0], -fwd[0], 0.0],
+            [side[1], up[1], -fwd[1], 0.0],
+            [side[2], up[2], -fwd[2], 0.0],
+            [-dot3(side, e), -dot3(up, e), dot3(fwd, e), 1.0],
+        ];
+        let f = 1.0 / (0.5 * self.fov_y).tan();
+        let proj = [
+            [f / aspect, 0.0, 0.0, 0.0],
+            [0.0, f, 0.0, 0.0],
+            [0.0, 0.0, far / (near - far), -1.0],
+            [0.0, 0.0, near * far / (near - far), 0.0],
+        ];
+        let mut m = [[0.0f32; 4]; 4];
+        for (c, col) in m.iter_mut().enumerate() {
+            for (r, x) in col.iter_mut().enumerate() {
+                *x = (0..4).map(|k| proj[k][r] * view[c][k]).sum();
+            }
+        }
+        m
+    }
+}
+
 /// Colours shared by the envs' scenes, so the same thing looks the same everywhere.
 pub mod colors {
     pub const FLOOR: [f32; 4] = [0.55, 0.55, 0.52, 1.0];
@@ -110,6 +189,22 @@ mod tests {
     fn apply(q: Quat, v: [f32; 3]) -> [f32; 3] {
         let p = compose(compose(q, [v[0], v[1], v[2], 0.0]), [-q[0], -q[1], -q[2], q[3]]);
         [p[0], p[1], p[2]]
+    }
+
+    #[test]
+    fn the_camera_puts_its_target_at_the_centre_and_depth_in_range() {
+        let cam = Camera::looking([1.0, -2.0, 1.5], [0.1, 0.2, 0.0]);
+        let m = cam.view_proj(1.5);
+        let project = |p: [f32; 3]| {
+            let v: Vec<f32> = (0..4).map(|r| m[0][r] * p[0] + m[1][r] * p[1] + m[2][r] * p[2] + m[3][r]).collect();
+            [v[0] / v[3], v[1] / v[3], v[2] / v[3]]
+        };
+        let c = project(cam.target);
+        assert!(c[0].abs() < 1e-5 && c[1].abs() < 1e-5 && c[2] > 0.0 && c[2] < 1.0, "{c:?}");
+        // Above the target is up on the screen.
+        assert!(project([0.1, 0.2, 0.3])[1] > 0.0);
+        assert_eq!("wrist".parse::<View>().unwrap(), View::Wrist);
+        assert!("side".parse::<View>().is_err());
     }
 
     #[test]

@@ -11,7 +11,7 @@ use crate::backend::Backend;
 use crate::cpu::CpuRuntime;
 use crate::env::{Env, FLAG_SUCCESS, FLAG_TERMINATED, FLAG_TRUNCATED};
 use crate::gpu::{GpuBuffers, GpuRuntime};
-use crate::scene::Primitive;
+use crate::scene::{Camera, Primitive, View};
 use crate::spec::EnvSpec;
 use crate::Error;
 
@@ -225,6 +225,11 @@ pub trait BatchEnv {
     fn set_state_words(&mut self, words: &[u32]) -> Result<(), Error>;
     /// The scene of every env's current state (on the GPU, one readback of the states).
     fn scenes(&mut self) -> Result<Vec<Vec<Primitive>>, Error>;
+    /// The initial state (as words) of episode `episode` of env `env_index` under this batch's
+    /// seed, as a reset draws it: with the recorded actions, any logged episode can be replayed.
+    fn initial_state_words(&self, env_index: u32, episode: u32) -> Vec<u32>;
+    /// Every env's camera of `view` (`None` where the env has none).
+    fn cameras(&mut self, view: View) -> Result<Vec<Option<Camera>>, Error>;
     /// The scene of one state given as its words (a recorded or hand-made state).
     fn scene_of(&self, words: &[u32]) -> Result<Vec<Primitive>, Error>;
 }
@@ -315,6 +320,13 @@ impl<E: Env> BatchEnv for VecEnv<E> {
                 out
             })
             .collect())
+    }
+    fn initial_state_words(&self, env_index: u32, episode: u32) -> Vec<u32> {
+        let s = self.env.reset(&mut crate::rng::Draws::reset(self.seed, env_index, episode));
+        bytemuck::cast_slice(std::slice::from_ref(&s)).to_vec()
+    }
+    fn cameras(&mut self, view: View) -> Result<Vec<Option<Camera>>, Error> {
+        Ok(self.get_state()?.iter().map(|st| self.env.camera(st, view)).collect())
     }
     fn scene_of(&self, words: &[u32]) -> Result<Vec<Primitive>, Error> {
         let w = self.env.spec().state_words();

@@ -32,7 +32,7 @@ use crate::arm::{self, add, dot, mul_tm, nearest_half, norm, rot, scale, sub, Ar
 use wgrl_engine::math::{clip, sincos};
 use wgrl_engine::rng::Draws;
 use wgrl_engine::scene::{self, colors, IDENTITY};
-use wgrl_engine::{step_lanes, ActionBound, Block, Env, EnvSpec, Primitive, StateField, StepResult};
+use wgrl_engine::{step_lanes, ActionBound, Block, Camera, Env, EnvSpec, Primitive, StateField, StepResult, View};
 
 pub const SUBSTEPS: u32 = 4;
 /// The handle stands this far out from the drawer's front (m).
@@ -532,5 +532,12 @@ impl Env for Drawer {
         let along_bar = scene::compose(q, scene::about_x(-std::f32::consts::FRAC_PI_2));
         out.push(Primitive::cylinder(handle(s, s.opening), along_bar, s.handle_r, s.handle_half, colors::FIXTURE));
         arm::scene(&s.arm, colors::ROBOT, out);
+    }
+
+    fn camera(&self, s: &State, view: View) -> Option<Camera> {
+        Some(match view {
+            View::Third => Camera::looking([-0.3, -0.5, 0.45], [0.15, 0.0, 0.08]),
+            View::Wrist => arm::wrist_camera(&s.arm),
+        })
     }
 }

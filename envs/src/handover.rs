@@ -30,7 +30,7 @@ use crate::arm::{self, add, mul, mul_t, mul_tm, nearest_half, norm, rot, scale, 
 use wgrl_engine::math::clip;
 use wgrl_engine::rng::Draws;
 use wgrl_engine::scene::{self, colors, IDENTITY};
-use wgrl_engine::{step_lanes, ActionBound, Block, Env, EnvSpec, Primitive, StateField, StepResult};
+use wgrl_engine::{step_lanes, ActionBound, Block, Camera, Env, EnvSpec, Primitive, StateField, StepResult, View};
 
 pub const SUBSTEPS: u32 = 2;
 pub const GRAVITY: f32 = 9.81;
@@ -609,5 +609,12 @@ impl Env for Handover {
         out.push(Primitive::cuboid(s.bar, scene::yaw_pitch(s.bar_yaw, 0.0), s.half, colors::OBJECT));
         arm::scene(&s.a, colors::ROBOT, out);
         arm::scene(&s.b, colors::ROBOT_B, out);
+    }
+
+    fn camera(&self, s: &State, view: View) -> Option<Camera> {
+        Some(match view {
+            View::Third => Camera::looking([0.7, 0.0, 0.45], [0.0, 0.0, 0.08]),
+            View::Wrist => arm::wrist_camera(&s.a),
+        })
     }
 }

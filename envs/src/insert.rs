@@ -35,7 +35,7 @@ use crate::arm::{
 use wgrl_engine::math::clip;
 use wgrl_engine::rng::Draws;
 use wgrl_engine::scene::{self, colors, IDENTITY};
-use wgrl_engine::{step_lanes, ActionBound, Block, Env, EnvSpec, Primitive, StateField, StepResult};
+use wgrl_engine::{step_lanes, ActionBound, Block, Camera, Env, EnvSpec, Primitive, StateField, StepResult, View};
 
 /// A margin so that a state resting exactly on a contact (where the last step clamped it) is
 /// classified the same way by both backends.
@@ -707,5 +707,12 @@ impl Env for Insert {
         let cube = scene::yaw_pitch(s.cube_yaw, s.cube_pitch);
         out.push(Primitive::cuboid(s.cube, cube, [s.cube_half; 3], colors::OBJECT));
         arm::scene(&s.arm, colors::ROBOT, out);
+    }
+
+    fn camera(&self, s: &State, view: View) -> Option<Camera> {
+        Some(match view {
+            View::Third => Camera::looking([0.45, -0.45, 0.38], [0.03, 0.0, 0.05]),
+            View::Wrist => arm::wrist_camera(&s.arm),
+        })
     }
 }

@@ -25,7 +25,7 @@ use parry2d::shape::{Ball, Cuboid};
 use wgrl_engine::math::{angle_normalize, clip, sincos};
 use wgrl_engine::rng::Draws;
 use wgrl_engine::scene::{self, colors, IDENTITY};
-use wgrl_engine::{step_lanes, ActionBound, Block, Env, EnvSpec, Primitive, StateField, StepResult};
+use wgrl_engine::{step_lanes, ActionBound, Block, Camera, Env, EnvSpec, Primitive, StateField, StepResult, View};
 
 pub const RAYS: usize = 16;
 pub const MAX_OBSTACLES: usize = 8;
@@ -611,5 +611,10 @@ impl Env for Nav {
         out.push(Primitive::cylinder([s.x, s.y, 0.1], IDENTITY, p.robot_radius, 0.1, colors::ROBOT));
         let nose = [s.x + 0.12 * hc, s.y + 0.12 * hs, 0.22];
         out.push(Primitive::cuboid(nose, scene::yaw_pitch(s.heading, 0.0), [0.08, 0.03, 0.02], colors::OBJECT));
+    }
+
+    /// From behind and above the arena (no wrist camera: the robot has no arm).
+    fn camera(&self, _: &State, view: View) -> Option<Camera> {
+        (view == View::Third).then(|| Camera::looking([0.0, -8.5, 9.0], [0.0, -0.5, 0.0]))
     }
 }

@@ -10,7 +10,7 @@
 use wgrl_engine::math::{angle_normalize, clip, sin, sincos};
 use wgrl_engine::rng::Draws;
 use wgrl_engine::scene::{self, colors};
-use wgrl_engine::{ActionBound, Block, Env, EnvSpec, Primitive, StateField};
+use wgrl_engine::{ActionBound, Block, Camera, Env, EnvSpec, Primitive, StateField, View};
 
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
@@ -139,8 +139,12 @@ impl Env for Pendulum {
         let pivot = [0.0, 0.0, 1.2];
         let dir = [-sn, 0.0, cs];
         let at = |t: f32| [pivot[0] + dir[0] * t, pivot[1], pivot[2] + dir[2] * t];
-        out.push(Primitive::capsule(at(0.5 * l), scene::about_y(-s.theta), 0.04, 0.5 * l, colors::ROBOT));
+        out.push(Primitive::capsule(at(0.5 * l), scene::about_y(-s.theta), 0.06, 0.5 * l, colors::ROBOT));
         out.push(Primitive::sphere(pivot, 0.06, colors::FIXTURE));
         out.push(Primitive::sphere(at(l), 0.08, colors::OBJECT));
+    }
+
+    fn camera(&self, _: &State, view: View) -> Option<Camera> {
+        (view == View::Third).then(|| Camera::looking([0.0, -2.8, 1.1], [0.0, 0.0, 1.0]))
     }
 }
