@@ -308,9 +308,9 @@ mod tests {
         let r = rot(0.3, 0.5);
         // Orthonormal, and the fingers (-z column) point down at pitch 0.
         let rtr = mul_tm(&r, &r);
-        for i in 0..3 {
-            for j in 0..3 {
-                assert!((rtr[i][j] - if i == j { 1.0 } else { 0.0 }).abs() < 1e-6);
+        for (i, row) in rtr.iter().enumerate() {
+            for (j, x) in row.iter().enumerate() {
+                assert!((x - if i == j { 1.0 } else { 0.0 }).abs() < 1e-6);
             }
         }
         assert_eq!(mul(&rot(0.0, 0.0), &[0.0, 0.0, -1.0]), [0.0, 0.0, -1.0]);
