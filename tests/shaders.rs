@@ -24,7 +24,7 @@ fn every_wgsl_file_validates() {
             let wgsl = match (dir, name.as_str()) {
                 // The runtime needs an env around it: it is validated inside every env kernel.
                 ("common", "runtime") => continue,
-                ("common", _) => shader::compose(&name, &src).unwrap(),
+                ("common" | "render", _) => shader::compose(&name, &src).unwrap(),
                 // Env kernels are validated below, as their envs compose them.
                 _ => {
                     let used = wgrl_envs::NAMES.iter().any(|n| wgrl_envs::wgsl(n).unwrap().contains(&src));
