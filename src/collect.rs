@@ -1,19 +1,20 @@
 //! `wgrl collect`: records complete episodes of a policy to an MCAP dataset. Ctrl-C stops the
 //! collection and still finishes a valid file with the episodes completed so far.
 
+use crate::policy::PolicyArg;
 use anyhow::{bail, Context, Result};
 use serde_json::json;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
-use wgrl_engine::{Backend, BackendKind, Policy};
+use wgrl_engine::{Backend, BackendKind};
 use wgrl_learn::dataset::{collect, Recorder, RunInfo};
 
 #[derive(clap::Args)]
 pub struct Args {
     #[arg(long)]
     env: String,
-    /// expert, random or zero.
+    /// expert, random, zero, or checkpoint:DIR (a `wgrl train` run's policy).
     #[arg(long, default_value = "expert")]
     policy: String,
     /// Gaussian action noise of the expert (a fraction of the action range).
@@ -39,11 +40,8 @@ pub fn run(args: Args) -> Result<()> {
     if args.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
-    let mut policy: Policy = args.policy.parse()?;
-    if let Policy::Expert { noise } = &mut policy {
-        *noise = args.noise;
-    }
     let backend = Backend::select(BackendKind::resolve(args.backend.as_deref().map(str::parse).transpose()?)?)?;
+    let policy = PolicyArg::parse(&args.policy, args.noise, &args.env, backend, args.seed)?;
     let mut env = wgrl_envs::make(&args.env, args.num_envs, args.seed, backend)?;
     let info = RunInfo::new(env.spec(), args.seed, &args.policy, args.noise);
     let config = json!({
@@ -56,7 +54,8 @@ pub fn run(args: Args) -> Result<()> {
     ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed)).context("installing the Ctrl-C handler")?;
     let mut recorder = Recorder::create(&args.out, info, &config)?;
     let start = Instant::now();
-    let stats = collect(env.as_mut(), policy, args.episodes, &mut recorder, &stop)?;
+    let stats =
+        policy.with(args.num_envs, |actor| collect(env.as_mut(), actor, args.episodes, &mut recorder, &stop))?;
     let bytes = recorder.finish()?;
     let secs = start.elapsed().as_secs_f64();
     println!(

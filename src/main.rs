@@ -4,6 +4,7 @@ mod bench;
 mod collect;
 mod dataset;
 mod info;
+mod policy;
 mod render;
 mod replay;
 mod train;

@@ -7,19 +7,20 @@
 //! `--from DATA.mcap --episode K` renders a recorded episode by replaying it: the initial state
 //! is redrawn from the file's seed, env and episode index, and the recorded actions applied.
 
+use crate::policy::PolicyArg;
 use anyhow::{bail, Context, Result};
 use base64::Engine as _;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use wgrl_engine::render::{Image, Renderer};
-use wgrl_engine::{Backend, BackendKind, BatchEnv, GpuContext, Policy, View};
+use wgrl_engine::{Backend, BackendKind, BatchEnv, GpuContext, View};
 
 #[derive(clap::Args)]
 pub struct Args {
     /// The env (not with --from).
     #[arg(long)]
     env: Option<String>,
-    /// expert, random or zero.
+    /// expert, random, zero, or checkpoint:DIR (a `wgrl train` run's policy).
     #[arg(long, default_value = "expert")]
     policy: String,
     /// Gaussian action noise of the expert.
@@ -145,11 +146,8 @@ fn cameras(env: &mut dyn BatchEnv, view: View) -> Result<Vec<wgrl_engine::Camera
 /// have finished (or, for a grid, one episode's length has passed).
 fn live(args: &Args, view: View, ctx: &'static GpuContext, w: u32, h: u32) -> Result<(Episodes, f32, String)> {
     let name = args.env.clone().context("--env is needed (or --from a dataset)")?;
-    let mut policy: Policy = args.policy.parse()?;
-    if let Policy::Expert { noise } = &mut policy {
-        *noise = args.noise;
-    }
     let backend = Backend::select(BackendKind::resolve(args.backend.as_deref().map(str::parse).transpose()?)?)?;
+    let policy = PolicyArg::parse(&args.policy, args.noise, &name, backend, args.seed)?;
     let mut env = wgrl_envs::make(&name, args.num_envs, args.seed, backend)?;
     let (hz, limit) = (env.spec().control_hz, env.spec().max_episode_steps as usize);
     let mut renderer = Renderer::new(ctx, w, h, args.num_envs)?;
@@ -163,7 +161,7 @@ fn live(args: &Args, view: View, ctx: &'static GpuContext, w: u32, h: u32) -> Re
         for (frames, img) in current.iter_mut().zip(images) {
             frames.push(img);
         }
-        env.step_policy(policy, 1)?;
+        policy.with(args.num_envs, |actor| actor.step(env.as_mut()))?;
         if args.grid {
             if step + 1 >= limit {
                 done = current.into_iter().enumerate().collect();

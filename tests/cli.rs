@@ -314,6 +314,31 @@ fn train_eval_and_resume() {
     assert_eq!(e["eval_episodes"], 3);
     assert!(e["eval_return_mean"].as_f64().unwrap() < 0.0);
 
+    // The run's policy collects a dataset (and renders, where an adapter exists).
+    let policy = format!("checkpoint:{r}");
+    let data = tmp("from-checkpoint.mcap");
+    let o = collect(&data, "pendulum", &policy, 2, 2, &[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let d = wgrl_learn::dataset::read(&data).unwrap();
+    assert_eq!((d.episodes.len(), d.info.policy.as_str()), (2, policy.as_str()));
+    let o = collect(&tmp("wrong-env.mcap"), "nav", &policy, 1, 1, &[]);
+    assert!(stderr(&o).contains("the run trained on pendulum, not nav"), "{}", stderr(&o));
+    if wgrl_engine::GpuContext::get().is_ok() {
+        let gif = tmp("checkpoint.gif");
+        let o = wgrl(&[
+            "render",
+            "--env",
+            "pendulum",
+            "--policy",
+            &policy,
+            "--size",
+            "16x16",
+            "--out",
+            gif.to_str().unwrap(),
+        ]);
+        assert!(o.status.success() && gif.exists(), "{}", stderr(&o));
+    }
+
     let o = wgrl(&["train", "--env", "pendulum", "--algo", "sac", "--resume", r, "--steps", "400"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let again: Value = serde_json::from_str(&stdout(&o)).unwrap();

@@ -452,6 +452,7 @@ fn every_env_describes_its_scene() {
             for p in scene {
                 let sizes: Vec<f32> = match &p.shape {
                     Shape::Cuboid { half } => half.to_vec(),
+                    Shape::Plane { half } => half.to_vec(),
                     Shape::Sphere { radius } => vec![*radius],
                     Shape::Cylinder { radius, half_height } | Shape::Capsule { radius, half_height } => {
                         vec![*radius, *half_height]

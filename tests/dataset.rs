@@ -5,7 +5,7 @@
 use serde_json::Value;
 use std::sync::atomic::AtomicBool;
 use wgrl_engine::{Backend, Policy};
-use wgrl_learn::dataset::{collect, read, summary, Recorder, RunInfo, EPISODE_SCHEMA, STEP_SCHEMA};
+use wgrl_learn::dataset::{collect, read, summary, Actor, Recorder, RunInfo, EPISODE_SCHEMA, STEP_SCHEMA};
 
 fn tmp(name: &str) -> std::path::PathBuf {
     let dir = std::env::temp_dir().join(format!("wgrl-dataset-{}", std::process::id()));
@@ -19,7 +19,7 @@ fn record(name: &str, file: &str, n: usize, episodes: usize, policy: Policy) -> 
     let mut env = wgrl_envs::make(name, n, 3, Backend::Cpu).unwrap();
     let info = RunInfo::new(env.spec(), 3, "test", 0.0);
     let mut rec = Recorder::create(&path, info, &serde_json::json!({"test": true})).unwrap();
-    let stats = collect(env.as_mut(), policy, episodes, &mut rec, &AtomicBool::new(false)).unwrap();
+    let stats = collect(env.as_mut(), Actor::Runtime(policy), episodes, &mut rec, &AtomicBool::new(false)).unwrap();
     assert_eq!(stats.episodes, episodes);
     rec.finish().unwrap();
     path

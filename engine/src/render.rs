@@ -3,7 +3,7 @@
 //! A batch of scenes renders into one atlas texture, one tile per env, in one render pass and
 //! one submit: every primitive becomes an instance of a unit mesh (cube, sphere, cylinder) with
 //! its tile index, and `shaders/render/scene.wgsl` places each tile's clip space in its cell.
-//! Capsules and polylines are drawn as cylinders and spheres. Lighting: one directional light
+//! Capsules and polylines are drawn as cylinders and spheres, planes as flat boxes. Lighting: one directional light
 //! and ambient; no shadows. Colours are opaque (alpha is ignored).
 
 use crate::scene::{Camera, Primitive, Shape};
@@ -388,6 +388,8 @@ fn push_instances(lists: &mut [Vec<Instance>; 3], tile: f32, p: &Primitive) {
     match &p.shape {
         Shape::Cuboid { half } => add(Kind::Cube, instance(tile, p.pos, p.rot, *half, p.color)),
         Shape::Sphere { radius } => add(Kind::Sphere, instance(tile, p.pos, p.rot, [*radius; 3], p.color)),
+        // A box a micrometre thick.
+        Shape::Plane { half } => add(Kind::Cube, instance(tile, p.pos, p.rot, [half[0], half[1], 1e-6], p.color)),
         Shape::Cylinder { radius, half_height } => {
             add(Kind::Cylinder, instance(tile, p.pos, p.rot, [*radius, *radius, *half_height], p.color))
         }

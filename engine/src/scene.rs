@@ -58,6 +58,10 @@ pub enum Shape {
         radius: f32,
         half_height: f32,
     },
+    /// A rectangle in its own x-y plane, facing +z.
+    Plane {
+        half: [f32; 2],
+    },
     /// A line through points in the world frame (the pose is ignored), drawn as a tube.
     Polyline {
         points: Vec<[f32; 3]>,

@@ -25,7 +25,9 @@ use parry2d::shape::{Ball, Cuboid};
 use wgrl_engine::math::{angle_normalize, clip, sincos};
 use wgrl_engine::rng::Draws;
 use wgrl_engine::scene::{self, colors, IDENTITY};
-use wgrl_engine::{step_lanes, ActionBound, Block, Camera, Env, EnvSpec, Primitive, StateField, StepResult, View};
+use wgrl_engine::{
+    step_lanes, ActionBound, Block, Camera, Env, EnvSpec, Primitive, Shape, StateField, StepResult, View,
+};
 
 pub const RAYS: usize = 16;
 pub const MAX_OBSTACLES: usize = 8;
@@ -575,7 +577,12 @@ impl Env for Nav {
     fn scene(&self, s: &State, out: &mut Vec<Primitive>) {
         let p = &self.params;
         let a = p.arena_half;
-        out.push(Primitive::cuboid([0.0, 0.0, -0.01], IDENTITY, [a, a, 0.01], colors::FLOOR));
+        out.push(Primitive {
+            shape: Shape::Plane { half: [a, a] },
+            pos: [0.0; 3],
+            rot: IDENTITY,
+            color: colors::FLOOR,
+        });
         for (x, y, hx, hy) in
             [(a + 0.05, 0.0, 0.05, a), (-a - 0.05, 0.0, 0.05, a), (0.0, a + 0.05, a, 0.05), (0.0, -a - 0.05, a, 0.05)]
         {

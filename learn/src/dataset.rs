@@ -398,12 +398,35 @@ struct Running {
     start_step: u64,
 }
 
-/// Runs `env` under `policy` until `episodes` episodes are complete (or `stop` is set, e.g. by
+/// Where a collection's actions come from.
+#[derive(Clone, Copy)]
+pub enum Actor<'a> {
+    /// A runtime policy, next to the simulation.
+    Runtime(Policy),
+    /// A function of the batch's observations `[N, obs_dim]` giving its actions
+    /// `[N, action_dim]`, e.g. a trained policy ([`crate::train::CheckpointPolicy`]).
+    Host(&'a dyn Fn(&[f32]) -> Vec<f32>),
+}
+
+impl Actor<'_> {
+    /// One step of `env` with this actor's actions.
+    pub fn step(&self, env: &mut dyn BatchEnv) -> Result<(), wgrl_engine::Error> {
+        match self {
+            Actor::Runtime(policy) => env.step_policy(*policy, 1),
+            Actor::Host(act) => {
+                let actions = act(&env.outputs()?.obs);
+                env.step(&actions)
+            }
+        }
+    }
+}
+
+/// Runs `env` under `actor` until `episodes` episodes are complete (or `stop` is set, e.g. by
 /// Ctrl-C) and hands each complete episode to `recorder`, in completion order. Each step reads
 /// the batch's outputs back once (one mapped copy on the GPU).
 pub fn collect(
     env: &mut dyn BatchEnv,
-    policy: Policy,
+    actor: Actor<'_>,
     episodes: usize,
     recorder: &mut Recorder,
     stop: &AtomicBool,
@@ -425,7 +448,7 @@ pub fn collect(
             stats.interrupted = true;
             break;
         }
-        env.step_policy(policy, 1)?;
+        actor.step(env)?;
         step += 1;
         stats.simulated_steps += n as u64;
         let out = env.outputs()?;

@@ -583,7 +583,7 @@ impl Trainer {
                 let info = dataset::RunInfo::new(env.spec(), env.seed(), &t.dataset_policy, t.dataset_noise);
                 let mut rec = dataset::Recorder::create(&path, info, &json!({"collected_by": "wgrl train"}))?;
                 let stop = std::sync::atomic::AtomicBool::new(false);
-                dataset::collect(env.as_mut(), policy, t.dataset_episodes, &mut rec, &stop)?;
+                dataset::collect(env.as_mut(), dataset::Actor::Runtime(policy), t.dataset_episodes, &mut rec, &stop)?;
                 rec.finish()?;
             }
             dataset::read(&path)?.episodes
@@ -766,17 +766,44 @@ pub fn read_run_config(dir: &Path) -> Result<RunConfig, LearnError> {
     serde_json::from_str(&text).map_err(|e| LearnError::file(&path, e))
 }
 
-/// Loads the policy of run `dir` and evaluates it on `episodes` fresh envs.
+/// A run's trained policy, loaded from its checkpoint, acting deterministically on host
+/// observations: `--policy checkpoint:DIR` of `wgrl collect` and `wgrl render`. (Training and
+/// evaluation keep observations on the device; this crosses to the host every step.)
+pub struct CheckpointPolicy {
+    /// The env the run trained on.
+    pub env: String,
+    agent: Box<dyn Agent>,
+    norm: Normalizer,
+    scale: ActionScale,
+    devices: Devices,
+}
+
+impl CheckpointPolicy {
+    pub fn load(dir: &Path, backend: Backend, seed: u32) -> Result<Self, LearnError> {
+        let cfg = read_run_config(dir)?;
+        let spec = wgrl_envs::spec(&cfg.env)?;
+        let devices = Devices::for_backend(backend, seed as u64)?;
+        let mut agent = algo::make(cfg.algo, &cfg.algo_config, spec, &devices.train)?;
+        let ck = checkpoint_dir(dir)?;
+        agent.load(&ck)?;
+        let path = ck.join("progress.json");
+        let text = std::fs::read_to_string(&path).map_err(|e| LearnError::file(&path, e))?;
+        let progress: Progress = serde_json::from_str(&text).map_err(|e| LearnError::file(&path, e))?;
+        let norm = Normalizer::from_state(&progress.normalizer, &devices.plain);
+        let scale = ActionScale::new(spec, &devices.plain);
+        Ok(Self { env: cfg.env, agent, norm, scale, devices })
+    }
+
+    /// Actions in env units, `[n, action_dim]` row-major, for observations `[n, obs_dim]`.
+    pub fn act(&self, obs: &[f32], n: usize) -> Vec<f32> {
+        let o = Tensor::<2>::from_data(TensorData::new(obs.to_vec(), [n, obs.len() / n.max(1)]), &self.devices.plain);
+        let a = self.scale.apply(self.agent.act(self.norm.apply(o), true));
+        a.into_data().try_into_vec::<f32>().expect("f32 actions")
+    }
+}
+
+/// Evaluates a run directory's checkpoint (`wgrl eval`).
 pub fn evaluate_checkpoint(dir: &Path, episodes: usize, seed: u32, backend: Backend) -> Result<EvalResult, LearnError> {
-    let cfg = read_run_config(dir)?;
-    let spec = wgrl_envs::spec(&cfg.env)?;
-    let devices = Devices::for_backend(backend, seed as u64)?;
-    let mut agent = algo::make(cfg.algo, &cfg.algo_config, spec, &devices.train)?;
-    let ck = checkpoint_dir(dir)?;
-    agent.load(&ck)?;
-    let path = ck.join("progress.json");
-    let text = std::fs::read_to_string(&path).map_err(|e| LearnError::file(&path, e))?;
-    let progress: Progress = serde_json::from_str(&text).map_err(|e| LearnError::file(&path, e))?;
-    let norm = Normalizer::from_state(&progress.normalizer, &devices.plain);
-    evaluate(agent.as_ref(), &norm, &cfg.env, episodes, seed, backend, &devices)
+    let p = CheckpointPolicy::load(dir, backend, seed)?;
+    evaluate(p.agent.as_ref(), &p.norm, &p.env, episodes, seed, backend, &p.devices)
 }
