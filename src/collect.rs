@@ -2,13 +2,15 @@
 //! collection and still finishes a valid file with the episodes completed so far.
 
 use crate::policy::PolicyArg;
+use crate::render;
 use anyhow::{bail, Context, Result};
 use serde_json::json;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
-use wgrl_engine::{Backend, BackendKind};
-use wgrl_learn::dataset::{collect, Recorder, RunInfo};
+use wgrl_engine::render::Renderer;
+use wgrl_engine::{Backend, BackendKind, BatchEnv};
+use wgrl_learn::dataset::{collect, FrameSource, Recorder, RunInfo};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -26,6 +28,13 @@ pub struct Args {
     num_envs: usize,
     #[arg(long, default_value_t = 0)]
     seed: u32,
+    /// Also record a camera: third or wrist; PNG frames of every env before every step on
+    /// `/camera` (needs a wgpu adapter; lavapipe will do).
+    #[arg(long)]
+    camera: Option<String>,
+    /// Camera frame size, WxH.
+    #[arg(long, default_value = "128x128")]
+    size: String,
     /// cpu, gpu or auto (default: WGRL_BACKEND, else auto).
     #[arg(long)]
     backend: Option<String>,
@@ -54,8 +63,23 @@ pub fn run(args: Args) -> Result<()> {
     ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed)).context("installing the Ctrl-C handler")?;
     let mut recorder = Recorder::create(&args.out, info, &config)?;
     let start = Instant::now();
-    let stats =
-        policy.with(args.num_envs, |actor| collect(env.as_mut(), actor, args.episodes, &mut recorder, &stop))?;
+    let mut renderer = match &args.camera {
+        Some(view) => {
+            let (w, h) = render::parse_size(&args.size)?;
+            let ctx = wgrl_engine::GpuContext::get().context("--camera needs a wgpu adapter")?;
+            Some((view.parse::<wgrl_engine::View>()?, Renderer::new(ctx, w, h, args.num_envs)?))
+        }
+        None => None,
+    };
+    let mut frames = |env: &mut dyn BatchEnv| -> Result<Vec<Vec<u8>>, String> {
+        let (view, r) = renderer.as_mut().expect("a camera");
+        let cameras = render::cameras(env, *view).map_err(|e| e.to_string())?;
+        let images = r.render(&env.scenes().map_err(|e| e.to_string())?, &cameras).map_err(|e| e.to_string())?;
+        images.iter().map(|img| render::png_bytes(img).map_err(|e| e.to_string())).collect()
+    };
+    let camera = if args.camera.is_some() { Some(&mut frames as FrameSource) } else { None };
+    let stats = policy
+        .with(args.num_envs, |actor| collect(env.as_mut(), actor, camera, args.episodes, &mut recorder, &stop))?;
     let bytes = recorder.finish()?;
     let secs = start.elapsed().as_secs_f64();
     println!(

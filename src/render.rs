@@ -9,11 +9,11 @@
 
 use crate::policy::PolicyArg;
 use anyhow::{bail, Context, Result};
-use base64::Engine as _;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use wgrl_engine::render::{Image, Renderer};
 use wgrl_engine::{Backend, BackendKind, BatchEnv, GpuContext, View};
+use wgrl_learn::dataset::{camera_message, CAMERA_TOPIC, COMPRESSED_IMAGE_SCHEMA};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -115,7 +115,7 @@ pub fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
-fn parse_size(s: &str) -> Result<(u32, u32)> {
+pub fn parse_size(s: &str) -> Result<(u32, u32)> {
     let bad = || anyhow::anyhow!("--size {s}: expected WxH, e.g. 128x128");
     let (a, b) = s.split_once('x').ok_or_else(bad)?;
     let (w, h): (u32, u32) = (a.parse().map_err(|_| bad())?, b.parse().map_err(|_| bad())?);
@@ -134,7 +134,7 @@ fn numbered(path: &Path, k: usize) -> PathBuf {
 /// (env index, frames) per episode, in the order they finished.
 type Episodes = Vec<(usize, Vec<Image>)>;
 
-fn cameras(env: &mut dyn BatchEnv, view: View) -> Result<Vec<wgrl_engine::Camera>> {
+pub fn cameras(env: &mut dyn BatchEnv, view: View) -> Result<Vec<wgrl_engine::Camera>> {
     let name = env.spec().name;
     env.cameras(view)?
         .into_iter()
@@ -255,7 +255,7 @@ fn grid(episodes: &Episodes) -> Vec<Image> {
         .collect()
 }
 
-fn png_bytes(img: &Image) -> Result<Vec<u8>> {
+pub fn png_bytes(img: &Image) -> Result<Vec<u8>> {
     let mut out = Vec::new();
     let mut enc = png::Encoder::new(&mut out, img.width, img.height);
     enc.set_color(png::ColorType::Rgba);
@@ -281,21 +281,6 @@ fn write_gif(path: &Path, frames: &[Image], delay: u16) -> Result<()> {
     wgrl::write_atomic(path, &bytes).with_context(|| format!("writing {}", path.display()))
 }
 
-/// The JSON schema of `foxglove.CompressedImage` (bytes are base64 in JSON).
-pub const COMPRESSED_IMAGE_SCHEMA: &str = r#"{
-  "title": "foxglove.CompressedImage",
-  "description": "A compressed image",
-  "type": "object",
-  "properties": {
-    "timestamp": {"type": "object", "title": "time", "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}},
-    "frame_id": {"type": "string"},
-    "data": {"type": "string", "contentEncoding": "base64"},
-    "format": {"type": "string"}
-  }
-}"#;
-
-pub const CAMERA_TOPIC: &str = "/camera";
-
 /// Frames as `foxglove.CompressedImage` messages, episode after episode, in simulation time;
 /// `frame_id` names the env. Written to `<path>.partial`, then renamed into place.
 fn write_mcap(path: &Path, env: &str, episodes: &Episodes, hz: f32) -> Result<()> {
@@ -309,15 +294,10 @@ fn write_mcap(path: &Path, env: &str, episodes: &Episodes, hz: f32) -> Result<()
     for (k, (env_index, frames)) in episodes.iter().enumerate() {
         for img in frames {
             let nanos = (step as f64 * 1e9 / hz as f64) as u64;
-            let msg = serde_json::json!({
-                "timestamp": {"sec": nanos / 1_000_000_000, "nsec": nanos % 1_000_000_000},
-                "frame_id": format!("env{env_index}"),
-                "data": base64::engine::general_purpose::STANDARD.encode(png_bytes(img)?),
-                "format": "png",
-            });
+            let msg = camera_message(&png_bytes(img)?, nanos, &format!("env{env_index}"));
             let header =
                 mcap::records::MessageHeader { channel_id: channel, sequence, log_time: nanos, publish_time: nanos };
-            w.write_to_known_channel(&header, &serde_json::to_vec(&msg)?)?;
+            w.write_to_known_channel(&header, &msg)?;
             sequence += 1;
             step += 1;
         }

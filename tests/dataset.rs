@@ -19,7 +19,8 @@ fn record(name: &str, file: &str, n: usize, episodes: usize, policy: Policy) -> 
     let mut env = wgrl_envs::make(name, n, 3, Backend::Cpu).unwrap();
     let info = RunInfo::new(env.spec(), 3, "test", 0.0);
     let mut rec = Recorder::create(&path, info, &serde_json::json!({"test": true})).unwrap();
-    let stats = collect(env.as_mut(), Actor::Runtime(policy), episodes, &mut rec, &AtomicBool::new(false)).unwrap();
+    let stats =
+        collect(env.as_mut(), Actor::Runtime(policy), None, episodes, &mut rec, &AtomicBool::new(false)).unwrap();
     assert_eq!(stats.episodes, episodes);
     rec.finish().unwrap();
     path
@@ -194,6 +195,7 @@ fn synthetic(rewards: &[f32], success: bool) -> wgrl_learn::dataset::Episode {
         success: s,
         terminated: success,
         start_step: 0,
+        frames: Vec::new(),
     }
 }
 

@@ -204,7 +204,23 @@ fn mcap_frames_are_foxglove_compressed_images() {
         let schema = msg.channel.schema.as_ref().unwrap();
         assert_eq!((schema.name.as_str(), schema.encoding.as_str()), ("foxglove.CompressedImage", "jsonschema"));
         let v: serde_json::Value = serde_json::from_slice(&msg.data).unwrap();
-        // Every field the schema names is there with its type, and nothing else.
+        let img = check_image_message(&v, props);
+        assert_eq!((img.width, img.height), (32, 24));
+        let t = v["timestamp"]["sec"].as_u64().unwrap() * 1_000_000_000 + v["timestamp"]["nsec"].as_u64().unwrap();
+        assert_eq!(t, msg.log_time);
+        if let Some(prev) = last {
+            assert!(t > prev, "timestamps increase");
+        }
+        last = Some(t);
+        count += 1;
+    }
+    assert_eq!(count, expert_lengths("handover", 1)[0]);
+}
+
+/// Checks a message against the `foxglove.CompressedImage` schema's properties (every field
+/// there with its type, nothing else) and decodes its PNG.
+fn check_image_message(v: &serde_json::Value, props: &serde_json::Map<String, serde_json::Value>) -> Image {
+    {
         let obj = v.as_object().unwrap();
         assert_eq!(obj.len(), props.len(), "{v}");
         for (k, p) in props {
@@ -221,19 +237,49 @@ fn mcap_frames_are_foxglove_compressed_images() {
                 t => panic!("unexpected schema type {t}"),
             }
         }
-        assert_eq!(v["format"], "png");
-        let png = base64::engine::general_purpose::STANDARD.decode(v["data"].as_str().unwrap()).unwrap();
-        let img = decode_png(&png);
-        assert_eq!((img.width, img.height), (32, 24));
-        let t = v["timestamp"]["sec"].as_u64().unwrap() * 1_000_000_000 + v["timestamp"]["nsec"].as_u64().unwrap();
-        assert_eq!(t, msg.log_time);
-        if let Some(prev) = last {
-            assert!(t > prev, "timestamps increase");
-        }
-        last = Some(t);
-        count += 1;
     }
-    assert_eq!(count, expert_lengths("handover", 1)[0]);
+    assert_eq!(v["format"], "png");
+    let png = base64::engine::general_purpose::STANDARD.decode(v["data"].as_str().unwrap()).unwrap();
+    decode_png(&png)
+}
+
+#[test]
+fn collected_datasets_carry_camera_frames_beside_the_steps() {
+    if common::gpu("collect with a camera").is_none() {
+        return;
+    }
+    let path = tmp("with-camera.mcap");
+    ok(&wgrl(
+        &["collect", "--env", "insert-top", "--episodes", "3", "--num-envs", "2", "--camera", "wrist"]
+            .into_iter()
+            .chain(["--size", "24x16", "--backend", "cpu", "--out", path.to_str().unwrap()])
+            .collect::<Vec<_>>(),
+    ));
+    let bytes = std::fs::read(&path).unwrap();
+    let schema: serde_json::Value = serde_json::from_str(wgrl_learn::dataset::COMPRESSED_IMAGE_SCHEMA).unwrap();
+    let props = schema["properties"].as_object().unwrap();
+    let (mut steps, mut frames) = (std::collections::BTreeSet::new(), std::collections::BTreeSet::new());
+    for msg in mcap::MessageStream::new(&bytes).unwrap() {
+        let msg = msg.unwrap();
+        let v: serde_json::Value = serde_json::from_slice(&msg.data).unwrap();
+        match msg.channel.topic.as_str() {
+            "/rl/step" => {
+                steps.insert((v["env"].as_u64().unwrap(), msg.log_time));
+            }
+            "/camera" => {
+                assert_eq!(msg.channel.schema.as_ref().unwrap().name, "foxglove.CompressedImage");
+                let img = check_image_message(&v, props);
+                assert_eq!((img.width, img.height), (24, 16));
+                let env: u64 = v["frame_id"].as_str().unwrap().trim_start_matches("env").parse().unwrap();
+                frames.insert((env, msg.log_time));
+            }
+            _ => {}
+        }
+    }
+    assert!(!steps.is_empty());
+    assert_eq!(frames, steps, "one frame per step, at the step's time, of the step's env");
+    // The dataset reads back as before.
+    assert_eq!(wgrl_learn::dataset::read(&path).unwrap().episodes.len(), 3);
 }
 
 /// The schema text of the file's first schema record.

@@ -10,6 +10,9 @@
 //! - one Metadata record named `episode` per episode (env, seed, env index, episode index, length,
 //!   return, success, policy, noise), written when the file is finished.
 //! - the run's configuration as the attachment `config.json`.
+//! - with a camera (`wgrl collect --camera`): channel `/camera` (JSON, schema
+//!   `foxglove.CompressedImage`): a PNG of each env before each step, at the step's `log_time`,
+//!   `frame_id` = `env<i>`, so Foxglove shows the frames beside the step data.
 //!
 //! Only complete episodes are written. Messages are the source of truth when reading: an episode
 //! is complete when its last step (terminated or truncated) has been read, so the complete
@@ -27,6 +30,48 @@ use wgrl_engine::{BatchEnv, EnvSpec, Policy};
 
 pub const STEP_TOPIC: &str = "/rl/step";
 pub const EPISODE_TOPIC: &str = "/rl/episode";
+pub const CAMERA_TOPIC: &str = "/camera";
+
+/// The JSON schema of `foxglove.CompressedImage` (bytes are base64 strings in JSON).
+pub const COMPRESSED_IMAGE_SCHEMA: &str = r#"{
+  "title": "foxglove.CompressedImage",
+  "description": "A compressed image",
+  "type": "object",
+  "properties": {
+    "timestamp": {"type": "object", "title": "time", "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}},
+    "frame_id": {"type": "string"},
+    "data": {"type": "string", "contentEncoding": "base64"},
+    "format": {"type": "string"}
+  }
+}"#;
+
+/// A `foxglove.CompressedImage` JSON message holding `png`, stamped `nanos`.
+pub fn camera_message(png: &[u8], nanos: u64, frame_id: &str) -> Vec<u8> {
+    let msg = json!({
+        "timestamp": {"sec": nanos / 1_000_000_000, "nsec": nanos % 1_000_000_000},
+        "frame_id": frame_id,
+        "data": base64(png),
+        "format": "png",
+    });
+    serde_json::to_vec(&msg).expect("JSON")
+}
+
+/// Standard base64 with padding (RFC 4648), for bytes fields in JSON messages.
+fn base64(bytes: &[u8]) -> String {
+    const ALPHABET: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    let mut out = String::with_capacity(bytes.len().div_ceil(3) * 4);
+    for chunk in bytes.chunks(3) {
+        let b = [chunk[0], *chunk.get(1).unwrap_or(&0), *chunk.get(2).unwrap_or(&0)];
+        let n = (b[0] as u32) << 16 | (b[1] as u32) << 8 | b[2] as u32;
+        for k in 0..4 {
+            out.push(if k <= chunk.len() { ALPHABET[(n >> (18 - 6 * k) & 63) as usize] as char } else { '=' });
+        }
+    }
+    out
+}
+
+/// Renders the batch's envs as they are (one PNG each), for a dataset's camera channel.
+pub type FrameSource<'a> = &'a mut dyn FnMut(&mut dyn BatchEnv) -> Result<Vec<Vec<u8>>, String>;
 
 /// JSON Schema of the `/rl/step` messages.
 pub const STEP_SCHEMA: &str = r#"{
@@ -78,6 +123,8 @@ pub enum DatasetError {
     Format { path: PathBuf, message: String },
     #[error(transparent)]
     Engine(#[from] wgrl_engine::Error),
+    #[error("rendering the camera frames: {0}")]
+    Camera(String),
 }
 
 /// One complete episode.
@@ -98,6 +145,8 @@ pub struct Episode {
     pub terminated: bool,
     /// Global step count of the run when the episode began (its simulation start time).
     pub start_step: u64,
+    /// A PNG of the env before every step (`len` of them), or none without a camera.
+    pub frames: Vec<Vec<u8>>,
 }
 
 impl Episode {
@@ -275,6 +324,8 @@ fn write_all(
     let (od, pd, ad) = (info.obs_dim, info.priv_dim, info.action_dim);
     let mut sequence = 0u32;
     let mut summaries = Vec::new();
+    // Added with the first episode that has frames.
+    let mut camera: Option<u16> = None;
     let mut buf = Vec::with_capacity(4096);
     let put = |w: &mut mcap::Writer<_>, channel_id, sequence: &mut u32, time: u64, buf: &[u8]| {
         let header =
@@ -304,6 +355,26 @@ fn write_all(
                 serde_json::to_writer(&mut buf, &msg).expect("JSON");
                 let time = ((ep.start_step + t as u64) as f64 * ns_per_step) as u64;
                 put(&mut w, step, &mut sequence, time, &buf)?;
+                if let Some(png) = ep.frames.get(t) {
+                    let channel = match camera {
+                        Some(c) => c,
+                        None => {
+                            let schema = w
+                                .add_schema(
+                                    "foxglove.CompressedImage",
+                                    "jsonschema",
+                                    COMPRESSED_IMAGE_SCHEMA.as_bytes(),
+                                )
+                                .map_err(mcap_err)?;
+                            let c = w
+                                .add_channel(schema, CAMERA_TOPIC, "json", &info.channel_metadata())
+                                .map_err(mcap_err)?;
+                            *camera.insert(c)
+                        }
+                    };
+                    let msg = camera_message(png, time, &format!("env{}", ep.env_index));
+                    put(&mut w, channel, &mut sequence, time, &msg)?;
+                }
             }
             let summary = json!({
                 "env": ep.env_index,
@@ -395,6 +466,7 @@ struct Running {
     actions: Vec<f32>,
     rewards: Vec<f32>,
     success: Vec<bool>,
+    frames: Vec<Vec<u8>>,
     start_step: u64,
 }
 
@@ -427,6 +499,7 @@ impl Actor<'_> {
 pub fn collect(
     env: &mut dyn BatchEnv,
     actor: Actor<'_>,
+    mut camera: Option<FrameSource<'_>>,
     episodes: usize,
     recorder: &mut Recorder,
     stop: &AtomicBool,
@@ -447,6 +520,11 @@ pub fn collect(
         if stop.load(Ordering::Relaxed) {
             stats.interrupted = true;
             break;
+        }
+        if let Some(render) = camera.as_mut() {
+            for (r, png) in running.iter_mut().zip(render(env).map_err(DatasetError::Camera)?) {
+                r.frames.push(png);
+            }
         }
         actor.step(env)?;
         step += 1;
@@ -482,6 +560,7 @@ pub fn collect(
                     success: r.success,
                     terminated: out.terminated(i),
                     start_step: r.start_step,
+                    frames: r.frames,
                 });
             }
         }
@@ -590,6 +669,8 @@ pub fn read(path: &Path) -> Result<Dataset, DatasetError> {
                         success: r.success,
                         terminated: m.terminated,
                         start_step,
+                        // Camera frames are for looking at, not for learning: not read back.
+                        frames: Vec::new(),
                     });
                 }
             }
@@ -754,4 +835,23 @@ pub fn export_npz(d: &Dataset, path: &Path) -> Result<(), DatasetError> {
     std::io::Write::flush(&mut w).map_err(io(&tmp))?;
     drop(w);
     std::fs::rename(&tmp, path).map_err(io(path))
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn base64_matches_rfc_4648() {
+        let cases = [
+            ("", ""),
+            ("f", "Zg=="),
+            ("fo", "Zm8="),
+            ("foo", "Zm9v"),
+            ("foob", "Zm9vYg=="),
+            ("fooba", "Zm9vYmE="),
+            ("foobar", "Zm9vYmFy"),
+        ];
+        for (raw, enc) in cases {
+            assert_eq!(super::base64(raw.as_bytes()), enc);
+        }
+    }
 }

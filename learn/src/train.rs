@@ -583,7 +583,14 @@ impl Trainer {
                 let info = dataset::RunInfo::new(env.spec(), env.seed(), &t.dataset_policy, t.dataset_noise);
                 let mut rec = dataset::Recorder::create(&path, info, &json!({"collected_by": "wgrl train"}))?;
                 let stop = std::sync::atomic::AtomicBool::new(false);
-                dataset::collect(env.as_mut(), dataset::Actor::Runtime(policy), t.dataset_episodes, &mut rec, &stop)?;
+                dataset::collect(
+                    env.as_mut(),
+                    dataset::Actor::Runtime(policy),
+                    None,
+                    t.dataset_episodes,
+                    &mut rec,
+                    &stop,
+                )?;
                 rec.finish()?;
             }
             dataset::read(&path)?.episodes
