@@ -32,6 +32,10 @@ pub struct Args {
     /// `/camera` (needs a wgpu adapter; lavapipe will do).
     #[arg(long)]
     camera: Option<String>,
+    /// Also record every env's scene before every step on `/scene` (foxglove.SceneUpdate), for
+    /// Foxglove's 3D panel.
+    #[arg(long)]
+    scene: bool,
     /// Camera frame size, WxH.
     #[arg(long, default_value = "128x128")]
     size: String,
@@ -78,8 +82,9 @@ pub fn run(args: Args) -> Result<()> {
         images.iter().map(|img| render::png_bytes(img).map_err(|e| e.to_string())).collect()
     };
     let camera = if args.camera.is_some() { Some(&mut frames as FrameSource) } else { None };
-    let stats = policy
-        .with(args.num_envs, |actor| collect(env.as_mut(), actor, camera, args.episodes, &mut recorder, &stop))?;
+    let stats = policy.with(args.num_envs, |actor| {
+        collect(env.as_mut(), actor, camera, args.scene, args.episodes, &mut recorder, &stop)
+    })?;
     let bytes = recorder.finish()?;
     let secs = start.elapsed().as_secs_f64();
     println!(

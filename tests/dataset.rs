@@ -19,8 +19,8 @@ fn record(name: &str, file: &str, n: usize, episodes: usize, policy: Policy) -> 
     let mut env = wgrl_envs::make(name, n, 3, Backend::Cpu).unwrap();
     let info = RunInfo::new(env.spec(), 3, "test", 0.0);
     let mut rec = Recorder::create(&path, info, &serde_json::json!({"test": true})).unwrap();
-    let stats =
-        collect(env.as_mut(), Actor::Runtime(policy), None, episodes, &mut rec, &AtomicBool::new(false)).unwrap();
+    let stats = collect(env.as_mut(), Actor::Runtime(policy), None, false, episodes, &mut rec, &AtomicBool::new(false))
+        .unwrap();
     assert_eq!(stats.episodes, episodes);
     rec.finish().unwrap();
     path
@@ -196,6 +196,7 @@ fn synthetic(rewards: &[f32], success: bool) -> wgrl_learn::dataset::Episode {
         terminated: success,
         start_step: 0,
         frames: Vec::new(),
+        scenes: Vec::new(),
     }
 }
 
@@ -288,4 +289,66 @@ fn npz_export_holds_the_episodes() {
         }
         _ => eprintln!("SKIP numpy check of the npz export: python3 with numpy not found"),
     }
+}
+
+#[test]
+fn scenes_are_recorded_as_foxglove_scene_updates_beside_the_steps() {
+    let path = std::env::temp_dir().join(format!("wgrl-scene-{}.mcap", std::process::id()));
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_wgrl"))
+        .args(["collect", "--env", "insert-top", "--episodes", "3", "--num-envs", "4", "--scene", "--backend", "cpu"])
+        .args(["--out", path.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let bytes = std::fs::read(&path).unwrap();
+    let (mut steps, mut scenes) = (std::collections::BTreeSet::new(), std::collections::BTreeSet::new());
+    let mut first_cube = std::collections::BTreeMap::new();
+    let num = |v: &serde_json::Value| v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"));
+    for msg in mcap::MessageStream::new(&bytes).unwrap() {
+        let msg = msg.unwrap();
+        let v: serde_json::Value = serde_json::from_slice(&msg.data).unwrap();
+        match msg.channel.topic.as_str() {
+            "/rl/step" => {
+                steps.insert((v["env"].as_u64().unwrap(), msg.log_time));
+            }
+            "/scene" => {
+                let schema = msg.channel.schema.as_ref().unwrap();
+                assert_eq!((schema.name.as_str(), schema.encoding.as_str()), ("foxglove.SceneUpdate", "jsonschema"));
+                assert_eq!(v["deletions"], serde_json::json!([]));
+                let entities = v["entities"].as_array().unwrap();
+                assert_eq!(entities.len(), 1);
+                let e = &entities[0];
+                assert_eq!(e["frame_id"], "world");
+                let t =
+                    e["timestamp"]["sec"].as_u64().unwrap() * 1_000_000_000 + e["timestamp"]["nsec"].as_u64().unwrap();
+                assert_eq!(t, msg.log_time);
+                // insert-top draws 10 boxes: the table, five container parts, the cube, the gripper's three.
+                let cubes = e["cubes"].as_array().unwrap();
+                assert_eq!(cubes.len(), 10);
+                for c in cubes.iter().chain(e["spheres"].as_array().unwrap()).chain(e["cylinders"].as_array().unwrap())
+                {
+                    let q = &c["pose"]["orientation"];
+                    let norm: f64 = ["x", "y", "z", "w"].iter().map(|k| num(&q[k]).powi(2)).sum();
+                    assert!((norm - 1.0).abs() < 1e-4);
+                    assert!(["x", "y", "z"]
+                        .iter()
+                        .all(|k| num(&c["size"][k]) > 0.0 && num(&c["pose"]["position"][k]).is_finite()));
+                    assert!(["r", "g", "b", "a"].iter().all(|k| (0.0..=1.0).contains(&num(&c["color"][k]))));
+                }
+                let env: u64 = e["id"].as_str().unwrap().trim_start_matches("env").parse().unwrap();
+                let at = &cubes[0]["pose"]["position"];
+                first_cube.entry(env).or_insert((num(&at["x"]), num(&at["y"])));
+                scenes.insert((env, msg.log_time));
+            }
+            _ => {}
+        }
+    }
+    assert!(!steps.is_empty());
+    assert_eq!(scenes, steps, "one scene per step, at the step's time, of the step's env");
+    // The envs are laid out apart: their tables are at least a grid cell (1 m or more) apart.
+    let tables: Vec<_> = first_cube.values().collect();
+    assert!(tables.len() >= 2, "{first_cube:?}");
+    let (a, b) = (tables[0], tables[1]);
+    assert!((a.0 - b.0).abs().max((a.1 - b.1).abs()) >= 1.0, "{first_cube:?}");
+    assert_eq!(read(&path).unwrap().episodes.len(), 3);
 }

@@ -13,6 +13,10 @@
 //! - with a camera (`wgrl collect --camera`): channel `/camera` (JSON, schema
 //!   `foxglove.CompressedImage`): a PNG of each env before each step, at the step's `log_time`,
 //!   `frame_id` = `env<i>`, so Foxglove shows the frames beside the step data.
+//! - with scenes (`wgrl collect --scene`): channel `/scene` (JSON, schema `foxglove.SceneUpdate`):
+//!   each env's scene description before each step as the entity `env<i>` (which replaces the
+//!   previous one) in frame `world`, the envs laid out on a grid so they do not overlap; the 3D
+//!   panel plays the episodes back.
 //!
 //! Only complete episodes are written. Messages are the source of truth when reading: an episode
 //! is complete when its last step (terminated or truncated) has been read, so the complete
@@ -31,6 +35,109 @@ use wgrl_engine::{BatchEnv, EnvSpec, Policy};
 pub const STEP_TOPIC: &str = "/rl/step";
 pub const EPISODE_TOPIC: &str = "/rl/episode";
 pub const CAMERA_TOPIC: &str = "/camera";
+pub const SCENE_TOPIC: &str = "/scene";
+
+/// A JSON schema of `foxglove.SceneUpdate` covering what wgrl writes (entities of cubes,
+/// spheres, cylinders and line strips).
+pub const SCENE_UPDATE_SCHEMA: &str = r##"{
+  "title": "foxglove.SceneUpdate",
+  "type": "object",
+  "$defs": {
+    "time": {"type": "object", "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}},
+    "vector3": {"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"}, "z": {"type": "number"}}},
+    "quaternion": {"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"}, "z": {"type": "number"}, "w": {"type": "number"}}},
+    "pose": {"type": "object", "properties": {"position": {"$ref": "#/$defs/vector3"}, "orientation": {"$ref": "#/$defs/quaternion"}}},
+    "color": {"type": "object", "properties": {"r": {"type": "number"}, "g": {"type": "number"}, "b": {"type": "number"}, "a": {"type": "number"}}},
+    "shape": {"type": "object", "properties": {"pose": {"$ref": "#/$defs/pose"}, "size": {"$ref": "#/$defs/vector3"}, "color": {"$ref": "#/$defs/color"}}},
+    "cylinder": {"type": "object", "properties": {"pose": {"$ref": "#/$defs/pose"}, "size": {"$ref": "#/$defs/vector3"}, "bottom_scale": {"type": "number"}, "top_scale": {"type": "number"}, "color": {"$ref": "#/$defs/color"}}},
+    "line": {"type": "object", "properties": {"type": {"type": "integer"}, "pose": {"$ref": "#/$defs/pose"}, "thickness": {"type": "number"}, "scale_invariant": {"type": "boolean"}, "points": {"type": "array", "items": {"$ref": "#/$defs/vector3"}}, "color": {"$ref": "#/$defs/color"}, "colors": {"type": "array"}, "indices": {"type": "array"}}}
+  },
+  "properties": {
+    "deletions": {"type": "array"},
+    "entities": {"type": "array", "items": {"type": "object", "properties": {
+      "timestamp": {"$ref": "#/$defs/time"},
+      "frame_id": {"type": "string"},
+      "id": {"type": "string"},
+      "lifetime": {"$ref": "#/$defs/time"},
+      "frame_locked": {"type": "boolean"},
+      "metadata": {"type": "array"},
+      "arrows": {"type": "array"},
+      "cubes": {"type": "array", "items": {"$ref": "#/$defs/shape"}},
+      "spheres": {"type": "array", "items": {"$ref": "#/$defs/shape"}},
+      "cylinders": {"type": "array", "items": {"$ref": "#/$defs/cylinder"}},
+      "lines": {"type": "array", "items": {"$ref": "#/$defs/line"}},
+      "triangles": {"type": "array"},
+      "texts": {"type": "array"},
+      "models": {"type": "array"}
+    }}}
+  }
+}"##;
+
+/// A `foxglove.SceneUpdate` JSON message: `scene` as the entity `id` in frame `world`, shifted
+/// by `offset`, stamped `nanos`.
+pub fn scene_message(scene: &[wgrl_engine::Primitive], id: &str, offset: [f32; 3], nanos: u64) -> Vec<u8> {
+    use wgrl_engine::scene::IDENTITY;
+    use wgrl_engine::Shape;
+    let v3 = |p: [f32; 3]| json!({"x": p[0], "y": p[1], "z": p[2]});
+    let pose = |p: [f32; 3], q: [f32; 4]| {
+        json!({"position": v3([p[0] + offset[0], p[1] + offset[1], p[2] + offset[2]]),
+               "orientation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}})
+    };
+    let color = |c: [f32; 4]| json!({"r": c[0], "g": c[1], "b": c[2], "a": c[3]});
+    let shape = |p: [f32; 3], q, size: [f32; 3], c| json!({"pose": pose(p, q), "size": v3(size), "color": color(c)});
+    let cylinder = |p: [f32; 3], q, size: [f32; 3], c| json!({"pose": pose(p, q), "size": v3(size), "bottom_scale": 1.0, "top_scale": 1.0, "color": color(c)});
+    let (mut cubes, mut spheres, mut cylinders, mut lines) = (vec![], vec![], vec![], vec![]);
+    for p in scene {
+        match &p.shape {
+            Shape::Cuboid { half } => cubes.push(shape(p.pos, p.rot, half.map(|h| 2.0 * h), p.color)),
+            Shape::Plane { half } => cubes.push(shape(p.pos, p.rot, [2.0 * half[0], 2.0 * half[1], 1e-3], p.color)),
+            Shape::Sphere { radius } => spheres.push(shape(p.pos, p.rot, [2.0 * radius; 3], p.color)),
+            Shape::Cylinder { radius, half_height } => {
+                cylinders.push(cylinder(p.pos, p.rot, [2.0 * radius, 2.0 * radius, 2.0 * half_height], p.color))
+            }
+            Shape::Capsule { radius, half_height } => {
+                cylinders.push(cylinder(p.pos, p.rot, [2.0 * radius, 2.0 * radius, 2.0 * half_height], p.color));
+                // The caps, along the capsule's own z axis.
+                let [x, y, z, w] = p.rot;
+                let axis = [2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)];
+                for s in [-half_height, *half_height] {
+                    let c = [p.pos[0] + s * axis[0], p.pos[1] + s * axis[1], p.pos[2] + s * axis[2]];
+                    spheres.push(shape(c, p.rot, [2.0 * radius; 3], p.color));
+                }
+            }
+            Shape::Polyline { points, radius } => lines.push(json!({
+                "type": 0, "pose": pose([0.0; 3], IDENTITY), "thickness": 2.0 * radius, "scale_invariant": false,
+                "points": points.iter().map(|&q| v3(q)).collect::<Vec<_>>(), "color": color(p.color),
+                "colors": [], "indices": [],
+            })),
+        }
+    }
+    let time = json!({"sec": nanos / 1_000_000_000, "nsec": nanos % 1_000_000_000});
+    let entity = json!({
+        "timestamp": time, "frame_id": "world", "id": id, "lifetime": {"sec": 0, "nsec": 0},
+        "frame_locked": false, "metadata": [], "arrows": [], "cubes": cubes, "spheres": spheres,
+        "cylinders": cylinders, "lines": lines, "triangles": [], "texts": [], "models": [],
+    });
+    serde_json::to_vec(&json!({"deletions": [], "entities": [entity]})).expect("JSON")
+}
+
+/// 1.5 times the larger horizontal extent of a scene's primitive centres (at least 1 m).
+fn scene_spacing(scene: &[wgrl_engine::Primitive]) -> f32 {
+    let (mut lo, mut hi) = ([f32::MAX; 2], [f32::MIN; 2]);
+    for p in scene {
+        for k in 0..2 {
+            lo[k] = lo[k].min(p.pos[k]);
+            hi[k] = hi[k].max(p.pos[k]);
+        }
+    }
+    (1.5 * (hi[0] - lo[0]).max(hi[1] - lo[1])).max(1.0)
+}
+
+/// Where env `i` of `n` goes in a shared scene: a grid with `spacing` between cells.
+fn grid_offset(i: usize, n: usize, spacing: f32) -> [f32; 3] {
+    let cols = (n as f64).sqrt().ceil() as usize;
+    [(i % cols) as f32 * spacing, (i / cols) as f32 * spacing, 0.0]
+}
 
 /// The JSON schema of `foxglove.CompressedImage` (bytes are base64 strings in JSON).
 pub const COMPRESSED_IMAGE_SCHEMA: &str = r#"{
@@ -147,6 +254,8 @@ pub struct Episode {
     pub start_step: u64,
     /// A PNG of the env before every step (`len` of them), or none without a camera.
     pub frames: Vec<Vec<u8>>,
+    /// A `foxglove.SceneUpdate` message of the env before every step, or none.
+    pub scenes: Vec<Vec<u8>>,
 }
 
 impl Episode {
@@ -324,8 +433,9 @@ fn write_all(
     let (od, pd, ad) = (info.obs_dim, info.priv_dim, info.action_dim);
     let mut sequence = 0u32;
     let mut summaries = Vec::new();
-    // Added with the first episode that has frames.
+    // Added with the first episode that has frames (scenes).
     let mut camera: Option<u16> = None;
+    let mut scene: Option<u16> = None;
     let mut buf = Vec::with_capacity(4096);
     let put = |w: &mut mcap::Writer<_>, channel_id, sequence: &mut u32, time: u64, buf: &[u8]| {
         let header =
@@ -374,6 +484,21 @@ fn write_all(
                     };
                     let msg = camera_message(png, time, &format!("env{}", ep.env_index));
                     put(&mut w, channel, &mut sequence, time, &msg)?;
+                }
+                if let Some(msg) = ep.scenes.get(t) {
+                    let channel = match scene {
+                        Some(c) => c,
+                        None => {
+                            let schema = w
+                                .add_schema("foxglove.SceneUpdate", "jsonschema", SCENE_UPDATE_SCHEMA.as_bytes())
+                                .map_err(mcap_err)?;
+                            let c = w
+                                .add_channel(schema, SCENE_TOPIC, "json", &info.channel_metadata())
+                                .map_err(mcap_err)?;
+                            *scene.insert(c)
+                        }
+                    };
+                    put(&mut w, channel, &mut sequence, time, msg)?;
                 }
             }
             let summary = json!({
@@ -467,6 +592,7 @@ struct Running {
     rewards: Vec<f32>,
     success: Vec<bool>,
     frames: Vec<Vec<u8>>,
+    scenes: Vec<Vec<u8>>,
     start_step: u64,
 }
 
@@ -500,6 +626,7 @@ pub fn collect(
     env: &mut dyn BatchEnv,
     actor: Actor<'_>,
     mut camera: Option<FrameSource<'_>>,
+    scenes: bool,
     episodes: usize,
     recorder: &mut Recorder,
     stop: &AtomicBool,
@@ -515,11 +642,23 @@ pub fn collect(
         }
     }
     let mut stats = CollectStats { episodes: 0, steps: 0, simulated_steps: 0, interrupted: false };
+    // Grid spacing of the envs' scenes, from the first one's extent.
+    let mut spacing = 0.0f32;
     let mut step = 0u64;
     while stats.episodes < episodes {
         if stop.load(Ordering::Relaxed) {
             stats.interrupted = true;
             break;
+        }
+        if scenes {
+            let now = (step as f64 * 1e9 / spec.control_hz as f64) as u64;
+            let all = env.scenes()?;
+            if spacing == 0.0 {
+                spacing = scene_spacing(&all[0]);
+            }
+            for (i, (r, sc)) in running.iter_mut().zip(&all).enumerate() {
+                r.scenes.push(scene_message(sc, &format!("env{i}"), grid_offset(i, n, spacing), now));
+            }
         }
         if let Some(render) = camera.as_mut() {
             for (r, png) in running.iter_mut().zip(render(env).map_err(DatasetError::Camera)?) {
@@ -561,6 +700,7 @@ pub fn collect(
                     terminated: out.terminated(i),
                     start_step: r.start_step,
                     frames: r.frames,
+                    scenes: r.scenes,
                 });
             }
         }
@@ -669,8 +809,9 @@ pub fn read(path: &Path) -> Result<Dataset, DatasetError> {
                         success: r.success,
                         terminated: m.terminated,
                         start_step,
-                        // Camera frames are for looking at, not for learning: not read back.
+                        // Camera frames and scenes are for looking at, not for learning: not read back.
                         frames: Vec::new(),
+                        scenes: Vec::new(),
                     });
                 }
             }

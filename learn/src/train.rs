@@ -587,6 +587,7 @@ impl Trainer {
                     env.as_mut(),
                     dataset::Actor::Runtime(policy),
                     None,
+                    false,
                     t.dataset_episodes,
                     &mut rec,
                     &stop,
