@@ -1,9 +1,9 @@
-//! `wgrl dataset info|filter|export`: what an episode dataset holds, the filtered-BC / %BC
-//! filters, and NumPy export.
+//! `wgrl dataset info|filter|annotate|export`: what an episode dataset holds, the filtered-BC /
+//! %BC filters, the stage-based dense reward, and NumPy export.
 
 use anyhow::{bail, Result};
 use serde_json::json;
-use wgrl_learn::dataset::{export_npz, read, successful, summary, top_fraction, write};
+use wgrl_learn::dataset::{dense_stage_rewards, export_npz, read, successful, summary, top_fraction, write};
 
 #[derive(clap::Subcommand)]
 pub enum Command {
@@ -23,6 +23,24 @@ pub enum Command {
         /// Discount of the return that --top-fraction ranks by.
         #[arg(long, default_value_t = 0.99)]
         gamma: f32,
+        #[arg(long)]
+        out: std::path::PathBuf,
+    },
+    /// Rewrites the rewards as the manipulation paper's stage-based dense reward (Eqs. 8-10):
+    /// per stage, r = r_p + r_p r_o toward the end-effector pose where the stage ends.
+    Annotate {
+        path: std::path::PathBuf,
+        /// The stage-based dense reward (the one annotation there is; required, to be explicit).
+        #[arg(long, required = true)]
+        dense_stage: bool,
+        #[arg(long, default_value_t = 0.25)]
+        sigma: f32,
+        /// Add the dense reward to the recorded one instead of replacing it.
+        #[arg(long)]
+        add: bool,
+        /// Which end effector: "" (tcp_*), or a_ / b_ for a handover arm.
+        #[arg(long, default_value = "")]
+        ee: String,
         #[arg(long)]
         out: std::path::PathBuf,
     },
@@ -81,6 +99,28 @@ pub fn run(command: Command) -> Result<()> {
             let n = kept.len();
             write(&out, &d.info, kept, &config)?;
             println!("{}: kept {n} of {} episodes ({rule}) -> {}", path.display(), d.episodes.len(), out.display());
+            Ok(())
+        }
+        Command::Annotate { path, dense_stage: _, sigma, add, ee, out } => {
+            let d = read(&path)?;
+            warn_damage(&path, &d.damage);
+            let spec = wgrl_envs::spec(&d.info.env)?;
+            let mut episodes = d.episodes.clone();
+            for ep in &mut episodes {
+                let dense = dense_stage_rewards(spec, ep, sigma, &ee).map_err(anyhow::Error::msg)?;
+                for (r, x) in ep.rewards.iter_mut().zip(dense) {
+                    *r = if add { *r + x } else { x };
+                }
+            }
+            let config =
+                json!({"annotated_from": path, "annotation": "dense-stage", "sigma": sigma, "added": add, "ee": ee});
+            write(&out, &d.info, episodes, &config)?;
+            println!(
+                "{}: {} episodes annotated (dense stage reward, sigma {sigma}) -> {}",
+                path.display(),
+                d.episodes.len(),
+                out.display()
+            );
             Ok(())
         }
         Command::Export { path, format, out } => export(&path, &format, &out),

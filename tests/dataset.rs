@@ -352,3 +352,57 @@ fn scenes_are_recorded_as_foxglove_scene_updates_beside_the_steps() {
     assert!((a.0 - b.0).abs().max((a.1 - b.1).abs()) >= 1.0, "{first_cube:?}");
     assert_eq!(read(&path).unwrap().episodes.len(), 3);
 }
+
+#[test]
+fn dense_stage_rewards_follow_the_papers_equations() {
+    use wgrl_learn::dataset::dense_stage_rewards;
+    let spec = wgrl_envs::spec("insert-top").unwrap();
+    let (od, pd) = (spec.obs_dim(), spec.priv_dim());
+    let stage = spec.priv_obs.iter().position(|n| *n == "stage").unwrap();
+    // TCP (x, y, z, yaw) before each of 3 steps and after the last; stages 0, 0, 1.
+    let poses = [[0.0, 0.0, 0.0, 0.0], [0.1, 0.0, 0.0, 0.0], [0.2, 0.0, 0.0, 0.5], [0.2, 0.1, 0.0, 0.5]];
+    let mut obs = vec![0.0; 4 * od];
+    for (t, p) in poses.iter().enumerate() {
+        obs[t * od..t * od + 4].copy_from_slice(p);
+    }
+    let mut priv_obs = vec![0.0; 3 * pd];
+    priv_obs[2 * pd + stage] = 1.0;
+    let ep = wgrl_learn::dataset::Episode { obs, priv_obs, ..synthetic(&[0.0, 0.0, 1.0], false) };
+    let r = dense_stage_rewards(spec, &ep, 0.25, "").unwrap();
+    // Step 0 reaches (0.1, 0, 0) at yaw 0; stage 0's sub-goal is where it ends, (0.2, 0, 0) at
+    // yaw 0.5: d_p = 0.1, d_theta = 0.5, r = e^-0.4 (1 + e^-2). Steps 1 and 2 reach their
+    // sub-goals: r = 2.
+    let want = (-0.4f32).exp() * (1.0 + (-2.0f32).exp());
+    assert!((r[0] - want).abs() < 2e-4, "{} vs {want}", r[0]);
+    assert!(r[1..].iter().all(|x| (x - 2.0).abs() < 1e-5), "{r:?}");
+    let nav = wgrl_envs::spec("nav").unwrap();
+    let err = dense_stage_rewards(nav, &ep, 0.25, "").unwrap_err();
+    assert!(err.contains("no observation 'tcp_x'"), "{err}");
+    assert!(dense_stage_rewards(spec, &ep, 0.0, "").unwrap_err().contains("sigma"));
+}
+
+#[test]
+fn annotate_rewrites_rewards_of_a_collected_dataset() {
+    let dir = std::env::temp_dir().join(format!("wgrl-annotate-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (raw, dense, added) = (dir.join("raw.mcap"), dir.join("dense.mcap"), dir.join("added.mcap"));
+    let run = |args: &[&str]| {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_wgrl")).args(args).output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    let p = |x: &std::path::Path| x.to_str().unwrap().to_string();
+    run(&["collect", "--env", "drawer", "--episodes", "4", "--num-envs", "2", "--backend", "cpu", "--out", &p(&raw)]);
+    run(&["dataset", "annotate", &p(&raw), "--dense-stage", "--sigma", "0.25", "--out", &p(&dense)]);
+    run(&["dataset", "annotate", &p(&raw), "--dense-stage", "--add", "--out", &p(&added)]);
+    let (raw, dense, added) = (read(&raw).unwrap(), read(&dense).unwrap(), read(&added).unwrap());
+    assert_eq!(dense.episodes.len(), 4);
+    for ((a, b), c) in raw.episodes.iter().zip(&dense.episodes).zip(&added.episodes) {
+        assert_eq!((a.obs.clone(), a.actions.clone()), (b.obs.clone(), b.actions.clone()), "only rewards change");
+        assert!(b.rewards.iter().all(|&r| r > 0.0 && r <= 2.0));
+        let last = *b.rewards.last().unwrap();
+        assert!((last - 2.0).abs() < 1e-5, "the last step reaches the last stage's end: {last}");
+        for ((x, y), z) in a.rewards.iter().zip(&b.rewards).zip(&c.rewards) {
+            assert!((x + y - z).abs() < 1e-5);
+        }
+    }
+}

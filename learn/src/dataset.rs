@@ -872,6 +872,51 @@ pub fn successful(episodes: &[Episode]) -> Vec<Episode> {
     episodes.iter().filter(|e| e.succeeded()).cloned().collect()
 }
 
+/// The manipulation paper's stage-based dense reward (its Eqs. 8–10), for one episode: the
+/// episode is split into runs of equal stage index (the privileged observation `stage`); each
+/// run's sub-goal is the end-effector pose where the run ends (the observation after its last
+/// step); the reward of step t is r = r_p + r_p·r_o with r_p = exp(−d_p/σ), r_o = exp(−d_θ/σ),
+/// d_p the distance from the end-effector position after the step to the sub-goal's and d_θ
+/// = ‖log(R* Rᵀ)‖ the angle between their orientations. The end effector is read from the
+/// observations `<prefix>tcp_x`, `_y`, `_z`, `_yaw` and, where present, `_pitch` (prefix `""`,
+/// or `a_` / `b_` for one handover arm).
+pub fn dense_stage_rewards(spec: &EnvSpec, ep: &Episode, sigma: f32, prefix: &str) -> Result<Vec<f32>, String> {
+    use wgrl_envs::arm::{angle, mul_tm, rot};
+    let find = |names: &[&str], name: &str| names.iter().position(|n| *n == name);
+    let need = |name: String| {
+        find(spec.obs, &name).ok_or_else(|| format!("{} has no observation '{name}' (an end-effector pose)", spec.name))
+    };
+    let [x, y, z, yaw] = ["x", "y", "z", "yaw"].map(|k| need(format!("{prefix}tcp_{k}")));
+    let (x, y, z, yaw) = (x?, y?, z?, yaw?);
+    let pitch = find(spec.obs, &format!("{prefix}tcp_pitch"));
+    let stage = find(spec.priv_obs, "stage")
+        .ok_or_else(|| format!("{} has no privileged observation 'stage' to split episodes by", spec.name))?;
+    if sigma.is_nan() || sigma <= 0.0 {
+        return Err(format!("sigma must be positive, not {sigma}"));
+    }
+    let (od, pd, n) = (spec.obs_dim(), spec.priv_dim(), ep.len());
+    let pose = |t: usize| {
+        let o = &ep.obs[t * od..(t + 1) * od];
+        ([o[x], o[y], o[z]], rot(o[yaw], pitch.map_or(0.0, |k| o[k])))
+    };
+    let mut rewards = Vec::with_capacity(n);
+    let mut start = 0;
+    while start < n {
+        let s = ep.priv_obs[start * pd + stage];
+        let end = (start..n).find(|&t| ep.priv_obs[t * pd + stage] != s).unwrap_or(n);
+        let (goal, goal_rot) = pose(end);
+        for t in start..end {
+            let (p, r) = pose(t + 1);
+            let d_p = ((p[0] - goal[0]).powi(2) + (p[1] - goal[1]).powi(2) + (p[2] - goal[2]).powi(2)).sqrt();
+            let d_theta = angle(&mul_tm(&goal_rot, &r));
+            let r_p = (-d_p / sigma).exp();
+            rewards.push(r_p + r_p * (-d_theta / sigma).exp());
+        }
+        start = end;
+    }
+    Ok(rewards)
+}
+
 /// %BC: the top `fraction` of episodes (at least one when there are any) by discounted return
 /// `G_0`, kept in their original order; ties keep the earlier episode.
 pub fn top_fraction(episodes: &[Episode], fraction: f64, gamma: f32) -> Result<Vec<Episode>, String> {
