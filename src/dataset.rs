@@ -44,6 +44,25 @@ pub enum Command {
         #[arg(long)]
         out: std::path::PathBuf,
     },
+    /// Hindsight goal relabeling of a `nav` dataset (the navigation paper's): each transition
+    /// with future states of its trajectory (positives) and other trajectories' displacements
+    /// (negatives) as goals, rewards and success recomputed; written as one-step episodes.
+    Relabel {
+        path: std::path::PathBuf,
+        /// Relabeled samples per transition.
+        #[arg(long, default_value_t = 2)]
+        per_step: usize,
+        /// Mean offset (steps) of positive goals into the future (geometric).
+        #[arg(long, default_value_t = 20.0)]
+        mean_offset: f64,
+        /// Share of negatives.
+        #[arg(long, default_value_t = 0.3)]
+        negatives: f64,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        out: std::path::PathBuf,
+    },
     /// Writes the episodes for readers outside Rust: `--format npz` (NumPy arrays, Minari-style
     /// observations with each episode's terminal one).
     Export {
@@ -119,6 +138,30 @@ pub fn run(command: Command) -> Result<()> {
                 "{}: {} episodes annotated (dense stage reward, sigma {sigma}) -> {}",
                 path.display(),
                 d.episodes.len(),
+                out.display()
+            );
+            Ok(())
+        }
+        Command::Relabel { path, per_step, mean_offset, negatives, seed, out } => {
+            let d = read(&path)?;
+            warn_damage(&path, &d.damage);
+            if d.info.env != "nav" {
+                bail!(
+                    "dataset relabel: {} holds {} episodes; relabeling is for goal-conditioned nav data",
+                    path.display(),
+                    d.info.env
+                );
+            }
+            let cfg = wgrl_learn::relabel::RelabelConfig { per_step, mean_offset, negatives, seed };
+            let relabeled = wgrl_learn::relabel::relabel(&d.episodes, &cfg).map_err(anyhow::Error::msg)?;
+            let reached = relabeled.iter().filter(|e| e.terminated).count();
+            let n = relabeled.len();
+            let config = json!({"relabeled_from": path, "per_step": per_step, "mean_offset": mean_offset, "negatives": negatives, "seed": seed});
+            write(&out, &d.info, relabeled, &config)?;
+            println!(
+                "{}: {} steps -> {n} relabeled transitions ({reached} reach their goal) -> {}",
+                path.display(),
+                d.steps(),
                 out.display()
             );
             Ok(())

@@ -406,3 +406,58 @@ fn annotate_rewrites_rewards_of_a_collected_dataset() {
         }
     }
 }
+
+/// Nav episodes of the expert with noise, collected on the CPU.
+fn nav_episodes(n: usize) -> Vec<wgrl_learn::dataset::Episode> {
+    let path = std::env::temp_dir().join(format!("wgrl-nav-{}-{n}.mcap", std::process::id()));
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_wgrl"))
+        .args(["collect", "--env", "nav", "--noise", "0.5", "--episodes", &n.to_string(), "--num-envs", "4"])
+        .args(["--backend", "cpu", "--out", path.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    read(&path).unwrap().episodes
+}
+
+#[test]
+fn relabeling_toward_the_recorded_goal_gives_back_the_recording() {
+    use wgrl_learn::relabel::{poses, relabel_step};
+    let (od, pd) = (wgrl_envs::nav::SPEC.obs_dim(), wgrl_envs::nav::SPEC.priv_dim());
+    let mut worst = [0.0f32; 3];
+    for ep in nav_episodes(6) {
+        let p = poses(&ep);
+        // The recorded goal is the origin of the pose frame; its heading, from the first step.
+        let rel = |t: usize| ep.obs[t * od + 19].atan2(ep.obs[t * od + 18]);
+        let gh = p[0].1 + rel(0);
+        for t in 0..ep.len() {
+            let r = relabel_step(&ep, &p, t, [0.0, 0.0], gh);
+            let diff = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
+            worst[0] = worst[0].max(diff(&r.obs, &ep.obs[t * od..(t + 2) * od]));
+            worst[1] = worst[1].max(diff(&r.priv_obs, &ep.priv_obs[t * pd..(t + 1) * pd]));
+            worst[2] = worst[2].max((r.rewards[0] - ep.rewards[t]).abs());
+            assert_eq!(r.success[0], ep.success[t], "step {t}");
+        }
+    }
+    println!("relabel round trip: obs {:.2e}, priv {:.2e}, reward {:.2e}", worst[0], worst[1], worst[2]);
+    assert!(worst.iter().all(|&w| w < 1e-3), "{worst:?}");
+}
+
+#[test]
+fn relabeled_goals_are_reached_where_they_were_taken() {
+    use wgrl_learn::relabel::{relabel, RelabelConfig};
+    let episodes = nav_episodes(4);
+    let steps: usize = episodes.iter().map(|e| e.len()).sum();
+    // Goals one step ahead: every relabeled transition reaches its goal.
+    let next = RelabelConfig { per_step: 1, mean_offset: 1.0, negatives: 0.0, seed: 3 };
+    let r = relabel(&episodes, &next).unwrap();
+    assert_eq!(r.len(), steps);
+    assert!(r.iter().all(|e| e.len() == 1 && e.terminated && e.success[0]));
+    // Far goals and negatives: fewer reached, and the same draws under the same seed.
+    let mixed = RelabelConfig { per_step: 2, mean_offset: 30.0, negatives: 0.5, seed: 3 };
+    let a = relabel(&episodes, &mixed).unwrap();
+    assert_eq!(a.len(), 2 * steps);
+    let reached = a.iter().filter(|e| e.terminated).count();
+    assert!(reached > 0 && reached < a.len() / 2, "{reached} of {}", a.len());
+    assert_eq!(a, relabel(&episodes, &mixed).unwrap());
+    assert!(relabel(&episodes, &RelabelConfig { negatives: 2.0, ..mixed }).is_err());
+}

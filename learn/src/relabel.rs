@@ -1,0 +1,171 @@
+//! Hindsight goal relabeling for `nav` datasets, as the navigation paper does it: every
+//! transition is relabeled with goals that are future states of its own trajectory (positives,
+//! at an exponentially distributed offset) or displacements taken from other trajectories
+//! (negatives), and its reward and success are recomputed for the new goal.
+//!
+//! A `nav` step records no world pose, but the privileged goal vector g − p and the goal in the
+//! robot frame give the robot's position (relative to the goal) and heading at every step; the
+//! terminal observation gives them after the last one. Rewards are recomputed with `nav`'s
+//! default weights: the progress term toward the new goal plus the recorded penalties
+//! (collision, keepout), which do not depend on the goal.
+//!
+//! Relabeled transitions are written as one-step episodes (their observation, the next one as
+//! the terminal observation, terminated where the new goal is reached, else truncated so that
+//! learners bootstrap from the next observation).
+
+use crate::dataset::Episode;
+use wgrl_envs::nav;
+
+/// Where the goal entries sit in `nav`'s observation and privileged observation.
+const GOAL_ROBOT: usize = nav::RAYS;
+const GOAL_COS: usize = nav::RAYS + 2;
+const GOAL_SIN: usize = nav::RAYS + 3;
+const PRIV_GOAL: usize = 0;
+
+#[derive(Clone, Copy, Debug)]
+pub struct RelabelConfig {
+    /// Relabeled samples per transition.
+    pub per_step: usize,
+    /// Mean offset (in steps) of positive goals into the future: geometric with this mean.
+    pub mean_offset: f64,
+    /// Share of samples that are negatives.
+    pub negatives: f64,
+    pub seed: u64,
+}
+
+impl Default for RelabelConfig {
+    fn default() -> Self {
+        Self { per_step: 2, mean_offset: 20.0, negatives: 0.3, seed: 0 }
+    }
+}
+
+/// An episode's robot poses relative to its goal: position p_t (goal at the origin, world axes)
+/// and heading h_t, for t = 0..=len.
+pub fn poses(ep: &Episode) -> Vec<([f32; 2], f32)> {
+    let (od, pd, n) = (nav::SPEC.obs_dim(), nav::SPEC.priv_dim(), ep.len());
+    let heading = |t: usize, world: [f32; 2]| {
+        let o = &ep.obs[t * od..(t + 1) * od];
+        world[1].atan2(world[0]) - o[GOAL_ROBOT + 1].atan2(o[GOAL_ROBOT])
+    };
+    let mut out = Vec::with_capacity(n + 1);
+    for t in 0..n {
+        let g = [ep.priv_obs[t * pd + PRIV_GOAL], ep.priv_obs[t * pd + PRIV_GOAL + 1]];
+        out.push(([-g[0], -g[1]], heading(t, g)));
+    }
+    // After the last step: the goal heading (fixed in the world) from the first observation,
+    // then the heading and position from the terminal observation.
+    let rel = |t: usize| {
+        let o = &ep.obs[t * od..(t + 1) * od];
+        o[GOAL_SIN].atan2(o[GOAL_COS])
+    };
+    let goal_heading = out[0].1 + rel(0);
+    let h = goal_heading - rel(n);
+    let o = &ep.obs[n * od..(n + 1) * od];
+    let (s, c) = h.sin_cos();
+    let g = [c * o[GOAL_ROBOT] - s * o[GOAL_ROBOT + 1], s * o[GOAL_ROBOT] + c * o[GOAL_ROBOT + 1]];
+    out.push(([-g[0], -g[1]], h));
+    out
+}
+
+/// Observation and privileged observation of pose (p, h) toward goal (g, gh), from a recorded
+/// pair (whose rays, speeds, clearance and keepout depth are kept).
+fn toward(obs: &[f32], priv_obs: &[f32], (p, h): ([f32; 2], f32), g: [f32; 2], gh: f32) -> (Vec<f32>, Vec<f32>) {
+    let (mut o, mut q) = (obs.to_vec(), priv_obs.to_vec());
+    let (d, (s, c)) = ([g[0] - p[0], g[1] - p[1]], h.sin_cos());
+    o[GOAL_ROBOT] = c * d[0] + s * d[1];
+    o[GOAL_ROBOT + 1] = -s * d[0] + c * d[1];
+    o[GOAL_COS] = (gh - h).cos();
+    o[GOAL_SIN] = (gh - h).sin();
+    q[PRIV_GOAL] = d[0];
+    q[PRIV_GOAL + 1] = d[1];
+    (o, q)
+}
+
+fn dist(a: [f32; 2], b: [f32; 2]) -> f32 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+}
+
+/// Transition t of `ep` (with its poses) relabeled toward goal (g, gh), as a one-step episode.
+pub fn relabel_step(ep: &Episode, poses: &[([f32; 2], f32)], t: usize, g: [f32; 2], gh: f32) -> Episode {
+    let p = nav::Params::default();
+    let (od, pd, ad) = (nav::SPEC.obs_dim(), nav::SPEC.priv_dim(), nav::SPEC.action_dim());
+    let (now, next) = (poses[t], poses[t + 1]);
+    let (o0, q0) = toward(&ep.obs[t * od..(t + 1) * od], &ep.priv_obs[t * pd..(t + 1) * pd], now, g, gh);
+    // The next privileged observation is only needed for its goal vector here.
+    let (o1, _) = toward(&ep.obs[(t + 1) * od..(t + 2) * od], &q0, next, g, gh);
+    // The recorded reward less its progress term toward the recorded goal (at the origin) is
+    // the penalties, which stay.
+    let penalty = ep.rewards[t] - p.w_progress * (dist(now.0, [0.0; 2]) - dist(next.0, [0.0; 2]));
+    let reward = p.w_progress * (dist(now.0, g) - dist(next.0, g)) + penalty;
+    let success = dist(next.0, g) < p.goal_radius && (next.1 - gh).cos() >= p.goal_cos_tol;
+    Episode {
+        env_index: ep.env_index,
+        index: ep.index,
+        obs: [o0, o1].concat(),
+        priv_obs: q0,
+        actions: ep.actions[t * ad..(t + 1) * ad].to_vec(),
+        rewards: vec![reward],
+        success: vec![success],
+        terminated: success,
+        start_step: ep.start_step + t as u64,
+        frames: Vec::new(),
+        scenes: Vec::new(),
+    }
+}
+
+/// A small deterministic generator (splitmix64) for the relabeling draws.
+struct Draws(u64);
+
+impl Draws {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+    fn unit(&mut self) -> f64 {
+        (self.next() >> 11) as f64 / (1u64 << 53) as f64
+    }
+    fn below(&mut self, n: usize) -> usize {
+        (self.next() % n as u64) as usize
+    }
+}
+
+/// Every transition of every episode relabeled `per_step` times (module docs). Only for `nav`
+/// episodes.
+pub fn relabel(episodes: &[Episode], cfg: &RelabelConfig) -> Result<Vec<Episode>, String> {
+    if cfg.mean_offset < 1.0 || !(0.0..=1.0).contains(&cfg.negatives) || cfg.per_step == 0 {
+        return Err(format!(
+            "mean offset must be >= 1 step, negatives in [0, 1], per step >= 1 (got {}, {}, {})",
+            cfg.mean_offset, cfg.negatives, cfg.per_step
+        ));
+    }
+    let all: Vec<Vec<([f32; 2], f32)>> = episodes.iter().map(poses).collect();
+    let mut d = Draws(cfg.seed);
+    let mut out = Vec::new();
+    for (e, ep) in episodes.iter().enumerate() {
+        let p = &all[e];
+        let n = ep.len();
+        for t in 0..n {
+            for _ in 0..cfg.per_step {
+                let other = d.below(episodes.len());
+                let (g, gh) = if d.unit() < cfg.negatives && episodes.len() > 1 && other != e {
+                    // A displacement another trajectory made, applied from here.
+                    let q = &all[other];
+                    let (j, k) = (d.below(q.len()), d.below(q.len()));
+                    let (dx, dy) = (q[k].0[0] - q[j].0[0], q[k].0[1] - q[j].0[1]);
+                    ([p[t].0[0] + dx, p[t].0[1] + dy], p[t].1 + (q[k].1 - q[j].1))
+                } else {
+                    // A future state of this trajectory, offset 1 + Geometric.
+                    let stop = 1.0 / cfg.mean_offset;
+                    let offset = 1 + ((1.0 - d.unit()).ln() / (1.0 - stop).ln().min(-1e-12)).floor() as usize;
+                    let k = (t + offset.max(1)).min(n);
+                    (p[k].0, p[k].1)
+                };
+                out.push(relabel_step(ep, p, t, g, gh));
+            }
+        }
+    }
+    Ok(out)
+}
