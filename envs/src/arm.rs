@@ -290,12 +290,13 @@ pub fn scene(arm: &Arm, color: [f32; 4], out: &mut Vec<wgrl_engine::Primitive>) 
     out.push(Primitive::cuboid(add(&arm.pos, &scale(&z, FINGER_LENGTH + palm[2])), q, palm, color));
 }
 
-/// A camera on the wrist, behind the palm, looking down the fingers (the paper's wrist camera).
+/// A camera on the wrist, beside the palm, looking down past the fingers (the paper's wrist
+/// camera).
 pub fn wrist_camera(arm: &Arm) -> wgrl_engine::Camera {
     let r = arm.rot();
     let (y, z) = ([r[0][1], r[1][1], r[2][1]], [r[0][2], r[1][2], r[2][2]]);
-    let eye = sub(&add(&arm.pos, &scale(&z, FINGER_LENGTH + 0.05)), &scale(&y, 0.03));
-    let target = sub(&arm.pos, &scale(&z, 0.12));
+    let eye = sub(&add(&arm.pos, &scale(&z, FINGER_LENGTH + 0.02)), &scale(&y, 0.06));
+    let target = sub(&arm.pos, &scale(&z, 0.1));
     wgrl_engine::Camera { eye, target, up: y, fov_y: 75f32.to_radians() }
 }
 
