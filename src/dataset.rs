@@ -3,7 +3,7 @@
 
 use anyhow::{bail, Result};
 use serde_json::json;
-use wgrl_learn::dataset::{dense_stage_rewards, export_npz, read, successful, summary, top_fraction, write};
+use wgrl_learn::dataset::{dense_stage_rewards, export_npz, read, successful, summarize, top_fraction, write};
 
 #[derive(clap::Subcommand)]
 pub enum Command {
@@ -77,8 +77,8 @@ pub enum Command {
 pub fn run(command: Command) -> Result<()> {
     match command {
         Command::Info { path, json } => {
-            let d = read(&path)?;
-            let s = summary(&d);
+            // Streamed: files larger than memory are fine.
+            let s = summarize(&path)?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&s)?);
             } else {
@@ -87,9 +87,9 @@ pub fn run(command: Command) -> Result<()> {
                     "{}: {} episodes of {} ({} policy, noise {}), {} steps, success {:.3}, return mean {:.3} std {:.3} min {:.3} max {:.3}, {} terminated / {} truncated",
                     path.display(),
                     s["episodes"],
-                    d.info.env,
-                    d.info.policy,
-                    d.info.noise,
+                    s["env"].as_str().unwrap_or(""),
+                    s["policy"].as_str().unwrap_or(""),
+                    s["noise"],
                     s["steps"],
                     s["success_rate"].as_f64().unwrap_or(0.0),
                     r["mean"].as_f64().unwrap_or(0.0),
@@ -100,7 +100,7 @@ pub fn run(command: Command) -> Result<()> {
                     s["truncated"],
                 );
             }
-            warn_damage(&path, &d.damage);
+            warn_damage(&path, &s["damage"].as_str().map(String::from));
             Ok(())
         }
         Command::Filter { path, success, top_fraction: fraction, gamma, out } => {

@@ -461,3 +461,27 @@ fn relabeled_goals_are_reached_where_they_were_taken() {
     assert_eq!(a, relabel(&episodes, &mixed).unwrap());
     assert!(relabel(&episodes, &RelabelConfig { negatives: 2.0, ..mixed }).is_err());
 }
+
+#[test]
+fn streaming_hands_over_the_same_episodes_and_stops_on_request() {
+    let path = record("nav", "stream.mcap", 8, 20, Policy::Random);
+    let whole = read(&path).unwrap();
+    let mut seen = Vec::new();
+    let (info, damage) = wgrl_learn::dataset::stream(&path, |_, ep| {
+        seen.push(ep);
+        Ok(())
+    })
+    .unwrap();
+    assert_eq!((info, damage, seen), (whole.info.clone(), None, whole.episodes.clone()));
+    // A consumer's error ends the stream with that error.
+    let mut n = 0;
+    let err = wgrl_learn::dataset::stream(&path, |_, _| {
+        n += 1;
+        if n == 3 {
+            return Err(wgrl_learn::dataset::DatasetError::Camera("stop here".into()));
+        }
+        Ok(())
+    })
+    .unwrap_err();
+    assert!(err.to_string().contains("stop here") && n == 3);
+}

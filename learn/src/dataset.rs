@@ -730,24 +730,53 @@ impl Dataset {
 /// Reads every complete episode of a file. A damaged file is not an error: the complete
 /// episodes before the damage are returned, with `damage` saying what happened.
 pub fn read(path: &Path) -> Result<Dataset, DatasetError> {
-    let bytes = std::fs::read(path).map_err(|source| DatasetError::Io { path: path.into(), source })?;
+    let mut episodes = Vec::new();
+    let (info, damage) = stream(path, |_, ep| {
+        episodes.push(ep);
+        Ok(())
+    })?;
+    Ok(Dataset { info, episodes, damage })
+}
+
+/// Hands every complete episode of a file to `each`, in file order, reading the file a piece
+/// at a time (MCAP's sans-IO reader): only the file's current chunk and the episodes still
+/// being assembled are in memory, so files larger than memory stream through. Returns the run
+/// info and, for a damaged file, what happened (the complete episodes before it were handed
+/// over), as [`read`].
+pub fn stream(
+    path: &Path,
+    mut each: impl FnMut(&RunInfo, Episode) -> Result<(), DatasetError>,
+) -> Result<(RunInfo, Option<String>), DatasetError> {
+    use std::io::Read;
+    let io = |source| DatasetError::Io { path: path.into(), source };
+    let mut file = std::fs::File::open(path).map_err(io)?;
     let format = |message: String| DatasetError::Format { path: path.into(), message };
-    let records = mcap::read::ChunkFlattener::new(&bytes)
-        .map_err(|e| DatasetError::Mcap { path: path.into(), message: e.to_string() })?;
+    let mut reader = mcap::sans_io::linear_reader::LinearReader::new();
     let mut topics: HashMap<u16, String> = HashMap::new();
     let mut info: Option<RunInfo> = None;
     let mut partial: HashMap<(u32, u32), Running> = HashMap::new();
-    let mut episodes = Vec::new();
+    let mut complete = 0usize;
     let mut damage = None;
     let mut messages = 0usize;
-    for record in records {
-        let record = match record {
+    while let Some(event) = reader.next_event() {
+        let (opcode, data) = match event {
+            Ok(mcap::sans_io::linear_reader::LinearReadEvent::ReadRequest(need)) => {
+                let n = file.read(reader.insert(need)).map_err(io)?;
+                reader.notify_read(n);
+                continue;
+            }
+            Ok(mcap::sans_io::linear_reader::LinearReadEvent::Record { opcode, data }) => (opcode, data),
+            Err(e) => {
+                damage =
+                    Some(format!("{e} after {messages} messages; {complete} complete episodes before it are kept"));
+                break;
+            }
+        };
+        let record = match mcap::parse_record(opcode, data) {
             Ok(r) => r,
             Err(e) => {
-                damage = Some(format!(
-                    "{e} after {messages} messages; {} complete episodes before it are kept",
-                    episodes.len()
-                ));
+                damage =
+                    Some(format!("{e} after {messages} messages; {complete} complete episodes before it are kept"));
                 break;
             }
         };
@@ -799,20 +828,24 @@ pub fn read(path: &Path) -> Result<Dataset, DatasetError> {
                     let mut r = partial.remove(&key).expect("entry exists");
                     r.obs.extend_from_slice(&final_obs);
                     let start_step = (r.start_step as f64 * info.control_hz as f64 / 1e9).round() as u64;
-                    episodes.push(Episode {
-                        env_index: key.0,
-                        index: key.1,
-                        obs: r.obs,
-                        priv_obs: r.priv_obs,
-                        actions: r.actions,
-                        rewards: r.rewards,
-                        success: r.success,
-                        terminated: m.terminated,
-                        start_step,
-                        // Camera frames and scenes are for looking at, not for learning: not read back.
-                        frames: Vec::new(),
-                        scenes: Vec::new(),
-                    });
+                    complete += 1;
+                    each(
+                        info,
+                        Episode {
+                            env_index: key.0,
+                            index: key.1,
+                            obs: r.obs,
+                            priv_obs: r.priv_obs,
+                            actions: r.actions,
+                            rewards: r.rewards,
+                            success: r.success,
+                            terminated: m.terminated,
+                            start_step,
+                            // Camera frames and scenes are for looking at, not for learning: not read back.
+                            frames: Vec::new(),
+                            scenes: Vec::new(),
+                        },
+                    )?;
                 }
             }
             _ => {}
@@ -823,34 +856,63 @@ pub fn read(path: &Path) -> Result<Dataset, DatasetError> {
         Some(d) => format(format!("no {STEP_TOPIC} channel before the damage: {d}")),
         None => format(format!("no {STEP_TOPIC} channel: not a wgrl dataset")),
     })?;
-    Ok(Dataset { info, episodes, damage })
+    Ok((info, damage))
 }
 
 /// `wgrl dataset info`: counts, success rate and return statistics.
 pub fn summary(d: &Dataset) -> Value {
-    let returns: Vec<f64> = d.episodes.iter().map(Episode::ret).collect();
-    let n = returns.len().max(1) as f64;
-    let mean = returns.iter().sum::<f64>() / n;
-    let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
-    let successes = d.episodes.iter().filter(|e| e.succeeded()).count();
+    let stats: Vec<EpisodeStats> = d.episodes.iter().map(EpisodeStats::of).collect();
+    summary_of(&d.info, &stats, &d.damage)
+}
+
+/// [`summary`] of a file, streamed (for files larger than memory).
+pub fn summarize(path: &Path) -> Result<Value, DatasetError> {
+    let mut stats = Vec::new();
+    let (info, damage) = stream(path, |_, ep| {
+        stats.push(EpisodeStats::of(&ep));
+        Ok(())
+    })?;
+    Ok(summary_of(&info, &stats, &damage))
+}
+
+/// What a summary needs of an episode.
+struct EpisodeStats {
+    ret: f64,
+    len: usize,
+    success: bool,
+    terminated: bool,
+}
+
+impl EpisodeStats {
+    fn of(e: &Episode) -> Self {
+        Self { ret: e.ret(), len: e.len(), success: e.succeeded(), terminated: e.terminated }
+    }
+}
+
+fn summary_of(info: &RunInfo, episodes: &[EpisodeStats], damage: &Option<String>) -> Value {
+    let n = episodes.len().max(1) as f64;
+    let mean = episodes.iter().map(|e| e.ret).sum::<f64>() / n;
+    let std = (episodes.iter().map(|e| (e.ret - mean).powi(2)).sum::<f64>() / n).sqrt();
+    let successes = episodes.iter().filter(|e| e.success).count();
+    let terminated = episodes.iter().filter(|e| e.terminated).count();
     json!({
-        "env": d.info.env,
-        "policy": d.info.policy,
-        "noise": d.info.noise,
-        "seed": d.info.seed,
-        "episodes": d.episodes.len(),
-        "steps": d.steps(),
+        "env": info.env,
+        "policy": info.policy,
+        "noise": info.noise,
+        "seed": info.seed,
+        "episodes": episodes.len(),
+        "steps": episodes.iter().map(|e| e.len).sum::<usize>(),
         "success_rate": successes as f64 / n,
-        "terminated": d.episodes.iter().filter(|e| e.terminated).count(),
-        "truncated": d.episodes.iter().filter(|e| !e.terminated).count(),
+        "terminated": terminated,
+        "truncated": episodes.len() - terminated,
         "return": {
             "mean": mean,
             "std": std,
-            "min": returns.iter().cloned().fold(f64::INFINITY, f64::min),
-            "max": returns.iter().cloned().fold(f64::NEG_INFINITY, f64::max),
+            "min": episodes.iter().map(|e| e.ret).fold(f64::INFINITY, f64::min),
+            "max": episodes.iter().map(|e| e.ret).fold(f64::NEG_INFINITY, f64::max),
         },
-        "per_task": { d.info.env.clone(): d.episodes.len() },
-        "damage": d.damage,
+        "per_task": { info.env.clone(): episodes.len() },
+        "damage": damage,
     })
 }
 
