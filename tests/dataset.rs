@@ -485,3 +485,26 @@ fn streaming_hands_over_the_same_episodes_and_stops_on_request() {
     .unwrap_err();
     assert!(err.to_string().contains("stop here") && n == 3);
 }
+
+#[test]
+fn staged_envs_log_the_stage_of_every_step() {
+    let path = record("drawer", "stages.mcap", 4, 4, Policy::Expert { noise: 0.0 });
+    let bytes = std::fs::read(&path).unwrap();
+    let schema: Value = serde_json::from_str(STEP_SCHEMA).unwrap();
+    let k = wgrl_envs::drawer::SPEC.priv_obs.iter().position(|n| *n == "stage").unwrap();
+    let mut stages = std::collections::BTreeSet::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        if m.channel.topic != "/rl/step" {
+            continue;
+        }
+        let v: Value = serde_json::from_slice(&m.data).unwrap();
+        validate(&schema, &v);
+        let stage = v["stage"].as_u64().expect("a stage field");
+        assert_eq!(stage as f64, v["priv_obs"][k].as_f64().unwrap());
+        stages.insert(stage);
+    }
+    // Reach, grasped, half open, open (and still moving: success needs it at rest).
+    assert_eq!(stages.into_iter().collect::<Vec<_>>(), vec![0, 1, 2, 3]);
+    assert_eq!(read(&path).unwrap().episodes.len(), 4, "and it reads back");
+}

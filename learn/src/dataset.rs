@@ -3,8 +3,9 @@
 //!
 //! Layout of a file:
 //! - channel `/rl/step` (JSON, schema `wgrl.Step`): one message per env step with the pre-step
-//!   observation `obs`, `priv_obs`, `action`, `reward`, `terminated`, `truncated`, `success`, and at
-//!   an episode's last step its terminal observation `final_obs`. The channel's metadata names the
+//!   observation `obs`, `priv_obs`, `action`, `reward`, `terminated`, `truncated`, `success`, the
+//!   pre-step `stage` for envs with stages, and at an episode's last step its terminal
+//!   observation `final_obs`. The channel's metadata names the
 //!   env and its dimensions. `log_time` is simulation time (the run's step count / control rate).
 //! - channel `/rl/episode` (JSON, schema `wgrl.Episode`): one summary message per episode.
 //! - one Metadata record named `episode` per episode (env, seed, env index, episode index, length,
@@ -196,6 +197,7 @@ pub const STEP_SCHEMA: &str = r#"{
     "terminated": {"type": "boolean"},
     "truncated": {"type": "boolean"},
     "success": {"type": "boolean"},
+    "stage": {"type": "integer", "description": "task stage before the step, for envs with stages (the privileged observation 'stage')"},
     "final_obs": {"type": "array", "items": {"type": "number"}, "description": "terminal observation, at the last step only"}
   },
   "required": ["env", "episode", "t", "obs", "priv_obs", "action", "reward", "terminated", "truncated", "success"],
@@ -431,6 +433,8 @@ fn write_all(
     let mcap_err = |e: mcap::McapError| DatasetError::Mcap { path: partial.clone(), message: e.to_string() };
     let ns_per_step = 1e9 / info.control_hz as f64;
     let (od, pd, ad) = (info.obs_dim, info.priv_dim, info.action_dim);
+    // Envs with stages name one of their privileged observations `stage`.
+    let stage = wgrl_envs::spec(&info.env).ok().and_then(|s| s.priv_obs.iter().position(|n| *n == "stage"));
     let mut sequence = 0u32;
     let mut summaries = Vec::new();
     // Added with the first episode that has frames (scenes).
@@ -459,6 +463,7 @@ fn write_all(
                     terminated: last && ep.terminated,
                     truncated: last && !ep.terminated,
                     success: ep.success[t],
+                    stage: stage.map(|k| ep.priv_obs[t * pd + k] as u32),
                     final_obs: last.then(|| &ep.obs[n * od..(n + 1) * od]),
                 };
                 buf.clear();
@@ -552,6 +557,8 @@ struct StepMessage<'a> {
     truncated: bool,
     success: bool,
     #[serde(skip_serializing_if = "Option::is_none")]
+    stage: Option<u32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
     final_obs: Option<&'a [f32]>,
 }
 
@@ -569,6 +576,9 @@ struct StepRecord {
     terminated: bool,
     truncated: bool,
     success: bool,
+    /// Also in `priv_obs`, where it is read from.
+    #[serde(default, rename = "stage")]
+    _stage: Option<u32>,
     #[serde(default)]
     final_obs: Option<Vec<f32>>,
 }
