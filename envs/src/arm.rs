@@ -275,6 +275,64 @@ pub fn nearest_half(a: f32, near: f32) -> f32 {
     a - h * wgrl_engine::math::floor((a - near) / h + 0.5)
 }
 
+/// The manipulation paper's dense reward toward a sub-goal pose (its Eqs. 8–10):
+/// r_p + r_p·r_o with r_p = exp(−d_p/σ_pos), r_o = exp(−d_θ/σ_rot), d_p the distance between the
+/// positions and d_θ = ‖log(R* Rᵀ)‖ the angle between the orientations.
+#[inline(always)]
+pub fn pose_reward(pos: &V3, r: &M3, goal: &V3, goal_rot: &M3, sigma_pos: f32, sigma_rot: f32) -> f32 {
+    let r_p = (-norm(&sub(pos, goal)) / sigma_pos).exp();
+    r_p + r_p * (-angle(&mul_tm(goal_rot, r)) / sigma_rot).exp()
+}
+
+/// The scripted experts' way of moving: the TCP straight at `goal` (the velocity command scaled
+/// as a whole, not clipped per axis, so the path stays straight) and yaw and pitch toward
+/// theirs, all at 5/s; the gripper closed or open. Written into `out` with Gaussian action
+/// noise: translation, pitch rate (only if `with_pitch`), yaw rate, gripper.
+#[allow(clippy::too_many_arguments)]
+pub fn steer(
+    arm: &Arm,
+    goal: &V3,
+    yaw: f32,
+    pitch: f32,
+    close: bool,
+    with_pitch: bool,
+    noise: f32,
+    d: &mut wgrl_engine::rng::Draws,
+    out: &mut [f32],
+) {
+    let v = scale(&sub(goal, &arm.pos), 5.0 / V_MAX);
+    let fast = v[0].abs().max(v[1].abs()).max(v[2].abs()).max(1.0);
+    for k in 0..3 {
+        out[k] = v[k] / fast + noise * d.normal();
+    }
+    let rate = |to: f32, from: f32| clip((to - from) * (5.0 / ROT_RATE), -1.0, 1.0);
+    let mut k = 3;
+    if with_pitch {
+        out[k] = rate(pitch, arm.pitch) + noise * d.normal();
+        k += 1;
+    }
+    out[k] = rate(yaw, arm.yaw) + noise * d.normal();
+    out[k + 1] = if close { 1.0 } else { -1.0 } + noise * d.normal();
+}
+
+/// The scripted experts' grasp: over `site` with the fingers at `yaw` until lined up, then down
+/// to it, then close; open again if the fingers closed past an object `narrow` wide (a failed
+/// grasp). Tighter to start closing than to go on closing, so jitter does not restart it.
+/// Returns the TCP goal and whether to close.
+#[inline(always)]
+pub fn approach(arm: &Arm, site: &V3, yaw: f32, narrow: f32) -> (V3, bool) {
+    let (dx, dy) = (site[0] - arm.pos[0], site[1] - arm.pos[1]);
+    let closing = arm.width < WIDTH_OPEN - 0.001 && arm.width >= narrow;
+    let (tol, yaw_tol, height) = if closing { (0.007, 0.15, 0.01) } else { (0.004, 0.08, 0.005) };
+    let lined_up = (dx * dx + dy * dy).sqrt() < tol && (yaw - arm.yaw).abs() < yaw_tol;
+    let low = (arm.pos[2] - site[2]).abs() < height;
+    let mut goal = *site;
+    if !lined_up {
+        goal[2] += 0.04;
+    }
+    (goal, lined_up && low && arm.width >= narrow)
+}
+
 /// The gripper as primitives: two fingers at the current width and the palm above them.
 pub fn scene(arm: &Arm, color: [f32; 4], out: &mut Vec<wgrl_engine::Primitive>) {
     use wgrl_engine::{scene, Primitive};

@@ -28,7 +28,7 @@
 //! Simplified: the fingers do not collide with the cabinet; the hand holds the bar rigidly in
 //! yaw. `shaders/envs/drawer.wgsl` is the same model, line by line.
 
-use crate::arm::{self, add, dot, mul_tm, nearest_half, norm, rot, scale, sub, Arm, Command, V3};
+use crate::arm::{self, add, dot, nearest_half, norm, rot, scale, sub, Arm, Command, V3};
 use wgrl_engine::math::{clip, sincos};
 use wgrl_engine::rng::Draws;
 use wgrl_engine::scene::{self, colors, IDENTITY};
@@ -372,10 +372,7 @@ impl Drawer {
         s.max_stage = s.max_stage.max(stage);
         let success = self.success(s);
         let (goal, gyaw) = self.subgoal(s, stage);
-        let d_p = norm(&sub(&s.arm.pos, &goal));
-        let d_r = arm::angle(&mul_tm(&rot(gyaw, 0.0), &s.arm.rot()));
-        let r_p = (-d_p / p.sigma_pos).exp();
-        let dense = r_p + r_p * (-d_r / p.sigma_rot).exp();
+        let dense = arm::pose_reward(&s.arm.pos, &s.arm.rot(), &goal, &rot(gyaw, 0.0), p.sigma_pos, p.sigma_rot);
         let reward = p.w_stage * new_stages as f32 + if success { p.w_success } else { 0.0 } + p.w_dense * dense
             - if bound { p.w_bind } else { 0.0 };
         (StepResult { reward, terminated: success, success }, stage, (goal, gyaw))
@@ -488,25 +485,9 @@ impl Env for Drawer {
             let q = if s.opening >= want { s.opening } else { (s.opening + 0.03).min(want) };
             (grasp_point(s, q), true)
         } else {
-            let hd = handle(s, s.opening);
-            let (dx, dy) = (hd[0] - a.pos[0], hd[1] - a.pos[1]);
-            let closing = a.width < arm::WIDTH_OPEN - 0.001 && a.width >= 2.0 * s.handle_r;
-            let (tol, yaw_tol) = if closing { (0.007, 0.3) } else { (0.004, 0.1) };
-            let lined_up = (dx * dx + dy * dy).sqrt() < tol && (yaw - a.yaw).abs() < yaw_tol;
-            let low = (a.pos[2] - hd[2]).abs() < if closing { 0.01 } else { 0.005 };
-            let mut goal = hd;
-            if !lined_up {
-                goal[2] += 0.04;
-            }
-            (goal, lined_up && low && a.width >= 2.0 * s.handle_r)
+            arm::approach(a, &handle(s, s.opening), yaw, 2.0 * s.handle_r)
         };
-        let v = scale(&sub(&target, &a.pos), 5.0 / arm::V_MAX);
-        let fast = v[0].abs().max(v[1].abs()).max(v[2].abs()).max(1.0);
-        for k in 0..3 {
-            action[k] = v[k] / fast + noise * d.normal();
-        }
-        action[3] = clip((yaw - a.yaw) * (5.0 / arm::ROT_RATE), -1.0, 1.0) + noise * d.normal();
-        action[4] = if close { 1.0 } else { -1.0 } + noise * d.normal();
+        arm::steer(a, &target, yaw, 0.0, close, false, noise, d, action);
     }
 
     /// The table, the cabinet behind the drawer's front, the drawer (its front and the part of

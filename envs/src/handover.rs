@@ -26,8 +26,7 @@
 //! Simplified: the arms do not collide with each other or the bar (only the bar with the
 //! table); a released bar stays level. `shaders/envs/handover.wgsl` is the same model.
 
-use crate::arm::{self, add, mul, mul_t, mul_tm, nearest_half, norm, rot, scale, sub, Arm, Command, V3};
-use wgrl_engine::math::clip;
+use crate::arm::{self, add, mul, mul_t, nearest_half, norm, rot, scale, sub, Arm, Command, V3};
 use wgrl_engine::rng::Draws;
 use wgrl_engine::scene::{self, colors, IDENTITY};
 use wgrl_engine::{step_lanes, ActionBound, Block, Camera, Env, EnvSpec, Primitive, StateField, StepResult, View};
@@ -431,9 +430,7 @@ impl Handover {
         let goals = self.subgoals(s, stage);
         let mut dense = 0.0;
         for (arm, (goal, gyaw)) in [&s.a, &s.b].into_iter().zip(goals) {
-            let r_p = (-norm(&sub(&arm.pos, &goal)) / p.sigma_pos).exp();
-            let d_r = arm::angle(&mul_tm(&rot(gyaw, 0.0), &arm.rot()));
-            dense += 0.5 * (r_p + r_p * (-d_r / p.sigma_rot).exp());
+            dense += 0.5 * arm::pose_reward(&arm.pos, &arm.rot(), &goal, &rot(gyaw, 0.0), p.sigma_pos, p.sigma_rot);
         }
         let reward = p.w_stage * new_stages as f32 + if success { p.w_success } else { 0.0 } + p.w_dense * dense
             - if dropped { p.w_drop } else { 0.0 };
@@ -487,34 +484,14 @@ impl Handover {
         ]);
     }
 
-    /// The expert's command for one arm: move straight at `goal` with yaw `yaw`, gripper `close`.
-    fn drive_to(arm: &Arm, goal: &V3, yaw: f32, close: bool, noise: f32, d: &mut Draws, out: &mut [f32]) {
-        let v = scale(&sub(goal, &arm.pos), 5.0 / arm::V_MAX);
-        let fast = v[0].abs().max(v[1].abs()).max(v[2].abs()).max(1.0);
-        for k in 0..3 {
-            out[k] = v[k] / fast + noise * d.normal();
-        }
-        out[3] = clip((yaw - arm.yaw) * (5.0 / arm::ROT_RATE), -1.0, 1.0) + noise * d.normal();
-        out[4] = if close { 1.0 } else { -1.0 } + noise * d.normal();
-    }
-
     /// Reach and grasp arm `which`'s site of the bar where it is: above it until lined up, then
     /// down, then close (and open again after a failed grasp). Returns (goal, yaw, close).
     fn reach(s: &State, which: u32) -> (V3, f32, bool) {
         let arm = if which == 0 { &s.a } else { &s.b };
         let site = Self::hand_for(&s.bar, s.bar_yaw, &grasp_site(s, which));
         let yaw = nearest_half(s.bar_yaw, arm.yaw);
-        let (dx, dy) = (site[0] - arm.pos[0], site[1] - arm.pos[1]);
-        let narrow = 2.0 * s.half[0];
-        let closing = arm.width < arm::WIDTH_OPEN - 0.001 && arm.width >= narrow;
-        let (tol, yaw_tol) = if closing { (0.007, 0.15) } else { (0.004, 0.08) };
-        let lined_up = (dx * dx + dy * dy).sqrt() < tol && (yaw - arm.yaw).abs() < yaw_tol;
-        let low = (arm.pos[2] - site[2]).abs() < if closing { 0.01 } else { 0.005 };
-        let mut goal = site;
-        if !lined_up {
-            goal[2] += 0.04;
-        }
-        (goal, yaw, lined_up && low && arm.width >= narrow)
+        let (goal, close) = arm::approach(arm, &site, yaw, 2.0 * s.half[0]);
+        (goal, yaw, close)
     }
 }
 
@@ -598,8 +575,8 @@ impl Env for Handover {
                 ga = (HOME_A, 0.0, false);
             }
         }
-        Self::drive_to(&s.a, &ga.0, ga.1, ga.2, noise, d, &mut action[0..5]);
-        Self::drive_to(&s.b, &gb.0, gb.1, gb.2, noise, d, &mut action[5..10]);
+        arm::steer(&s.a, &ga.0, ga.1, 0.0, ga.2, false, noise, d, &mut action[0..5]);
+        arm::steer(&s.b, &gb.0, gb.1, 0.0, gb.2, false, noise, d, &mut action[5..10]);
     }
 
     /// The table, the target zone (a green disc), the bar and both grippers (A blue, B green).

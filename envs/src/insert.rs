@@ -30,7 +30,7 @@
 //! `shaders/envs/insert.wgsl` is the same model, line by line.
 
 use crate::arm::{
-    self, add, cube_angle, cube_extents, mul, mul_t, mul_tm, nearest_quarter, norm, rot, sub, Arm, Command, M3, V3,
+    self, add, cube_angle, cube_extents, mul, mul_t, mul_tm, nearest_quarter, rot, sub, Arm, Command, M3, V3,
 };
 use wgrl_engine::math::clip;
 use wgrl_engine::rng::Draws;
@@ -492,10 +492,7 @@ impl Insert {
         s.max_stage = s.max_stage.max(now.stage);
         let success = self.success(s, &now.view);
         let (goal, gyaw, gpitch) = now.goal;
-        let d_p = norm(&sub(&s.arm.pos, &goal));
-        let d_r = arm::angle(&mul_tm(&rot(gyaw, gpitch), &s.arm.rot()));
-        let r_p = (-d_p / p.sigma_pos).exp();
-        let dense = r_p + r_p * (-d_r / p.sigma_rot).exp();
+        let dense = arm::pose_reward(&s.arm.pos, &s.arm.rot(), &goal, &rot(gyaw, gpitch), p.sigma_pos, p.sigma_rot);
         let reward = p.w_stage * new_stages as f32 + if success { p.w_success } else { 0.0 } + p.w_dense * dense
             - p.w_contact * cut;
         (StepResult { reward, terminated: success, success }, now)
@@ -658,32 +655,10 @@ impl Env for Insert {
             (goal, yaw, pitch, true)
         } else {
             let yaw = nearest_quarter(s.cube_yaw, a.yaw);
-            let (dx, dy) = (s.cube[0] - a.pos[0], s.cube[1] - a.pos[1]);
-            // Tighter to start closing than to go on closing, so jitter does not restart it.
-            let closing = a.width < arm::WIDTH_OPEN - 0.001 && a.width >= 2.0 * s.cube_half;
-            let (tol, yaw_tol) = if closing { (0.007, 0.15) } else { (0.004, 0.08) };
-            let lined_up = (dx * dx + dy * dy).sqrt() < tol && (yaw - a.yaw).abs() < yaw_tol;
-            let low = a.pos[2] - s.cube[2] < if closing { 0.01 } else { 0.005 };
-            let mut goal = s.cube;
-            if !lined_up {
-                goal[2] += 0.04;
-            }
-            // Close once down over the cube; open again if the fingers closed past it.
-            (goal, yaw, s.cube_pitch, lined_up && low && a.width >= 2.0 * s.cube_half)
+            let (goal, close) = arm::approach(a, &s.cube, yaw, 2.0 * s.cube_half);
+            (goal, yaw, s.cube_pitch, close)
         };
-        // Scaled as a whole (not clipped per axis), so the TCP moves straight at the target.
-        let v = arm::scale(&sub(&target, &a.pos), 5.0 / arm::V_MAX);
-        let fast = v[0].abs().max(v[1].abs()).max(v[2].abs()).max(1.0);
-        for k in 0..3 {
-            action[k] = v[k] / fast + noise * d.normal();
-        }
-        let rot_gain = 5.0 / arm::ROT_RATE;
-        let (ky, kg) = if self.side { (4, 5) } else { (3, 4) };
-        if self.side {
-            action[3] = clip((pitch - a.pitch) * rot_gain, -1.0, 1.0) + noise * d.normal();
-        }
-        action[ky] = clip((yaw - a.yaw) * rot_gain, -1.0, 1.0) + noise * d.normal();
-        action[kg] = if close { 1.0 } else { -1.0 } + noise * d.normal();
+        arm::steer(a, &target, yaw, pitch, close, self.side, noise, d, action);
     }
 
     /// The table, the container (four walls round the hole and its bottom, in the hole's

@@ -953,7 +953,7 @@ pub fn successful(episodes: &[Episode]) -> Vec<Episode> {
 /// observations `<prefix>tcp_x`, `_y`, `_z`, `_yaw` and, where present, `_pitch` (prefix `""`,
 /// or `a_` / `b_` for one handover arm).
 pub fn dense_stage_rewards(spec: &EnvSpec, ep: &Episode, sigma: f32, prefix: &str) -> Result<Vec<f32>, String> {
-    use wgrl_envs::arm::{angle, mul_tm, rot};
+    use wgrl_envs::arm::{pose_reward, rot};
     let find = |names: &[&str], name: &str| names.iter().position(|n| *n == name);
     let need = |name: String| {
         find(spec.obs, &name).ok_or_else(|| format!("{} has no observation '{name}' (an end-effector pose)", spec.name))
@@ -979,10 +979,7 @@ pub fn dense_stage_rewards(spec: &EnvSpec, ep: &Episode, sigma: f32, prefix: &st
         let (goal, goal_rot) = pose(end);
         for t in start..end {
             let (p, r) = pose(t + 1);
-            let d_p = ((p[0] - goal[0]).powi(2) + (p[1] - goal[1]).powi(2) + (p[2] - goal[2]).powi(2)).sqrt();
-            let d_theta = angle(&mul_tm(&goal_rot, &r));
-            let r_p = (-d_p / sigma).exp();
-            rewards.push(r_p + r_p * (-d_theta / sigma).exp());
+            rewards.push(pose_reward(&p, &r, &goal, &goal_rot, sigma, sigma));
         }
         start = end;
     }

@@ -171,3 +171,45 @@ fn nearest_quarter(a: f32, near: f32) -> f32 {
 fn nearest_half(a: f32, near: f32) -> f32 {
     return a - PI * floor((a - near) / PI + 0.5);
 }
+
+// arm::pose_reward: the dense reward r_p + r_p r_o toward a sub-goal pose.
+fn pose_reward(pos: vec3<f32>, r: mat3x3<f32>, goal: vec3<f32>, goal_r: mat3x3<f32>, sigma_pos: f32, sigma_rot: f32) -> f32 {
+    let r_p = exp(-length(pos - goal) / sigma_pos);
+    return r_p + r_p * exp(-rot_angle(transpose(goal_r) * r) / sigma_rot);
+}
+
+// arm::steer without the noise: the commands (translation, pitch and yaw rates, gripper).
+struct Steer {
+    t: vec3<f32>,
+    pitch: f32,
+    yaw: f32,
+    grip: f32,
+}
+
+fn steer(arm: Arm, goal: vec3<f32>, yaw: f32, pitch: f32, close: bool) -> Steer {
+    let v = (goal - v3(arm.pos)) * (5.0 / ARM_V_MAX);
+    let fast = max(max(max(abs(v.x), abs(v.y)), abs(v.z)), 1.0);
+    let gain = 5.0 / ARM_ROT_RATE;
+    return Steer(v / fast, clip((pitch - arm.pitch) * gain, -1.0, 1.0), clip((yaw - arm.yaw) * gain, -1.0, 1.0), select(-1.0, 1.0, close));
+}
+
+// arm::approach: the TCP goal and whether to close, to grasp at `site`.
+struct Approach {
+    goal: vec3<f32>,
+    close: bool,
+}
+
+fn approach(arm: Arm, site: vec3<f32>, yaw: f32, narrow: f32) -> Approach {
+    let dx = site.x - arm.pos[0];
+    let dy = site.y - arm.pos[1];
+    let closing = arm.width < ARM_WIDTH_OPEN - 0.001 && arm.width >= narrow;
+    let tol = select(0.004, 0.007, closing);
+    let yaw_tol = select(0.08, 0.15, closing);
+    let lined_up = sqrt(dx * dx + dy * dy) < tol && abs(yaw - arm.yaw) < yaw_tol;
+    let low = abs(arm.pos[2] - site.z) < select(0.005, 0.01, closing);
+    var goal = site;
+    if !lined_up {
+        goal.z = goal.z + 0.04;
+    }
+    return Approach(goal, lined_up && low && arm.width >= narrow);
+}

@@ -233,10 +233,7 @@ fn env_step(i: u32, s: ptr<function, State>) -> StepResult {
     (*s).max_stage = max((*s).max_stage, stage);
     let success = is_success(*s);
     let goal = subgoal(*s, stage);
-    let d_p = length(v3((*s).arm.pos) - goal.pos);
-    let d_r = rot_angle(transpose(rot(goal.yaw, 0.0)) * arm_rot((*s).arm));
-    let r_p = exp(-d_p / params.sigma_pos);
-    let dense = r_p + r_p * exp(-d_r / params.sigma_rot);
+    let dense = pose_reward(v3((*s).arm.pos), arm_rot((*s).arm), goal.pos, rot(goal.yaw, 0.0), params.sigma_pos, params.sigma_rot);
     let reward = params.w_stage * f32(new_stages) + select(0.0, params.w_success, success) + params.w_dense * dense
         - select(0.0, params.w_bind, bound);
     return StepResult(reward, success, success);
@@ -290,27 +287,16 @@ fn env_expert(s: State, noise: f32, r: ptr<function, Rng>) -> array<f32, ACT_DIM
         goal = grasp_point(s, q);
         close = true;
     } else {
-        let hd = handle_at(s, s.opening);
-        let dx = hd.x - a.pos[0];
-        let dy = hd.y - a.pos[1];
-        let closing = a.width < ARM_WIDTH_OPEN - 0.001 && a.width >= 2.0 * s.handle_r;
-        let tol = select(0.004, 0.007, closing);
-        let yaw_tol = select(0.1, 0.3, closing);
-        let lined_up = sqrt(dx * dx + dy * dy) < tol && abs(yaw - a.yaw) < yaw_tol;
-        let low = abs(a.pos[2] - hd.z) < select(0.005, 0.01, closing);
-        goal = hd;
-        if !lined_up {
-            goal.z = goal.z + 0.04;
-        }
-        close = lined_up && low && a.width >= 2.0 * s.handle_r;
+        let g = approach(a, handle_at(s, s.opening), yaw, 2.0 * s.handle_r);
+        goal = g.goal;
+        close = g.close;
     }
+    let c = steer(a, goal, yaw, 0.0, close);
     var out: array<f32, ACT_DIM>;
-    let v = (goal - v3(a.pos)) * (5.0 / ARM_V_MAX);
-    let fast = max(max(max(abs(v.x), abs(v.y)), abs(v.z)), 1.0);
     for (var k = 0u; k < 3u; k = k + 1u) {
-        out[k] = v[k] / fast + noise * rng_normal(r);
+        out[k] = c.t[k] + noise * rng_normal(r);
     }
-    out[3] = clip((yaw - a.yaw) * (5.0 / ARM_ROT_RATE), -1.0, 1.0) + noise * rng_normal(r);
-    out[4] = select(-1.0, 1.0, close) + noise * rng_normal(r);
+    out[3] = c.yaw + noise * rng_normal(r);
+    out[4] = c.grip + noise * rng_normal(r);
     return out;
 }

@@ -321,9 +321,7 @@ fn env_reset(i: u32, episode: u32) -> State {
 }
 
 fn arm_dense(arm: Arm, goal: Subgoal) -> f32 {
-    let r_p = exp(-length(v3(arm.pos) - goal.pos) / params.sigma_pos);
-    let d_r = rot_angle(transpose(rot(goal.yaw, 0.0)) * arm_rot(arm));
-    return 0.5 * (r_p + r_p * exp(-d_r / params.sigma_rot));
+    return 0.5 * pose_reward(v3(arm.pos), arm_rot(arm), goal.pos, rot(goal.yaw, 0.0), params.sigma_pos, params.sigma_rot);
 }
 
 fn env_step(i: u32, s: ptr<function, State>) -> StepResult {
@@ -400,29 +398,17 @@ fn reach(s: State, which: u32) -> Reach {
     }
     let st = hand_for(v3(s.bar), s.bar_yaw, grasp_site(s, which));
     let yaw = nearest_half(s.bar_yaw, arm.yaw);
-    let dx = st.x - arm.pos[0];
-    let dy = st.y - arm.pos[1];
-    let narrow = 2.0 * s.half[0];
-    let closing = arm.width < ARM_WIDTH_OPEN - 0.001 && arm.width >= narrow;
-    let tol = select(0.004, 0.007, closing);
-    let yaw_tol = select(0.08, 0.15, closing);
-    let lined_up = sqrt(dx * dx + dy * dy) < tol && abs(yaw - arm.yaw) < yaw_tol;
-    let low = abs(arm.pos[2] - st.z) < select(0.005, 0.01, closing);
-    var goal = st;
-    if !lined_up {
-        goal.z = goal.z + 0.04;
-    }
-    return Reach(goal, yaw, lined_up && low && arm.width >= narrow);
+    let g = approach(arm, st, yaw, 2.0 * s.half[0]);
+    return Reach(g.goal, yaw, g.close);
 }
 
 fn drive_to(out: ptr<function, array<f32, ACT_DIM>>, k0: u32, arm: Arm, g: Reach, noise: f32, r: ptr<function, Rng>) {
-    let v = (g.goal - v3(arm.pos)) * (5.0 / ARM_V_MAX);
-    let fast = max(max(max(abs(v.x), abs(v.y)), abs(v.z)), 1.0);
+    let c = steer(arm, g.goal, g.yaw, 0.0, g.close);
     for (var k = 0u; k < 3u; k = k + 1u) {
-        (*out)[k0 + k] = v[k] / fast + noise * rng_normal(r);
+        (*out)[k0 + k] = c.t[k] + noise * rng_normal(r);
     }
-    (*out)[k0 + 3u] = clip((g.yaw - arm.yaw) * (5.0 / ARM_ROT_RATE), -1.0, 1.0) + noise * rng_normal(r);
-    (*out)[k0 + 4u] = select(-1.0, 1.0, g.close) + noise * rng_normal(r);
+    (*out)[k0 + 3u] = c.yaw + noise * rng_normal(r);
+    (*out)[k0 + 4u] = c.grip + noise * rng_normal(r);
 }
 
 // The expert of Handover::expert.

@@ -308,10 +308,7 @@ fn env_step(i: u32, s: ptr<function, State>) -> StepResult {
     (*s).max_stage = max((*s).max_stage, stage);
     let success = is_success(*s, v);
     let goal = subgoal(*s, stage);
-    let d_p = length(v3((*s).arm.pos) - goal.pos);
-    let d_r = rot_angle(transpose(rot(goal.yaw, goal.pitch)) * arm_rot((*s).arm));
-    let r_p = exp(-d_p / params.sigma_pos);
-    let dense = r_p + r_p * exp(-d_r / params.sigma_rot);
+    let dense = pose_reward(v3((*s).arm.pos), arm_rot((*s).arm), goal.pos, rot(goal.yaw, goal.pitch), params.sigma_pos, params.sigma_rot);
     let reward = params.w_stage * f32(new_stages) + select(0.0, params.w_success, success) + params.w_dense * dense
         - params.w_contact * cut;
     return StepResult(reward, success, success);
@@ -391,32 +388,21 @@ fn env_expert(s: State, noise: f32, r: ptr<function, Rng>) -> array<f32, ACT_DIM
     } else {
         yaw = nearest_quarter(s.cube_yaw, a.yaw);
         pitch = s.cube_pitch;
-        let dx = s.cube[0] - a.pos[0];
-        let dy = s.cube[1] - a.pos[1];
-        let closing = a.width < ARM_WIDTH_OPEN - 0.001 && a.width >= 2.0 * s.cube_half;
-        let tol = select(0.004, 0.007, closing);
-        let yaw_tol = select(0.08, 0.15, closing);
-        let lined_up = sqrt(dx * dx + dy * dy) < tol && abs(yaw - a.yaw) < yaw_tol;
-        let low = a.pos[2] - s.cube[2] < select(0.005, 0.01, closing);
-        goal = v3(s.cube);
-        if !lined_up {
-            goal.z = goal.z + 0.04;
-        }
-        close = lined_up && low && a.width >= 2.0 * s.cube_half;
+        let g = approach(a, v3(s.cube), yaw, 2.0 * s.cube_half);
+        goal = g.goal;
+        close = g.close;
     }
+    let c = steer(a, goal, yaw, pitch, close);
     var out: array<f32, ACT_DIM>;
-    let v = (goal - v3(a.pos)) * (5.0 / ARM_V_MAX);
-    let fast = max(max(max(abs(v.x), abs(v.y)), abs(v.z)), 1.0);
     for (var k = 0u; k < 3u; k = k + 1u) {
-        out[k] = v[k] / fast + noise * rng_normal(r);
+        out[k] = c.t[k] + noise * rng_normal(r);
     }
-    let rot_gain = 5.0 / ARM_ROT_RATE;
     var ky = 3u;
     if SIDE {
-        out[3] = clip((pitch - a.pitch) * rot_gain, -1.0, 1.0) + noise * rng_normal(r);
+        out[3] = c.pitch + noise * rng_normal(r);
         ky = 4u;
     }
-    out[ky] = clip((yaw - a.yaw) * rot_gain, -1.0, 1.0) + noise * rng_normal(r);
-    out[ky + 1u] = select(-1.0, 1.0, close) + noise * rng_normal(r);
+    out[ky] = c.yaw + noise * rng_normal(r);
+    out[ky + 1u] = c.grip + noise * rng_normal(r);
     return out;
 }
