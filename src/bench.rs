@@ -123,10 +123,7 @@ fn bench_one(name: &str, n: usize, args: &Args, backend: Backend, policy: Policy
     let view: wgrl_engine::View = args.camera.parse()?;
     let mut renderer = match &args.render {
         Some(size) => {
-            let (w, h) = size
-                .split_once('x')
-                .and_then(|(a, b)| Some((a.parse::<u32>().ok()?, b.parse::<u32>().ok()?)))
-                .with_context(|| format!("--render {size}: expected WxH"))?;
+            let (w, h) = crate::render::parse_size("--render", size)?;
             Some(wgrl_engine::render::Renderer::new(wgrl_engine::GpuContext::get()?, w, h, n)?)
         }
         None => None,
@@ -155,10 +152,7 @@ fn bench_one(name: &str, n: usize, args: &Args, backend: Backend, policy: Policy
             None => per_call,
         };
         if let Some(r) = &mut renderer {
-            let scenes = env.scenes()?;
-            let cameras: Option<Vec<_>> = env.cameras(view)?.into_iter().collect();
-            let cameras = cameras.with_context(|| format!("{name} has no {view:?} camera"))?;
-            r.render(&scenes, &cameras)?;
+            crate::render::render_now(r, env.as_mut(), view)?;
         }
         env.step_policy(policy, chunk as u32)?;
         if per_call > 1 {

@@ -69,7 +69,7 @@ pub fn run(args: Args) -> Result<()> {
     let start = Instant::now();
     let mut renderer = match &args.camera {
         Some(view) => {
-            let (w, h) = render::parse_size(&args.size)?;
+            let (w, h) = render::parse_size("--size", &args.size)?;
             let ctx = wgrl_engine::GpuContext::get().context("--camera needs a wgpu adapter")?;
             Some((view.parse::<wgrl_engine::View>()?, Renderer::new(ctx, w, h, args.num_envs)?))
         }
@@ -77,8 +77,7 @@ pub fn run(args: Args) -> Result<()> {
     };
     let mut frames = |env: &mut dyn BatchEnv| -> Result<Vec<Vec<u8>>, String> {
         let (view, r) = renderer.as_mut().expect("a camera");
-        let cameras = render::cameras(env, *view).map_err(|e| e.to_string())?;
-        let images = r.render(&env.scenes().map_err(|e| e.to_string())?, &cameras).map_err(|e| e.to_string())?;
+        let images = render::render_now(r, env, *view).map_err(|e| e.to_string())?;
         images.iter().map(|img| render::png_bytes(img).map_err(|e| e.to_string())).collect()
     };
     let camera = if args.camera.is_some() { Some(&mut frames as FrameSource) } else { None };

@@ -59,7 +59,7 @@ pub enum Command {
         #[arg(long, default_value_t = 0.3)]
         negatives: f64,
         #[arg(long, default_value_t = 0)]
-        seed: u64,
+        seed: u32,
         #[arg(long)]
         out: std::path::PathBuf,
     },

@@ -63,7 +63,7 @@ enum Format {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let (w, h) = parse_size(&args.size)?;
+    let (w, h) = parse_size("--size", &args.size)?;
     let view: View = args.camera.parse()?;
     let format = match args.out.extension().and_then(|e| e.to_str()) {
         Some("gif") => Format::Gif,
@@ -115,12 +115,13 @@ pub fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
-pub fn parse_size(s: &str) -> Result<(u32, u32)> {
-    let bad = || anyhow::anyhow!("--size {s}: expected WxH, e.g. 128x128");
+/// `WxH` given to option `flag`.
+pub fn parse_size(flag: &str, s: &str) -> Result<(u32, u32)> {
+    let bad = || anyhow::anyhow!("{flag} {s}: expected WxH, e.g. 128x128");
     let (a, b) = s.split_once('x').ok_or_else(bad)?;
     let (w, h): (u32, u32) = (a.parse().map_err(|_| bad())?, b.parse().map_err(|_| bad())?);
     if w == 0 || h == 0 || w > 4096 || h > 4096 {
-        bail!("--size {s}: each side must be 1 to 4096 pixels");
+        bail!("{flag} {s}: each side must be 1 to 4096 pixels");
     }
     Ok((w, h))
 }
@@ -134,12 +135,15 @@ fn numbered(path: &Path, k: usize) -> PathBuf {
 /// (env index, frames) per episode, in the order they finished.
 type Episodes = Vec<(usize, Vec<Image>)>;
 
-pub fn cameras(env: &mut dyn BatchEnv, view: View) -> Result<Vec<wgrl_engine::Camera>> {
+/// Every env of `env` as it is now, through its `view` camera, in one render.
+pub fn render_now(r: &mut Renderer, env: &mut dyn BatchEnv, view: View) -> Result<Vec<Image>> {
     let name = env.spec().name;
-    env.cameras(view)?
+    let (scenes, cameras) = env.views(view)?;
+    let cameras = cameras
         .into_iter()
         .map(|c| c.ok_or_else(|| anyhow::anyhow!("{name} has no {view:?} camera (try --camera third)")))
-        .collect()
+        .collect::<Result<Vec<_>>>()?;
+    Ok(r.render(&scenes, &cameras)?)
 }
 
 /// Runs a batch under a runtime policy, rendering every env every step, until enough episodes
@@ -156,8 +160,7 @@ fn live(args: &Args, view: View, ctx: &'static GpuContext, w: u32, h: u32) -> Re
     let mut current: Vec<Vec<Image>> = vec![Vec::new(); args.num_envs];
     let mut done: Episodes = Vec::new();
     for step in 0.. {
-        let scenes = env.scenes()?;
-        let images = renderer.render(&scenes, &cameras(env.as_mut(), view)?)?;
+        let images = render_now(&mut renderer, env.as_mut(), view)?;
         for (frames, img) in current.iter_mut().zip(images) {
             frames.push(img);
         }
@@ -212,8 +215,7 @@ fn replay(
         let obs = &env.outputs()?.obs;
         let drift = obs.iter().zip(&ep.obs[t * od..(t + 1) * od]).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
         worst = worst.max(drift);
-        let scenes = env.scenes()?;
-        frames.extend(renderer.render(&scenes, &cameras(env.as_mut(), view)?)?);
+        frames.extend(render_now(&mut renderer, env.as_mut(), view)?);
         env.step(&ep.actions[t * ad..(t + 1) * ad])?;
     }
     if worst > 1e-3 {

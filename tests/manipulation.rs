@@ -93,7 +93,7 @@ mod insert_rules {
         let rh = Insert::hole_rot(&s);
         let push = |lateral: f32, down: f32| {
             let q = [0.0029 + lateral, 0.0, 0.02 - 0.01 - down];
-            env.resolve(&s, &rh, &add(&s.hole, &mul(&rh, &q)), &r)
+            env.resolve(&s, &rh, &r, &add(&s.hole, &mul(&rh, &q)), &r)
         };
         let straight = push(0.0, 0.002);
         let sideways = push(0.004, 0.002);
@@ -169,7 +169,7 @@ fn contacts_never_let_the_cube_into_the_container_and_leave_free_motion_alone() 
                 let (yaw, pitch) =
                     (s.cube_yaw + rng.uniform(-0.1, 0.1), (s.cube_pitch + rng.uniform(-0.1, 0.1)).max(0.0));
                 let (pos, r) = (add(&s.cube, &d), rot(yaw, pitch));
-                let out = env.resolve(&s, &Insert::hole_rot(&s), &pos, &r);
+                let out = env.resolve(&s, &Insert::hole_rot(&s), &Insert::cube_rot(&s), &pos, &r);
                 let kept = if out.rotated_back { Insert::cube_rot(&s) } else { r };
                 cases += 1;
                 assert!(

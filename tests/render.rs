@@ -33,9 +33,10 @@ fn encode_png(img: &Image) -> Vec<u8> {
 fn frame(ctx: &'static wgrl_engine::GpuContext, name: &str, view: View) -> Image {
     let mut env = wgrl_envs::make(name, 1, 0, Backend::Cpu).unwrap();
     env.step_policy(Policy::Expert { noise: 0.0 }, 12).unwrap();
-    let cameras: Vec<_> = env.cameras(view).unwrap().into_iter().map(Option::unwrap).collect();
+    let (scenes, cameras) = env.views(view).unwrap();
+    let cameras: Vec<_> = cameras.into_iter().map(Option::unwrap).collect();
     let mut r = Renderer::new(ctx, 96, 72, 1).unwrap();
-    r.render(&env.scenes().unwrap(), &cameras).unwrap().remove(0)
+    r.render(&scenes, &cameras).unwrap().remove(0)
 }
 
 /// Per-pixel comparison as wgpu's examples do it: drivers differ at triangle edges, so a few
@@ -89,7 +90,7 @@ fn wrist_cameras_exist_for_arm_tasks_only() {
     }
     for name in ["pendulum", "nav"] {
         let mut env = wgrl_envs::make(name, 1, 0, Backend::Cpu).unwrap();
-        assert_eq!(env.cameras(View::Wrist).unwrap(), vec![None], "{name}");
+        assert_eq!(env.views(View::Wrist).unwrap().1, vec![None], "{name}");
     }
 }
 
@@ -99,7 +100,8 @@ fn a_batch_renders_each_env_in_its_own_tile() {
     // Tile k of a batch equals the same scene rendered alone.
     let mut env = wgrl_envs::make("insert-top", 5, 0, Backend::Cpu).unwrap();
     env.step_policy(Policy::Expert { noise: 0.0 }, 15).unwrap();
-    let (scenes, cameras) = (env.scenes().unwrap(), env.cameras(View::Third).unwrap());
+    let (scenes, cameras) = env.views(View::Third).unwrap();
+    assert_eq!(scenes, env.scenes().unwrap());
     let cameras: Vec<_> = cameras.into_iter().map(Option::unwrap).collect();
     let mut batch = Renderer::new(ctx, 40, 30, 5).unwrap();
     let tiles = batch.render(&scenes, &cameras).unwrap();

@@ -34,7 +34,7 @@ pub use error::Error;
 pub use gpu::{env_kernel, GpuBuffers};
 pub use scene::{Camera, Primitive, Shape, View};
 pub use spec::{ActionBound, EnvSpec, FieldKind, StateField};
-pub use vec_env::{BatchEnv, Episode, Outputs, Policy, VecEnv};
+pub use vec_env::{BatchEnv, Episode, Outputs, Policy, VecEnv, Views};
 
 /// Writes a file atomically: to a temporary beside it, then renamed over it, so an interrupted
 /// run never leaves a half-written file.

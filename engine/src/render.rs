@@ -66,13 +66,14 @@ enum Kind {
 pub struct Renderer {
     ctx: &'static GpuContext,
     pipeline: wgpu::RenderPipeline,
-    layout: wgpu::BindGroupLayout,
+    /// The frame uniform and the cameras, bound once (their buffers never change).
+    bind: wgpu::BindGroup,
     meshes: [Mesh; 3],
     tile: (u32, u32),
     grid: (u32, u32),
     color: wgpu::Texture,
+    color_view: wgpu::TextureView,
     depth: wgpu::TextureView,
-    frame: wgpu::Buffer,
     cameras: wgpu::Buffer,
     readback: wgpu::Buffer,
     padded_row: u32,
@@ -195,16 +196,30 @@ impl Renderer {
         let frame = buffer(std::mem::size_of::<FrameUniform>() as u64, U::UNIFORM | U::COPY_DST);
         let cameras = buffer(64 * (cols * rows) as u64, U::STORAGE | U::COPY_DST);
         let meshes = [cube(), sphere(16, 10), cylinder(20)].map(|(v, i)| upload(ctx, &v, &i));
+        // The grid, the tile size and the light never change: written once.
+        let l = [0.35f32, -0.45, 0.82];
+        let n = (l[0] * l[0] + l[1] * l[1] + l[2] * l[2]).sqrt();
+        let uniform =
+            FrameUniform { grid: [cols, rows], tile: [width, height], light: [l[0] / n, l[1] / n, l[2] / n, 0.35] };
+        ctx.queue.write_buffer(&frame, 0, bytemuck::bytes_of(&uniform));
+        let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("render"),
+            layout: &layout,
+            entries: &[
+                wgpu::BindGroupEntry { binding: 0, resource: frame.as_entire_binding() },
+                wgpu::BindGroupEntry { binding: 1, resource: cameras.as_entire_binding() },
+            ],
+        });
         Ok(Self {
             ctx,
             pipeline,
-            layout,
+            bind,
             meshes,
             tile: (width, height),
             grid: (cols, rows),
+            color_view: color.create_view(&Default::default()),
             color,
             depth,
-            frame,
             cameras,
             readback,
             padded_row,
@@ -261,29 +276,12 @@ impl Renderer {
         if !matrices.is_empty() {
             ctx.queue.write_buffer(&self.cameras, 0, bytemuck::cast_slice(&matrices));
         }
-        let l = [0.35f32, -0.45, 0.82];
-        let n = (l[0] * l[0] + l[1] * l[1] + l[2] * l[2]).sqrt();
-        let frame = FrameUniform {
-            grid: [self.grid.0, self.grid.1],
-            tile: [w, h],
-            light: [l[0] / n, l[1] / n, l[2] / n, 0.35],
-        };
-        ctx.queue.write_buffer(&self.frame, 0, bytemuck::bytes_of(&frame));
-        let bind = ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("render"),
-            layout: &self.layout,
-            entries: &[
-                wgpu::BindGroupEntry { binding: 0, resource: self.frame.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 1, resource: self.cameras.as_entire_binding() },
-            ],
-        });
-        let view = self.color.create_view(&Default::default());
         let mut enc = ctx.device.create_command_encoder(&Default::default());
         {
             let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
                 label: Some("render"),
                 color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-                    view: &view,
+                    view: &self.color_view,
                     depth_slice: None,
                     resolve_target: None,
                     ops: wgpu::Operations { load: wgpu::LoadOp::Clear(BACKGROUND), store: wgpu::StoreOp::Store },
@@ -298,7 +296,7 @@ impl Renderer {
                 multiview_mask: None,
             });
             pass.set_pipeline(&self.pipeline);
-            pass.set_bind_group(0, &bind, &[]);
+            pass.set_bind_group(0, &self.bind, &[]);
             for (mesh, &(start, count)) in self.meshes.iter().zip(&ranges) {
                 if count == 0 {
                     continue;

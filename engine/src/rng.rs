@@ -9,6 +9,8 @@ pub const STREAM_RESET: u32 = 0x5245_5345; // "RESE"
 pub const STREAM_POLICY: u32 = 0x504f_4c49; // "POLI"
 /// Stream of expert noise.
 pub const STREAM_EXPERT: u32 = 0x4558_5052; // "EXPR"
+/// Draws of dataset pipelines (hindsight relabeling), per episode of the dataset.
+pub const STREAM_DATA: u32 = 0x4441_5441; // "DATA"
 
 /// lowbias32 (C. Wellons): a well-mixed 32-bit integer hash.
 #[inline(always)]

@@ -154,6 +154,17 @@ impl<E: Env> VecEnv<E> {
     }
 
     /// The state of every env.
+    fn scenes_of(&self, states: &[E::State]) -> Vec<Vec<Primitive>> {
+        states
+            .iter()
+            .map(|st| {
+                let mut out = Vec::new();
+                self.env.scene(st, &mut out);
+                out
+            })
+            .collect()
+    }
+
     pub fn get_state(&mut self) -> Result<Vec<E::State>, Error> {
         match &mut self.inner {
             Inner::Cpu(r) => Ok(r.get_state()),
@@ -198,6 +209,9 @@ impl<E: Env> VecEnv<E> {
     }
 }
 
+/// Every env's scene, and its camera of a view (`None` where the env has none).
+pub type Views = (Vec<Vec<Primitive>>, Vec<Option<Camera>>);
+
 /// The object-safe face of a [`VecEnv`], for code that picks the env at run time (the CLI).
 pub trait BatchEnv {
     fn spec(&self) -> &EnvSpec;
@@ -228,8 +242,9 @@ pub trait BatchEnv {
     /// The initial state (as words) of episode `episode` of env `env_index` under this batch's
     /// seed, as a reset draws it: with the recorded actions, any logged episode can be replayed.
     fn initial_state_words(&self, env_index: u32, episode: u32) -> Vec<u32>;
-    /// Every env's camera of `view` (`None` where the env has none).
-    fn cameras(&mut self, view: View) -> Result<Vec<Option<Camera>>, Error>;
+    /// Every env's scene and camera of `view` (`None` where the env has none), from one
+    /// readback of the states: what a renderer needs for a frame.
+    fn views(&mut self, view: View) -> Result<Views, Error>;
     /// The scene of one state given as its words (a recorded or hand-made state).
     fn scene_of(&self, words: &[u32]) -> Result<Vec<Primitive>, Error>;
 }
@@ -311,22 +326,17 @@ impl<E: Env> BatchEnv for VecEnv<E> {
         self.set_state(&states)
     }
     fn scenes(&mut self) -> Result<Vec<Vec<Primitive>>, Error> {
-        Ok(self
-            .get_state()?
-            .iter()
-            .map(|st| {
-                let mut out = Vec::new();
-                self.env.scene(st, &mut out);
-                out
-            })
-            .collect())
+        let states = self.get_state()?;
+        Ok(self.scenes_of(&states))
     }
     fn initial_state_words(&self, env_index: u32, episode: u32) -> Vec<u32> {
         let s = self.env.reset(&mut crate::rng::Draws::reset(self.seed, env_index, episode));
         bytemuck::cast_slice(std::slice::from_ref(&s)).to_vec()
     }
-    fn cameras(&mut self, view: View) -> Result<Vec<Option<Camera>>, Error> {
-        Ok(self.get_state()?.iter().map(|st| self.env.camera(st, view)).collect())
+    fn views(&mut self, view: View) -> Result<Views, Error> {
+        let states = self.get_state()?;
+        let cameras = states.iter().map(|st| self.env.camera(st, view)).collect();
+        Ok((self.scenes_of(&states), cameras))
     }
     fn scene_of(&self, words: &[u32]) -> Result<Vec<Primitive>, Error> {
         let w = self.env.spec().state_words();

@@ -207,27 +207,25 @@ const STATE: &[StateField] = &[
     StateField::f32("contact"),
 ];
 
-pub const SPEC_TOP: EnvSpec = EnvSpec {
-    name: "insert-top",
-    obs: OBS,
-    priv_obs: PRIV,
-    actions: &[
+const fn spec(name: &'static str, actions: &'static [ActionBound], max_episode_steps: u32) -> EnvSpec {
+    EnvSpec { name, obs: OBS, priv_obs: PRIV, actions, control_hz: 10.0, max_episode_steps, state: STATE }
+}
+
+pub const SPEC_TOP: EnvSpec = spec(
+    "insert-top",
+    &[
         ActionBound { name: "vx", ..A },
         ActionBound { name: "vy", ..A },
         ActionBound { name: "vz", ..A },
         ActionBound { name: "yaw_rate", ..A },
         ActionBound { name: "gripper", ..A },
     ],
-    control_hz: 10.0,
-    max_episode_steps: 200,
-    state: STATE,
-};
+    200,
+);
 
-pub const SPEC_SIDE: EnvSpec = EnvSpec {
-    name: "insert-side",
-    obs: OBS,
-    priv_obs: PRIV,
-    actions: &[
+pub const SPEC_SIDE: EnvSpec = spec(
+    "insert-side",
+    &[
         ActionBound { name: "vx", ..A },
         ActionBound { name: "vy", ..A },
         ActionBound { name: "vz", ..A },
@@ -235,10 +233,8 @@ pub const SPEC_SIDE: EnvSpec = EnvSpec {
         ActionBound { name: "yaw_rate", ..A },
         ActionBound { name: "gripper", ..A },
     ],
-    control_hz: 10.0,
-    max_episode_steps: 250,
-    state: STATE,
-};
+    250,
+);
 
 /// Where the cube is relative to the hole.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -305,10 +301,11 @@ impl Insert {
     }
 
     /// Moves the cube from its current pose toward `pos` with rotation `r`, stopping it on
-    /// contacts (see the module docs). `rh` is the hole's rotation ([`Self::hole_rot`]).
+    /// contacts (see the module docs). `rh` is the hole's rotation ([`Self::hole_rot`]), `prev_r`
+    /// the cube's current one ([`Self::cube_rot`]).
     #[inline(always)]
-    pub fn resolve(&self, s: &State, rh: &M3, pos: &V3, r: &M3) -> Resolved {
-        let prev = Self::view_in(rh, s, &s.cube, &Self::cube_rot(s));
+    pub fn resolve(&self, s: &State, rh: &M3, prev_r: &M3, pos: &V3, r: &M3) -> Resolved {
+        let prev = Self::view_in(rh, s, &s.cube, prev_r);
         let w = s.cube_half + s.clearance;
         let prev_beside = prev.deep > EPS && !prev.in_hole;
         let mut rotated_back = false;
@@ -358,8 +355,8 @@ impl Insert {
         }
         // Moved by the correction only (an untouched pose stays bit for bit what was proposed).
         let mut p = add(pos, &mul(rh, &sub(&q, &q0)));
-        let world = if rotated_back { Self::cube_rot(s) } else { *r };
-        let ez = cube_extents(&world, s.cube_half)[2];
+        let world = if rotated_back { prev_r } else { r };
+        let ez = cube_extents(world, s.cube_half)[2];
         if p[2] < ez {
             cut += ez - p[2];
             p[2] = ez;
@@ -370,11 +367,12 @@ impl Insert {
     /// One physics substep; returns the held cube's stopped motion.
     #[inline(always)]
     fn substep(&self, s: &mut State, rh: &M3, cmd: &Command, h: f32) -> f32 {
+        let cube_r = Self::cube_rot(s);
         let mut next = s.arm.drive(cmd, h);
         let mut cut = 0.0;
         if s.arm.held == 1 && cmd.close {
             let r = next.rot();
-            let c = self.resolve(s, rh, &add(&next.pos, &mul(&r, &s.grasp)), &r);
+            let c = self.resolve(s, rh, &cube_r, &add(&next.pos, &mul(&r, &s.grasp)), &r);
             if c.rotated_back {
                 next.yaw = s.arm.yaw;
                 next.pitch = s.arm.pitch;
@@ -394,7 +392,7 @@ impl Insert {
             next.held = 0;
             next.width = s.arm.fingers(cmd.close, 0.0, h);
             let half = [s.cube_half; 3];
-            let g = arm::grip(&next.rot(), &next.pos, &s.cube, &Self::cube_rot(s), &half);
+            let g = arm::grip(&next.rot(), &next.pos, &s.cube, &cube_r, &half);
             if cmd.close && s.arm.held == 0 && g.graspable && s.arm.width >= g.width && next.width <= g.width {
                 next.held = 1;
                 next.width = g.held_width;
@@ -405,8 +403,7 @@ impl Insert {
                 s.cube_vz = 0.0;
             } else {
                 s.cube_vz -= GRAVITY * h;
-                let r = Self::cube_rot(s);
-                let c = self.resolve(s, rh, &[s.cube[0], s.cube[1], s.cube[2] + s.cube_vz * h], &r);
+                let c = self.resolve(s, rh, &cube_r, &[s.cube[0], s.cube[1], s.cube[2] + s.cube_vz * h], &cube_r);
                 if c.cut > CONTACT_STOP {
                     s.cube_vz = 0.0;
                 }

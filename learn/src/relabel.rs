@@ -14,6 +14,7 @@
 //! learners bootstrap from the next observation).
 
 use crate::dataset::Episode;
+use wgrl_engine::rng::{Draws, STREAM_DATA};
 use wgrl_envs::nav;
 
 /// Where the goal entries sit in `nav`'s observation and privileged observation.
@@ -30,7 +31,7 @@ pub struct RelabelConfig {
     pub mean_offset: f64,
     /// Share of samples that are negatives.
     pub negatives: f64,
-    pub seed: u64,
+    pub seed: u32,
 }
 
 impl Default for RelabelConfig {
@@ -113,25 +114,6 @@ pub fn relabel_step(ep: &Episode, poses: &[([f32; 2], f32)], t: usize, g: [f32; 
     }
 }
 
-/// A small deterministic generator (splitmix64) for the relabeling draws.
-struct Draws(u64);
-
-impl Draws {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-    fn unit(&mut self) -> f64 {
-        (self.next() >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn below(&mut self, n: usize) -> usize {
-        (self.next() % n as u64) as usize
-    }
-}
-
 /// Every transition of every episode relabeled `per_step` times (module docs). Only for `nav`
 /// episodes.
 pub fn relabel(episodes: &[Episode], cfg: &RelabelConfig) -> Result<Vec<Episode>, String> {
@@ -142,25 +124,28 @@ pub fn relabel(episodes: &[Episode], cfg: &RelabelConfig) -> Result<Vec<Episode>
         ));
     }
     let all: Vec<Vec<([f32; 2], f32)>> = episodes.iter().map(poses).collect();
-    let mut d = Draws(cfg.seed);
+    let below = |d: &mut Draws, n: usize| d.u32() as usize % n;
     let mut out = Vec::new();
     for (e, ep) in episodes.iter().enumerate() {
         let p = &all[e];
         let n = ep.len();
+        // The engine's counter RNG: a key per dataset episode.
+        let mut d = Draws::new(cfg.seed, STREAM_DATA, e as u32, 0);
         for t in 0..n {
             for _ in 0..cfg.per_step {
-                let other = d.below(episodes.len());
-                let (g, gh) = if d.unit() < cfg.negatives && episodes.len() > 1 && other != e {
+                let other = below(&mut d, episodes.len());
+                let (g, gh) = if (d.uniform(0.0, 1.0) as f64) < cfg.negatives && episodes.len() > 1 && other != e {
                     // A displacement another trajectory made, applied from here.
                     let q = &all[other];
-                    let (j, k) = (d.below(q.len()), d.below(q.len()));
+                    let (j, k) = (below(&mut d, q.len()), below(&mut d, q.len()));
                     let (dx, dy) = (q[k].0[0] - q[j].0[0], q[k].0[1] - q[j].0[1]);
                     ([p[t].0[0] + dx, p[t].0[1] + dy], p[t].1 + (q[k].1 - q[j].1))
                 } else {
                     // A future state of this trajectory, offset 1 + Geometric.
                     let stop = 1.0 / cfg.mean_offset;
-                    let offset = 1 + ((1.0 - d.unit()).ln() / (1.0 - stop).ln().min(-1e-12)).floor() as usize;
-                    let k = (t + offset.max(1)).min(n);
+                    let u = 1.0 - d.uniform(0.0, 1.0) as f64; // (0, 1]
+                    let offset = 1 + (u.ln() / (1.0 - stop).ln().min(-1e-12)).floor() as usize;
+                    let k = (t + offset).min(n);
                     (p[k].0, p[k].1)
                 };
                 out.push(relabel_step(ep, p, t, g, gh));
