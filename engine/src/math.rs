@@ -94,6 +94,26 @@ pub fn asin(x: f32) -> f32 {
     }
 }
 
+/// atan2(y, x) in (-pi, pi], to 1e-5 rad: a minimax arctangent on [0, 1] after octant
+/// reduction. A polynomial, for the same reason as [`acos`]. atan2(0, 0) is 0.
+#[inline(always)]
+pub fn atan2(y: f32, x: f32) -> f32 {
+    use std::f32::consts::{FRAC_PI_2, PI};
+    let (ax, ay) = (x.abs(), y.abs());
+    let (lo, hi) = if ax < ay { (ax, ay) } else { (ay, ax) };
+    let t = if hi > 0.0 { lo / hi } else { 0.0 };
+    let z = t * t;
+    let p = 0.999_977_26 + z * (-0.332_623_47 + z * (0.193_543_46 + z * (-0.116_432_87 + z * (0.052_653_32 + z * -0.011_721_20))));
+    let a = t * p;
+    let a = if ay > ax { FRAC_PI_2 - a } else { a };
+    let a = if x < 0.0 { PI - a } else { a };
+    if y < 0.0 {
+        -a
+    } else {
+        a
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -133,6 +153,21 @@ mod tests {
         let worst = (0..=10_000).map(|i| i as f32 / 10_000.0).map(|x| (asin(x) - x.asin()).abs()).fold(0.0, f32::max);
         assert!(worst < 1e-4, "asin worst {worst}");
         assert_eq!(asin(1e-6), 1e-6);
+    }
+
+    #[test]
+    fn atan2_is_within_2e5_of_std_in_every_quadrant() {
+        let mut worst = 0.0f32;
+        for i in 0..2000 {
+            let t = i as f32 * 0.0031416 - 3.1416;
+            for r in [1e-3f32, 0.7, 40.0] {
+                let (y, x) = (r * t.sin(), r * t.cos());
+                worst = worst.max((atan2(y, x) - y.atan2(x)).abs());
+            }
+        }
+        assert!(worst < 2e-5, "worst {worst}");
+        assert_eq!(atan2(0.0, 0.0), 0.0);
+        assert!((atan2(0.0, -1.0) - std::f32::consts::PI).abs() < 1e-6);
     }
 
     #[test]

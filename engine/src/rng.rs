@@ -9,6 +9,8 @@ pub const STREAM_RESET: u32 = 0x5245_5345; // "RESE"
 pub const STREAM_POLICY: u32 = 0x504f_4c49; // "POLI"
 /// Stream of expert noise.
 pub const STREAM_EXPERT: u32 = 0x4558_5052; // "EXPR"
+/// Draws an env makes while it steps (commands, pushes, sensor noise), keyed per episode.
+pub const STREAM_STEP: u32 = 0x5354_4550; // "STEP"
 /// Draws of dataset pipelines (hindsight relabeling), per episode of the dataset.
 pub const STREAM_DATA: u32 = 0x4441_5441; // "DATA"
 

@@ -92,6 +92,25 @@ impl Primitive {
     pub fn capsule(pos: [f32; 3], rot: Quat, radius: f32, half_height: f32, color: [f32; 4]) -> Self {
         Self { shape: Shape::Capsule { radius, half_height }, pos, rot, color }
     }
+    /// A capsule from `a` to `b` (a limb).
+    pub fn segment(a: [f32; 3], b: [f32; 3], radius: f32, color: [f32; 4]) -> Self {
+        let d = sub3(b, a);
+        let len = dot3(d, d).sqrt();
+        let mid = [0.5 * (a[0] + b[0]), 0.5 * (a[1] + b[1]), 0.5 * (a[2] + b[2])];
+        if len < 1e-9 {
+            return Self::sphere(mid, radius, color);
+        }
+        let u = [d[0] / len, d[1] / len, d[2] / len];
+        // The shortest rotation taking +z to u (a half turn about x when u is -z).
+        let rot = if u[2] < -0.999_999 {
+            [1.0, 0.0, 0.0, 0.0]
+        } else {
+            let w = 1.0 + u[2];
+            let n = (w * w + u[0] * u[0] + u[1] * u[1]).sqrt();
+            [-u[1] / n, u[0] / n, 0.0, w / n]
+        };
+        Self::capsule(mid, rot, radius, 0.5 * len, color)
+    }
 }
 
 /// Which camera to look through: the env's fixed third-person view, or one on the gripper (the
@@ -209,6 +228,18 @@ mod tests {
         assert!(project([0.1, 0.2, 0.3])[1] > 0.0);
         assert_eq!("wrist".parse::<View>().unwrap(), View::Wrist);
         assert!("side".parse::<View>().is_err());
+    }
+
+    #[test]
+    fn a_segment_spans_its_end_points() {
+        for (a, b) in [([0.0, 0.0, 0.0], [0.3, -0.2, 0.1]), ([1.0, 1.0, 1.0], [1.0, 1.0, 0.5]), ([0.0; 3], [0.0, 0.0, 2.0])] {
+            let p = Primitive::segment(a, b, 0.01, [1.0; 4]);
+            let Shape::Capsule { half_height, .. } = p.shape else { panic!() };
+            let tip = apply(p.rot, [0.0, 0.0, half_height]);
+            for k in 0..3 {
+                assert!((p.pos[k] + tip[k] - b[k]).abs() < 1e-6, "{a:?} -> {b:?}: {:?}", p);
+            }
+        }
     }
 
     #[test]

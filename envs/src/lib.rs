@@ -6,17 +6,19 @@ pub mod handover;
 pub mod insert;
 pub mod nav;
 pub mod pendulum;
+pub mod quadruped;
 
 pub use drawer::Drawer;
 pub use handover::Handover;
 pub use insert::Insert;
 pub use nav::Nav;
 pub use pendulum::Pendulum;
+pub use quadruped::Quadruped;
 
 use wgrl_engine::{Backend, BatchEnv, EnvSpec, Error, VecEnv};
 
 /// Names of every environment, as the CLI takes them.
-pub const NAMES: &[&str] = &["pendulum", "nav", "insert-top", "insert-side", "drawer", "handover"];
+pub const NAMES: &[&str] = &["pendulum", "nav", "insert-top", "insert-side", "drawer", "handover", "quadruped", "quadruped-nav"];
 
 /// The spec of the named env.
 pub fn spec(name: &str) -> Result<&'static EnvSpec, Error> {
@@ -27,6 +29,8 @@ pub fn spec(name: &str) -> Result<&'static EnvSpec, Error> {
         "insert-side" => Ok(&insert::SPEC_SIDE),
         "drawer" => Ok(&drawer::SPEC),
         "handover" => Ok(&handover::SPEC),
+        "quadruped" => Ok(&quadruped::SPEC),
+        "quadruped-nav" => Ok(&quadruped::SPEC_NAV),
         _ => Err(unknown(name)),
     }
 }
@@ -45,6 +49,7 @@ pub fn wgsl(name: &str) -> Result<&'static str, Error> {
         "insert-side" => Insert::side().wgsl(),
         "drawer" => Drawer::default().wgsl(),
         "handover" => Handover::default().wgsl(),
+        "quadruped" | "quadruped-nav" => Quadruped::default().wgsl(),
         _ => return Err(unknown(name)),
     })
 }
@@ -58,6 +63,8 @@ pub fn make(name: &str, num_envs: usize, seed: u32, backend: Backend) -> Result<
         "insert-side" => Box::new(VecEnv::new(Insert::side(), num_envs, seed, backend)?),
         "drawer" => Box::new(VecEnv::new(Drawer::default(), num_envs, seed, backend)?),
         "handover" => Box::new(VecEnv::new(Handover::default(), num_envs, seed, backend)?),
+        "quadruped" => Box::new(VecEnv::new(Quadruped::default(), num_envs, seed, backend)?),
+        "quadruped-nav" => Box::new(VecEnv::new(Quadruped::nav(), num_envs, seed, backend)?),
         _ => return Err(unknown(name)),
     })
 }

@@ -62,3 +62,18 @@ fn asin_poly(x_in: f32) -> f32 {
     }
     return 1.57079632679490 - acos_poly(x);
 }
+
+// atan2(y, x) in (-pi, pi], as math::atan2.
+fn atan2_poly(y: f32, x: f32) -> f32 {
+    let ax = abs(x);
+    let ay = abs(y);
+    let lo = select(ay, ax, ax < ay);
+    let hi = select(ax, ay, ax < ay);
+    let t = select(0.0, lo / hi, hi > 0.0);
+    let z = t * t;
+    let p = 0.99997726 + z * (-0.33262347 + z * (0.19354346 + z * (-0.11643287 + z * (0.05265332 + z * -0.0117212))));
+    var a = t * p;
+    a = select(a, 1.57079632679490 - a, ay > ax);
+    a = select(a, PI - a, x < 0.0);
+    return select(a, -a, y < 0.0);
+}
