@@ -430,6 +430,44 @@ mod handover {
     }
 }
 
+mod quadruped {
+    use super::*;
+    use wgrl_envs::Quadruped;
+
+    #[test]
+    fn cpu_gpu_parity() {
+        // Walking (expert with and without noise), falling and flailing (random) states, with
+        // contacts sticking and slipping and joints at their limits among them.
+        for env in [Quadruped::default(), Quadruped::nav()] {
+            parity(env.clone(), expert_and_random_states(&env, 5120), 1e-4);
+        }
+    }
+
+    #[test]
+    fn same_episodes_on_both_backends() {
+        same_episodes(Quadruped::default(), 2048, 30, 1e-4, 0.0);
+        same_episodes(Quadruped::nav(), 2048, 30, 1e-4, 0.0);
+    }
+
+    #[test]
+    fn autoreset_conformance() {
+        autoreset(Quadruped::default(), 16, 400);
+        autoreset(Quadruped::nav(), 16, 600);
+    }
+
+    #[test]
+    fn deterministic() {
+        determinism(Quadruped::default(), 64, 120);
+        determinism(Quadruped::nav(), 64, 120);
+    }
+
+    #[test]
+    fn bad_input_is_refused_or_clipped() {
+        bad_input(Quadruped::default());
+        bad_input(Quadruped::nav());
+    }
+}
+
 #[test]
 fn every_named_env_has_a_spec_and_makes_a_batch() {
     for name in wgrl_envs::NAMES {

@@ -138,3 +138,21 @@ fn handover_layouts_match_rust() {
         drop_height, rest_height, w_stage, w_success, w_dense, w_drop, sigma_pos, sigma_rot);
     same_layout(&m, "Params", size_of::<Params>(), params);
 }
+
+#[test]
+fn quadruped_layouts_match_rust() {
+    use wgrl_envs::quadruped::{Params, State};
+    for env in [wgrl_envs::Quadruped::default(), wgrl_envs::Quadruped::nav()] {
+        let m = kernel(&env);
+        let state = offsets!(State; pos, quat, vel, omega, q, qd, last_action, anchor, force, air, command, goal,
+            friction, added_mass, kp_scale, kd_scale, contact, key, step);
+        same_layout(&m, "State", size_of::<State>(), state);
+        let params = offsets!(Params; dt, mass, inertia_x, inertia_y, inertia_z, rotor_inertia, kp, kd, gain_jitter,
+            contact_k, contact_c, friction_min, friction_max, added_mass_min, added_mass_max, push_interval,
+            push_speed, command_vx, command_vy, command_wz, command_interval, command_zero, obs_noise, min_height,
+            min_up, tracking_sigma, w_lin_vel, w_ang_vel, w_lin_vel_z, w_ang_vel_xy, w_orientation, w_torques,
+            w_action_rate, w_air_time, air_threshold, w_termination, nav, goal_min, goal_max, goal_radius, w_goal,
+            w_step, w_effort);
+        same_layout(&m, "Params", size_of::<Params>(), params);
+    }
+}

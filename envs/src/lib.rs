@@ -49,7 +49,8 @@ pub fn wgsl(name: &str) -> Result<&'static str, Error> {
         "insert-side" => Insert::side().wgsl(),
         "drawer" => Drawer::default().wgsl(),
         "handover" => Handover::default().wgsl(),
-        "quadruped" | "quadruped-nav" => Quadruped::default().wgsl(),
+        "quadruped" => Quadruped::default().wgsl(),
+        "quadruped-nav" => Quadruped::nav().wgsl(),
         _ => return Err(unknown(name)),
     })
 }

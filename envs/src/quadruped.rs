@@ -118,7 +118,7 @@ pub struct State {
     /// Key of this episode's step draws, and the step index.
     pub key: u32,
     pub step: u32,
-    pub _pad: u32,
+    pub pad0: u32,
 }
 
 /// Physical parameters, randomization ranges and reward weights: the one place they are set.
@@ -256,7 +256,7 @@ const STATE_FIELDS: &[StateField] = &[
     StateField::u32("contact"),
     StateField::u32("key"),
     StateField::u32("step"),
-    StateField::u32("_pad"),
+    StateField::u32("pad0"),
 ];
 
 macro_rules! legs {
@@ -405,10 +405,16 @@ pub fn leg_ik(p: &V3, side: f32) -> V3 {
     [q0, q1, q2]
 }
 
-/// Uniform in [-1, 1) from draw `k` of sub-stream `what` at step `step` of the episode `key`.
+/// Uniform in [0, 1) from draw `k` of sub-stream `what` at step `step` of the episode `key`.
+#[inline(always)]
+fn step_unit(key: u32, what: u32, step: u32, k: u32) -> f32 {
+    rng::unit_f32(rng::hash(key, rng::STREAM_STEP, what, step, k))
+}
+
+/// Uniform in [-1, 1), as [`step_unit`].
 #[inline(always)]
 fn step_draw(key: u32, what: u32, step: u32, k: u32) -> f32 {
-    2.0 * rng::unit_f32(rng::hash(key, rng::STREAM_STEP, what, step, k)) - 1.0
+    2.0 * step_unit(key, what, step, k) - 1.0
 }
 
 #[derive(Clone, Debug, Default)]
@@ -432,7 +438,7 @@ impl Quadruped {
         let p = &self.params;
         let mut c = [0.0; 3];
         for k in 0..3 {
-            let zero = 0.5 * (step_draw(key, DRAW_COMMAND, step, 3 + k as u32) + 1.0) < p.command_zero;
+            let zero = step_unit(key, DRAW_COMMAND, step, 3 + k as u32) < p.command_zero;
             c[k] = if zero { 0.0 } else { p.command_max()[k] * step_draw(key, DRAW_COMMAND, step, k as u32) };
         }
         c
@@ -618,21 +624,24 @@ impl Quadruped {
     }
 
     #[inline(always)]
-    fn step_one(&self, s: &mut State, a: &[f32]) -> StepResult {
+    fn step_one(&self, s: &mut State, action: &[f32]) -> StepResult {
         let p = &self.params;
         let nav = self.is_nav();
-        let target = if nav {
+        let bounds = self.spec().actions;
+        let mut a = [0.0; JOINTS];
+        for (k, b) in bounds.iter().enumerate() {
+            a[k] = clip(action[k], b.low, b.high);
+        }
+        let mut target = [0.0; JOINTS];
+        if nav {
             let max = p.command_max();
-            let cmd = [a[0] * max[0], a[1] * max[1], a[2] * max[2]];
-            s.command = cmd;
-            self.gait(s, &cmd)
+            s.command = [a[0] * max[0], a[1] * max[1], a[2] * max[2]];
+            target = self.gait(s, &s.command);
         } else {
-            let mut t = [0.0; JOINTS];
             for j in 0..JOINTS {
-                t[j] = DEFAULT_POSE[j % 3] + ACTION_SCALE * a[j];
+                target[j] = DEFAULT_POSE[j % 3] + ACTION_SCALE * a[j];
             }
-            t
-        };
+        }
         let h = p.dt / SUBSTEPS as f32;
         let was_down = s.contact;
         let mut torque_sq = 0.0;
@@ -648,15 +657,12 @@ impl Quadruped {
             s.air[l] = if down { 0.0 } else { s.air[l] + p.dt };
         }
         let fallen = self.fallen(s);
-        let ad = if nav { 3 } else { JOINTS };
-        let reward = if nav {
+        let result = if nav {
             let g = self.goal_in_base(s);
             let reached = g[0] * g[0] + g[1] * g[1] < p.goal_radius * p.goal_radius;
-            let effort: f32 = a[..3].iter().map(|x| x.abs()).sum();
-            let r = p.w_step + p.w_effort * effort + if reached { p.w_goal } else { 0.0 };
-            s.last_action[..ad].copy_from_slice(&a[..ad]);
-            self.advance(s);
-            return StepResult { reward: r, terminated: reached || fallen, success: reached };
+            let effort = a[0].abs() + a[1].abs() + a[2].abs();
+            let reward = p.w_step + p.w_effort * effort + if reached { p.w_goal } else { 0.0 };
+            StepResult { reward, terminated: reached || fallen, success: reached }
         } else {
             let r = quat_rot(&s.quat);
             let v = mul_t(&r, &s.vel);
@@ -664,7 +670,10 @@ impl Quadruped {
             let c = s.command;
             let lin = ((v[0] - c[0]) * (v[0] - c[0]) + (v[1] - c[1]) * (v[1] - c[1])) / p.tracking_sigma;
             let ang = (w[2] - c[2]) * (w[2] - c[2]) / p.tracking_sigma;
-            let rate: f32 = (0..JOINTS).map(|j| (a[j] - s.last_action[j]) * (a[j] - s.last_action[j])).sum();
+            let mut rate = 0.0;
+            for j in 0..JOINTS {
+                rate += (a[j] - s.last_action[j]) * (a[j] - s.last_action[j]);
+            }
             let moving = c[0] * c[0] + c[1] * c[1] > 0.01;
             let terms = p.w_lin_vel * (-lin).exp()
                 + p.w_ang_vel * (-ang).exp()
@@ -675,11 +684,11 @@ impl Quadruped {
                 + p.w_action_rate * rate
                 + if moving { p.w_air_time * air_bonus } else { 0.0 }
                 + if fallen { p.w_termination } else { 0.0 };
-            p.dt * terms
+            StepResult { reward: p.dt * terms, terminated: fallen, success: false }
         };
-        s.last_action[..ad].copy_from_slice(&a[..ad]);
+        s.last_action = a;
         self.advance(s);
-        StepResult { reward, terminated: fallen, success: false }
+        result
     }
 
     /// Moves to the next step: resamples the command and pushes the base when their draws say so.
@@ -688,7 +697,7 @@ impl Quadruped {
         let p = &self.params;
         s.step += 1;
         let chance = |what, interval: f32| {
-            interval > 0.0 && 0.5 * (step_draw(s.key, what, s.step, 7) + 1.0) < p.dt / interval
+            interval > 0.0 && step_unit(s.key, what, s.step, 7) < p.dt / interval
         };
         if !self.is_nav() && chance(DRAW_COMMAND, p.command_interval) {
             s.command = self.draw_command(s.key, s.step);
@@ -783,7 +792,17 @@ impl Env for Quadruped {
         self.params
     }
     fn wgsl(&self) -> &'static str {
-        include_str!("../../shaders/envs/quadruped.wgsl")
+        if self.is_nav() {
+            concat!(
+                "const NAV: bool = true;\nconst OBS_DIM: u32 = 14u;\nconst PRIV_DIM: u32 = 18u;\nconst ACT_DIM: u32 = 3u;\n",
+                include_str!("../../shaders/envs/quadruped.wgsl")
+            )
+        } else {
+            concat!(
+                "const NAV: bool = false;\nconst OBS_DIM: u32 = 48u;\nconst PRIV_DIM: u32 = 26u;\nconst ACT_DIM: u32 = 12u;\n",
+                include_str!("../../shaders/envs/quadruped.wgsl")
+            )
+        }
     }
 
     fn reset(&self, d: &mut Draws) -> State {
@@ -823,7 +842,7 @@ impl Env for Quadruped {
             contact: 0,
             key,
             step: 0,
-            _pad: 0,
+            pad0: 0,
         }
     }
 
