@@ -19,7 +19,7 @@
 //!   obs (48, with uniform sensor noise as Isaac Lab's): base linear and angular velocity in the
 //!   base frame, projected gravity, command, joint angles minus default, joint velocities, last
 //!   action. privileged obs (26): the clean base velocities, gravity and height, foot contacts,
-//!   normal contact forces, feet air times, friction, added mass, PD gain scales.
+//!   normal contact forces (in units of the weight), feet air times, friction, added mass, PD gain scales.
 //!   Reward (Isaac Lab / Playground's terms, times dt as they do): 1.0·exp(-‖v_xy - c_xy‖²/0.25)
 //!   + 0.5·exp(-(ω_z - c_ωz)²/0.25), penalties on vertical velocity, roll/pitch rate, tilt,
 //!   torques and action rate, a feet-air-time bonus while commanded to move, and a termination
@@ -102,7 +102,7 @@ pub struct State {
     pub last_action: [f32; JOINTS],
     /// Where each foot's tangential contact spring is anchored (x, y), valid while in contact.
     pub anchor: [f32; 8],
-    /// Normal contact force of each foot in the last substep (N).
+    /// Normal contact force of each foot in the last substep, in units of the robot's weight.
     pub force: [f32; 4],
     /// Time each foot has been in the air (s).
     pub air: [f32; 4],
@@ -453,6 +453,7 @@ impl Quadruped {
         let (mut force, mut moment) = ([0.0f32; 3], [0.0f32; 3]);
         let mut torque_sq = 0.0;
         let mut contact = 0u32;
+        let weight = (p.mass + s.added_mass) * GRAVITY;
         for l in 0..4 {
             let j0 = 3 * l;
             let (foot, jac) = leg(s.q[j0], s.q[j0 + 1], s.q[j0 + 2], LEG_SIDE[l]);
@@ -482,7 +483,7 @@ impl Quadruped {
                     s.anchor[2 * l + 1] = pw[1] + fy / p.contact_k;
                 }
                 f = [fx, fy, normal];
-                s.force[l] = normal;
+                s.force[l] = normal / weight;
                 contact |= 1 << l;
             }
             let fb = mul_t(&r, &f);

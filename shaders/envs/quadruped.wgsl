@@ -236,6 +236,7 @@ fn substep(s: ptr<function, State>, goal_q: array<f32, 12>, h: f32) -> f32 {
     var moment = vec3<f32>(0.0);
     var torque_sq = 0.0;
     var contact = 0u;
+    let weight = (params.mass + (*s).added_mass) * GRAVITY;
     let pos = v3((*s).pos);
     let vel = v3((*s).vel);
     let omega = v3((*s).omega);
@@ -267,7 +268,7 @@ fn substep(s: ptr<function, State>, goal_q: array<f32, 12>, h: f32) -> f32 {
                 (*s).anchor[2u * l + 1u] = pw.y + fy / params.contact_k;
             }
             f = vec3<f32>(fx, fy, normal);
-            (*s).force[l] = normal;
+            (*s).force[l] = normal / weight;
             contact = contact | (1u << l);
         }
         let fb = mul_t(r, f);
