@@ -1,6 +1,7 @@
 //! wgrl-envs: one module per environment, each paired with `shaders/envs/<name>.wgsl`.
 
 pub mod arm;
+pub mod belt;
 pub mod drawer;
 pub mod handover;
 pub mod insert;
@@ -8,6 +9,7 @@ pub mod nav;
 pub mod pendulum;
 pub mod quadruped;
 
+pub use belt::Belt;
 pub use drawer::Drawer;
 pub use handover::Handover;
 pub use insert::Insert;
@@ -18,7 +20,7 @@ pub use quadruped::Quadruped;
 use wgrl_engine::{Backend, BatchEnv, EnvSpec, Error, VecEnv};
 
 /// Names of every environment, as the CLI takes them.
-pub const NAMES: &[&str] = &["pendulum", "nav", "insert-top", "insert-side", "drawer", "handover", "quadruped", "quadruped-nav"];
+pub const NAMES: &[&str] = &["pendulum", "nav", "insert-top", "insert-side", "drawer", "handover", "belt", "quadruped", "quadruped-nav"];
 
 /// The spec of the named env.
 pub fn spec(name: &str) -> Result<&'static EnvSpec, Error> {
@@ -29,6 +31,7 @@ pub fn spec(name: &str) -> Result<&'static EnvSpec, Error> {
         "insert-side" => Ok(&insert::SPEC_SIDE),
         "drawer" => Ok(&drawer::SPEC),
         "handover" => Ok(&handover::SPEC),
+        "belt" => Ok(&belt::SPEC),
         "quadruped" => Ok(&quadruped::SPEC),
         "quadruped-nav" => Ok(&quadruped::SPEC_NAV),
         _ => Err(unknown(name)),
@@ -49,6 +52,7 @@ pub fn wgsl(name: &str) -> Result<&'static str, Error> {
         "insert-side" => Insert::side().wgsl(),
         "drawer" => Drawer::default().wgsl(),
         "handover" => Handover::default().wgsl(),
+        "belt" => Belt::default().wgsl(),
         "quadruped" => Quadruped::default().wgsl(),
         "quadruped-nav" => Quadruped::nav().wgsl(),
         _ => return Err(unknown(name)),
@@ -64,6 +68,7 @@ pub fn make(name: &str, num_envs: usize, seed: u32, backend: Backend) -> Result<
         "insert-side" => Box::new(VecEnv::new(Insert::side(), num_envs, seed, backend)?),
         "drawer" => Box::new(VecEnv::new(Drawer::default(), num_envs, seed, backend)?),
         "handover" => Box::new(VecEnv::new(Handover::default(), num_envs, seed, backend)?),
+        "belt" => Box::new(VecEnv::new(Belt::default(), num_envs, seed, backend)?),
         "quadruped" => Box::new(VecEnv::new(Quadruped::default(), num_envs, seed, backend)?),
         "quadruped-nav" => Box::new(VecEnv::new(Quadruped::nav(), num_envs, seed, backend)?),
         _ => return Err(unknown(name)),
