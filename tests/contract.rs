@@ -431,6 +431,37 @@ mod handover {
     }
 }
 
+mod belt {
+    use super::*;
+    use wgrl_envs::Belt;
+
+    #[test]
+    fn cpu_gpu_parity() {
+        // Pinched, carried, stretched, released and seated belts (expert states) and random play.
+        parity(Belt::default(), expert_and_random_states(&Belt::default(), 5120), 1e-4);
+    }
+
+    #[test]
+    fn same_episodes_on_both_backends() {
+        same_episodes(Belt::default(), 2048, 30, 1e-4, 0.0);
+    }
+
+    #[test]
+    fn autoreset_conformance() {
+        autoreset(Belt::default(), 16, 450);
+    }
+
+    #[test]
+    fn deterministic() {
+        determinism(Belt::default(), 64, 120);
+    }
+
+    #[test]
+    fn bad_input_is_refused_or_clipped() {
+        bad_input(Belt::default());
+    }
+}
+
 mod quadruped {
     use super::*;
     use wgrl_envs::Quadruped;

@@ -156,3 +156,16 @@ fn quadruped_layouts_match_rust() {
         same_layout(&m, "Params", size_of::<Params>(), params);
     }
 }
+
+#[test]
+fn belt_layouts_match_rust() {
+    use wgrl_envs::belt::{Params, State};
+    let m = kernel(&wgrl_envs::Belt::default());
+    let state = offsets!(State; arm, x, prev, pulley_a, pulley_b, rest_length, stretch_k, bend_k, damping,
+        table_friction, pinched, max_stage);
+    same_layout(&m, "State", size_of::<State>(), state);
+    let params = offsets!(Params; dt, spacing_min, spacing_max, stretch_k_min, stretch_k_max, bend_k_min, bend_k_max,
+        damping_min, damping_max, friction_min, friction_max, slack_min, slack_max, max_stretch, w_stage, w_success,
+        w_dense, sigma_pos, sigma_rot);
+    same_layout(&m, "Params", size_of::<Params>(), params);
+}
