@@ -8,11 +8,7 @@ use wgrl_envs::Quadruped;
 fn base_velocity(s: &State) -> [f32; 3] {
     let r = quat_rot(&s.quat);
     let v = s.vel;
-    [
-        r[0][0] * v[0] + r[1][0] * v[1] + r[2][0] * v[2],
-        r[0][1] * v[0] + r[1][1] * v[1] + r[2][1] * v[2],
-        s.omega[2],
-    ]
+    [r[0][0] * v[0] + r[1][0] * v[1] + r[2][0] * v[2], r[0][1] * v[0] + r[1][1] * v[1] + r[2][1] * v[2], s.omega[2]]
 }
 
 struct Run {
@@ -115,7 +111,10 @@ fn the_expert_tracks_commands_without_falling() {
     // Noise degrades it gracefully.
     for noise in [0.1, 0.2] {
         let r = run(Quadruped::default(), 64, 1000, Policy::Expert { noise });
-        println!("quadruped expert noise {noise}: {} episodes, {} falls, |v - cmd| {:.3}", r.episodes, r.falls, r.lin_err);
+        println!(
+            "quadruped expert noise {noise}: {} episodes, {} falls, |v - cmd| {:.3}",
+            r.episodes, r.falls, r.lin_err
+        );
     }
 }
 

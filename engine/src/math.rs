@@ -103,7 +103,8 @@ pub fn atan2(y: f32, x: f32) -> f32 {
     let (lo, hi) = if ax < ay { (ax, ay) } else { (ay, ax) };
     let t = if hi > 0.0 { lo / hi } else { 0.0 };
     let z = t * t;
-    let p = 0.999_977_26 + z * (-0.332_623_47 + z * (0.193_543_46 + z * (-0.116_432_87 + z * (0.052_653_32 + z * -0.011_721_20))));
+    let p = 0.999_977_26
+        + z * (-0.332_623_47 + z * (0.193_543_46 + z * (-0.116_432_87 + z * (0.052_653_32 + z * -0.011_721_2))));
     let a = t * p;
     let a = if ay > ax { FRAC_PI_2 - a } else { a };
     let a = if x < 0.0 { PI - a } else { a };
@@ -159,7 +160,7 @@ mod tests {
     fn atan2_is_within_2e5_of_std_in_every_quadrant() {
         let mut worst = 0.0f32;
         for i in 0..2000 {
-            let t = i as f32 * 0.0031416 - 3.1416;
+            let t = (i as f32 / 1000.0 - 1.0) * std::f32::consts::PI;
             for r in [1e-3f32, 0.7, 40.0] {
                 let (y, x) = (r * t.sin(), r * t.cos());
                 worst = worst.max((atan2(y, x) - y.atan2(x)).abs());

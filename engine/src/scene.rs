@@ -232,7 +232,9 @@ mod tests {
 
     #[test]
     fn a_segment_spans_its_end_points() {
-        for (a, b) in [([0.0, 0.0, 0.0], [0.3, -0.2, 0.1]), ([1.0, 1.0, 1.0], [1.0, 1.0, 0.5]), ([0.0; 3], [0.0, 0.0, 2.0])] {
+        for (a, b) in
+            [([0.0, 0.0, 0.0], [0.3, -0.2, 0.1]), ([1.0, 1.0, 1.0], [1.0, 1.0, 0.5]), ([0.0; 3], [0.0, 0.0, 2.0])]
+        {
             let p = Primitive::segment(a, b, 0.01, [1.0; 4]);
             let Shape::Capsule { half_height, .. } = p.shape else { panic!() };
             let tip = apply(p.rot, [0.0, 0.0, half_height]);

@@ -35,7 +35,10 @@
 //! Simplified: the fingers do not collide with the belt or the pegs; the belt does not collide
 //! with itself. `shaders/envs/belt.wgsl` is the same model, line by line.
 
-use crate::arm::{self, add, dot, norm, rot, scale, sub, Arm, Command, V3};
+// Index loops mirror the WGSL kernel line by line.
+#![allow(clippy::needless_range_loop)]
+
+use crate::arm::{self, norm, rot, sub, Arm, Command, V3};
 use wgrl_engine::math::sincos;
 use wgrl_engine::rng::Draws;
 use wgrl_engine::scene::{colors, IDENTITY};
@@ -645,6 +648,7 @@ impl Env for Belt {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::arm::dot;
 
     fn settled(d: &mut Draws) -> (Belt, State) {
         let env = Belt::default();

@@ -20,7 +20,8 @@ pub use quadruped::Quadruped;
 use wgrl_engine::{Backend, BatchEnv, EnvSpec, Error, VecEnv};
 
 /// Names of every environment, as the CLI takes them.
-pub const NAMES: &[&str] = &["pendulum", "nav", "insert-top", "insert-side", "drawer", "handover", "belt", "quadruped", "quadruped-nav"];
+pub const NAMES: &[&str] =
+    &["pendulum", "nav", "insert-top", "insert-side", "drawer", "handover", "belt", "quadruped", "quadruped-nav"];
 
 /// The spec of the named env.
 pub fn spec(name: &str) -> Result<&'static EnvSpec, Error> {

@@ -19,10 +19,10 @@
 //!   obs (48, with uniform sensor noise as Isaac Lab's): base linear and angular velocity in the
 //!   base frame, projected gravity, command, joint angles minus default, joint velocities, last
 //!   action. privileged obs (26): the clean base velocities, gravity and height, foot contacts,
-//!   normal contact forces (in units of the weight), feet air times, friction, added mass, PD gain scales.
-//!   Reward (Isaac Lab / Playground's terms, times dt as they do): 1.0·exp(-‖v_xy - c_xy‖²/0.25)
-//!   + 0.5·exp(-(ω_z - c_ωz)²/0.25), penalties on vertical velocity, roll/pitch rate, tilt,
-//!   torques and action rate, a feet-air-time bonus while commanded to move, and a termination
+//!   normal contact forces (in units of the weight), feet air times, friction, added mass, PD
+//!   gain scales. Reward (Isaac Lab / Playground's terms, times dt as they do):
+//!   1.0·exp(-‖v_xy - c_xy‖²/0.25) plus 0.5·exp(-(ω_z - c_ωz)²/0.25), penalties on vertical
+//!   velocity, roll/pitch rate, tilt, torques and action rate, a feet-air-time bonus while commanded to move, and a termination
 //!   penalty; weights in [`Params`]. Terminated when the base tips over (its up axis below
 //!   60° from vertical) or drops below `min_height`; truncated at 20 s (1000 steps).
 //! - `quadruped-nav` (the quadruped paper's setting): actions (3) are the velocity command
@@ -37,6 +37,9 @@
 //!
 //! Simplified: no leg mass or leg-leg/leg-body collisions, flat ground only, the base itself has
 //! no contact (it terminates first). `shaders/envs/quadruped.wgsl` is the same model, line by line.
+
+// Index loops mirror the WGSL kernel line by line.
+#![allow(clippy::needless_range_loop)]
 
 use crate::arm::{add, mul, mul_t, scale, sub, M3, V3};
 use wgrl_engine::math::{acos, atan2, clip, floor, sincos};
@@ -294,7 +297,17 @@ const fn concat_names<const N: usize>(parts: &[&[&'static str]]) -> [&'static st
     out
 }
 
-const BASE: [&str; 9] = ["lin_vel_x", "lin_vel_y", "lin_vel_z", "ang_vel_x", "ang_vel_y", "ang_vel_z", "gravity_x", "gravity_y", "gravity_z"];
+const BASE: [&str; 9] = [
+    "lin_vel_x",
+    "lin_vel_y",
+    "lin_vel_z",
+    "ang_vel_x",
+    "ang_vel_y",
+    "ang_vel_z",
+    "gravity_x",
+    "gravity_y",
+    "gravity_z",
+];
 const OBS: [&str; 48] = concat_names(&[
     &BASE,
     &["command_vx", "command_vy", "command_wz"],
@@ -310,8 +323,7 @@ const PRIV_WALK: [&str; 26] = concat_names(&[
     &["air_fl", "air_fr", "air_rl", "air_rr"],
     &["friction", "added_mass", "kp_scale", "kd_scale"],
 ]);
-const OBS_NAV: [&str; 14] =
-    concat_names(&[&BASE, &["goal_x", "goal_y"], &["action_vx", "action_vy", "action_wz"]]);
+const OBS_NAV: [&str; 14] = concat_names(&[&BASE, &["goal_x", "goal_y"], &["action_vx", "action_vy", "action_wz"]]);
 const PRIV_NAV: [&str; 18] = concat_names(&[
     &BASE,
     &["height", "goal_distance"],
@@ -493,7 +505,8 @@ impl Quadruped {
             for k in 0..3 {
                 let tau = clip(kp * (target[j0 + k] - s.q[j0 + k]) - kd * s.qd[j0 + k], -TORQUE_MAX[k], TORQUE_MAX[k]);
                 torque_sq += tau * tau;
-                s.qd[j0 + k] = clip(s.qd[j0 + k] + h * (tau + ext[k]) / p.rotor_inertia, -JOINT_SPEED_MAX, JOINT_SPEED_MAX);
+                s.qd[j0 + k] =
+                    clip(s.qd[j0 + k] + h * (tau + ext[k]) / p.rotor_inertia, -JOINT_SPEED_MAX, JOINT_SPEED_MAX);
             }
         }
         s.contact = contact;
@@ -697,9 +710,7 @@ impl Quadruped {
     fn advance(&self, s: &mut State) {
         let p = &self.params;
         s.step += 1;
-        let chance = |what, interval: f32| {
-            interval > 0.0 && step_unit(s.key, what, s.step, 7) < p.dt / interval
-        };
+        let chance = |what, interval: f32| interval > 0.0 && step_unit(s.key, what, s.step, 7) < p.dt / interval;
         if !self.is_nav() && chance(DRAW_COMMAND, p.command_interval) {
             s.command = self.draw_command(s.key, s.step);
         }
