@@ -22,9 +22,10 @@
 //!   normal contact forces (in units of the weight), feet air times, friction, added mass, PD
 //!   gain scales. Reward (Isaac Lab / Playground's terms, times dt as they do):
 //!   1.0·exp(-‖v_xy - c_xy‖²/0.25) plus 0.5·exp(-(ω_z - c_ωz)²/0.25), penalties on vertical
-//!   velocity, roll/pitch rate, tilt, torques and action rate, a feet-air-time bonus while commanded to move, and a termination
-//!   penalty; weights in [`Params`]. Terminated when the base tips over (its up axis below
-//!   60° from vertical) or drops below `min_height`; truncated at 20 s (1000 steps).
+//!   velocity, roll/pitch rate, tilt, torques and action rate, a feet-air-time bonus while
+//!   commanded to move, and a termination penalty; weights in [`Params`]. Terminated when the
+//!   base tips over (its up axis below 60° from vertical) or drops below `min_height`;
+//!   truncated at 20 s (1000 steps).
 //! - `quadruped-nav` (the quadruped paper's setting): actions (3) are the velocity command
 //!   (vx, vy, ωz) in [-1, 1] (scaled to the command bounds) fed to [`Quadruped::gait`]; the goal
 //!   is a point 1-2.5 m away. obs (14): base velocities, projected gravity, the goal in the base
