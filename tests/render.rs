@@ -83,12 +83,12 @@ fn frames_match_the_golden_images() {
 #[test]
 fn wrist_cameras_exist_for_arm_tasks_only() {
     let Some(Backend::Gpu(ctx)) = common::gpu("wrist camera") else { return };
-    for name in ["insert-top", "insert-side", "drawer", "handover"] {
+    for name in ["insert-top", "insert-side", "drawer", "handover", "belt"] {
         let img = frame(ctx, name, View::Wrist);
         let background = img.rgba.chunks(4).filter(|p| p[..3] == img.rgba[..3]).count();
         assert!(background < img.rgba.len() / 4, "{name}: the wrist camera sees nothing");
     }
-    for name in ["pendulum", "nav"] {
+    for name in ["pendulum", "nav", "quadruped", "quadruped-nav"] {
         let mut env = wgrl_envs::make(name, 1, 0, Backend::Cpu).unwrap();
         assert_eq!(env.views(View::Wrist).unwrap().1, vec![None], "{name}");
     }
