@@ -530,7 +530,11 @@ fn every_env_describes_its_scene() {
                     Shape::Cylinder { radius, half_height } | Shape::Capsule { radius, half_height } => {
                         vec![*radius, *half_height]
                     }
-                    Shape::Polyline { points, radius } => points.iter().flatten().copied().chain([*radius]).collect(),
+                    Shape::Polyline { points, radius } => {
+                        // Points are world positions (any sign); only the radius is a size.
+                        assert!(points.len() >= 2 && points.iter().flatten().all(|x| x.is_finite()), "{name}: {p:?}");
+                        vec![*radius]
+                    }
                 };
                 assert!(sizes.iter().all(|x| x.is_finite() && *x >= 0.0), "{name}: bad size in {p:?}");
                 assert!(p.pos.iter().chain(&p.rot).all(|x| x.is_finite()), "{name}: {p:?}");

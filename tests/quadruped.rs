@@ -152,3 +152,33 @@ fn the_nav_expert_reaches_its_goals() {
     println!("quadruped-nav random play: success {rate:.3}");
     assert!(rate < 0.15, "random play reaches {rate} of the goals");
 }
+
+#[test]
+fn the_success_and_fall_rules() {
+    let step_from = |env: Quadruped, edit: &dyn Fn(&mut State)| {
+        let mut v = VecEnv::new(env.clone(), 1, 2, Backend::Cpu).unwrap();
+        let mut s = v.get_state().unwrap();
+        edit(&mut s[0]);
+        v.set_state(&s).unwrap();
+        let zero = vec![0.0; wgrl_engine::Env::spec(&env).action_dim()];
+        v.step(&zero).unwrap();
+        v.outputs().unwrap().clone()
+    };
+    // quadruped-nav: the goal under the base is reached at once: +10, -0.01 per step, no effort.
+    let out = step_from(Quadruped::nav(), &|s| s.goal = [s.pos[0] + 0.1, s.pos[1]]);
+    assert!(out.success(0) && out.terminated(0));
+    assert!((out.reward[0] - (10.0 - 0.01)).abs() < 1e-5, "reward {}", out.reward[0]);
+    let out = step_from(Quadruped::nav(), &|s| s.goal = [s.pos[0] + 0.5, s.pos[1]]);
+    assert!(!out.done(0) && (out.reward[0] + 0.01).abs() < 1e-6);
+    // Tipped on its side (90° about x): a fall, terminated without success, penalized.
+    let side = [std::f32::consts::FRAC_1_SQRT_2, std::f32::consts::FRAC_1_SQRT_2, 0.0, 0.0];
+    for env in [Quadruped::default(), Quadruped::nav()] {
+        let out = step_from(env, &|s| s.quat = side);
+        assert!(out.terminated(0) && !out.success(0));
+    }
+    let out = step_from(Quadruped::default(), &|s| s.quat = side);
+    assert!(out.reward[0] < 0.02 * -100.0 + 0.1, "fall reward {}", out.reward[0]);
+    // Dropped below 0.12 m: a fall too.
+    let out = step_from(Quadruped::default(), &|s| s.pos[2] = 0.05);
+    assert!(out.terminated(0));
+}
