@@ -8,7 +8,8 @@ use wgrl_envs::belt::{encloses, stretch_ratio, Belt, PARTICLES};
 fn random_play_stays_finite_and_released_belts_relax_to_their_length() {
     let n = 1024;
     let mut v = VecEnv::new(Belt::default(), n, 5, Backend::Cpu).unwrap();
-    for step in 0..200 {
+    // 1024 envs x 1000 steps = 1.02e6 random steps.
+    for step in 0..1000 {
         v.step_policy(Policy::Random, 1).unwrap();
         let out = v.outputs().unwrap();
         let finite = out.obs.iter().chain(&out.priv_obs).chain(&out.reward).all(|x| x.is_finite());
@@ -20,7 +21,7 @@ fn random_play_stays_finite_and_released_belts_relax_to_their_length() {
         v.step(&open_and_up).unwrap();
     }
     let worst = v.get_state().unwrap().iter().map(|s| (stretch_ratio(s) - 1.0).abs()).fold(0.0, f32::max);
-    println!("belt: after 2.05e5 random steps and 3 s released, worst |length / rest - 1| = {worst:.4}");
+    println!("belt: after 1.02e6 random steps and 3 s released, worst |length / rest - 1| = {worst:.4}");
     assert!(worst < 0.02, "a released belt is {worst} off its rest length");
 }
 

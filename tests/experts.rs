@@ -99,6 +99,10 @@ fn gpu_manipulation_experts_do_as_well() {
         let bar = if name == "quadruped-nav" { 0.8 } else { 0.9 };
         assert!(s.success >= bar && s.episodes >= 64, "gpu {name} expert: {} over {}", s.success, s.episodes);
     }
+    // The walking expert on the GPU: 300 steps (6 s) of 64 robots; the episodes that end are falls.
+    let walk = rollout_on(gpu, wgrl_envs::Quadruped::default(), 64, 300, expert);
+    println!("gpu: quadruped expert, {} of 64 fell within 6 s", walk.episodes);
+    assert!(walk.episodes <= 2, "gpu quadruped expert: {} falls", walk.episodes);
 }
 
 /// Success rate over noise levels for a task (at least 1000 episodes without noise), printed as
