@@ -1,9 +1,10 @@
-//! `wgrl dataset info|filter|annotate|export`: what an episode dataset holds, the filtered-BC /
-//! %BC filters, the stage-based dense reward, and NumPy export.
+//! `wgrl dataset info|filter|annotate|relabel|merge|export`: what an episode dataset holds, the
+//! filtered-BC / %BC filters, the stage-based dense reward, hindsight relabeling, merging, and
+//! NumPy export.
 
 use anyhow::{bail, Result};
 use serde_json::json;
-use wgrl_learn::dataset::{dense_stage_rewards, export_npz, read, successful, summarize, top_fraction, write};
+use wgrl_learn::dataset::{dense_stage_rewards, export_npz, merge, read, successful, summarize, top_fraction, write};
 
 #[derive(clap::Subcommand)]
 pub enum Command {
@@ -60,6 +61,14 @@ pub enum Command {
         negatives: f64,
         #[arg(long, default_value_t = 0)]
         seed: u32,
+        #[arg(long)]
+        out: std::path::PathBuf,
+    },
+    /// Merges datasets of one env (e.g. expert demonstrations and policy rollouts) into one file;
+    /// every episode keeps its policy, noise, seed and indices.
+    Merge {
+        #[arg(required = true, num_args = 2..)]
+        paths: Vec<std::path::PathBuf>,
         #[arg(long)]
         out: std::path::PathBuf,
     },
@@ -164,6 +173,18 @@ pub fn run(command: Command) -> Result<()> {
                 d.steps(),
                 out.display()
             );
+            Ok(())
+        }
+        Command::Merge { paths, out } => {
+            if paths.iter().any(|p| p == &out) {
+                bail!("dataset merge: --out {} is also an input", out.display());
+            }
+            let (counts, notes) = merge(&paths, &out)?;
+            for note in notes {
+                eprintln!("warning: damaged file: {note}");
+            }
+            let parts: Vec<String> = paths.iter().zip(&counts).map(|(p, n)| format!("{} ({n})", p.display())).collect();
+            println!("merged {} episodes from {} -> {}", counts.iter().sum::<usize>(), parts.join(", "), out.display());
             Ok(())
         }
         Command::Export { path, format, out } => export(&path, &format, &out),

@@ -337,7 +337,7 @@ impl RunInfo {
 /// do not hold up the simulation. The file is written as `<path>.partial` and renamed to `path`
 /// when finished; a run that dies leaves the `.partial` file, readable up to the damage.
 pub struct Recorder {
-    tx: Option<mpsc::SyncSender<Vec<Episode>>>,
+    tx: Option<mpsc::SyncSender<Batch>>,
     thread: Option<JoinHandle<Result<u64, DatasetError>>>,
     path: PathBuf,
 }
@@ -373,7 +373,7 @@ impl Recorder {
         })
         .map_err(mcap_err)?;
         // A bounded queue: if the writer falls behind, the simulation waits rather than memory grows.
-        let (tx, rx) = mpsc::sync_channel::<Vec<Episode>>(256);
+        let (tx, rx) = mpsc::sync_channel::<Batch>(256);
         let final_path = path.to_path_buf();
         let thread = std::thread::Builder::new()
             .name("wgrl-recorder".into())
@@ -382,13 +382,24 @@ impl Recorder {
         Ok(Self { tx: Some(tx), thread: Some(thread), path: path.to_path_buf() })
     }
 
-    /// Queues complete episodes for writing.
+    /// Queues complete episodes of the recorder's run for writing.
     pub fn write(&mut self, episodes: Vec<Episode>) -> Result<(), DatasetError> {
+        self.send(None, episodes)
+    }
+
+    /// Queues complete episodes of another run of the same env (a merged dataset): they go to a
+    /// step channel of their own whose metadata is `source`, so each episode keeps its policy,
+    /// noise and seed.
+    pub fn write_from(&mut self, source: &RunInfo, episodes: Vec<Episode>) -> Result<(), DatasetError> {
+        self.send(Some(source.clone()), episodes)
+    }
+
+    fn send(&mut self, source: Option<RunInfo>, episodes: Vec<Episode>) -> Result<(), DatasetError> {
         if episodes.is_empty() {
             return Ok(());
         }
         let tx = self.tx.as_ref().expect("recorder is open");
-        if tx.send(episodes).is_err() {
+        if tx.send((source, episodes)).is_err() {
             // The writer stopped: its error says why.
             return Err(self.join().err().unwrap_or_else(|| DatasetError::Format {
                 path: self.path.clone(),
@@ -421,9 +432,12 @@ impl Drop for Recorder {
     }
 }
 
+/// Episodes for the writer thread, with the run they come from (`None`: the recorder's own).
+type Batch = (Option<RunInfo>, Vec<Episode>);
+
 fn write_all(
     mut w: mcap::Writer<BufWriter<std::fs::File>>,
-    rx: mpsc::Receiver<Vec<Episode>>,
+    rx: mpsc::Receiver<Batch>,
     info: RunInfo,
     step: u16,
     episode: u16,
@@ -433,6 +447,8 @@ fn write_all(
     let mcap_err = |e: mcap::McapError| DatasetError::Mcap { path: partial.clone(), message: e.to_string() };
     let ns_per_step = 1e9 / info.control_hz as f64;
     let (od, pd, ad) = (info.obs_dim, info.priv_dim, info.action_dim);
+    // One step channel per run the episodes come from; the recorder's own is the first.
+    let mut sources = vec![(info.clone(), step)];
     // Envs with stages name one of their privileged observations `stage`.
     let stage = wgrl_envs::spec(&info.env).ok().and_then(|s| s.priv_obs.iter().position(|n| *n == "stage"));
     let mut sequence = 0u32;
@@ -447,7 +463,32 @@ fn write_all(
         *sequence = sequence.wrapping_add(1);
         w.write_to_known_channel(&header, buf).map_err(mcap_err)
     };
-    for batch in rx {
+    for (source, batch) in rx {
+        let k = match source {
+            None => 0,
+            Some(src) => match sources.iter().position(|(i, _)| *i == src) {
+                Some(k) => k,
+                None => {
+                    let same = src.env == info.env
+                        && (src.obs_dim, src.priv_dim, src.action_dim) == (od, pd, ad)
+                        && src.control_hz == info.control_hz;
+                    if !same {
+                        return Err(DatasetError::Format {
+                            path: path.clone(),
+                            message: format!(
+                                "episodes of {} ({}/{}/{} dims) cannot join a file of {} ({od}/{pd}/{ad})",
+                                src.env, src.obs_dim, src.priv_dim, src.action_dim, info.env
+                            ),
+                        });
+                    }
+                    let schema = w.add_schema("wgrl.Step", "jsonschema", STEP_SCHEMA.as_bytes()).map_err(mcap_err)?;
+                    let c = w.add_channel(schema, STEP_TOPIC, "json", &src.channel_metadata()).map_err(mcap_err)?;
+                    sources.push((src, c));
+                    sources.len() - 1
+                }
+            },
+        };
+        let step = sources[k].1;
         for ep in batch {
             let n = ep.len();
             for t in 0..n {
@@ -519,11 +560,12 @@ fn write_all(
             serde_json::to_writer(&mut buf, &summary).expect("JSON");
             let time = ((ep.start_step + n as u64) as f64 * ns_per_step) as u64;
             put(&mut w, episode, &mut sequence, time, &buf)?;
-            summaries.push((ep.env_index, ep.index, n, ep.ret(), ep.succeeded()));
+            summaries.push((k, ep.env_index, ep.index, n, ep.ret(), ep.succeeded()));
         }
     }
     // Metadata records end chunks, so they are written together at the end, one per episode.
-    for (env_index, index, length, ret, success) in summaries {
+    for (k, env_index, index, length, ret, success) in summaries {
+        let info = &sources[k].0;
         let metadata = BTreeMap::from([
             ("env".to_string(), info.env.clone()),
             ("seed".to_string(), info.seed.to_string()),
@@ -763,8 +805,10 @@ pub fn stream(
     let format = |message: String| DatasetError::Format { path: path.into(), message };
     let mut reader = mcap::sans_io::linear_reader::LinearReader::new();
     let mut topics: HashMap<u16, String> = HashMap::new();
+    // The file's run is its first step channel's; a merged file has one step channel per run.
     let mut info: Option<RunInfo> = None;
-    let mut partial: HashMap<(u32, u32), Running> = HashMap::new();
+    let mut runs: HashMap<u16, RunInfo> = HashMap::new();
+    let mut partial: HashMap<(u16, u32, u32), Running> = HashMap::new();
     let mut complete = 0usize;
     let mut damage = None;
     let mut messages = 0usize;
@@ -793,7 +837,27 @@ pub fn stream(
         match record {
             mcap::records::Record::Channel(c) => {
                 if c.topic == STEP_TOPIC {
-                    info = Some(RunInfo::from_channel_metadata(&c.metadata).map_err(format)?);
+                    let run = RunInfo::from_channel_metadata(&c.metadata).map_err(format)?;
+                    match &info {
+                        None => info = Some(run.clone()),
+                        Some(first) => {
+                            let dims = |r: &RunInfo| (r.env.clone(), r.obs_dim, r.priv_dim, r.action_dim);
+                            if dims(first) != dims(&run) {
+                                return Err(format(format!(
+                                    "step channels disagree: {} {}/{}/{} and {} {}/{}/{}",
+                                    first.env,
+                                    first.obs_dim,
+                                    first.priv_dim,
+                                    first.action_dim,
+                                    run.env,
+                                    run.obs_dim,
+                                    run.priv_dim,
+                                    run.action_dim
+                                )));
+                            }
+                        }
+                    }
+                    runs.insert(c.id, run);
                 }
                 topics.insert(c.id, c.topic);
             }
@@ -802,11 +866,12 @@ pub fn stream(
                 if topics.get(&header.channel_id).map(String::as_str) != Some(STEP_TOPIC) {
                     continue;
                 }
-                let info =
-                    info.as_ref().ok_or_else(|| format(format!("a step message precedes the {STEP_TOPIC} channel")))?;
+                let info = runs
+                    .get(&header.channel_id)
+                    .ok_or_else(|| format(format!("a step message precedes the {STEP_TOPIC} channel")))?;
                 let m: StepRecord =
                     serde_json::from_slice(&data).map_err(|e| format(format!("step message {messages}: {e}")))?;
-                let key = (m.env, m.episode);
+                let key = (header.channel_id, m.env, m.episode);
                 let check = |what: &str, v: &[f32], dim: usize| match v.len() == dim {
                     true => Ok(()),
                     false => Err(format(format!(
@@ -820,7 +885,7 @@ pub fn stream(
                 let r = partial.entry(key).or_default();
                 if m.t != r.rewards.len() {
                     let prev = r.rewards.len() as i64 - 1;
-                    return Err(format(format!("env {} episode {}: step {} follows step {prev}", key.0, key.1, m.t)));
+                    return Err(format(format!("env {} episode {}: step {} follows step {prev}", key.1, key.2, m.t)));
                 }
                 if m.t == 0 {
                     r.start_step = header.log_time;
@@ -842,8 +907,8 @@ pub fn stream(
                     each(
                         info,
                         Episode {
-                            env_index: key.0,
-                            index: key.1,
+                            env_index: key.1,
+                            index: key.2,
                             obs: r.obs,
                             priv_obs: r.priv_obs,
                             actions: r.actions,
@@ -872,17 +937,23 @@ pub fn stream(
 /// `wgrl dataset info`: counts, success rate and return statistics.
 pub fn summary(d: &Dataset) -> Value {
     let stats: Vec<EpisodeStats> = d.episodes.iter().map(EpisodeStats::of).collect();
-    summary_of(&d.info, &stats, &d.damage)
+    summary_of(&d.info, &stats, &d.damage, &[(d.info.clone(), d.episodes.len())])
 }
 
-/// [`summary`] of a file, streamed (for files larger than memory).
+/// [`summary`] of a file, streamed (for files larger than memory), with the episodes of each
+/// run a merged file holds.
 pub fn summarize(path: &Path) -> Result<Value, DatasetError> {
     let mut stats = Vec::new();
-    let (info, damage) = stream(path, |_, ep| {
+    let mut sources: Vec<(RunInfo, usize)> = Vec::new();
+    let (info, damage) = stream(path, |run, ep| {
         stats.push(EpisodeStats::of(&ep));
+        match sources.iter_mut().find(|(r, _)| r == run) {
+            Some((_, n)) => *n += 1,
+            None => sources.push((run.clone(), 1)),
+        }
         Ok(())
     })?;
-    Ok(summary_of(&info, &stats, &damage))
+    Ok(summary_of(&info, &stats, &damage, &sources))
 }
 
 /// What a summary needs of an episode.
@@ -899,7 +970,12 @@ impl EpisodeStats {
     }
 }
 
-fn summary_of(info: &RunInfo, episodes: &[EpisodeStats], damage: &Option<String>) -> Value {
+fn summary_of(
+    info: &RunInfo,
+    episodes: &[EpisodeStats],
+    damage: &Option<String>,
+    sources: &[(RunInfo, usize)],
+) -> Value {
     let n = episodes.len().max(1) as f64;
     let mean = episodes.iter().map(|e| e.ret).sum::<f64>() / n;
     let std = (episodes.iter().map(|e| (e.ret - mean).powi(2)).sum::<f64>() / n).sqrt();
@@ -922,6 +998,10 @@ fn summary_of(info: &RunInfo, episodes: &[EpisodeStats], damage: &Option<String>
             "max": episodes.iter().map(|e| e.ret).fold(f64::NEG_INFINITY, f64::max),
         },
         "per_task": { info.env.clone(): episodes.len() },
+        "sources": sources
+            .iter()
+            .map(|(r, n)| json!({"policy": r.policy, "noise": r.noise, "seed": r.seed, "episodes": n}))
+            .collect::<Vec<_>>(),
         "damage": damage,
     })
 }
@@ -1009,6 +1089,76 @@ pub fn write(path: &Path, info: &RunInfo, episodes: Vec<Episode>, config: &Value
     let mut recorder = Recorder::create(path, info.clone(), config)?;
     recorder.write(episodes)?;
     recorder.finish()
+}
+
+/// Merges datasets of one env into `out` (e.g. expert demonstrations and policy rollouts, as
+/// CopRL's offline buffers are built), streaming: each input's episodes keep their run's policy,
+/// noise and seed (a step channel per run) and their env and episode indices; later inputs'
+/// simulation times follow the earlier ones'. Damaged inputs contribute their complete episodes
+/// (the returned notes say so). Returns the episodes taken from each input and the notes.
+pub fn merge(inputs: &[PathBuf], out: &Path) -> Result<(Vec<usize>, Vec<String>), DatasetError> {
+    let config = json!({"merged_from": inputs});
+    // Opened at the first episode, under its run (the file-level run of the merged file).
+    let mut rec: Option<(Recorder, RunInfo, PathBuf)> = None;
+    let (mut counts, mut notes) = (Vec::new(), Vec::new());
+    let mut offset = 0u64;
+    let mut each_input = |path: &PathBuf, rec: &mut Option<(Recorder, RunInfo, PathBuf)>| -> Result<(), DatasetError> {
+        let (mut n, mut end) = (0usize, offset);
+        let (_, damage) = stream(path, |run, mut ep| {
+            let (r, head, first) = match rec {
+                Some(open) => open,
+                None => rec.insert((Recorder::create(out, run.clone(), &config)?, run.clone(), path.clone())),
+            };
+            let dims = |r: &RunInfo| (r.env.clone(), r.obs_dim, r.priv_dim, r.action_dim);
+            if dims(run) != dims(head) {
+                return Err(DatasetError::Format {
+                    path: path.clone(),
+                    message: format!(
+                        "holds {} ({}/{}/{} obs/priv/action dims) but {} holds {} ({}/{}/{}): only one env's datasets merge",
+                        run.env,
+                        run.obs_dim,
+                        run.priv_dim,
+                        run.action_dim,
+                        first.display(),
+                        head.env,
+                        head.obs_dim,
+                        head.priv_dim,
+                        head.action_dim
+                    ),
+                });
+            }
+            ep.start_step += offset;
+            end = end.max(ep.start_step + ep.len() as u64);
+            n += 1;
+            if run == head {
+                r.write(vec![ep])
+            } else {
+                r.write_from(run, vec![ep])
+            }
+        })?;
+        if let Some(d) = damage {
+            notes.push(format!("{}: {d}", path.display()));
+        }
+        counts.push(n);
+        offset = end;
+        Ok(())
+    };
+    for path in inputs {
+        if let Err(e) = each_input(path, &mut rec) {
+            // No half-merged file: the recorder would finish what it has, so remove it.
+            if let Some((r, _, _)) = rec.take() {
+                drop(r);
+                let _ = std::fs::remove_file(out);
+            }
+            return Err(e);
+        }
+    }
+    let (rec, _, _) = rec.ok_or_else(|| DatasetError::Format {
+        path: out.into(),
+        message: "no complete episode in the inputs: nothing to merge".into(),
+    })?;
+    rec.finish()?;
+    Ok((counts, notes))
 }
 
 /// One array of an `.npz` file: little-endian data and its NumPy dtype and shape.
