@@ -8,6 +8,8 @@
 //!   observation `final_obs`. The channel's metadata names the
 //!   env and its dimensions. `log_time` is simulation time (the run's step count / control rate).
 //! - channel `/rl/episode` (JSON, schema `wgrl.Episode`): one summary message per episode.
+//! - a merged file ([`merge`]) has one `/rl/step` channel per source run, each with that run's
+//!   metadata; episodes are keyed by (channel, env, episode).
 //! - one Metadata record named `episode` per episode (env, seed, env index, episode index, length,
 //!   return, success, policy, noise), written when the file is finished.
 //! - the run's configuration as the attachment `config.json`.
