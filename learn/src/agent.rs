@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{AdamConfig, AdamWConfig, GradientsParams, ModuleOptimizer};
 use burn::store::ModuleRecord;
 use burn::tensor::{Bytes, Tensor};
 
@@ -48,9 +48,14 @@ pub trait Agent {
     fn load(&mut self, dir: &Path) -> Result<(), LearnError>;
 }
 
-/// Adam with PyTorch's ε (1e-8), as the reference implementations use.
-pub fn adam() -> ModuleOptimizer {
-    AdamConfig::new().with_epsilon(1e-8).init()
+/// Adam with PyTorch's ε (1e-8), as the reference implementations use; with a weight decay
+/// above 0, AdamW (decoupled decay, PyTorch's `AdamW` with the same ε).
+pub fn adam(weight_decay: f64) -> ModuleOptimizer {
+    if weight_decay > 0.0 {
+        AdamWConfig::new().with_epsilon(1e-8).with_weight_decay(weight_decay as f32).init()
+    } else {
+        AdamConfig::new().with_epsilon(1e-8).init()
+    }
 }
 
 /// A network and its optimizer. The network is held in an `Option` only so that a step can move
@@ -59,11 +64,18 @@ pub struct Trained<M: Module> {
     net: Option<M>,
     optim: ModuleOptimizer,
     pub lr: f64,
+    weight_decay: f64,
 }
 
 impl<M: Module> Trained<M> {
+    /// Trained with Adam.
     pub fn new(net: M, lr: f64) -> Self {
-        Self { net: Some(net), optim: adam(), lr }
+        Self::with_decay(net, lr, 0.0)
+    }
+
+    /// Trained with AdamW's decoupled `weight_decay` (Adam at 0).
+    pub fn with_decay(net: M, lr: f64, weight_decay: f64) -> Self {
+        Self { net: Some(net), optim: adam(weight_decay), lr, weight_decay }
     }
 
     pub fn net(&self) -> &M {
@@ -89,7 +101,7 @@ impl<M: Module> Trained<M> {
         self.net = Some(load_module(net, &dir.join(format!("{name}.bpk")))?);
         let path = dir.join(format!("{name}.optim"));
         let bytes = std::fs::read(&path).map_err(|e| LearnError::file(&path, e))?;
-        let optim = std::mem::replace(&mut self.optim, adam());
+        let optim = std::mem::replace(&mut self.optim, adam(self.weight_decay));
         self.optim =
             optim.from_bytes(Bytes::from_bytes_vec(bytes)).map_err(|e| LearnError::file(&path, format!("{e:?}")))?;
         Ok(())

@@ -20,11 +20,14 @@ pub struct BcConfig {
     pub lr: f64,
     pub hidden: Vec<usize>,
     pub batch_size: usize,
+    /// Decoupled weight decay of the actor and critic networks (AdamW, as PyTorch's `AdamW`:
+    /// θ ← θ − lr·wd·θ each step); 0 is plain Adam.
+    pub weight_decay: f64,
 }
 
 impl Default for BcConfig {
     fn default() -> Self {
-        Self { lr: 3e-4, hidden: vec![256, 256], batch_size: 256 }
+        Self { lr: 3e-4, hidden: vec![256, 256], batch_size: 256, weight_decay: 0.0 }
     }
 }
 
@@ -32,6 +35,9 @@ impl AlgoConfig for BcConfig {
     fn validate(&self) -> Result<(), String> {
         if self.lr.is_nan() || self.lr <= 0.0 {
             return Err("lr: must be positive".into());
+        }
+        if !(self.weight_decay >= 0.0 && self.weight_decay.is_finite()) {
+            return Err("weight_decay: must be a non-negative number".into());
         }
         if self.batch_size == 0 || self.hidden.is_empty() || self.hidden.contains(&0) {
             let k = if self.batch_size == 0 { "batch_size" } else { "hidden" };
@@ -49,7 +55,7 @@ pub struct Bc {
 impl Bc {
     pub fn new(cfg: BcConfig, obs_dim: usize, action_dim: usize, device: &Device) -> Self {
         let actor = DeterministicActor::new(obs_dim, action_dim, &cfg.hidden, device);
-        Self { actor: Trained::new(actor, cfg.lr), cfg }
+        Self { actor: Trained::with_decay(actor, cfg.lr, cfg.weight_decay), cfg }
     }
 }
 

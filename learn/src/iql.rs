@@ -31,6 +31,9 @@ pub struct IqlConfig {
     pub value_lr: f64,
     pub hidden: Vec<usize>,
     pub batch_size: usize,
+    /// Decoupled weight decay of the actor and critic networks (AdamW, as PyTorch's `AdamW`:
+    /// θ ← θ − lr·wd·θ each step); 0 is plain Adam.
+    pub weight_decay: f64,
 }
 
 impl Default for IqlConfig {
@@ -46,6 +49,7 @@ impl Default for IqlConfig {
             value_lr: 3e-4,
             hidden: vec![256, 256],
             batch_size: 256,
+            weight_decay: 0.0,
         }
     }
 }
@@ -58,6 +62,9 @@ impl AlgoConfig for IqlConfig {
         }
         if self.beta.is_nan() || self.beta < 0.0 {
             return bad("beta", "must be non-negative");
+        }
+        if !(self.weight_decay >= 0.0 && self.weight_decay.is_finite()) {
+            return Err("weight_decay: must be a non-negative number".into());
         }
         if !(0.0..=1.0).contains(&self.gamma) || !(0.0..=1.0).contains(&self.tau) {
             return bad(if (0.0..=1.0).contains(&self.gamma) { "tau" } else { "gamma" }, "must be in [0, 1]");
@@ -84,8 +91,12 @@ impl Iql {
         let value_shape =
             MlpShape { members: 1, d_in: obs_dim, hidden: cfg.hidden.clone(), d_out: 1, layer_norm: false };
         Self {
-            actor: Trained::new(GaussianActor::new(obs_dim, action_dim, &cfg.hidden, device), cfg.actor_lr),
-            critic: Trained::new(critic, cfg.critic_lr),
+            actor: Trained::with_decay(
+                GaussianActor::new(obs_dim, action_dim, &cfg.hidden, device),
+                cfg.actor_lr,
+                cfg.weight_decay,
+            ),
+            critic: Trained::with_decay(critic, cfg.critic_lr, cfg.weight_decay),
             target,
             value: Trained::new(Mlp::new(&value_shape, device), cfg.value_lr),
             cfg,

@@ -49,6 +49,9 @@ pub struct SacConfig {
     pub actor_bc_weight: f64,
     /// The critic sees the privileged observation next to the policy observation.
     pub privileged_critic: bool,
+    /// Decoupled weight decay of the actor and critic networks (AdamW, as PyTorch's `AdamW`:
+    /// θ ← θ − lr·wd·θ each step); 0 is plain Adam.
+    pub weight_decay: f64,
 }
 
 impl Default for SacConfig {
@@ -72,6 +75,7 @@ impl Default for SacConfig {
             actor_q_normalize: false,
             actor_bc_weight: 0.0,
             privileged_critic: false,
+            weight_decay: 0.0,
         }
     }
 }
@@ -87,6 +91,9 @@ impl AlgoConfig for SacConfig {
         }
         if self.num_qs == 0 {
             return bad("num_qs", "must be at least 1");
+        }
+        if !(self.weight_decay >= 0.0 && self.weight_decay.is_finite()) {
+            return Err("weight_decay: must be a non-negative number".into());
         }
         if self.num_min_qs == 0 || self.num_min_qs > self.num_qs {
             return bad("num_min_qs", "must be in 1..=num_qs");
@@ -148,8 +155,8 @@ impl Sac {
         let actor = GaussianActor::new(obs_dim, action_dim, &cfg.hidden, device);
         let target_entropy = cfg.target_entropy.unwrap_or(-(action_dim as f64));
         Self {
-            actor: Trained::new(actor, cfg.actor_lr),
-            critic: Trained::new(critic, cfg.critic_lr),
+            actor: Trained::with_decay(actor, cfg.actor_lr, cfg.weight_decay),
+            critic: Trained::with_decay(critic, cfg.critic_lr, cfg.weight_decay),
             target,
             temperature: Trained::new(Temperature::new(cfg.init_alpha, device), cfg.alpha_lr),
             target_entropy,

@@ -32,6 +32,9 @@ pub struct Td3BcConfig {
     pub batch_size: usize,
     /// Exploration noise σ of online steps.
     pub exploration_noise: f64,
+    /// Decoupled weight decay of the actor and critic networks (AdamW, as PyTorch's `AdamW`:
+    /// θ ← θ − lr·wd·θ each step); 0 is plain Adam.
+    pub weight_decay: f64,
 }
 
 impl Default for Td3BcConfig {
@@ -48,6 +51,7 @@ impl Default for Td3BcConfig {
             hidden: vec![256, 256],
             batch_size: 256,
             exploration_noise: 0.1,
+            weight_decay: 0.0,
         }
     }
 }
@@ -57,6 +61,9 @@ impl AlgoConfig for Td3BcConfig {
         let bad = |k: &str, w: &str| Err(format!("{k}: {w}"));
         if self.policy_freq == 0 {
             return bad("policy_freq", "must be at least 1");
+        }
+        if !(self.weight_decay >= 0.0 && self.weight_decay.is_finite()) {
+            return Err("weight_decay: must be a non-negative number".into());
         }
         if self.alpha.is_nan() || self.alpha < 0.0 {
             return bad("alpha", "must be non-negative");
@@ -87,8 +94,8 @@ impl Td3Bc {
         Self {
             actor_target: actor.valid(),
             target: critic.valid(),
-            actor: Trained::new(actor, cfg.actor_lr),
-            critic: Trained::new(critic, cfg.critic_lr),
+            actor: Trained::with_decay(actor, cfg.actor_lr, cfg.weight_decay),
+            critic: Trained::with_decay(critic, cfg.critic_lr, cfg.weight_decay),
             cfg,
             steps: 0,
         }

@@ -319,3 +319,26 @@ fn a_privileged_critic_reads_the_privileged_observation() {
         }
     }
 }
+
+#[test]
+fn adamw_decays_weights_decoupled_from_the_gradient() {
+    use wgrl_learn::agent::Trained;
+    let d = device().autodiff();
+    let shape = MlpShape { members: 1, d_in: 3, hidden: vec![4], d_out: 1, layer_norm: false };
+    let x = Tensor::<3>::ones([1, 2, 3], &d);
+    for (wd, factor) in [(0.0, 1.0), (0.5, 1.0 - 0.1 * 0.5)] {
+        let mut net = Trained::with_decay(Mlp::new(&shape, &d), 0.1, wd);
+        let before = vec_any(net.net().layers[0].weight.val());
+        // A zero gradient: Adam leaves the weights alone, AdamW shrinks them by 1 - lr·wd.
+        let loss = net.net().forward(x.clone()).sum() * 0.0;
+        net.step(loss);
+        let after = vec_any(net.net().layers[0].weight.val());
+        for (a, b) in after.iter().zip(&before) {
+            assert!((a - factor * b).abs() < 1e-6, "wd {wd}: {a} vs {factor} x {b}");
+        }
+    }
+    let err = RunConfig::from_toml("pendulum", Algo::Sac, "cpu", Some("[sac]\nweight_decay = -1.0\n")).unwrap_err();
+    assert!(err.to_string().contains("weight_decay"), "{err}");
+    let ok = RunConfig::from_toml("pendulum", Algo::Sac, "cpu", Some("[sac]\nweight_decay = 0.01\n")).unwrap();
+    assert_eq!(ok.algo_config["weight_decay"], 0.01);
+}
