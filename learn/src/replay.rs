@@ -211,4 +211,92 @@ impl Replay {
     pub fn contents(&self) -> Batch {
         self.data().rows(0, self.len)
     }
+
+    /// The buffer as bytes for a checkpoint: a JSON header line (capacity, length, write
+    /// position, dimensions), then each field's stored rows as little-endian f32, in storage
+    /// order. Reads the stored rows back to the host once.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let d = self.data();
+        let header = serde_json::json!({
+            "format": REPLAY_FORMAT,
+            "capacity": self.capacity,
+            "len": self.len,
+            "next": self.next,
+            "obs_dim": d.obs.dims()[1],
+            "priv_dim": d.priv_obs.dims()[1],
+            "action_dim": d.action.dims()[1],
+        });
+        let mut out = header.to_string().into_bytes();
+        out.push(b'\n');
+        let stored = self.contents();
+        let fields = [
+            stored.obs.into_data(),
+            stored.priv_obs.into_data(),
+            stored.action.into_data(),
+            stored.reward.into_data(),
+            stored.mask.into_data(),
+            stored.next_obs.into_data(),
+            stored.next_priv_obs.into_data(),
+            stored.mc_return.into_data(),
+        ];
+        for f in fields {
+            for x in f.iter::<f32>() {
+                out.extend_from_slice(&x.to_le_bytes());
+            }
+        }
+        out
+    }
+
+    /// A buffer from [`Replay::to_bytes`], on `device`; `capacity` and the dimensions must be
+    /// the ones the run expects. Errors say what does not match.
+    pub fn from_bytes(
+        bytes: &[u8],
+        capacity: usize,
+        dims: (usize, usize, usize),
+        device: &Device,
+    ) -> Result<Self, String> {
+        let nl = bytes.iter().position(|&b| b == b'\n').ok_or("no header line")?;
+        let h: serde_json::Value = serde_json::from_slice(&bytes[..nl]).map_err(|e| format!("header: {e}"))?;
+        let num = |k: &str| h[k].as_u64().map(|v| v as usize).ok_or(format!("header lacks '{k}'"));
+        if h["format"] != REPLAY_FORMAT {
+            return Err(format!("not a {REPLAY_FORMAT} file"));
+        }
+        let (od, pd, ad) = dims;
+        let got = (num("obs_dim")?, num("priv_dim")?, num("action_dim")?);
+        if got != dims {
+            return Err(format!("holds obs/priv/action dims {got:?}, the env has {dims:?}"));
+        }
+        if num("capacity")? != capacity {
+            return Err(format!("capacity {} differs from train.buffer_size {capacity}", num("capacity")?));
+        }
+        let (len, next) = (num("len")?, num("next")?);
+        if len > capacity || next >= capacity.max(1) {
+            return Err(format!("length {len} / position {next} outside capacity {capacity}"));
+        }
+        let widths = [od, pd, ad, 1, 1, od, pd, 1];
+        let want = widths.iter().sum::<usize>() * len * 4;
+        let body = &bytes[nl + 1..];
+        if body.len() != want {
+            return Err(format!("{} bytes of rows, {want} expected for {len} transitions", body.len()));
+        }
+        let floats: Vec<f32> = body.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        let mut at = 0;
+        let mut field = |w: usize| {
+            let v = floats[at..at + w * len].to_vec();
+            at += w * len;
+            v
+        };
+        let (o, p, a, r, m, no, np, mc) =
+            (field(od), field(pd), field(ad), field(1), field(1), field(od), field(pd), field(1));
+        let stored = Batch::from_host(device, &o, &p, &a, &r, &m, &no, &np, &mc);
+        let mut replay = Replay::new(capacity, od, pd, ad, device);
+        if len > 0 {
+            replay.push(&stored);
+        }
+        replay.next = next;
+        Ok(replay)
+    }
 }
+
+/// Tag of the checkpoint format of [`Replay::to_bytes`].
+const REPLAY_FORMAT: &str = "wgrl.replay.v1";

@@ -42,6 +42,9 @@ pub struct LoopConfig {
     pub log_every: u64,
     /// Checkpoint every this many env steps (online) or updates (offline); 0: only at the end.
     pub checkpoint_every: u64,
+    /// Checkpoints hold the online replay buffer (`replay.bin`, the stored rows), so `--resume`
+    /// continues with the transitions it had; off, a resumed run refills an empty buffer.
+    pub checkpoint_replay: bool,
     /// Normalize observations with running statistics (frozen after the offline phase).
     pub normalize_obs: bool,
     /// An MCAP dataset (`wgrl collect`) for offline training and 50/50 online batches.
@@ -71,6 +74,7 @@ impl Default for LoopConfig {
             eval_episodes: 10,
             log_every: 1_000,
             checkpoint_every: 0,
+            checkpoint_replay: true,
             normalize_obs: false,
             dataset: None,
             dataset_policy: String::new(),
@@ -411,6 +415,8 @@ pub struct Trainer {
     online_env_steps: u64,
     /// Training episodes finished since the last log line, summed on the device.
     train_episodes: EpisodeSums,
+    /// The online replay buffer between online phases (restored from a checkpoint on resume).
+    replay: Option<Replay>,
 }
 
 /// Return, count and successes of finished episodes, accumulated on the device.
@@ -454,6 +460,7 @@ impl Trainer {
         let mut norm = Normalizer::new(spec.obs_dim(), cfg.train.normalize_obs, &devices.plain);
         let mut progress =
             Progress { env_steps: 0, updates: 0, offline_updates_done: 0, wall_seconds: 0.0, normalizer: norm.state() };
+        let mut replay = None;
         if resume {
             let ck = checkpoint_dir(dir)?;
             agent.load(&ck)?;
@@ -461,6 +468,15 @@ impl Trainer {
             let text = std::fs::read_to_string(&path).map_err(|e| LearnError::file(&path, e))?;
             progress = serde_json::from_str(&text).map_err(|e| LearnError::file(&path, e))?;
             norm = Normalizer::from_state(&progress.normalizer, &devices.plain);
+            let path = ck.join("replay.bin");
+            if path.exists() {
+                let bytes = std::fs::read(&path).map_err(|e| LearnError::file(&path, e))?;
+                let capacity = cfg.train.buffer_size.max(cfg.train.num_envs);
+                let dims = (spec.obs_dim(), spec.priv_dim(), spec.action_dim());
+                let r = Replay::from_bytes(&bytes, capacity, dims, &devices.plain)
+                    .map_err(|e| LearnError::file(&path, e))?;
+                replay = Some(r);
+            }
         }
         let config_path = dir.join("config.json");
         let text = serde_json::to_string_pretty(&cfg).expect("JSON");
@@ -486,6 +502,7 @@ impl Trainer {
             readback_bytes: 0,
             online_env_steps: 0,
             train_episodes: EpisodeSums::default(),
+            replay,
         })
     }
 
@@ -536,10 +553,22 @@ impl Trainer {
 
     /// Writes `checkpoint/` atomically: into `checkpoint.tmp/`, then swapped in.
     pub fn checkpoint(&mut self) -> Result<(), LearnError> {
+        let replay = self.replay.take();
+        let done = self.checkpoint_with(replay.as_ref());
+        self.replay = replay;
+        done
+    }
+
+    /// [`Trainer::checkpoint`], with the online replay buffer the running phase holds.
+    fn checkpoint_with(&mut self, replay: Option<&Replay>) -> Result<(), LearnError> {
         let tmp = self.dir.join("checkpoint.tmp");
         let _ = std::fs::remove_dir_all(&tmp);
         std::fs::create_dir_all(&tmp).map_err(|e| LearnError::file(&tmp, e))?;
         self.agent.save(&tmp)?;
+        if let Some(r) = replay.filter(|_| self.cfg.train.checkpoint_replay) {
+            let path = tmp.join("replay.bin");
+            wgrl_engine::write_atomic(&path, &r.to_bytes()).map_err(|e| LearnError::file(&path, e))?;
+        }
         self.progress.normalizer = self.norm.state();
         let mut p = self.progress.clone();
         p.wall_seconds = self.wall();
@@ -698,7 +727,10 @@ impl Trainer {
         let mut env = wgrl_envs::make(&self.cfg.env, n, seed, self.backend)?;
         let mut link = Link::new(env.as_mut(), &plain)?;
         let scale = ActionScale::new(&spec, &plain);
-        let mut replay = Replay::new(t.buffer_size.max(n), od, pd, ad, &plain);
+        let mut replay = match self.replay.take() {
+            Some(r) => r,
+            None => Replay::new(t.buffer_size.max(n), od, pd, ad, &plain),
+        };
         let (bs, mb) = (self.agent.batch_size(), self.agent.minibatches());
         let no_mc_return = Tensor::<1>::zeros([n], &plain);
         let mut owed_updates = 0.0f64;
@@ -748,9 +780,10 @@ impl Trainer {
                 observer.progress("online", s - start_steps, t.env_steps - start_steps, &line);
             }
             if t.checkpoint_every > 0 && crossed(t.checkpoint_every) {
-                self.checkpoint()?;
+                self.checkpoint_with(Some(&replay))?;
             }
         }
+        self.replay = Some(replay);
         Ok(())
     }
 }

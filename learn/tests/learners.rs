@@ -204,6 +204,18 @@ fn replay_stores_what_was_pushed_and_overwrites_the_oldest_when_full() {
     // Sampling draws stored rows only.
     let s = r.sample(500);
     assert!(vec_any(s.reward).iter().all(|&x| x == 1.0 || x == 2.0));
+    // A checkpoint round trip of the wrapped ring: same rows, and the next push lands in the
+    // same slots.
+    let mut back = Replay::from_bytes(&r.to_bytes(), 10, (3, 2, 1), &d).unwrap();
+    assert_eq!(vec_any(back.contents().obs), vec_any(r.contents().obs));
+    assert_eq!(vec_any(back.contents().mc_return), vec_any(r.contents().mc_return));
+    let c = rows(&d, 3, 5000.0, 3.0);
+    r.push(&c);
+    back.push(&c);
+    assert_eq!(vec_any(back.contents().reward), vec_any(r.contents().reward));
+    let bytes = r.to_bytes();
+    assert!(Replay::from_bytes(&bytes, 10, (4, 2, 1), &d).err().unwrap().contains("dims"));
+    assert!(Replay::from_bytes(&bytes[..bytes.len() - 4], 10, (3, 2, 1), &d).err().unwrap().contains("expected"));
 }
 
 #[test]

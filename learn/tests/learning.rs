@@ -74,10 +74,35 @@ fn resume_continues_from_the_checkpoint() {
     assert_eq!((first.env_steps, first.updates), (400, 301));
     let mut more = read_run_config(&dir).unwrap();
     more.train.env_steps = 600;
-    let second = Trainer::new(more, &dir, Backend::Cpu, true).unwrap().run(&mut Quiet).unwrap();
-    // 200 more env steps and no second random phase. The checkpoint holds no replay buffer, so
-    // updates resume once the new one holds half a batch (16): one per step from its 16th on.
-    assert_eq!((second.env_steps, second.updates), (600, 301 + 200 - 15));
+    // The checkpoint holds the 400 stored transitions.
+    let bytes = std::fs::read(dir.join("checkpoint/replay.bin")).unwrap();
+    let spec = wgrl_envs::spec("pendulum").unwrap();
+    let dims = (spec.obs_dim(), spec.priv_dim(), spec.action_dim());
+    let d = burn::tensor::Device::flex();
+    let stored = wgrl_learn::replay::Replay::from_bytes(&bytes, cfg.train.buffer_size, dims, &d).unwrap();
+    assert_eq!(stored.len(), 400);
+    let err = wgrl_learn::replay::Replay::from_bytes(&bytes, 7, dims, &d).err().unwrap();
+    assert!(err.contains("buffer_size"), "{err}");
+    let second = Trainer::new(more.clone(), &dir, Backend::Cpu, true).unwrap().run(&mut Quiet).unwrap();
+    // 200 more env steps, no second random phase, and the restored buffer: one update per step.
+    assert_eq!((second.env_steps, second.updates), (600, 301 + 200));
+    let bytes = std::fs::read(dir.join("checkpoint/replay.bin")).unwrap();
+    let grown = wgrl_learn::replay::Replay::from_bytes(&bytes, cfg.train.buffer_size, dims, &d).unwrap();
+    assert_eq!(grown.len(), 600);
+    // Its first 400 rows are the ones the first run stored.
+    let (a, b) = (stored.contents(), grown.contents().rows(0, 400));
+    let same = |x: burn::tensor::Tensor<2>, y: burn::tensor::Tensor<2>| {
+        x.into_data().try_into_vec::<f32>().unwrap() == y.into_data().try_into_vec::<f32>().unwrap()
+    };
+    assert!(same(a.obs, b.obs) && same(a.action, b.action) && same(a.next_obs, b.next_obs));
+    // Without it, a resumed run refills an empty buffer first (half a batch, 16 rows).
+    let mut lean = more.clone();
+    lean.train.checkpoint_replay = false;
+    lean.train.env_steps = 800;
+    std::fs::remove_file(dir.join("checkpoint/replay.bin")).unwrap();
+    let third = Trainer::new(lean, &dir, Backend::Cpu, true).unwrap().run(&mut Quiet).unwrap();
+    assert_eq!((third.env_steps, third.updates), (800, 501 + 200 - 15));
+    assert!(!dir.join("checkpoint/replay.bin").exists());
     assert!(second.wall_seconds >= first.wall_seconds);
     let lines = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
     assert!(lines.lines().count() >= 6, "{lines}");
