@@ -109,7 +109,17 @@ pub fn resolve_config(algo: Algo, spec: &EnvSpec, overrides: Value) -> Result<Va
 
 /// Builds the learner from its resolved config on the autodiff `device`.
 pub fn make(algo: Algo, cfg: &Value, spec: &EnvSpec, device: &Device) -> Result<Box<dyn Agent>, LearnError> {
-    let (od, pd, ad) = (spec.obs_dim(), spec.priv_dim(), spec.action_dim());
+    make_dims(algo, cfg, (spec.obs_dim(), spec.priv_dim(), spec.action_dim()), device)
+}
+
+/// [`make`] for observation, privileged observation and action widths (an action chunk's is
+/// the chunk length times the env's).
+pub fn make_dims(
+    algo: Algo,
+    cfg: &Value,
+    (od, pd, ad): (usize, usize, usize),
+    device: &Device,
+) -> Result<Box<dyn Agent>, LearnError> {
     fn parse<C: DeserializeOwned>(algo: Algo, v: &Value) -> Result<C, LearnError> {
         C::deserialize(v).map_err(|e| LearnError::Config(format!("{}: {e}", algo.name())))
     }

@@ -58,6 +58,11 @@ pub struct LoopConfig {
     /// Online minibatches are half offline, half online (RLPD, CopRL, LiReN). Unset: on for
     /// every algorithm given a dataset except plain SAC.
     pub mix_offline: Option<bool>,
+    /// Action chunk length h (Q-chunking, the manipulation paper's Eq. 12): the actor emits h
+    /// actions executed open-loop, the critic scores the whole chunk, targets are
+    /// Σ_{k<h} γ^k r_{t+k} + γ^h Q̄(s_{t+h}, ·), and chunks crossing an episode end are dropped.
+    /// Offline training and evaluation; 1 is off.
+    pub chunk: usize,
 }
 
 impl Default for LoopConfig {
@@ -82,6 +87,7 @@ impl Default for LoopConfig {
             dataset_episodes: 100,
             dataset_filter: String::new(),
             mix_offline: None,
+            chunk: 1,
         }
     }
 }
@@ -91,6 +97,12 @@ impl LoopConfig {
         let bad = |key: &str, why: &str| Err(LearnError::Config(format!("train.{key}: {why}")));
         if self.num_envs == 0 {
             return bad("num_envs", "must be at least 1");
+        }
+        if self.chunk == 0 {
+            return bad("chunk", "must be at least 1");
+        }
+        if self.chunk > 1 && self.env_steps > 0 {
+            return bad("chunk", "chunked online fine-tuning is not built yet: set env_steps = 0 (offline)");
         }
         if self.buffer_size == 0 {
             return bad("buffer_size", "must be at least 1");
@@ -283,6 +295,9 @@ fn unscale_actions(spec: &EnvSpec, a: &mut [f32]) {
 /// Runs every one of `episodes` envs (seeded apart from training) for one episode with the
 /// deterministic policy and reports their returns and success. Episode results are accumulated
 /// on the device and read back once at the end.
+/// Deterministic evaluation: the first episode of each of `episodes` envs. With `chunk` > 1 the
+/// agent emits `chunk` actions at a time, executed open-loop.
+#[allow(clippy::too_many_arguments)]
 pub fn evaluate(
     agent: &dyn Agent,
     norm: &Normalizer,
@@ -291,6 +306,7 @@ pub fn evaluate(
     seed: u32,
     backend: Backend,
     devices: &Devices,
+    chunk: usize,
 ) -> Result<EvalResult, LearnError> {
     let mut env = wgrl_envs::make(env_name, episodes, seed, backend)?;
     let spec = env.spec().clone();
@@ -302,8 +318,15 @@ pub fn evaluate(
     // Every episode ends by the time limit; the check for an earlier end reads 4 bytes.
     let limit = spec.max_episode_steps as usize + 1;
     let mut readback_bytes = 0u64;
+    let ad = spec.action_dim();
+    let mut plan: Option<Tensor<2>> = None;
     for step in 1..=limit {
-        let action = scale.apply(agent.act(norm.apply(obs), true));
+        let k = (step - 1) % chunk;
+        if k == 0 {
+            plan = Some(agent.act(norm.apply(obs.clone()), true));
+        }
+        let chosen = plan.as_ref().expect("planned").clone().narrow(1, k * ad, ad);
+        let action = scale.apply(chosen);
         let s = link.step(env.as_mut(), action)?;
         let first = s.done * (finished.clone().neg() + 1.0);
         returns = returns + first.clone() * s.final_return;
@@ -332,6 +355,66 @@ pub fn evaluate(
         success_rate: done.iter().filter(|r| r.1).count() as f64 / n,
         readback_bytes,
     })
+}
+
+/// The run's learner: for action chunks of length h its actions are h env actions wide and its
+/// discount is γ^h (one chunk is one decision).
+fn make_agent(cfg: &RunConfig, spec: &EnvSpec, device: &Device) -> Result<Box<dyn Agent>, LearnError> {
+    let dims = (spec.obs_dim(), spec.priv_dim(), cfg.train.chunk * spec.action_dim());
+    algo::make_dims(cfg.algo, &agent_config(cfg), dims, device)
+}
+
+/// The learner's config of a run: the algorithm's table, with γ^h for action chunks of length h.
+pub fn agent_config(cfg: &RunConfig) -> Value {
+    let h = cfg.train.chunk;
+    let mut algo_cfg = cfg.algo_config.clone();
+    // (CQL and Cal-QL flatten SAC's settings into theirs: `gamma` is at the top for all.)
+    if let Some(g) = algo_cfg.get("gamma").and_then(Value::as_f64).filter(|_| h > 1) {
+        algo_cfg["gamma"] = g.powi(h as i32).into();
+    }
+    algo_cfg
+}
+
+/// Chunked transitions for Q-chunking: for every window of `h` steps inside an episode, the
+/// observation at its start, the `h` actions concatenated, R = Σ_{k<h} γ^k r_{t+k}, the mask
+/// (0 where the window ends at a termination), the observation after it (the terminal one at an
+/// episode's end) and the MC return-to-go from its start. Windows that would cross the
+/// episode's end are dropped (episodes shorter than `h` contribute none).
+pub fn episodes_to_chunks(
+    spec: &EnvSpec,
+    episodes: &[dataset::Episode],
+    h: usize,
+    gamma: f32,
+    device: &Device,
+) -> Batch {
+    let (od, pd, ad) = (spec.obs_dim(), spec.priv_dim(), spec.action_dim());
+    let mut cols: [Vec<f32>; 8] = Default::default();
+    for e in episodes {
+        let n = e.len();
+        if n < h {
+            continue;
+        }
+        let mut a = e.actions.clone();
+        unscale_actions(spec, &mut a);
+        let rtg = dataset::returns_to_go(e, gamma);
+        for t in 0..=n - h {
+            cols[0].extend_from_slice(&e.obs[t * od..(t + 1) * od]);
+            cols[1].extend_from_slice(&e.priv_obs[t * pd..(t + 1) * pd]);
+            cols[2].extend_from_slice(&a[t * ad..(t + h) * ad]);
+            let mut r = 0.0f32;
+            for k in (0..h).rev() {
+                r = e.rewards[t + k] + gamma * r;
+            }
+            cols[3].push(r);
+            cols[4].push(if t + h == n && e.terminated { 0.0 } else { 1.0 });
+            cols[5].extend_from_slice(&e.obs[(t + h) * od..(t + h + 1) * od]);
+            // No privileged observation after the last step: the last one stands in.
+            let next = (t + h).min(n - 1);
+            cols[6].extend_from_slice(&e.priv_obs[next * pd..(next + 1) * pd]);
+            cols[7].push(rtg[t]);
+        }
+    }
+    Batch::from_host(device, &cols[0], &cols[1], &cols[2], &cols[3], &cols[4], &cols[5], &cols[6], &cols[7])
 }
 
 /// Turns complete episodes into transitions on `device`: mask 0 only at a terminated episode's
@@ -456,7 +539,7 @@ impl Trainer {
         let spec = wgrl_envs::spec(&cfg.env)?.clone();
         let devices = Devices::for_backend(backend, cfg.train.seed)?;
         std::fs::create_dir_all(dir).map_err(|e| LearnError::file(dir, e))?;
-        let mut agent = algo::make(cfg.algo, &cfg.algo_config, &spec, &devices.train)?;
+        let mut agent = make_agent(&cfg, &spec, &devices.train)?;
         let mut norm = Normalizer::new(spec.obs_dim(), cfg.train.normalize_obs, &devices.plain);
         let mut progress =
             Progress { env_steps: 0, updates: 0, offline_updates_done: 0, wall_seconds: 0.0, normalizer: norm.state() };
@@ -520,6 +603,7 @@ impl Trainer {
             seed,
             self.backend,
             &self.devices,
+            self.cfg.train.chunk,
         )?;
         self.readback_bytes += r.readback_bytes;
         self.last_eval = Some(r.clone());
@@ -636,7 +720,16 @@ impl Trainer {
             return Err(LearnError::Config("train.dataset: no episodes left after filtering".into()));
         }
         let gamma = self.cfg.algo_config.get("gamma").and_then(Value::as_f64).unwrap_or(0.99) as f32;
-        let batch = episodes_to_batch(&self.spec, &episodes, gamma, &self.devices.plain);
+        let batch = match self.cfg.train.chunk {
+            1 => episodes_to_batch(&self.spec, &episodes, gamma, &self.devices.plain),
+            h => episodes_to_chunks(&self.spec, &episodes, h, gamma, &self.devices.plain),
+        };
+        if batch.is_empty() {
+            return Err(LearnError::Config(format!(
+                "train.chunk: no episode is {} steps long: no chunk fits",
+                self.cfg.train.chunk
+            )));
+        }
         if self.cfg.train.normalize_obs && !self.norm.frozen {
             self.norm.update(&batch.obs);
         }
@@ -817,6 +910,9 @@ pub struct CheckpointPolicy {
     norm: Normalizer,
     scale: ActionScale,
     devices: Devices,
+    /// The run's action chunk length (`train.chunk`).
+    pub chunk: usize,
+    action_dim: usize,
 }
 
 impl CheckpointPolicy {
@@ -824,7 +920,7 @@ impl CheckpointPolicy {
         let cfg = read_run_config(dir)?;
         let spec = wgrl_envs::spec(&cfg.env)?;
         let devices = Devices::for_backend(backend, seed as u64)?;
-        let mut agent = algo::make(cfg.algo, &cfg.algo_config, spec, &devices.train)?;
+        let mut agent = make_agent(&cfg, spec, &devices.train)?;
         let ck = checkpoint_dir(dir)?;
         agent.load(&ck)?;
         let path = ck.join("progress.json");
@@ -832,13 +928,17 @@ impl CheckpointPolicy {
         let progress: Progress = serde_json::from_str(&text).map_err(|e| LearnError::file(&path, e))?;
         let norm = Normalizer::from_state(&progress.normalizer, &devices.plain);
         let scale = ActionScale::new(spec, &devices.plain);
-        Ok(Self { env: cfg.env, agent, norm, scale, devices })
+        let chunk = cfg.train.chunk;
+        Ok(Self { env: cfg.env, agent, norm, scale, devices, chunk, action_dim: spec.action_dim() })
     }
 
-    /// Actions in env units, `[n, action_dim]` row-major, for observations `[n, obs_dim]`.
+    /// Actions in env units, `[n, action_dim]` row-major, for observations `[n, obs_dim]`. A
+    /// chunked policy re-plans every step and executes its chunk's first action (receding
+    /// horizon, as the quadruped paper runs its chunked policy).
     pub fn act(&self, obs: &[f32], n: usize) -> Vec<f32> {
         let o = Tensor::<2>::from_data(TensorData::new(obs.to_vec(), [n, obs.len() / n.max(1)]), &self.devices.plain);
-        let a = self.scale.apply(self.agent.act(self.norm.apply(o), true));
+        let plan = self.agent.act(self.norm.apply(o), true);
+        let a = self.scale.apply(plan.narrow(1, 0, self.action_dim));
         a.into_data().try_into_vec::<f32>().expect("f32 actions")
     }
 }
@@ -846,5 +946,5 @@ impl CheckpointPolicy {
 /// Evaluates a run directory's checkpoint (`wgrl eval`).
 pub fn evaluate_checkpoint(dir: &Path, episodes: usize, seed: u32, backend: Backend) -> Result<EvalResult, LearnError> {
     let p = CheckpointPolicy::load(dir, backend, seed)?;
-    evaluate(p.agent.as_ref(), &p.norm, &p.env, episodes, seed, backend, &p.devices)
+    evaluate(p.agent.as_ref(), &p.norm, &p.env, episodes, seed, backend, &p.devices, p.chunk)
 }

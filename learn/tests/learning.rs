@@ -133,3 +133,93 @@ fn bc_on_expert_data_imitates_the_expert() {
     assert!(s.eval_return_mean > RANDOM_RETURN + 600.0, "BC did not imitate: {}", s.eval_return_mean);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn chunked_transitions_match_a_hand_computation() {
+    use wgrl_learn::dataset::Episode;
+    let spec = wgrl_envs::spec("pendulum").unwrap();
+    let ep = |n: usize, terminated: bool| Episode {
+        env_index: 0,
+        index: 0,
+        obs: (0..(n + 1) * 3).map(|i| i as f32).collect(),
+        priv_obs: (0..n * 2).map(|i| 100.0 + i as f32).collect(),
+        // Pendulum torques in [-2, 2]: stored unscaled to [-1, 1] (halved).
+        actions: (0..n).map(|t| 0.2 * t as f32).collect(),
+        rewards: (1..=n).map(|r| r as f32).collect(),
+        success: vec![false; n],
+        terminated,
+        start_step: 0,
+        frames: vec![],
+        scenes: vec![],
+    };
+    let d = burn::tensor::Device::flex();
+    // A 4-step terminated episode, h = 2, γ = 0.5; a 1-step episode fits no chunk.
+    let b = wgrl_learn::train::episodes_to_chunks(spec, &[ep(4, true), ep(1, false)], 2, 0.5, &d);
+    let v1 = |t: burn::tensor::Tensor<1>| t.into_data().try_into_vec::<f32>().unwrap();
+    let v2 = |t: burn::tensor::Tensor<2>| t.into_data().try_into_vec::<f32>().unwrap();
+    assert_eq!(b.len(), 3);
+    assert_eq!(v1(b.reward.clone()), [1.0 + 0.5 * 2.0, 2.0 + 0.5 * 3.0, 3.0 + 0.5 * 4.0]);
+    assert_eq!(v1(b.mask.clone()), [1.0, 1.0, 0.0]);
+    assert_eq!(v2(b.obs.clone()), [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0]);
+    assert_eq!(v2(b.next_obs.clone()), [6.0, 7.0, 8.0, 9.0, 10.0, 11.0, 12.0, 13.0, 14.0]);
+    let a = v2(b.action.clone());
+    let want = [0.0, 0.1, 0.1, 0.2, 0.2, 0.3];
+    assert!(a.iter().zip(want).all(|(x, y)| (x - y).abs() < 1e-6), "{a:?}");
+    // Returns-to-go from each chunk's start: G = r_t + γ G_{t+1} over the episode.
+    assert_eq!(v1(b.mc_return.clone()), [3.25, 4.5, 5.0]);
+}
+
+#[test]
+fn bc_on_action_chunks_imitates_the_expert_open_loop() {
+    let toml = r#"
+        [train]
+        env_steps = 0
+        offline_updates = 1500
+        eval_every = 1500
+        eval_episodes = 10
+        log_every = 500
+        dataset_policy = "expert"
+        dataset_episodes = 20
+        chunk = 3
+        [bc]
+        hidden = [64, 64]
+        batch_size = 128
+        lr = 1e-3
+    "#;
+    let cfg = RunConfig::from_toml("pendulum", Algo::Bc, "cpu", Some(toml)).unwrap();
+    let dir = run_dir("bc-chunk");
+    let s = Trainer::new(cfg, &dir, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
+    eprintln!("BC pendulum expert, chunks of 3 executed open-loop: {s:?}");
+    assert!(s.eval_return_mean > RANDOM_RETURN + 600.0, "chunked BC did not imitate: {}", s.eval_return_mean);
+    // Cal-QL on the same chunks runs (γ^h bootstrapping, the chunked critic) and checkpoints.
+    let calql = r#"
+        [train]
+        env_steps = 0
+        offline_updates = 20
+        eval_every = 20
+        eval_episodes = 2
+        log_every = 10
+        dataset_policy = "expert"
+        dataset_episodes = 4
+        chunk = 3
+        [calql]
+        hidden = [16]
+        batch_size = 16
+    "#;
+    let cfg = RunConfig::from_toml("pendulum", Algo::Calql, "cpu", Some(calql));
+    let cfg = cfg.unwrap_or_else(|e| panic!("{e}"));
+    let dir2 = run_dir("calql-chunk");
+    let s = Trainer::new(cfg, &dir2, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
+    assert_eq!(s.updates, 20);
+    assert!(evaluate_checkpoint(&dir2, 2, 5, Backend::Cpu).unwrap().return_mean.is_finite());
+    // One chunk is one decision: the learner discounts by γ^h.
+    let cfg = RunConfig::from_toml("pendulum", Algo::Calql, "cpu", Some(calql)).unwrap();
+    let g = wgrl_learn::train::agent_config(&cfg)["gamma"].as_f64().unwrap();
+    assert!((g - 0.99f64.powi(3)).abs() < 1e-12, "gamma {g}");
+    // Chunked online fine-tuning is refused, by key.
+    let online = "[train]\nchunk = 3\nenv_steps = 100\n";
+    let err = RunConfig::from_toml("pendulum", Algo::Sac, "cpu", Some(online)).unwrap_err().to_string();
+    assert!(err.contains("train.chunk"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+    std::fs::remove_dir_all(&dir2).unwrap();
+}
