@@ -43,7 +43,8 @@ impl Batch {
         }
     }
 
-    fn select(&self, idx: Tensor<1, Int>) -> Batch {
+    /// Rows `idx`, in that order.
+    pub fn select(&self, idx: Tensor<1, Int>) -> Batch {
         Batch {
             obs: self.obs.clone().select(0, idx.clone()),
             priv_obs: self.priv_obs.clone().select(0, idx.clone()),

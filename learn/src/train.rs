@@ -60,8 +60,8 @@ pub struct LoopConfig {
     pub mix_offline: Option<bool>,
     /// Action chunk length h (Q-chunking, the manipulation paper's Eq. 12): the actor emits h
     /// actions executed open-loop, the critic scores the whole chunk, targets are
-    /// Σ_{k<h} γ^k r_{t+k} + γ^h Q̄(s_{t+h}, ·), and chunks crossing an episode end are dropped.
-    /// Offline training and evaluation; 1 is off.
+    /// Σ_{k<h} γ^k r_{t+k} + γ^h Q̄(s_{t+h}, ·), and chunks crossing an episode end are dropped
+    /// (offline data, online collection, evaluation); 1 is off.
     pub chunk: usize,
 }
 
@@ -100,9 +100,6 @@ impl LoopConfig {
         }
         if self.chunk == 0 {
             return bad("chunk", "must be at least 1");
-        }
-        if self.chunk > 1 && self.env_steps > 0 {
-            return bad("chunk", "chunked online fine-tuning is not built yet: set env_steps = 0 (offline)");
         }
         if self.buffer_size == 0 {
             return bad("buffer_size", "must be at least 1");
@@ -357,6 +354,71 @@ pub fn evaluate(
     })
 }
 
+/// Q-chunking's online windows: every `h` env steps all envs plan a chunk together; at the
+/// chunk's end its transition (the observation it started from, the chunk, Σ_{k<h} γ^k r, the
+/// observation after it, the last step's mask) is kept for the envs whose episode did not end
+/// before the chunk's last step (the others' chunks crossed an episode end and are dropped).
+struct ChunkWindow {
+    h: usize,
+    gamma: f32,
+    /// Steps of the current chunk taken so far.
+    k: usize,
+    plan: Option<Tensor<2>>,
+    start: Option<(Tensor<2>, Tensor<2>)>,
+    ret: Tensor<1>,
+    /// 1 while the env's episode has not ended inside the chunk.
+    alive: Tensor<1>,
+}
+
+impl ChunkWindow {
+    fn new(h: usize, gamma: f32, n: usize, device: &Device) -> Self {
+        let zeros = Tensor::<1>::zeros([n], device);
+        Self { h, gamma, k: 0, plan: None, start: None, ret: zeros.clone(), alive: zeros + 1.0 }
+    }
+
+    fn begin(&mut self, plan: Tensor<2>, obs: Tensor<2>, priv_obs: Tensor<2>) {
+        self.plan = Some(plan);
+        self.start = Some((obs, priv_obs));
+        self.ret = self.ret.clone() * 0.0;
+        self.alive = self.alive.clone() * 0.0 + 1.0;
+    }
+
+    /// The current step's actions (stored units, `[n, ad]`).
+    fn action(&self, ad: usize) -> Tensor<2> {
+        self.plan.as_ref().expect("a planned chunk").clone().narrow(1, self.k * ad, ad)
+    }
+
+    /// Accounts for `step`; at the chunk's end, the transitions to store (`None` before it, or
+    /// when every env's chunk crossed an episode end).
+    fn record(&mut self, step: &crate::link::Step, mc_return: Tensor<1>) -> Option<Batch> {
+        let (obs, priv_obs) = self.start.clone().expect("a started chunk");
+        let plan = self.plan.clone().expect("a planned chunk");
+        if self.h == 1 {
+            return Some(step.transition(obs, priv_obs, plan, mc_return));
+        }
+        self.ret = self.ret.clone() + step.reward.clone() * self.alive.clone() * self.gamma.powi(self.k as i32);
+        self.k += 1;
+        if self.k < self.h {
+            self.alive = self.alive.clone() * (step.done.clone().neg() + 1.0);
+            return None;
+        }
+        self.k = 0;
+        let mut b = step.transition(obs, priv_obs, plan, mc_return);
+        b.reward = self.ret.clone();
+        // An episode that ends at the chunk's last step keeps it; earlier, the chunk is dropped.
+        let kept = self.alive.clone().sum().into_scalar::<f32>().round() as usize;
+        let n = b.len();
+        if kept == n {
+            return Some(b);
+        }
+        if kept == 0 {
+            return None;
+        }
+        let order = self.alive.clone().argsort_descending(0);
+        Some(b.select(order).rows(0, kept))
+    }
+}
+
 /// The run's learner: for action chunks of length h its actions are h env actions wide and its
 /// discount is γ^h (one chunk is one decision).
 fn make_agent(cfg: &RunConfig, spec: &EnvSpec, device: &Device) -> Result<Box<dyn Agent>, LearnError> {
@@ -555,7 +617,7 @@ impl Trainer {
             if path.exists() {
                 let bytes = std::fs::read(&path).map_err(|e| LearnError::file(&path, e))?;
                 let capacity = cfg.train.buffer_size.max(cfg.train.num_envs);
-                let dims = (spec.obs_dim(), spec.priv_dim(), spec.action_dim());
+                let dims = (spec.obs_dim(), spec.priv_dim(), cfg.train.chunk * spec.action_dim());
                 let r = Replay::from_bytes(&bytes, capacity, dims, &devices.plain)
                     .map_err(|e| LearnError::file(&path, e))?;
                 replay = Some(r);
@@ -822,7 +884,8 @@ impl Trainer {
         let scale = ActionScale::new(&spec, &plain);
         let mut replay = match self.replay.take() {
             Some(r) => r,
-            None => Replay::new(t.buffer_size.max(n), od, pd, ad, &plain),
+            // Transitions hold whole chunks of actions.
+            None => Replay::new(t.buffer_size.max(n), od, pd, t.chunk * ad, &plain),
         };
         let (bs, mb) = (self.agent.batch_size(), self.agent.minibatches());
         let no_mc_return = Tensor::<1>::zeros([n], &plain);
@@ -833,19 +896,32 @@ impl Trainer {
         let random_phase = if pretrained { 0 } else { t.learning_starts };
         let start_steps = self.progress.env_steps;
         let (mut obs, mut priv_obs) = link.observe(env.as_mut())?;
+        let h = t.chunk;
+        let gamma = self.cfg.algo_config.get("gamma").and_then(Value::as_f64).unwrap_or(0.99) as f32;
+        let mut window = ChunkWindow::new(h, gamma, n, &plain);
         while self.progress.env_steps < t.env_steps {
             if observer.stop_requested() {
                 break;
             }
             self.norm.update(&obs);
-            let action = if self.progress.env_steps < random_phase {
-                Tensor::<2>::random([n, ad], Distribution::Uniform(-1.0, 1.0), &plain)
-            } else {
-                self.agent.act(self.norm.apply(obs.clone()), false)
-            };
-            let step = link.step(env.as_mut(), scale.apply(action.clone()))?;
+            // A chunk of h actions is planned every h steps (h = 1: every step).
+            if window.k == 0 {
+                let plan = if self.progress.env_steps < random_phase {
+                    Tensor::<2>::random([n, h * ad], Distribution::Uniform(-1.0, 1.0), &plain)
+                } else {
+                    self.agent.act(self.norm.apply(obs.clone()), false)
+                };
+                window.begin(plan, obs.clone(), priv_obs.clone());
+            }
+            let action = window.action(ad);
+            let step = link.step(env.as_mut(), scale.apply(action))?;
             self.train_episodes.add(&step);
-            replay.push(&step.transition(obs, priv_obs, action, no_mc_return.clone()));
+            if let Some(done) = window.record(&step, no_mc_return.clone()) {
+                if h > 1 {
+                    self.readback_bytes += 4;
+                }
+                replay.push(&done);
+            }
             (obs, priv_obs) = (step.obs, step.priv_obs);
             self.progress.env_steps += n as u64;
             self.online_env_steps += n as u64;

@@ -216,10 +216,45 @@ fn bc_on_action_chunks_imitates_the_expert_open_loop() {
     let cfg = RunConfig::from_toml("pendulum", Algo::Calql, "cpu", Some(calql)).unwrap();
     let g = wgrl_learn::train::agent_config(&cfg)["gamma"].as_f64().unwrap();
     assert!((g - 0.99f64.powi(3)).abs() < 1e-12, "gamma {g}");
-    // Chunked online fine-tuning is refused, by key.
-    let online = "[train]\nchunk = 3\nenv_steps = 100\n";
-    let err = RunConfig::from_toml("pendulum", Algo::Sac, "cpu", Some(online)).unwrap_err().to_string();
-    assert!(err.contains("train.chunk"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
     std::fs::remove_dir_all(&dir2).unwrap();
+}
+
+#[test]
+fn online_chunks_are_stored_per_window_and_dropped_across_episode_ends() {
+    // One pendulum env, chunks of 3, 210 random steps: 70 windows; the one holding
+    // steps 198-200 crosses the episode's end at step 200 (its second step) and is dropped.
+    let toml = r#"
+        [train]
+        env_steps = 210
+        learning_starts = 210
+        eval_every = 210
+        eval_episodes = 2
+        log_every = 210
+        chunk = 3
+        [sac]
+        hidden = [16]
+        batch_size = 16
+    "#;
+    let cfg = RunConfig::from_toml("pendulum", Algo::Sac, "cpu", Some(toml)).unwrap();
+    let dir = run_dir("online-chunk");
+    let s = Trainer::new(cfg.clone(), &dir, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
+    // Updates start at learning_starts: one, at the last step.
+    assert_eq!((s.env_steps, s.updates), (210, 1));
+    let bytes = std::fs::read(dir.join("checkpoint/replay.bin")).unwrap();
+    let d = burn::tensor::Device::flex();
+    let stored = wgrl_learn::replay::Replay::from_bytes(&bytes, cfg.train.buffer_size, (3, 2, 3), &d).unwrap();
+    assert_eq!(stored.len(), 69);
+    // Pendulum never terminates: every stored chunk bootstraps; rewards are 3-step sums (each
+    // step's reward is in [-16.3, 0]).
+    let c = stored.contents();
+    assert!(c.mask.into_data().try_into_vec::<f32>().unwrap().iter().all(|&m| m == 1.0));
+    let r = c.reward.into_data().try_into_vec::<f32>().unwrap();
+    assert!(r.iter().all(|&x| (-16.3 * 3.0..=0.0).contains(&x)) && r.iter().any(|&x| x < -16.3), "{r:?}");
+    // Online fine-tuning with chunks learns from them (a few updates run).
+    let mut more = read_run_config(&dir).unwrap();
+    more.train.env_steps = 300;
+    let s = Trainer::new(more, &dir, Backend::Cpu, true).unwrap().run(&mut Quiet).unwrap();
+    assert_eq!((s.env_steps, s.updates), (300, 91));
+    std::fs::remove_dir_all(&dir).unwrap();
 }
