@@ -15,8 +15,17 @@ fn run_dir(name: &str) -> std::path::PathBuf {
 /// A uniform random policy on pendulum scores about −1200 (rl-algorithms.md §11.1).
 const RANDOM_RETURN: f64 = -1200.0;
 
+/// burn's CPU device draws from one process-wide generator that each run seeds: runs in
+/// parallel test threads would interleave their draws, so these tests take turns.
+static TURNS: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn turn() -> std::sync::MutexGuard<'static, ()> {
+    TURNS.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 #[test]
 fn sac_learns_pendulum() {
+    let _turn = turn();
     let toml = r#"
         [train]
         env_steps = 6000
@@ -56,6 +65,7 @@ fn sac_learns_pendulum() {
 
 #[test]
 fn resume_continues_from_the_checkpoint() {
+    let _turn = turn();
     let toml = r#"
         [train]
         env_steps = 400
@@ -111,6 +121,7 @@ fn resume_continues_from_the_checkpoint() {
 
 #[test]
 fn bc_on_expert_data_imitates_the_expert() {
+    let _turn = turn();
     let toml = r#"
         [train]
         env_steps = 0
@@ -136,6 +147,7 @@ fn bc_on_expert_data_imitates_the_expert() {
 
 #[test]
 fn chunked_transitions_match_a_hand_computation() {
+    let _turn = turn();
     use wgrl_learn::dataset::Episode;
     let spec = wgrl_envs::spec("pendulum").unwrap();
     let ep = |n: usize, terminated: bool| Episode {
@@ -171,6 +183,7 @@ fn chunked_transitions_match_a_hand_computation() {
 
 #[test]
 fn bc_on_action_chunks_imitates_the_expert_open_loop() {
+    let _turn = turn();
     let toml = r#"
         [train]
         env_steps = 0
@@ -222,6 +235,7 @@ fn bc_on_action_chunks_imitates_the_expert_open_loop() {
 
 #[test]
 fn online_chunks_are_stored_per_window_and_dropped_across_episode_ends() {
+    let _turn = turn();
     // One pendulum env, chunks of 3, 210 random steps: 70 windows; the one holding
     // steps 198-200 crosses the episode's end at step 200 (its second step) and is dropped.
     let toml = r#"
