@@ -149,6 +149,12 @@ pub fn autoreset<E: Env + Clone>(env: E, n: usize, steps: usize) {
                 // The GPU backend rounds differently (within the parity tolerance).
                 let far = got.iter().zip(&want).any(|(g, w)| (g - w).abs() > 1e-4 * w.abs().max(1.0));
                 assert!(!far, "env {i}: final_obs {got:?} is not the terminal obs {want:?}");
+                // And the terminal privileged observation, likewise.
+                let pd = spec.priv_dim();
+                let want = if o.done(0) { o.final_priv_obs.clone() } else { o.priv_obs.clone() };
+                let got = &out.final_priv_obs[i * pd..(i + 1) * pd];
+                let far = got.iter().zip(&want).any(|(g, w)| (g - w).abs() > 1e-4 * w.abs().max(1.0));
+                assert!(!far, "env {i}: final_priv_obs {got:?} is not the terminal one {want:?}");
                 // obs is already the first observation of the next episode.
                 index[i] += 1;
                 assert_eq!(e.index, index[i], "env {i}: episode index");

@@ -90,11 +90,12 @@ impl<E: Env> CpuRuntime<E> {
         let reward = Chunks::new(&mut out.reward, LANES);
         let flags = Chunks::new(&mut out.flags, LANES);
         let final_obs = Chunks::new(&mut out.final_obs, LANES * od);
+        let final_priv_obs = Chunks::new(&mut out.final_priv_obs, LANES * pd);
         let episodes = Chunks::new(&mut out.episodes, LANES);
         Pool::global().run(reward.count, &|first_block, end_block| {
             for b in first_block..end_block {
                 // SAFETY: the pool hands each block index to exactly one thread.
-                let (state, applied, obs, priv_obs, reward, flags, final_obs, episodes) = unsafe {
+                let (state, applied, obs, priv_obs, reward, flags, final_obs, final_priv_obs, episodes) = unsafe {
                     (
                         state.get(b),
                         applied.get(b),
@@ -103,6 +104,7 @@ impl<E: Env> CpuRuntime<E> {
                         reward.get(b),
                         flags.get(b),
                         final_obs.get(b),
+                        final_priv_obs.get(b),
                         episodes.get(b),
                     )
                 };
@@ -122,6 +124,7 @@ impl<E: Env> CpuRuntime<E> {
                     reward,
                     flags,
                     final_obs,
+                    final_priv_obs,
                     episodes,
                 });
             }
@@ -178,6 +181,7 @@ struct BlockJob<'a, E: Env> {
     reward: &'a mut [f32],
     flags: &'a mut [u32],
     final_obs: &'a mut [f32],
+    final_priv_obs: &'a mut [f32],
     episodes: &'a mut [Episode],
 }
 
@@ -216,6 +220,7 @@ fn block_pass<E: Env>(job: BlockJob<'_, E>) {
         reward,
         flags,
         final_obs,
+        final_priv_obs,
         episodes,
     } = job;
     let spec = env.spec();
@@ -238,6 +243,7 @@ fn block_pass<E: Env>(job: BlockJob<'_, E>) {
             continue;
         }
         final_obs[l * od..(l + 1) * od].copy_from_slice(&obs[l * od..(l + 1) * od]);
+        final_priv_obs[l * pd..(l + 1) * pd].copy_from_slice(&priv_obs[l * pd..(l + 1) * pd]);
         let e = &mut episodes[l];
         e.final_length = e.length;
         e.final_return = e.ret;

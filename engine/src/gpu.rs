@@ -40,6 +40,7 @@ pub struct GpuBuffers<'a> {
     pub reward: &'a wgpu::Buffer,
     pub flags: &'a wgpu::Buffer,
     pub final_obs: &'a wgpu::Buffer,
+    pub final_priv_obs: &'a wgpu::Buffer,
     pub episodes: &'a wgpu::Buffer,
 }
 
@@ -50,8 +51,8 @@ pub(crate) struct GpuRuntime<E: Env> {
     runtime_buf: wgpu::Buffer,
     states: wgpu::Buffer,
     actions: wgpu::Buffer,
-    /// obs, priv_obs, reward, flags, final_obs, episodes: the order of [`Outputs`].
-    outputs: [wgpu::Buffer; 6],
+    /// obs, priv_obs, reward, flags, final_obs, final_priv_obs, episodes: the order of [`Outputs`].
+    outputs: [wgpu::Buffer; 7],
     staging: wgpu::Buffer,
     bind_group: wgpu::BindGroup,
     step_pipe: wgpu::ComputePipeline,
@@ -127,10 +128,11 @@ impl<E: Env> GpuRuntime<E> {
             n64 * f,
             n64 * f,
             n64 * spec.obs_dim() as u64 * f,
+            n64 * spec.priv_dim() as u64 * f,
             n64 * std::mem::size_of::<Episode>() as u64,
         ];
-        let names = ["obs", "priv_obs", "reward", "flags", "final_obs", "episodes"];
-        let outputs: [wgpu::Buffer; 6] =
+        let names = ["obs", "priv_obs", "reward", "flags", "final_obs", "final_priv_obs", "episodes"];
+        let outputs: [wgpu::Buffer; 7] =
             std::array::from_fn(|k| storage(ctx, names[k], sizes[k], wgpu::BufferUsages::empty()));
         let staging = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("staging"),
@@ -157,7 +159,7 @@ impl<E: Env> GpuRuntime<E> {
             entry(2, rw),
             entry(3, rw),
         ];
-        entries.extend((0..6).map(|k| entry(4 + k, rw)));
+        entries.extend((0..7).map(|k| entry(4 + k, rw)));
         let layout =
             device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some("env"), entries: &entries });
         let mut bufs: Vec<&wgpu::Buffer> = vec![&runtime_buf, &params_buf, &states, &actions];
@@ -247,8 +249,18 @@ impl<E: Env> GpuRuntime<E> {
     }
 
     pub(crate) fn buffers(&self) -> GpuBuffers<'_> {
-        let [obs, priv_obs, reward, flags, final_obs, episodes] = &self.outputs;
-        GpuBuffers { states: &self.states, actions: &self.actions, obs, priv_obs, reward, flags, final_obs, episodes }
+        let [obs, priv_obs, reward, flags, final_obs, final_priv_obs, episodes] = &self.outputs;
+        GpuBuffers {
+            states: &self.states,
+            actions: &self.actions,
+            obs,
+            priv_obs,
+            reward,
+            flags,
+            final_obs,
+            final_priv_obs,
+            episodes,
+        }
     }
 
     pub(crate) fn step_policy(&mut self, policy: Policy, steps: u32) -> Result<(), Error> {
@@ -305,8 +317,9 @@ impl<E: Env> GpuRuntime<E> {
         copy(&mut o.reward, &parts[2]);
         copy(&mut o.flags, &parts[3]);
         copy(&mut o.final_obs, &parts[4]);
-        copy(&mut o.episodes, &parts[5]);
-        copy(&mut o.actions, &parts[6]);
+        copy(&mut o.final_priv_obs, &parts[5]);
+        copy(&mut o.episodes, &parts[6]);
+        copy(&mut o.actions, &parts[7]);
         Ok(&self.out)
     }
 

@@ -73,6 +73,9 @@ pub struct Outputs {
     /// FLAG_TERMINATED | FLAG_TRUNCATED | FLAG_SUCCESS bits per env.
     pub flags: Vec<u32>,
     pub final_obs: Vec<f32>,
+    /// The privileged observation of the terminal state (rows valid where an episode ended),
+    /// for privileged critics bootstrapping at truncations.
+    pub final_priv_obs: Vec<f32>,
     pub episodes: Vec<Episode>,
 }
 
@@ -85,6 +88,7 @@ impl Outputs {
             reward: vec![0.0; n],
             flags: vec![0; n],
             final_obs: vec![0.0; n * spec.obs_dim()],
+            final_priv_obs: vec![0.0; n * spec.priv_dim()],
             episodes: vec![Episode::default(); n],
         }
     }

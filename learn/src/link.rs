@@ -23,6 +23,8 @@ pub struct Step {
     pub mask: Tensor<1>,
     /// The observation the step reached: the terminal one where an episode ended.
     pub next_obs: Tensor<2>,
+    /// The privileged observation the step reached (the terminal one where an episode ended).
+    pub next_priv_obs: Tensor<2>,
     /// 1 where an episode ended (terminated or truncated).
     pub done: Tensor<1>,
     pub success: Tensor<1>,
@@ -32,8 +34,7 @@ pub struct Step {
 
 impl Step {
     /// The transitions this step completes: from `obs`/`priv_obs` (what the policy saw) under
-    /// `action` (as stored: in `[-1, 1]`). The env gives no privileged observation of a terminal
-    /// state, so where an episode ended the next one's first stands in (privileged critics only).
+    /// `action` (as stored: in `[-1, 1]`).
     pub fn transition(&self, obs: Tensor<2>, priv_obs: Tensor<2>, action: Tensor<2>, mc_return: Tensor<1>) -> Batch {
         Batch {
             obs,
@@ -42,7 +43,7 @@ impl Step {
             reward: self.reward.clone(),
             mask: self.mask.clone(),
             next_obs: self.next_obs.clone(),
-            next_priv_obs: self.priv_obs.clone(),
+            next_priv_obs: self.next_priv_obs.clone(),
             mc_return,
         }
     }
@@ -101,13 +102,14 @@ impl HostLink {
     }
 
     fn step(&mut self, env: &mut dyn BatchEnv, action: Tensor<2>) -> Result<Step, LearnError> {
-        let (n, od) = (env.num_envs(), env.spec().obs_dim());
+        let (n, od, pd) = (env.num_envs(), env.spec().obs_dim(), env.spec().priv_dim());
         let actions = action.into_data().try_into_vec::<f32>().expect("f32 actions");
         env.step(&actions)?;
         let out = env.outputs()?;
-        let mut next_obs = out.obs.clone();
+        let (mut next_obs, mut next_priv_obs) = (out.obs.clone(), out.priv_obs.clone());
         for i in (0..n).filter(|&i| out.done(i)) {
             next_obs[i * od..(i + 1) * od].copy_from_slice(&out.final_obs[i * od..(i + 1) * od]);
+            next_priv_obs[i * pd..(i + 1) * pd].copy_from_slice(&out.final_priv_obs[i * pd..(i + 1) * pd]);
         }
         let d = &self.device;
         let flag = |bit: u32| out.flags.iter().map(|&f| if f & bit != 0 { 1.0 } else { 0.0 }).collect::<Vec<f32>>();
@@ -117,6 +119,7 @@ impl HostLink {
             reward: t1(out.reward.clone(), d),
             mask: t1(flag(FLAG_TERMINATED).into_iter().map(|t| 1.0 - t).collect(), d),
             next_obs: t2(next_obs, n, d),
+            next_priv_obs: t2(next_priv_obs, n, d),
             done: t1(flag(FLAG_TERMINATED | FLAG_TRUNCATED), d),
             success: t1(flag(FLAG_SUCCESS), d),
             final_return: t1(out.episodes.iter().map(|e| e.final_return).collect(), d),
@@ -176,6 +179,7 @@ pub struct DeviceLink {
     reward: (Tensor<1>, Resource),
     flags: (Tensor<1, Int>, Resource),
     final_obs: (Tensor<2>, Resource),
+    final_priv_obs: (Tensor<2>, Resource),
     /// `[N, EPISODE_WORDS]`: the engine's `Episode` records; only `final_return` is read.
     episodes: (Tensor<2>, Resource),
 }
@@ -208,6 +212,7 @@ impl DeviceLink {
             reward: (reward, rr),
             flags: (flags, fr),
             final_obs: f2(spec.obs_dim()),
+            final_priv_obs: f2(spec.priv_dim()),
             episodes: f2(EPISODE_WORDS),
         })
     }
@@ -228,6 +233,7 @@ impl DeviceLink {
         copy(&mut enc, b.reward, &self.reward.1, n);
         copy(&mut enc, b.flags, &self.flags.1, n);
         copy(&mut enc, b.final_obs, &self.final_obs.1, n * od);
+        copy(&mut enc, b.final_priv_obs, &self.final_priv_obs.1, n * pd);
         copy(&mut enc, b.episodes, &self.episodes.1, n * EPISODE_WORDS as u64);
         self.ctx.queue.submit([enc.finish()]);
     }
@@ -258,10 +264,14 @@ impl DeviceLink {
         let obs = self.obs.0.clone().add_scalar(0.0);
         let done_rows = done.clone().unsqueeze_dim::<2>(1).expand(obs.shape()).greater_elem(0.5);
         let next_obs = obs.clone().mask_where(done_rows, self.final_obs.0.clone());
+        let priv_obs = self.priv_obs.0.clone().add_scalar(0.0);
+        let done_rows = done.clone().unsqueeze_dim::<2>(1).expand(priv_obs.shape()).greater_elem(0.5);
+        let next_priv_obs = priv_obs.clone().mask_where(done_rows, self.final_priv_obs.0.clone());
         let n = self.n;
         Ok(Step {
             obs,
-            priv_obs: self.priv_obs.0.clone().add_scalar(0.0),
+            priv_obs,
+            next_priv_obs,
             reward: self.reward.0.clone().add_scalar(0.0),
             mask: bit(FLAG_TERMINATED).neg().add_scalar(1.0),
             next_obs,

@@ -54,7 +54,8 @@ struct StepResult {
 @group(0) @binding(6) var<storage, read_write> reward: array<f32>;
 @group(0) @binding(7) var<storage, read_write> flags: array<u32>;
 @group(0) @binding(8) var<storage, read_write> final_obs: array<f32>;
-@group(0) @binding(9) var<storage, read_write> episodes: array<Episode>;
+@group(0) @binding(9) var<storage, read_write> final_priv_obs: array<f32>;
+@group(0) @binding(10) var<storage, read_write> episodes: array<Episode>;
 
 var<private> nonfinite_action: bool;
 var<private> expert_action: array<f32, ACT_DIM>;
@@ -119,6 +120,9 @@ fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (f & (FLAG_TERMINATED | FLAG_TRUNCATED)) != 0u {
         for (var k = 0u; k < OBS_DIM; k = k + 1u) {
             final_obs[i * OBS_DIM + k] = obs[i * OBS_DIM + k];
+        }
+        for (var k = 0u; k < PRIV_DIM; k = k + 1u) {
+            final_priv_obs[i * PRIV_DIM + k] = priv_obs[i * PRIV_DIM + k];
         }
         e.final_length = e.length;
         e.final_return = e.ret;
