@@ -32,7 +32,7 @@
 //!   frame, last action. Reward as that paper: +10 at success, -0.01 per step, -0.01 per unit of
 //!   action (Σ|a|). Success (terminates): the base within `goal_radius` of the goal; a fall
 //!   terminates; truncated at 5 s (250 steps).
-//! - Expert: a trot gait generator (diagonal pairs, 0.4 s period) with Raibert-style foot
+//! - Expert: a trot gait generator (diagonal pairs, 0.3 s period) with Raibert-style foot
 //!   placement, foot targets turned into joint targets by analytic leg inverse kinematics; for
 //!   `quadruped-nav`, a go-to-goal command on top of it.
 //!
