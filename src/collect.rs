@@ -42,6 +42,10 @@ pub struct Args {
     /// cpu, gpu or auto (default: WGRL_BACKEND, else auto).
     #[arg(long)]
     backend: Option<String>,
+    /// How step messages are encoded: json (a JSON schema) or cdr (a ros2msg schema; Foxglove
+    /// and the MCAP ROS 2 decoders read it; faster to write and smaller).
+    #[arg(long, default_value = "json")]
+    encoding: String,
     #[arg(long)]
     out: std::path::PathBuf,
 }
@@ -56,10 +60,12 @@ pub fn run(args: Args) -> Result<()> {
     let backend = Backend::select(BackendKind::resolve(args.backend.as_deref().map(str::parse).transpose()?)?)?;
     let policy = PolicyArg::parse(&args.policy, args.noise, &args.env, backend, args.seed)?;
     let mut env = wgrl_envs::make(&args.env, args.num_envs, args.seed, backend)?;
-    let info = RunInfo::new(env.spec(), args.seed, &args.policy, args.noise);
+    let encoding = args.encoding.parse().map_err(|e: String| anyhow::anyhow!("--encoding: {e}"))?;
+    let info = RunInfo { encoding, ..RunInfo::new(env.spec(), args.seed, &args.policy, args.noise) };
     let config = json!({
         "env": args.env, "policy": args.policy, "noise": args.noise, "episodes": args.episodes,
         "num_envs": args.num_envs, "seed": args.seed, "backend": backend.name(), "adapter": backend.adapter_name(),
+        "encoding": args.encoding,
         "wgrl": env!("CARGO_PKG_VERSION"),
     });
     let stop = Arc::new(AtomicBool::new(false));

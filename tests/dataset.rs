@@ -5,7 +5,9 @@
 use serde_json::Value;
 use std::sync::atomic::AtomicBool;
 use wgrl_engine::{Backend, Policy};
-use wgrl_learn::dataset::{collect, read, summary, Actor, Recorder, RunInfo, EPISODE_SCHEMA, STEP_SCHEMA};
+use wgrl_learn::dataset::{
+    collect, read, summary, Actor, Recorder, RunInfo, StepEncoding, EPISODE_SCHEMA, STEP_MSG, STEP_SCHEMA,
+};
 
 fn tmp(name: &str) -> std::path::PathBuf {
     let dir = std::env::temp_dir().join(format!("wgrl-dataset-{}", std::process::id()));
@@ -15,9 +17,20 @@ fn tmp(name: &str) -> std::path::PathBuf {
 
 /// Records `episodes` episodes of `name` under `policy` and returns the file.
 fn record(name: &str, file: &str, n: usize, episodes: usize, policy: Policy) -> std::path::PathBuf {
+    record_as(name, file, n, episodes, policy, StepEncoding::Json)
+}
+
+fn record_as(
+    name: &str,
+    file: &str,
+    n: usize,
+    episodes: usize,
+    policy: Policy,
+    encoding: StepEncoding,
+) -> std::path::PathBuf {
     let path = tmp(file);
     let mut env = wgrl_envs::make(name, n, 3, Backend::Cpu).unwrap();
-    let info = RunInfo::new(env.spec(), 3, "test", 0.0);
+    let info = RunInfo { encoding, ..RunInfo::new(env.spec(), 3, "test", 0.0) };
     let mut rec = Recorder::create(&path, info, &serde_json::json!({"test": true})).unwrap();
     let stats = collect(env.as_mut(), Actor::Runtime(policy), None, false, episodes, &mut rec, &AtomicBool::new(false))
         .unwrap();
@@ -583,4 +596,58 @@ fn merge_keeps_every_episode_and_where_it_came_from() {
     assert!(!bad.exists() && !dir.join("bad.mcap.partial").exists());
     let o = run(&["dataset", "merge", &p(&expert), &p(&random), "--out", &p(&expert)]);
     assert!(String::from_utf8_lossy(&o.stderr).contains("also an input"));
+}
+
+#[test]
+fn cdr_steps_read_back_the_same_episodes_as_json() {
+    // drawer: staged (a stage field), terminations and truncations.
+    let policy = Policy::Expert { noise: 0.3 };
+    let json = read(&record_as("drawer", "steps-json.mcap", 4, 10, policy, StepEncoding::Json)).unwrap();
+    let path = record_as("drawer", "steps-cdr.mcap", 4, 10, policy, StepEncoding::Cdr);
+    let cdr = read(&path).unwrap();
+    assert!(cdr.damage.is_none(), "{:?}", cdr.damage);
+    assert_eq!(cdr.info.encoding, StepEncoding::Cdr);
+    assert_eq!(cdr.episodes, json.episodes, "bit-exact: CDR carries the f32 bits");
+    let bytes = std::fs::read(&path).unwrap();
+    let mut steps = 0;
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        if m.channel.topic != "/rl/step" {
+            continue;
+        }
+        let schema = m.channel.schema.as_ref().unwrap();
+        assert_eq!((m.channel.message_encoding.as_str(), schema.encoding.as_str()), ("cdr", "ros2msg"));
+        assert_eq!((schema.name.as_str(), &schema.data[..]), ("wgrl/msg/Step", STEP_MSG.as_bytes()));
+        // Little-endian CDR header, then env, episode, t as uint32.
+        assert_eq!(&m.data[..4], &[0, 1, 0, 0]);
+        steps += 1;
+    }
+    assert_eq!(steps, json.steps());
+    // The official reader's ROS 2 decoder (pip install mcap-ros2-support), where installed.
+    let check = format!(
+        "from mcap.reader import make_reader\nfrom mcap_ros2.decoder import DecoderFactory\n\
+         r = make_reader(open({:?}, 'rb'), decoder_factories=[DecoderFactory()])\n\
+         m = [d for _, _, _, d in r.iter_decoded_messages(topics=['/rl/step'])]\n\
+         assert len(m) == {} and len(m[0].obs) == 15 and len(m[0].priv_obs) == 12, len(m)\n\
+         assert all((len(x.final_obs) == 15) == (x.terminated or x.truncated) for x in m)\n\
+         assert {{x.stage for x in m}} <= {{0, 1, 2, 3}}\n",
+        path.to_str().unwrap(),
+        json.steps()
+    );
+    match std::process::Command::new("python3").args(["-c", "import mcap_ros2.decoder"]).status() {
+        Ok(s) if s.success() => {
+            let s = std::process::Command::new("python3").args(["-c", &check]).status().unwrap();
+            assert!(s.success(), "the official MCAP ROS 2 decoder failed on the CDR steps");
+        }
+        _ => eprintln!("SKIP the official ROS 2 decoder check: python3 with mcap-ros2-support not found"),
+    }
+    // Merged and filtered files keep their encoding; a torn CDR file keeps its whole episodes.
+    let out = tmp("steps-cdr-kept.mcap");
+    wgrl_learn::dataset::write(&out, &cdr.info, cdr.episodes.clone(), &serde_json::json!({})).unwrap();
+    assert_eq!(read(&out).unwrap().info.encoding, StepEncoding::Cdr);
+    let torn = tmp("steps-cdr-torn.mcap");
+    std::fs::write(&torn, &bytes[..bytes.len() / 2]).unwrap();
+    let d = read(&torn).unwrap();
+    assert!(d.damage.is_some() && !d.episodes.is_empty() && d.episodes.len() < 10);
+    assert_eq!(d.episodes[..], cdr.episodes[..d.episodes.len()]);
 }

@@ -289,6 +289,158 @@ pub struct RunInfo {
     pub seed: u32,
     pub policy: String,
     pub noise: f32,
+    /// How the file's `/rl/step` messages are encoded.
+    pub encoding: StepEncoding,
+}
+
+/// How `/rl/step` messages are encoded: JSON (schema `wgrl.Step`, a JSON schema), or CDR with a
+/// ros2msg schema (`wgrl/msg/Step`, [`STEP_MSG`]), which Foxglove and the official readers'
+/// ROS 2 decoders read too, and which is much cheaper to write and smaller.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum StepEncoding {
+    #[default]
+    Json,
+    Cdr,
+}
+
+impl std::str::FromStr for StepEncoding {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "json" => Ok(Self::Json),
+            "cdr" => Ok(Self::Cdr),
+            _ => Err(format!("step encoding '{s}' is not json or cdr")),
+        }
+    }
+}
+
+impl StepEncoding {
+    /// The channel's `message_encoding` and the schema's name, encoding and text.
+    fn channel(self) -> (&'static str, &'static str, &'static str, &'static [u8]) {
+        match self {
+            Self::Json => ("json", "wgrl.Step", "jsonschema", STEP_SCHEMA.as_bytes()),
+            Self::Cdr => ("cdr", "wgrl/msg/Step", "ros2msg", STEP_MSG.as_bytes()),
+        }
+    }
+}
+
+/// The ros2msg definition of a CDR-encoded `/rl/step` message: the JSON schema's fields in
+/// order; `stage` is -1 for envs without stages and `final_obs` is empty but at an episode's
+/// last step.
+pub const STEP_MSG: &str = "uint32 env\nuint32 episode\nuint32 t\nfloat32[] obs\nfloat32[] priv_obs\nfloat32[] action\nfloat32 reward\nbool terminated\nbool truncated\nbool success\nint32 stage\nfloat32[] final_obs\n";
+
+/// Little-endian CDR (XCDR1) writing: values aligned to their size from the body's start.
+struct Cdr<'a>(&'a mut Vec<u8>);
+
+impl Cdr<'_> {
+    fn start(buf: &mut Vec<u8>) -> Cdr<'_> {
+        buf.clear();
+        buf.extend_from_slice(&[0, 1, 0, 0]);
+        Cdr(buf)
+    }
+    fn align(&mut self, n: usize) {
+        while (self.0.len() - 4) % n != 0 {
+            self.0.push(0);
+        }
+    }
+    fn u32(&mut self, v: u32) {
+        self.align(4);
+        self.0.extend_from_slice(&v.to_le_bytes());
+    }
+    fn f32(&mut self, v: f32) {
+        self.align(4);
+        self.0.extend_from_slice(&v.to_le_bytes());
+    }
+    fn f32s(&mut self, v: &[f32]) {
+        self.u32(v.len() as u32);
+        for x in v {
+            self.0.extend_from_slice(&x.to_le_bytes());
+        }
+    }
+    fn bool(&mut self, v: bool) {
+        self.0.push(v as u8);
+    }
+}
+
+/// Reading what [`Cdr`] writes.
+struct CdrReader<'a> {
+    data: &'a [u8],
+    at: usize,
+}
+
+impl CdrReader<'_> {
+    fn new(data: &[u8]) -> Result<CdrReader<'_>, String> {
+        match data.get(..4) {
+            Some([0, 1, _, _]) => Ok(CdrReader { data, at: 4 }),
+            _ => Err("not little-endian CDR".into()),
+        }
+    }
+    fn take(&mut self, n: usize, align: usize) -> Result<&[u8], String> {
+        while (self.at - 4) % align != 0 {
+            self.at += 1;
+        }
+        let v = self.data.get(self.at..self.at + n).ok_or_else(|| format!("ends at byte {}", self.data.len()))?;
+        self.at += n;
+        Ok(v)
+    }
+    fn u32(&mut self) -> Result<u32, String> {
+        Ok(u32::from_le_bytes(self.take(4, 4)?.try_into().expect("4 bytes")))
+    }
+    fn f32(&mut self) -> Result<f32, String> {
+        Ok(f32::from_le_bytes(self.take(4, 4)?.try_into().expect("4 bytes")))
+    }
+    fn f32s(&mut self) -> Result<Vec<f32>, String> {
+        let n = self.u32()? as usize;
+        let bytes = self.take(4 * n, 4)?;
+        Ok(bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
+    }
+    fn bool(&mut self) -> Result<bool, String> {
+        Ok(self.take(1, 1)?[0] != 0)
+    }
+}
+
+impl StepMessage<'_> {
+    fn to_cdr(&self, buf: &mut Vec<u8>) {
+        let mut w = Cdr::start(buf);
+        w.u32(self.env);
+        w.u32(self.episode);
+        w.u32(self.t);
+        w.f32s(self.obs);
+        w.f32s(self.priv_obs);
+        w.f32s(self.action);
+        w.f32(self.reward);
+        w.bool(self.terminated);
+        w.bool(self.truncated);
+        w.bool(self.success);
+        w.u32(self.stage.map_or(u32::MAX, |s| s));
+        w.f32s(self.final_obs.unwrap_or(&[]));
+    }
+}
+
+impl StepRecord {
+    fn from_cdr(data: &[u8]) -> Result<Self, String> {
+        let mut r = CdrReader::new(data)?;
+        let (env, episode, t) = (r.u32()?, r.u32()?, r.u32()? as usize);
+        let (obs, priv_obs, action) = (r.f32s()?, r.f32s()?, r.f32s()?);
+        let reward = r.f32()?;
+        let (terminated, truncated, success) = (r.bool()?, r.bool()?, r.bool()?);
+        let stage = r.u32()?;
+        let final_obs = r.f32s()?;
+        Ok(Self {
+            env,
+            episode,
+            t,
+            obs,
+            priv_obs,
+            action,
+            reward,
+            terminated,
+            truncated,
+            success,
+            _stage: (stage != u32::MAX).then_some(stage),
+            final_obs: (terminated || truncated).then_some(final_obs),
+        })
+    }
 }
 
 impl RunInfo {
@@ -302,6 +454,7 @@ impl RunInfo {
             seed,
             policy: policy.to_string(),
             noise,
+            encoding: StepEncoding::Json,
         }
     }
 
@@ -331,6 +484,8 @@ impl RunInfo {
             seed: num("seed")? as u32,
             policy: get("policy")?.clone(),
             noise: num("noise")? as f32,
+            // Set from the channel's message encoding by the reader.
+            encoding: StepEncoding::Json,
         })
     }
 }
@@ -361,10 +516,11 @@ impl Recorder {
             .library("wgrl")
             .create(BufWriter::new(file))
             .map_err(mcap_err)?;
-        let step_schema = w.add_schema("wgrl.Step", "jsonschema", STEP_SCHEMA.as_bytes()).map_err(mcap_err)?;
+        let (message_encoding, schema, schema_encoding, schema_data) = info.encoding.channel();
+        let step_schema = w.add_schema(schema, schema_encoding, schema_data).map_err(mcap_err)?;
         let episode_schema = w.add_schema("wgrl.Episode", "jsonschema", EPISODE_SCHEMA.as_bytes()).map_err(mcap_err)?;
         let meta = info.channel_metadata();
-        let step = w.add_channel(step_schema, STEP_TOPIC, "json", &meta).map_err(mcap_err)?;
+        let step = w.add_channel(step_schema, STEP_TOPIC, message_encoding, &meta).map_err(mcap_err)?;
         let episode = w.add_channel(episode_schema, EPISODE_TOPIC, "json", &meta).map_err(mcap_err)?;
         w.attach(&mcap::Attachment {
             log_time: 0,
@@ -468,27 +624,33 @@ fn write_all(
     for (source, batch) in rx {
         let k = match source {
             None => 0,
-            Some(src) => match sources.iter().position(|(i, _)| *i == src) {
-                Some(k) => k,
-                None => {
-                    let same = src.env == info.env
-                        && (src.obs_dim, src.priv_dim, src.action_dim) == (od, pd, ad)
-                        && src.control_hz == info.control_hz;
-                    if !same {
-                        return Err(DatasetError::Format {
-                            path: path.clone(),
-                            message: format!(
-                                "episodes of {} ({}/{}/{} dims) cannot join a file of {} ({od}/{pd}/{ad})",
-                                src.env, src.obs_dim, src.priv_dim, src.action_dim, info.env
-                            ),
-                        });
+            // Every step channel of a file has the file's encoding.
+            Some(src) => {
+                match sources.iter().position(|(i, _)| *i == RunInfo { encoding: info.encoding, ..src.clone() }) {
+                    Some(k) => k,
+                    None => {
+                        let same = src.env == info.env
+                            && (src.obs_dim, src.priv_dim, src.action_dim) == (od, pd, ad)
+                            && src.control_hz == info.control_hz;
+                        if !same {
+                            return Err(DatasetError::Format {
+                                path: path.clone(),
+                                message: format!(
+                                    "episodes of {} ({}/{}/{} dims) cannot join a file of {} ({od}/{pd}/{ad})",
+                                    src.env, src.obs_dim, src.priv_dim, src.action_dim, info.env
+                                ),
+                            });
+                        }
+                        let (message_encoding, schema, schema_encoding, schema_data) = info.encoding.channel();
+                        let schema = w.add_schema(schema, schema_encoding, schema_data).map_err(mcap_err)?;
+                        let c = w
+                            .add_channel(schema, STEP_TOPIC, message_encoding, &src.channel_metadata())
+                            .map_err(mcap_err)?;
+                        sources.push((RunInfo { encoding: info.encoding, ..src }, c));
+                        sources.len() - 1
                     }
-                    let schema = w.add_schema("wgrl.Step", "jsonschema", STEP_SCHEMA.as_bytes()).map_err(mcap_err)?;
-                    let c = w.add_channel(schema, STEP_TOPIC, "json", &src.channel_metadata()).map_err(mcap_err)?;
-                    sources.push((src, c));
-                    sources.len() - 1
                 }
-            },
+            }
         };
         let step = sources[k].1;
         for ep in batch {
@@ -509,8 +671,13 @@ fn write_all(
                     stage: stage.map(|k| ep.priv_obs[t * pd + k] as u32),
                     final_obs: last.then(|| &ep.obs[n * od..(n + 1) * od]),
                 };
-                buf.clear();
-                serde_json::to_writer(&mut buf, &msg).expect("JSON");
+                match info.encoding {
+                    StepEncoding::Json => {
+                        buf.clear();
+                        serde_json::to_writer(&mut buf, &msg).expect("JSON");
+                    }
+                    StepEncoding::Cdr => msg.to_cdr(&mut buf),
+                }
                 let time = ((ep.start_step + t as u64) as f64 * ns_per_step) as u64;
                 put(&mut w, step, &mut sequence, time, &buf)?;
                 if let Some(png) = ep.frames.get(t) {
@@ -839,7 +1006,12 @@ pub fn stream(
         match record {
             mcap::records::Record::Channel(c) => {
                 if c.topic == STEP_TOPIC {
-                    let run = RunInfo::from_channel_metadata(&c.metadata).map_err(format)?;
+                    let mut run = RunInfo::from_channel_metadata(&c.metadata).map_err(format)?;
+                    run.encoding = match c.message_encoding.as_str() {
+                        "json" => StepEncoding::Json,
+                        "cdr" => StepEncoding::Cdr,
+                        other => return Err(format(format!("{STEP_TOPIC}: unknown message encoding '{other}'"))),
+                    };
                     match &info {
                         None => info = Some(run.clone()),
                         Some(first) => {
@@ -871,8 +1043,11 @@ pub fn stream(
                 let info = runs
                     .get(&header.channel_id)
                     .ok_or_else(|| format(format!("a step message precedes the {STEP_TOPIC} channel")))?;
-                let m: StepRecord =
-                    serde_json::from_slice(&data).map_err(|e| format(format!("step message {messages}: {e}")))?;
+                let m: StepRecord = match info.encoding {
+                    StepEncoding::Json => serde_json::from_slice(&data).map_err(|e| e.to_string()),
+                    StepEncoding::Cdr => StepRecord::from_cdr(&data),
+                }
+                .map_err(|e| format(format!("step message {messages}: {e}")))?;
                 let key = (header.channel_id, m.env, m.episode);
                 let check = |what: &str, v: &[f32], dim: usize| match v.len() == dim {
                     true => Ok(()),
