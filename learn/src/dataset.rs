@@ -339,7 +339,7 @@ impl Cdr<'_> {
         Cdr(buf)
     }
     fn align(&mut self, n: usize) {
-        while (self.0.len() - 4) % n != 0 {
+        while !(self.0.len() - 4).is_multiple_of(n) {
             self.0.push(0);
         }
     }
@@ -376,7 +376,7 @@ impl CdrReader<'_> {
         }
     }
     fn take(&mut self, n: usize, align: usize) -> Result<&[u8], String> {
-        while (self.at - 4) % align != 0 {
+        while !(self.at - 4).is_multiple_of(align) {
             self.at += 1;
         }
         let v = self.data.get(self.at..self.at + n).ok_or_else(|| format!("ends at byte {}", self.data.len()))?;
