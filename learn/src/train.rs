@@ -755,7 +755,11 @@ impl Trainer {
                 };
                 let n = t.dataset_episodes.min(1024);
                 let mut env = wgrl_envs::make(&self.cfg.env, n, (t.seed as u32) ^ 0xda7a, self.backend)?;
-                let info = dataset::RunInfo::new(env.spec(), env.seed(), &t.dataset_policy, t.dataset_noise);
+                // CDR: the run's own copy of its data, written and read back at binary speed.
+                let info = dataset::RunInfo {
+                    encoding: dataset::StepEncoding::Cdr,
+                    ..dataset::RunInfo::new(env.spec(), env.seed(), &t.dataset_policy, t.dataset_noise)
+                };
                 let mut rec = dataset::Recorder::create(&path, info, &json!({"collected_by": "wgrl train"}))?;
                 let stop = std::sync::atomic::AtomicBool::new(false);
                 dataset::collect(
