@@ -5,10 +5,10 @@ use wgrl_engine::{Backend, BatchEnv, Policy, VecEnv};
 use wgrl_envs::quadruped::{quat_rot, Params, State};
 use wgrl_envs::Quadruped;
 
+/// Forward and sideways base velocity and yaw rate, in the base frame.
 fn base_velocity(s: &State) -> [f32; 3] {
-    let r = quat_rot(&s.quat);
-    let v = s.vel;
-    [r[0][0] * v[0] + r[1][0] * v[1] + r[2][0] * v[2], r[0][1] * v[0] + r[1][1] * v[1] + r[2][1] * v[2], s.omega[2]]
+    let v = wgrl_envs::arm::mul_t(&quat_rot(&s.quat), &s.vel);
+    [v[0], v[1], s.omega[2]]
 }
 
 struct Run {

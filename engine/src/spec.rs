@@ -39,6 +39,24 @@ impl StateField {
     }
 }
 
+/// Name lists joined at compile time, for specs whose observations are built from parts (a
+/// wrong total `N` fails to compile).
+pub const fn join_names<const N: usize>(parts: &[&[&'static str]]) -> [&'static str; N] {
+    let mut out = [""; N];
+    let (mut i, mut k) = (0, 0);
+    while i < parts.len() {
+        let mut j = 0;
+        while j < parts[i].len() {
+            out[k] = parts[i][j];
+            k += 1;
+            j += 1;
+        }
+        i += 1;
+    }
+    assert!(k == N, "the parts do not add up to N names");
+    out
+}
+
 /// The static description of an environment.
 #[derive(Clone, Debug)]
 pub struct EnvSpec {

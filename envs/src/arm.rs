@@ -89,6 +89,13 @@ impl Arm {
         rot(self.yaw, self.pitch)
     }
 
+    /// A top-down arm's observation: TCP position, yaw, TCP velocity, finger width, held.
+    #[inline(always)]
+    pub fn observation(&self) -> [f32; 9] {
+        let (p, v) = (self.pos, self.vel);
+        [p[0], p[1], p[2], self.yaw, v[0], v[1], v[2], self.width, self.held as f32]
+    }
+
     /// The pose this arm moves to in one substep of `h` seconds, before contacts: velocity
     /// toward the command under the acceleration limit, then the workspace and rotation ranges
     /// (a clamped axis stops).

@@ -42,6 +42,7 @@ use crate::arm::{self, norm, rot, sub, Arm, Command, V3};
 use wgrl_engine::math::sincos;
 use wgrl_engine::rng::Draws;
 use wgrl_engine::scene::{colors, IDENTITY};
+use wgrl_engine::spec::join_names;
 use wgrl_engine::{step_lanes, ActionBound, Block, Camera, Env, EnvSpec, Primitive, StateField, StepResult, View};
 
 pub const SUBSTEPS: u32 = 4;
@@ -188,22 +189,8 @@ const PRIV_TAIL: [&str; 12] = [
     "table_friction",
 ];
 
-const fn join<const N: usize>(a: &[&'static str], b: &[&'static str]) -> [&'static str; N] {
-    let mut out = [""; N];
-    let mut i = 0;
-    while i < a.len() {
-        out[i] = a[i];
-        i += 1;
-    }
-    while i < N {
-        out[i] = b[i - a.len()];
-        i += 1;
-    }
-    out
-}
-
-const OBS: [&str; 37] = join(&OBS_HEAD, &OBS_POINTS);
-const PRIV: [&str; 84] = join(&PRIV_POINTS, &PRIV_TAIL);
+const OBS: [&str; 37] = join_names(&[&OBS_HEAD, &OBS_POINTS]);
+const PRIV: [&str; 84] = join_names(&[&PRIV_POINTS, &PRIV_TAIL]);
 
 pub const SPEC: EnvSpec = EnvSpec {
     name: "belt",
@@ -318,6 +305,12 @@ pub fn encloses(s: &State, c: [f32; 2]) -> bool {
     inside
 }
 
+/// Whether the belt's outline encloses both pulley centres.
+#[inline(always)]
+pub fn around_both(s: &State) -> bool {
+    encloses(s, s.pulley_a) && encloses(s, s.pulley_b)
+}
+
 /// The chain's length over its rest length.
 #[inline(always)]
 pub fn stretch_ratio(s: &State) -> f32 {
@@ -419,19 +412,22 @@ impl Belt {
     /// The success rule (module docs), written once.
     #[inline(always)]
     pub fn success(&self, s: &State, stretch: f32) -> bool {
-        s.arm.held == 0
-            && encloses(s, s.pulley_a)
-            && encloses(s, s.pulley_b)
-            && Self::in_grooves(s)
-            && (1.0..=self.params.max_stretch).contains(&stretch)
+        self.seated(s, stretch, around_both(s))
+    }
+
+    /// [`Belt::success`] given whether the outline is around both pulleys.
+    #[inline(always)]
+    fn seated(&self, s: &State, stretch: f32, around: bool) -> bool {
+        s.arm.held == 0 && around && Self::in_grooves(s) && (1.0..=self.params.max_stretch).contains(&stretch)
     }
 
     /// The stage a state is in (module docs).
     #[inline(always)]
     pub fn stage(&self, s: &State, stretch: f32) -> u32 {
-        if self.success(s, stretch) {
+        let around = around_both(s);
+        if self.seated(s, stretch, around) {
             STAGE_SEATED
-        } else if encloses(s, s.pulley_a) && encloses(s, s.pulley_b) {
+        } else if around {
             STAGE_OVER
         } else if s.arm.held == 1 && stretch >= 1.0 {
             STAGE_TAUT
@@ -491,21 +487,8 @@ impl Belt {
     #[inline(always)]
     fn observe_at(&self, s: &State, stage: u32, stretch: f32, goal: V3, obs: &mut [f32], priv_obs: &mut [f32]) {
         let a = &s.arm;
-        obs[..13].copy_from_slice(&[
-            a.pos[0],
-            a.pos[1],
-            a.pos[2],
-            a.yaw,
-            a.vel[0],
-            a.vel[1],
-            a.vel[2],
-            a.width,
-            a.held as f32,
-            s.pulley_a[0],
-            s.pulley_a[1],
-            s.pulley_b[0],
-            s.pulley_b[1],
-        ]);
+        obs[..9].copy_from_slice(&a.observation());
+        obs[9..13].copy_from_slice(&[s.pulley_a[0], s.pulley_a[1], s.pulley_b[0], s.pulley_b[1]]);
         for i in 0..8 {
             obs[13 + 3 * i..16 + 3 * i].copy_from_slice(&s.x[9 * i..9 * i + 3]);
         }
@@ -609,7 +592,7 @@ impl Env for Belt {
             } else {
                 (a.pos, false)
             }
-        } else if encloses(s, s.pulley_a) && encloses(s, s.pulley_b) {
+        } else if around_both(s) {
             ([a.pos[0], a.pos[1], 0.15], false)
         } else {
             arm::approach(a, &point(s, Self::pinch_target(s)), 0.0, 2.0 * BELT_RADIUS)

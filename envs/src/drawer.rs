@@ -382,23 +382,8 @@ impl Drawer {
     fn observe_at(&self, s: &State, stage: u32, goal: (V3, f32), obs: &mut [f32], priv_obs: &mut [f32]) {
         let a = &s.arm;
         let hd = handle(s, s.opening);
-        obs.copy_from_slice(&[
-            a.pos[0],
-            a.pos[1],
-            a.pos[2],
-            a.yaw,
-            a.vel[0],
-            a.vel[1],
-            a.vel[2],
-            a.width,
-            a.held as f32,
-            hd[0],
-            hd[1],
-            hd[2],
-            s.yaw,
-            s.opening,
-            s.speed,
-        ]);
+        obs[..9].copy_from_slice(&a.observation());
+        obs[9..].copy_from_slice(&[hd[0], hd[1], hd[2], s.yaw, s.opening, s.speed]);
         let (g, gyaw) = goal;
         priv_obs.copy_from_slice(&[
             s.bound as f32,

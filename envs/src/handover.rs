@@ -450,17 +450,7 @@ impl Handover {
     #[inline(always)]
     fn observe_at(&self, s: &State, stage: u32, goals: [(V3, f32); 2], obs: &mut [f32], priv_obs: &mut [f32]) {
         for (k, arm) in [&s.a, &s.b].into_iter().enumerate() {
-            obs[9 * k..9 * k + 9].copy_from_slice(&[
-                arm.pos[0],
-                arm.pos[1],
-                arm.pos[2],
-                arm.yaw,
-                arm.vel[0],
-                arm.vel[1],
-                arm.vel[2],
-                arm.width,
-                arm.held as f32,
-            ]);
+            obs[9 * k..9 * k + 9].copy_from_slice(&arm.observation());
         }
         obs[18..24].copy_from_slice(&[s.bar[0], s.bar[1], s.bar[2], s.bar_yaw, s.zone[0], s.zone[1]]);
         let [(ga, ya), (gb, yb)] = goals;

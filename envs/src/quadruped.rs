@@ -46,6 +46,7 @@ use crate::arm::{add, mul, mul_t, scale, sub, M3, V3};
 use wgrl_engine::math::{acos, atan2, clip, floor, sincos};
 use wgrl_engine::rng::{self, Draws};
 use wgrl_engine::scene::colors;
+use wgrl_engine::spec::join_names;
 use wgrl_engine::{step_lanes, ActionBound, Block, Camera, Env, EnvSpec, Primitive, StateField, StepResult, View};
 
 pub const SUBSTEPS: u32 = 4;
@@ -282,22 +283,6 @@ macro_rules! legs {
     };
 }
 
-const fn concat_names<const N: usize>(parts: &[&[&'static str]]) -> [&'static str; N] {
-    let mut out = [""; N];
-    let (mut i, mut k) = (0, 0);
-    while i < parts.len() {
-        let mut j = 0;
-        while j < parts[i].len() {
-            out[k] = parts[i][j];
-            k += 1;
-            j += 1;
-        }
-        i += 1;
-    }
-    assert!(k == N);
-    out
-}
-
 const BASE: [&str; 9] = [
     "lin_vel_x",
     "lin_vel_y",
@@ -309,14 +294,14 @@ const BASE: [&str; 9] = [
     "gravity_y",
     "gravity_z",
 ];
-const OBS: [&str; 48] = concat_names(&[
+const OBS: [&str; 48] = join_names(&[
     &BASE,
     &["command_vx", "command_vy", "command_wz"],
     &legs!("joint_pos"),
     &legs!("joint_vel"),
     &legs!("action"),
 ]);
-const PRIV_WALK: [&str; 26] = concat_names(&[
+const PRIV_WALK: [&str; 26] = join_names(&[
     &BASE,
     &["height"],
     &["contact_fl", "contact_fr", "contact_rl", "contact_rr"],
@@ -324,8 +309,8 @@ const PRIV_WALK: [&str; 26] = concat_names(&[
     &["air_fl", "air_fr", "air_rl", "air_rr"],
     &["friction", "added_mass", "kp_scale", "kd_scale"],
 ]);
-const OBS_NAV: [&str; 14] = concat_names(&[&BASE, &["goal_x", "goal_y"], &["action_vx", "action_vy", "action_wz"]]);
-const PRIV_NAV: [&str; 18] = concat_names(&[
+const OBS_NAV: [&str; 14] = join_names(&[&BASE, &["goal_x", "goal_y"], &["action_vx", "action_vy", "action_wz"]]);
+const PRIV_NAV: [&str; 18] = join_names(&[
     &BASE,
     &["height", "goal_distance"],
     &["contact_fl", "contact_fr", "contact_rl", "contact_rr"],
@@ -721,27 +706,38 @@ impl Quadruped {
         }
     }
 
-    fn observe_walk(&self, s: &State, obs: &mut [f32], priv_obs: &mut [f32]) {
-        let p = &self.params;
+    /// Uniform sensor noise of observation entry `k`, `level` wide on each side at `obs_noise` 1.
+    #[inline(always)]
+    fn noise(&self, s: &State, k: usize, level: f32) -> f32 {
+        self.params.obs_noise * level * step_draw(s.key, DRAW_NOISE, s.step, k as u32)
+    }
+
+    /// What both variants observe first: base velocities and projected gravity (obs 0..9, with
+    /// noise; privileged 0..9 clean), and the base height (privileged 9).
+    #[inline(always)]
+    fn observe_base(&self, s: &State, obs: &mut [f32], priv_obs: &mut [f32]) {
         let r = quat_rot(&s.quat);
         let v = mul_t(&r, &s.vel);
         let g = [-r[2][0], -r[2][1], -r[2][2]];
-        let n = |k: u32, level: f32| p.obs_noise * level * step_draw(s.key, DRAW_NOISE, s.step, k);
         for k in 0..3 {
-            obs[k] = v[k] + n(k as u32, 0.1);
-            obs[3 + k] = s.omega[k] + n(3 + k as u32, 0.2);
-            obs[6 + k] = g[k] + n(6 + k as u32, 0.05);
-            obs[9 + k] = s.command[k];
-        }
-        for j in 0..JOINTS {
-            obs[12 + j] = s.q[j] - DEFAULT_POSE[j % 3] + n(12 + j as u32, 0.01);
-            obs[24 + j] = s.qd[j] + n(24 + j as u32, 1.5);
-            obs[36 + j] = s.last_action[j];
+            obs[k] = v[k] + self.noise(s, k, 0.1);
+            obs[3 + k] = s.omega[k] + self.noise(s, 3 + k, 0.2);
+            obs[6 + k] = g[k] + self.noise(s, 6 + k, 0.05);
         }
         priv_obs[..3].copy_from_slice(&v);
         priv_obs[3..6].copy_from_slice(&s.omega);
         priv_obs[6..9].copy_from_slice(&g);
         priv_obs[9] = s.pos[2];
+    }
+
+    fn observe_walk(&self, s: &State, obs: &mut [f32], priv_obs: &mut [f32]) {
+        self.observe_base(s, obs, priv_obs);
+        obs[9..12].copy_from_slice(&s.command);
+        for j in 0..JOINTS {
+            obs[12 + j] = s.q[j] - DEFAULT_POSE[j % 3] + self.noise(s, 12 + j, 0.01);
+            obs[24 + j] = s.qd[j] + self.noise(s, 24 + j, 1.5);
+            obs[36 + j] = s.last_action[j];
+        }
         for l in 0..4 {
             priv_obs[10 + l] = ((s.contact >> l) & 1) as f32;
             priv_obs[14 + l] = s.force[l];
@@ -751,24 +747,10 @@ impl Quadruped {
     }
 
     fn observe_nav(&self, s: &State, obs: &mut [f32], priv_obs: &mut [f32]) {
-        let p = &self.params;
-        let r = quat_rot(&s.quat);
-        let v = mul_t(&r, &s.vel);
-        let g = [-r[2][0], -r[2][1], -r[2][2]];
+        self.observe_base(s, obs, priv_obs);
         let goal = self.goal_in_base(s);
-        let n = |k: u32, level: f32| p.obs_noise * level * step_draw(s.key, DRAW_NOISE, s.step, k);
-        for k in 0..3 {
-            obs[k] = v[k] + n(k as u32, 0.1);
-            obs[3 + k] = s.omega[k] + n(3 + k as u32, 0.2);
-            obs[6 + k] = g[k] + n(6 + k as u32, 0.05);
-            obs[11 + k] = s.last_action[k];
-        }
-        obs[9] = goal[0];
-        obs[10] = goal[1];
-        priv_obs[..3].copy_from_slice(&v);
-        priv_obs[3..6].copy_from_slice(&s.omega);
-        priv_obs[6..9].copy_from_slice(&g);
-        priv_obs[9] = s.pos[2];
+        obs[9..11].copy_from_slice(&goal);
+        obs[11..14].copy_from_slice(&s.last_action[..3]);
         priv_obs[10] = (goal[0] * goal[0] + goal[1] * goal[1]).sqrt();
         for l in 0..4 {
             priv_obs[11 + l] = ((s.contact >> l) & 1) as f32;

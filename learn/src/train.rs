@@ -379,8 +379,11 @@ impl ChunkWindow {
     fn begin(&mut self, plan: Tensor<2>, obs: Tensor<2>, priv_obs: Tensor<2>) {
         self.plan = Some(plan);
         self.start = Some((obs, priv_obs));
-        self.ret = self.ret.clone() * 0.0;
-        self.alive = self.alive.clone() * 0.0 + 1.0;
+        // Without chunks every step is its own transition: nothing to accumulate.
+        if self.h > 1 {
+            self.ret = self.ret.zeros_like();
+            self.alive = self.alive.ones_like();
+        }
     }
 
     /// The current step's actions (stored units, `[n, ad]`).

@@ -213,3 +213,9 @@ fn approach(arm: Arm, site: vec3<f32>, yaw: f32, narrow: f32) -> Approach {
     }
     return Approach(goal, lined_up && low && arm.width >= narrow);
 }
+
+// A top-down arm's observation: TCP position, yaw, TCP velocity, finger width, held (as
+// Arm::observation).
+fn arm_observation(a: Arm) -> array<f32, 9> {
+    return array<f32, 9>(a.pos[0], a.pos[1], a.pos[2], a.yaw, a.vel[0], a.vel[1], a.vel[2], a.width, f32(a.held));
+}

@@ -252,16 +252,20 @@ fn in_grooves(s: State) -> bool {
     return true;
 }
 
-fn is_success(s: State, stretch: f32) -> bool {
-    return s.arm.held == 0u && encloses(s, pulley(s.pulley_a)) && encloses(s, pulley(s.pulley_b)) && in_grooves(s)
-        && stretch >= 1.0 && stretch <= params.max_stretch;
+fn around_both(s: State) -> bool {
+    return encloses(s, pulley(s.pulley_a)) && encloses(s, pulley(s.pulley_b));
+}
+
+fn seated(s: State, stretch: f32, around: bool) -> bool {
+    return s.arm.held == 0u && around && in_grooves(s) && stretch >= 1.0 && stretch <= params.max_stretch;
 }
 
 fn stage_of(s: State, stretch: f32) -> u32 {
-    if is_success(s, stretch) {
+    let around = around_both(s);
+    if seated(s, stretch, around) {
         return STAGE_SEATED;
     }
-    if encloses(s, pulley(s.pulley_a)) && encloses(s, pulley(s.pulley_b)) {
+    if around {
         return STAGE_OVER;
     }
     if s.arm.held == 1u && stretch >= 1.0 {
@@ -359,15 +363,10 @@ fn env_step(i: u32, s: ptr<function, State>) -> StepResult {
 fn env_observe(i: u32, s: State) {
     let a = s.arm;
     let b = i * OBS_DIM;
-    obs[b] = a.pos[0];
-    obs[b + 1u] = a.pos[1];
-    obs[b + 2u] = a.pos[2];
-    obs[b + 3u] = a.yaw;
-    obs[b + 4u] = a.vel[0];
-    obs[b + 5u] = a.vel[1];
-    obs[b + 6u] = a.vel[2];
-    obs[b + 7u] = a.width;
-    obs[b + 8u] = f32(a.held);
+    let ao = arm_observation(a);
+    for (var k = 0u; k < 9u; k = k + 1u) {
+        obs[b + k] = ao[k];
+    }
     obs[b + 9u] = s.pulley_a[0];
     obs[b + 10u] = s.pulley_a[1];
     obs[b + 11u] = s.pulley_b[0];
@@ -422,7 +421,7 @@ fn env_expert(s: State, noise: f32, r: ptr<function, Rng>) -> array<f32, ACT_DIM
             goal = v3(a.pos);
             close = false;
         }
-    } else if encloses(s, pulley(s.pulley_a)) && encloses(s, pulley(s.pulley_b)) {
+    } else if around_both(s) {
         goal = vec3<f32>(a.pos[0], a.pos[1], 0.15);
         close = false;
     } else {

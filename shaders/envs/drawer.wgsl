@@ -243,15 +243,10 @@ fn env_observe(i: u32, s: State) {
     let a = s.arm;
     let hd = handle_at(s, s.opening);
     let b = i * OBS_DIM;
-    obs[b] = a.pos[0];
-    obs[b + 1u] = a.pos[1];
-    obs[b + 2u] = a.pos[2];
-    obs[b + 3u] = a.yaw;
-    obs[b + 4u] = a.vel[0];
-    obs[b + 5u] = a.vel[1];
-    obs[b + 6u] = a.vel[2];
-    obs[b + 7u] = a.width;
-    obs[b + 8u] = f32(a.held);
+    let ao = arm_observation(a);
+    for (var k = 0u; k < 9u; k = k + 1u) {
+        obs[b + k] = ao[k];
+    }
     obs[b + 9u] = hd.x;
     obs[b + 10u] = hd.y;
     obs[b + 11u] = hd.z;

@@ -348,15 +348,10 @@ fn env_step(i: u32, s: ptr<function, State>) -> StepResult {
 }
 
 fn observe_arm(b: u32, a: Arm) {
-    obs[b] = a.pos[0];
-    obs[b + 1u] = a.pos[1];
-    obs[b + 2u] = a.pos[2];
-    obs[b + 3u] = a.yaw;
-    obs[b + 4u] = a.vel[0];
-    obs[b + 5u] = a.vel[1];
-    obs[b + 6u] = a.vel[2];
-    obs[b + 7u] = a.width;
-    obs[b + 8u] = f32(a.held);
+    let ao = arm_observation(a);
+    for (var k = 0u; k < 9u; k = k + 1u) {
+        obs[b + k] = ao[k];
+    }
 }
 
 fn env_observe(i: u32, s: State) {
