@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use burn::module::Module;
 use burn::optim::{AdamConfig, AdamWConfig, GradientsParams, ModuleOptimizer};
 use burn::store::ModuleRecord;
-use burn::tensor::{Bytes, Tensor};
+use burn::tensor::{Bytes, Device, Tensor};
 
 use crate::replay::Batch;
 
@@ -25,6 +25,48 @@ pub enum LearnError {
 impl LearnError {
     pub fn file(path: &Path, reason: impl std::fmt::Display) -> Self {
         LearnError::File { path: path.to_path_buf(), reason: reason.to_string() }
+    }
+}
+
+/// Whether `device` computes on this machine's CPU (burn flex, with or without autodiff).
+pub fn on_cpu(device: &Device) -> bool {
+    *device == Device::flex()
+}
+
+/// Runs `a` and `b` at once when `split` (`a` on the learners' second CPU thread, `b` on this
+/// one), else one after the other. Each half must draw no random numbers: the device's generator
+/// is shared, and the order of draws would depend on timing.
+pub fn side_by_side(split: bool, a: impl FnOnce() + Send, b: impl FnOnce()) {
+    if !split {
+        a();
+        b();
+        return;
+    }
+    static HELPER: std::sync::OnceLock<rayon::ThreadPool> = std::sync::OnceLock::new();
+    let helper = HELPER.get_or_init(|| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .thread_name(|_| "wgrl-learner".into())
+            .start_handler(|_| flush_denormals())
+            .build()
+            .expect("starting the learners' second thread")
+    });
+    helper.in_place_scope(|scope| {
+        scope.spawn(|_| a());
+        b();
+    });
+}
+
+/// Sets the FTZ and DAZ bits of this thread's MXCSR (x86-64; elsewhere nothing): after about a
+/// thousand updates tiny gradients and Adam moments turn denormal, and 1000 SAC updates then
+/// took 14.7 s instead of 7.7 s on the CPU backend.
+pub fn flush_denormals() {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: only the flush-to-zero (bit 15) and denormals-are-zero (bit 6) modes change.
+    #[allow(deprecated)]
+    unsafe {
+        use std::arch::x86_64::{_mm_getcsr, _mm_setcsr};
+        _mm_setcsr(_mm_getcsr() | 0x8040);
     }
 }
 

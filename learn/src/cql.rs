@@ -110,7 +110,7 @@ impl Cql {
         let actions = Tensor::cat(vec![b.action.clone(), uniform, at_s.action, at_next.action], 0);
         let obs_all = Tensor::cat(vec![b.obs.clone(), obs_k.clone(), obs_k.clone(), obs_k], 0);
         let priv_all = Tensor::cat(vec![b.priv_obs.clone(), priv_k.clone(), priv_k.clone(), priv_k], 0);
-        let q = self.sac.critic.net().q(self.sac.critic_input(&obs_all, &priv_all, actions));
+        let q = self.sac.critic.net().q(self.sac.cfg.critic_input(&obs_all, &priv_all, actions));
         let e = q.dims()[0];
         let q_data = q.clone().narrow(1, 0, bs);
         let proposals = |i: usize| q.clone().narrow(1, bs + i * bs * k, bs * k).reshape([e, bs, k]);

@@ -4,7 +4,7 @@
 
 use burn::module::{Module, Param};
 use burn::tensor::activation::{relu, softplus};
-use burn::tensor::{Device, Distribution, Tensor};
+use burn::tensor::{Device, Distribution, Int, Tensor};
 
 /// `E` independent affine maps applied to `E` batches at once.
 #[derive(Module, Debug)]
@@ -34,6 +34,15 @@ impl EnsembleLinear {
         polyak_param(&mut self.weight, &online.weight, tau);
         polyak_param(&mut self.bias, &online.bias, tau);
     }
+
+    fn select(&self, members: Tensor<1, Int>) -> Self {
+        Self { weight: select_param(&self.weight, &members), bias: select_param(&self.bias, &members) }
+    }
+}
+
+/// The chosen members of an ensemble parameter, as a new parameter.
+fn select_param(p: &Param<Tensor<3>>, members: &Tensor<1, Int>) -> Param<Tensor<3>> {
+    Param::from_tensor(p.val().select(0, members.clone()))
 }
 
 /// Per-member LayerNorm over the feature axis (RLPD's critic: Dense → LayerNorm → ReLU).
@@ -44,16 +53,24 @@ pub struct EnsembleLayerNorm {
 }
 
 impl EnsembleLayerNorm {
-    fn new(members: usize, width: usize, device: &Device) -> Self {
+    pub fn new(members: usize, width: usize, device: &Device) -> Self {
         Self {
             gamma: Param::from_tensor(Tensor::ones([members, 1, width], device)),
             beta: Param::from_tensor(Tensor::zeros([members, 1, width], device)),
         }
     }
 
-    fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        let (var, mean) = x.clone().var_mean_bias(2);
-        (x - mean) / (var + 1e-5).sqrt() * self.gamma.val() + self.beta.val()
+    /// `[E, B, W]`, normalized over `W` per member and row.
+    pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        // The reciprocal standard deviation is `[E, B, 1]`: multiplying by it costs the
+        // full-size tensors (forward and backward) less than dividing by the standard deviation.
+        let centered = x.clone() - x.mean_dim(2);
+        let inv_std = (centered.clone().square().mean_dim(2) + 1e-5).sqrt().recip();
+        centered * inv_std * self.gamma.val() + self.beta.val()
+    }
+
+    fn select(&self, members: Tensor<1, Int>) -> Self {
+        Self { gamma: select_param(&self.gamma, &members), beta: select_param(&self.beta, &members) }
     }
 
     fn polyak(&mut self, online: &Self, tau: f64) {
@@ -123,6 +140,14 @@ impl Mlp {
         self.forward(x.unsqueeze_dim::<3>(0).expand([self.members(), b, d]))
     }
 
+    /// The ensemble of the chosen members only (indices into this one).
+    pub fn select(&self, members: Tensor<1, Int>) -> Self {
+        Self {
+            layers: self.layers.iter().map(|l| l.select(members.clone())).collect(),
+            norms: self.norms.iter().map(|n| n.select(members.clone())).collect(),
+        }
+    }
+
     /// θ̄ ← τθ + (1−τ)θ̄ for every parameter (τ = 1 copies).
     pub fn polyak(&mut self, online: &Mlp, tau: f64) {
         for (t, o) in self.layers.iter_mut().zip(&online.layers) {
@@ -158,6 +183,11 @@ impl Critic {
     /// Inputs that differ per member, `[E, B, in]` → `[E, B]`.
     pub fn q_per_member(&self, input: Tensor<3>) -> Tensor<2> {
         self.net.forward(input).squeeze_dim(2)
+    }
+
+    /// The critics `members` only.
+    pub fn select(&self, members: Tensor<1, Int>) -> Self {
+        Self { net: self.net.select(members) }
     }
 
     pub fn polyak(&mut self, online: &Critic, tau: f64) {
@@ -213,8 +243,25 @@ impl GaussianActor {
 
     /// A reparameterised sample (gradients flow through `action` and `log_prob`).
     pub fn sample(&self, obs: Tensor<2>) -> ActionSample {
+        let shape = [obs.dims()[0], self.action_dim()];
+        let noise = Tensor::random(shape, Distribution::Normal(0.0, 1.0), &obs.device());
+        self.sample_with(obs, noise)
+    }
+
+    /// Standard normal noise for [`GaussianActor::sample_with`], `[rows, action_dim]`, on the
+    /// plain device.
+    pub fn noise(&self, rows: usize) -> Tensor<2> {
+        let device = self.net.layers[0].weight.val().inner().device();
+        Tensor::random([rows, self.action_dim()], Distribution::Normal(0.0, 1.0), &device)
+    }
+
+    pub fn action_dim(&self) -> usize {
+        self.net.layers.last().expect("an MLP has layers").weight.dims()[2] / 2
+    }
+
+    /// The sample `tanh(mean + std·noise)` for given standard normal `noise` `[B, A]`.
+    pub fn sample_with(&self, obs: Tensor<2>, noise: Tensor<2>) -> ActionSample {
         let (mean, log_std) = self.dist(obs);
-        let noise = Tensor::random(mean.shape(), Distribution::Normal(0.0, 1.0), &mean.device());
         let pre = mean.clone() + log_std.clone().exp() * noise;
         let log_prob = tanh_gaussian_log_prob(pre.clone(), mean, log_std);
         ActionSample { action: pre.tanh(), log_prob }

@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 use wgrl_engine::{Backend, EnvSpec};
 
-use crate::agent::{Agent, LearnError};
+use crate::agent::{flush_denormals, Agent, LearnError};
 use crate::algo::{self, Algo};
 use crate::dataset;
 use crate::link::Link;
@@ -232,9 +232,8 @@ impl Devices {
 /// burn's CPU backend splits kernels over rayon's global pool. For the learners' sizes (batch
 /// 256, 2x256 layers) the hand-offs cost more than the second core gives: one thread measured
 /// 8.0 s against 11.0 s for 1000 SAC updates on the 2-core build machine, so one thread unless
-/// `RAYON_NUM_THREADS` says otherwise. Its threads, and this one, flush denormals to zero:
-/// after about a thousand updates tiny gradients and Adam moments turn denormal, and the same
-/// 1000 SAC updates then took 14.7 s instead of 7.7 s.
+/// `RAYON_NUM_THREADS` says otherwise; the learners use the second core for whole halves of an
+/// update instead ([`crate::agent::side_by_side`]). Every learner thread flushes denormals.
 fn single_threaded_flex() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
@@ -246,17 +245,6 @@ fn single_threaded_flex() {
         // Fails only if the pool already exists, which then keeps its settings.
         let _ = pool.build_global();
     });
-}
-
-/// Sets the FTZ and DAZ bits of this thread's MXCSR (x86-64; elsewhere nothing).
-fn flush_denormals() {
-    #[cfg(target_arch = "x86_64")]
-    // SAFETY: only the flush-to-zero (bit 15) and denormals-are-zero (bit 6) modes change.
-    #[allow(deprecated)]
-    unsafe {
-        use std::arch::x86_64::{_mm_getcsr, _mm_setcsr};
-        _mm_setcsr(_mm_getcsr() | 0x8040);
-    }
 }
 
 /// Maps policy actions in `[-1, 1]` to the env's bounds, on the device.

@@ -5,14 +5,19 @@
 use burn::tensor::{Device, Tensor, TensorData};
 use wgrl_learn::algo::{self, Algo};
 use wgrl_learn::losses::{calql_bound, cql_logsumexp, expectile_loss};
-use wgrl_learn::nets::{tanh_gaussian_log_prob, Critic, GaussianActor, Mlp, MlpShape};
+use wgrl_learn::nets::{tanh_gaussian_log_prob, Critic, EnsembleLayerNorm, GaussianActor, Mlp, MlpShape};
 use wgrl_learn::replay::{Batch, Replay};
 use wgrl_learn::train::RunConfig;
 
-fn device() -> Device {
+/// burn's CPU device draws from one process-wide generator: tests in parallel threads would
+/// interleave their draws, so each holds its turn while it runs and gets a freshly seeded device.
+static TURNS: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn device() -> (std::sync::MutexGuard<'static, ()>, Device) {
+    let turn = TURNS.lock().unwrap_or_else(|e| e.into_inner());
     let d = Device::flex();
     d.seed(7);
-    d
+    (turn, d)
 }
 
 fn t1(v: &[f32], d: &Device) -> Tensor<1> {
@@ -33,7 +38,7 @@ fn scalar(t: Tensor<1>) -> f64 {
 
 #[test]
 fn expectile_at_one_half_is_half_the_mse() {
-    let d = device();
+    let (_turn, d) = device();
     let u = [-2.0f32, -0.5, 0.0, 0.25, 3.0];
     let mse = u.iter().map(|x| (x * x) as f64).sum::<f64>() / u.len() as f64;
     assert!((scalar(expectile_loss(t1(&u, &d), 0.5)) - 0.5 * mse).abs() < 1e-6);
@@ -45,7 +50,7 @@ fn expectile_at_one_half_is_half_the_mse() {
 #[test]
 fn cql_logsumexp_of_a_constant_q_matches_float64() {
     // With Q = c for every sampled action: c + log Σ_k exp(−log p_k) = c + log Σ_k 1/p_k.
-    let d = device();
+    let (_turn, d) = device();
     let c = 3.5f64;
     let log_p = [-0.5f32, -0.25, 0.2, -1.7, 0.9, -3.0];
     let q = Tensor::<3>::full([2, 1, log_p.len()], c, &d);
@@ -64,7 +69,7 @@ fn cql_logsumexp_of_a_constant_q_matches_float64() {
 
 #[test]
 fn calql_bound_is_a_no_op_where_the_mc_return_is_below_q() {
-    let d = device();
+    let (_turn, d) = device();
     let q = Tensor::<3>::from_data(TensorData::new(vec![1.0f32, 2.0, 3.0, -1.0, 0.5, 4.0], [1, 2, 3]), &d);
     let below = t1(&[0.0, -2.0], &d);
     assert_eq!(vec_any(calql_bound(q.clone(), below)), vec![1.0, 2.0, 3.0, -1.0, 0.5, 4.0]);
@@ -74,7 +79,7 @@ fn calql_bound_is_a_no_op_where_the_mc_return_is_below_q() {
 
 #[test]
 fn tanh_gaussian_log_prob_matches_the_density_of_the_squashed_normal() {
-    let d = device();
+    let (_turn, d) = device();
     let (m, s) = (0.3f64, 0.7f64);
     let us: Vec<f32> = (-20..=20).map(|i| i as f32 * 0.15).collect();
     let n = us.len();
@@ -103,7 +108,8 @@ fn tanh_gaussian_log_prob_matches_the_density_of_the_squashed_normal() {
 
 #[test]
 fn actor_log_prob_of_its_own_samples_agrees_with_the_sampling_path() {
-    let d = device().autodiff();
+    let (_turn, d) = device();
+    let d = d.autodiff();
     let actor = GaussianActor::new(3, 2, &[16], &d);
     let obs = Tensor::<2>::random([64, 3], burn::tensor::Distribution::Normal(0.0, 1.0), &d);
     let s = actor.sample(obs.clone());
@@ -120,7 +126,7 @@ fn actor_log_prob_of_its_own_samples_agrees_with_the_sampling_path() {
 
 #[test]
 fn polyak_with_tau_one_copies_and_with_tau_zero_keeps() {
-    let d = device();
+    let (_turn, d) = device();
     let shape = MlpShape { members: 3, d_in: 4, hidden: vec![8], d_out: 1, layer_norm: true };
     let online = Mlp::new(&shape, &d);
     let mut target = Mlp::new(&shape, &d);
@@ -143,8 +149,70 @@ fn polyak_with_tau_one_copies_and_with_tau_zero_keeps() {
 }
 
 #[test]
+fn layer_norm_matches_a_hand_computation() {
+    let (_turn, d) = device();
+    let mut norm = EnsembleLayerNorm::new(2, 4, &d);
+    let param = |v: [f32; 8]| {
+        burn::module::Param::from_tensor(Tensor::<3>::from_data(TensorData::new(v.to_vec(), [2, 1, 4]), &d))
+    };
+    norm.gamma = param([1.0, 1.0, 1.0, 1.0, 2.0, 2.0, 2.0, 2.0]);
+    norm.beta = param([0.0, 0.0, 0.0, 0.0, 0.5, 0.5, 0.5, 0.5]);
+    // Member 0 row 0: mean 2.5, biased variance 1.25; member 1 scales by 2 and shifts by 0.5.
+    let x = Tensor::<3>::from_data(TensorData::new(vec![1.0f32, 2.0, 3.0, 4.0, 1.0, 2.0, 3.0, 4.0], [2, 1, 4]), &d);
+    let y = vec_any(norm.forward(x));
+    let s = (1.25f64 + 1e-5).sqrt();
+    for (i, v) in [1.0f64, 2.0, 3.0, 4.0].iter().enumerate() {
+        let z = (v - 2.5) / s;
+        assert!((y[i] as f64 - z).abs() < 1e-6, "member 0, {i}: {} vs {z}", y[i]);
+        assert!((y[4 + i] as f64 - (2.0 * z + 0.5)).abs() < 1e-6, "member 1, {i}");
+    }
+}
+
+#[test]
+fn a_subset_of_critics_computes_what_those_members_do() {
+    let (_turn, d) = device();
+    let critic = Critic::new(5, 3, &[8], true, &d);
+    let x = Tensor::<2>::random([6, 3], burn::tensor::Distribution::Normal(0.0, 1.0), &d);
+    let all = vec_any(critic.q(x.clone()));
+    let members = Tensor::<1, burn::tensor::Int>::from_data(TensorData::new(vec![3i64, 1], [2]), &d);
+    let some = vec_any(critic.select(members).q(x));
+    assert_eq!(some[..6], all[18..24]);
+    assert_eq!(some[6..], all[6..12]);
+}
+
+#[test]
+fn a_sac_update_split_over_two_threads_equals_the_one_thread_update() {
+    use wgrl_learn::agent::Agent;
+    use wgrl_learn::sac::{Sac, SacConfig};
+    let (_turn, d) = device();
+    let d = d.autodiff();
+    let cfg = SacConfig { hidden: vec![16, 16], batch_size: 8, ..SacConfig::default() };
+    let mut split = Sac::new(cfg.clone(), 3, 2, 1, &d);
+    let dir = std::env::temp_dir().join(format!("wgrl-split-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    split.save(&dir).unwrap();
+    let mut one = Sac::new(cfg, 3, 2, 1, &d);
+    one.load(&dir).unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+    assert!(split.split, "the CPU backend splits updates");
+    one.split = false;
+    let batch = rows(&d.clone().inner(), 8, 0.5, -1.0);
+    let obs = Tensor::<2>::random([4, 3], burn::tensor::Distribution::Normal(0.0, 1.0), &d.clone().inner());
+    for agent in [&mut split, &mut one] {
+        d.seed(11);
+        for _ in 0..3 {
+            agent.update(&batch);
+        }
+    }
+    assert_eq!(vec_any(split.act(obs.clone(), true)), vec_any(one.act(obs.clone(), true)));
+    let q = |s: &Sac| vec_any(s.critic.net().q(Tensor::cat(vec![obs.clone(), obs.clone().narrow(1, 0, 1)], 1)));
+    assert_eq!(q(&split), q(&one));
+    assert_eq!(vec_any(split.temperature.net().alpha()), vec_any(one.temperature.net().alpha()));
+}
+
+#[test]
 fn the_batched_ensemble_equals_its_members_evaluated_one_by_one() {
-    let d = device();
+    let (_turn, d) = device();
     let critic = Critic::new(4, 5, &[16, 16], true, &d);
     let x = Tensor::<2>::random([7, 5], burn::tensor::Distribution::Normal(0.0, 1.0), &d);
     let all = vec_any(critic.q(x.clone()));
@@ -183,7 +251,7 @@ fn rows(d: &Device, n: usize, base: f32, reward: f32) -> Batch {
 
 #[test]
 fn replay_stores_what_was_pushed_and_overwrites_the_oldest_when_full() {
-    let d = device();
+    let (_turn, d) = device();
     let mut r = Replay::new(10, 3, 2, 1, &d);
     let a = rows(&d, 6, 0.0, 1.0);
     r.push(&a);
@@ -220,7 +288,7 @@ fn replay_stores_what_was_pushed_and_overwrites_the_oldest_when_full() {
 
 #[test]
 fn rlpd_minibatches_are_exactly_half_offline() {
-    let d = device();
+    let (_turn, d) = device();
     let offline = Replay::from_batch(rows(&d, 50, 0.0, 1.0));
     let mut online = Replay::new(100, 3, 2, 1, &d);
     online.push(&rows(&d, 40, 5000.0, 0.0));
@@ -262,7 +330,8 @@ fn config_errors_name_the_key() {
 #[test]
 fn every_algorithm_updates_saves_and_loads_to_identical_actions() {
     let spec = wgrl_envs::spec("pendulum").unwrap();
-    let d = device().autodiff();
+    let (_turn, d) = device();
+    let d = d.autodiff();
     let small = serde_json::json!({"hidden": [16, 16], "batch_size": 8});
     let mut offline = Replay::new(64, 3, 2, 1, &d.clone().inner());
     let mut b = rows(&d.clone().inner(), 64, 0.0, -1.0);
@@ -306,7 +375,8 @@ fn every_algorithm_updates_saves_and_loads_to_identical_actions() {
 fn a_privileged_critic_reads_the_privileged_observation() {
     // nav: obs 22, privileged 4; with privileged_critic the critic's input is obs ⊕ priv ⊕ action.
     let spec = wgrl_envs::spec("nav").unwrap();
-    let d = device().autodiff();
+    let (_turn, d) = device();
+    let d = d.autodiff();
     for algo in [Algo::Sac, Algo::Cql] {
         let overrides = serde_json::json!({"hidden": [8], "batch_size": 4, "privileged_critic": true});
         let cfg = algo::resolve_config(algo, spec, overrides).unwrap();
@@ -335,7 +405,8 @@ fn a_privileged_critic_reads_the_privileged_observation() {
 #[test]
 fn adamw_decays_weights_decoupled_from_the_gradient() {
     use wgrl_learn::agent::Trained;
-    let d = device().autodiff();
+    let (_turn, d) = device();
+    let d = d.autodiff();
     let shape = MlpShape { members: 1, d_in: 3, hidden: vec![4], d_out: 1, layer_norm: false };
     let x = Tensor::<3>::ones([1, 2, 3], &d);
     for (wd, factor) in [(0.0, 1.0), (0.5, 1.0 - 0.1 * 0.5)] {
