@@ -39,19 +39,22 @@ fn record_as(
     path
 }
 
-/// The same run, stepped by hand: per (env, episode), the observations, actions and rewards.
+/// The same run, stepped by hand: per (env, episode), the observations (the terminal ones
+/// included), actions and rewards.
 struct Expected {
     obs: Vec<f32>,
+    priv_obs: Vec<f32>,
     actions: Vec<f32>,
     rewards: Vec<f32>,
 }
 
 fn rerun(name: &str, n: usize, steps: usize, policy: Policy) -> std::collections::HashMap<(u32, u32), Expected> {
     let mut env = wgrl_envs::make(name, n, 3, Backend::Cpu).unwrap();
-    let (od, ad) = (env.spec().obs_dim(), env.spec().action_dim());
+    let (od, pd, ad) = (env.spec().obs_dim(), env.spec().priv_dim(), env.spec().action_dim());
     let mut runs: Vec<Expected> = (0..n)
         .map(|i| Expected {
             obs: env.outputs().unwrap().obs[i * od..(i + 1) * od].to_vec(),
+            priv_obs: env.outputs().unwrap().priv_obs[i * pd..(i + 1) * pd].to_vec(),
             actions: vec![],
             rewards: vec![],
         })
@@ -65,10 +68,17 @@ fn rerun(name: &str, n: usize, steps: usize, policy: Policy) -> std::collections
             r.rewards.push(out.reward[i]);
             if out.done(i) {
                 r.obs.extend_from_slice(&out.final_obs[i * od..(i + 1) * od]);
-                let next = Expected { obs: out.obs[i * od..(i + 1) * od].to_vec(), actions: vec![], rewards: vec![] };
+                r.priv_obs.extend_from_slice(&out.final_priv_obs[i * pd..(i + 1) * pd]);
+                let next = Expected {
+                    obs: out.obs[i * od..(i + 1) * od].to_vec(),
+                    priv_obs: out.priv_obs[i * pd..(i + 1) * pd].to_vec(),
+                    actions: vec![],
+                    rewards: vec![],
+                };
                 done.insert((i as u32, out.episodes[i].index - 1), std::mem::replace(r, next));
             } else {
                 r.obs.extend_from_slice(&out.obs[i * od..(i + 1) * od]);
+                r.priv_obs.extend_from_slice(&out.priv_obs[i * pd..(i + 1) * pd]);
             }
         }
     }
@@ -89,10 +99,11 @@ fn collect_then_read_gives_back_the_exact_transitions() {
             let w = &want[&(e.env_index, e.index)];
             // Bit-exact: JSON carries the shortest representation that round-trips f32.
             assert_eq!(e.obs, w.obs, "{name} env {} episode {}: obs", e.env_index, e.index);
+            assert_eq!(e.priv_obs, w.priv_obs, "{name}: privileged obs, the terminal one included");
             assert_eq!(e.actions, w.actions, "{name}: actions");
             assert_eq!(e.rewards, w.rewards, "{name}: rewards");
             assert_eq!(e.obs.len(), (e.len() + 1) * d.info.obs_dim);
-            assert_eq!(e.priv_obs.len(), e.len() * d.info.priv_dim);
+            assert_eq!(e.priv_obs.len(), (e.len() + 1) * d.info.priv_dim);
         }
         let s = summary(&d);
         assert_eq!(s["episodes"], 20);
@@ -202,7 +213,7 @@ fn synthetic(rewards: &[f32], success: bool) -> wgrl_learn::dataset::Episode {
         env_index: 0,
         index: 0,
         obs: vec![0.0; n + 1],
-        priv_obs: vec![0.0; n],
+        priv_obs: vec![0.0; n + 1],
         actions: vec![0.0; n],
         rewards: rewards.to_vec(),
         success: s,
@@ -378,8 +389,9 @@ fn dense_stage_rewards_follow_the_papers_equations() {
     for (t, p) in poses.iter().enumerate() {
         obs[t * od..t * od + 4].copy_from_slice(p);
     }
-    let mut priv_obs = vec![0.0; 3 * pd];
+    let mut priv_obs = vec![0.0; 4 * pd];
     priv_obs[2 * pd + stage] = 1.0;
+    priv_obs[3 * pd + stage] = 1.0;
     let ep = wgrl_learn::dataset::Episode { obs, priv_obs, ..synthetic(&[0.0, 0.0, 1.0], false) };
     let r = dense_stage_rewards(spec, &ep, 0.25, "").unwrap();
     // Step 0 reaches (0.1, 0, 0) at yaw 0; stage 0's sub-goal is where it ends, (0.2, 0, 0) at
@@ -446,7 +458,7 @@ fn relabeling_toward_the_recorded_goal_gives_back_the_recording() {
             let r = relabel_step(&ep, &p, t, [0.0, 0.0], gh);
             let diff = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
             worst[0] = worst[0].max(diff(&r.obs, &ep.obs[t * od..(t + 2) * od]));
-            worst[1] = worst[1].max(diff(&r.priv_obs, &ep.priv_obs[t * pd..(t + 1) * pd]));
+            worst[1] = worst[1].max(diff(&r.priv_obs, &ep.priv_obs[t * pd..(t + 2) * pd]));
             worst[2] = worst[2].max((r.rewards[0] - ep.rewards[t]).abs());
             assert_eq!(r.success[0], ep.success[t], "step {t}");
         }
@@ -630,6 +642,7 @@ fn cdr_steps_read_back_the_same_episodes_as_json() {
          m = [d for _, _, _, d in r.iter_decoded_messages(topics=['/rl/step'])]\n\
          assert len(m) == {} and len(m[0].obs) == 15 and len(m[0].priv_obs) == 12, len(m)\n\
          assert all((len(x.final_obs) == 15) == (x.terminated or x.truncated) for x in m)\n\
+         assert all((len(x.final_priv_obs) == 12) == (x.terminated or x.truncated) for x in m)\n\
          assert {{x.stage for x in m}} <= {{0, 1, 2, 3}}\n",
         path.to_str().unwrap(),
         json.steps()

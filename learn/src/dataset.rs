@@ -5,7 +5,9 @@
 //! - channel `/rl/step` (JSON, schema `wgrl.Step`): one message per env step with the pre-step
 //!   observation `obs`, `priv_obs`, `action`, `reward`, `terminated`, `truncated`, `success`, the
 //!   pre-step `stage` for envs with stages, and at an episode's last step its terminal
-//!   observation `final_obs`. The channel's metadata names the
+//!   observation `final_obs` and terminal privileged observation `final_priv_obs` (files
+//!   written before it existed read back with the last step's `priv_obs` repeated). The
+//!   channel's metadata names the
 //!   env and its dimensions. `log_time` is simulation time (the run's step count / control rate).
 //! - channel `/rl/episode` (JSON, schema `wgrl.Episode`): one summary message per episode.
 //! - a merged file ([`merge`]) has one `/rl/step` channel per source run, each with that run's
@@ -200,7 +202,8 @@ pub const STEP_SCHEMA: &str = r#"{
     "truncated": {"type": "boolean"},
     "success": {"type": "boolean"},
     "stage": {"type": "integer", "description": "task stage before the step, for envs with stages (the privileged observation 'stage')"},
-    "final_obs": {"type": "array", "items": {"type": "number"}, "description": "terminal observation, at the last step only"}
+    "final_obs": {"type": "array", "items": {"type": "number"}, "description": "terminal observation, at the last step only"},
+    "final_priv_obs": {"type": "array", "items": {"type": "number"}, "description": "terminal privileged observation, at the last step only"}
   },
   "required": ["env", "episode", "t", "obs", "priv_obs", "action", "reward", "terminated", "truncated", "success"],
   "additionalProperties": false
@@ -245,7 +248,8 @@ pub struct Episode {
     pub index: u32,
     /// `(len + 1) x obs_dim`: the observation before every step, then the terminal one.
     pub obs: Vec<f32>,
-    /// `len x priv_dim`: the privileged observation before every step.
+    /// `(len + 1) x priv_dim`: the privileged observation before every step, then the terminal
+    /// one.
     pub priv_obs: Vec<f32>,
     /// `len x action_dim`.
     pub actions: Vec<f32>,
@@ -325,9 +329,9 @@ impl StepEncoding {
 }
 
 /// The ros2msg definition of a CDR-encoded `/rl/step` message: the JSON schema's fields in
-/// order; `stage` is -1 for envs without stages and `final_obs` is empty but at an episode's
-/// last step.
-pub const STEP_MSG: &str = "uint32 env\nuint32 episode\nuint32 t\nfloat32[] obs\nfloat32[] priv_obs\nfloat32[] action\nfloat32 reward\nbool terminated\nbool truncated\nbool success\nint32 stage\nfloat32[] final_obs\n";
+/// order; `stage` is -1 for envs without stages and `final_obs` and `final_priv_obs` are empty
+/// but at an episode's last step.
+pub const STEP_MSG: &str = "uint32 env\nuint32 episode\nuint32 t\nfloat32[] obs\nfloat32[] priv_obs\nfloat32[] action\nfloat32 reward\nbool terminated\nbool truncated\nbool success\nint32 stage\nfloat32[] final_obs\nfloat32[] final_priv_obs\n";
 
 /// Little-endian CDR (XCDR1) writing: values aligned to their size from the body's start.
 struct Cdr<'a>(&'a mut Vec<u8>);
@@ -414,6 +418,7 @@ impl StepMessage<'_> {
         w.bool(self.success);
         w.u32(self.stage.map_or(u32::MAX, |s| s));
         w.f32s(self.final_obs.unwrap_or(&[]));
+        w.f32s(self.final_priv_obs.unwrap_or(&[]));
     }
 }
 
@@ -426,6 +431,9 @@ impl StepRecord {
         let (terminated, truncated, success) = (r.bool()?, r.bool()?, r.bool()?);
         let stage = r.u32()?;
         let final_obs = r.f32s()?;
+        // Absent from files written before it was added.
+        let final_priv_obs = if r.at < data.len() { Some(r.f32s()?) } else { None };
+        let last = terminated || truncated;
         Ok(Self {
             env,
             episode,
@@ -438,7 +446,8 @@ impl StepRecord {
             truncated,
             success,
             _stage: (stage != u32::MAX).then_some(stage),
-            final_obs: (terminated || truncated).then_some(final_obs),
+            final_obs: last.then_some(final_obs),
+            final_priv_obs: final_priv_obs.filter(|_| last),
         })
     }
 }
@@ -670,6 +679,7 @@ fn write_all(
                     success: ep.success[t],
                     stage: stage.map(|k| ep.priv_obs[t * pd + k] as u32),
                     final_obs: last.then(|| &ep.obs[n * od..(n + 1) * od]),
+                    final_priv_obs: last.then(|| &ep.priv_obs[n * pd..(n + 1) * pd]),
                 };
                 match info.encoding {
                     StepEncoding::Json => {
@@ -771,6 +781,8 @@ struct StepMessage<'a> {
     stage: Option<u32>,
     #[serde(skip_serializing_if = "Option::is_none")]
     final_obs: Option<&'a [f32]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    final_priv_obs: Option<&'a [f32]>,
 }
 
 /// A `/rl/step` message as read back.
@@ -792,6 +804,8 @@ struct StepRecord {
     _stage: Option<u32>,
     #[serde(default)]
     final_obs: Option<Vec<f32>>,
+    #[serde(default)]
+    final_priv_obs: Option<Vec<f32>>,
 }
 
 /// What a collection did.
@@ -901,6 +915,7 @@ pub fn collect(
                 continue;
             }
             r.obs.extend_from_slice(&out.final_obs[i * od..(i + 1) * od]);
+            r.priv_obs.extend_from_slice(&out.final_priv_obs[i * pd..(i + 1) * pd]);
             let next = Running {
                 obs: out.obs[i * od..(i + 1) * od].to_vec(),
                 priv_obs: out.priv_obs[i * pd..(i + 1) * pd].to_vec(),
@@ -1077,8 +1092,11 @@ pub fn stream(
                         format(format!("step message {messages} ends an episode without 'final_obs'"))
                     })?;
                     check("final_obs", &final_obs, info.obs_dim)?;
+                    let final_priv_obs = m.final_priv_obs.unwrap_or(m.priv_obs);
+                    check("final_priv_obs", &final_priv_obs, info.priv_dim)?;
                     let mut r = partial.remove(&key).expect("entry exists");
                     r.obs.extend_from_slice(&final_obs);
+                    r.priv_obs.extend_from_slice(&final_priv_obs);
                     let start_step = (r.start_step as f64 * info.control_hz as f64 / 1e9).round() as u64;
                     complete += 1;
                     each(
@@ -1378,9 +1396,9 @@ impl NpyArray {
     }
 }
 
-/// Exports a dataset as NumPy `.npz` arrays, Minari-style: `observations` holds each episode's
-/// `len + 1` observations (its terminal one included), the per-step arrays hold `len` rows per
-/// episode, and `episode_lengths` splits them. Written atomically (temporary file, then rename).
+/// Exports a dataset as NumPy `.npz` arrays, Minari-style: `observations` and
+/// `priv_observations` hold each episode's `len + 1` rows (its terminal one included), the
+/// per-step arrays hold `len` rows per episode, and `episode_lengths` splits them. Written atomically (temporary file, then rename).
 pub fn export_npz(d: &Dataset, path: &Path) -> Result<(), DatasetError> {
     let eps = &d.episodes;
     let steps = d.steps();
@@ -1389,7 +1407,7 @@ pub fn export_npz(d: &Dataset, path: &Path) -> Result<(), DatasetError> {
     let ends = || eps.iter().flat_map(|e| (0..e.len()).map(move |t| (t + 1 == e.len(), e.terminated)));
     let arrays = [
         NpyArray::f32("observations", steps + eps.len(), od, eps.iter().flat_map(|e| e.obs.iter().copied())),
-        NpyArray::f32("priv_observations", steps, pd, eps.iter().flat_map(|e| e.priv_obs.iter().copied())),
+        NpyArray::f32("priv_observations", steps + eps.len(), pd, eps.iter().flat_map(|e| e.priv_obs.iter().copied())),
         NpyArray::f32("actions", steps, ad, eps.iter().flat_map(|e| e.actions.iter().copied())),
         NpyArray::f32("rewards", steps, 1, eps.iter().flat_map(|e| e.rewards.iter().copied())),
         NpyArray::bools("terminations", ends().map(|(last, term)| last && term)),

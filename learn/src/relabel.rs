@@ -92,8 +92,7 @@ pub fn relabel_step(ep: &Episode, poses: &[([f32; 2], f32)], t: usize, g: [f32; 
     let (od, pd, ad) = (nav::SPEC.obs_dim(), nav::SPEC.priv_dim(), nav::SPEC.action_dim());
     let (now, next) = (poses[t], poses[t + 1]);
     let (o0, q0) = toward(&ep.obs[t * od..(t + 1) * od], &ep.priv_obs[t * pd..(t + 1) * pd], now, g, gh);
-    // The next privileged observation is only needed for its goal vector here.
-    let (o1, _) = toward(&ep.obs[(t + 1) * od..(t + 2) * od], &q0, next, g, gh);
+    let (o1, q1) = toward(&ep.obs[(t + 1) * od..(t + 2) * od], &ep.priv_obs[(t + 1) * pd..(t + 2) * pd], next, g, gh);
     // The recorded reward less its progress term toward the recorded goal (at the origin) is
     // the penalties, which stay.
     let penalty = ep.rewards[t] - p.w_progress * (dist(now.0, [0.0; 2]) - dist(next.0, [0.0; 2]));
@@ -103,7 +102,7 @@ pub fn relabel_step(ep: &Episode, poses: &[([f32; 2], f32)], t: usize, g: [f32; 
         env_index: ep.env_index,
         index: ep.index,
         obs: [o0, o1].concat(),
-        priv_obs: q0,
+        priv_obs: [q0, q1].concat(),
         actions: ep.actions[t * ad..(t + 1) * ad].to_vec(),
         rewards: vec![reward],
         success: vec![success],

@@ -461,9 +461,7 @@ pub fn episodes_to_chunks(
             cols[3].push(r);
             cols[4].push(if t + h == n && e.terminated { 0.0 } else { 1.0 });
             cols[5].extend_from_slice(&e.obs[(t + h) * od..(t + h + 1) * od]);
-            // No privileged observation after the last step: the last one stands in.
-            let next = (t + h).min(n - 1);
-            cols[6].extend_from_slice(&e.priv_obs[next * pd..(next + 1) * pd]);
+            cols[6].extend_from_slice(&e.priv_obs[(t + h) * pd..(t + h + 1) * pd]);
             cols[7].push(rtg[t]);
         }
     }
@@ -471,7 +469,7 @@ pub fn episodes_to_chunks(
 }
 
 /// Turns complete episodes into transitions on `device`: mask 0 only at a terminated episode's
-/// last step; `next_obs` of a truncated last step is its terminal observation; MC returns-to-go
+/// last step; `next_obs` and `next_priv_obs` of a last step are the terminal ones; MC returns-to-go
 /// per episode (split at terminations and truncations alike).
 pub fn episodes_to_batch(spec: &EnvSpec, episodes: &[dataset::Episode], gamma: f32, device: &Device) -> Batch {
     let (od, pd) = (spec.obs_dim(), spec.priv_dim());
@@ -479,17 +477,14 @@ pub fn episodes_to_batch(spec: &EnvSpec, episodes: &[dataset::Episode], gamma: f
     for e in episodes {
         let n = e.len();
         cols[0].extend_from_slice(&e.obs[..n * od]);
-        cols[1].extend_from_slice(&e.priv_obs);
+        cols[1].extend_from_slice(&e.priv_obs[..n * pd]);
         let mut a = e.actions.clone();
         unscale_actions(spec, &mut a);
         cols[2].extend_from_slice(&a);
         cols[3].extend_from_slice(&e.rewards);
         cols[4].extend((0..n).map(|t| if t + 1 == n && e.terminated { 0.0 } else { 1.0 }));
         cols[5].extend_from_slice(&e.obs[od..(n + 1) * od]);
-        // The dataset holds no privileged observation after the last step: repeat the last one
-        // (only privileged critics read it, and only at truncated episode ends).
-        cols[6].extend_from_slice(&e.priv_obs[pd..]);
-        cols[6].extend_from_slice(&e.priv_obs[(n - 1) * pd..]);
+        cols[6].extend_from_slice(&e.priv_obs[pd..(n + 1) * pd]);
         cols[7].extend(dataset::returns_to_go(e, gamma));
     }
     Batch::from_host(device, &cols[0], &cols[1], &cols[2], &cols[3], &cols[4], &cols[5], &cols[6], &cols[7])

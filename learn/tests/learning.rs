@@ -154,7 +154,7 @@ fn chunked_transitions_match_a_hand_computation() {
         env_index: 0,
         index: 0,
         obs: (0..(n + 1) * 3).map(|i| i as f32).collect(),
-        priv_obs: (0..n * 2).map(|i| 100.0 + i as f32).collect(),
+        priv_obs: (0..(n + 1) * 2).map(|i| 100.0 + i as f32).collect(),
         // Pendulum torques in [-2, 2]: stored unscaled to [-1, 1] (halved).
         actions: (0..n).map(|t| 0.2 * t as f32).collect(),
         rewards: (1..=n).map(|r| r as f32).collect(),
@@ -174,6 +174,8 @@ fn chunked_transitions_match_a_hand_computation() {
     assert_eq!(v1(b.mask.clone()), [1.0, 1.0, 0.0]);
     assert_eq!(v2(b.obs.clone()), [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0]);
     assert_eq!(v2(b.next_obs.clone()), [6.0, 7.0, 8.0, 9.0, 10.0, 11.0, 12.0, 13.0, 14.0]);
+    // The last chunk's next privileged observation is the episode's terminal one (row 4).
+    assert_eq!(v2(b.next_priv_obs.clone()), [104.0, 105.0, 106.0, 107.0, 108.0, 109.0]);
     let a = v2(b.action.clone());
     let want = [0.0, 0.1, 0.1, 0.2, 0.2, 0.3];
     assert!(a.iter().zip(want).all(|(x, y)| (x - y).abs() < 1e-6), "{a:?}");
