@@ -664,3 +664,52 @@ fn cdr_steps_read_back_the_same_episodes_as_json() {
     assert!(d.damage.is_some() && !d.episodes.is_empty() && d.episodes.len() < 10);
     assert_eq!(d.episodes[..], cdr.episodes[..d.episodes.len()]);
 }
+
+#[test]
+fn files_without_terminal_privileged_observations_still_read() {
+    // A nav file as written before `final_priv_obs` existed: the same messages without it.
+    let path = record("nav", "old-nav.mcap", 4, 6, Policy::Expert { noise: 0.3 });
+    let new = read(&path).unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+    let old_path = tmp("old-nav-stripped.mcap");
+    let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(&old_path).unwrap())).unwrap();
+    let mut channels = std::collections::HashMap::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let c = &m.channel;
+        let id = *channels.entry(c.id).or_insert_with(|| {
+            let s = c.schema.as_ref().unwrap();
+            let schema = w.add_schema(&s.name, &s.encoding, &s.data).unwrap();
+            w.add_channel(schema, &c.topic, &c.message_encoding, &c.metadata).unwrap()
+        });
+        let mut data = m.data.to_vec();
+        if c.topic == "/rl/step" {
+            let mut v: Value = serde_json::from_slice(&data).unwrap();
+            let had = v.as_object_mut().unwrap().remove("final_priv_obs").is_some();
+            assert_eq!(had, v["terminated"] == true || v["truncated"] == true);
+            data = serde_json::to_vec(&v).unwrap();
+        }
+        let header = mcap::records::MessageHeader {
+            channel_id: id,
+            sequence: m.sequence,
+            log_time: m.log_time,
+            publish_time: m.publish_time,
+        };
+        w.write_to_known_channel(&header, &data).unwrap();
+    }
+    w.finish().unwrap();
+    drop(w);
+    let old = read(&old_path).unwrap();
+    assert!(old.damage.is_none(), "{:?}", old.damage);
+    assert_eq!(old.episodes.len(), new.episodes.len());
+    let pd = new.info.priv_dim;
+    for (o, e) in old.episodes.iter().zip(&new.episodes) {
+        let n = e.len();
+        assert_eq!(o.obs, e.obs);
+        // Everything but the terminal row agrees; that row repeats the last pre-step one.
+        assert_eq!(o.priv_obs[..n * pd], e.priv_obs[..n * pd]);
+        assert_eq!(o.priv_obs[n * pd..], e.priv_obs[(n - 1) * pd..n * pd]);
+        // The nav robot moved in its last step: the recorded terminal row differs.
+        assert_ne!(e.priv_obs[n * pd..], e.priv_obs[(n - 1) * pd..n * pd]);
+    }
+}
