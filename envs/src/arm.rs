@@ -77,6 +77,12 @@ impl Command {
             close: grip > 0.0,
         }
     }
+
+    /// From the five normalized actions of an arm without a pitch axis: translation, yaw rate,
+    /// gripper.
+    pub fn from_yaw_arm_action(a: &[f32]) -> Self {
+        Self::from_action(&a[0..3], 0.0, a[3], a[4])
+    }
 }
 
 impl Arm {

@@ -353,7 +353,7 @@ impl Drawer {
     #[inline(always)]
     fn step_one(&self, s: &mut State, a: &[f32]) -> (StepResult, u32, (V3, f32)) {
         let p = &self.params;
-        let cmd = Command::from_action(a, 0.0, a[3], a[4]);
+        let cmd = Command::from_yaw_arm_action(a);
         let h = p.dt / SUBSTEPS as f32;
         let mut bound = false;
         for _ in 0..SUBSTEPS {

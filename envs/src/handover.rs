@@ -413,8 +413,8 @@ impl Handover {
     #[inline(always)]
     fn step_one(&self, s: &mut State, a: &[f32]) -> (StepResult, u32, [(V3, f32); 2]) {
         let p = &self.params;
-        let cmd_a = Command::from_action(&a[0..3], 0.0, a[3], a[4]);
-        let cmd_b = Command::from_action(&a[5..8], 0.0, a[8], a[9]);
+        let cmd_a = Command::from_yaw_arm_action(&a[0..5]);
+        let cmd_b = Command::from_yaw_arm_action(&a[5..10]);
         let h = p.dt / SUBSTEPS as f32;
         let (mut dropped, mut contact) = (false, 0.0);
         for _ in 0..SUBSTEPS {

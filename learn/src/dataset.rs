@@ -401,6 +401,9 @@ impl CdrReader<'_> {
     fn bool(&mut self) -> Result<bool, String> {
         Ok(self.take(1, 1)?[0] != 0)
     }
+    fn at_end(&self) -> bool {
+        self.at >= self.data.len()
+    }
 }
 
 impl StepMessage<'_> {
@@ -432,7 +435,7 @@ impl StepRecord {
         let stage = r.u32()?;
         let final_obs = r.f32s()?;
         // Absent from files written before it was added.
-        let final_priv_obs = if r.at < data.len() { Some(r.f32s()?) } else { None };
+        let final_priv_obs = if r.at_end() { None } else { Some(r.f32s()?) };
         let last = terminated || truncated;
         Ok(Self {
             env,

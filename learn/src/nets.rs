@@ -243,13 +243,12 @@ impl GaussianActor {
 
     /// A reparameterised sample (gradients flow through `action` and `log_prob`).
     pub fn sample(&self, obs: Tensor<2>) -> ActionSample {
-        let shape = [obs.dims()[0], self.action_dim()];
-        let noise = Tensor::random(shape, Distribution::Normal(0.0, 1.0), &obs.device());
+        let noise = self.noise(obs.dims()[0]);
         self.sample_with(obs, noise)
     }
 
     /// Standard normal noise for [`GaussianActor::sample_with`], `[rows, action_dim]`, on the
-    /// plain device.
+    /// plain device (`.autodiff()` it for a tracked sample).
     pub fn noise(&self, rows: usize) -> Tensor<2> {
         let device = self.net.layers[0].weight.val().inner().device();
         Tensor::random([rows, self.action_dim()], Distribution::Normal(0.0, 1.0), &device)

@@ -119,24 +119,20 @@ fn resume_continues_from_the_checkpoint() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// BC on 20 pendulum expert episodes collected in memory, 1500 updates; `train` adds keys to
+/// the `[train]` table.
+fn bc_on_20_expert_episodes(train: &str) -> String {
+    format!(
+        "[train]\nenv_steps = 0\noffline_updates = 1500\neval_every = 1500\neval_episodes = 10\nlog_every = 500\n\
+         dataset_policy = \"expert\"\ndataset_episodes = 20\n{train}\n\
+         [bc]\nhidden = [64, 64]\nbatch_size = 128\nlr = 1e-3\n"
+    )
+}
+
 #[test]
 fn bc_on_expert_data_imitates_the_expert() {
     let _turn = turn();
-    let toml = r#"
-        [train]
-        env_steps = 0
-        offline_updates = 1500
-        eval_every = 1500
-        eval_episodes = 10
-        log_every = 500
-        dataset_policy = "expert"
-        dataset_episodes = 20
-        [bc]
-        hidden = [64, 64]
-        batch_size = 128
-        lr = 1e-3
-    "#;
-    let cfg = RunConfig::from_toml("pendulum", Algo::Bc, "cpu", Some(toml)).unwrap();
+    let cfg = RunConfig::from_toml("pendulum", Algo::Bc, "cpu", Some(&bc_on_20_expert_episodes(""))).unwrap();
     let dir = run_dir("bc");
     let s = Trainer::new(cfg, &dir, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
     eprintln!("BC pendulum expert: {s:?}");
@@ -186,22 +182,8 @@ fn chunked_transitions_match_a_hand_computation() {
 #[test]
 fn bc_on_action_chunks_imitates_the_expert_open_loop() {
     let _turn = turn();
-    let toml = r#"
-        [train]
-        env_steps = 0
-        offline_updates = 1500
-        eval_every = 1500
-        eval_episodes = 10
-        log_every = 500
-        dataset_policy = "expert"
-        dataset_episodes = 20
-        chunk = 3
-        [bc]
-        hidden = [64, 64]
-        batch_size = 128
-        lr = 1e-3
-    "#;
-    let cfg = RunConfig::from_toml("pendulum", Algo::Bc, "cpu", Some(toml)).unwrap();
+    let toml = bc_on_20_expert_episodes("chunk = 3");
+    let cfg = RunConfig::from_toml("pendulum", Algo::Bc, "cpu", Some(&toml)).unwrap();
     let dir = run_dir("bc-chunk");
     let s = Trainer::new(cfg, &dir, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
     eprintln!("BC pendulum expert, chunks of 3 executed open-loop: {s:?}");
