@@ -1,10 +1,12 @@
 //! `wgrl dataset info|filter|annotate|relabel|merge|export`: what an episode dataset holds, the
 //! filtered-BC / %BC filters, the stage-based dense reward, hindsight relabeling, merging, and
-//! NumPy export.
+//! NumPy and Minari (HDF5) export.
 
 use anyhow::{bail, Result};
 use serde_json::json;
-use wgrl_learn::dataset::{dense_stage_rewards, export_npz, merge, read, successful, summarize, top_fraction, write};
+use wgrl_learn::dataset::{
+    dense_stage_rewards, export_minari, export_npz, merge, read, successful, summarize, top_fraction, write,
+};
 
 #[derive(clap::Subcommand)]
 pub enum Command {
@@ -73,7 +75,8 @@ pub enum Command {
         out: std::path::PathBuf,
     },
     /// Writes the episodes for readers outside Rust: `--format npz` (NumPy arrays, Minari-style
-    /// observations with each episode's terminal one).
+    /// observations with each episode's terminal one; `--out` is the file) or `--format minari`
+    /// (Minari's HDF5 layout; `--out` is the dataset directory, given `data/main_data.hdf5`).
     Export {
         path: std::path::PathBuf,
         #[arg(long, default_value = "npz")]
@@ -192,12 +195,15 @@ pub fn run(command: Command) -> Result<()> {
 }
 
 fn export(path: &std::path::Path, format: &str, out: &std::path::Path) -> Result<()> {
-    if format != "npz" {
-        bail!("dataset export: format '{format}' is not supported (supported: npz)");
+    if format != "npz" && format != "minari" {
+        bail!("dataset export: format '{format}' is not supported (supported: npz, minari)");
     }
     let d = read(path)?;
     warn_damage(path, &d.damage);
-    export_npz(&d, out)?;
+    match format {
+        "npz" => export_npz(&d, out)?,
+        _ => export_minari(&d, out)?,
+    }
     println!("{}: {} episodes, {} steps -> {}", path.display(), d.episodes.len(), d.steps(), out.display());
     Ok(())
 }

@@ -256,7 +256,7 @@ fn dataset_filter_keeps_successes() {
 }
 
 #[test]
-fn dataset_export_npz() {
+fn dataset_export_npz_and_minari() {
     let path = tmp("to-export.mcap");
     let o = wgrl(&["collect", "--env", "pendulum", "--policy", "random", "--episodes", "3", "--num-envs", "3"]);
     assert!(!o.status.success(), "collect without --out must fail");
@@ -266,6 +266,11 @@ fn dataset_export_npz() {
     let o = wgrl(&["dataset", "export", path.to_str().unwrap(), "--format", "npz", "--out", out.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stdout(&o).contains("3 episodes, 600 steps"), "{}", stdout(&o));
+    let minari = tmp("export-minari");
+    let o =
+        wgrl(&["dataset", "export", path.to_str().unwrap(), "--format", "minari", "--out", minari.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(minari.join("data/main_data.hdf5").exists() && minari.join("data/metadata.json").exists());
     fails_with(
         &wgrl(&["dataset", "export", path.to_str().unwrap(), "--format", "hdf5", "--out", out.to_str().unwrap()]),
         "format 'hdf5' is not supported",

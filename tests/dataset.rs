@@ -713,3 +713,55 @@ fn files_without_terminal_privileged_observations_still_read() {
         assert_ne!(e.priv_obs[n * pd..], e.priv_obs[(n - 1) * pd..n * pd]);
     }
 }
+
+#[test]
+fn minari_export_holds_the_episodes_bit_for_bit() {
+    let path = record("nav", "minari.mcap", 8, 12, Policy::Expert { noise: 0.5 });
+    let d = read(&path).unwrap();
+    let dir = tmp("minari-nav");
+    wgrl_learn::dataset::export_minari(&d, &dir).unwrap();
+    let data = dir.join("data");
+    assert!(data.join("main_data.hdf5").exists() && !data.join("main_data.hdf5.partial").exists());
+    let meta: Value = serde_json::from_slice(&std::fs::read(data.join("metadata.json")).unwrap()).unwrap();
+    assert_eq!((meta["total_episodes"].as_u64(), meta["total_steps"].as_u64()), (Some(12), Some(d.steps() as u64)));
+    assert_eq!(meta["dataset_id"], "wgrl/nav/test-v0");
+    // Minari itself (`pip install minari h5py`) opens the directory and hands back every
+    // episode; with h5py alone, libhdf5 reads the groups. Neither is required on CI.
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/read_minari.py");
+    let out = match std::process::Command::new("python3").args(["-c", "import h5py"]).status() {
+        Ok(s) if s.success() => std::process::Command::new("python3").arg(script).arg(&data).output().unwrap(),
+        _ => return eprintln!("SKIP reading the Minari export back: python3 with h5py not found"),
+    };
+    assert!(out.status.success(), "the Minari export did not read back: {}", String::from_utf8_lossy(&out.stderr));
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    eprintln!("Minari export read back with {}", v["reader"]);
+    let flat = |v: &Value| -> Vec<f32> {
+        let mut out = Vec::new();
+        let mut stack = vec![v];
+        while let Some(x) = stack.pop() {
+            match x {
+                Value::Array(a) => stack.extend(a.iter().rev()),
+                x => out.push(x.as_f64().unwrap() as f32),
+            }
+        }
+        out
+    };
+    let flags = |v: &Value| v.as_array().unwrap().iter().map(|b| b.as_bool().unwrap()).collect::<Vec<_>>();
+    let eps = v["episodes"].as_array().unwrap();
+    assert_eq!(eps.len(), d.episodes.len());
+    for (i, ((g, m), e)) in eps.iter().zip(v["meta"].as_array().unwrap()).zip(&d.episodes).enumerate() {
+        let n = e.len();
+        assert_eq!(g["observations"].as_array().unwrap().len(), n + 1, "episode {i}: N + 1 observations");
+        assert_eq!(flat(&g["observations"]), e.obs, "episode {i}");
+        assert_eq!(flat(&g["actions"]), e.actions);
+        assert_eq!(flat(&g["rewards"]), e.rewards);
+        assert_eq!(flat(&g["priv_obs"]), e.priv_obs);
+        let ends = |term: bool| (0..n).map(|t| t + 1 == n && e.terminated == term).collect::<Vec<_>>();
+        assert_eq!(flags(&g["terminations"]), ends(true));
+        assert_eq!(flags(&g["truncations"]), ends(false));
+        assert_eq!(flags(&g["success"]), [vec![false], e.success.clone()].concat());
+        let want = serde_json::json!({"id": i, "total_steps": n, "env_index": e.env_index, "episode_index": e.index});
+        assert_eq!(m, &want);
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
