@@ -507,6 +507,9 @@ impl RunInfo {
 /// when finished; a run that dies leaves the `.partial` file, readable up to the damage.
 pub struct Recorder {
     tx: Option<mpsc::SyncSender<Batch>>,
+    /// Written episodes, handed back so that [`collect`] refills their buffers instead of
+    /// allocating (and page-faulting in) fresh ones for every episode.
+    spares: mpsc::Receiver<Episode>,
     thread: Option<JoinHandle<Result<u64, DatasetError>>>,
     path: PathBuf,
 }
@@ -544,12 +547,19 @@ impl Recorder {
         .map_err(mcap_err)?;
         // A bounded queue: if the writer falls behind, the simulation waits rather than memory grows.
         let (tx, rx) = mpsc::sync_channel::<Batch>(256);
+        // Bounded too: episodes nobody takes back are freed.
+        let (spare_tx, spares) = mpsc::sync_channel::<Episode>(256);
         let final_path = path.to_path_buf();
         let thread = std::thread::Builder::new()
             .name("wgrl-recorder".into())
-            .spawn(move || write_all(w, rx, info, step, episode, partial, final_path))
+            .spawn(move || write_all(w, rx, spare_tx, info, step, episode, partial, final_path))
             .map_err(|source| DatasetError::Io { path: path.to_path_buf(), source })?;
-        Ok(Self { tx: Some(tx), thread: Some(thread), path: path.to_path_buf() })
+        Ok(Self { tx: Some(tx), spares, thread: Some(thread), path: path.to_path_buf() })
+    }
+
+    /// A written episode whose buffers can be refilled, if the writer has one to spare.
+    fn spare(&self) -> Option<Episode> {
+        self.spares.try_recv().ok()
     }
 
     /// Queues complete episodes of the recorder's run for writing.
@@ -605,9 +615,11 @@ impl Drop for Recorder {
 /// Episodes for the writer thread, with the run they come from (`None`: the recorder's own).
 type Batch = (Option<RunInfo>, Vec<Episode>);
 
+#[allow(clippy::too_many_arguments)]
 fn write_all(
     mut w: mcap::Writer<BufWriter<std::fs::File>>,
     rx: mpsc::Receiver<Batch>,
+    spares: mpsc::SyncSender<Episode>,
     info: RunInfo,
     step: u16,
     episode: u16,
@@ -743,6 +755,7 @@ fn write_all(
             let time = ((ep.start_step + n as u64) as f64 * ns_per_step) as u64;
             put(&mut w, episode, &mut sequence, time, &buf)?;
             summaries.push((k, ep.env_index, ep.index, n, ep.ret(), ep.succeeded()));
+            let _ = spares.try_send(ep);
         }
     }
     // Metadata records end chunks, so they are written together at the end, one per episode.
@@ -834,6 +847,35 @@ struct Running {
     start_step: u64,
 }
 
+impl Running {
+    /// An episode starting at `start_step` from `obs` and `priv_obs`, in `spare`'s buffers (a
+    /// written episode's) when there is one.
+    fn start(spare: Option<Episode>, obs: &[f32], priv_obs: &[f32], start_step: u64) -> Self {
+        let mut r = match spare {
+            Some(e) => Running {
+                obs: e.obs,
+                priv_obs: e.priv_obs,
+                actions: e.actions,
+                rewards: e.rewards,
+                success: e.success,
+                frames: e.frames,
+                scenes: e.scenes,
+                start_step,
+            },
+            None => Running { start_step, ..Running::default() },
+        };
+        for v in [&mut r.obs, &mut r.priv_obs, &mut r.actions, &mut r.rewards] {
+            v.clear();
+        }
+        r.success.clear();
+        r.frames.clear();
+        r.scenes.clear();
+        r.obs.extend_from_slice(obs);
+        r.priv_obs.extend_from_slice(priv_obs);
+        r
+    }
+}
+
 /// Where a collection's actions come from.
 #[derive(Clone, Copy)]
 pub enum Actor<'a> {
@@ -871,14 +913,12 @@ pub fn collect(
 ) -> Result<CollectStats, DatasetError> {
     let spec = env.spec().clone();
     let (n, od, pd, ad) = (env.num_envs(), spec.obs_dim(), spec.priv_dim(), spec.action_dim());
-    let mut running: Vec<Running> = (0..n).map(|_| Running::default()).collect();
-    {
+    let mut running: Vec<Running> = {
         let out = env.outputs()?;
-        for (i, r) in running.iter_mut().enumerate() {
-            r.obs.extend_from_slice(&out.obs[i * od..(i + 1) * od]);
-            r.priv_obs.extend_from_slice(&out.priv_obs[i * pd..(i + 1) * pd]);
-        }
-    }
+        (0..n)
+            .map(|i| Running::start(None, &out.obs[i * od..(i + 1) * od], &out.priv_obs[i * pd..(i + 1) * pd], 0))
+            .collect()
+    };
     let mut stats = CollectStats { episodes: 0, steps: 0, simulated_steps: 0, interrupted: false };
     // Grid spacing of the envs' scenes, from the first one's extent.
     let mut spacing = 0.0f32;
@@ -919,12 +959,8 @@ pub fn collect(
             }
             r.obs.extend_from_slice(&out.final_obs[i * od..(i + 1) * od]);
             r.priv_obs.extend_from_slice(&out.final_priv_obs[i * pd..(i + 1) * pd]);
-            let next = Running {
-                obs: out.obs[i * od..(i + 1) * od].to_vec(),
-                priv_obs: out.priv_obs[i * pd..(i + 1) * pd].to_vec(),
-                start_step: step,
-                ..Running::default()
-            };
+            let (obs, priv_obs) = (&out.obs[i * od..(i + 1) * od], &out.priv_obs[i * pd..(i + 1) * pd]);
+            let next = Running::start(recorder.spare(), obs, priv_obs, step);
             let r = std::mem::replace(r, next);
             if stats.episodes + done.len() < episodes {
                 stats.steps += r.rewards.len() as u64;
