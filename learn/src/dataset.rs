@@ -1437,7 +1437,8 @@ impl NpyArray {
 
 /// Exports a dataset as NumPy `.npz` arrays, Minari-style: `observations` and
 /// `priv_observations` hold each episode's `len + 1` rows (its terminal one included), the
-/// per-step arrays hold `len` rows per episode, and `episode_lengths` splits them. Written atomically (temporary file, then rename).
+/// per-step arrays hold `len` rows per episode, and `episode_lengths` splits them. Written
+/// atomically (temporary file, then rename).
 pub fn export_npz(d: &Dataset, path: &Path) -> Result<(), DatasetError> {
     let eps = &d.episodes;
     let steps = d.steps();
