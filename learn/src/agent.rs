@@ -88,6 +88,11 @@ pub trait Agent {
     fn save(&self, dir: &Path) -> Result<(), LearnError>;
     /// Restores what [`Agent::save`] wrote.
     fn load(&mut self, dir: &Path) -> Result<(), LearnError>;
+    /// Continues from the policy in `checkpoint`, trained by a run whose learner config was
+    /// `from` (`train.init_from`); only behaviour cloning fine-tunes a trained run's policy.
+    fn start_from(&mut self, _from: &serde_json::Value, _checkpoint: &Path) -> Result<(), LearnError> {
+        Err(LearnError::Config("train.init_from: only bc and fbc start from a trained run".into()))
+    }
 }
 
 /// Adam with PyTorch's ε (1e-8), as the reference implementations use; with a weight decay

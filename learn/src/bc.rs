@@ -1,8 +1,9 @@
 //! Behaviour cloning: a deterministic tanh policy regressed on dataset actions,
 //! `mean (π(s) − a)²` (CORL's `any_percent_bc.py`). Filtered BC (`fbc`) is the same learner on
 //! the episodes a filter keeps: the successful ones (the filtered-BC paper) or the top fraction
-//! by discounted return (%BC); the training loop applies `train.dataset_filter`.
-//! rl-algorithms.md §7.
+//! by discounted return (%BC); the training loop applies `train.dataset_filter`. Started from a
+//! trained run (`train.init_from`), it fine-tunes that policy, with LoRA adapters when
+//! `lora_rank` > 0 (the filtered-BC paper's §3.6). rl-algorithms.md §7.
 
 use std::path::Path;
 
@@ -23,11 +24,16 @@ pub struct BcConfig {
     /// Decoupled weight decay of the actor and critic networks (AdamW, as PyTorch's `AdamW`:
     /// θ ← θ − lr·wd·θ each step); 0 is plain Adam.
     pub weight_decay: f64,
+    /// Rank r of LoRA adapters on every layer of the policy, whose own weights are then frozen;
+    /// 0: no adapters, every weight trains.
+    pub lora_rank: usize,
+    /// LoRA's α: adapters add (α / r)·A·B (the filtered-BC paper: r = 8, α / r = 2).
+    pub lora_alpha: f64,
 }
 
 impl Default for BcConfig {
     fn default() -> Self {
-        Self { lr: 3e-4, hidden: vec![256, 256], batch_size: 256, weight_decay: 0.0 }
+        Self { lr: 3e-4, hidden: vec![256, 256], batch_size: 256, weight_decay: 0.0, lora_rank: 0, lora_alpha: 16.0 }
     }
 }
 
@@ -38,6 +44,9 @@ impl AlgoConfig for BcConfig {
         }
         if !(self.weight_decay >= 0.0 && self.weight_decay.is_finite()) {
             return Err("weight_decay: must be a non-negative number".into());
+        }
+        if !(self.lora_alpha > 0.0 && self.lora_alpha.is_finite()) {
+            return Err("lora_alpha: must be a positive number".into());
         }
         if self.batch_size == 0 || self.hidden.is_empty() || self.hidden.contains(&0) {
             let k = if self.batch_size == 0 { "batch_size" } else { "hidden" };
@@ -50,13 +59,26 @@ impl AlgoConfig for BcConfig {
 pub struct Bc {
     pub cfg: BcConfig,
     pub actor: Trained<DeterministicActor>,
+    dims: (usize, usize),
+    device: Device,
 }
 
 impl Bc {
+    /// With `cfg.lora_rank` > 0 the policy carries adapters from the start (a fine-tuned run's
+    /// checkpoint loads into it); [`Agent::start_from`] puts a trained policy under them.
     pub fn new(cfg: BcConfig, obs_dim: usize, action_dim: usize, device: &Device) -> Self {
         let actor = DeterministicActor::new(obs_dim, action_dim, &cfg.hidden, device);
-        Self { actor: Trained::with_decay(actor, cfg.lr, cfg.weight_decay), cfg }
+        Self { actor: trained(&cfg, actor), cfg, dims: (obs_dim, action_dim), device: device.clone() }
     }
+}
+
+/// `actor` under a fresh optimizer, with adapters when `cfg` asks for them.
+fn trained(cfg: &BcConfig, actor: DeterministicActor) -> Trained<DeterministicActor> {
+    let actor = match cfg.lora_rank {
+        0 => actor,
+        rank => actor.with_lora(rank, cfg.lora_alpha),
+    };
+    Trained::with_decay(actor, cfg.lr, cfg.weight_decay)
 }
 
 impl Agent for Bc {
@@ -83,5 +105,24 @@ impl Agent for Bc {
 
     fn load(&mut self, dir: &Path) -> Result<(), LearnError> {
         self.actor.load(dir, "actor")
+    }
+
+    fn start_from(&mut self, from: &serde_json::Value, checkpoint: &Path) -> Result<(), LearnError> {
+        let from = BcConfig::deserialize(from).map_err(|e| LearnError::Config(format!("train.init_from: {e}")))?;
+        if from.hidden != self.cfg.hidden {
+            return Err(LearnError::Config(format!(
+                "bc.hidden: {:?} differs from the hidden layers {:?} of the run in train.init_from",
+                self.cfg.hidden, from.hidden
+            )));
+        }
+        // The policy as that run built it (with its own adapters, if any), then merged dense.
+        let (obs_dim, action_dim) = self.dims;
+        let mut policy = DeterministicActor::new(obs_dim, action_dim, &from.hidden, &self.device);
+        if from.lora_rank > 0 {
+            policy = policy.with_lora(from.lora_rank, from.lora_alpha);
+        }
+        let policy = crate::agent::load_module(policy, &checkpoint.join("actor.bpk"))?;
+        self.actor = trained(&self.cfg, policy.merged(&self.device));
+        Ok(())
     }
 }

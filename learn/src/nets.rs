@@ -2,7 +2,7 @@
 //! critics is one batched matmul per layer (`[E, B, in] x [E, in, out]`), and a single network
 //! (an actor, a value function) is the same code with one member.
 
-use burn::module::{Module, Param};
+use burn::module::{LoraAdapter, Module, Param, Reparameterizer};
 use burn::tensor::activation::{relu, softplus};
 use burn::tensor::{Device, Distribution, Int, Tensor};
 
@@ -80,8 +80,10 @@ impl EnsembleLayerNorm {
 }
 
 fn polyak_param(target: &mut Param<Tensor<3>>, online: &Param<Tensor<3>>, tau: f64) {
-    // Targets live on the plain (non-autodiff) device: `inner` drops any graph.
-    let mixed = online.val().inner().mul_scalar(tau) + target.val().inner().mul_scalar(1.0 - tau);
+    // Targets live on the plain (non-autodiff) device: `inner` drops any graph. The old target is
+    // taken out of its parameter first, so that it is the tensor's only owner and scales in place.
+    let old = std::mem::replace(target, Param::initialized(target.id, online.val().inner()));
+    let mixed = old.into_value().inner().mul_scalar(1.0 - tau) + online.val().inner().mul_scalar(tau);
     *target = Param::initialized(target.id, mixed);
 }
 
@@ -306,5 +308,54 @@ impl DeterministicActor {
 
     pub fn polyak(&mut self, online: &DeterministicActor, tau: f64) {
         self.net.polyak(&online.net, tau);
+    }
+
+    /// The same policy with LoRA adapters (Hu et al. 2021; the filtered-BC paper's §3.6) on
+    /// every layer's weight: `W + (alpha / rank)·A·B`, `A` `[in, rank]` ~ U(±1/√in) (PEFT's
+    /// default), `B` `[rank, out]` = 0, so it starts out computing exactly what it computed
+    /// before. Every base weight and bias is frozen: an optimizer moves only `A` and `B`.
+    pub fn with_lora(self, rank: usize, alpha: f64) -> Self {
+        self.apply_reparameterization(MemberLora { rank, alpha })
+    }
+
+    /// A dense copy with any adapters merged into their weights (`W + (alpha / rank)·A·B`),
+    /// every parameter trainable, as [`DeterministicActor::new`] makes it.
+    pub fn merged(&self, device: &Device) -> Self {
+        let dims = |l: &EnsembleLinear| l.weight.dims();
+        let layers = &self.net.layers;
+        let (obs_dim, action_dim) = (dims(&layers[0])[1], dims(&layers[layers.len() - 1])[2]);
+        let hidden: Vec<usize> = layers[..layers.len() - 1].iter().map(|l| dims(l)[2]).collect();
+        let dense = self.clone().materialize().into_record();
+        DeterministicActor::new(obs_dim, action_dim, &hidden, device).load_record(dense)
+    }
+}
+
+/// Attaches LoRA adapters to the `[1, in, out]` weights of single-member [`Mlp`]s (burn's own
+/// `Lora` adapts 2-D weights only) and freezes every other parameter.
+struct MemberLora {
+    rank: usize,
+    alpha: f64,
+}
+
+impl Reparameterizer for MemberLora {
+    type Reparam = LoraAdapter;
+
+    fn reparameterize<const D: usize>(
+        &mut self,
+        path: &str,
+        param: Param<Tensor<D>>,
+    ) -> (Param<Tensor<D>>, Option<LoraAdapter>) {
+        let dims = param.dims();
+        let base = param.set_require_grad(false);
+        if D != 3 || dims[0] != 1 || !path.ends_with("weight") {
+            return (base, None);
+        }
+        let (d_in, d_out, device) = (dims[1], dims[2], base.device());
+        let bound = 1.0 / (d_in as f64).sqrt();
+        let a = Tensor::<2>::random([d_in, self.rank], Distribution::Uniform(-bound, bound), &device);
+        let b = Tensor::<2>::zeros([self.rank, d_out], &device);
+        let adapter =
+            LoraAdapter { a: Param::from_tensor(a), b: Param::from_tensor(b), scale: self.alpha / self.rank as f64 };
+        (base, Some(adapter))
     }
 }

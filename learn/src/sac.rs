@@ -92,8 +92,9 @@ impl SacConfig {
     /// The TD target `r + γ·m·(min_{j∈S} Q̄_j(s', a') − α·log π(a'|s'))`, `[B]`, a constant on the
     /// plain device.
     fn td_target(&self, target: &Critic, backup: &Backup, b: &Batch) -> Tensor<1> {
-        let input =
-            self.critic_input(&b.next_obs.clone().inner(), &b.next_priv_obs.clone().inner(), backup.action.clone());
+        let next_obs = b.next_obs.clone().inner();
+        let next = backup.actor.sample_with(next_obs.clone(), backup.noise.clone());
+        let input = self.critic_input(&next_obs, &b.next_priv_obs.clone().inner(), next.action);
         // Only the chosen target critics are evaluated (RLPD: 2 of 10).
         let q = match &backup.subset {
             Some(subset) => target.select(subset.clone()).q(input),
@@ -101,7 +102,7 @@ impl SacConfig {
         };
         let mut v: Tensor<1> = q.min_dim(0).squeeze_dim(0);
         if self.backup_entropy {
-            v = v - backup.log_prob.clone() * backup.alpha.clone();
+            v = v - next.log_prob * backup.alpha.clone();
         }
         b.reward.clone().inner() + b.mask.clone().inner() * v * self.gamma
     }
@@ -173,9 +174,11 @@ impl SacConfig {
 /// drawn before an update's critic and actor halves run side by side (so that a seeded run
 /// draws the same numbers in the same order whichever half finishes first).
 pub struct Backup {
-    /// a' ~ π(·|s'), `[B, A]`, and log π(a'|s') `[B]`.
-    action: Tensor<2>,
-    log_prob: Tensor<1>,
+    /// The actor of a' ~ π(·|s') as it was before the update's actor step (a copy without
+    /// autodiff), and the standard normal noise of that sample, `[B, A]`: the critic half draws
+    /// a' itself, so that this forward pass runs beside the actor half too.
+    actor: GaussianActor,
+    noise: Tensor<2>,
     alpha: Tensor<1>,
     /// The target critics to take the minimum over (REDQ); `None`: all of them.
     subset: Option<Tensor<1, Int>>,
@@ -272,13 +275,13 @@ impl Sac {
     /// The draws of a TD target on minibatch `b`; `actor` is the current actor without autodiff
     /// (`valid()`), made once per update: critic steps do not change it.
     pub fn backup(&self, actor: &GaussianActor, b: &Batch) -> Backup {
-        let next = actor.sample(b.next_obs.clone().inner());
+        let noise = actor.noise(b.len());
         let (e, k) = (self.cfg.num_qs, self.cfg.num_min_qs);
         let subset = (k < e).then(|| {
-            let device = next.action.device();
+            let device = noise.device();
             Tensor::<1>::random([e], Distribution::Default, &device).argsort(0).narrow(0, 0, k)
         });
-        Backup { action: next.action, log_prob: next.log_prob, alpha: self.temperature.net().alpha(), subset }
+        Backup { actor: actor.clone(), noise, alpha: self.temperature.net().alpha(), subset }
     }
 
     /// The TD target `r + γ·m·(min_{j∈S} Q̄_j(s', a') − α·log π(a'|s'))`, `[B]`, a constant on the

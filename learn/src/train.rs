@@ -58,6 +58,9 @@ pub struct LoopConfig {
     /// Online minibatches are half offline, half online (RLPD, CopRL, LiReN). Unset: on for
     /// every algorithm given a dataset except plain SAC.
     pub mix_offline: Option<bool>,
+    /// Fine-tune the policy of this `wgrl train` run directory (bc or fbc runs, for bc and fbc):
+    /// its latest checkpoint, and its observation-normalization statistics, kept frozen.
+    pub init_from: Option<PathBuf>,
     /// Action chunk length h (Q-chunking, the manipulation paper's Eq. 12): the actor emits h
     /// actions executed open-loop, the critic scores the whole chunk, targets are
     /// Σ_{k<h} γ^k r_{t+k} + γ^h Q̄(s_{t+h}, ·), and chunks crossing an episode end are dropped
@@ -87,6 +90,7 @@ impl Default for LoopConfig {
             dataset_episodes: 100,
             dataset_filter: String::new(),
             mix_offline: None,
+            init_from: None,
             chunk: 1,
         }
     }
@@ -517,6 +521,15 @@ struct Progress {
     normalizer: NormalizerState,
 }
 
+impl Progress {
+    /// What checkpoint directory `ck` records.
+    fn read(ck: &Path) -> Result<Self, LearnError> {
+        let path = ck.join("progress.json");
+        let text = std::fs::read_to_string(&path).map_err(|e| LearnError::file(&path, e))?;
+        serde_json::from_str(&text).map_err(|e| LearnError::file(&path, e))
+    }
+}
+
 /// Hooks the CLI gives a run: a progress line and an interrupt flag.
 pub trait Observer {
     fn progress(&mut self, _phase: &str, _done: u64, _total: u64, _line: &str) {}
@@ -595,9 +608,7 @@ impl Trainer {
         if resume {
             let ck = checkpoint_dir(dir)?;
             agent.load(&ck)?;
-            let path = ck.join("progress.json");
-            let text = std::fs::read_to_string(&path).map_err(|e| LearnError::file(&path, e))?;
-            progress = serde_json::from_str(&text).map_err(|e| LearnError::file(&path, e))?;
+            progress = Progress::read(&ck)?;
             norm = Normalizer::from_state(&progress.normalizer, &devices.plain);
             let path = ck.join("replay.bin");
             if path.exists() {
@@ -608,6 +619,9 @@ impl Trainer {
                     .map_err(|e| LearnError::file(&path, e))?;
                 replay = Some(r);
             }
+        } else if let Some(from) = &cfg.train.init_from {
+            norm = start_from(&cfg, from, agent.as_mut(), &devices)?;
+            progress.normalizer = norm.state();
         }
         let config_path = dir.join("config.json");
         let text = serde_json::to_string_pretty(&cfg).expect("JSON");
@@ -947,6 +961,33 @@ impl Trainer {
     }
 }
 
+/// Puts the policy of the run in `from` (its latest checkpoint) into `agent` and returns that
+/// run's observation normalizer, frozen: fine-tuning keeps the statistics the policy was trained
+/// with (the filtered-BC paper's §3.5 found that recomputing them on its own rollouts hurt).
+fn start_from(
+    cfg: &RunConfig,
+    from: &Path,
+    agent: &mut dyn Agent,
+    devices: &Devices,
+) -> Result<Normalizer, LearnError> {
+    let bad = |why: String| LearnError::Config(format!("train.init_from: {}: {why}", from.display()));
+    let run = read_run_config(from)?;
+    if run.env != cfg.env {
+        return Err(bad(format!("a run on {}, not {}", run.env, cfg.env)));
+    }
+    if !matches!(run.algo, Algo::Bc | Algo::Fbc) {
+        return Err(bad(format!("a {} run; bc and fbc start from bc or fbc runs", run.algo.name())));
+    }
+    if run.train.chunk != cfg.train.chunk {
+        return Err(bad(format!("its train.chunk is {}, this run's {}", run.train.chunk, cfg.train.chunk)));
+    }
+    let ck = checkpoint_dir(from)?;
+    agent.start_from(&run.algo_config, &ck)?;
+    let mut norm = Normalizer::from_state(&Progress::read(&ck)?.normalizer, &devices.plain);
+    norm.frozen = true;
+    Ok(norm)
+}
+
 /// The checkpoint directory of run `dir` (a swap interrupted between its two renames leaves
 /// `checkpoint.old`, which is then the latest complete one).
 pub fn checkpoint_dir(dir: &Path) -> Result<PathBuf, LearnError> {
@@ -989,9 +1030,7 @@ impl CheckpointPolicy {
         let mut agent = make_agent(&cfg, spec, &devices.train)?;
         let ck = checkpoint_dir(dir)?;
         agent.load(&ck)?;
-        let path = ck.join("progress.json");
-        let text = std::fs::read_to_string(&path).map_err(|e| LearnError::file(&path, e))?;
-        let progress: Progress = serde_json::from_str(&text).map_err(|e| LearnError::file(&path, e))?;
+        let progress = Progress::read(&ck)?;
         let norm = Normalizer::from_state(&progress.normalizer, &devices.plain);
         let scale = ActionScale::new(spec, &devices.plain);
         let chunk = cfg.train.chunk;

@@ -425,3 +425,48 @@ fn adamw_decays_weights_decoupled_from_the_gradient() {
     let ok = RunConfig::from_toml("pendulum", Algo::Sac, "cpu", Some("[sac]\nweight_decay = 0.01\n")).unwrap();
     assert_eq!(ok.algo_config["weight_decay"], 0.01);
 }
+
+#[test]
+fn lora_adapters_start_at_the_base_policy_and_train_alone() {
+    use wgrl_learn::agent::Trained;
+    use wgrl_learn::nets::DeterministicActor;
+    let (_turn, d) = device();
+    let d = d.autodiff();
+    let base = DeterministicActor::new(3, 2, &[16, 16], &d);
+    let obs = Tensor::<2>::random([32, 3], burn::tensor::Distribution::Normal(0.0, 1.0), &d);
+    let before = vec_any(base.forward(obs.clone()));
+    let (rank, alpha) = (4, 8.0);
+    let mut tuned = Trained::new(base.clone().with_lora(rank, alpha), 1e-2);
+    // B = 0: the adapted policy computes exactly what its base did.
+    assert_eq!(vec_any(tuned.net().forward(obs.clone())), before);
+    for layer in &tuned.net().net.layers {
+        let [_, i, o] = layer.weight.dims();
+        let lora = layer.weight.adapter().expect("every weight is adapted");
+        assert_eq!((lora.a.dims(), lora.b.dims(), lora.scale), ([i, rank], [rank, o], alpha / rank as f64));
+    }
+    let target = Tensor::<2>::full([32, 2], 0.5, &d);
+    for _ in 0..20 {
+        let loss = (tuned.net().forward(obs.clone()) - target.clone()).square().mean();
+        tuned.step(loss);
+    }
+    let after = vec_any(tuned.net().forward(obs.clone()));
+    assert!(after.iter().zip(&before).any(|(a, b)| (a - b).abs() > 1e-3), "the adapters did not train");
+    for (t, b) in tuned.net().net.layers.iter().zip(&base.net.layers) {
+        // The frozen weights and biases are bit for bit the base's; only A and B moved.
+        assert_eq!(vec_any(t.weight.base()), vec_any(b.weight.val()));
+        assert_eq!(vec_any(t.bias.val()), vec_any(b.bias.val()));
+        // The effective weight is W + (α/r)·A·B.
+        let lora = t.weight.adapter().unwrap();
+        let ab: Tensor<2> = lora.a.val().matmul(lora.b.val()) * (alpha / rank as f64);
+        let want = vec_any(b.weight.val().squeeze_dim::<2>(0) + ab);
+        for (g, w) in vec_any(t.weight.val()).iter().zip(&want) {
+            assert!((g - w).abs() < 1e-6, "{g} vs {w}");
+        }
+    }
+    // Merged into dense weights, the policy acts the same.
+    let merged = tuned.net().merged(&d);
+    assert!(merged.net.layers.iter().all(|l| l.weight.adapter().is_none()));
+    for (m, a) in vec_any(merged.forward(obs)).iter().zip(&after) {
+        assert!((m - a).abs() < 1e-5, "{m} vs {a}");
+    }
+}

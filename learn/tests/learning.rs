@@ -256,3 +256,92 @@ fn online_chunks_are_stored_per_window_and_dropped_across_episode_ends() {
     assert_eq!((s.env_steps, s.updates), (300, 91));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The filtered-BC paper's loop: a BC policy runs, its successful episodes are kept, and the
+/// policy is fine-tuned on them with LoRA adapters under the original normalization statistics.
+#[test]
+fn filtered_bc_fine_tunes_a_trained_policy_with_lora() {
+    use std::sync::atomic::AtomicBool;
+    use wgrl_learn::bc::{Bc, BcConfig};
+    use wgrl_learn::dataset::{self, Actor, Recorder, RunInfo};
+    use wgrl_learn::train::CheckpointPolicy;
+    let _turn = turn();
+    let pre = run_dir("fbc-pretrained");
+    let pretrain = "[train]\nenv_steps = 0\noffline_updates = 400\neval_every = 400\neval_episodes = 10\n\
+                    normalize_obs = true\ndataset_policy = \"expert\"\ndataset_noise = 0.3\ndataset_episodes = 20\n\
+                    [bc]\nhidden = [32, 32]\nbatch_size = 64\nlr = 1e-3\n";
+    let cfg = RunConfig::from_toml("nav", Algo::Bc, "cpu", Some(pretrain)).unwrap();
+    Trainer::new(cfg, &pre, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
+
+    // Its own rollouts, recorded as `wgrl collect --policy checkpoint:DIR` records them.
+    let rollouts = pre.join("rollouts.mcap");
+    let policy = CheckpointPolicy::load(&pre, Backend::Cpu, 5).unwrap();
+    let mut env = wgrl_envs::make("nav", 16, 5, Backend::Cpu).unwrap();
+    let info = RunInfo::new(env.spec(), 5, "checkpoint", 0.0);
+    let mut rec = Recorder::create(&rollouts, info, &serde_json::json!({})).unwrap();
+    let act = |obs: &[f32]| policy.act(obs, 16);
+    dataset::collect(env.as_mut(), Actor::Host(&act), None, false, 48, &mut rec, &AtomicBool::new(false)).unwrap();
+    rec.finish().unwrap();
+    let kept = dataset::read(&rollouts).unwrap().episodes.iter().filter(|e| e.succeeded()).count();
+    assert!(kept > 0, "the pretrained policy never succeeded");
+
+    let tuned = run_dir("fbc-lora");
+    let fine_tune = format!(
+        "[train]\nenv_steps = 0\noffline_updates = 200\neval_every = 200\neval_episodes = 10\n\
+         dataset = {rollouts:?}\ndataset_filter = \"success\"\ninit_from = {pre:?}\n\
+         [fbc]\nhidden = [32, 32]\nbatch_size = 64\nlr = 1e-3\nlora_rank = 4\nlora_alpha = 8.0\n"
+    );
+    let cfg = RunConfig::from_toml("nav", Algo::Fbc, "cpu", Some(&fine_tune)).unwrap();
+    let s = Trainer::new(cfg.clone(), &tuned, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
+    eprintln!("FBC + LoRA on {kept} successful nav episodes: {s:?}");
+    assert!(s.eval_success_rate.is_finite());
+
+    // The normalization statistics are the pretrained run's, frozen (normalize_obs is off here).
+    let progress = |dir: &std::path::Path| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(dir.join("checkpoint/progress.json")).unwrap()).unwrap()
+    };
+    let (a, b) = (progress(&pre)["normalizer"].clone(), progress(&tuned)["normalizer"].clone());
+    assert_eq!((&a["mean"], &a["var"], &a["enabled"]), (&b["mean"], &b["var"], &b["enabled"]));
+    assert_eq!(b["frozen"], true);
+
+    // Under the adapters the weights are the pretrained ones, bit for bit; the adapters moved.
+    let spec = wgrl_envs::spec("nav").unwrap();
+    let d = burn::tensor::Device::flex().autodiff();
+    let load = |dir: &std::path::Path, lora_rank| {
+        let cfg = BcConfig { hidden: vec![32, 32], lora_rank, lora_alpha: 8.0, ..BcConfig::default() };
+        let mut bc = Bc::new(cfg, spec.obs_dim(), spec.action_dim(), &d);
+        wgrl_learn::agent::Agent::load(&mut bc, &dir.join("checkpoint")).unwrap();
+        bc
+    };
+    let (before, after) = (load(&pre, 0), load(&tuned, 4));
+    let values = |t: burn::tensor::Tensor<3>| t.into_data().try_into_vec::<f32>().unwrap();
+    for (p, t) in before.actor.net().net.layers.iter().zip(&after.actor.net().net.layers) {
+        assert_eq!(values(p.weight.val()), values(t.weight.base()));
+        assert_eq!(values(p.bias.val()), values(t.bias.val()));
+        let lora = t.weight.adapter().expect("adapted");
+        assert!(lora.b.val().abs().max().into_scalar::<f32>() > 0.0, "B never moved");
+    }
+    // The fine-tuned run acts (and evaluates) from its own checkpoint.
+    CheckpointPolicy::load(&tuned, Backend::Cpu, 0).unwrap();
+
+    // A run on another env, or of another learner, cannot start from it.
+    let bad = run_dir("fbc-bad");
+    let on_pendulum = RunConfig::from_toml("pendulum", Algo::Fbc, "cpu", Some(&fine_tune)).unwrap();
+    let err = Trainer::new(on_pendulum, &bad, Backend::Cpu, false).err().unwrap().to_string();
+    assert!(err.contains("train.init_from") && err.contains("a run on nav, not pendulum"), "{err}");
+    let sac = RunConfig::from_toml(
+        "nav",
+        Algo::Sac,
+        "cpu",
+        Some(
+            &fine_tune
+                .replace("[fbc]\nhidden = [32, 32]\nbatch_size = 64\nlr = 1e-3\nlora_rank = 4\nlora_alpha = 8.0\n", ""),
+        ),
+    )
+    .unwrap();
+    let err = Trainer::new(sac, &bad, Backend::Cpu, false).err().unwrap().to_string();
+    assert!(err.contains("train.init_from: only bc and fbc"), "{err}");
+    for dir in [pre, tuned, bad] {
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
