@@ -19,7 +19,8 @@ pub struct Args {
     /// expert, random, zero, or checkpoint:DIR (a `wgrl train` run's policy).
     #[arg(long, default_value = "expert")]
     policy: String,
-    /// Gaussian action noise of the expert (a fraction of the action range).
+    /// Gaussian action noise of the expert or a checkpoint policy, times half of each action's
+    /// range.
     #[arg(long, default_value_t = 0.0)]
     noise: f32,
     #[arg(long, default_value_t = 100)]

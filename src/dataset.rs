@@ -101,7 +101,8 @@ pub fn run(command: Command) -> Result<()> {
                     s["episodes"],
                     s["env"].as_str().unwrap_or(""),
                     s["policy"].as_str().unwrap_or(""),
-                    s["noise"],
+                    // The noise is an f32: printed as one, not as its f64 widening.
+                    s["noise"].as_f64().unwrap_or(0.0) as f32,
                     s["steps"],
                     s["success_rate"].as_f64().unwrap_or(0.0),
                     r["mean"].as_f64().unwrap_or(0.0),

@@ -8,11 +8,17 @@ use wgrl_learn::train::CheckpointPolicy;
 
 pub enum PolicyArg {
     Runtime(Policy),
-    Checkpoint(Box<CheckpointPolicy>),
+    /// A trained run's deterministic policy, with Gaussian action `noise` added.
+    Checkpoint {
+        policy: Box<CheckpointPolicy>,
+        noise: f32,
+        seed: u32,
+    },
 }
 
 impl PolicyArg {
-    /// `noise` applies to the expert; a checkpoint must come from a run on `env`.
+    /// `noise` applies to the expert and to checkpoints (random and zero take none); a
+    /// checkpoint must come from a run on `env`.
     pub fn parse(text: &str, noise: f32, env: &str, backend: Backend, seed: u32) -> Result<Self> {
         if let Some(dir) = text.strip_prefix("checkpoint:") {
             let p = CheckpointPolicy::load(std::path::Path::new(dir), backend, seed)
@@ -20,11 +26,13 @@ impl PolicyArg {
             if p.env != env {
                 bail!("--policy {text}: the run trained on {}, not {env}", p.env);
             }
-            return Ok(Self::Checkpoint(Box::new(p)));
+            return Ok(Self::Checkpoint { policy: Box::new(p), noise, seed });
         }
         let mut policy: Policy = text.parse()?;
-        if let Policy::Expert { noise: n } = &mut policy {
-            *n = noise;
+        match &mut policy {
+            Policy::Expert { noise: n } => *n = noise,
+            _ if noise != 0.0 => bail!("--noise {noise}: the {text} policy takes no noise"),
+            _ => {}
         }
         Ok(Self::Runtime(policy))
     }
@@ -33,8 +41,12 @@ impl PolicyArg {
     pub fn with<R>(&self, n: usize, f: impl FnOnce(Actor<'_>) -> R) -> R {
         match self {
             Self::Runtime(p) => f(Actor::Runtime(*p)),
-            Self::Checkpoint(p) => {
-                let act = |obs: &[f32]| p.act(obs, n);
+            Self::Checkpoint { policy, noise, seed } => {
+                let step = std::cell::Cell::new(0u32);
+                let act = |obs: &[f32]| {
+                    step.set(step.get() + 1);
+                    policy.act_noisy(obs, n, *noise, *seed, step.get())
+                };
                 f(Actor::Host(&act))
             }
         }

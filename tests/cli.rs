@@ -328,6 +328,18 @@ fn train_eval_and_resume() {
     assert_eq!((d.episodes.len(), d.info.policy.as_str()), (2, policy.as_str()));
     let o = collect(&tmp("wrong-env.mcap"), "nav", &policy, 1, 1, &[]);
     assert!(stderr(&o).contains("the run trained on pendulum, not nav"), "{}", stderr(&o));
+    // --noise perturbs a checkpoint policy's actions (within the bounds), repeatably per seed.
+    let noisy = |name: &str| {
+        let path = tmp(name);
+        let o = collect(&path, "pendulum", &policy, 2, 2, &["--noise", "0.5"]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        wgrl_learn::dataset::read(&path).unwrap().episodes
+    };
+    let (a, b) = (noisy("noisy-a.mcap"), noisy("noisy-b.mcap"));
+    assert_eq!(a[0].actions, b[0].actions);
+    assert_ne!(a[0].actions, d.episodes[0].actions);
+    assert!(a.iter().flat_map(|e| &e.actions).all(|x| (-2.0..=2.0).contains(x)));
+    fails_with(&collect(&tmp("noisy-random.mcap"), "pendulum", "random", 1, 1, &["--noise", "0.5"]), "takes no noise");
     if wgrl_engine::GpuContext::get().is_ok() {
         let gif = tmp("checkpoint.gif");
         let o = wgrl(&[

@@ -1046,6 +1046,24 @@ impl CheckpointPolicy {
         let a = self.scale.apply(plan.narrow(1, 0, self.action_dim));
         a.into_data().try_into_vec::<f32>().expect("f32 actions")
     }
+
+    /// [`CheckpointPolicy::act`] with Gaussian exploration noise of `noise` × half of each
+    /// action's range added, clipped to the bounds (as `--noise` perturbs the scripted experts).
+    /// The draws come from the counter-based generator keyed by `seed`, the env and `step`, so a
+    /// seeded collection repeats.
+    pub fn act_noisy(&self, obs: &[f32], n: usize, noise: f32, seed: u32, step: u32) -> Vec<f32> {
+        let mut a = self.act(obs, n);
+        if noise > 0.0 {
+            let bounds = wgrl_envs::spec(&self.env).expect("a trained run's env").actions;
+            for (env, row) in a.chunks_exact_mut(self.action_dim).enumerate() {
+                let mut draws = wgrl_engine::rng::Draws::new(seed, wgrl_engine::rng::STREAM_POLICY, env as u32, step);
+                for (x, b) in row.iter_mut().zip(bounds) {
+                    *x = (*x + noise * 0.5 * (b.high - b.low) * draws.normal()).clamp(b.low, b.high);
+                }
+            }
+        }
+        a
+    }
 }
 
 /// Evaluates a run directory's checkpoint (`wgrl eval`).

@@ -470,3 +470,19 @@ fn lora_adapters_start_at_the_base_policy_and_train_alone() {
         assert!((m - a).abs() < 1e-5, "{m} vs {a}");
     }
 }
+
+#[test]
+fn every_shipped_config_parses() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+    let mut seen = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        let name = path.file_stem().unwrap().to_str().unwrap().to_string();
+        // Files are named <algo>-<what>.toml.
+        let algo: Algo = name.split('-').next().unwrap().parse().unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        RunConfig::from_toml("pendulum", algo, "cpu", Some(&text)).unwrap_or_else(|e| panic!("{name}: {e}"));
+        seen += 1;
+    }
+    assert!(seen >= 7, "{seen} configs in {}", dir.display());
+}

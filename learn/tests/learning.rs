@@ -273,13 +273,18 @@ fn filtered_bc_fine_tunes_a_trained_policy_with_lora() {
     let cfg = RunConfig::from_toml("nav", Algo::Bc, "cpu", Some(pretrain)).unwrap();
     Trainer::new(cfg, &pre, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
 
-    // Its own rollouts, recorded as `wgrl collect --policy checkpoint:DIR` records them.
+    // Its own rollouts, recorded as `wgrl collect --policy checkpoint:DIR --noise 0.3` records them.
     let rollouts = pre.join("rollouts.mcap");
     let policy = CheckpointPolicy::load(&pre, Backend::Cpu, 5).unwrap();
     let mut env = wgrl_envs::make("nav", 16, 5, Backend::Cpu).unwrap();
     let info = RunInfo::new(env.spec(), 5, "checkpoint", 0.0);
     let mut rec = Recorder::create(&rollouts, info, &serde_json::json!({})).unwrap();
-    let act = |obs: &[f32]| policy.act(obs, 16);
+    // With exploration noise, as `--noise 0.3`: a deterministic policy's own actions teach it nothing.
+    let step = std::cell::Cell::new(0);
+    let act = |obs: &[f32]| {
+        step.set(step.get() + 1);
+        policy.act_noisy(obs, 16, 0.3, 5, step.get())
+    };
     dataset::collect(env.as_mut(), Actor::Host(&act), None, false, 48, &mut rec, &AtomicBool::new(false)).unwrap();
     rec.finish().unwrap();
     let kept = dataset::read(&rollouts).unwrap().episodes.iter().filter(|e| e.succeeded()).count();
