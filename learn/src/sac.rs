@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 use crate::agent::{side_by_side, Agent, LearnError, Trained, UpdateStats};
 use crate::algo::AlgoConfig;
 use crate::losses::ensemble_mse;
-use crate::nets::{Critic, GaussianActor};
+use crate::nets::{ActionSample, Critic, GaussianActor};
 use crate::replay::Batch;
 
 /// Every field has a default (SB3 / jaxrl, rl-algorithms.md §1); unknown keys are errors
@@ -90,11 +90,9 @@ impl SacConfig {
     }
 
     /// The TD target `r + γ·m·(min_{j∈S} Q̄_j(s', a') − α·log π(a'|s'))`, `[B]`, a constant on the
-    /// plain device.
-    fn td_target(&self, target: &Critic, backup: &Backup, b: &Batch) -> Tensor<1> {
-        let next_obs = b.next_obs.clone().inner();
-        let next = backup.actor.sample_with(next_obs.clone(), backup.noise.clone());
-        let input = self.critic_input(&next_obs, &b.next_priv_obs.clone().inner(), next.action);
+    /// plain device, for `next` = a' ~ π(·|s') ([`Backup::next_action`]).
+    fn td_target(&self, target: &Critic, next: ActionSample, backup: &Backup, b: &Batch) -> Tensor<1> {
+        let input = self.critic_input(&b.next_obs.clone().inner(), &b.next_priv_obs.clone().inner(), next.action);
         // Only the chosen target critics are evaluated (RLPD: 2 of 10).
         let q = match &backup.subset {
             Some(subset) => target.select(subset.clone()).q(input),
@@ -108,17 +106,19 @@ impl SacConfig {
     }
 
     /// One critic step towards the TD target on minibatch `b`, then the Polyak average of the
-    /// targets; logs the loss and mean Q when `stats` is given.
+    /// targets; logs the loss and mean Q when `stats` is given. `next` gives a' ~ π(·|s'), asked
+    /// for only after the critic's own forward pass (the split update computes it on the other
+    /// thread meanwhile).
     fn critic_update(
         &self,
         critic: &mut Trained<Critic>,
         target: &mut Critic,
-        backup: &Backup,
+        (backup, next): (&Backup, impl FnOnce() -> ActionSample),
         b: &Batch,
         stats: Option<&mut UpdateStats>,
     ) {
-        let y = self.td_target(target, backup, b).autodiff();
         let q = critic.net().q(self.critic_input(&b.obs, &b.priv_obs, b.action.clone()));
+        let y = self.td_target(target, next(), backup, b).autodiff();
         let loss = ensemble_mse(q.clone(), y);
         if let Some(stats) = stats {
             stats.push(("critic_loss", loss.clone().inner()));
@@ -175,13 +175,20 @@ impl SacConfig {
 /// draws the same numbers in the same order whichever half finishes first).
 pub struct Backup {
     /// The actor of a' ~ π(·|s') as it was before the update's actor step (a copy without
-    /// autodiff), and the standard normal noise of that sample, `[B, A]`: the critic half draws
-    /// a' itself, so that this forward pass runs beside the actor half too.
+    /// autodiff), and the standard normal noise of that sample, `[B, A]`: a' itself is computed
+    /// inside the update's halves ([`Backup::next_action`]).
     actor: GaussianActor,
     noise: Tensor<2>,
     alpha: Tensor<1>,
     /// The target critics to take the minimum over (REDQ); `None`: all of them.
     subset: Option<Tensor<1, Int>>,
+}
+
+impl Backup {
+    /// a' ~ π(·|s') and log π(a'|s') on minibatch `b`, from the drawn noise.
+    fn next_action(&self, b: &Batch) -> ActionSample {
+        self.actor.sample_with(b.next_obs.clone().inner(), self.noise.clone())
+    }
 }
 
 impl AlgoConfig for SacConfig {
@@ -287,7 +294,8 @@ impl Sac {
     /// The TD target `r + γ·m·(min_{j∈S} Q̄_j(s', a') − α·log π(a'|s'))`, `[B]`, a constant on the
     /// plain device (S: a random subset of `num_min_qs` target critics).
     pub fn td_target(&self, actor: &GaussianActor, b: &Batch) -> Tensor<1> {
-        self.cfg.td_target(&self.target, &self.backup(actor, b), b)
+        let backup = self.backup(actor, b);
+        self.cfg.td_target(&self.target, backup.next_action(b), &backup, b)
     }
 
     /// One critic step on `loss`, then Polyak-average the targets.
@@ -330,7 +338,8 @@ impl Sac {
         for k in 0..utd - 1 {
             let b = batch.rows(k * bs, bs);
             let backup = self.backup(&actor, &b);
-            self.cfg.critic_update(&mut self.critic, &mut self.target, &backup, &b, None);
+            let next = || backup.next_action(&b);
+            self.cfg.critic_update(&mut self.critic, &mut self.target, (&backup, next), &b, None);
         }
         let b = batch.rows((utd - 1) * bs, bs);
         let backup = self.backup(&actor, &b);
@@ -338,10 +347,23 @@ impl Sac {
         let scorer = self.critic.net().clone().no_grad();
         let Sac { cfg, actor, critic, target, temperature, target_entropy, split } = self;
         let (mut critic_stats, mut actor_stats) = (UpdateStats::new(), UpdateStats::new());
+        // Split, the actor half computes a' first and hands it over while the critic half runs
+        // its own forward pass: the critic half is the longer one.
+        let (send, receive) = std::sync::mpsc::sync_channel(1);
+        let hand_over = || send.send(backup.next_action(&b)).expect("the critic half waits for a'");
+        if !*split {
+            hand_over();
+        }
+        let next = move || receive.recv().expect("the actor half sends a'");
         side_by_side(
             *split,
-            || cfg.critic_update(critic, target, &backup, &b, Some(&mut critic_stats)),
-            || actor_stats = cfg.actor_update(actor, temperature, *target_entropy, &scorer, &b, noise),
+            || cfg.critic_update(critic, target, (&backup, next), &b, Some(&mut critic_stats)),
+            || {
+                if *split {
+                    hand_over();
+                }
+                actor_stats = cfg.actor_update(actor, temperature, *target_entropy, &scorer, &b, noise)
+            },
         );
         critic_stats.extend(actor_stats);
         critic_stats
