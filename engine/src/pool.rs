@@ -153,7 +153,13 @@ fn work(sh: &Shared) {
         while sh.generation.load(Ordering::Acquire) == seen {
             spins = spins.wrapping_add(1);
             std::hint::spin_loop();
-            if spins.is_multiple_of(64) && idle.elapsed() > SPIN {
+            if !spins.is_multiple_of(64) {
+                continue;
+            }
+            // Hand the core to any other runnable thread (a recorder writing what the last step
+            // produced); with none, this returns at once and the spin goes on.
+            std::thread::yield_now();
+            if idle.elapsed() > SPIN {
                 let mut g = sh.sleep.lock().unwrap();
                 while sh.generation.load(Ordering::Acquire) == seen {
                     g = sh.wake.wait(g).unwrap();
