@@ -971,7 +971,8 @@ fn start_from(
     devices: &Devices,
 ) -> Result<Normalizer, LearnError> {
     let bad = |why: String| LearnError::Config(format!("train.init_from: {}: {why}", from.display()));
-    let run = read_run_config(from)?;
+    let named = |e: LearnError| LearnError::Config(format!("train.init_from: {e}"));
+    let run = read_run_config(from).map_err(named)?;
     if run.env != cfg.env {
         return Err(bad(format!("a run on {}, not {}", run.env, cfg.env)));
     }
@@ -981,9 +982,9 @@ fn start_from(
     if run.train.chunk != cfg.train.chunk {
         return Err(bad(format!("its train.chunk is {}, this run's {}", run.train.chunk, cfg.train.chunk)));
     }
-    let ck = checkpoint_dir(from)?;
+    let ck = checkpoint_dir(from).map_err(named)?;
     agent.start_from(&run.algo_config, &ck)?;
-    let mut norm = Normalizer::from_state(&Progress::read(&ck)?.normalizer, &devices.plain);
+    let mut norm = Normalizer::from_state(&Progress::read(&ck).map_err(named)?.normalizer, &devices.plain);
     norm.frozen = true;
     Ok(norm)
 }

@@ -331,6 +331,10 @@ fn filtered_bc_fine_tunes_a_trained_policy_with_lora() {
 
     // A run on another env, or of another learner, cannot start from it.
     let bad = run_dir("fbc-bad");
+    let nowhere =
+        RunConfig::from_toml("nav", Algo::Fbc, "cpu", Some(&fine_tune.replace("fbc-pretrained", "fbc-none"))).unwrap();
+    let err = Trainer::new(nowhere, &bad, Backend::Cpu, false).err().unwrap().to_string();
+    assert!(err.contains("train.init_from: ") && err.contains("config.json"), "{err}");
     let on_pendulum = RunConfig::from_toml("pendulum", Algo::Fbc, "cpu", Some(&fine_tune)).unwrap();
     let err = Trainer::new(on_pendulum, &bad, Backend::Cpu, false).err().unwrap().to_string();
     assert!(err.contains("train.init_from") && err.contains("a run on nav, not pendulum"), "{err}");
