@@ -34,12 +34,12 @@ pub fn on_cpu(device: &Device) -> bool {
 }
 
 /// Runs `a` and `b` at once when `split` (`a` on the learners' second CPU thread, `b` on this
-/// one), else one after the other. Each half must draw no random numbers: the device's generator
-/// is shared, and the order of draws would depend on timing.
+/// one), else `b` then `a` (so `a` may wait for something `b` hands it). Each half must draw no
+/// random numbers: the device's generator is shared, and the order of draws would depend on timing.
 pub fn side_by_side(split: bool, a: impl FnOnce() + Send, b: impl FnOnce()) {
     if !split {
-        a();
         b();
+        a();
         return;
     }
     static HELPER: std::sync::OnceLock<rayon::ThreadPool> = std::sync::OnceLock::new();

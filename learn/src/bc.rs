@@ -59,8 +59,6 @@ impl AlgoConfig for BcConfig {
 pub struct Bc {
     pub cfg: BcConfig,
     pub actor: Trained<DeterministicActor>,
-    dims: (usize, usize),
-    device: Device,
 }
 
 impl Bc {
@@ -68,7 +66,7 @@ impl Bc {
     /// checkpoint loads into it); [`Agent::start_from`] puts a trained policy under them.
     pub fn new(cfg: BcConfig, obs_dim: usize, action_dim: usize, device: &Device) -> Self {
         let actor = DeterministicActor::new(obs_dim, action_dim, &cfg.hidden, device);
-        Self { actor: trained(&cfg, actor), cfg, dims: (obs_dim, action_dim), device: device.clone() }
+        Self { actor: trained(&cfg, actor), cfg }
     }
 }
 
@@ -116,13 +114,12 @@ impl Agent for Bc {
             )));
         }
         // The policy as that run built it (with its own adapters, if any), then merged dense.
-        let (obs_dim, action_dim) = self.dims;
-        let mut policy = DeterministicActor::new(obs_dim, action_dim, &from.hidden, &self.device);
+        let mut policy = self.actor.net().untrained_copy();
         if from.lora_rank > 0 {
             policy = policy.with_lora(from.lora_rank, from.lora_alpha);
         }
         let policy = crate::agent::load_module(policy, &checkpoint.join("actor.bpk"))?;
-        self.actor = trained(&self.cfg, policy.merged(&self.device));
+        self.actor = trained(&self.cfg, policy.merged());
         Ok(())
     }
 }

@@ -208,6 +208,7 @@ pub struct GaussianActor {
 }
 
 /// A sample of a [`GaussianActor`]: actions in `[-1, 1]` and their log-density `[B]`.
+#[derive(Clone)]
 pub struct ActionSample {
     pub action: Tensor<2>,
     pub log_prob: Tensor<1>,
@@ -318,15 +319,19 @@ impl DeterministicActor {
         self.apply_reparameterization(MemberLora { rank, alpha })
     }
 
-    /// A dense copy with any adapters merged into their weights (`W + (alpha / rank)·A·B`),
-    /// every parameter trainable, as [`DeterministicActor::new`] makes it.
-    pub fn merged(&self, device: &Device) -> Self {
+    /// A freshly initialised actor of the same shape on the same device, without adapters.
+    pub fn untrained_copy(&self) -> Self {
         let dims = |l: &EnsembleLinear| l.weight.dims();
         let layers = &self.net.layers;
         let (obs_dim, action_dim) = (dims(&layers[0])[1], dims(&layers[layers.len() - 1])[2]);
         let hidden: Vec<usize> = layers[..layers.len() - 1].iter().map(|l| dims(l)[2]).collect();
-        let dense = self.clone().materialize().into_record();
-        DeterministicActor::new(obs_dim, action_dim, &hidden, device).load_record(dense)
+        DeterministicActor::new(obs_dim, action_dim, &hidden, &layers[0].weight.device())
+    }
+
+    /// A dense copy with any adapters merged into their weights (`W + (alpha / rank)·A·B`),
+    /// every parameter trainable, as [`DeterministicActor::new`] makes it.
+    pub fn merged(&self) -> Self {
+        self.untrained_copy().load_record(self.clone().materialize().into_record())
     }
 }
 

@@ -347,21 +347,18 @@ impl Sac {
         let scorer = self.critic.net().clone().no_grad();
         let Sac { cfg, actor, critic, target, temperature, target_entropy, split } = self;
         let (mut critic_stats, mut actor_stats) = (UpdateStats::new(), UpdateStats::new());
-        // Split, the actor half computes a' first and hands it over while the critic half runs
-        // its own forward pass: the critic half is the longer one.
-        let (send, receive) = std::sync::mpsc::sync_channel(1);
-        let hand_over = || send.send(backup.next_action(&b)).expect("the critic half waits for a'");
-        if !*split {
-            hand_over();
-        }
-        let next = move || receive.recv().expect("the actor half sends a'");
+        // The actor half computes a' first and hands it over while the critic half runs its own
+        // forward pass: the critic half is the longer one.
+        let next_action = std::sync::OnceLock::<ActionSample>::new();
         side_by_side(
             *split,
-            || cfg.critic_update(critic, target, (&backup, next), &b, Some(&mut critic_stats)),
             || {
-                if *split {
-                    hand_over();
-                }
+                let next = || next_action.wait().clone();
+                cfg.critic_update(critic, target, (&backup, next), &b, Some(&mut critic_stats))
+            },
+            || {
+                // The cell is fresh, so this set always succeeds.
+                let _ = next_action.set(backup.next_action(&b));
                 actor_stats = cfg.actor_update(actor, temperature, *target_entropy, &scorer, &b, noise)
             },
         );

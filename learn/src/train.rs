@@ -1020,7 +1020,8 @@ pub struct CheckpointPolicy {
     devices: Devices,
     /// The run's action chunk length (`train.chunk`).
     pub chunk: usize,
-    action_dim: usize,
+    /// The env's action bounds (one per action).
+    bounds: &'static [wgrl_engine::ActionBound],
 }
 
 impl CheckpointPolicy {
@@ -1035,7 +1036,7 @@ impl CheckpointPolicy {
         let norm = Normalizer::from_state(&progress.normalizer, &devices.plain);
         let scale = ActionScale::new(spec, &devices.plain);
         let chunk = cfg.train.chunk;
-        Ok(Self { env: cfg.env, agent, norm, scale, devices, chunk, action_dim: spec.action_dim() })
+        Ok(Self { env: cfg.env, agent, norm, scale, devices, chunk, bounds: spec.actions })
     }
 
     /// Actions in env units, `[n, action_dim]` row-major, for observations `[n, obs_dim]`. A
@@ -1044,7 +1045,7 @@ impl CheckpointPolicy {
     pub fn act(&self, obs: &[f32], n: usize) -> Vec<f32> {
         let o = Tensor::<2>::from_data(TensorData::new(obs.to_vec(), [n, obs.len() / n.max(1)]), &self.devices.plain);
         let plan = self.agent.act(self.norm.apply(o), true);
-        let a = self.scale.apply(plan.narrow(1, 0, self.action_dim));
+        let a = self.scale.apply(plan.narrow(1, 0, self.bounds.len()));
         a.into_data().try_into_vec::<f32>().expect("f32 actions")
     }
 
@@ -1055,10 +1056,9 @@ impl CheckpointPolicy {
     pub fn act_noisy(&self, obs: &[f32], n: usize, noise: f32, seed: u32, step: u32) -> Vec<f32> {
         let mut a = self.act(obs, n);
         if noise > 0.0 {
-            let bounds = wgrl_envs::spec(&self.env).expect("a trained run's env").actions;
-            for (env, row) in a.chunks_exact_mut(self.action_dim).enumerate() {
+            for (env, row) in a.chunks_exact_mut(self.bounds.len()).enumerate() {
                 let mut draws = wgrl_engine::rng::Draws::new(seed, wgrl_engine::rng::STREAM_POLICY, env as u32, step);
-                for (x, b) in row.iter_mut().zip(bounds) {
+                for (x, b) in row.iter_mut().zip(self.bounds) {
                     *x = (*x + noise * 0.5 * (b.high - b.low) * draws.normal()).clamp(b.low, b.high);
                 }
             }

@@ -464,7 +464,7 @@ fn lora_adapters_start_at_the_base_policy_and_train_alone() {
         }
     }
     // Merged into dense weights, the policy acts the same.
-    let merged = tuned.net().merged(&d);
+    let merged = tuned.net().merged();
     assert!(merged.net.layers.iter().all(|l| l.weight.adapter().is_none()));
     for (m, a) in vec_any(merged.forward(obs)).iter().zip(&after) {
         assert!((m - a).abs() < 1e-5, "{m} vs {a}");
