@@ -156,7 +156,7 @@ fn every_message_validates_against_its_schema() {
 
 #[test]
 fn a_truncated_file_keeps_its_complete_episodes() {
-    // Random nav episodes run to the time limit: several 1 MiB chunks of messages.
+    // Random nav episodes run to the time limit: more than one 4 MiB chunk of messages.
     let path = record("nav", "whole.mcap", 16, 48, Policy::Random);
     let whole = read(&path).unwrap();
     let bytes = std::fs::read(&path).unwrap();

@@ -507,8 +507,9 @@ impl RunInfo {
 /// when finished; a run that dies leaves the `.partial` file, readable up to the damage.
 pub struct Recorder {
     tx: Option<mpsc::SyncSender<Batch>>,
-    /// Written episodes, handed back so that [`collect`] refills their buffers instead of
-    /// allocating (and page-faulting in) fresh ones for every episode.
+    /// Written episodes of [`collect`]'s batches, handed back so that it refills their buffers
+    /// instead of allocating (and page-faulting in) fresh ones for every episode. Unbounded, as
+    /// the collector takes one back for each episode it hands over.
     spares: mpsc::Receiver<Episode>,
     thread: Option<JoinHandle<Result<u64, DatasetError>>>,
     path: PathBuf,
@@ -523,7 +524,10 @@ impl Recorder {
         let mcap_err = |e: mcap::McapError| DatasetError::Mcap { path: partial.clone(), message: e.to_string() };
         let mut w = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
-            .chunk_size(Some(1 << 20))
+            // 4 MiB chunks: zstd's workers (one per core) compress a chunk's first half while the
+            // writer fills its second, so the last episodes' chunks, written after the simulation
+            // ended, take both cores (a 1 MiB chunk is a single zstd job).
+            .chunk_size(Some(4 << 20))
             // zstd level 1: most of the ratio of the default level at half the CPU, which the
             // simulation needs more.
             .compression_level(1)
@@ -547,8 +551,7 @@ impl Recorder {
         .map_err(mcap_err)?;
         // A bounded queue: if the writer falls behind, the simulation waits rather than memory grows.
         let (tx, rx) = mpsc::sync_channel::<Batch>(256);
-        // Bounded too: episodes nobody takes back are freed.
-        let (spare_tx, spares) = mpsc::sync_channel::<Episode>(256);
+        let (spare_tx, spares) = mpsc::channel::<Episode>();
         let final_path = path.to_path_buf();
         let thread = std::thread::Builder::new()
             .name("wgrl-recorder".into())
@@ -564,22 +567,22 @@ impl Recorder {
 
     /// Queues complete episodes of the recorder's run for writing.
     pub fn write(&mut self, episodes: Vec<Episode>) -> Result<(), DatasetError> {
-        self.send(None, episodes)
+        self.send(Batch { source: None, episodes, recycle: false })
     }
 
     /// Queues complete episodes of another run of the same env (a merged dataset): they go to a
     /// step channel of their own whose metadata is `source`, so each episode keeps its policy,
     /// noise and seed.
     pub fn write_from(&mut self, source: &RunInfo, episodes: Vec<Episode>) -> Result<(), DatasetError> {
-        self.send(Some(source.clone()), episodes)
+        self.send(Batch { source: Some(source.clone()), episodes, recycle: false })
     }
 
-    fn send(&mut self, source: Option<RunInfo>, episodes: Vec<Episode>) -> Result<(), DatasetError> {
-        if episodes.is_empty() {
+    fn send(&mut self, batch: Batch) -> Result<(), DatasetError> {
+        if batch.episodes.is_empty() {
             return Ok(());
         }
         let tx = self.tx.as_ref().expect("recorder is open");
-        if tx.send((source, episodes)).is_err() {
+        if tx.send(batch).is_err() {
             // The writer stopped: its error says why.
             return Err(self.join().err().unwrap_or_else(|| DatasetError::Format {
                 path: self.path.clone(),
@@ -612,14 +615,20 @@ impl Drop for Recorder {
     }
 }
 
-/// Episodes for the writer thread, with the run they come from (`None`: the recorder's own).
-type Batch = (Option<RunInfo>, Vec<Episode>);
+/// Episodes for the writer thread.
+struct Batch {
+    /// The run they come from (`None`: the recorder's own).
+    source: Option<RunInfo>,
+    episodes: Vec<Episode>,
+    /// Hand the episodes back once written ([`Recorder::spare`]).
+    recycle: bool,
+}
 
 #[allow(clippy::too_many_arguments)]
 fn write_all(
     mut w: mcap::Writer<BufWriter<std::fs::File>>,
     rx: mpsc::Receiver<Batch>,
-    spares: mpsc::SyncSender<Episode>,
+    spares: mpsc::Sender<Episode>,
     info: RunInfo,
     step: u16,
     episode: u16,
@@ -645,7 +654,7 @@ fn write_all(
         *sequence = sequence.wrapping_add(1);
         w.write_to_known_channel(&header, buf).map_err(mcap_err)
     };
-    for (source, batch) in rx {
+    for Batch { source, episodes: batch, recycle } in rx {
         let k = match source {
             None => 0,
             // Every step channel of a file has the file's encoding.
@@ -755,7 +764,10 @@ fn write_all(
             let time = ((ep.start_step + n as u64) as f64 * ns_per_step) as u64;
             put(&mut w, episode, &mut sequence, time, &buf)?;
             summaries.push((k, ep.env_index, ep.index, n, ep.ret(), ep.succeeded()));
-            let _ = spares.try_send(ep);
+            if recycle {
+                // The collector may have stopped taking them back.
+                let _ = spares.send(ep);
+            }
         }
     }
     // Metadata records end chunks, so they are written together at the end, one per episode.
@@ -980,7 +992,7 @@ pub fn collect(
             }
         }
         stats.episodes += done.len();
-        recorder.write(done)?;
+        recorder.send(Batch { source: None, episodes: done, recycle: true })?;
     }
     Ok(stats)
 }
