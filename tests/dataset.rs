@@ -111,23 +111,104 @@ fn collect_then_read_gives_back_the_exact_transitions() {
     }
 }
 
-/// The subset of JSON Schema the declared schemas use: types, required, no extra properties.
+/// The subset of JSON Schema the declared schemas use: `type`, `properties` (and nothing
+/// else: every key must be declared), `required`, `items`, `enum`, `minimum`, `maximum` and
+/// `$ref` into the root's `$defs`.
 fn validate(schema: &Value, v: &Value) {
-    let props = schema["properties"].as_object().unwrap();
-    for r in schema["required"].as_array().unwrap() {
-        assert!(v.get(r.as_str().unwrap()).is_some(), "missing {r} in {v}");
+    if let Err(e) = conforms(schema, schema, v, "$") {
+        panic!("{e}");
     }
-    for (k, x) in v.as_object().unwrap() {
-        let p = props.get(k).unwrap_or_else(|| panic!("property {k} is not in the schema"));
-        let ok = match p["type"].as_str().unwrap() {
-            "integer" => x.is_u64() || x.is_i64(),
-            "number" => x.is_number(),
-            "boolean" => x.is_boolean(),
-            "array" => x.as_array().unwrap().iter().all(Value::is_number),
-            t => panic!("schema type {t}"),
-        };
-        assert!(ok, "{k} = {x} is not a {}", p["type"]);
+}
+
+fn conforms(root: &Value, schema: &Value, v: &Value, at: &str) -> Result<(), String> {
+    if let Some(r) = schema["$ref"].as_str() {
+        let name = r.strip_prefix("#/$defs/").ok_or(format!("{at}: $ref {r}"))?;
+        return conforms(root, &root["$defs"][name], v, at);
     }
+    let ok = match schema["type"].as_str().ok_or(format!("{at}: no type in {schema}"))? {
+        "object" => v.is_object(),
+        "array" => v.is_array(),
+        "string" => v.is_string(),
+        "integer" => v.is_u64() || v.is_i64(),
+        "number" => v.is_number(),
+        "boolean" => v.is_boolean(),
+        t => return Err(format!("{at}: schema type {t}")),
+    };
+    if !ok {
+        return Err(format!("{at} = {v} is not of type {}", schema["type"]));
+    }
+    if let Some(allowed) = schema["enum"].as_array() {
+        if !allowed.contains(v) {
+            return Err(format!("{at} = {v} is not one of {allowed:?}"));
+        }
+    }
+    let x = v.as_f64();
+    if let (Some(x), Some(lo)) = (x, schema["minimum"].as_f64()) {
+        if x < lo {
+            return Err(format!("{at} = {x} < {lo}"));
+        }
+    }
+    if let (Some(x), Some(hi)) = (x, schema["maximum"].as_f64()) {
+        if x > hi {
+            return Err(format!("{at} = {x} > {hi}"));
+        }
+    }
+    if let Some(obj) = v.as_object() {
+        for r in schema["required"].as_array().into_iter().flatten() {
+            if !obj.contains_key(r.as_str().unwrap()) {
+                return Err(format!("{at}: missing {r}"));
+            }
+        }
+        let props = schema["properties"].as_object().ok_or(format!("{at}: no properties"))?;
+        for (k, x) in obj {
+            let p = props.get(k).ok_or(format!("{at}.{k} is not in the schema"))?;
+            conforms(root, p, x, &format!("{at}.{k}"))?;
+        }
+    }
+    if let (Some(items), Some(list)) = (schema.get("items"), v.as_array()) {
+        for (i, x) in list.iter().enumerate() {
+            conforms(root, items, x, &format!("{at}[{i}]"))?;
+        }
+    }
+    Ok(())
+}
+
+#[test]
+fn every_envs_scene_conforms_to_the_scene_schema_and_broken_ones_do_not() {
+    let schema: Value = serde_json::from_str(wgrl_learn::dataset::SCENE_UPDATE_SCHEMA).unwrap();
+    // Every env's first scene conforms; together they hold every kind of primitive wgrl writes.
+    let (mut kinds, mut belt) = (std::collections::BTreeSet::new(), Value::Null);
+    for name in wgrl_envs::NAMES {
+        let scene = wgrl_envs::make(name, 1, 0, Backend::Cpu).unwrap().scenes().unwrap().remove(0);
+        let msg = wgrl_learn::dataset::scene_message(&scene, "env0", [0.0; 3], 1_500_000_000);
+        let msg: Value = serde_json::from_slice(&msg).unwrap();
+        assert_eq!(conforms(&schema, &schema, &msg, "$"), Ok(()), "{name}");
+        for kind in ["cubes", "spheres", "cylinders", "lines"] {
+            if !msg["entities"][0][kind].as_array().unwrap().is_empty() {
+                kinds.insert(kind);
+            }
+        }
+        if *name == "belt" {
+            belt = msg;
+        }
+    }
+    assert_eq!(kinds.len(), 4, "{kinds:?}");
+    // Belt's scene has cubes and its belt, a line strip.
+    let broken = |edit: &dyn Fn(&mut Value)| {
+        let mut m = belt.clone();
+        edit(&mut m);
+        conforms(&schema, &schema, &m, "$").unwrap_err()
+    };
+    let e = broken(&|m| drop(m["entities"][0].as_object_mut().unwrap().remove("lifetime")));
+    assert_eq!(e, "$.entities[0]: missing \"lifetime\"");
+    let e = broken(&|m| m["entities"][0]["timestamp"]["nsec"] = 1_000_000_000.into());
+    assert!(e.contains("$.entities[0].timestamp.nsec = 1000000000 > 999999999"), "{e}");
+    let e = broken(&|m| m["entities"][0]["cubes"][0]["color"]["r"] = "red".into());
+    assert!(e.contains("$.entities[0].cubes[0].color.r = \"red\" is not of type"), "{e}");
+    let e = broken(&|m| m["entities"][0]["cubes"][0]["size"]["w"] = 1.0.into());
+    assert!(e.contains("size.w is not in the schema"), "{e}");
+    let e = broken(&|m| m["entities"][0]["lines"][0]["type"] = 3.into());
+    assert!(e.contains("$.entities[0].lines[0].type = 3 is not one of"), "{e}");
 }
 
 #[test]
@@ -338,6 +419,7 @@ fn scenes_are_recorded_as_foxglove_scene_updates_beside_the_steps() {
             "/scene" => {
                 let schema = msg.channel.schema.as_ref().unwrap();
                 assert_eq!((schema.name.as_str(), schema.encoding.as_str()), ("foxglove.SceneUpdate", "jsonschema"));
+                validate(&serde_json::from_slice(&schema.data).unwrap(), &v);
                 assert_eq!(v["deletions"], serde_json::json!([]));
                 let entities = v["entities"].as_array().unwrap();
                 assert_eq!(entities.len(), 1);

@@ -43,19 +43,20 @@ pub const CAMERA_TOPIC: &str = "/camera";
 pub const SCENE_TOPIC: &str = "/scene";
 
 /// A JSON schema of `foxglove.SceneUpdate` covering what wgrl writes (entities of cubes,
-/// spheres, cylinders and line strips).
+/// spheres, cylinders and line strips), with the fields Foxglove's own schema requires; the
+/// primitive kinds wgrl leaves empty are plain arrays here.
 pub const SCENE_UPDATE_SCHEMA: &str = r##"{
   "title": "foxglove.SceneUpdate",
   "type": "object",
   "$defs": {
-    "time": {"type": "object", "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}},
-    "vector3": {"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"}, "z": {"type": "number"}}},
-    "quaternion": {"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"}, "z": {"type": "number"}, "w": {"type": "number"}}},
-    "pose": {"type": "object", "properties": {"position": {"$ref": "#/$defs/vector3"}, "orientation": {"$ref": "#/$defs/quaternion"}}},
-    "color": {"type": "object", "properties": {"r": {"type": "number"}, "g": {"type": "number"}, "b": {"type": "number"}, "a": {"type": "number"}}},
-    "shape": {"type": "object", "properties": {"pose": {"$ref": "#/$defs/pose"}, "size": {"$ref": "#/$defs/vector3"}, "color": {"$ref": "#/$defs/color"}}},
-    "cylinder": {"type": "object", "properties": {"pose": {"$ref": "#/$defs/pose"}, "size": {"$ref": "#/$defs/vector3"}, "bottom_scale": {"type": "number"}, "top_scale": {"type": "number"}, "color": {"$ref": "#/$defs/color"}}},
-    "line": {"type": "object", "properties": {"type": {"type": "integer"}, "pose": {"$ref": "#/$defs/pose"}, "thickness": {"type": "number"}, "scale_invariant": {"type": "boolean"}, "points": {"type": "array", "items": {"$ref": "#/$defs/vector3"}}, "color": {"$ref": "#/$defs/color"}, "colors": {"type": "array"}, "indices": {"type": "array"}}}
+    "time": {"type": "object", "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}, "required": ["sec", "nsec"]},
+    "vector3": {"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"}, "z": {"type": "number"}}, "required": ["x", "y", "z"]},
+    "quaternion": {"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"}, "z": {"type": "number"}, "w": {"type": "number"}}, "required": ["x", "y", "z", "w"]},
+    "pose": {"type": "object", "properties": {"position": {"$ref": "#/$defs/vector3"}, "orientation": {"$ref": "#/$defs/quaternion"}}, "required": ["position", "orientation"]},
+    "color": {"type": "object", "properties": {"r": {"type": "number"}, "g": {"type": "number"}, "b": {"type": "number"}, "a": {"type": "number"}}, "required": ["r", "g", "b", "a"]},
+    "shape": {"type": "object", "properties": {"pose": {"$ref": "#/$defs/pose"}, "size": {"$ref": "#/$defs/vector3"}, "color": {"$ref": "#/$defs/color"}}, "required": ["pose", "size", "color"]},
+    "cylinder": {"type": "object", "properties": {"pose": {"$ref": "#/$defs/pose"}, "size": {"$ref": "#/$defs/vector3"}, "bottom_scale": {"type": "number"}, "top_scale": {"type": "number"}, "color": {"$ref": "#/$defs/color"}}, "required": ["pose", "size", "bottom_scale", "top_scale", "color"]},
+    "line": {"type": "object", "properties": {"type": {"type": "integer", "enum": [0, 1, 2]}, "pose": {"$ref": "#/$defs/pose"}, "thickness": {"type": "number"}, "scale_invariant": {"type": "boolean"}, "points": {"type": "array", "items": {"$ref": "#/$defs/vector3"}}, "color": {"$ref": "#/$defs/color"}, "colors": {"type": "array", "items": {"$ref": "#/$defs/color"}}, "indices": {"type": "array", "items": {"type": "integer", "minimum": 0}}}, "required": ["type", "pose", "thickness", "scale_invariant", "points", "color", "colors", "indices"]}
   },
   "properties": {
     "deletions": {"type": "array"},
@@ -74,8 +75,9 @@ pub const SCENE_UPDATE_SCHEMA: &str = r##"{
       "triangles": {"type": "array"},
       "texts": {"type": "array"},
       "models": {"type": "array"}
-    }}}
-  }
+    }, "required": ["timestamp", "frame_id", "id", "lifetime", "frame_locked", "metadata", "arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models"]}}
+  },
+  "required": ["deletions", "entities"]
 }"##;
 
 /// A `foxglove.SceneUpdate` JSON message: `scene` as the entity `id` in frame `world`, shifted
@@ -150,11 +152,12 @@ pub const COMPRESSED_IMAGE_SCHEMA: &str = r#"{
   "description": "A compressed image",
   "type": "object",
   "properties": {
-    "timestamp": {"type": "object", "title": "time", "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}},
+    "timestamp": {"type": "object", "title": "time", "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}, "required": ["sec", "nsec"]},
     "frame_id": {"type": "string"},
     "data": {"type": "string", "contentEncoding": "base64"},
     "format": {"type": "string"}
-  }
+  },
+  "required": ["timestamp", "frame_id", "data", "format"]
 }"#;
 
 /// A `foxglove.CompressedImage` JSON message holding `png`, stamped `nanos`.
