@@ -19,6 +19,13 @@ if minari is not None:
         for e in ds.iterate_episodes()
     ]
     assert ds.total_episodes == len(eps), (ds.total_episodes, len(eps))
+    # wgrl's envs are not Gymnasium envs: no env_spec, and Minari says so instead of guessing.
+    assert ds.env_spec is None
+    try:
+        ds.recover_environment()
+        raise AssertionError("recover_environment() should refuse")
+    except ValueError:
+        pass
     meta = list(ds.storage.get_episode_metadata(range(len(eps))))
     reader = f"minari {minari.__version__}, action space {ds.action_space}"
 else:

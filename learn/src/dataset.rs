@@ -1500,8 +1500,10 @@ pub fn export_npz(d: &Dataset, path: &Path) -> Result<(), DatasetError> {
 /// rows, the terminal one included), `actions`, `rewards`, `terminations`, `truncations` (`len`
 /// rows), and `infos` with `priv_obs` and `success` (`len + 1` rows: the reset, then every step;
 /// success is false at the reset); episode attributes `id`, `total_steps`, `env_index`,
-/// `episode_index`. `minari.MinariDataset(<dir>/data)` opens it. Each file is written
-/// atomically (temporary file, then rename).
+/// `episode_index`. `minari.MinariDataset(<dir>/data)` opens it. There is no `env_spec`: wgrl's
+/// envs are not Gymnasium envs, so Minari's `recover_environment` has nothing to build and says
+/// so. Observations are unbounded `Box`es, as Gymnasium's MuJoCo tasks declare theirs. Each file
+/// is written atomically (temporary file, then rename).
 pub fn export_minari(d: &Dataset, dir: &Path) -> Result<(), DatasetError> {
     use crate::hdf5::{Dtype, H5Writer};
     let spec = wgrl_envs::spec(&d.info.env)?;
