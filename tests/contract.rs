@@ -212,6 +212,43 @@ pub fn determinism<E: Env + Clone>(env: E, n: usize, steps: u32) {
 }
 
 /// Wrong length and NaN/Inf are errors before anything steps; out-of-range actions are clipped.
+/// `step_policy_history` keeps, for every step of its block, exactly what `outputs()` gives
+/// after stepping one at a time, episode ends included, on each backend.
+#[test]
+fn a_block_of_steps_keeps_every_steps_outputs() {
+    for backend in backends("step_policy_history") {
+        let (n, block) = (32, 40);
+        // The noisy expert reaches its goals within the blocks (terminations and resets).
+        let policy = Policy::Expert { noise: 0.3 };
+        let mut batched = wgrl_envs::make("nav", n, 3, backend).unwrap();
+        let mut single = wgrl_envs::make("nav", n, 3, backend).unwrap();
+        let mut history = vec![wgrl_engine::Outputs::default(); block];
+        let mut ends = 0;
+        for _ in 0..5 {
+            batched.step_policy_history(policy, &mut history).unwrap();
+            for (j, h) in history.iter().enumerate() {
+                single.step_policy(policy, 1).unwrap();
+                let o = single.outputs().unwrap();
+                let at = format!("{} step {j}", backend.name());
+                assert_eq!(h.obs, o.obs, "{at}: obs");
+                assert_eq!(h.priv_obs, o.priv_obs, "{at}: priv_obs");
+                assert_eq!(h.actions, o.actions, "{at}: actions");
+                assert_eq!(h.reward, o.reward, "{at}: reward");
+                assert_eq!(h.flags, o.flags, "{at}: flags");
+                assert_eq!(h.episodes, o.episodes, "{at}: episodes");
+                for i in (0..n).filter(|&i| o.done(i)) {
+                    let od = batched.spec().obs_dim();
+                    assert_eq!(h.final_obs[i * od..(i + 1) * od], o.final_obs[i * od..(i + 1) * od], "{at}");
+                    ends += 1;
+                }
+            }
+        }
+        assert!(ends > 0, "{}: the blocks cover episode ends", backend.name());
+        // The batched env's own outputs are those of its last step.
+        assert_eq!(batched.outputs().unwrap().obs, history[block - 1].obs);
+    }
+}
+
 pub fn bad_input<E: Env + Clone>(env: E) {
     let spec = env.spec().clone();
     let ad = spec.action_dim();

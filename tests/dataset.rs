@@ -2,6 +2,8 @@
 //! message validates against its declared schema, damaged files keep their complete episodes,
 //! and Ctrl-C leaves a valid file.
 
+mod common;
+
 use serde_json::Value;
 use std::sync::atomic::AtomicBool;
 use wgrl_engine::{Backend, Policy};
@@ -233,6 +235,31 @@ fn every_message_validates_against_its_schema() {
     assert_eq!(seen as u64, summary.stats.unwrap().message_count);
     assert_eq!(summary.metadata_indexes.len(), 6, "one Metadata record per episode");
     assert_eq!(summary.attachment_indexes[0].name, "config.json");
+}
+
+#[test]
+fn gpu_collection_in_blocks_records_what_stepping_one_at_a_time_does() {
+    let Some(backend) = common::gpu("collect in blocks") else { return };
+    // With scenes the collector steps one at a time (it looks at every state); without, a
+    // runtime policy on the GPU runs blocks of steps per readback. Same run, same episodes.
+    let run = |scenes: bool| {
+        let path = tmp(&format!("gpu-blocks-{scenes}.mcap"));
+        let mut env = wgrl_envs::make("nav", 16, 5, backend).unwrap();
+        let mut rec =
+            Recorder::create(&path, RunInfo::new(env.spec(), 5, "test", 0.3), &serde_json::json!({})).unwrap();
+        let policy = Actor::Runtime(Policy::Expert { noise: 0.3 });
+        let stats = collect(env.as_mut(), policy, None, scenes, 40, &mut rec, &AtomicBool::new(false)).unwrap();
+        assert_eq!(stats.episodes, 40);
+        rec.finish().unwrap();
+        read(&path).unwrap().episodes
+    };
+    let (single, blocks) = (run(true), run(false));
+    assert_eq!(single.len(), blocks.len());
+    for (a, b) in single.iter().zip(&blocks) {
+        assert_eq!((a.env_index, a.index, a.start_step), (b.env_index, b.index, b.start_step));
+        assert_eq!((&a.obs, &a.priv_obs, &a.actions), (&b.obs, &b.priv_obs, &b.actions), "env {}", a.env_index);
+        assert_eq!((&a.rewards, &a.success, a.terminated), (&b.rewards, &b.success, b.terminated));
+    }
 }
 
 #[test]

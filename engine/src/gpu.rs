@@ -54,6 +54,8 @@ pub(crate) struct GpuRuntime<E: Env> {
     /// obs, priv_obs, reward, flags, final_obs, final_priv_obs, episodes: the order of [`Outputs`].
     outputs: [wgpu::Buffer; 7],
     staging: wgpu::Buffer,
+    /// Every step's outputs of [`GpuRuntime::step_policy_history`], back to back; grown on demand.
+    history: Option<wgpu::Buffer>,
     bind_group: wgpu::BindGroup,
     step_pipe: wgpu::ComputePipeline,
     reset_pipe: wgpu::ComputePipeline,
@@ -61,6 +63,15 @@ pub(crate) struct GpuRuntime<E: Env> {
     workgroups: (u32, u32),
     out: Outputs,
     _env: std::marker::PhantomData<E>,
+}
+
+/// The runtime uniform's `policy` and `noise` for a runtime policy.
+fn policy_code(policy: Policy) -> (u32, f32) {
+    match policy {
+        Policy::Zero => (1, 0.0),
+        Policy::Random => (2, 0.0),
+        Policy::Expert { noise } => (3, noise),
+    }
 }
 
 fn storage(ctx: &GpuContext, label: &str, bytes: u64, extra: wgpu::BufferUsages) -> wgpu::Buffer {
@@ -201,6 +212,7 @@ impl<E: Env> GpuRuntime<E> {
             observe_pipe: pipe("observe_main"),
             outputs,
             staging,
+            history: None,
             bind_group,
             workgroups,
             out: Outputs::new(spec, n),
@@ -264,14 +276,85 @@ impl<E: Env> GpuRuntime<E> {
     }
 
     pub(crate) fn step_policy(&mut self, policy: Policy, steps: u32) -> Result<(), Error> {
-        let (code, noise) = match policy {
-            Policy::Zero => (1, 0.0),
-            Policy::Random => (2, 0.0),
-            Policy::Expert { noise } => (3, noise),
-        };
+        let (code, noise) = policy_code(policy);
         self.set_policy(code, noise);
         self.dispatch(&self.step_pipe, steps);
         Ok(())
+    }
+
+    /// `history.len()` steps under `policy`, each followed by a copy of its outputs (and
+    /// actions) into the history buffer: one submit and one readback per as many steps as a
+    /// buffer holds.
+    pub(crate) fn step_policy_history(&mut self, policy: Policy, history: &mut [Outputs]) -> Result<(), Error> {
+        let (code, noise) = policy_code(policy);
+        self.set_policy(code, noise);
+        let stride: u64 = self.outputs.iter().chain([&self.actions]).map(|b| b.size()).sum();
+        let fit = (self.ctx.device.limits().max_buffer_size / stride).max(1) as usize;
+        for block in history.chunks_mut(fit) {
+            self.step_block(block, stride)?;
+        }
+        Ok(())
+    }
+
+    fn step_block(&mut self, history: &mut [Outputs], stride: u64) -> Result<(), Error> {
+        let bytes = stride * history.len() as u64;
+        if self.history.as_ref().is_none_or(|h| h.size() < bytes) {
+            self.history = Some(self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("history"),
+                size: bytes,
+                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            }));
+        }
+        let hist = self.history.as_ref().expect("just made");
+        let sources: [&wgpu::Buffer; 8] = std::array::from_fn(|k| self.outputs.get(k).unwrap_or(&self.actions));
+        let mut enc = self.ctx.device.create_command_encoder(&Default::default());
+        for j in 0..history.len() as u64 {
+            {
+                let mut pass = enc.begin_compute_pass(&Default::default());
+                pass.set_pipeline(&self.step_pipe);
+                pass.set_bind_group(0, &self.bind_group, &[]);
+                pass.dispatch_workgroups(self.workgroups.0, self.workgroups.1, 1);
+            }
+            let mut offset = j * stride;
+            for b in &sources {
+                enc.copy_buffer_to_buffer(b, 0, hist, offset, b.size());
+                offset += b.size();
+            }
+        }
+        self.ctx.queue.submit([enc.finish()]);
+        let template = &self.out;
+        self.map_read(hist, bytes, |data| {
+            for (j, out) in history.iter_mut().enumerate() {
+                let mut parts = [&[][..]; 8];
+                let mut offset = j as u64 * stride;
+                for (part, b) in parts.iter_mut().zip(&sources) {
+                    *part = &data[offset as usize..(offset + b.size()) as usize];
+                    offset += b.size();
+                }
+                if out.obs.len() != template.obs.len() {
+                    // A fresh (or another batch's) entry: shaped once, then refilled in place.
+                    *out = template.clone();
+                }
+                out.fill_from(&parts);
+            }
+        })
+    }
+
+    /// Maps `buffer[..bytes]` once the submitted work is done and hands its bytes to `f`.
+    fn map_read<R>(&self, buffer: &wgpu::Buffer, bytes: u64, f: impl FnOnce(&[u8]) -> R) -> Result<R, Error> {
+        let slice = buffer.slice(..bytes);
+        let (tx, rx) = std::sync::mpsc::channel();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        self.sync()?;
+        rx.recv().map_err(|e| Error::Gpu(e.to_string()))?.map_err(|e| Error::Gpu(e.to_string()))?;
+        let data = slice.get_mapped_range().map_err(|e| Error::Gpu(format!("{e:?}")))?;
+        let r = f(&data);
+        drop(data);
+        buffer.unmap();
+        Ok(r)
     }
 
     pub(crate) fn sync(&self) -> Result<(), Error> {
@@ -289,37 +372,16 @@ impl<E: Env> GpuRuntime<E> {
             offset += b.size();
         }
         self.ctx.queue.submit([enc.finish()]);
-        let slice = self.staging.slice(..offset);
-        let (tx, rx) = std::sync::mpsc::channel();
-        slice.map_async(wgpu::MapMode::Read, move |r| {
-            let _ = tx.send(r);
-        });
-        self.sync()?;
-        rx.recv().map_err(|e| Error::Gpu(e.to_string()))?.map_err(|e| Error::Gpu(e.to_string()))?;
-        let data = slice.get_mapped_range().map_err(|e| Error::Gpu(format!("{e:?}")))?;
-        let parts = spans.iter().map(|&(o, s)| data[o as usize..(o + s) as usize].to_vec()).collect();
-        drop(data);
-        self.staging.unmap();
-        Ok(parts)
+        self.map_read(&self.staging, offset, |data| {
+            spans.iter().map(|&(o, s)| data[o as usize..(o + s) as usize].to_vec()).collect()
+        })
     }
 
     pub(crate) fn outputs(&mut self) -> Result<&Outputs, Error> {
         let mut buffers: Vec<&wgpu::Buffer> = self.outputs.iter().collect();
         buffers.push(&self.actions);
         let parts = self.read_back(&buffers)?;
-        fn copy<T: bytemuck::Pod>(dst: &mut [T], src: &[u8]) {
-            let n = dst.len();
-            dst.copy_from_slice(&bytemuck::pod_collect_to_vec::<u8, T>(src)[..n]);
-        }
-        let o = &mut self.out;
-        copy(&mut o.obs, &parts[0]);
-        copy(&mut o.priv_obs, &parts[1]);
-        copy(&mut o.reward, &parts[2]);
-        copy(&mut o.flags, &parts[3]);
-        copy(&mut o.final_obs, &parts[4]);
-        copy(&mut o.final_priv_obs, &parts[5]);
-        copy(&mut o.episodes, &parts[6]);
-        copy(&mut o.actions, &parts[7]);
+        self.out.fill_from(&std::array::from_fn(|k| &parts[k][..]));
         Ok(&self.out)
     }
 

@@ -92,6 +92,36 @@ impl Outputs {
             episodes: vec![Episode::default(); n],
         }
     }
+    /// Becomes a copy of `o`, in its own buffers once they have the size (derived `clone_from`
+    /// would allocate afresh).
+    pub(crate) fn copy_from(&mut self, o: &Outputs) {
+        self.actions.clone_from(&o.actions);
+        self.obs.clone_from(&o.obs);
+        self.priv_obs.clone_from(&o.priv_obs);
+        self.reward.clone_from(&o.reward);
+        self.flags.clone_from(&o.flags);
+        self.final_obs.clone_from(&o.final_obs);
+        self.final_priv_obs.clone_from(&o.final_priv_obs);
+        self.episodes.clone_from(&o.episodes);
+    }
+    /// Overwrites every field from device bytes, in the order of the GPU runtime's buffers:
+    /// obs, priv_obs, reward, flags, final_obs, final_priv_obs, episodes, actions (each part at
+    /// least as long as its field; padding after it is ignored).
+    pub(crate) fn fill_from(&mut self, parts: &[&[u8]; 8]) {
+        fn fill<T: bytemuck::Pod>(dst: &mut [T], src: &[u8]) {
+            let bytes: &mut [u8] = bytemuck::cast_slice_mut(dst);
+            let n = bytes.len();
+            bytes.copy_from_slice(&src[..n]);
+        }
+        fill(&mut self.obs, parts[0]);
+        fill(&mut self.priv_obs, parts[1]);
+        fill(&mut self.reward, parts[2]);
+        fill(&mut self.flags, parts[3]);
+        fill(&mut self.final_obs, parts[4]);
+        fill(&mut self.final_priv_obs, parts[5]);
+        fill(&mut self.episodes, parts[6]);
+        fill(&mut self.actions, parts[7]);
+    }
     pub fn terminated(&self, i: usize) -> bool {
         self.flags[i] & FLAG_TERMINATED != 0
     }
@@ -228,6 +258,11 @@ pub trait BatchEnv {
     fn step(&mut self, actions: &[f32]) -> Result<(), Error>;
     /// `steps` steps with actions chosen next to the simulation; on the GPU one submit.
     fn step_policy(&mut self, policy: Policy, steps: u32) -> Result<(), Error>;
+    /// `history.len()` steps with actions chosen next to the simulation, keeping every step's
+    /// outputs: `history[j]` is what [`BatchEnv::outputs`] would give after step j. On the GPU
+    /// one submit and one readback for them all, so a recorder does not wait on the device
+    /// every step. Entries are reshaped to this batch on first use, then refilled in place.
+    fn step_policy_history(&mut self, policy: Policy, history: &mut [Outputs]) -> Result<(), Error>;
     /// One step with the actions already in [`GpuBuffers::actions`] (put there on the device, e.g.
     /// by a learner's copy). NaN/Inf entries are replaced by 0 and flagged with
     /// `FLAG_NONFINITE_ACTION` in that env's flags; out-of-range ones are clipped. GPU only.
@@ -286,6 +321,18 @@ impl<E: Env> BatchEnv for VecEnv<E> {
                 Ok(())
             }
             Inner::Gpu(r) => r.step_policy(policy, steps),
+        }
+    }
+    fn step_policy_history(&mut self, policy: Policy, history: &mut [Outputs]) -> Result<(), Error> {
+        match &mut self.inner {
+            Inner::Cpu(r) => {
+                for out in history {
+                    r.step(&self.env, None, policy);
+                    out.copy_from(&r.out);
+                }
+                Ok(())
+            }
+            Inner::Gpu(r) => r.step_policy_history(policy, history),
         }
     }
     fn step_device_actions(&mut self) -> Result<(), Error> {

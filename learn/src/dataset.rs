@@ -35,7 +35,7 @@ use std::sync::mpsc;
 use std::thread::JoinHandle;
 
 use serde_json::{json, Value};
-use wgrl_engine::{BatchEnv, EnvSpec, Policy};
+use wgrl_engine::{Backend, BatchEnv, EnvSpec, Outputs, Policy};
 
 pub const STEP_TOPIC: &str = "/rl/step";
 pub const EPISODE_TOPIC: &str = "/rl/episode";
@@ -914,9 +914,14 @@ impl Actor<'_> {
     }
 }
 
+/// Steps per readback when a runtime policy steps a GPU batch with nothing to look at between
+/// steps (no scenes, no camera): one submit and one mapped copy per block instead of per step.
+const GPU_BLOCK: usize = 32;
+
 /// Runs `env` under `actor` until `episodes` episodes are complete (or `stop` is set, e.g. by
-/// Ctrl-C) and hands each complete episode to `recorder`, in completion order. Each step reads
-/// the batch's outputs back once (one mapped copy on the GPU).
+/// Ctrl-C) and hands each complete episode to `recorder`, in completion order. Each step's
+/// outputs come back from the GPU in one mapped copy, or, for a runtime policy without scenes
+/// or camera, [`GPU_BLOCK`] steps' outputs in one.
 pub fn collect(
     env: &mut dyn BatchEnv,
     actor: Actor<'_>,
@@ -927,7 +932,7 @@ pub fn collect(
     stop: &AtomicBool,
 ) -> Result<CollectStats, DatasetError> {
     let spec = env.spec().clone();
-    let (n, od, pd, ad) = (env.num_envs(), spec.obs_dim(), spec.priv_dim(), spec.action_dim());
+    let (n, od, pd) = (env.num_envs(), spec.obs_dim(), spec.priv_dim());
     let mut running: Vec<Running> = {
         let out = env.outputs()?;
         (0..n)
@@ -935,6 +940,13 @@ pub fn collect(
             .collect()
     };
     let mut stats = CollectStats { episodes: 0, steps: 0, simulated_steps: 0, interrupted: false };
+    let block_policy = match actor {
+        Actor::Runtime(policy) if !scenes && camera.is_none() && matches!(env.backend(), Backend::Gpu(_)) => {
+            Some(policy)
+        }
+        _ => None,
+    };
+    let mut history = vec![Outputs::default(); if block_policy.is_some() { GPU_BLOCK } else { 0 }];
     // Grid spacing of the envs' scenes, from the first one's extent.
     let mut spacing = 0.0f32;
     let mut step = 0u64;
@@ -942,6 +954,14 @@ pub fn collect(
         if stop.load(Ordering::Relaxed) {
             stats.interrupted = true;
             break;
+        }
+        if let Some(policy) = block_policy {
+            env.step_policy_history(policy, &mut history)?;
+            for out in &history {
+                step += 1;
+                record_step(&mut running, out, step, episodes, &mut stats, recorder)?;
+            }
+            continue;
         }
         if scenes {
             let now = (step as f64 * 1e9 / spec.control_hz as f64) as u64;
@@ -960,44 +980,58 @@ pub fn collect(
         }
         actor.step(env)?;
         step += 1;
-        stats.simulated_steps += n as u64;
-        let out = env.outputs()?;
-        let mut done = Vec::new();
-        for (i, r) in running.iter_mut().enumerate() {
-            r.actions.extend_from_slice(&out.actions[i * ad..(i + 1) * ad]);
-            r.rewards.push(out.reward[i]);
-            r.success.push(out.success(i));
-            if !out.done(i) {
-                r.obs.extend_from_slice(&out.obs[i * od..(i + 1) * od]);
-                r.priv_obs.extend_from_slice(&out.priv_obs[i * pd..(i + 1) * pd]);
-                continue;
-            }
-            r.obs.extend_from_slice(&out.final_obs[i * od..(i + 1) * od]);
-            r.priv_obs.extend_from_slice(&out.final_priv_obs[i * pd..(i + 1) * pd]);
-            let (obs, priv_obs) = (&out.obs[i * od..(i + 1) * od], &out.priv_obs[i * pd..(i + 1) * pd]);
-            let next = Running::start(recorder.spare(), obs, priv_obs, step);
-            let r = std::mem::replace(r, next);
-            if stats.episodes + done.len() < episodes {
-                stats.steps += r.rewards.len() as u64;
-                done.push(Episode {
-                    env_index: i as u32,
-                    index: out.episodes[i].index - 1,
-                    obs: r.obs,
-                    priv_obs: r.priv_obs,
-                    actions: r.actions,
-                    rewards: r.rewards,
-                    success: r.success,
-                    terminated: out.terminated(i),
-                    start_step: r.start_step,
-                    frames: r.frames,
-                    scenes: r.scenes,
-                });
-            }
-        }
-        stats.episodes += done.len();
-        recorder.send(Batch { source: None, episodes: done, recycle: true })?;
+        record_step(&mut running, env.outputs()?, step, episodes, &mut stats, recorder)?;
     }
     Ok(stats)
+}
+
+/// Appends one step's outputs to every env's running episode and hands the episodes it ends to
+/// `recorder` (up to `episodes` in all), each replaced by the env's next episode.
+fn record_step(
+    running: &mut [Running],
+    out: &Outputs,
+    step: u64,
+    episodes: usize,
+    stats: &mut CollectStats,
+    recorder: &mut Recorder,
+) -> Result<(), DatasetError> {
+    let n = running.len();
+    let (od, pd, ad) = (out.obs.len() / n, out.priv_obs.len() / n, out.actions.len() / n);
+    stats.simulated_steps += n as u64;
+    let mut done = Vec::new();
+    for (i, r) in running.iter_mut().enumerate() {
+        r.actions.extend_from_slice(&out.actions[i * ad..(i + 1) * ad]);
+        r.rewards.push(out.reward[i]);
+        r.success.push(out.success(i));
+        if !out.done(i) {
+            r.obs.extend_from_slice(&out.obs[i * od..(i + 1) * od]);
+            r.priv_obs.extend_from_slice(&out.priv_obs[i * pd..(i + 1) * pd]);
+            continue;
+        }
+        r.obs.extend_from_slice(&out.final_obs[i * od..(i + 1) * od]);
+        r.priv_obs.extend_from_slice(&out.final_priv_obs[i * pd..(i + 1) * pd]);
+        let (obs, priv_obs) = (&out.obs[i * od..(i + 1) * od], &out.priv_obs[i * pd..(i + 1) * pd]);
+        let next = Running::start(recorder.spare(), obs, priv_obs, step);
+        let r = std::mem::replace(r, next);
+        if stats.episodes + done.len() < episodes {
+            stats.steps += r.rewards.len() as u64;
+            done.push(Episode {
+                env_index: i as u32,
+                index: out.episodes[i].index - 1,
+                obs: r.obs,
+                priv_obs: r.priv_obs,
+                actions: r.actions,
+                rewards: r.rewards,
+                success: r.success,
+                terminated: out.terminated(i),
+                start_step: r.start_step,
+                frames: r.frames,
+                scenes: r.scenes,
+            });
+        }
+    }
+    stats.episodes += done.len();
+    recorder.send(Batch { source: None, episodes: done, recycle: true })
 }
 
 /// A dataset read back from a file.
