@@ -1034,6 +1034,54 @@ fn record_step(
     recorder.send(Batch { source: None, episodes: done, recycle: true })
 }
 
+/// Records of an MCAP file as read and decompressed: one buffer, and each record's opcode and
+/// bytes in it.
+struct RecordBatch {
+    bytes: Vec<u8>,
+    records: Vec<(u8, std::ops::Range<usize>)>,
+}
+
+/// Why [`read_records`] stopped early.
+enum ReadEnd {
+    Io(std::io::Error),
+    /// Where the file stops being MCAP (truncated, corrupt); the records before it were sent.
+    Damage(String),
+}
+
+/// Reads `file`'s records (chunks decompressed) and sends them in batches of about 1 MiB, until
+/// the end, the damage, or the receiver hangs up.
+fn read_records(mut file: std::fs::File, tx: mpsc::SyncSender<Result<RecordBatch, ReadEnd>>) {
+    use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader};
+    use std::io::Read;
+    const BATCH: usize = 1 << 20;
+    let mut reader = LinearReader::new();
+    let fresh = || RecordBatch { bytes: Vec::with_capacity(BATCH + (64 << 10)), records: Vec::new() };
+    let mut batch = fresh();
+    let end = loop {
+        match reader.next_event() {
+            None => break None,
+            Some(Ok(LinearReadEvent::ReadRequest(need))) => match file.read(reader.insert(need)) {
+                Ok(n) => reader.notify_read(n),
+                Err(e) => break Some(ReadEnd::Io(e)),
+            },
+            Some(Ok(LinearReadEvent::Record { opcode, data })) => {
+                let start = batch.bytes.len();
+                batch.bytes.extend_from_slice(data);
+                batch.records.push((opcode, start..batch.bytes.len()));
+                if batch.bytes.len() >= BATCH && tx.send(Ok(std::mem::replace(&mut batch, fresh()))).is_err() {
+                    return;
+                }
+            }
+            Some(Err(e)) => break Some(ReadEnd::Damage(e.to_string())),
+        }
+    };
+    if tx.send(Ok(batch)).is_ok() {
+        if let Some(end) = end {
+            let _ = tx.send(Err(end));
+        }
+    }
+}
+
 /// A dataset read back from a file.
 #[derive(Clone, Debug)]
 pub struct Dataset {
@@ -1071,11 +1119,13 @@ pub fn stream(
     path: &Path,
     mut each: impl FnMut(&RunInfo, Episode) -> Result<(), DatasetError>,
 ) -> Result<(RunInfo, Option<String>), DatasetError> {
-    use std::io::Read;
     let io = |source| DatasetError::Io { path: path.into(), source };
-    let mut file = std::fs::File::open(path).map_err(io)?;
+    let file = std::fs::File::open(path).map_err(io)?;
     let format = |message: String| DatasetError::Format { path: path.into(), message };
-    let mut reader = mcap::sans_io::linear_reader::LinearReader::new();
+    // Reading and decompressing run on a thread of their own, a few batches ahead.
+    let (tx, batches) = mpsc::sync_channel(4);
+    let reader =
+        std::thread::Builder::new().name("wgrl-reader".into()).spawn(move || read_records(file, tx)).map_err(io)?;
     let mut topics: HashMap<u16, String> = HashMap::new();
     // The file's run is its first step channel's; a merged file has one step channel per run.
     let mut info: Option<RunInfo> = None;
@@ -1084,131 +1134,135 @@ pub fn stream(
     let mut complete = 0usize;
     let mut damage = None;
     let mut messages = 0usize;
-    while let Some(event) = reader.next_event() {
-        let (opcode, data) = match event {
-            Ok(mcap::sans_io::linear_reader::LinearReadEvent::ReadRequest(need)) => {
-                let n = file.read(reader.insert(need)).map_err(io)?;
-                reader.notify_read(n);
-                continue;
-            }
-            Ok(mcap::sans_io::linear_reader::LinearReadEvent::Record { opcode, data }) => (opcode, data),
-            Err(e) => {
-                damage =
-                    Some(format!("{e} after {messages} messages; {complete} complete episodes before it are kept"));
+    let damaged = |e: &dyn std::fmt::Display, messages, complete| {
+        format!("{e} after {messages} messages; {complete} complete episodes before it are kept")
+    };
+    'file: for batch in batches.iter() {
+        let RecordBatch { bytes, records } = match batch {
+            Ok(batch) => batch,
+            Err(ReadEnd::Io(source)) => return Err(io(source)),
+            Err(ReadEnd::Damage(e)) => {
+                damage = Some(damaged(&e, messages, complete));
                 break;
             }
         };
-        let record = match mcap::parse_record(opcode, data) {
-            Ok(r) => r,
-            Err(e) => {
-                damage =
-                    Some(format!("{e} after {messages} messages; {complete} complete episodes before it are kept"));
-                break;
-            }
-        };
-        match record {
-            mcap::records::Record::Channel(c) => {
-                if c.topic == STEP_TOPIC {
-                    let mut run = RunInfo::from_channel_metadata(&c.metadata).map_err(format)?;
-                    run.encoding = match c.message_encoding.as_str() {
-                        "json" => StepEncoding::Json,
-                        "cdr" => StepEncoding::Cdr,
-                        other => return Err(format(format!("{STEP_TOPIC}: unknown message encoding '{other}'"))),
-                    };
-                    match &info {
-                        None => info = Some(run.clone()),
-                        Some(first) => {
-                            let dims = |r: &RunInfo| (r.env.clone(), r.obs_dim, r.priv_dim, r.action_dim);
-                            if dims(first) != dims(&run) {
-                                return Err(format(format!(
-                                    "step channels disagree: {} {}/{}/{} and {} {}/{}/{}",
-                                    first.env,
-                                    first.obs_dim,
-                                    first.priv_dim,
-                                    first.action_dim,
-                                    run.env,
-                                    run.obs_dim,
-                                    run.priv_dim,
-                                    run.action_dim
-                                )));
+        for (opcode, span) in records {
+            let record = match mcap::parse_record(opcode, &bytes[span]) {
+                Ok(r) => r,
+                Err(e) => {
+                    damage = Some(damaged(&e, messages, complete));
+                    break 'file;
+                }
+            };
+            match record {
+                mcap::records::Record::Channel(c) => {
+                    if c.topic == STEP_TOPIC {
+                        let mut run = RunInfo::from_channel_metadata(&c.metadata).map_err(format)?;
+                        run.encoding = match c.message_encoding.as_str() {
+                            "json" => StepEncoding::Json,
+                            "cdr" => StepEncoding::Cdr,
+                            other => return Err(format(format!("{STEP_TOPIC}: unknown message encoding '{other}'"))),
+                        };
+                        match &info {
+                            None => info = Some(run.clone()),
+                            Some(first) => {
+                                let dims = |r: &RunInfo| (r.env.clone(), r.obs_dim, r.priv_dim, r.action_dim);
+                                if dims(first) != dims(&run) {
+                                    return Err(format(format!(
+                                        "step channels disagree: {} {}/{}/{} and {} {}/{}/{}",
+                                        first.env,
+                                        first.obs_dim,
+                                        first.priv_dim,
+                                        first.action_dim,
+                                        run.env,
+                                        run.obs_dim,
+                                        run.priv_dim,
+                                        run.action_dim
+                                    )));
+                                }
                             }
                         }
+                        runs.insert(c.id, run);
                     }
-                    runs.insert(c.id, run);
+                    topics.insert(c.id, c.topic);
                 }
-                topics.insert(c.id, c.topic);
+                mcap::records::Record::Message { header, data } => {
+                    messages += 1;
+                    if topics.get(&header.channel_id).map(String::as_str) != Some(STEP_TOPIC) {
+                        continue;
+                    }
+                    let info = runs
+                        .get(&header.channel_id)
+                        .ok_or_else(|| format(format!("a step message precedes the {STEP_TOPIC} channel")))?;
+                    let m: StepRecord = match info.encoding {
+                        StepEncoding::Json => serde_json::from_slice(&data).map_err(|e| e.to_string()),
+                        StepEncoding::Cdr => StepRecord::from_cdr(&data),
+                    }
+                    .map_err(|e| format(format!("step message {messages}: {e}")))?;
+                    let key = (header.channel_id, m.env, m.episode);
+                    let check = |what: &str, v: &[f32], dim: usize| match v.len() == dim {
+                        true => Ok(()),
+                        false => Err(format(format!(
+                            "step message {messages}: '{what}' has {} values, the channel says {dim}",
+                            v.len()
+                        ))),
+                    };
+                    check("obs", &m.obs, info.obs_dim)?;
+                    check("priv_obs", &m.priv_obs, info.priv_dim)?;
+                    check("action", &m.action, info.action_dim)?;
+                    let r = partial.entry(key).or_default();
+                    if m.t != r.rewards.len() {
+                        let prev = r.rewards.len() as i64 - 1;
+                        return Err(format(format!(
+                            "env {} episode {}: step {} follows step {prev}",
+                            key.1, key.2, m.t
+                        )));
+                    }
+                    if m.t == 0 {
+                        r.start_step = header.log_time;
+                    }
+                    r.obs.extend_from_slice(&m.obs);
+                    r.priv_obs.extend_from_slice(&m.priv_obs);
+                    r.actions.extend_from_slice(&m.action);
+                    r.rewards.push(m.reward);
+                    r.success.push(m.success);
+                    if m.terminated || m.truncated {
+                        let final_obs = m.final_obs.ok_or_else(|| {
+                            format(format!("step message {messages} ends an episode without 'final_obs'"))
+                        })?;
+                        check("final_obs", &final_obs, info.obs_dim)?;
+                        let final_priv_obs = m.final_priv_obs.unwrap_or(m.priv_obs);
+                        check("final_priv_obs", &final_priv_obs, info.priv_dim)?;
+                        let mut r = partial.remove(&key).expect("entry exists");
+                        r.obs.extend_from_slice(&final_obs);
+                        r.priv_obs.extend_from_slice(&final_priv_obs);
+                        let start_step = (r.start_step as f64 * info.control_hz as f64 / 1e9).round() as u64;
+                        complete += 1;
+                        each(
+                            info,
+                            Episode {
+                                env_index: key.1,
+                                index: key.2,
+                                obs: r.obs,
+                                priv_obs: r.priv_obs,
+                                actions: r.actions,
+                                rewards: r.rewards,
+                                success: r.success,
+                                terminated: m.terminated,
+                                start_step,
+                                // Camera frames and scenes are for looking at, not for learning: not read back.
+                                frames: Vec::new(),
+                                scenes: Vec::new(),
+                            },
+                        )?;
+                    }
+                }
+                _ => {}
             }
-            mcap::records::Record::Message { header, data } => {
-                messages += 1;
-                if topics.get(&header.channel_id).map(String::as_str) != Some(STEP_TOPIC) {
-                    continue;
-                }
-                let info = runs
-                    .get(&header.channel_id)
-                    .ok_or_else(|| format(format!("a step message precedes the {STEP_TOPIC} channel")))?;
-                let m: StepRecord = match info.encoding {
-                    StepEncoding::Json => serde_json::from_slice(&data).map_err(|e| e.to_string()),
-                    StepEncoding::Cdr => StepRecord::from_cdr(&data),
-                }
-                .map_err(|e| format(format!("step message {messages}: {e}")))?;
-                let key = (header.channel_id, m.env, m.episode);
-                let check = |what: &str, v: &[f32], dim: usize| match v.len() == dim {
-                    true => Ok(()),
-                    false => Err(format(format!(
-                        "step message {messages}: '{what}' has {} values, the channel says {dim}",
-                        v.len()
-                    ))),
-                };
-                check("obs", &m.obs, info.obs_dim)?;
-                check("priv_obs", &m.priv_obs, info.priv_dim)?;
-                check("action", &m.action, info.action_dim)?;
-                let r = partial.entry(key).or_default();
-                if m.t != r.rewards.len() {
-                    let prev = r.rewards.len() as i64 - 1;
-                    return Err(format(format!("env {} episode {}: step {} follows step {prev}", key.1, key.2, m.t)));
-                }
-                if m.t == 0 {
-                    r.start_step = header.log_time;
-                }
-                r.obs.extend_from_slice(&m.obs);
-                r.priv_obs.extend_from_slice(&m.priv_obs);
-                r.actions.extend_from_slice(&m.action);
-                r.rewards.push(m.reward);
-                r.success.push(m.success);
-                if m.terminated || m.truncated {
-                    let final_obs = m.final_obs.ok_or_else(|| {
-                        format(format!("step message {messages} ends an episode without 'final_obs'"))
-                    })?;
-                    check("final_obs", &final_obs, info.obs_dim)?;
-                    let final_priv_obs = m.final_priv_obs.unwrap_or(m.priv_obs);
-                    check("final_priv_obs", &final_priv_obs, info.priv_dim)?;
-                    let mut r = partial.remove(&key).expect("entry exists");
-                    r.obs.extend_from_slice(&final_obs);
-                    r.priv_obs.extend_from_slice(&final_priv_obs);
-                    let start_step = (r.start_step as f64 * info.control_hz as f64 / 1e9).round() as u64;
-                    complete += 1;
-                    each(
-                        info,
-                        Episode {
-                            env_index: key.1,
-                            index: key.2,
-                            obs: r.obs,
-                            priv_obs: r.priv_obs,
-                            actions: r.actions,
-                            rewards: r.rewards,
-                            success: r.success,
-                            terminated: m.terminated,
-                            start_step,
-                            // Camera frames and scenes are for looking at, not for learning: not read back.
-                            frames: Vec::new(),
-                            scenes: Vec::new(),
-                        },
-                    )?;
-                }
-            }
-            _ => {}
         }
     }
+    drop(batches);
+    let _ = reader.join();
     let info = info.ok_or_else(|| match &damage {
         Some(d) if topics.is_empty() => DatasetError::Mcap { path: path.into(), message: d.clone() },
         Some(d) => format(format!("no {STEP_TOPIC} channel before the damage: {d}")),
