@@ -264,8 +264,8 @@ fn gpu_collection_in_blocks_records_what_stepping_one_at_a_time_does() {
 
 #[test]
 fn a_truncated_file_keeps_its_complete_episodes() {
-    // Random nav episodes run to the time limit: more than one 4 MiB chunk of messages.
-    let path = record("nav", "whole.mcap", 16, 48, Policy::Random);
+    // Random nav episodes run to the time limit: several 4 MiB chunks of messages.
+    let path = record("nav", "whole.mcap", 16, 128, Policy::Random);
     let whole = read(&path).unwrap();
     let bytes = std::fs::read(&path).unwrap();
     for cut in [bytes.len() * 3 / 4, bytes.len() / 2] {
@@ -282,6 +282,20 @@ fn a_truncated_file_keeps_its_complete_episodes() {
         );
         assert_eq!(d.episodes[..], whole.episodes[..d.episodes.len()], "kept episodes are the whole file's first ones");
     }
+    // One flipped bit inside a chunk's compressed data: the chunk's CRC catches it before any of
+    // its records are used; the episodes completed in the chunks before it are kept.
+    let chunks = mcap::Summary::read(&bytes).unwrap().unwrap().chunk_indexes;
+    assert!(chunks.len() >= 3, "{} chunks", chunks.len());
+    let hit = &chunks[chunks.len() - 2];
+    let mut flipped = bytes.clone();
+    flipped[(hit.chunk_start_offset + hit.chunk_length / 2) as usize] ^= 0x10;
+    let damaged = tmp("flipped.mcap");
+    std::fs::write(&damaged, &flipped).unwrap();
+    let d = read(&damaged).unwrap();
+    let why = d.damage.clone().expect("a flipped bit is reported");
+    assert!(why.contains("complete episodes"), "{why}");
+    assert!(d.episodes.len() < whole.episodes.len(), "{why}");
+    assert_eq!(d.episodes[..], whole.episodes[..d.episodes.len()], "kept episodes are the whole file's first ones");
     let junk = tmp("junk.mcap");
     std::fs::write(&junk, b"not an mcap file").unwrap();
     let e = read(&junk).unwrap_err().to_string();
@@ -763,14 +777,15 @@ fn cdr_steps_read_back_the_same_episodes_as_json() {
         }
         _ => eprintln!("SKIP the official ROS 2 decoder check: python3 with mcap-ros2-support not found"),
     }
-    // Merged and filtered files keep their encoding; a torn CDR file keeps its whole episodes.
+    // Merged and filtered files keep their encoding; a torn CDR file is reported and keeps only
+    // whole episodes (of its whole chunks: this small file has one, so none).
     let out = tmp("steps-cdr-kept.mcap");
     wgrl_learn::dataset::write(&out, &cdr.info, cdr.episodes.clone(), &serde_json::json!({})).unwrap();
     assert_eq!(read(&out).unwrap().info.encoding, StepEncoding::Cdr);
     let torn = tmp("steps-cdr-torn.mcap");
     std::fs::write(&torn, &bytes[..bytes.len() / 2]).unwrap();
     let d = read(&torn).unwrap();
-    assert!(d.damage.is_some() && !d.episodes.is_empty() && d.episodes.len() < 10);
+    assert!(d.damage.is_some() && d.episodes.len() < 10);
     assert_eq!(d.episodes[..], cdr.episodes[..d.episodes.len()]);
 }
 

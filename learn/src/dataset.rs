@@ -25,7 +25,9 @@
 //!
 //! Only complete episodes are written. Messages are the source of truth when reading: an episode
 //! is complete when its last step (terminated or truncated) has been read, so the complete
-//! episodes before any damage in a truncated or corrupt file are still usable.
+//! episodes before any damage in a truncated or corrupt file are still usable. Every chunk's CRC
+//! is checked before its messages are used, so the unit of damage is a chunk (4 MiB of messages):
+//! a torn last chunk or a flipped bit loses the episodes that end in that chunk and after it.
 
 use std::collections::{BTreeMap, HashMap};
 use std::io::BufWriter;
@@ -1051,10 +1053,12 @@ enum ReadEnd {
 /// Reads `file`'s records (chunks decompressed) and sends them in batches of about 1 MiB, until
 /// the end, the damage, or the receiver hangs up.
 fn read_records(mut file: std::fs::File, tx: mpsc::SyncSender<Result<RecordBatch, ReadEnd>>) {
-    use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader};
+    use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
     use std::io::Read;
     const BATCH: usize = 1 << 20;
-    let mut reader = LinearReader::new();
+    // A chunk's CRC is checked before any of its records come out: a flipped bit in compressed
+    // data can decompress to wrong numbers without zstd noticing.
+    let mut reader = LinearReader::new_with_options(LinearReaderOptions::default().with_prevalidate_chunk_crcs(true));
     let fresh = || RecordBatch { bytes: Vec::with_capacity(BATCH + (64 << 10)), records: Vec::new() };
     let mut batch = fresh();
     let end = loop {
