@@ -288,7 +288,7 @@ impl<E: Env> GpuRuntime<E> {
     pub(crate) fn step_policy_history(&mut self, policy: Policy, history: &mut [Outputs]) -> Result<(), Error> {
         let (code, noise) = policy_code(policy);
         self.set_policy(code, noise);
-        let stride: u64 = self.outputs.iter().chain([&self.actions]).map(|b| b.size()).sum();
+        let stride: u64 = self.output_sources().iter().map(|b| b.size()).sum();
         let fit = (self.ctx.device.limits().max_buffer_size / stride).max(1) as usize;
         for block in history.chunks_mut(fit) {
             self.step_block(block, stride)?;
@@ -307,7 +307,7 @@ impl<E: Env> GpuRuntime<E> {
             }));
         }
         let hist = self.history.as_ref().expect("just made");
-        let sources: [&wgpu::Buffer; 8] = std::array::from_fn(|k| self.outputs.get(k).unwrap_or(&self.actions));
+        let sources = self.output_sources();
         let mut enc = self.ctx.device.create_command_encoder(&Default::default());
         for j in 0..history.len() as u64 {
             {
@@ -361,33 +361,44 @@ impl<E: Env> GpuRuntime<E> {
         self.ctx.device.poll(wgpu::PollType::wait_indefinitely()).map(|_| ()).map_err(|e| Error::Gpu(e.to_string()))
     }
 
-    /// Copies `buffers` into the staging buffer back to back and maps it once.
-    fn read_back(&self, buffers: &[&wgpu::Buffer]) -> Result<Vec<Vec<u8>>, Error> {
+    /// The buffers of one step's outputs in the order of [`Outputs::fill_from`]: the outputs,
+    /// then the actions.
+    fn output_sources(&self) -> [&wgpu::Buffer; 8] {
+        std::array::from_fn(|k| self.outputs.get(k).unwrap_or(&self.actions))
+    }
+
+    /// Copies `buffers` (at most 8) into the staging buffer back to back, maps it once and hands
+    /// `f` each buffer's bytes.
+    fn read_back<R>(&self, buffers: &[&wgpu::Buffer], f: impl FnOnce(&[&[u8]]) -> R) -> Result<R, Error> {
         let mut enc = self.ctx.device.create_command_encoder(&Default::default());
+        let mut spans = [(0u64, 0u64); 8];
         let mut offset = 0;
-        let mut spans = Vec::new();
-        for b in buffers {
+        for (span, b) in spans.iter_mut().zip(buffers) {
             enc.copy_buffer_to_buffer(b, 0, &self.staging, offset, b.size());
-            spans.push((offset, b.size()));
+            *span = (offset, b.size());
             offset += b.size();
         }
         self.ctx.queue.submit([enc.finish()]);
         self.map_read(&self.staging, offset, |data| {
-            spans.iter().map(|&(o, s)| data[o as usize..(o + s) as usize].to_vec()).collect()
+            let parts: [&[u8]; 8] =
+                std::array::from_fn(|k| &data[spans[k].0 as usize..(spans[k].0 + spans[k].1) as usize]);
+            f(&parts[..buffers.len()])
         })
     }
 
+    /// Reads the last step's outputs back into the runtime's own [`Outputs`] (no allocation).
     pub(crate) fn outputs(&mut self) -> Result<&Outputs, Error> {
-        let mut buffers: Vec<&wgpu::Buffer> = self.outputs.iter().collect();
-        buffers.push(&self.actions);
-        let parts = self.read_back(&buffers)?;
-        self.out.fill_from(&std::array::from_fn(|k| &parts[k][..]));
+        let mut out = std::mem::take(&mut self.out);
+        let read = self.read_back(&self.output_sources(), |parts| {
+            out.fill_from(parts.try_into().expect("eight parts"));
+        });
+        self.out = out;
+        read?;
         Ok(&self.out)
     }
 
     pub(crate) fn get_state(&self) -> Result<Vec<E::State>, Error> {
-        let parts = self.read_back(&[&self.states])?;
-        let mut v: Vec<E::State> = bytemuck::pod_collect_to_vec(&parts[0]);
+        let mut v: Vec<E::State> = self.read_back(&[&self.states], |parts| bytemuck::pod_collect_to_vec(parts[0]))?;
         v.truncate(self.n);
         Ok(v)
     }
