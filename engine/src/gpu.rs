@@ -370,6 +370,7 @@ impl<E: Env> GpuRuntime<E> {
     /// Copies `buffers` (at most 8) into the staging buffer back to back, maps it once and hands
     /// `f` each buffer's bytes.
     fn read_back<R>(&self, buffers: &[&wgpu::Buffer], f: impl FnOnce(&[&[u8]]) -> R) -> Result<R, Error> {
+        assert!(buffers.len() <= 8, "read_back takes at most 8 buffers");
         let mut enc = self.ctx.device.create_command_encoder(&Default::default());
         let mut spans = [(0u64, 0u64); 8];
         let mut offset = 0;
