@@ -1,4 +1,5 @@
-//! `wgrl bench`: simulation-only throughput (no learner), per env, backend and batch size.
+//! `wgrl bench`: simulation-only throughput (no learner), per env, backend and batch size, and
+//! with `--record` the same collection recorded to MCAP, so recording's cost is one command.
 //!
 //! Actions come from a policy next to the simulation (zero, uniform random, or the scripted
 //! expert on the CPU), so nothing crosses to the host per step. On the GPU many steps are encoded
@@ -40,6 +41,13 @@ pub struct Args {
     /// Camera for --render: third or wrist.
     #[arg(long, default_value = "third")]
     camera: String,
+    /// Also time collection with recording: after each simulation-only run, the same
+    /// configuration collects for as long (at least a second) into a temporary MCAP file (CDR
+    /// steps, the writer thread, the file finished), and a second row gives its simulated
+    /// steps/s and how far below the simulation alone that is. Give --steps so that the runs
+    /// span several episodes: the first episodes' buffers are fresh memory.
+    #[arg(long)]
+    record: bool,
     /// Also write the records as a JSON array here.
     #[arg(long)]
     json: Option<std::path::PathBuf>,
@@ -60,6 +68,12 @@ struct Record {
     episodes: u64,
     success_rate: Option<f64>,
     mode: String,
+    /// Of a recorded row: 1 − its env-steps/s over the simulation alone's, and bytes written per
+    /// recorded step.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    recording_overhead: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    bytes_per_step: Option<f64>,
 }
 
 /// Steps per GPU submit in sim-only runs.
@@ -85,22 +99,28 @@ pub fn run(args: Args, process_start: Instant) -> Result<()> {
     let mut records = Vec::new();
     for name in envs {
         for &n in &args.num_envs {
-            let r = bench_one(name, n, &args, backend, policy, ready)?;
-            println!(
-                "{:<11} {:<4} {:<34} {:>9} {:>9} {:>8.3} {:>14.4e} {:>9.3} {:>9} {:>8}  {}",
-                r.env,
-                r.backend,
-                truncate(&r.adapter, 34),
-                r.num_envs,
-                r.steps,
-                r.seconds,
-                r.env_steps_per_sec,
-                r.startup_seconds,
-                r.episodes,
-                r.success_rate.map_or("-".to_string(), |x| format!("{x:.3}")),
-                r.mode
-            );
-            records.push(r);
+            let alone = bench_one(name, n, &args, backend, policy, ready)?;
+            let recorded = match args.record {
+                true => Some(bench_recording(name, n, &args, backend, policy, &alone)?),
+                false => None,
+            };
+            for r in std::iter::once(alone).chain(recorded) {
+                println!(
+                    "{:<11} {:<4} {:<34} {:>9} {:>9} {:>8.3} {:>14.4e} {:>9.3} {:>9} {:>8}  {}",
+                    r.env,
+                    r.backend,
+                    truncate(&r.adapter, 34),
+                    r.num_envs,
+                    r.steps,
+                    r.seconds,
+                    r.env_steps_per_sec,
+                    r.startup_seconds,
+                    r.episodes,
+                    r.success_rate.map_or("-".to_string(), |x| format!("{x:.3}")),
+                    r.mode
+                );
+                records.push(r);
+            }
         }
     }
     if let Some(path) = &args.json {
@@ -198,5 +218,72 @@ fn bench_one(name: &str, n: usize, args: &Args, backend: Backend, policy: Policy
         episodes,
         success_rate: (episodes > 0).then(|| successes as f64 / episodes as f64),
         mode,
+        recording_overhead: None,
+        bytes_per_step: None,
+    })
+}
+
+/// Collects with the same env, size and policy for as long as `alone` ran (at least a second),
+/// recording every episode that completes to a temporary MCAP file, and times it up to the
+/// finished file.
+fn bench_recording(
+    name: &str,
+    n: usize,
+    args: &Args,
+    backend: Backend,
+    policy: Policy,
+    alone: &Record,
+) -> Result<Record> {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use wgrl_learn::dataset::{collect, Actor, Recorder, RunInfo, StepEncoding};
+    let mut env = wgrl_envs::make(name, n, args.seed, backend)?;
+    let path = std::env::temp_dir().join(format!("wgrl-bench-{}-{name}-{n}.mcap", std::process::id()));
+    let info = RunInfo { encoding: StepEncoding::Cdr, ..RunInfo::new(env.spec(), args.seed, &args.policy, args.noise) };
+    let mut recorder = Recorder::create(&path, info, &serde_json::json!({"wgrl bench": name, "num_envs": n}))?;
+    let stop = AtomicBool::new(false);
+    let start = Instant::now();
+    let until = start + Duration::from_secs_f64(alone.seconds).max(Duration::from_secs(1));
+    let stats = std::thread::scope(|s| {
+        let timer = s.spawn(|| {
+            while !stop.load(Ordering::Relaxed) {
+                let now = Instant::now();
+                if now >= until {
+                    stop.store(true, Ordering::Relaxed);
+                    break;
+                }
+                std::thread::park_timeout(until - now);
+            }
+        });
+        let stats = collect(env.as_mut(), Actor::Runtime(policy), None, false, usize::MAX, &mut recorder, &stop);
+        // Also wakes the timer if the collection failed early.
+        stop.store(true, Ordering::Relaxed);
+        timer.thread().unpark();
+        stats
+    })?;
+    let bytes = recorder.finish()?;
+    let seconds = start.elapsed().as_secs_f64();
+    let _ = std::fs::remove_file(&path);
+    let rate = stats.simulated_steps as f64 / seconds;
+    let overhead = 1.0 - rate / alone.env_steps_per_sec;
+    let bytes_per_step = (stats.steps > 0).then(|| bytes as f64 / stats.steps as f64);
+    let size = match bytes_per_step {
+        Some(b) => format!("{b:.0} bytes per step"),
+        None => "no episode completed: pass a larger --steps".into(),
+    };
+    Ok(Record {
+        steps: stats.simulated_steps / n as u64,
+        seconds,
+        env_steps_per_sec: rate,
+        episodes: stats.episodes as u64,
+        success_rate: None,
+        mode: format!("recorded to MCAP (cdr, zstd, {size}): {:.1} % below the simulation alone", 100.0 * overhead),
+        recording_overhead: Some(overhead),
+        bytes_per_step,
+        startup_seconds: 0.0,
+        env: alone.env.clone(),
+        backend: alone.backend.clone(),
+        adapter: alone.adapter.clone(),
+        num_envs: n,
+        policy: alone.policy.clone(),
     })
 }

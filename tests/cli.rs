@@ -91,6 +91,32 @@ fn bench_writes_records() {
 }
 
 #[test]
+fn bench_times_recording_next_to_the_simulation_alone() {
+    let path = tmp("bench-record.json");
+    let args = ["bench", "--env", "pendulum", "--backend", "cpu", "--num-envs", "64", "--steps", "20", "--record"];
+    let o = wgrl(&args.into_iter().chain(["--json", path.to_str().unwrap()]).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let records: Vec<Value> = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    assert_eq!(records.len(), 2, "the simulation alone, then recorded");
+    let (alone, recorded) = (&records[0], &records[1]);
+    assert!(alone.get("recording_overhead").is_none());
+    assert!(recorded["mode"].as_str().unwrap().starts_with("recorded to MCAP"), "{recorded}");
+    // At least a second of collection: pendulum's 200-step episodes complete many times over.
+    assert!(recorded["seconds"].as_f64().unwrap() >= 1.0);
+    assert!(recorded["episodes"].as_u64().unwrap() >= 64);
+    let overhead = recorded["recording_overhead"].as_f64().unwrap();
+    let rates = (alone["env_steps_per_sec"].as_f64().unwrap(), recorded["env_steps_per_sec"].as_f64().unwrap());
+    assert!((overhead - (1.0 - rates.1 / rates.0)).abs() < 1e-9, "{overhead} {rates:?}");
+    assert!(recorded["bytes_per_step"].as_f64().unwrap() > 20.0);
+    // The temporary file is gone.
+    let left = std::fs::read_dir(std::env::temp_dir()).unwrap().filter_map(|e| e.ok()).any(|e| {
+        let name = e.file_name().to_string_lossy().into_owned();
+        name.starts_with("wgrl-bench-") && name.ends_with("-pendulum-64.mcap")
+    });
+    assert!(!left);
+}
+
+#[test]
 fn bench_on_the_gpu_when_there_is_one() {
     if wgrl_engine::testing::gpu_or_skip("cli bench gpu").is_none() {
         return;

@@ -866,8 +866,17 @@ struct Running {
 
 impl Running {
     /// An episode starting at `start_step` from `obs` and `priv_obs`, in `spare`'s buffers (a
-    /// written episode's) when there is one.
-    fn start(spare: Option<Episode>, obs: &[f32], priv_obs: &[f32], start_step: u64) -> Self {
+    /// written episode's) when there is one, else in buffers sized for `steps` steps of
+    /// `action_dim` actions: growing them step by step would copy and page-fault them in
+    /// several times over, the costliest part of a collection's first episodes.
+    fn start(
+        spare: Option<Episode>,
+        obs: &[f32],
+        priv_obs: &[f32],
+        start_step: u64,
+        steps: usize,
+        action_dim: usize,
+    ) -> Self {
         let mut r = match spare {
             Some(e) => Running {
                 obs: e.obs,
@@ -879,7 +888,15 @@ impl Running {
                 scenes: e.scenes,
                 start_step,
             },
-            None => Running { start_step, ..Running::default() },
+            None => Running {
+                obs: Vec::with_capacity((steps + 1) * obs.len()),
+                priv_obs: Vec::with_capacity((steps + 1) * priv_obs.len()),
+                actions: Vec::with_capacity(steps * action_dim),
+                rewards: Vec::with_capacity(steps),
+                success: Vec::with_capacity(steps),
+                start_step,
+                ..Running::default()
+            },
         };
         for v in [&mut r.obs, &mut r.priv_obs, &mut r.actions, &mut r.rewards] {
             v.clear();
@@ -938,7 +955,10 @@ pub fn collect(
     let mut running: Vec<Running> = {
         let out = env.outputs()?;
         (0..n)
-            .map(|i| Running::start(None, &out.obs[i * od..(i + 1) * od], &out.priv_obs[i * pd..(i + 1) * pd], 0))
+            .map(|i| {
+                let (obs, priv_obs) = (&out.obs[i * od..(i + 1) * od], &out.priv_obs[i * pd..(i + 1) * pd]);
+                Running::start(None, obs, priv_obs, 0, spec.max_episode_steps as usize, spec.action_dim())
+            })
             .collect()
     };
     let mut stats = CollectStats { episodes: 0, steps: 0, simulated_steps: 0, interrupted: false };
@@ -1013,7 +1033,8 @@ fn record_step(
         r.obs.extend_from_slice(&out.final_obs[i * od..(i + 1) * od]);
         r.priv_obs.extend_from_slice(&out.final_priv_obs[i * pd..(i + 1) * pd]);
         let (obs, priv_obs) = (&out.obs[i * od..(i + 1) * od], &out.priv_obs[i * pd..(i + 1) * pd]);
-        let next = Running::start(recorder.spare(), obs, priv_obs, step);
+        // A fresh episode is sized like the one that just ended.
+        let next = Running::start(recorder.spare(), obs, priv_obs, step, r.rewards.len(), ad);
         let r = std::mem::replace(r, next);
         if stats.episodes + done.len() < episodes {
             stats.steps += r.rewards.len() as u64;
