@@ -554,8 +554,10 @@ impl Recorder {
             data: serde_json::to_vec_pretty(config).expect("JSON").into(),
         })
         .map_err(mcap_err)?;
-        // A bounded queue: if the writer falls behind, the simulation waits rather than memory grows.
-        let (tx, rx) = mpsc::sync_channel::<Batch>(256);
+        // A short queue: if the writer falls behind, the simulation waits rather than memory grows.
+        // A batch is one step's finished episodes, which can be every env's (1024 belt episodes
+        // are 120 MB): at 256 batches, pendulum ran 13 s ahead of its writer.
+        let (tx, rx) = mpsc::sync_channel::<Batch>(4);
         let (spare_tx, spares) = mpsc::channel::<Episode>();
         let final_path = path.to_path_buf();
         let thread = std::thread::Builder::new()
