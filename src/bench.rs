@@ -53,7 +53,7 @@ pub struct Args {
     json: Option<std::path::PathBuf>,
 }
 
-#[derive(Serialize)]
+#[derive(Clone, Serialize)]
 struct Record {
     env: String,
     backend: String,
@@ -234,30 +234,23 @@ fn bench_recording(
     policy: Policy,
     alone: &Record,
 ) -> Result<Record> {
-    use std::sync::atomic::{AtomicBool, Ordering};
     use wgrl_learn::dataset::{collect, Actor, Recorder, RunInfo, StepEncoding};
     let mut env = wgrl_envs::make(name, n, args.seed, backend)?;
     let path = std::env::temp_dir().join(format!("wgrl-bench-{}-{name}-{n}.mcap", std::process::id()));
     let info = RunInfo { encoding: StepEncoding::Cdr, ..RunInfo::new(env.spec(), args.seed, &args.policy, args.noise) };
     let mut recorder = Recorder::create(&path, info, &serde_json::json!({"wgrl bench": name, "num_envs": n}))?;
-    let stop = AtomicBool::new(false);
+    let stop = &std::sync::atomic::AtomicBool::new(false);
+    let duration = Duration::from_secs_f64(alone.seconds).max(Duration::from_secs(1));
+    let (ended, end) = std::sync::mpsc::channel::<()>();
     let start = Instant::now();
-    let until = start + Duration::from_secs_f64(alone.seconds).max(Duration::from_secs(1));
     let stats = std::thread::scope(|s| {
-        let timer = s.spawn(|| {
-            while !stop.load(Ordering::Relaxed) {
-                let now = Instant::now();
-                if now >= until {
-                    stop.store(true, Ordering::Relaxed);
-                    break;
-                }
-                std::thread::park_timeout(until - now);
-            }
+        // Stops the collection after `duration`, or sooner once it ended by itself (`ended` drops).
+        s.spawn(move || {
+            let _ = end.recv_timeout(duration);
+            stop.store(true, std::sync::atomic::Ordering::Relaxed);
         });
-        let stats = collect(env.as_mut(), Actor::Runtime(policy), None, false, usize::MAX, &mut recorder, &stop);
-        // Also wakes the timer if the collection failed early.
-        stop.store(true, Ordering::Relaxed);
-        timer.thread().unpark();
+        let stats = collect(env.as_mut(), Actor::Runtime(policy), None, false, usize::MAX, &mut recorder, stop);
+        drop(ended);
         stats
     })?;
     let bytes = recorder.finish()?;
@@ -274,16 +267,12 @@ fn bench_recording(
         steps: stats.simulated_steps / n as u64,
         seconds,
         env_steps_per_sec: rate,
+        startup_seconds: 0.0,
         episodes: stats.episodes as u64,
         success_rate: None,
         mode: format!("recorded to MCAP (cdr, zstd, {size}): {:.1} % below the simulation alone", 100.0 * overhead),
         recording_overhead: Some(overhead),
         bytes_per_step,
-        startup_seconds: 0.0,
-        env: alone.env.clone(),
-        backend: alone.backend.clone(),
-        adapter: alone.adapter.clone(),
-        num_envs: n,
-        policy: alone.policy.clone(),
+        ..alone.clone()
     })
 }
