@@ -1153,149 +1153,165 @@ pub fn stream(
     let (tx, batches) = mpsc::sync_channel(4);
     let reader =
         std::thread::Builder::new().name("wgrl-reader".into()).spawn(move || read_records(file, tx)).map_err(io)?;
-    let mut topics: HashMap<u16, String> = HashMap::new();
-    // The file's run is its first step channel's; a merged file has one step channel per run.
-    let mut info: Option<RunInfo> = None;
-    let mut runs: HashMap<u16, RunInfo> = HashMap::new();
-    let mut partial: HashMap<(u16, u32, u32), Running> = HashMap::new();
-    let mut complete = 0usize;
+    let mut assembly = Assembly::default();
     let mut damage = None;
-    let mut messages = 0usize;
-    let damaged = |e: &dyn std::fmt::Display, messages, complete| {
-        format!("{e} after {messages} messages; {complete} complete episodes before it are kept")
-    };
     'file: for batch in batches.iter() {
         let RecordBatch { bytes, records } = match batch {
             Ok(batch) => batch,
             Err(ReadEnd::Io(source)) => return Err(io(source)),
             Err(ReadEnd::Damage(e)) => {
-                damage = Some(damaged(&e, messages, complete));
+                damage = Some(assembly.damaged(&e));
                 break;
             }
         };
         for (opcode, span) in records {
-            let record = match mcap::parse_record(opcode, &bytes[span]) {
-                Ok(r) => r,
+            match mcap::parse_record(opcode, &bytes[span]) {
+                Ok(record) => {
+                    if let Some((info, episode)) = assembly.take(record).map_err(format)? {
+                        each(info, episode)?;
+                    }
+                }
                 Err(e) => {
-                    damage = Some(damaged(&e, messages, complete));
+                    damage = Some(assembly.damaged(&e));
                     break 'file;
                 }
-            };
-            match record {
-                mcap::records::Record::Channel(c) => {
-                    if c.topic == STEP_TOPIC {
-                        let mut run = RunInfo::from_channel_metadata(&c.metadata).map_err(format)?;
-                        run.encoding = match c.message_encoding.as_str() {
-                            "json" => StepEncoding::Json,
-                            "cdr" => StepEncoding::Cdr,
-                            other => return Err(format(format!("{STEP_TOPIC}: unknown message encoding '{other}'"))),
-                        };
-                        match &info {
-                            None => info = Some(run.clone()),
-                            Some(first) => {
-                                let dims = |r: &RunInfo| (r.env.clone(), r.obs_dim, r.priv_dim, r.action_dim);
-                                if dims(first) != dims(&run) {
-                                    return Err(format(format!(
-                                        "step channels disagree: {} {}/{}/{} and {} {}/{}/{}",
-                                        first.env,
-                                        first.obs_dim,
-                                        first.priv_dim,
-                                        first.action_dim,
-                                        run.env,
-                                        run.obs_dim,
-                                        run.priv_dim,
-                                        run.action_dim
-                                    )));
-                                }
-                            }
-                        }
-                        runs.insert(c.id, run);
-                    }
-                    topics.insert(c.id, c.topic);
-                }
-                mcap::records::Record::Message { header, data } => {
-                    messages += 1;
-                    if topics.get(&header.channel_id).map(String::as_str) != Some(STEP_TOPIC) {
-                        continue;
-                    }
-                    let info = runs
-                        .get(&header.channel_id)
-                        .ok_or_else(|| format(format!("a step message precedes the {STEP_TOPIC} channel")))?;
-                    let m: StepRecord = match info.encoding {
-                        StepEncoding::Json => serde_json::from_slice(&data).map_err(|e| e.to_string()),
-                        StepEncoding::Cdr => StepRecord::from_cdr(&data),
-                    }
-                    .map_err(|e| format(format!("step message {messages}: {e}")))?;
-                    let key = (header.channel_id, m.env, m.episode);
-                    let check = |what: &str, v: &[f32], dim: usize| match v.len() == dim {
-                        true => Ok(()),
-                        false => Err(format(format!(
-                            "step message {messages}: '{what}' has {} values, the channel says {dim}",
-                            v.len()
-                        ))),
-                    };
-                    check("obs", &m.obs, info.obs_dim)?;
-                    check("priv_obs", &m.priv_obs, info.priv_dim)?;
-                    check("action", &m.action, info.action_dim)?;
-                    let r = partial.entry(key).or_default();
-                    if m.t != r.rewards.len() {
-                        let prev = r.rewards.len() as i64 - 1;
-                        return Err(format(format!(
-                            "env {} episode {}: step {} follows step {prev}",
-                            key.1, key.2, m.t
-                        )));
-                    }
-                    if m.t == 0 {
-                        r.start_step = header.log_time;
-                    }
-                    r.obs.extend_from_slice(&m.obs);
-                    r.priv_obs.extend_from_slice(&m.priv_obs);
-                    r.actions.extend_from_slice(&m.action);
-                    r.rewards.push(m.reward);
-                    r.success.push(m.success);
-                    if m.terminated || m.truncated {
-                        let final_obs = m.final_obs.ok_or_else(|| {
-                            format(format!("step message {messages} ends an episode without 'final_obs'"))
-                        })?;
-                        check("final_obs", &final_obs, info.obs_dim)?;
-                        let final_priv_obs = m.final_priv_obs.unwrap_or(m.priv_obs);
-                        check("final_priv_obs", &final_priv_obs, info.priv_dim)?;
-                        let mut r = partial.remove(&key).expect("entry exists");
-                        r.obs.extend_from_slice(&final_obs);
-                        r.priv_obs.extend_from_slice(&final_priv_obs);
-                        let start_step = (r.start_step as f64 * info.control_hz as f64 / 1e9).round() as u64;
-                        complete += 1;
-                        each(
-                            info,
-                            Episode {
-                                env_index: key.1,
-                                index: key.2,
-                                obs: r.obs,
-                                priv_obs: r.priv_obs,
-                                actions: r.actions,
-                                rewards: r.rewards,
-                                success: r.success,
-                                terminated: m.terminated,
-                                start_step,
-                                // Camera frames and scenes are for looking at, not for learning: not read back.
-                                frames: Vec::new(),
-                                scenes: Vec::new(),
-                            },
-                        )?;
-                    }
-                }
-                _ => {}
             }
         }
     }
     drop(batches);
     let _ = reader.join();
-    let info = info.ok_or_else(|| match &damage {
-        Some(d) if topics.is_empty() => DatasetError::Mcap { path: path.into(), message: d.clone() },
+    let info = assembly.info.ok_or_else(|| match &damage {
+        Some(d) if assembly.topics.is_empty() => DatasetError::Mcap { path: path.into(), message: d.clone() },
         Some(d) => format(format!("no {STEP_TOPIC} channel before the damage: {d}")),
         None => format(format!("no {STEP_TOPIC} channel: not a wgrl dataset")),
     })?;
     Ok((info, damage))
+}
+
+/// Episodes put together from a file's records, one record at a time in file order.
+#[derive(Default)]
+struct Assembly {
+    topics: HashMap<u16, String>,
+    /// The file's run: its first step channel's (a merged file has one step channel per run).
+    info: Option<RunInfo>,
+    runs: HashMap<u16, RunInfo>,
+    /// Episodes begun, by (channel, env, episode).
+    partial: HashMap<(u16, u32, u32), Running>,
+    complete: usize,
+    messages: usize,
+}
+
+impl Assembly {
+    /// What to report where the file stops being readable.
+    fn damaged(&self, e: &dyn std::fmt::Display) -> String {
+        format!("{e} after {} messages; {} complete episodes before it are kept", self.messages, self.complete)
+    }
+
+    /// Takes one record; a step message that ends an episode gives back that episode and the
+    /// run of its channel. Errors are the file's format faults, described.
+    fn take(&mut self, record: mcap::records::Record<'_>) -> Result<Option<(&RunInfo, Episode)>, String> {
+        match record {
+            mcap::records::Record::Channel(c) => {
+                if c.topic == STEP_TOPIC {
+                    let mut run = RunInfo::from_channel_metadata(&c.metadata)?;
+                    run.encoding = match c.message_encoding.as_str() {
+                        "json" => StepEncoding::Json,
+                        "cdr" => StepEncoding::Cdr,
+                        other => return Err(format!("{STEP_TOPIC}: unknown message encoding '{other}'")),
+                    };
+                    if let Some(first) = &self.info {
+                        let dims = |r: &RunInfo| (r.env.clone(), r.obs_dim, r.priv_dim, r.action_dim);
+                        if dims(first) != dims(&run) {
+                            return Err(format!(
+                                "step channels disagree: {} {}/{}/{} and {} {}/{}/{}",
+                                first.env,
+                                first.obs_dim,
+                                first.priv_dim,
+                                first.action_dim,
+                                run.env,
+                                run.obs_dim,
+                                run.priv_dim,
+                                run.action_dim
+                            ));
+                        }
+                    }
+                    self.info.get_or_insert_with(|| run.clone());
+                    self.runs.insert(c.id, run);
+                }
+                self.topics.insert(c.id, c.topic);
+                Ok(None)
+            }
+            mcap::records::Record::Message { header, data } => {
+                self.messages += 1;
+                if self.topics.get(&header.channel_id).map(String::as_str) != Some(STEP_TOPIC) {
+                    return Ok(None);
+                }
+                let messages = self.messages;
+                let info = self
+                    .runs
+                    .get(&header.channel_id)
+                    .ok_or_else(|| format!("a step message precedes the {STEP_TOPIC} channel"))?;
+                let m: StepRecord = match info.encoding {
+                    StepEncoding::Json => serde_json::from_slice(&data).map_err(|e| e.to_string()),
+                    StepEncoding::Cdr => StepRecord::from_cdr(&data),
+                }
+                .map_err(|e| format!("step message {messages}: {e}"))?;
+                let key = (header.channel_id, m.env, m.episode);
+                let check = |what: &str, v: &[f32], dim: usize| match v.len() == dim {
+                    true => Ok(()),
+                    false => {
+                        Err(format!("step message {messages}: '{what}' has {} values, the channel says {dim}", v.len()))
+                    }
+                };
+                check("obs", &m.obs, info.obs_dim)?;
+                check("priv_obs", &m.priv_obs, info.priv_dim)?;
+                check("action", &m.action, info.action_dim)?;
+                let r = self.partial.entry(key).or_default();
+                if m.t != r.rewards.len() {
+                    let prev = r.rewards.len() as i64 - 1;
+                    return Err(format!("env {} episode {}: step {} follows step {prev}", key.1, key.2, m.t));
+                }
+                if m.t == 0 {
+                    r.start_step = header.log_time;
+                }
+                r.obs.extend_from_slice(&m.obs);
+                r.priv_obs.extend_from_slice(&m.priv_obs);
+                r.actions.extend_from_slice(&m.action);
+                r.rewards.push(m.reward);
+                r.success.push(m.success);
+                if !(m.terminated || m.truncated) {
+                    return Ok(None);
+                }
+                let final_obs = m
+                    .final_obs
+                    .ok_or_else(|| format!("step message {messages} ends an episode without 'final_obs'"))?;
+                check("final_obs", &final_obs, info.obs_dim)?;
+                let final_priv_obs = m.final_priv_obs.unwrap_or(m.priv_obs);
+                check("final_priv_obs", &final_priv_obs, info.priv_dim)?;
+                let mut r = self.partial.remove(&key).expect("entry exists");
+                r.obs.extend_from_slice(&final_obs);
+                r.priv_obs.extend_from_slice(&final_priv_obs);
+                let start_step = (r.start_step as f64 * info.control_hz as f64 / 1e9).round() as u64;
+                self.complete += 1;
+                let episode = Episode {
+                    env_index: key.1,
+                    index: key.2,
+                    obs: r.obs,
+                    priv_obs: r.priv_obs,
+                    actions: r.actions,
+                    rewards: r.rewards,
+                    success: r.success,
+                    terminated: m.terminated,
+                    start_step,
+                    // Camera frames and scenes are for looking at, not for learning: not read back.
+                    frames: Vec::new(),
+                    scenes: Vec::new(),
+                };
+                Ok(Some((info, episode)))
+            }
+            _ => Ok(None),
+        }
+    }
 }
 
 /// `wgrl dataset info`: counts, success rate and return statistics.
