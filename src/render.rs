@@ -9,7 +9,6 @@
 
 use crate::policy::PolicyArg;
 use anyhow::{bail, Context, Result};
-use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use wgrl_engine::render::{Image, Renderer};
 use wgrl_engine::{Backend, BackendKind, BatchEnv, GpuContext, View};
@@ -289,18 +288,16 @@ fn write_gif(path: &Path, frames: &[Image], delay: u16) -> Result<()> {
 fn write_mcap(path: &Path, env: &str, episodes: &Episodes, hz: f32) -> Result<()> {
     let partial = PathBuf::from(format!("{}.partial", path.display()));
     let file = std::fs::File::create(&partial).with_context(|| format!("creating {}", partial.display()))?;
-    let mut w = mcap::WriteOptions::new().library("wgrl").create(BufWriter::new(file))?;
-    let schema = w.add_schema("foxglove.CompressedImage", "jsonschema", COMPRESSED_IMAGE_SCHEMA.as_bytes())?;
+    let mut w = wgrl_learn::mcap_writer::McapWriter::create(file, "wgrl")?;
+    let schema = w.add_schema("foxglove.CompressedImage", "jsonschema", COMPRESSED_IMAGE_SCHEMA.as_bytes());
     let meta = std::collections::BTreeMap::from([("env".to_string(), env.to_string())]);
-    let channel = w.add_channel(schema, CAMERA_TOPIC, "json", &meta)?;
+    let channel = w.add_channel(schema, CAMERA_TOPIC, "json", &meta);
     let (mut sequence, mut step) = (0u32, 0u64);
     for (k, (env_index, frames)) in episodes.iter().enumerate() {
         for img in frames {
             let nanos = (step as f64 * 1e9 / hz as f64) as u64;
             let msg = camera_message(&png_bytes(img)?, nanos, &format!("env{env_index}"));
-            let header =
-                mcap::records::MessageHeader { channel_id: channel, sequence, log_time: nanos, publish_time: nanos };
-            w.write_to_known_channel(&header, &msg)?;
+            w.write_message(channel, sequence, nanos, &msg)?;
             sequence += 1;
             step += 1;
         }
@@ -310,10 +307,9 @@ fn write_mcap(path: &Path, env: &str, episodes: &Episodes, hz: f32) -> Result<()
             ("episode".to_string(), k.to_string()),
             ("frames".to_string(), frames.len().to_string()),
         ]);
-        w.write_metadata(&mcap::records::Metadata { name: "episode".into(), metadata })?;
+        w.write_metadata("episode", &metadata)?;
     }
     w.finish()?;
-    drop(w);
     std::fs::rename(&partial, path).with_context(|| format!("renaming into {}", path.display()))?;
     Ok(())
 }

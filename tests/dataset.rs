@@ -761,9 +761,13 @@ fn cdr_steps_read_back_the_same_episodes_as_json() {
     // The official reader's ROS 2 decoder (pip install mcap-ros2-support), where installed.
     let check = format!(
         "from mcap.reader import make_reader\nfrom mcap_ros2.decoder import DecoderFactory\n\
-         r = make_reader(open({:?}, 'rb'), decoder_factories=[DecoderFactory()])\n\
+         r = make_reader(open({:?}, 'rb'), decoder_factories=[DecoderFactory()], validate_crcs=True)\n\
          m = [d for _, _, _, d in r.iter_decoded_messages(topics=['/rl/step'])]\n\
          assert len(m) == {} and len(m[0].obs) == 15 and len(m[0].priv_obs) == 12, len(m)\n\
+         s = r.get_summary()\n\
+         assert s.statistics.channel_message_counts[1] == len(m) and len(s.chunk_indexes) >= 1\n\
+         assert [a.name for a in r.iter_attachments()] == ['config.json']\n\
+         assert len(list(r.iter_metadata())) == 10\n\
          assert all((len(x.final_obs) == 15) == (x.terminated or x.truncated) for x in m)\n\
          assert all((len(x.final_priv_obs) == 12) == (x.terminated or x.truncated) for x in m)\n\
          assert {{x.stage for x in m}} <= {{0, 1, 2, 3}}\n",

@@ -36,6 +36,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 use std::thread::JoinHandle;
 
+use crate::mcap_writer::McapWriter;
 use serde_json::{json, Value};
 use wgrl_engine::{Backend, BatchEnv, EnvSpec, Outputs, Policy};
 
@@ -526,34 +527,16 @@ impl Recorder {
         let partial = PathBuf::from(format!("{}.partial", path.display()));
         let file =
             std::fs::File::create(&partial).map_err(|source| DatasetError::Io { path: partial.clone(), source })?;
-        let mcap_err = |e: mcap::McapError| DatasetError::Mcap { path: partial.clone(), message: e.to_string() };
-        let mut w = mcap::WriteOptions::new()
-            .compression(Some(mcap::Compression::Zstd))
-            // 4 MiB chunks: zstd's workers (one per core) compress a chunk's first half while the
-            // writer fills its second, so the last episodes' chunks, written after the simulation
-            // ended, take both cores (a 1 MiB chunk is a single zstd job).
-            .chunk_size(Some(4 << 20))
-            // zstd level 1: most of the ratio of the default level at half the CPU, which the
-            // simulation needs more.
-            .compression_level(1)
-            .profile("")
-            .library("wgrl")
-            .create(BufWriter::new(file))
-            .map_err(mcap_err)?;
+        let io_err = |source| DatasetError::Io { path: partial.clone(), source };
+        let mut w = McapWriter::create(file, "wgrl").map_err(io_err)?;
         let (message_encoding, schema, schema_encoding, schema_data) = info.encoding.channel();
-        let step_schema = w.add_schema(schema, schema_encoding, schema_data).map_err(mcap_err)?;
-        let episode_schema = w.add_schema("wgrl.Episode", "jsonschema", EPISODE_SCHEMA.as_bytes()).map_err(mcap_err)?;
+        let step_schema = w.add_schema(schema, schema_encoding, schema_data);
+        let episode_schema = w.add_schema("wgrl.Episode", "jsonschema", EPISODE_SCHEMA.as_bytes());
         let meta = info.channel_metadata();
-        let step = w.add_channel(step_schema, STEP_TOPIC, message_encoding, &meta).map_err(mcap_err)?;
-        let episode = w.add_channel(episode_schema, EPISODE_TOPIC, "json", &meta).map_err(mcap_err)?;
-        w.attach(&mcap::Attachment {
-            log_time: 0,
-            create_time: 0,
-            name: "config.json".into(),
-            media_type: "application/json".into(),
-            data: serde_json::to_vec_pretty(config).expect("JSON").into(),
-        })
-        .map_err(mcap_err)?;
+        let step = w.add_channel(step_schema, STEP_TOPIC, message_encoding, &meta);
+        let episode = w.add_channel(episode_schema, EPISODE_TOPIC, "json", &meta);
+        let config = serde_json::to_vec_pretty(config).expect("JSON");
+        w.attach("config.json", "application/json", &config).map_err(io_err)?;
         // A short queue: if the writer falls behind, the simulation waits rather than memory grows.
         // A batch is one step's finished episodes, which can be every env's (1024 belt episodes
         // are 120 MB): at 256 batches, pendulum ran 13 s ahead of its writer.
@@ -633,7 +616,7 @@ struct Batch {
 
 #[allow(clippy::too_many_arguments)]
 fn write_all(
-    mut w: mcap::Writer<BufWriter<std::fs::File>>,
+    mut w: McapWriter,
     rx: mpsc::Receiver<Batch>,
     spares: mpsc::Sender<Episode>,
     info: RunInfo,
@@ -642,7 +625,7 @@ fn write_all(
     partial: PathBuf,
     path: PathBuf,
 ) -> Result<u64, DatasetError> {
-    let mcap_err = |e: mcap::McapError| DatasetError::Mcap { path: partial.clone(), message: e.to_string() };
+    let io_err = |source| DatasetError::Io { path: partial.clone(), source };
     let ns_per_step = 1e9 / info.control_hz as f64;
     let (od, pd, ad) = (info.obs_dim, info.priv_dim, info.action_dim);
     // One step channel per run the episodes come from; the recorder's own is the first.
@@ -655,11 +638,10 @@ fn write_all(
     let mut camera: Option<u16> = None;
     let mut scene: Option<u16> = None;
     let mut buf = Vec::with_capacity(4096);
-    let put = |w: &mut mcap::Writer<_>, channel_id, sequence: &mut u32, time: u64, buf: &[u8]| {
-        let header =
-            mcap::records::MessageHeader { channel_id, sequence: *sequence, log_time: time, publish_time: time };
-        *sequence = sequence.wrapping_add(1);
-        w.write_to_known_channel(&header, buf).map_err(mcap_err)
+    let put = |w: &mut McapWriter, channel, sequence: &mut u32, time: u64, buf: &[u8]| {
+        let this = *sequence;
+        *sequence = this.wrapping_add(1);
+        w.write_message(channel, this, time, buf).map_err(io_err)
     };
     for Batch { source, episodes: batch, recycle } in rx {
         let k = match source {
@@ -682,10 +664,8 @@ fn write_all(
                             });
                         }
                         let (message_encoding, schema, schema_encoding, schema_data) = info.encoding.channel();
-                        let schema = w.add_schema(schema, schema_encoding, schema_data).map_err(mcap_err)?;
-                        let c = w
-                            .add_channel(schema, STEP_TOPIC, message_encoding, &src.channel_metadata())
-                            .map_err(mcap_err)?;
+                        let schema = w.add_schema(schema, schema_encoding, schema_data);
+                        let c = w.add_channel(schema, STEP_TOPIC, message_encoding, &src.channel_metadata());
                         sources.push((RunInfo { encoding: info.encoding, ..src }, c));
                         sources.len() - 1
                     }
@@ -725,16 +705,12 @@ fn write_all(
                     let channel = match camera {
                         Some(c) => c,
                         None => {
-                            let schema = w
-                                .add_schema(
-                                    "foxglove.CompressedImage",
-                                    "jsonschema",
-                                    COMPRESSED_IMAGE_SCHEMA.as_bytes(),
-                                )
-                                .map_err(mcap_err)?;
-                            let c = w
-                                .add_channel(schema, CAMERA_TOPIC, "json", &info.channel_metadata())
-                                .map_err(mcap_err)?;
+                            let schema = w.add_schema(
+                                "foxglove.CompressedImage",
+                                "jsonschema",
+                                COMPRESSED_IMAGE_SCHEMA.as_bytes(),
+                            );
+                            let c = w.add_channel(schema, CAMERA_TOPIC, "json", &info.channel_metadata());
                             *camera.insert(c)
                         }
                     };
@@ -745,12 +721,9 @@ fn write_all(
                     let channel = match scene {
                         Some(c) => c,
                         None => {
-                            let schema = w
-                                .add_schema("foxglove.SceneUpdate", "jsonschema", SCENE_UPDATE_SCHEMA.as_bytes())
-                                .map_err(mcap_err)?;
-                            let c = w
-                                .add_channel(schema, SCENE_TOPIC, "json", &info.channel_metadata())
-                                .map_err(mcap_err)?;
+                            let schema =
+                                w.add_schema("foxglove.SceneUpdate", "jsonschema", SCENE_UPDATE_SCHEMA.as_bytes());
+                            let c = w.add_channel(schema, SCENE_TOPIC, "json", &info.channel_metadata());
                             *scene.insert(c)
                         }
                     };
@@ -791,10 +764,9 @@ fn write_all(
             ("policy".to_string(), info.policy.clone()),
             ("noise".to_string(), info.noise.to_string()),
         ]);
-        w.write_metadata(&mcap::records::Metadata { name: "episode".into(), metadata }).map_err(mcap_err)?;
+        w.write_metadata("episode", &metadata).map_err(io_err)?;
     }
-    w.finish().map_err(mcap_err)?;
-    drop(w);
+    w.finish().map_err(io_err)?;
     std::fs::rename(&partial, &path).map_err(|source| DatasetError::Io { path: path.clone(), source })?;
     std::fs::metadata(&path).map(|m| m.len()).map_err(|source| DatasetError::Io { path, source })
 }
