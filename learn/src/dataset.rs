@@ -1,5 +1,6 @@
 //! Episode datasets in MCAP: recording complete episodes from a batch of envs, and reading them
-//! back. The file opens in Foxglove and in the official MCAP readers as it is.
+//! back. The file (written by [`crate::mcap_writer`], read with the `mcap` crate) opens in Foxglove
+//! and in the official MCAP readers as it is.
 //!
 //! Layout of a file:
 //! - channel `/rl/step` (JSON, schema `wgrl.Step`): one message per env step with the pre-step
