@@ -1039,24 +1039,92 @@ struct RecordBatch {
     records: Vec<(u8, std::ops::Range<usize>)>,
 }
 
-/// Why [`read_records`] stopped early.
+impl RecordBatch {
+    fn push(&mut self, opcode: u8, data: &[u8]) {
+        let start = self.bytes.len();
+        self.bytes.extend_from_slice(data);
+        self.records.push((opcode, start..self.bytes.len()));
+    }
+}
+
+/// Why reading stopped early.
 enum ReadEnd {
     Io(std::io::Error),
     /// Where the file stops being MCAP (truncated, corrupt); the records before it were sent.
     Damage(String),
 }
 
-/// Reads `file`'s records (chunks decompressed) and sends them in batches of about 1 MiB, until
-/// the end, the damage, or the receiver hangs up.
-fn read_records(mut file: std::fs::File, tx: mpsc::SyncSender<Result<RecordBatch, ReadEnd>>) {
+/// A piece of the file for a decompressing thread: a chunk, the records between two chunks, or
+/// why the file ended early.
+enum Piece {
+    Chunk(mcap::records::ChunkHeader, Vec<u8>),
+    Records(RecordBatch),
+    End(ReadEnd),
+}
+
+/// Threads that decompress chunks (up to 4, one per core): chunks are independent, and a single
+/// thread decompressing was the bottleneck of reading (belt: that thread busy all the time, the
+/// decoding 60 %).
+fn decompressors() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get()).min(4)
+}
+
+/// A file's records in file order, chunks decompressed: one thread splits the file into pieces
+/// and deals them to [`decompressors`] threads in turn, and [`Records::next`] takes their
+/// results in the same turns, a few pieces ahead of the decoding.
+struct Records {
+    turns: Vec<mpsc::Receiver<Result<RecordBatch, ReadEnd>>>,
+    next: usize,
+    threads: Vec<JoinHandle<()>>,
+}
+
+impl Records {
+    fn open(file: std::fs::File) -> std::io::Result<Self> {
+        let (mut pieces, mut turns, mut threads) = (Vec::new(), Vec::new(), Vec::new());
+        for k in 0..decompressors() {
+            let (piece_tx, piece_rx) = mpsc::sync_channel(2);
+            let (done_tx, done_rx) = mpsc::sync_channel(2);
+            let name = format!("wgrl-unzstd-{k}");
+            threads.push(std::thread::Builder::new().name(name).spawn(move || decompress(piece_rx, done_tx))?);
+            pieces.push(piece_tx);
+            turns.push(done_rx);
+        }
+        threads.push(std::thread::Builder::new().name("wgrl-reader".into()).spawn(move || split(file, pieces))?);
+        Ok(Self { turns, next: 0, threads })
+    }
+
+    /// The next batch of records; `None` at the end of the file.
+    fn next(&mut self) -> Option<Result<RecordBatch, ReadEnd>> {
+        let batch = self.turns[self.next].recv().ok();
+        self.next = (self.next + 1) % self.turns.len();
+        batch
+    }
+}
+
+impl Drop for Records {
+    fn drop(&mut self) {
+        // Hanging up stops the threads at their next send.
+        self.turns.clear();
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Reads `file`'s records and deals them out as pieces, one to each receiver in turn, until the
+/// end, the damage, or a receiver hangs up.
+fn split(mut file: std::fs::File, to: Vec<mpsc::SyncSender<Piece>>) {
     use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
     use std::io::Read;
-    const BATCH: usize = 1 << 20;
-    // A chunk's CRC is checked before any of its records come out: a flipped bit in compressed
-    // data can decompress to wrong numbers without zstd noticing.
-    let mut reader = LinearReader::new_with_options(LinearReaderOptions::default().with_prevalidate_chunk_crcs(true));
-    let fresh = || RecordBatch { bytes: Vec::with_capacity(BATCH + (64 << 10)), records: Vec::new() };
-    let mut batch = fresh();
+    let mut reader = LinearReader::new_with_options(LinearReaderOptions::default().with_emit_chunks(true));
+    let mut turn = 0;
+    let mut send = |piece| {
+        let sent = to[turn].send(piece).is_ok();
+        turn = (turn + 1) % to.len();
+        sent
+    };
+    let fresh = || RecordBatch { bytes: Vec::new(), records: Vec::new() };
+    let mut between = fresh();
     let end = loop {
         match reader.next_event() {
             None => break None,
@@ -1064,22 +1132,89 @@ fn read_records(mut file: std::fs::File, tx: mpsc::SyncSender<Result<RecordBatch
                 Ok(n) => reader.notify_read(n),
                 Err(e) => break Some(ReadEnd::Io(e)),
             },
-            Some(Ok(LinearReadEvent::Record { opcode, data })) => {
-                let start = batch.bytes.len();
-                batch.bytes.extend_from_slice(data);
-                batch.records.push((opcode, start..batch.bytes.len()));
-                if batch.bytes.len() >= BATCH && tx.send(Ok(std::mem::replace(&mut batch, fresh()))).is_err() {
+            Some(Ok(LinearReadEvent::Record { opcode: mcap::records::op::CHUNK, data })) => {
+                let chunk = match mcap::parse_record(mcap::records::op::CHUNK, data) {
+                    Ok(mcap::records::Record::Chunk { header, data }) => Piece::Chunk(header, data.to_vec()),
+                    Ok(_) => unreachable!("a chunk opcode parses as a chunk"),
+                    Err(e) => break Some(ReadEnd::Damage(e.to_string())),
+                };
+                if !between.records.is_empty() && !send(Piece::Records(std::mem::replace(&mut between, fresh()))) {
+                    return;
+                }
+                if !send(chunk) {
                     return;
                 }
             }
+            // Message indexes (after every chunk) index what a linear read sees anyway; dropped
+            // here, they no longer separate the chunks, which then alternate between the threads.
+            Some(Ok(LinearReadEvent::Record { opcode: mcap::records::op::MESSAGE_INDEX, .. })) => {}
+            Some(Ok(LinearReadEvent::Record { opcode, data })) => between.push(opcode, data),
             Some(Err(e)) => break Some(ReadEnd::Damage(e.to_string())),
         }
     };
-    if tx.send(Ok(batch)).is_ok() {
+    if between.records.is_empty() || send(Piece::Records(between)) {
         if let Some(end) = end {
-            let _ = tx.send(Err(end));
+            send(Piece::End(end));
         }
     }
+}
+
+/// Turns each piece into a batch of records: a chunk is decompressed, its CRC checked before
+/// any of its records are used (a flipped bit in compressed data can decompress to wrong numbers
+/// without zstd noticing), and split into records.
+fn decompress(pieces: mpsc::Receiver<Piece>, done: mpsc::SyncSender<Result<RecordBatch, ReadEnd>>) {
+    let mut zstd = zstd::bulk::Decompressor::new();
+    for piece in pieces {
+        let batch = match piece {
+            Piece::Records(batch) => Ok(batch),
+            Piece::End(end) => Err(end),
+            Piece::Chunk(header, data) => match &mut zstd {
+                Ok(zstd) => unchunk(zstd, &header, data).map_err(ReadEnd::Damage),
+                Err(e) => Err(ReadEnd::Io(std::io::Error::new(e.kind(), e.to_string()))),
+            },
+        };
+        if done.send(batch).is_err() {
+            return;
+        }
+    }
+}
+
+fn unchunk(
+    zstd: &mut zstd::bulk::Decompressor,
+    header: &mcap::records::ChunkHeader,
+    data: Vec<u8>,
+) -> Result<RecordBatch, String> {
+    let size = header.uncompressed_size;
+    // A corrupt header must not make us allocate without bound (wgrl writes 4 MiB chunks).
+    if size > 1 << 30 {
+        return Err(format!("a chunk claims {size} bytes uncompressed"));
+    }
+    let bytes = match header.compression.as_str() {
+        "" => data,
+        "zstd" => {
+            let mut out = Vec::with_capacity(size as usize);
+            zstd.decompress_to_buffer(&data, &mut out).map_err(|e| format!("a chunk does not decompress: {e}"))?;
+            out
+        }
+        other => return Err(format!("chunk compression '{other}' is not supported")),
+    };
+    if bytes.len() as u64 != size {
+        return Err(format!("a chunk decompressed to {} bytes, its header says {size}", bytes.len()));
+    }
+    let crc = crc32fast::hash(&bytes);
+    if header.uncompressed_crc != 0 && crc != header.uncompressed_crc {
+        return Err(format!("chunk CRC mismatch: {crc:08x}, its header says {:08x}", header.uncompressed_crc));
+    }
+    let mut records = Vec::new();
+    let mut at = 0;
+    while at < bytes.len() {
+        let len = bytes.get(at + 1..at + 9).map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")));
+        let end = len.and_then(|n| (at as u64 + 9).checked_add(n)).filter(|&end| end <= bytes.len() as u64);
+        let Some(end) = end else { return Err(format!("a record inside a chunk is cut short at byte {at}")) };
+        records.push((bytes[at], at + 9..end as usize));
+        at = end as usize;
+    }
+    Ok(RecordBatch { bytes, records })
 }
 
 /// A dataset read back from a file.
@@ -1111,8 +1246,8 @@ pub fn read(path: &Path) -> Result<Dataset, DatasetError> {
 }
 
 /// Hands every complete episode of a file to `each`, in file order, reading the file a piece
-/// at a time (MCAP's sans-IO reader): only the file's current chunk and the episodes still
-/// being assembled are in memory, so files larger than memory stream through. Returns the run
+/// at a time ([`Records`]): only a few chunks and the episodes still being assembled are in
+/// memory, so files larger than memory stream through. Returns the run
 /// info and, for a damaged file, what happened (the complete episodes before it were handed
 /// over), as [`read`].
 pub fn stream(
@@ -1122,13 +1257,11 @@ pub fn stream(
     let io = |source| DatasetError::Io { path: path.into(), source };
     let file = std::fs::File::open(path).map_err(io)?;
     let format = |message: String| DatasetError::Format { path: path.into(), message };
-    // Reading and decompressing run on a thread of their own, a few batches ahead.
-    let (tx, batches) = mpsc::sync_channel(4);
-    let reader =
-        std::thread::Builder::new().name("wgrl-reader".into()).spawn(move || read_records(file, tx)).map_err(io)?;
+    // Reading and decompressing run on threads of their own, a few chunks ahead.
+    let mut batches = Records::open(file).map_err(io)?;
     let mut assembly = Assembly::default();
     let mut damage = None;
-    'file: for batch in batches.iter() {
+    'file: while let Some(batch) = batches.next() {
         let RecordBatch { bytes, records } = match batch {
             Ok(batch) => batch,
             Err(ReadEnd::Io(source)) => return Err(io(source)),
@@ -1152,7 +1285,6 @@ pub fn stream(
         }
     }
     drop(batches);
-    let _ = reader.join();
     let info = assembly.info.ok_or_else(|| match &damage {
         Some(d) if assembly.topics.is_empty() => DatasetError::Mcap { path: path.into(), message: d.clone() },
         Some(d) => format(format!("no {STEP_TOPIC} channel before the damage: {d}")),

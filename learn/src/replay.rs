@@ -57,22 +57,26 @@ impl Batch {
         }
     }
 
-    /// Host rows into tensors on `device` (`obs`, `next_obs` `[n, od]` …).
+    /// Host rows into tensors on `device` (`obs`, `next_obs` `[n, od]` …), taking the vectors
+    /// over rather than copying them (an offline dataset's columns are gigabytes).
     #[allow(clippy::too_many_arguments)]
     pub fn from_host(
         device: &Device,
-        obs: &[f32],
-        priv_obs: &[f32],
-        action: &[f32],
-        reward: &[f32],
-        mask: &[f32],
-        next_obs: &[f32],
-        next_priv_obs: &[f32],
-        mc_return: &[f32],
+        obs: Vec<f32>,
+        priv_obs: Vec<f32>,
+        action: Vec<f32>,
+        reward: Vec<f32>,
+        mask: Vec<f32>,
+        next_obs: Vec<f32>,
+        next_priv_obs: Vec<f32>,
+        mc_return: Vec<f32>,
     ) -> Batch {
         let n = reward.len();
-        let t2 = |v: &[f32]| Tensor::<2>::from_data(TensorData::new(v.to_vec(), [n, v.len() / n.max(1)]), device);
-        let t1 = |v: &[f32]| Tensor::<1>::from_data(TensorData::new(v.to_vec(), [n]), device);
+        let t2 = |v: Vec<f32>| {
+            let width = v.len() / n.max(1);
+            Tensor::<2>::from_data(TensorData::new(v, [n, width]), device)
+        };
+        let t1 = |v: Vec<f32>| Tensor::<1>::from_data(TensorData::new(v, [n]), device);
         Batch {
             obs: t2(obs),
             priv_obs: t2(priv_obs),
@@ -289,7 +293,7 @@ impl Replay {
         };
         let (o, p, a, r, m, no, np, mc) =
             (field(od), field(pd), field(ad), field(1), field(1), field(od), field(pd), field(1));
-        let stored = Batch::from_host(device, &o, &p, &a, &r, &m, &no, &np, &mc);
+        let stored = Batch::from_host(device, o, p, a, r, m, no, np, mc);
         let mut replay = Replay::new(capacity, od, pd, ad, device);
         if len > 0 {
             replay.push(&stored);

@@ -445,7 +445,8 @@ pub fn episodes_to_chunks(
     device: &Device,
 ) -> Batch {
     let (od, pd, ad) = (spec.obs_dim(), spec.priv_dim(), spec.action_dim());
-    let mut cols: [Vec<f32>; 8] = Default::default();
+    let rows: usize = episodes.iter().map(|e| (e.len() + 1).saturating_sub(h)).sum();
+    let mut cols = [od, pd, h * ad, 1, 1, od, pd, 1].map(|width| Vec::with_capacity(rows * width));
     for e in episodes {
         let n = e.len();
         if n < h {
@@ -469,15 +470,19 @@ pub fn episodes_to_chunks(
             cols[7].push(rtg[t]);
         }
     }
-    Batch::from_host(device, &cols[0], &cols[1], &cols[2], &cols[3], &cols[4], &cols[5], &cols[6], &cols[7])
+    let [obs, priv_obs, action, reward, mask, next_obs, next_priv_obs, mc_return] = cols;
+    Batch::from_host(device, obs, priv_obs, action, reward, mask, next_obs, next_priv_obs, mc_return)
 }
 
 /// Turns complete episodes into transitions on `device`: mask 0 only at a terminated episode's
 /// last step; `next_obs` and `next_priv_obs` of a last step are the terminal ones; MC returns-to-go
 /// per episode (split at terminations and truncations alike).
 pub fn episodes_to_batch(spec: &EnvSpec, episodes: &[dataset::Episode], gamma: f32, device: &Device) -> Batch {
-    let (od, pd) = (spec.obs_dim(), spec.priv_dim());
-    let mut cols: [Vec<f32>; 8] = Default::default();
+    let (od, pd, ad) = (spec.obs_dim(), spec.priv_dim(), spec.action_dim());
+    // Sized up front: grown by doubling, the columns of a large dataset were allocated (and
+    // page-faulted in) about twice over.
+    let rows: usize = episodes.iter().map(|e| e.len()).sum();
+    let mut cols = [od, pd, ad, 1, 1, od, pd, 1].map(|width| Vec::with_capacity(rows * width));
     for e in episodes {
         let n = e.len();
         cols[0].extend_from_slice(&e.obs[..n * od]);
@@ -491,7 +496,8 @@ pub fn episodes_to_batch(spec: &EnvSpec, episodes: &[dataset::Episode], gamma: f
         cols[6].extend_from_slice(&e.priv_obs[pd..(n + 1) * pd]);
         cols[7].extend(dataset::returns_to_go(e, gamma));
     }
-    Batch::from_host(device, &cols[0], &cols[1], &cols[2], &cols[3], &cols[4], &cols[5], &cols[6], &cols[7])
+    let [obs, priv_obs, action, reward, mask, next_obs, next_priv_obs, mc_return] = cols;
+    Batch::from_host(device, obs, priv_obs, action, reward, mask, next_obs, next_priv_obs, mc_return)
 }
 
 /// What `summary.json` holds.
