@@ -238,14 +238,14 @@ fn rows(d: &Device, n: usize, base: f32, reward: f32) -> Batch {
     let v = |w: usize, off: f32| (0..n * w).map(|i| base + off + i as f32).collect::<Vec<_>>();
     Batch::from_host(
         d,
-        &v(3, 0.0),
-        &v(2, 0.5),
-        &v(1, 0.25),
-        &vec![reward; n],
-        &vec![1.0; n],
-        &v(3, 100.0),
-        &v(2, 100.5),
-        &vec![0.0; n],
+        v(3, 0.0),
+        v(2, 0.5),
+        v(1, 0.25),
+        vec![reward; n],
+        vec![1.0; n],
+        v(3, 100.0),
+        v(2, 100.5),
+        vec![0.0; n],
     )
 }
 
@@ -387,14 +387,14 @@ fn a_privileged_critic_reads_the_privileged_observation() {
         let v = |n: usize, w: usize| (0..n * w).map(|i| (i % 7) as f32 * 0.1).collect::<Vec<_>>();
         let b = Batch::from_host(
             &plain,
-            &v(4, 22),
-            &v(4, 4),
-            &v(4, 2),
-            &[0.5; 4],
-            &[1.0; 4],
-            &v(4, 22),
-            &v(4, 4),
-            &[0.0; 4],
+            v(4, 22),
+            v(4, 4),
+            v(4, 2),
+            vec![0.5; 4],
+            vec![1.0; 4],
+            v(4, 22),
+            v(4, 4),
+            vec![0.0; 4],
         );
         for (name, s) in agent.update(&b) {
             assert!(scalar(s).is_finite(), "{}: {name}", algo.name());
