@@ -400,10 +400,12 @@ impl CdrReader<'_> {
     fn f32(&mut self) -> Result<f32, String> {
         Ok(f32::from_le_bytes(self.take(4, 4)?.try_into().expect("4 bytes")))
     }
-    fn f32s(&mut self) -> Result<Vec<f32>, String> {
+    fn f32s_into(&mut self, v: &mut Vec<f32>) -> Result<(), String> {
         let n = self.u32()? as usize;
         let bytes = self.take(4 * n, 4)?;
-        Ok(bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
+        v.clear();
+        v.extend(bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])));
+        Ok(())
     }
     fn bool(&mut self) -> Result<bool, String> {
         Ok(self.take(1, 1)?[0] != 0)
@@ -433,32 +435,31 @@ impl StepMessage<'_> {
 }
 
 impl StepRecord {
-    fn from_cdr(data: &[u8]) -> Result<Self, String> {
+    /// Decodes a CDR step message into `self`, refilling its arrays (no allocation per step).
+    fn read_cdr(&mut self, data: &[u8]) -> Result<(), String> {
         let mut r = CdrReader::new(data)?;
-        let (env, episode, t) = (r.u32()?, r.u32()?, r.u32()? as usize);
-        let (obs, priv_obs, action) = (r.f32s()?, r.f32s()?, r.f32s()?);
-        let reward = r.f32()?;
-        let (terminated, truncated, success) = (r.bool()?, r.bool()?, r.bool()?);
+        (self.env, self.episode, self.t) = (r.u32()?, r.u32()?, r.u32()? as usize);
+        r.f32s_into(&mut self.obs)?;
+        r.f32s_into(&mut self.priv_obs)?;
+        r.f32s_into(&mut self.action)?;
+        self.reward = r.f32()?;
+        (self.terminated, self.truncated, self.success) = (r.bool()?, r.bool()?, r.bool()?);
         let stage = r.u32()?;
-        let final_obs = r.f32s()?;
+        self._stage = (stage != u32::MAX).then_some(stage);
+        let last = self.terminated || self.truncated;
+        let mut final_obs = self.final_obs.take().unwrap_or_default();
+        r.f32s_into(&mut final_obs)?;
+        self.final_obs = last.then_some(final_obs);
         // Absent from files written before it was added.
-        let final_priv_obs = if r.at_end() { None } else { Some(r.f32s()?) };
-        let last = terminated || truncated;
-        Ok(Self {
-            env,
-            episode,
-            t,
-            obs,
-            priv_obs,
-            action,
-            reward,
-            terminated,
-            truncated,
-            success,
-            _stage: (stage != u32::MAX).then_some(stage),
-            final_obs: last.then_some(final_obs),
-            final_priv_obs: final_priv_obs.filter(|_| last),
-        })
+        self.final_priv_obs = match r.at_end() {
+            true => None,
+            false => {
+                let mut v = self.final_priv_obs.take().unwrap_or_default();
+                r.f32s_into(&mut v)?;
+                last.then_some(v)
+            }
+        };
+        Ok(())
     }
 }
 
@@ -794,7 +795,7 @@ struct StepMessage<'a> {
 }
 
 /// A `/rl/step` message as read back.
-#[derive(serde::Deserialize)]
+#[derive(Default, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 struct StepRecord {
     env: u32,
@@ -1304,6 +1305,8 @@ struct Assembly {
     partial: HashMap<(u16, u32, u32), Running>,
     complete: usize,
     messages: usize,
+    /// The step message being taken, its arrays reused from one message to the next.
+    step: StepRecord,
 }
 
 impl Assembly {
@@ -1356,11 +1359,14 @@ impl Assembly {
                     .runs
                     .get(&header.channel_id)
                     .ok_or_else(|| format!("a step message precedes the {STEP_TOPIC} channel"))?;
-                let m: StepRecord = match info.encoding {
-                    StepEncoding::Json => serde_json::from_slice(&data).map_err(|e| e.to_string()),
-                    StepEncoding::Cdr => StepRecord::from_cdr(&data),
+                match info.encoding {
+                    StepEncoding::Json => {
+                        serde_json::from_slice(&data).map(|m| self.step = m).map_err(|e| e.to_string())
+                    }
+                    StepEncoding::Cdr => self.step.read_cdr(&data),
                 }
                 .map_err(|e| format!("step message {messages}: {e}"))?;
+                let m = &self.step;
                 let key = (header.channel_id, m.env, m.episode);
                 let check = |what: &str, v: &[f32], dim: usize| match v.len() == dim {
                     true => Ok(()),
@@ -1389,13 +1395,14 @@ impl Assembly {
                 }
                 let final_obs = m
                     .final_obs
+                    .as_deref()
                     .ok_or_else(|| format!("step message {messages} ends an episode without 'final_obs'"))?;
-                check("final_obs", &final_obs, info.obs_dim)?;
-                let final_priv_obs = m.final_priv_obs.unwrap_or(m.priv_obs);
-                check("final_priv_obs", &final_priv_obs, info.priv_dim)?;
+                check("final_obs", final_obs, info.obs_dim)?;
+                let final_priv_obs = m.final_priv_obs.as_deref().unwrap_or(&m.priv_obs);
+                check("final_priv_obs", final_priv_obs, info.priv_dim)?;
                 let mut r = self.partial.remove(&key).expect("entry exists");
-                r.obs.extend_from_slice(&final_obs);
-                r.priv_obs.extend_from_slice(&final_priv_obs);
+                r.obs.extend_from_slice(final_obs);
+                r.priv_obs.extend_from_slice(final_priv_obs);
                 let start_step = (r.start_step as f64 * info.control_hz as f64 / 1e9).round() as u64;
                 self.complete += 1;
                 let episode = Episode {
