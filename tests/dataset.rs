@@ -296,6 +296,16 @@ fn a_truncated_file_keeps_its_complete_episodes() {
     assert!(why.contains("complete episodes"), "{why}");
     assert!(d.episodes.len() < whole.episodes.len(), "{why}");
     assert_eq!(d.episodes[..], whole.episodes[..d.episodes.len()], "kept episodes are the whole file's first ones");
+    // Intact data under a wrong CRC (the chunk header's `uncompressed_crc`, after the opcode,
+    // the length and three u64 fields) is refused as well: the CRC is checked, not assumed.
+    let mut wrong_crc = bytes.clone();
+    wrong_crc[hit.chunk_start_offset as usize + 1 + 8 + 24] ^= 0x01;
+    std::fs::write(&damaged, &wrong_crc).unwrap();
+    let d = read(&damaged).unwrap();
+    let why = d.damage.clone().expect("a wrong CRC is reported");
+    assert!(why.contains("CRC") && why.contains("complete episodes"), "{why}");
+    assert_eq!(d.episodes[..], whole.episodes[..d.episodes.len()]);
+    assert!(d.episodes.len() < whole.episodes.len());
     let junk = tmp("junk.mcap");
     std::fs::write(&junk, b"not an mcap file").unwrap();
     let e = read(&junk).unwrap_err().to_string();
