@@ -23,9 +23,10 @@ const COMPRESSION: &str = "zstd";
 /// A chunk is closed once its records reach this size: the unit a reader decompresses and the
 /// unit of damage in a torn file.
 pub const CHUNK_SIZE: usize = 4 << 20;
-/// zstd level 1: most of the ratio of the default level at half the CPU, which the simulation
-/// needs more.
-const LEVEL: i32 = 1;
+/// zstd's fast level −3: against level 1 it compresses step data about twice as fast (`zstd -b`
+/// on nav's chunks: 894 against 467 MB/s), so a collection takes 6–17 % less CPU, for files
+/// 11 % (nav) to 25 % (belt) larger; reading is as fast. The CPU is what the simulation needs.
+const LEVEL: i32 = -3;
 
 /// MCAP's primitive fields, little-endian, appended to a buffer.
 trait Fields {
