@@ -269,7 +269,6 @@ impl McapWriter {
 
     /// Writes an attachment (after the chunks so far).
     pub fn attach(&mut self, name: &str, media_type: &str, data: &[u8]) -> io::Result<()> {
-        self.drain()?;
         let mut rec = Vec::with_capacity(data.len() + 64);
         rec.record(op::ATTACHMENT, |r| {
             r.u64(0);
@@ -281,8 +280,7 @@ impl McapWriter {
             let crc = crc32fast::hash(&r[9..]);
             r.u32(crc);
         });
-        let offset = self.pos;
-        self.emit(&rec)?;
+        let offset = self.write_between(&rec)?;
         self.attachment_count += 1;
         self.attachment_indexes.record(op::ATTACHMENT_INDEX, |r| {
             r.u64(offset);
@@ -298,14 +296,12 @@ impl McapWriter {
 
     /// Writes a metadata record (after the chunks so far).
     pub fn write_metadata(&mut self, name: &str, metadata: &BTreeMap<String, String>) -> io::Result<()> {
-        self.drain()?;
         let mut rec = Vec::new();
         rec.record(op::METADATA, |r| {
             r.str(name);
             r.string_map(metadata);
         });
-        let offset = self.pos;
-        self.emit(&rec)?;
+        let offset = self.write_between(&rec)?;
         self.metadata_count += 1;
         self.metadata_indexes.record(op::METADATA_INDEX, |r| {
             r.u64(offset);
@@ -371,6 +367,14 @@ impl McapWriter {
         self.out.write_all(&footer)?;
         self.out.write_all(MAGIC)?;
         self.out.flush()
+    }
+
+    /// Writes a record between chunks, after those so far; returns its offset.
+    fn write_between(&mut self, record: &[u8]) -> io::Result<u64> {
+        self.drain()?;
+        let offset = self.pos;
+        self.emit(record)?;
+        Ok(offset)
     }
 
     /// Writes raw bytes, counting them and folding them into the CRC.
