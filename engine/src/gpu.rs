@@ -222,15 +222,18 @@ impl<E: Env> GpuRuntime<E> {
 
     fn dispatch(&self, pipe: &wgpu::ComputePipeline, times: u32) {
         let mut enc = self.ctx.device.create_command_encoder(&Default::default());
-        {
-            let mut pass = enc.begin_compute_pass(&Default::default());
-            pass.set_pipeline(pipe);
-            pass.set_bind_group(0, &self.bind_group, &[]);
-            for _ in 0..times {
-                pass.dispatch_workgroups(self.workgroups.0, self.workgroups.1, 1);
-            }
-        }
+        self.encode(&mut enc, pipe, times);
         self.ctx.queue.submit([enc.finish()]);
+    }
+
+    /// `times` dispatches of `pipe` over the batch, in one compute pass of `enc`.
+    fn encode(&self, enc: &mut wgpu::CommandEncoder, pipe: &wgpu::ComputePipeline, times: u32) {
+        let mut pass = enc.begin_compute_pass(&Default::default());
+        pass.set_pipeline(pipe);
+        pass.set_bind_group(0, &self.bind_group, &[]);
+        for _ in 0..times {
+            pass.dispatch_workgroups(self.workgroups.0, self.workgroups.1, 1);
+        }
     }
 
     fn set_policy(&mut self, policy: u32, noise: f32) {
@@ -310,12 +313,7 @@ impl<E: Env> GpuRuntime<E> {
         let sources = self.output_sources();
         let mut enc = self.ctx.device.create_command_encoder(&Default::default());
         for j in 0..history.len() as u64 {
-            {
-                let mut pass = enc.begin_compute_pass(&Default::default());
-                pass.set_pipeline(&self.step_pipe);
-                pass.set_bind_group(0, &self.bind_group, &[]);
-                pass.dispatch_workgroups(self.workgroups.0, self.workgroups.1, 1);
-            }
+            self.encode(&mut enc, &self.step_pipe, 1);
             let mut offset = j * stride;
             for b in &sources {
                 enc.copy_buffer_to_buffer(b, 0, hist, offset, b.size());

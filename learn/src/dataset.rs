@@ -1035,6 +1035,7 @@ fn record_step(
 
 /// Records of an MCAP file as read and decompressed: one buffer, and each record's opcode and
 /// bytes in it.
+#[derive(Default)]
 struct RecordBatch {
     bytes: Vec<u8>,
     records: Vec<(u8, std::ops::Range<usize>)>,
@@ -1124,8 +1125,7 @@ fn split(mut file: std::fs::File, to: Vec<mpsc::SyncSender<Piece>>) {
         turn = (turn + 1) % to.len();
         sent
     };
-    let fresh = || RecordBatch { bytes: Vec::new(), records: Vec::new() };
-    let mut between = fresh();
+    let mut between = RecordBatch::default();
     let end = loop {
         match reader.next_event() {
             None => break None,
@@ -1139,7 +1139,7 @@ fn split(mut file: std::fs::File, to: Vec<mpsc::SyncSender<Piece>>) {
                     Ok(_) => unreachable!("a chunk opcode parses as a chunk"),
                     Err(e) => break Some(ReadEnd::Damage(e.to_string())),
                 };
-                if !between.records.is_empty() && !send(Piece::Records(std::mem::replace(&mut between, fresh()))) {
+                if !between.records.is_empty() && !send(Piece::Records(std::mem::take(&mut between))) {
                     return;
                 }
                 if !send(chunk) {

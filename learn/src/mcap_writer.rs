@@ -71,20 +71,30 @@ impl Fields for Vec<u8> {
     }
 }
 
-/// The messages of the chunk being filled.
+/// What a chunk's indexes need of its messages.
 #[derive(Default)]
-struct Chunk {
-    records: Vec<u8>,
+struct Messages {
     /// First and last `log_time`.
     bounds: Option<(u64, u64)>,
-    /// Per channel: each message's `log_time` and offset in `records`.
+    /// Per channel: each message's `log_time` and offset in the chunk's records.
     index: BTreeMap<u16, Vec<(u64, u64)>>,
 }
 
-/// A chunk handed to the compressors: what its indexes need, and where its data comes back.
+/// Widens `bounds` to take in `from..=to`.
+fn widen(bounds: &mut Option<(u64, u64)>, (from, to): (u64, u64)) {
+    *bounds = Some(bounds.map_or((from, to), |(a, b)| (a.min(from), b.max(to))));
+}
+
+/// The chunk being filled.
+#[derive(Default)]
+struct Chunk {
+    records: Vec<u8>,
+    messages: Messages,
+}
+
+/// A chunk handed to the compressors: its messages, and where its data comes back.
 struct Pending {
-    bounds: Option<(u64, u64)>,
-    index: BTreeMap<u16, Vec<(u64, u64)>>,
+    messages: Messages,
     result: mpsc::Receiver<Compressed>,
 }
 
@@ -251,8 +261,8 @@ impl McapWriter {
     /// Adds a message to the current chunk (publish time = log time).
     pub fn write_message(&mut self, channel: u16, sequence: u32, log_time: u64, data: &[u8]) -> io::Result<()> {
         let c = &mut self.chunk;
-        c.index.entry(channel).or_default().push((log_time, c.records.len() as u64));
-        c.bounds = Some(c.bounds.map_or((log_time, log_time), |(a, b)| (a.min(log_time), b.max(log_time))));
+        c.messages.index.entry(channel).or_default().push((log_time, c.records.len() as u64));
+        widen(&mut c.messages.bounds, (log_time, log_time));
         c.records.push(op::MESSAGE);
         c.records.u64(22 + data.len() as u64);
         c.records.u16(channel);
@@ -398,9 +408,7 @@ impl McapWriter {
         let (done, result) = mpsc::sync_channel(1);
         let jobs = self.compressors.jobs.as_ref().expect("compressors run until drop");
         jobs.send(Job { records, out, done }).map_err(|_| io::Error::other("the chunk compressors stopped"))?;
-        let pending =
-            Pending { bounds: self.chunk.bounds.take(), index: std::mem::take(&mut self.chunk.index), result };
-        self.in_flight.push_back(pending);
+        self.in_flight.push_back(Pending { messages: std::mem::take(&mut self.chunk.messages), result });
         while self.in_flight.len() > self.compressors.threads.len() {
             self.write_oldest()?;
         }
@@ -412,7 +420,7 @@ impl McapWriter {
     fn drain(&mut self) -> io::Result<()> {
         // Schemas and channels with no message yet go between chunks too: a chunk without
         // messages would have no message index, which indexed readers refuse.
-        let bare = self.chunk.index.is_empty();
+        let bare = self.chunk.messages.index.is_empty();
         if !bare {
             self.close_chunk()?;
         }
@@ -420,10 +428,10 @@ impl McapWriter {
             self.write_oldest()?;
         }
         if bare {
-            let records = std::mem::take(&mut self.chunk.records);
+            let mut records = std::mem::take(&mut self.chunk.records);
             self.emit(&records)?;
+            records.clear();
             self.chunk.records = records;
-            self.chunk.records.clear();
         }
         Ok(())
     }
@@ -431,11 +439,11 @@ impl McapWriter {
     /// Waits for the oldest chunk in flight and writes it, its message indexes, and its entry in
     /// the chunk index.
     fn write_oldest(&mut self) -> io::Result<()> {
-        let Some(chunk) = self.in_flight.pop_front() else { return Ok(()) };
+        let Some(Pending { messages, result }) = self.in_flight.pop_front() else { return Ok(()) };
         let Compressed { records, data, crc } =
-            chunk.result.recv().map_err(|_| io::Error::other("a chunk compressor stopped"))?;
+            result.recv().map_err(|_| io::Error::other("a chunk compressor stopped"))?;
         let data = data?;
-        let (start, end) = chunk.bounds.unwrap_or((0, 0));
+        let (start, end) = messages.bounds.unwrap_or((0, 0));
         let mut head = Vec::with_capacity(64);
         head.push(op::CHUNK);
         head.u64(8 + 8 + 8 + 4 + 4 + COMPRESSION.len() as u64 + 8 + data.len() as u64);
@@ -452,7 +460,7 @@ impl McapWriter {
 
         let mut indexes = Vec::new();
         let mut offsets = BTreeMap::new();
-        for (&channel, entries) in &chunk.index {
+        for (&channel, entries) in &messages.index {
             offsets.insert(channel, self.pos + indexes.len() as u64);
             indexes.record(op::MESSAGE_INDEX, |r| {
                 r.u16(channel);
@@ -466,8 +474,8 @@ impl McapWriter {
         self.emit(&indexes)?;
 
         self.chunk_count += 1;
-        if let Some((a, b)) = chunk.bounds {
-            self.bounds = Some(self.bounds.map_or((a, b), |(s, e)| (s.min(a), e.max(b))));
+        if let Some(chunk_bounds) = messages.bounds {
+            widen(&mut self.bounds, chunk_bounds);
         }
         self.chunk_indexes.record(op::CHUNK_INDEX, |r| {
             r.u64(start);

@@ -284,12 +284,12 @@ impl Replay {
         if body.len() != want {
             return Err(format!("{} bytes of rows, {want} expected for {len} transitions", body.len()));
         }
-        let floats: Vec<f32> = body.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        // Each field decoded straight from the bytes (no intermediate copy of the whole buffer).
         let mut at = 0;
         let mut field = |w: usize| {
-            let v = floats[at..at + w * len].to_vec();
-            at += w * len;
-            v
+            let bytes = &body[at..at + 4 * w * len];
+            at += bytes.len();
+            bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect::<Vec<f32>>()
         };
         let (o, p, a, r, m, no, np, mc) =
             (field(od), field(pd), field(ad), field(1), field(1), field(od), field(pd), field(1));

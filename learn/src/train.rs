@@ -487,9 +487,9 @@ pub fn episodes_to_batch(spec: &EnvSpec, episodes: &[dataset::Episode], gamma: f
         let n = e.len();
         cols[0].extend_from_slice(&e.obs[..n * od]);
         cols[1].extend_from_slice(&e.priv_obs[..n * pd]);
-        let mut a = e.actions.clone();
-        unscale_actions(spec, &mut a);
-        cols[2].extend_from_slice(&a);
+        let at = cols[2].len();
+        cols[2].extend_from_slice(&e.actions);
+        unscale_actions(spec, &mut cols[2][at..]);
         cols[3].extend_from_slice(&e.rewards);
         cols[4].extend((0..n).map(|t| if t + 1 == n && e.terminated { 0.0 } else { 1.0 }));
         cols[5].extend_from_slice(&e.obs[od..(n + 1) * od]);
