@@ -177,6 +177,22 @@ fn chunked_transitions_match_a_hand_computation() {
     assert!(a.iter().zip(want).all(|(x, y)| (x - y).abs() < 1e-6), "{a:?}");
     // Returns-to-go from each chunk's start: G = r_t + γ G_{t+1} over the episode.
     assert_eq!(v1(b.mc_return.clone()), [3.25, 4.5, 5.0]);
+
+    // One-step transitions of the same episodes (h = 1): every step, the truncated one included.
+    let b = wgrl_learn::train::episodes_to_batch(spec, &[ep(4, true), ep(1, false)], 0.5, &d);
+    assert_eq!(b.len(), 5);
+    assert_eq!(v1(b.reward.clone()), [1.0, 2.0, 3.0, 4.0, 1.0]);
+    assert_eq!(v1(b.mask.clone()), [1.0, 1.0, 1.0, 0.0, 1.0]);
+    let first_obs: Vec<f32> = (0..12).chain(0..3).map(|i| i as f32).collect();
+    assert_eq!(v2(b.obs.clone()), first_obs);
+    let next_obs: Vec<f32> = (3..15).chain(3..6).map(|i| i as f32).collect();
+    assert_eq!(v2(b.next_obs.clone()), next_obs);
+    let next_priv: Vec<f32> = (102..110).chain(102..104).map(|i| i as f32).collect();
+    assert_eq!(v2(b.next_priv_obs.clone()), next_priv);
+    let a = v2(b.action.clone());
+    let want = [0.0, 0.1, 0.2, 0.3, 0.0];
+    assert!(a.iter().zip(want).all(|(x, y)| (x - y).abs() < 1e-6), "{a:?}");
+    assert_eq!(v1(b.mc_return.clone()), [3.25, 4.5, 5.0, 4.0, 1.0]);
 }
 
 #[test]
