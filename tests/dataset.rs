@@ -2,7 +2,7 @@
 //! message validates against its declared schema, damaged files keep their complete episodes,
 //! and Ctrl-C leaves a valid file.
 
-mod common;
+
 
 use serde_json::Value;
 use std::sync::atomic::AtomicBool;
@@ -239,7 +239,7 @@ fn every_message_validates_against_its_schema() {
 
 #[test]
 fn gpu_collection_in_blocks_records_what_stepping_one_at_a_time_does() {
-    let Some(backend) = common::gpu("collect in blocks") else { return };
+    let Some(backend) = wgrl_engine::testing::gpu("collect in blocks") else { return };
     // With scenes the collector steps one at a time (it looks at every state); without, a
     // runtime policy on the GPU runs blocks of steps per readback. Same run, same episodes.
     let run = |scenes: bool| {

@@ -3,7 +3,7 @@
 //!
 //! The golden frames are `tests/data/golden/<env>.png`; `WGRL_BLESS=1` rewrites them.
 
-mod common;
+
 
 use base64::Engine as _;
 use std::process::{Command, Output};
@@ -61,7 +61,7 @@ fn compare(name: &str, got: &Image, want: &Image) {
 
 #[test]
 fn frames_match_the_golden_images() {
-    let Some(Backend::Gpu(ctx)) = common::gpu("golden frames") else { return };
+    let Some(Backend::Gpu(ctx)) = wgrl_engine::testing::gpu("golden frames") else { return };
     let bless = std::env::var("WGRL_BLESS").is_ok_and(|v| v == "1");
     for name in wgrl_envs::NAMES {
         let got = frame(ctx, name, View::Third);
@@ -82,7 +82,7 @@ fn frames_match_the_golden_images() {
 
 #[test]
 fn wrist_cameras_exist_for_arm_tasks_only() {
-    let Some(Backend::Gpu(ctx)) = common::gpu("wrist camera") else { return };
+    let Some(Backend::Gpu(ctx)) = wgrl_engine::testing::gpu("wrist camera") else { return };
     for name in ["insert-top", "insert-side", "drawer", "handover", "belt"] {
         let img = frame(ctx, name, View::Wrist);
         let background = img.rgba.chunks(4).filter(|p| p[..3] == img.rgba[..3]).count();
@@ -96,7 +96,7 @@ fn wrist_cameras_exist_for_arm_tasks_only() {
 
 #[test]
 fn a_batch_renders_each_env_in_its_own_tile() {
-    let Some(Backend::Gpu(ctx)) = common::gpu("tiled batch") else { return };
+    let Some(Backend::Gpu(ctx)) = wgrl_engine::testing::gpu("tiled batch") else { return };
     // Tile k of a batch equals the same scene rendered alone.
     let mut env = wgrl_envs::make("insert-top", 5, 0, Backend::Cpu).unwrap();
     env.step_policy(Policy::Expert { noise: 0.0 }, 15).unwrap();
@@ -145,7 +145,7 @@ fn expert_lengths(name: &str, n: usize) -> Vec<usize> {
 
 #[test]
 fn gifs_hold_one_frame_per_step_of_each_episode() {
-    if common::gpu("render gif").is_none() {
+    if wgrl_engine::testing::gpu("render gif").is_none() {
         return;
     }
     let path = tmp("ep.gif");
@@ -187,7 +187,7 @@ fn gifs_hold_one_frame_per_step_of_each_episode() {
 
 #[test]
 fn mcap_frames_are_foxglove_compressed_images() {
-    if common::gpu("render mcap").is_none() {
+    if wgrl_engine::testing::gpu("render mcap").is_none() {
         return;
     }
     let path = tmp("cam.mcap");
@@ -247,7 +247,7 @@ fn check_image_message(v: &serde_json::Value, props: &serde_json::Map<String, se
 
 #[test]
 fn collected_datasets_carry_camera_frames_beside_the_steps() {
-    if common::gpu("collect with a camera").is_none() {
+    if wgrl_engine::testing::gpu("collect with a camera").is_none() {
         return;
     }
     let path = tmp("with-camera.mcap");
@@ -296,7 +296,7 @@ fn wgrl_cli_schema(bytes: &[u8]) -> String {
 
 #[test]
 fn a_recorded_episode_replays_into_frames() {
-    if common::gpu("render from a dataset").is_none() {
+    if wgrl_engine::testing::gpu("render from a dataset").is_none() {
         return;
     }
     let data = tmp("data.mcap");

@@ -7,9 +7,12 @@ use crate::pool::Pool;
 use crate::rng::{Draws, STREAM_EXPERT, STREAM_POLICY};
 use crate::vec_env::{Episode, Outputs, Policy};
 
-/// Draws per step reserved for the expert's noise (Box-Muller uses two per action entry); the
-/// same constant is in runtime.wgsl.
-const EXPERT_DRAWS_PER_STEP: u32 = 64;
+crate::wgsl_consts! {
+    pub(crate) fn declare_expert_draws("") {
+        /// Draws per step reserved for the expert's noise (Box-Muller uses two per action entry).
+        pub(crate) const EXPERT_DRAWS_PER_STEP: u32 = 64;
+    }
+}
 
 pub(crate) struct CpuRuntime<E: Env> {
     n: usize,

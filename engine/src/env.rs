@@ -1,6 +1,7 @@
 //! The environment contract. An environment is a plain state value with pure functions over it
 //! (Brax style); vectorization, autoreset, episode bookkeeping and RNG keys belong to the runtime.
 
+use crate::layout::{Preamble, WgslStruct};
 use crate::rng::Draws;
 use crate::spec::EnvSpec;
 
@@ -8,12 +9,16 @@ use crate::spec::EnvSpec;
 /// (structure of arrays), so a block's step is a loop over contiguous lanes that vectorizes.
 pub const LANES: usize = 64;
 
-/// Flag bits of the per-env `flags` output (`terminated`, `truncated`, `success`).
-pub const FLAG_TERMINATED: u32 = 1;
-pub const FLAG_TRUNCATED: u32 = 2;
-pub const FLAG_SUCCESS: u32 = 4;
-/// Set by the GPU kernel when a device-resident action was NaN/Inf; it was replaced by 0.
-pub const FLAG_NONFINITE_ACTION: u32 = 8;
+crate::wgsl_consts! {
+    pub fn declare_flags("") {
+        /// Flag bits of the per-env `flags` output (`terminated`, `truncated`, `success`).
+        pub const FLAG_TERMINATED: u32 = 1;
+        pub const FLAG_TRUNCATED: u32 = 2;
+        pub const FLAG_SUCCESS: u32 = 4;
+        /// Set by the GPU kernel when a device-resident action was NaN/Inf; it was replaced by 0.
+        pub const FLAG_NONFINITE_ACTION: u32 = 8;
+    }
+}
 
 /// What one step of one env yields besides its new state.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -42,17 +47,21 @@ pub struct Block<'a> {
 
 /// A batched environment: the CPU implementation and the WGSL kernel of the same equations.
 pub trait Env: Send + Sync + 'static {
-    /// The whole state of one env (also its GPU storage layout: `struct State` in its WGSL,
-    /// proven equal by a naga reflection test). All fields are 4-byte words.
-    type State: bytemuck::Pod + Send + Sync + std::fmt::Debug;
-    /// Physical parameters and randomization ranges (`struct Params` in the WGSL uniform).
-    type Params: bytemuck::Pod;
+    /// The whole state of one env, all fields 4-byte words. Declared with
+    /// [`wgsl_struct!`](crate::wgsl_struct), it is also `struct State` of the kernel.
+    type State: bytemuck::Pod + WgslStruct + Send + Sync + std::fmt::Debug;
+    /// Physical parameters and randomization ranges (`struct Params`, the kernel's uniform).
+    type Params: bytemuck::Pod + WgslStruct;
 
-    fn spec(&self) -> &EnvSpec;
+    fn spec(&self) -> &'static EnvSpec;
     fn params(&self) -> Self::Params;
-    /// The env's WGSL source (with `#import` lines); it defines `State`, `Params`,
-    /// `env_reset`, `env_step` and `env_observe`, and `shaders/common/runtime.wgsl` does the rest.
+    /// The env's WGSL source (with `#import` lines): `action_bounds`, `env_reset`, `env_step`,
+    /// `env_observe` and `env_expert`. `shaders/common/runtime.wgsl` does the rest; `State`,
+    /// `Params`, the widths and [`Env::wgsl_consts`] are generated ahead of it.
     fn wgsl(&self) -> &'static str;
+    /// Declares the env's constants and variant flags in its kernel's preamble (those its
+    /// Rust and WGSL both use).
+    fn wgsl_consts(&self, _out: &mut Preamble) {}
 
     /// A fresh randomized initial state.
     fn reset(&self, draws: &mut Draws) -> Self::State;

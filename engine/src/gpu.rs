@@ -4,6 +4,7 @@
 
 use crate::backend::GpuContext;
 use crate::env::Env;
+use crate::layout::Preamble;
 use crate::shader;
 use crate::vec_env::{Episode, Outputs, Policy};
 use crate::Error;
@@ -11,20 +12,33 @@ use wgpu::util::DeviceExt;
 
 const WORKGROUP: u32 = 64;
 
-/// `struct Runtime` in runtime.wgsl.
+crate::wgsl_struct! {
+/// The kernel's uniform `rt`.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
-struct RuntimeUniform {
+struct Runtime {
     num_envs: u32,
     seed: u32,
     max_steps: u32,
-    /// 0: actions from the buffer, 1: zero, 2: uniform random, 3: the env's expert.
+    /// Where actions come from: one of the `POLICY_*` codes.
     policy: u32,
     /// Threads per row of a 2-D dispatch (batches over 65535 workgroups).
     row_threads: u32,
     /// Action noise of the expert policy.
     noise: f32,
-    _pad: [u32; 2],
+    _pad0: u32,
+    _pad1: u32,
+}
+}
+
+crate::wgsl_consts! {
+    fn declare_policies("") {
+        /// Actions from the actions buffer (the host's or a learner's).
+        const POLICY_BUFFER: u32 = 0;
+        const POLICY_ZERO: u32 = 1;
+        const POLICY_RANDOM: u32 = 2;
+        const POLICY_EXPERT: u32 = 3;
+    }
 }
 
 /// The device buffers of a batch on the GPU backend, for device-to-device copies (a learner's
@@ -47,7 +61,7 @@ pub struct GpuBuffers<'a> {
 pub(crate) struct GpuRuntime<E: Env> {
     ctx: &'static GpuContext,
     n: usize,
-    uniform: RuntimeUniform,
+    uniform: Runtime,
     runtime_buf: wgpu::Buffer,
     states: wgpu::Buffer,
     actions: wgpu::Buffer,
@@ -68,9 +82,9 @@ pub(crate) struct GpuRuntime<E: Env> {
 /// The runtime uniform's `policy` and `noise` for a runtime policy.
 fn policy_code(policy: Policy) -> (u32, f32) {
     match policy {
-        Policy::Zero => (1, 0.0),
-        Policy::Random => (2, 0.0),
-        Policy::Expert { noise } => (3, noise),
+        Policy::Zero => (POLICY_ZERO, 0.0),
+        Policy::Random => (POLICY_RANDOM, 0.0),
+        Policy::Expert { noise } => (POLICY_EXPERT, noise),
     }
 }
 
@@ -83,10 +97,26 @@ fn storage(ctx: &GpuContext, label: &str, bytes: u64, extra: wgpu::BufferUsages)
     })
 }
 
+/// What is generated from Rust ahead of an env's WGSL: the runtime's constants and structs,
+/// the env's widths, `State` and `Params`, and the env's own constants.
+pub fn env_preamble<E: Env>(env: &E) -> Preamble {
+    let mut p = Preamble::for_spec(env.spec());
+    crate::env::declare_flags(&mut p);
+    crate::rng::declare_streams(&mut p);
+    crate::cpu::declare_expert_draws(&mut p);
+    declare_policies(&mut p);
+    p.declare::<Runtime>();
+    p.declare::<Episode>();
+    p.declare::<E::State>();
+    p.declare::<E::Params>();
+    env.wgsl_consts(&mut p);
+    p
+}
+
 /// Compiles (naga-validates) an env's kernel without a device.
 pub fn env_kernel<E: Env>(env: &E) -> Result<String, Error> {
     let name = env.spec().name;
-    let wgsl = shader::compose_env(name, env.wgsl())?;
+    let wgsl = shader::compose_env(name, env_preamble(env).text(), env.wgsl())?;
     shader::validate(name, &wgsl)?;
     Ok(wgsl)
 }
@@ -100,14 +130,15 @@ impl<E: Env> GpuRuntime<E> {
         let groups = (n as u32).div_ceil(WORKGROUP);
         let max_x = limits.max_compute_workgroups_per_dimension;
         let workgroups = if groups <= max_x { (groups, 1) } else { (max_x, groups.div_ceil(max_x)) };
-        let uniform = RuntimeUniform {
+        let uniform = Runtime {
             num_envs: n as u32,
             seed,
             max_steps: spec.max_episode_steps,
             policy: 0,
             row_threads: workgroups.0 * WORKGROUP,
             noise: 0.0,
-            _pad: [0; 2],
+            _pad0: 0,
+            _pad1: 0,
         };
         let f = 4u64;
         let n64 = n as u64;
@@ -259,7 +290,7 @@ impl<E: Env> GpuRuntime<E> {
 
     /// One step with the actions already in the device buffer.
     pub(crate) fn step_device_actions(&mut self) {
-        self.set_policy(0, 0.0);
+        self.set_policy(POLICY_BUFFER, 0.0);
         self.dispatch(&self.step_pipe, 1);
     }
 
@@ -411,15 +442,9 @@ impl<E: Env> GpuRuntime<E> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::mem::{offset_of, size_of};
 
-    /// The smallest env the runtime accepts, to reflect the runtime's own structs.
+    /// The smallest env the runtime accepts.
     const TINY: &str = "
-const OBS_DIM: u32 = 1u;
-const PRIV_DIM: u32 = 1u;
-const ACT_DIM: u32 = 1u;
-struct State { x: f32 }
-struct Params { k: f32 }
 fn action_bounds(k: u32) -> vec2<f32> { return vec2<f32>(-1.0, 1.0); }
 fn env_reset(i: u32, episode: u32) -> State { return State(0.0); }
 fn env_step(i: u32, s: ptr<function, State>) -> StepResult {
@@ -431,30 +456,32 @@ fn env_expert(s: State, noise: f32, r: ptr<function, Rng>) -> array<f32, ACT_DIM
 ";
 
     #[test]
-    fn runtime_uniform_matches_wgsl() {
-        let wgsl = shader::compose_env("tiny", TINY).unwrap();
-        let module = shader::validate("tiny", &wgsl).unwrap();
-        let (size, members) = shader::struct_layout(&module, "Runtime").unwrap();
-        assert_eq!(size as usize, size_of::<RuntimeUniform>());
-        let rust = [
-            ("num_envs", offset_of!(RuntimeUniform, num_envs)),
-            ("seed", offset_of!(RuntimeUniform, seed)),
-            ("max_steps", offset_of!(RuntimeUniform, max_steps)),
-            ("policy", offset_of!(RuntimeUniform, policy)),
-            ("row_threads", offset_of!(RuntimeUniform, row_threads)),
-            ("noise", offset_of!(RuntimeUniform, noise)),
-        ];
-        for (name, off) in rust {
-            let (_, w) = members.iter().find(|(m, _)| m == name).unwrap();
-            assert_eq!(*w as usize, off, "Runtime.{name}");
-        }
+    fn generated_structs_have_rust_layouts() {
+        crate::shader::check_layouts(&env_preamble(&Tiny), &env_kernel(&Tiny).unwrap()).unwrap();
     }
 
-    #[repr(C)]
-    #[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
-    struct TinyState {
-        x: f32,
+    /// Tiny's `State` and `Params` (the names every kernel uses).
+    mod tiny {
+        crate::wgsl_struct! {
+            #[repr(C)]
+            #[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
+            pub struct State {
+                pub x: f32,
+            }
+        }
+
+        crate::wgsl_struct! {
+            #[repr(C)]
+            #[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
+            pub struct Params {
+                pub k: f32,
+                pub _pad0: f32,
+                pub _pad1: f32,
+                pub _pad2: f32,
+            }
+        }
     }
+    use tiny::{Params as TinyParams, State as TinyState};
 
     struct Tiny;
 
@@ -470,12 +497,12 @@ fn env_expert(s: State, noise: f32, r: ptr<function, Rng>) -> array<f32, ACT_DIM
 
     impl Env for Tiny {
         type State = TinyState;
-        type Params = [f32; 4];
-        fn spec(&self) -> &crate::EnvSpec {
+        type Params = TinyParams;
+        fn spec(&self) -> &'static crate::EnvSpec {
             &TINY_SPEC
         }
-        fn params(&self) -> [f32; 4] {
-            [0.0; 4]
+        fn params(&self) -> TinyParams {
+            TinyParams::default()
         }
         fn wgsl(&self) -> &'static str {
             TINY

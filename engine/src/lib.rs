@@ -8,6 +8,7 @@
 //!   `final_obs`, `terminated` vs `truncated`, and per-episode return, length and success.
 //! - [`rng`]: the counter-based RNG, bit-identical on both backends.
 //! - [`shader`]: WGSL composition (`#import`) and naga validation.
+//! - [`layout`]: Rust structs and constants that declare their WGSL twins (a kernel's preamble).
 //! - [`render`]: offscreen rendering of scenes, a batch of envs per submit into a tiled atlas.
 //! - [`scene`]: scene descriptions (coloured primitives with poses) for rendering and logs.
 
@@ -16,6 +17,7 @@ mod cpu;
 pub mod env;
 mod error;
 mod gpu;
+pub mod layout;
 pub mod math;
 mod pool;
 pub mod render;
@@ -31,7 +33,8 @@ pub use env::{
     step_lanes, Block, Env, StepResult, FLAG_NONFINITE_ACTION, FLAG_SUCCESS, FLAG_TERMINATED, FLAG_TRUNCATED, LANES,
 };
 pub use error::Error;
-pub use gpu::{env_kernel, GpuBuffers};
+pub use gpu::{env_kernel, env_preamble, GpuBuffers};
+pub use layout::{Preamble, WgslStruct, WgslType};
 pub use scene::{Camera, Primitive, Shape, View};
 pub use spec::{ActionBound, EnvSpec, FieldKind, StateField};
 pub use vec_env::{BatchEnv, Episode, Outputs, Policy, VecEnv, Views};

@@ -3,16 +3,20 @@
 //! backend and the WGSL kernels (`shaders/common/rng.wgsl`) produce the same bits.
 //! Episode k of env i under seed s is therefore replayable on its own.
 
-/// Stream of the draws made when an episode resets.
-pub const STREAM_RESET: u32 = 0x5245_5345; // "RESE"
-/// Stream of the on-device random policy.
-pub const STREAM_POLICY: u32 = 0x504f_4c49; // "POLI"
-/// Stream of expert noise.
-pub const STREAM_EXPERT: u32 = 0x4558_5052; // "EXPR"
-/// Draws an env makes while it steps (commands, pushes, sensor noise), keyed per episode.
-pub const STREAM_STEP: u32 = 0x5354_4550; // "STEP"
-/// Draws of dataset pipelines (hindsight relabeling), per episode of the dataset.
-pub const STREAM_DATA: u32 = 0x4441_5441; // "DATA"
+crate::wgsl_consts! {
+    pub fn declare_streams("") {
+        /// Stream of the draws made when an episode resets.
+        pub const STREAM_RESET: u32 = 0x5245_5345; // "RESE"
+        /// Stream of the on-device random policy.
+        pub const STREAM_POLICY: u32 = 0x504f_4c49; // "POLI"
+        /// Stream of expert noise.
+        pub const STREAM_EXPERT: u32 = 0x4558_5052; // "EXPR"
+        /// Draws an env makes while it steps (commands, pushes, sensor noise), keyed per episode.
+        pub const STREAM_STEP: u32 = 0x5354_4550; // "STEP"
+        /// Draws of dataset pipelines (hindsight relabeling), per episode of the dataset.
+        pub const STREAM_DATA: u32 = 0x4441_5441; // "DATA"
+    }
+}
 
 /// lowbias32 (C. Wellons): a well-mixed 32-bit integer hash.
 #[inline(always)]

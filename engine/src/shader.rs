@@ -25,9 +25,10 @@ pub fn compose(name: &str, source: &str) -> Result<String, Error> {
     Ok(out)
 }
 
-/// An env kernel: the env's source followed by the shared runtime entry points.
-pub fn compose_env(name: &str, env_source: &str) -> Result<String, Error> {
-    compose(name, &format!("{env_source}\n#import common/runtime\n"))
+/// An env kernel: the preamble generated from Rust (widths, structs, constants), the env's
+/// source, and the shared runtime entry points.
+pub fn compose_env(name: &str, preamble: &str, env_source: &str) -> Result<String, Error> {
+    compose(name, &format!("// generated from Rust\n{preamble}// {name}'s source\n{env_source}\n#import common/runtime\n"))
 }
 
 fn splice(name: &str, source: &str, done: &mut Vec<String>, out: &mut String) -> Result<(), Error> {
@@ -77,13 +78,33 @@ pub fn struct_layout(module: &naga::Module, name: &str) -> Option<(u32, Vec<(Str
     })
 }
 
+/// Checks that naga lays out every struct of `preamble` in the composed `wgsl` as Rust does.
+/// An error names the struct and what differs.
+pub fn check_layouts(preamble: &crate::layout::Preamble, wgsl: &str) -> Result<(), String> {
+    let module = validate("layout check", wgsl).map_err(|e| e.to_string())?;
+    for rust in preamble.structs() {
+        let (size, members) = struct_layout(&module, rust.name).ok_or(format!("no WGSL struct {}", rust.name))?;
+        let wgsl: Vec<(String, usize)> = members.into_iter().map(|(m, o)| (m, o as usize)).collect();
+        let want: Vec<(String, usize)> = rust.fields.iter().map(|(f, o)| (f.to_string(), *o)).collect();
+        if size as usize != rust.size || wgsl != want {
+            return Err(format!(
+                "{}: WGSL size {size}, members {wgsl:?}; Rust size {}, fields {want:?}",
+                rust.name, rust.size
+            ));
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
     fn every_common_module_validates_on_its_own() {
-        for (path, src) in COMMON.iter().filter(|(p, _)| *p != "common/runtime") {
+        // The runtime and the arm model use constants and structs generated from Rust: they are
+        // validated inside every env kernel (wgrl-envs' shader tests).
+        for (path, src) in COMMON.iter().filter(|(p, _)| !matches!(*p, "common/runtime" | "common/arm")) {
             let wgsl = compose(path, src).unwrap();
             validate(path, &wgsl).unwrap();
         }

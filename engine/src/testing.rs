@@ -1,5 +1,6 @@
-//! Helpers for tests that need a GPU adapter: they run on whatever adapter exists (lavapipe on
-//! CI), print one skip line without one, and fail instead under `WGRL_REQUIRE_GPU=1`.
+//! Helpers shared by the tests of every crate: the backends to run on (a GPU test runs on whatever
+//! adapter exists, lavapipe on CI, prints one skip line without one, and fails instead under
+//! `WGRL_REQUIRE_GPU=1`), float comparison and deterministic test data.
 
 use crate::backend::GpuContext;
 
@@ -15,5 +16,39 @@ pub fn gpu_or_skip(test: &str) -> Option<&'static GpuContext> {
             eprintln!("SKIP {test}: {e}");
             None
         }
+    }
+}
+
+/// The CPU backend, and the GPU backend when an adapter exists (else a skip line; under
+/// `WGRL_REQUIRE_GPU=1` a missing adapter fails the test).
+pub fn backends(test: &str) -> Vec<crate::Backend> {
+    let mut v = vec![crate::Backend::Cpu];
+    v.extend(gpu(test));
+    v
+}
+
+/// The GPU backend, or `None` with a skip line.
+pub fn gpu(test: &str) -> Option<crate::Backend> {
+    gpu_or_skip(test).map(crate::Backend::Gpu)
+}
+
+/// Largest |a - b| over two slices of equal length.
+pub fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+}
+
+/// Deterministic test data: a small xorshift, independent of the engine's RNG.
+pub struct TestRng(pub u64);
+
+impl TestRng {
+    pub fn next_f32(&mut self) -> f32 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        (self.0 >> 40) as f32 / (1u64 << 24) as f32
+    }
+    pub fn uniform(&mut self, lo: f32, hi: f32) -> f32 {
+        lo + (hi - lo) * self.next_f32()
     }
 }

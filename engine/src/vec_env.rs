@@ -15,7 +15,8 @@ use crate::scene::{Camera, Primitive, View};
 use crate::spec::EnvSpec;
 use crate::Error;
 
-/// Episode bookkeeping of one env (`struct Episode` in `shaders/common/runtime.wgsl`).
+crate::wgsl_struct! {
+/// Episode bookkeeping of one env (also `struct Episode` of every kernel).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct Episode {
@@ -31,6 +32,7 @@ pub struct Episode {
     pub final_return: f32,
     /// Finished episodes that ended in success, since the last host reset.
     pub successes: u32,
+}
 }
 
 /// Actions chosen by the runtime itself, next to the simulation (no host round trip).
@@ -248,7 +250,7 @@ pub type Views = (Vec<Vec<Primitive>>, Vec<Option<Camera>>);
 
 /// The object-safe face of a [`VecEnv`], for code that picks the env at run time (the CLI).
 pub trait BatchEnv {
-    fn spec(&self) -> &EnvSpec;
+    fn spec(&self) -> &'static EnvSpec;
     fn num_envs(&self) -> usize;
     fn seed(&self) -> u32;
     fn backend(&self) -> Backend;
@@ -289,7 +291,7 @@ pub trait BatchEnv {
 }
 
 impl<E: Env> BatchEnv for VecEnv<E> {
-    fn spec(&self) -> &EnvSpec {
+    fn spec(&self) -> &'static EnvSpec {
         self.env.spec()
     }
     fn num_envs(&self) -> usize {

@@ -14,36 +14,38 @@
 //!
 //! `shaders/common/arm.wgsl` is the same model, function for function.
 
+use crate::vec3::{add, mul_t, mul_tm, norm, scale, sub, M3, V3};
 use wgrl_engine::math::{clip, sincos};
 
-pub type V3 = [f32; 3];
-/// Row-major 3x3 matrix: `m[row][col]`.
-pub type M3 = [[f32; 3]; 3];
+wgrl_engine::wgsl_consts! {
+    pub fn declare_consts("ARM_") {
+        /// Top TCP speed per axis (m/s) at a command of 1.
+        pub const V_MAX: f32 = 0.25;
+        /// Acceleration limit per axis (m/s²).
+        pub const ACC_MAX: f32 = 4.0;
+        /// Top yaw and pitch rate (rad/s) at a command of 1.
+        pub const ROT_RATE: f32 = 1.5;
+        pub const WIDTH_OPEN: f32 = 0.085;
+        /// Finger speed (m/s, the sum of both fingers).
+        pub const WIDTH_RATE: f32 = 0.25;
+        /// The TCP's reachable box (m): x, y, z lower and upper bounds.
+        pub const WORKSPACE_LO: V3 = [-0.35, -0.35, 0.005];
+        pub const WORKSPACE_HI: V3 = [0.35, 0.35, 0.40];
+        pub const YAW_LIMIT: f32 = 1.6;
+        pub const PITCH_LO: f32 = 0.0;
+        pub const PITCH_HI: f32 = 1.2;
+        /// Largest offset along the closing axis that the fingers centre (m).
+        pub const CENTRE_TOL: f32 = 0.008;
+        /// cos 14°: the largest skew between the closing axis and the object's nearest axis that the
+        /// fingers square up.
+        pub const SQUARE_COS: f32 = 0.970;
+        /// The fingers' reach along their own axes from the TCP (m): sideways, and up the fingers.
+        pub const FINGER_HALF_WIDTH: f32 = 0.012;
+        pub const FINGER_LENGTH: f32 = 0.04;
+    }
+}
 
-/// Top TCP speed per axis (m/s) at a command of 1.
-pub const V_MAX: f32 = 0.25;
-/// Acceleration limit per axis (m/s²).
-pub const ACC_MAX: f32 = 4.0;
-/// Top yaw and pitch rate (rad/s) at a command of 1.
-pub const ROT_RATE: f32 = 1.5;
-pub const WIDTH_OPEN: f32 = 0.085;
-/// Finger speed (m/s, the sum of both fingers).
-pub const WIDTH_RATE: f32 = 0.25;
-/// The TCP's reachable box (m): x, y, z lower and upper bounds.
-pub const WORKSPACE_LO: V3 = [-0.35, -0.35, 0.005];
-pub const WORKSPACE_HI: V3 = [0.35, 0.35, 0.40];
-pub const YAW_LIMIT: f32 = 1.6;
-pub const PITCH_LO: f32 = 0.0;
-pub const PITCH_HI: f32 = 1.2;
-/// Largest offset along the closing axis that the fingers centre (m).
-pub const CENTRE_TOL: f32 = 0.008;
-/// cos 14°: the largest skew between the closing axis and the object's nearest axis that the
-/// fingers square up.
-pub const SQUARE_COS: f32 = 0.970;
-/// The fingers' reach along their own axes from the TCP (m): sideways, and up the fingers.
-pub const FINGER_HALF_WIDTH: f32 = 0.012;
-pub const FINGER_LENGTH: f32 = 0.04;
-
+wgrl_engine::wgsl_struct! {
 /// The arm's state: a plain value inside each manipulation env's state.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
@@ -55,6 +57,7 @@ pub struct Arm {
     pub width: f32,
     /// 1 while an object is held.
     pub held: u32,
+}
 }
 
 /// One control step's command, already scaled from the normalized action.
@@ -180,55 +183,6 @@ pub fn rot(yaw: f32, pitch: f32) -> M3 {
     let (sy, cy) = sincos(yaw);
     let (sp, cp) = sincos(pitch);
     [[cy * cp, -sy, cy * sp], [sy * cp, cy, sy * sp], [-sp, 0.0, cp]]
-}
-
-#[inline(always)]
-pub fn add(a: &V3, b: &V3) -> V3 {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-
-#[inline(always)]
-pub fn sub(a: &V3, b: &V3) -> V3 {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-#[inline(always)]
-pub fn scale(a: &V3, k: f32) -> V3 {
-    [a[0] * k, a[1] * k, a[2] * k]
-}
-
-#[inline(always)]
-pub fn dot(a: &V3, b: &V3) -> f32 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-#[inline(always)]
-pub fn norm(a: &V3) -> f32 {
-    dot(a, a).sqrt()
-}
-
-/// `m v`.
-#[inline(always)]
-pub fn mul(m: &M3, v: &V3) -> V3 {
-    [dot(&m[0], v), dot(&m[1], v), dot(&m[2], v)]
-}
-
-/// `mᵀ v`.
-#[inline(always)]
-pub fn mul_t(m: &M3, v: &V3) -> V3 {
-    [
-        m[0][0] * v[0] + m[1][0] * v[1] + m[2][0] * v[2],
-        m[0][1] * v[0] + m[1][1] * v[1] + m[2][1] * v[2],
-        m[0][2] * v[0] + m[1][2] * v[1] + m[2][2] * v[2],
-    ]
-}
-
-/// `aᵀ b`.
-#[inline(always)]
-pub fn mul_tm(a: &M3, b: &M3) -> M3 {
-    let col = |c: usize| mul_t(a, &[b[0][c], b[1][c], b[2][c]]);
-    let (c0, c1, c2) = (col(0), col(1), col(2));
-    [[c0[0], c1[0], c2[0]], [c0[1], c1[1], c2[1]], [c0[2], c1[2], c2[2]]]
 }
 
 /// Half extents along the frame's axes of a cube of half size `h` with rotation `rel` in it.
@@ -374,6 +328,7 @@ pub fn wrist_camera(arm: &Arm) -> wgrl_engine::Camera {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::vec3::mul;
 
     #[test]
     fn rotation_columns_are_the_gripper_axes() {

@@ -38,34 +38,41 @@
 // Index loops mirror the WGSL kernel line by line.
 #![allow(clippy::needless_range_loop)]
 
-use crate::arm::{self, norm, rot, sub, Arm, Command, V3};
+use crate::arm::{self, rot, Arm, Command};
+use crate::vec3::{norm, sub, V3};
 use wgrl_engine::math::sincos;
 use wgrl_engine::rng::Draws;
 use wgrl_engine::scene::{colors, IDENTITY};
 use wgrl_engine::spec::join_names;
-use wgrl_engine::{step_lanes, ActionBound, Block, Camera, Env, EnvSpec, Primitive, StateField, StepResult, View};
+use wgrl_engine::{
+    step_lanes, ActionBound, Block, Camera, Env, EnvSpec, Preamble, Primitive, StateField, StepResult, View,
+};
 
-pub const SUBSTEPS: u32 = 4;
-pub const ITERATIONS: u32 = 2;
-pub const PARTICLES: usize = 24;
-pub const BELT_RADIUS: f32 = 0.004;
-pub const PEG_RADIUS: f32 = 0.02;
-pub const PEG_HEIGHT: f32 = 0.05;
-pub const CAP_RADIUS: f32 = 0.03;
-pub const CAP_THICKNESS: f32 = 0.008;
-pub const PINCH_RADIUS: f32 = 0.012;
-/// Pulley A's x; both pulleys lie on the line x = PULLEY_X, A at negative y.
-pub const PULLEY_X: f32 = 0.15;
-pub const GRAVITY: f32 = 9.81;
-/// How far beyond pulley B the expert carries the belt (m, from B's axis).
-pub const CARRY_BEYOND: f32 = 0.05;
+wgrl_engine::wgsl_consts! {
+    fn declare_consts("") {
+        pub const SUBSTEPS: u32 = 4;
+        pub const ITERATIONS: u32 = 2;
+        pub const PARTICLES: usize = 24;
+        pub const BELT_RADIUS: f32 = 0.004;
+        pub const PEG_RADIUS: f32 = 0.02;
+        pub const PEG_HEIGHT: f32 = 0.05;
+        pub const CAP_RADIUS: f32 = 0.03;
+        pub const CAP_THICKNESS: f32 = 0.008;
+        pub const PINCH_RADIUS: f32 = 0.012;
+        /// Pulley A's x; both pulleys lie on the line x = PULLEY_X, A at negative y.
+        pub const PULLEY_X: f32 = 0.15;
+        pub const GRAVITY: f32 = 9.81;
+        /// How far beyond pulley B the expert carries the belt (m, from B's axis).
+        pub const CARRY_BEYOND: f32 = 0.05;
+        pub const STAGE_REACH: u32 = 0;
+        pub const STAGE_PINCHED: u32 = 1;
+        pub const STAGE_TAUT: u32 = 2;
+        pub const STAGE_OVER: u32 = 3;
+        pub const STAGE_SEATED: u32 = 4;
+    }
+}
 
-pub const STAGE_REACH: u32 = 0;
-pub const STAGE_PINCHED: u32 = 1;
-pub const STAGE_TAUT: u32 = 2;
-pub const STAGE_OVER: u32 = 3;
-pub const STAGE_SEATED: u32 = 4;
-
+wgrl_engine::wgsl_struct! {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct State {
@@ -87,6 +94,7 @@ pub struct State {
     pub max_stage: u32,
     pub pad0: u32,
 }
+}
 
 impl Default for State {
     fn default() -> Self {
@@ -94,6 +102,7 @@ impl Default for State {
     }
 }
 
+wgrl_engine::wgsl_struct! {
 /// Physical parameters, randomization ranges and reward weights: the one place they are set.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
@@ -119,6 +128,7 @@ pub struct Params {
     pub sigma_pos: f32,
     pub sigma_rot: f32,
     pub pad0: f32,
+}
 }
 
 impl Default for Params {
@@ -514,7 +524,7 @@ impl Env for Belt {
     type State = State;
     type Params = Params;
 
-    fn spec(&self) -> &EnvSpec {
+    fn spec(&self) -> &'static EnvSpec {
         &SPEC
     }
     fn params(&self) -> Params {
@@ -522,6 +532,10 @@ impl Env for Belt {
     }
     fn wgsl(&self) -> &'static str {
         include_str!("../../shaders/envs/belt.wgsl")
+    }
+    fn wgsl_consts(&self, out: &mut Preamble) {
+        crate::arm::declare_consts(out);
+        declare_consts(out);
     }
 
     /// Pulleys on the line x = `PULLEY_X`; the belt a circle lying on the table around A, its
@@ -631,7 +645,7 @@ impl Env for Belt {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::arm::dot;
+    use crate::vec3::dot;
 
     fn settled(d: &mut Draws) -> (Belt, State) {
         let env = Belt::default();

@@ -28,25 +28,32 @@
 //! Simplified: the fingers do not collide with the cabinet; the hand holds the bar rigidly in
 //! yaw. `shaders/envs/drawer.wgsl` is the same model, line by line.
 
-use crate::arm::{self, add, dot, nearest_half, norm, rot, scale, sub, Arm, Command, V3};
+use crate::arm::{self, nearest_half, rot, Arm, Command};
+use crate::vec3::{add, dot, norm, scale, sub, V3};
 use wgrl_engine::math::{clip, sincos};
 use wgrl_engine::rng::Draws;
 use wgrl_engine::scene::{self, colors, IDENTITY};
-use wgrl_engine::{step_lanes, ActionBound, Block, Camera, Env, EnvSpec, Primitive, StateField, StepResult, View};
+use wgrl_engine::{
+    step_lanes, ActionBound, Block, Camera, Env, EnvSpec, Preamble, Primitive, StateField, StepResult, View,
+};
 
-pub const SUBSTEPS: u32 = 4;
-/// The handle stands this far out from the drawer's front (m).
-pub const HANDLE_STANDOFF: f32 = 0.03;
-/// A yaw misalignment acts as a lateral offset of this lever arm times its sine (m).
-pub const LEVER: f32 = 0.05;
-/// sin 25°: how far from square to the bar the closing axis may be.
-pub const SKEW_SIN: f32 = 0.4226;
+wgrl_engine::wgsl_consts! {
+    fn declare_consts("") {
+        pub const SUBSTEPS: u32 = 4;
+        /// The handle stands this far out from the drawer's front (m).
+        pub const HANDLE_STANDOFF: f32 = 0.03;
+        /// A yaw misalignment acts as a lateral offset of this lever arm times its sine (m).
+        pub const LEVER: f32 = 0.05;
+        /// sin 25°: how far from square to the bar the closing axis may be.
+        pub const SKEW_SIN: f32 = 0.4226;
+        pub const STAGE_REACH: u32 = 0;
+        pub const STAGE_GRASPED: u32 = 1;
+        pub const STAGE_HALF: u32 = 2;
+        pub const STAGE_OPEN: u32 = 3;
+    }
+}
 
-pub const STAGE_REACH: u32 = 0;
-pub const STAGE_GRASPED: u32 = 1;
-pub const STAGE_HALF: u32 = 2;
-pub const STAGE_OPEN: u32 = 3;
-
+wgrl_engine::wgsl_struct! {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct State {
@@ -72,7 +79,9 @@ pub struct State {
     pub max_stage: u32,
     pub _pad: u32,
 }
+}
 
+wgrl_engine::wgsl_struct! {
 /// Physical parameters, randomization ranges and reward weights: the one place they are set.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
@@ -98,6 +107,7 @@ pub struct Params {
     pub w_bind: f32,
     pub sigma_pos: f32,
     pub sigma_rot: f32,
+}
 }
 
 impl Default for Params {
@@ -406,7 +416,7 @@ impl Env for Drawer {
     type State = State;
     type Params = Params;
 
-    fn spec(&self) -> &EnvSpec {
+    fn spec(&self) -> &'static EnvSpec {
         &SPEC
     }
     fn params(&self) -> Params {
@@ -414,6 +424,10 @@ impl Env for Drawer {
     }
     fn wgsl(&self) -> &'static str {
         include_str!("../../shaders/envs/drawer.wgsl")
+    }
+    fn wgsl_consts(&self, out: &mut Preamble) {
+        crate::arm::declare_consts(out);
+        declare_consts(out);
     }
 
     fn reset(&self, d: &mut Draws) -> State {

@@ -26,30 +26,36 @@
 //! Simplified: the arms do not collide with each other or the bar (only the bar with the
 //! table); a released bar stays level. `shaders/envs/handover.wgsl` is the same model.
 
-use crate::arm::{self, add, mul, mul_t, nearest_half, norm, rot, scale, sub, Arm, Command, V3};
+use crate::arm::{self, nearest_half, rot, Arm, Command};
+use crate::vec3::{add, mul, mul_t, norm, scale, sub, V3};
 use wgrl_engine::rng::Draws;
 use wgrl_engine::scene::{self, colors, IDENTITY};
-use wgrl_engine::{step_lanes, ActionBound, Block, Camera, Env, EnvSpec, Primitive, StateField, StepResult, View};
+use wgrl_engine::{
+    step_lanes, ActionBound, Block, Camera, Env, EnvSpec, Preamble, Primitive, StateField, StepResult, View,
+};
 
-pub const SUBSTEPS: u32 = 2;
-pub const GRAVITY: f32 = 9.81;
-/// Where the bar's centre is handed over (m).
-pub const HANDOVER: V3 = [0.0, 0.0, 0.15];
-/// Where each arm waits (A, B).
-pub const HOME_A: V3 = [0.0, -0.2, 0.2];
-pub const HOME_B: V3 = [0.0, 0.2, 0.2];
-/// How far in from each end of the bar the arms grasp it (m).
-pub const GRASP_INSET: f32 = 0.025;
+wgrl_engine::wgsl_consts! {
+    fn declare_consts("") {
+        pub const SUBSTEPS: u32 = 2;
+        pub const GRAVITY: f32 = 9.81;
+        /// Where the bar's centre is handed over (m).
+        pub const HANDOVER: V3 = [0.0, 0.0, 0.15];
+        /// Where each arm waits (A, B).
+        pub const HOME_A: V3 = [0.0, -0.2, 0.2];
+        pub const HOME_B: V3 = [0.0, 0.2, 0.2];
+        /// How far in from each end of the bar the arms grasp it (m).
+        pub const GRASP_INSET: f32 = 0.025;
+        pub const LEADER_NONE: u32 = 0;
+        pub const LEADER_A: u32 = 1;
+        pub const LEADER_B: u32 = 2;
+        pub const STAGE_REACH: u32 = 0;
+        pub const STAGE_CARRY: u32 = 1;
+        pub const STAGE_BOTH: u32 = 2;
+        pub const STAGE_PLACE: u32 = 3;
+    }
+}
 
-pub const LEADER_NONE: u32 = 0;
-pub const LEADER_A: u32 = 1;
-pub const LEADER_B: u32 = 2;
-
-pub const STAGE_REACH: u32 = 0;
-pub const STAGE_CARRY: u32 = 1;
-pub const STAGE_BOTH: u32 = 2;
-pub const STAGE_PLACE: u32 = 3;
-
+wgrl_engine::wgsl_struct! {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct State {
@@ -74,7 +80,9 @@ pub struct State {
     pub contact: f32,
     pub _pad: u32,
 }
+}
 
+wgrl_engine::wgsl_struct! {
 /// Physical parameters, randomization ranges and reward weights: the one place they are set.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
@@ -95,6 +103,7 @@ pub struct Params {
     pub w_drop: f32,
     pub sigma_pos: f32,
     pub sigma_rot: f32,
+}
 }
 
 impl Default for Params {
@@ -489,7 +498,7 @@ impl Env for Handover {
     type State = State;
     type Params = Params;
 
-    fn spec(&self) -> &EnvSpec {
+    fn spec(&self) -> &'static EnvSpec {
         &SPEC
     }
     fn params(&self) -> Params {
@@ -497,6 +506,10 @@ impl Env for Handover {
     }
     fn wgsl(&self) -> &'static str {
         include_str!("../../shaders/envs/handover.wgsl")
+    }
+    fn wgsl_consts(&self, out: &mut Preamble) {
+        crate::arm::declare_consts(out);
+        declare_consts(out);
     }
 
     fn reset(&self, d: &mut Draws) -> State {

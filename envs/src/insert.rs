@@ -29,32 +29,37 @@
 //! cube keeps its orientation (it does not topple); the container is fixed.
 //! `shaders/envs/insert.wgsl` is the same model, line by line.
 
-use crate::arm::{
-    self, add, cube_angle, cube_extents, mul, mul_t, mul_tm, nearest_quarter, rot, sub, Arm, Command, M3, V3,
-};
+use crate::arm::{self, cube_angle, cube_extents, nearest_quarter, rot, Arm, Command};
+use crate::vec3::{add, mul, mul_t, mul_tm, scale, sub, M3, V3};
 use wgrl_engine::math::clip;
 use wgrl_engine::rng::Draws;
 use wgrl_engine::scene::{self, colors, IDENTITY};
-use wgrl_engine::{step_lanes, ActionBound, Block, Camera, Env, EnvSpec, Primitive, StateField, StepResult, View};
+use wgrl_engine::{
+    step_lanes, ActionBound, Block, Camera, Env, EnvSpec, Preamble, Primitive, StateField, StepResult, View,
+};
 
-/// A margin so that a state resting exactly on a contact (where the last step clamped it) is
-/// classified the same way by both backends.
-const EPS: f32 = 1e-5;
-pub const SUBSTEPS: u32 = 4;
-pub const GRAVITY: f32 = 9.81;
-/// Half size of the container's top face (m).
-pub const BLOCK_HALF: f32 = 0.06;
-/// The container's body reaches this far below the hole's bottom (m).
-pub const BODY_EXTRA: f32 = 0.02;
-/// A falling cube stops when a contact pushes it back by more than this (m) in a substep; a
-/// threshold, not `> 0`, so rounding on a resting contact cannot decide it.
-const CONTACT_STOP: f32 = 1e-6;
+wgrl_engine::wgsl_consts! {
+    fn declare_consts("") {
+        /// A margin so that a state resting exactly on a contact (where the last step clamped it) is
+        /// classified the same way by both backends.
+        const EPS: f32 = 1e-5;
+        pub const SUBSTEPS: u32 = 4;
+        pub const GRAVITY: f32 = 9.81;
+        /// Half size of the container's top face (m).
+        pub const BLOCK_HALF: f32 = 0.06;
+        /// The container's body reaches this far below the hole's bottom (m).
+        pub const BODY_EXTRA: f32 = 0.02;
+        /// A falling cube stops when a contact pushes it back by more than this (m) in a substep; a
+        /// threshold, not `> 0`, so rounding on a resting contact cannot decide it.
+        const CONTACT_STOP: f32 = 1e-6;
+        pub const STAGE_REACH: u32 = 0;
+        pub const STAGE_CARRY: u32 = 1;
+        pub const STAGE_ALIGNED: u32 = 2;
+        pub const STAGE_INSERT: u32 = 3;
+    }
+}
 
-pub const STAGE_REACH: u32 = 0;
-pub const STAGE_CARRY: u32 = 1;
-pub const STAGE_ALIGNED: u32 = 2;
-pub const STAGE_INSERT: u32 = 3;
-
+wgrl_engine::wgsl_struct! {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct State {
@@ -79,7 +84,9 @@ pub struct State {
     /// Held-cube motion stopped by contacts in the last step (m).
     pub contact: f32,
 }
+}
 
+wgrl_engine::wgsl_struct! {
 /// Physical parameters, randomization ranges and reward weights: the one place they are set.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
@@ -105,7 +112,10 @@ pub struct Params {
     pub w_contact: f32,
     pub sigma_pos: f32,
     pub sigma_rot: f32,
-    pub _pad: [f32; 3],
+    pub _pad0: f32,
+    pub _pad1: f32,
+    pub _pad2: f32,
+}
 }
 
 impl Params {
@@ -133,7 +143,9 @@ impl Params {
             w_contact: 10.0,
             sigma_pos: 0.1,
             sigma_rot: 0.5,
-            _pad: [0.0; 3],
+            _pad0: 0.0,
+            _pad1: 0.0,
+            _pad2: 0.0,
         }
     }
 
@@ -460,7 +472,7 @@ impl Insert {
         let r = rot(yaw, pitch);
         let out = [r[0][2], r[1][2], r[2][2]];
         let along = if stage == STAGE_CARRY { s.cube_half + 0.03 } else { s.cube_half - s.hole_depth };
-        let cube = add(&s.hole, &arm::scale(&out, along));
+        let cube = add(&s.hole, &scale(&out, along));
         (sub(&cube, &mul(&r, &grasp)), yaw, pitch)
     }
 
@@ -553,7 +565,7 @@ impl Env for Insert {
     type State = State;
     type Params = Params;
 
-    fn spec(&self) -> &EnvSpec {
+    fn spec(&self) -> &'static EnvSpec {
         if self.side {
             &SPEC_SIDE
         } else {
@@ -564,17 +576,12 @@ impl Env for Insert {
         self.params
     }
     fn wgsl(&self) -> &'static str {
-        if self.side {
-            concat!(
-                "const ACT_DIM: u32 = 6u;\nconst SIDE: bool = true;\n",
-                include_str!("../../shaders/envs/insert.wgsl")
-            )
-        } else {
-            concat!(
-                "const ACT_DIM: u32 = 5u;\nconst SIDE: bool = false;\n",
-                include_str!("../../shaders/envs/insert.wgsl")
-            )
-        }
+        include_str!("../../shaders/envs/insert.wgsl")
+    }
+    fn wgsl_consts(&self, out: &mut Preamble) {
+        crate::arm::declare_consts(out);
+        declare_consts(out);
+        out.constant("SIDE", &self.side);
     }
 
     fn reset(&self, d: &mut Draws) -> State {
@@ -642,7 +649,7 @@ impl Env for Insert {
                 let r = rot(yaw, pitch);
                 let out = [r[0][2], r[1][2], r[2][2]];
                 let along = (v.q[2] - 0.01).max(s.cube_half - s.hole_depth);
-                goal = sub(&add(&s.hole, &arm::scale(&out, along)), &mul(&r, &s.grasp));
+                goal = sub(&add(&s.hole, &scale(&out, along)), &mul(&r, &s.grasp));
             }
             // Carry high until over the mouth, so the cube clears the container.
             let (dx, dy) = (goal[0] - a.pos[0], goal[1] - a.pos[1]);

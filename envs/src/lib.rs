@@ -1,4 +1,6 @@
-//! wgrl-envs: one module per environment, each paired with `shaders/envs/<name>.wgsl`.
+//! wgrl-envs: one module per environment, each paired with `shaders/envs/<name>.wgsl`, and the
+//! registry that names them. Vector helpers every env uses are in [`vec3`]; the arm model the
+//! manipulation envs share is in [`arm`].
 
 pub mod arm;
 pub mod belt;
@@ -8,6 +10,7 @@ pub mod insert;
 pub mod nav;
 pub mod pendulum;
 pub mod quadruped;
+pub mod vec3;
 
 pub use belt::Belt;
 pub use drawer::Drawer;
@@ -17,61 +20,81 @@ pub use nav::Nav;
 pub use pendulum::Pendulum;
 pub use quadruped::Quadruped;
 
-use wgrl_engine::{Backend, BatchEnv, EnvSpec, Error, VecEnv};
+use wgrl_engine::{Backend, BatchEnv, Env, EnvSpec, Error, VecEnv};
 
-/// Names of every environment, as the CLI takes them.
-pub const NAMES: &[&str] =
-    &["pendulum", "nav", "insert-top", "insert-side", "drawer", "handover", "belt", "quadruped", "quadruped-nav"];
+/// Something to do with an env of any type, picked by name with [`visit`]: the one place that
+/// maps names to env types, so an env is added by one line in [`registry!`] and every
+/// registry-driven test (contract, layouts, no allocation) picks it up.
+pub trait EnvVisitor {
+    type Output;
+    fn visit<E: Env + Clone>(self, env: E) -> Self::Output;
+}
 
-/// The spec of the named env.
-pub fn spec(name: &str) -> Result<&'static EnvSpec, Error> {
-    match name {
-        "pendulum" => Ok(&pendulum::SPEC),
-        "nav" => Ok(&nav::SPEC),
-        "insert-top" => Ok(&insert::SPEC_TOP),
-        "insert-side" => Ok(&insert::SPEC_SIDE),
-        "drawer" => Ok(&drawer::SPEC),
-        "handover" => Ok(&handover::SPEC),
-        "belt" => Ok(&belt::SPEC),
-        "quadruped" => Ok(&quadruped::SPEC),
-        "quadruped-nav" => Ok(&quadruped::SPEC_NAV),
-        _ => Err(unknown(name)),
-    }
+/// The registry: each env's name as the CLI takes it, and the value that builds it.
+macro_rules! registry {
+    ($($name:literal => $env:expr,)*) => {
+        /// Names of every environment, as the CLI takes them.
+        pub const NAMES: &[&str] = &[$($name),*];
+
+        /// Runs `visitor` on the named env.
+        pub fn visit<V: EnvVisitor>(name: &str, visitor: V) -> Result<V::Output, Error> {
+            match name {
+                $($name => Ok(visitor.visit($env)),)*
+                _ => Err(unknown(name)),
+            }
+        }
+    };
+}
+
+registry! {
+    "pendulum" => Pendulum::default(),
+    "nav" => Nav::default(),
+    "insert-top" => Insert::top(),
+    "insert-side" => Insert::side(),
+    "drawer" => Drawer::default(),
+    "handover" => Handover::default(),
+    "belt" => Belt::default(),
+    "quadruped" => Quadruped::default(),
+    "quadruped-nav" => Quadruped::nav(),
 }
 
 fn unknown(name: &str) -> Error {
     Error::Invalid { field: "env".into(), reason: format!("unknown env '{name}' (known: {})", NAMES.join(", ")) }
 }
 
-/// The WGSL source of the named env's kernel (before composition).
-pub fn wgsl(name: &str) -> Result<&'static str, Error> {
-    use wgrl_engine::Env;
-    Ok(match name {
-        "pendulum" => Pendulum::default().wgsl(),
-        "nav" => Nav::default().wgsl(),
-        "insert-top" => Insert::top().wgsl(),
-        "insert-side" => Insert::side().wgsl(),
-        "drawer" => Drawer::default().wgsl(),
-        "handover" => Handover::default().wgsl(),
-        "belt" => Belt::default().wgsl(),
-        "quadruped" => Quadruped::default().wgsl(),
-        "quadruped-nav" => Quadruped::nav().wgsl(),
-        _ => return Err(unknown(name)),
-    })
+/// The spec of the named env.
+pub fn spec(name: &str) -> Result<&'static EnvSpec, Error> {
+    struct Spec;
+    impl EnvVisitor for Spec {
+        type Output = &'static EnvSpec;
+        fn visit<E: Env + Clone>(self, env: E) -> &'static EnvSpec {
+            env.spec()
+        }
+    }
+    visit(name, Spec)
+}
+
+/// The named env's composed WGSL kernel: its generated preamble, its source and the runtime,
+/// validated by naga.
+pub fn kernel(name: &str) -> Result<String, Error> {
+    struct Kernel;
+    impl EnvVisitor for Kernel {
+        type Output = Result<String, Error>;
+        fn visit<E: Env + Clone>(self, env: E) -> Result<String, Error> {
+            wgrl_engine::env_kernel(&env)
+        }
+    }
+    visit(name, Kernel)?
 }
 
 /// A batch of `num_envs` envs of the named kind, reset to episode 0 under `seed`.
 pub fn make(name: &str, num_envs: usize, seed: u32, backend: Backend) -> Result<Box<dyn BatchEnv>, Error> {
-    Ok(match name {
-        "pendulum" => Box::new(VecEnv::new(Pendulum::default(), num_envs, seed, backend)?),
-        "nav" => Box::new(VecEnv::new(Nav::default(), num_envs, seed, backend)?),
-        "insert-top" => Box::new(VecEnv::new(Insert::top(), num_envs, seed, backend)?),
-        "insert-side" => Box::new(VecEnv::new(Insert::side(), num_envs, seed, backend)?),
-        "drawer" => Box::new(VecEnv::new(Drawer::default(), num_envs, seed, backend)?),
-        "handover" => Box::new(VecEnv::new(Handover::default(), num_envs, seed, backend)?),
-        "belt" => Box::new(VecEnv::new(Belt::default(), num_envs, seed, backend)?),
-        "quadruped" => Box::new(VecEnv::new(Quadruped::default(), num_envs, seed, backend)?),
-        "quadruped-nav" => Box::new(VecEnv::new(Quadruped::nav(), num_envs, seed, backend)?),
-        _ => return Err(unknown(name)),
-    })
+    struct Make(usize, u32, Backend);
+    impl EnvVisitor for Make {
+        type Output = Result<Box<dyn BatchEnv>, Error>;
+        fn visit<E: Env + Clone>(self, env: E) -> Self::Output {
+            Ok(Box::new(VecEnv::new(env, self.0, self.1, self.2)?))
+        }
+    }
+    visit(name, Make(num_envs, seed, backend))?
 }

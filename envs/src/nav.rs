@@ -26,19 +26,26 @@ use wgrl_engine::math::{angle_normalize, clip, sincos};
 use wgrl_engine::rng::Draws;
 use wgrl_engine::scene::{self, colors, IDENTITY};
 use wgrl_engine::{
-    step_lanes, ActionBound, Block, Camera, Env, EnvSpec, Primitive, Shape, StateField, StepResult, View,
+    step_lanes, ActionBound, Block, Camera, Env, EnvSpec, Preamble, Primitive, Shape, StateField, StepResult, View,
 };
 
-pub const RAYS: usize = 16;
-pub const MAX_OBSTACLES: usize = 8;
-pub const KEEPOUTS: usize = 2;
-/// Tries of the rejection sampling of the start and goal poses.
-const POSE_TRIES: u32 = 16;
+wgrl_engine::wgsl_consts! {
+    fn declare_consts("") {
+        pub const RAYS: usize = 16;
+        pub const MAX_OBSTACLES: usize = 8;
+        pub const KEEPOUTS: usize = 2;
+        /// Tries of the rejection sampling of the start and goal poses.
+        const POSE_TRIES: u32 = 16;
+        pub const KIND_NONE: u32 = 0;
+        pub const KIND_CIRCLE: u32 = 1;
+        pub const KIND_BOX: u32 = 2;
+        const V_MIN: f32 = -0.3;
+        const V_MAX: f32 = 1.0;
+        const W_MAX: f32 = 1.5;
+    }
+}
 
-pub const KIND_NONE: u32 = 0;
-pub const KIND_CIRCLE: u32 = 1;
-pub const KIND_BOX: u32 = 2;
-
+wgrl_engine::wgsl_struct! {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct State {
@@ -67,7 +74,9 @@ pub struct State {
     pub keep_y: [f32; KEEPOUTS],
     pub keep_r: [f32; KEEPOUTS],
 }
+}
 
+wgrl_engine::wgsl_struct! {
 /// Physical parameters, randomization ranges and reward weights: the one place they are set.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
@@ -95,7 +104,10 @@ pub struct Params {
     pub w_progress: f32,
     pub w_collision: f32,
     pub w_keepout: f32,
-    pub _pad: [f32; 3],
+    pub _pad0: f32,
+    pub _pad1: f32,
+    pub _pad2: f32,
+}
 }
 
 impl Default for Params {
@@ -122,14 +134,12 @@ impl Default for Params {
             w_progress: 1.0,
             w_collision: 1.0,
             w_keepout: 0.2,
-            _pad: [0.0; 3],
+            _pad0: 0.0,
+            _pad1: 0.0,
+            _pad2: 0.0,
         }
     }
 }
-
-const V_MIN: f32 = -0.3;
-const V_MAX: f32 = 1.0;
-const W_MAX: f32 = 1.5;
 
 pub const SPEC: EnvSpec = EnvSpec {
     name: "nav",
@@ -421,7 +431,7 @@ impl Env for Nav {
     type State = State;
     type Params = Params;
 
-    fn spec(&self) -> &EnvSpec {
+    fn spec(&self) -> &'static EnvSpec {
         &SPEC
     }
     fn params(&self) -> Params {
@@ -429,6 +439,9 @@ impl Env for Nav {
     }
     fn wgsl(&self) -> &'static str {
         include_str!("../../shaders/envs/nav.wgsl")
+    }
+    fn wgsl_consts(&self, out: &mut Preamble) {
+        declare_consts(out);
     }
 
     fn reset(&self, d: &mut Draws) -> State {

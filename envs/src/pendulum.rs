@@ -12,13 +12,16 @@ use wgrl_engine::rng::Draws;
 use wgrl_engine::scene::{self, colors};
 use wgrl_engine::{ActionBound, Block, Camera, Env, EnvSpec, Primitive, StateField, View};
 
+wgrl_engine::wgsl_struct! {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct State {
     pub theta: f32,
     pub theta_dot: f32,
 }
+}
 
+wgrl_engine::wgsl_struct! {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct Params {
@@ -28,13 +31,15 @@ pub struct Params {
     pub dt: f32,
     pub max_speed: f32,
     pub max_torque: f32,
-    pub _pad: [f32; 2],
+    pub _pad0: f32,
+    pub _pad1: f32,
+}
 }
 
 impl Default for Params {
     /// Gymnasium's Pendulum-v1 constants.
     fn default() -> Self {
-        Self { g: 10.0, m: 1.0, l: 1.0, dt: 0.05, max_speed: 8.0, max_torque: 2.0, _pad: [0.0; 2] }
+        Self { g: 10.0, m: 1.0, l: 1.0, dt: 0.05, max_speed: 8.0, max_torque: 2.0, _pad0: 0.0, _pad1: 0.0 }
     }
 }
 
@@ -72,7 +77,7 @@ impl Env for Pendulum {
     type State = State;
     type Params = Params;
 
-    fn spec(&self) -> &EnvSpec {
+    fn spec(&self) -> &'static EnvSpec {
         &SPEC
     }
     fn params(&self) -> Params {

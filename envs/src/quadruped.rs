@@ -42,55 +42,61 @@
 // Index loops mirror the WGSL kernel line by line.
 #![allow(clippy::needless_range_loop)]
 
-use crate::arm::{add, mul, mul_t, scale, sub, M3, V3};
+use crate::vec3::{add, mul, mul_t, scale, sub, M3, V3};
 use wgrl_engine::math::{acos, atan2, clip, floor, sincos};
 use wgrl_engine::rng::{self, Draws};
 use wgrl_engine::scene::colors;
 use wgrl_engine::spec::join_names;
-use wgrl_engine::{step_lanes, ActionBound, Block, Camera, Env, EnvSpec, Primitive, StateField, StepResult, View};
+use wgrl_engine::{
+    step_lanes, ActionBound, Block, Camera, Env, EnvSpec, Preamble, Primitive, StateField, StepResult, View,
+};
 
-pub const SUBSTEPS: u32 = 4;
+wgrl_engine::wgsl_consts! {
+    fn declare_consts("") {
+        pub const SUBSTEPS: u32 = 4;
+        /// Hip joint origins in the base frame are at (±HIP_X, ±HIP_Y, 0); legs FL, FR, RL, RR.
+        pub const HIP_X: f32 = 0.1881;
+        pub const HIP_Y: f32 = 0.04675;
+        /// Lateral offset of the thigh from the abduction axis, thigh and calf lengths, foot radius (m).
+        pub const HIP_OFFSET: f32 = 0.08;
+        pub const THIGH: f32 = 0.213;
+        pub const CALF: f32 = 0.213;
+        pub const FOOT_RADIUS: f32 = 0.02;
+        pub const JOINT_SPEED_MAX: f32 = 30.0;
+        pub const ACTION_SCALE: f32 = 0.5;
+        pub const GRAVITY: f32 = 9.81;
+        /// Trot: period (s), stance fraction, swing height (m), nominal foot depth below the hip (m),
+        /// Raibert feedback gain (s), attitude feedback (m per unit of tilt).
+        pub const GAIT_PERIOD: f32 = 0.3;
+        pub const GAIT_DUTY: f32 = 0.5;
+        pub const GAIT_LIFT: f32 = 0.06;
+        pub const GAIT_DEPTH: f32 = 0.26;
+        pub const GAIT_RAIBERT: f32 = 0.12;
+        /// Stride per unit of commanded velocity (s): the stance time, lengthened for the feet's PD lag.
+        pub const GAIT_STRIDE: f32 = 1.35 * GAIT_DUTY * GAIT_PERIOD;
+        pub const GAIT_ATTITUDE: f32 = 1.0;
+        pub const GAIT_ATTITUDE_RATE: f32 = 0.1;
+        /// Largest difference between the reference velocity and the measured one (m/s).
+        pub const GAIT_RAMP: f32 = 0.3;
+        /// The gait walks backwards no faster than this (m/s): faster, its trot is unstable.
+        pub const GAIT_BACK_MAX: f32 = 0.5;
+        /// Sub-streams of the per-episode step draws.
+        const DRAW_NOISE: u32 = 0;
+        const DRAW_COMMAND: u32 = 1;
+        const DRAW_PUSH: u32 = 2;
+    }
+}
+
 pub const JOINTS: usize = 12;
-/// Hip joint origins in the base frame are at (±HIP_X, ±HIP_Y, 0); legs FL, FR, RL, RR.
-pub const HIP_X: f32 = 0.1881;
-pub const HIP_Y: f32 = 0.04675;
 pub const LEG_X: [f32; 4] = [1.0, 1.0, -1.0, -1.0];
 pub const LEG_SIDE: [f32; 4] = [1.0, -1.0, 1.0, -1.0];
-/// Lateral offset of the thigh from the abduction axis, thigh and calf lengths, foot radius (m).
-pub const HIP_OFFSET: f32 = 0.08;
-pub const THIGH: f32 = 0.213;
-pub const CALF: f32 = 0.213;
-pub const FOOT_RADIUS: f32 = 0.02;
 /// Default joint angles (abduction, thigh, knee) of every leg: standing, base 0.28 m high.
 pub const DEFAULT_POSE: [f32; 3] = [0.0, 0.9, -1.8];
 pub const JOINT_LOW: [f32; 3] = [-0.86, -0.69, -2.82];
 pub const JOINT_HIGH: [f32; 3] = [0.86, 4.5, -0.89];
 pub const TORQUE_MAX: [f32; 3] = [23.7, 23.7, 35.55];
-pub const JOINT_SPEED_MAX: f32 = 30.0;
-pub const ACTION_SCALE: f32 = 0.5;
-pub const GRAVITY: f32 = 9.81;
 
-/// Trot: period (s), stance fraction, swing height (m), nominal foot depth below the hip (m),
-/// Raibert feedback gain (s), attitude feedback (m per unit of tilt).
-pub const GAIT_PERIOD: f32 = 0.3;
-pub const GAIT_DUTY: f32 = 0.5;
-pub const GAIT_LIFT: f32 = 0.06;
-pub const GAIT_DEPTH: f32 = 0.26;
-pub const GAIT_RAIBERT: f32 = 0.12;
-/// Stride per unit of commanded velocity (s): the stance time, lengthened for the feet's PD lag.
-pub const GAIT_STRIDE: f32 = 1.35 * GAIT_DUTY * GAIT_PERIOD;
-pub const GAIT_ATTITUDE: f32 = 1.0;
-pub const GAIT_ATTITUDE_RATE: f32 = 0.1;
-/// Largest difference between the reference velocity and the measured one (m/s).
-pub const GAIT_RAMP: f32 = 0.3;
-/// The gait walks backwards no faster than this (m/s): faster, its trot is unstable.
-pub const GAIT_BACK_MAX: f32 = 0.5;
-
-/// Sub-streams of the per-episode step draws.
-const DRAW_NOISE: u32 = 0;
-const DRAW_COMMAND: u32 = 1;
-const DRAW_PUSH: u32 = 2;
-
+wgrl_engine::wgsl_struct! {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct State {
@@ -125,7 +131,9 @@ pub struct State {
     pub step: u32,
     pub pad0: u32,
 }
+}
 
+wgrl_engine::wgsl_struct! {
 /// Physical parameters, randomization ranges and reward weights: the one place they are set.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
@@ -179,6 +187,7 @@ pub struct Params {
     pub w_goal: f32,
     pub w_step: f32,
     pub w_effort: f32,
+}
 }
 
 impl Params {
@@ -776,7 +785,7 @@ impl Env for Quadruped {
     type State = State;
     type Params = Params;
 
-    fn spec(&self) -> &EnvSpec {
+    fn spec(&self) -> &'static EnvSpec {
         if self.is_nav() {
             &SPEC_NAV
         } else {
@@ -787,17 +796,11 @@ impl Env for Quadruped {
         self.params
     }
     fn wgsl(&self) -> &'static str {
-        if self.is_nav() {
-            concat!(
-                "const NAV: bool = true;\nconst OBS_DIM: u32 = 14u;\nconst PRIV_DIM: u32 = 18u;\nconst ACT_DIM: u32 = 3u;\n",
-                include_str!("../../shaders/envs/quadruped.wgsl")
-            )
-        } else {
-            concat!(
-                "const NAV: bool = false;\nconst OBS_DIM: u32 = 48u;\nconst PRIV_DIM: u32 = 26u;\nconst ACT_DIM: u32 = 12u;\n",
-                include_str!("../../shaders/envs/quadruped.wgsl")
-            )
-        }
+        include_str!("../../shaders/envs/quadruped.wgsl")
+    }
+    fn wgsl_consts(&self, out: &mut Preamble) {
+        declare_consts(out);
+        out.constant("NAV", &self.is_nav());
     }
 
     fn reset(&self, d: &mut Draws) -> State {
@@ -918,7 +921,7 @@ impl Env for Quadruped {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::arm::dot;
+    use crate::vec3::dot;
 
     #[test]
     fn inverse_kinematics_inverts_forward_kinematics() {

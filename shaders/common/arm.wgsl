@@ -3,30 +3,7 @@
 // uses vec3 and mat3x3 (column-major: m[c] is column c).
 #import common/math
 
-const ARM_V_MAX: f32 = 0.25;
-const ARM_ACC_MAX: f32 = 4.0;
-const ARM_ROT_RATE: f32 = 1.5;
-const ARM_WIDTH_OPEN: f32 = 0.085;
-const ARM_WIDTH_RATE: f32 = 0.25;
-const ARM_WORKSPACE_LO: vec3<f32> = vec3<f32>(-0.35, -0.35, 0.005);
-const ARM_WORKSPACE_HI: vec3<f32> = vec3<f32>(0.35, 0.35, 0.40);
-const ARM_YAW_LIMIT: f32 = 1.6;
-const ARM_PITCH_LO: f32 = 0.0;
-const ARM_PITCH_HI: f32 = 1.2;
-const ARM_CENTRE_TOL: f32 = 0.008;
-const ARM_SQUARE_COS: f32 = 0.970;
-const ARM_FINGER_HALF_WIDTH: f32 = 0.012;
-const ARM_FINGER_LENGTH: f32 = 0.04;
 const FRAC_PI_2: f32 = 1.57079632679490;
-
-struct Arm {
-    pos: array<f32, 3>,
-    yaw: f32,
-    pitch: f32,
-    vel: array<f32, 3>,
-    width: f32,
-    held: u32,
-}
 
 struct Command {
     vel: vec3<f32>,

@@ -1,11 +1,6 @@
 // Counter-based RNG, bit-identical to engine/src/rng.rs: every draw is a pure function of
-// (seed, stream, env, counter, draw).
+// (seed, stream, env, counter, draw). The STREAM_ constants come from engine/src/rng.rs.
 #import common/math
-
-const STREAM_RESET: u32 = 0x52455345u;
-const STREAM_POLICY: u32 = 0x504f4c49u;
-const STREAM_EXPERT: u32 = 0x45585052u;
-const STREAM_STEP: u32 = 0x53544550u;
 
 // lowbias32 (C. Wellons).
 fn rng_mix(x_in: u32) -> u32 {

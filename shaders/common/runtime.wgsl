@@ -1,42 +1,10 @@
 // The batched runtime around an env kernel: one invocation per env steps it, keeps the
 // episode bookkeeping and does the same-step autoreset, as engine/src/cpu.rs does.
-// The env source defines State, Params, OBS_DIM, PRIV_DIM, ACT_DIM, action_bounds,
-// env_reset, env_step, env_observe and env_expert.
+// The preamble generated from Rust (engine/src/gpu.rs, env_preamble) declares the FLAG_,
+// POLICY_ and STREAM_ constants, Runtime, Episode, and the env's widths, State and Params;
+// the env source defines action_bounds, env_reset, env_step, env_observe and env_expert.
 #import common/rng
 #import common/math
-
-const FLAG_TERMINATED: u32 = 1u;
-const FLAG_TRUNCATED: u32 = 2u;
-const FLAG_SUCCESS: u32 = 4u;
-const FLAG_NONFINITE_ACTION: u32 = 8u;
-
-const POLICY_BUFFER: u32 = 0u;
-const POLICY_ZERO: u32 = 1u;
-const POLICY_RANDOM: u32 = 2u;
-const POLICY_EXPERT: u32 = 3u;
-// Draws per step reserved for the expert's noise (as EXPERT_DRAWS_PER_STEP in cpu.rs).
-const EXPERT_DRAWS_PER_STEP: u32 = 64u;
-
-struct Runtime {
-    num_envs: u32,
-    seed: u32,
-    max_steps: u32,
-    policy: u32,
-    row_threads: u32,
-    // Action noise of the expert policy.
-    noise: f32,
-    pad1: u32,
-    pad2: u32,
-}
-
-struct Episode {
-    index: u32,
-    length: u32,
-    ret: f32,
-    final_length: u32,
-    final_return: f32,
-    successes: u32,
-}
 
 struct StepResult {
     reward: f32,

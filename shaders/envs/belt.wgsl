@@ -3,66 +3,7 @@
 #import common/math
 #import common/arm
 
-const OBS_DIM: u32 = 37u;
-const PRIV_DIM: u32 = 84u;
-const ACT_DIM: u32 = 5u;
-const SUBSTEPS: u32 = 4u;
-const ITERATIONS: u32 = 2u;
-const PARTICLES: u32 = 24u;
-const BELT_RADIUS: f32 = 0.004;
-const PEG_RADIUS: f32 = 0.02;
-const PEG_HEIGHT: f32 = 0.05;
-const CAP_RADIUS: f32 = 0.03;
-const CAP_THICKNESS: f32 = 0.008;
-const PINCH_RADIUS: f32 = 0.012;
-const PULLEY_X: f32 = 0.15;
-const GRAVITY: f32 = 9.81;
-const CARRY_BEYOND: f32 = 0.05;
-const STAGE_REACH: u32 = 0u;
-const STAGE_PINCHED: u32 = 1u;
-const STAGE_TAUT: u32 = 2u;
-const STAGE_OVER: u32 = 3u;
-const STAGE_SEATED: u32 = 4u;
 const F32_MAX: f32 = 3.40282347e38;
-
-struct State {
-    arm: Arm,
-    x: array<f32, 72>,
-    prev: array<f32, 72>,
-    pulley_a: array<f32, 2>,
-    pulley_b: array<f32, 2>,
-    rest_length: f32,
-    stretch_k: f32,
-    bend_k: f32,
-    damping: f32,
-    table_friction: f32,
-    pinched: u32,
-    max_stage: u32,
-    pad0: u32,
-}
-
-struct Params {
-    dt: f32,
-    spacing_min: f32,
-    spacing_max: f32,
-    stretch_k_min: f32,
-    stretch_k_max: f32,
-    bend_k_min: f32,
-    bend_k_max: f32,
-    damping_min: f32,
-    damping_max: f32,
-    friction_min: f32,
-    friction_max: f32,
-    slack_min: f32,
-    slack_max: f32,
-    max_stretch: f32,
-    w_stage: f32,
-    w_success: f32,
-    w_dense: f32,
-    sigma_pos: f32,
-    sigma_rot: f32,
-    pad0: f32,
-}
 
 struct Carry {
     u: vec2<f32>,

@@ -3,58 +3,6 @@
 #import common/math
 #import common/arm
 
-const OBS_DIM: u32 = 15u;
-const PRIV_DIM: u32 = 12u;
-const ACT_DIM: u32 = 5u;
-const SUBSTEPS: u32 = 4u;
-const HANDLE_STANDOFF: f32 = 0.03;
-const LEVER: f32 = 0.05;
-const SKEW_SIN: f32 = 0.4226;
-const STAGE_REACH: u32 = 0u;
-const STAGE_GRASPED: u32 = 1u;
-const STAGE_HALF: u32 = 2u;
-const STAGE_OPEN: u32 = 3u;
-
-struct State {
-    arm: Arm,
-    front: array<f32, 3>,
-    yaw: f32,
-    travel: f32,
-    opening: f32,
-    speed: f32,
-    friction: f32,
-    handle_r: f32,
-    handle_half: f32,
-    grasp_along: f32,
-    grasp_up: f32,
-    bound: u32,
-    lateral: f32,
-    max_stage: u32,
-    pad0: u32,
-}
-
-struct Params {
-    dt: f32,
-    yaw_max: f32,
-    travel_min: f32,
-    travel_max: f32,
-    friction_min: f32,
-    friction_max: f32,
-    handle_r_min: f32,
-    handle_r_max: f32,
-    height_min: f32,
-    height_max: f32,
-    coast_decel: f32,
-    slip_offset: f32,
-    open_frac: f32,
-    rest_speed: f32,
-    w_stage: f32,
-    w_success: f32,
-    w_dense: f32,
-    w_bind: f32,
-    sigma_pos: f32,
-    sigma_rot: f32,
-}
 
 struct BarGrip {
     graspable: bool,
@@ -210,7 +158,7 @@ fn env_reset(i: u32, episode: u32) -> State {
     s.bound = 0u;
     s.lateral = 0.0;
     s.max_stage = 0u;
-    s.pad0 = 0u;
+    s._pad = 0u;
     return s;
 }
 

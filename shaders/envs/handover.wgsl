@@ -3,61 +3,6 @@
 #import common/math
 #import common/arm
 
-const OBS_DIM: u32 = 24u;
-const PRIV_DIM: u32 = 16u;
-const ACT_DIM: u32 = 10u;
-const SUBSTEPS: u32 = 2u;
-const GRAVITY: f32 = 9.81;
-const HANDOVER: vec3<f32> = vec3<f32>(0.0, 0.0, 0.15);
-const HOME_A: vec3<f32> = vec3<f32>(0.0, -0.2, 0.2);
-const HOME_B: vec3<f32> = vec3<f32>(0.0, 0.2, 0.2);
-const GRASP_INSET: f32 = 0.025;
-const LEADER_NONE: u32 = 0u;
-const LEADER_A: u32 = 1u;
-const LEADER_B: u32 = 2u;
-const STAGE_REACH: u32 = 0u;
-const STAGE_CARRY: u32 = 1u;
-const STAGE_BOTH: u32 = 2u;
-const STAGE_PLACE: u32 = 3u;
-
-struct State {
-    a: Arm,
-    b: Arm,
-    bar: array<f32, 3>,
-    bar_yaw: f32,
-    bar_vz: f32,
-    grip_a: array<f32, 3>,
-    rel_a: f32,
-    grip_b: array<f32, 3>,
-    rel_b: f32,
-    half: array<f32, 3>,
-    zone: array<f32, 2>,
-    zone_r: f32,
-    leader: u32,
-    handed: u32,
-    max_stage: u32,
-    contact: f32,
-    pad0: u32,
-}
-
-struct Params {
-    dt: f32,
-    half_x_min: f32,
-    half_x_max: f32,
-    half_y_min: f32,
-    half_y_max: f32,
-    zone_r: f32,
-    slip_offset: f32,
-    slip_yaw: f32,
-    drop_height: f32,
-    rest_height: f32,
-    w_stage: f32,
-    w_success: f32,
-    w_dense: f32,
-    w_drop: f32,
-    sigma_pos: f32,
-    sigma_rot: f32,
-}
 
 struct Events {
     dropped: bool,
@@ -316,7 +261,7 @@ fn env_reset(i: u32, episode: u32) -> State {
     s.handed = 0u;
     s.max_stage = 0u;
     s.contact = 0.0;
-    s.pad0 = 0u;
+    s._pad = 0u;
     return s;
 }
 

@@ -1,67 +1,10 @@
-// Cube insertion, top and side: the same model as envs/src/insert.rs, line by line. The Rust side
-// prepends ACT_DIM and SIDE (5 actions and false for insert-top, 6 and true for insert-side).
+// Cube insertion, top and side: the same model as envs/src/insert.rs, line by line. State, Params,
+// the widths, the constants and SIDE (the variant) are generated from envs/src/insert.rs.
 #import common/rng
 #import common/math
 #import common/arm
 
-const OBS_DIM: u32 = 20u;
-const PRIV_DIM: u32 = 16u;
-const EPS: f32 = 1e-5;
-const SUBSTEPS: u32 = 4u;
-const GRAVITY: f32 = 9.81;
-const BLOCK_HALF: f32 = 0.06;
-const BODY_EXTRA: f32 = 0.02;
-const CONTACT_STOP: f32 = 1e-6;
-const STAGE_REACH: u32 = 0u;
-const STAGE_CARRY: u32 = 1u;
-const STAGE_ALIGNED: u32 = 2u;
-const STAGE_INSERT: u32 = 3u;
 const FRAC_PI_4: f32 = 0.785398163397448;
-
-struct State {
-    arm: Arm,
-    cube: array<f32, 3>,
-    cube_yaw: f32,
-    cube_pitch: f32,
-    cube_vz: f32,
-    grasp: array<f32, 3>,
-    hole: array<f32, 3>,
-    hole_yaw: f32,
-    tilt: f32,
-    cube_half: f32,
-    clearance: f32,
-    friction: f32,
-    hole_depth: f32,
-    max_stage: u32,
-    contact: f32,
-}
-
-struct Params {
-    dt: f32,
-    cube_half_min: f32,
-    cube_half_max: f32,
-    clearance_min: f32,
-    clearance_max: f32,
-    friction_min: f32,
-    friction_max: f32,
-    depth_min: f32,
-    depth_max: f32,
-    tilt_min: f32,
-    tilt_max: f32,
-    hole_yaw_max: f32,
-    seat_tol: f32,
-    pos_tol: f32,
-    ori_tol: f32,
-    w_stage: f32,
-    w_success: f32,
-    w_dense: f32,
-    w_contact: f32,
-    sigma_pos: f32,
-    sigma_rot: f32,
-    pad0: f32,
-    pad1: f32,
-    pad2: f32,
-}
 
 struct HoleView {
     q: vec3<f32>,

@@ -3,70 +3,7 @@
 #import common/math
 #import common/geometry
 
-const OBS_DIM: u32 = 22u;
-const PRIV_DIM: u32 = 4u;
-const ACT_DIM: u32 = 2u;
-const RAYS: u32 = 16u;
-const MAX_OBSTACLES: u32 = 8u;
-const KEEPOUTS: u32 = 2u;
-const POSE_TRIES: u32 = 16u;
-const KIND_NONE: u32 = 0u;
-const KIND_CIRCLE: u32 = 1u;
-const KIND_BOX: u32 = 2u;
-const V_MIN: f32 = -0.3;
-const V_MAX: f32 = 1.0;
-const W_MAX: f32 = 1.5;
 const BIG: f32 = 3.4e38;
-
-struct State {
-    x: f32,
-    y: f32,
-    heading: f32,
-    v: f32,
-    w: f32,
-    goal_x: f32,
-    goal_y: f32,
-    goal_heading: f32,
-    collisions: u32,
-    pad0: u32,
-    ob_kind: array<u32, 8>,
-    ob_x: array<f32, 8>,
-    ob_y: array<f32, 8>,
-    ob_a: array<f32, 8>,
-    ob_b: array<f32, 8>,
-    ob_c: array<f32, 8>,
-    ob_s: array<f32, 8>,
-    keep_x: array<f32, 2>,
-    keep_y: array<f32, 2>,
-    keep_r: array<f32, 2>,
-}
-
-struct Params {
-    arena_half: f32,
-    robot_radius: f32,
-    max_range: f32,
-    dt: f32,
-    acc_v: f32,
-    acc_w: f32,
-    goal_radius: f32,
-    goal_cos_tol: f32,
-    min_obstacles: u32,
-    max_obstacles: u32,
-    circle_r_min: f32,
-    circle_r_max: f32,
-    box_half_min: f32,
-    box_half_max: f32,
-    keep_r_min: f32,
-    keep_r_max: f32,
-    spawn_margin: f32,
-    min_goal_dist: f32,
-    w_progress: f32,
-    w_collision: f32,
-    w_keepout: f32,
-    pad0: f32,
-    pad1: f32,
-    pad2: f32,
-}
 
 fn action_bounds(k: u32) -> vec2<f32> {
     if k == 0u {
@@ -206,7 +143,7 @@ fn env_reset(i: u32, episode: u32) -> State {
     s.v = 0.0;
     s.w = 0.0;
     s.collisions = 0u;
-    s.pad0 = 0u;
+    s._pad = 0u;
     return s;
 }
 

@@ -1,26 +1,7 @@
-// Gymnasium Pendulum-v1, the same equations as envs/src/pendulum.rs, in f32.
+// Gymnasium Pendulum-v1, the same equations as envs/src/pendulum.rs, in f32. State, Params and
+// the widths are generated from envs/src/pendulum.rs.
 #import common/rng
 #import common/math
-
-const OBS_DIM: u32 = 3u;
-const PRIV_DIM: u32 = 2u;
-const ACT_DIM: u32 = 1u;
-
-struct State {
-    theta: f32,
-    theta_dot: f32,
-}
-
-struct Params {
-    g: f32,
-    m: f32,
-    l: f32,
-    dt: f32,
-    max_speed: f32,
-    max_torque: f32,
-    pad0: f32,
-    pad1: f32,
-}
 
 fn action_bounds(k: u32) -> vec2<f32> {
     return vec2<f32>(-params.max_torque, params.max_torque);

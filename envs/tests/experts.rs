@@ -1,8 +1,6 @@
 //! The scripted experts solve their tasks without noise, and the noise knob degrades them; the
 //! WGSL ports of the experts do as well on the GPU.
 
-mod common;
-
 use wgrl_engine::{Backend, BatchEnv, Env, Policy, VecEnv};
 
 struct Stats {
@@ -67,7 +65,7 @@ fn pendulum_expert_swings_up() {
 
 #[test]
 fn gpu_experts_do_as_well() {
-    let Some(gpu) = common::gpu("experts on the gpu") else { return };
+    let Some(gpu) = wgrl_engine::testing::gpu("experts on the gpu") else { return };
     let expert = Policy::Expert { noise: 0.0 };
     let nav = rollout_on(gpu, wgrl_envs::Nav::default(), 256, 600, expert);
     let pendulum = rollout_on(gpu, wgrl_envs::Pendulum::default(), 128, 400, expert);
@@ -83,7 +81,7 @@ fn gpu_experts_do_as_well() {
 
 #[test]
 fn gpu_manipulation_experts_do_as_well() {
-    let Some(gpu) = common::gpu("manipulation experts on the gpu") else { return };
+    let Some(gpu) = wgrl_engine::testing::gpu("manipulation experts on the gpu") else { return };
     let expert = Policy::Expert { noise: 0.0 };
     let runs = [
         ("insert-top", rollout_on(gpu, wgrl_envs::Insert::top(), 64, 300, expert)),

@@ -2,8 +2,6 @@
 //! what `outputs()` reads back, and actions copied into them on the device step the envs exactly
 //! as host actions do.
 
-mod common;
-
 use wgrl_engine::{Backend, BatchEnv, GpuContext, Policy, VecEnv};
 use wgrl_envs::Nav;
 
@@ -35,7 +33,7 @@ fn read(ctx: &GpuContext, src: &wgpu::Buffer, bytes: u64) -> Vec<f32> {
 
 #[test]
 fn device_copies_match_host_readback_and_host_actions() {
-    let Some(Backend::Gpu(ctx)) = common::gpu("device buffers") else { return };
+    let Some(Backend::Gpu(ctx)) = wgrl_engine::testing::gpu("device buffers") else { return };
     let n = 300;
     let (od, ad) = (22u64, 2u64);
     let mut host = VecEnv::new(Nav::default(), n, 4, Backend::Gpu(ctx)).unwrap();

@@ -1,8 +1,6 @@
 //! `nav` specifics: WGSL geometry held against parry2d, reset invariants, pseudo-resets on
 //! collision, success, keepout penalty.
 
-mod common;
-
 use parry2d::na::{Isometry2, Point2, UnitComplex, Vector2};
 use parry2d::query::{Ray, RayCast};
 use parry2d::shape::{Ball, Cuboid, Shape};
@@ -55,7 +53,7 @@ fn rays_and_clearance_agree_with_parry_on_both_backends() {
     let mut driven = VecEnv::new(Nav::default(), 1500, 2, Backend::Cpu).unwrap();
     driven.step_policy(wgrl_engine::Policy::Random, 80).unwrap();
     states.extend(driven.get_state().unwrap());
-    for backend in common::backends("nav rays vs parry") {
+    for backend in wgrl_engine::testing::backends("nav rays vs parry") {
         let mut v = VecEnv::new(Nav::default(), states.len(), 0, backend).unwrap();
         v.set_state(&states).unwrap();
         let out = v.outputs().unwrap();
@@ -63,7 +61,7 @@ fn rays_and_clearance_agree_with_parry_on_both_backends() {
         for (i, s) in states.iter().enumerate() {
             let want = parry_rays(s, &p);
             let got = &out.obs[i * 22..i * 22 + RAYS];
-            ray_err = ray_err.max(common::max_abs_diff(got, &want));
+            ray_err = ray_err.max(wgrl_engine::testing::max_abs_diff(got, &want));
             let pt = Point2::new(s.x, s.y);
             let walls = (p.arena_half - s.x.abs()).min(p.arena_half - s.y.abs());
             let clear = shapes(s).iter().map(|(iso, sh)| sh.distance_to_point(iso, &pt, false)).fold(walls, f32::min);
@@ -96,7 +94,7 @@ fn open_arena(x: f32, y: f32, heading: f32, goal: (f32, f32, f32)) -> State {
 
 #[test]
 fn collision_pushes_back_to_free_space_and_the_episode_continues() {
-    for backend in common::backends("nav collision") {
+    for backend in wgrl_engine::testing::backends("nav collision") {
         // 0.25 m from the east wall, driving into it at full speed.
         let mut v = VecEnv::new(Nav::default(), 1, 0, backend).unwrap();
         v.set_state(&[open_arena(4.55, 0.0, 0.0, (-4.0, 0.0, 0.0))]).unwrap();
@@ -119,7 +117,7 @@ fn collision_pushes_back_to_free_space_and_the_episode_continues() {
 
 #[test]
 fn reaching_the_goal_pose_is_success_and_terminates() {
-    for backend in common::backends("nav success") {
+    for backend in wgrl_engine::testing::backends("nav success") {
         let mut v = VecEnv::new(Nav::default(), 2, 0, backend).unwrap();
         // Env 0 sits at its goal with the right heading; env 1 at the goal but turned 90 degrees.
         let at = open_arena(1.0, 1.0, 0.3, (1.2, 1.0, 0.3 + 0.5));
@@ -135,7 +133,7 @@ fn reaching_the_goal_pose_is_success_and_terminates() {
 #[test]
 fn keepout_costs_reward_per_step_inside() {
     let p = Params::default();
-    for backend in common::backends("nav keepout") {
+    for backend in wgrl_engine::testing::backends("nav keepout") {
         let mut v = VecEnv::new(Nav::default(), 2, 0, backend).unwrap();
         let mut inside = open_arena(0.0, 0.0, 0.0, (4.0, 4.0, 0.0));
         inside.keep_r = [0.5, 0.0];

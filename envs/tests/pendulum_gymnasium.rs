@@ -2,8 +2,6 @@
 //! backends. Gymnasium integrates in float64 and this engine in f32: one step from every recorded
 //! state must agree at f32 precision; whole 200-step rollouts drift and are held to looser bounds.
 
-mod common;
-
 use serde_json::Value;
 use wgrl_engine::{BatchEnv, VecEnv};
 use wgrl_envs::pendulum::{Pendulum, State};
@@ -56,7 +54,7 @@ fn one_step_from_every_recorded_state_matches_gymnasium() {
             want_reward.push(t.reward[k]);
         }
     }
-    for backend in common::backends("pendulum one step vs gymnasium") {
+    for backend in wgrl_engine::testing::backends("pendulum one step vs gymnasium") {
         let mut env = VecEnv::new(Pendulum::default(), states.len(), 0, backend).unwrap();
         env.set_state(&states).unwrap();
         env.step(&actions).unwrap();
@@ -81,7 +79,7 @@ fn whole_rollouts_stay_close_to_gymnasium() {
     let n = traces.len();
     let states: Vec<State> =
         traces.iter().map(|t| State { theta: t.initial.0 as f32, theta_dot: t.initial.1 as f32 }).collect();
-    for backend in common::backends("pendulum rollout vs gymnasium") {
+    for backend in wgrl_engine::testing::backends("pendulum rollout vs gymnasium") {
         let mut env = VecEnv::new(Pendulum::default(), n, 0, backend).unwrap();
         env.set_state(&states).unwrap();
         let (mut obs_err, mut rew_err) = (0.0f64, 0.0f64);

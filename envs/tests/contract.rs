@@ -1,10 +1,8 @@
 //! The batched env contract of DESIGN.md, checked for every env on both backends:
 //! CPU-vs-GPU one-step parity, same-step autoreset conformance, determinism, bad input.
 
-mod common;
-
-use common::{backends, max_abs_diff, TestRng};
 use wgrl_engine::rng::Draws;
+use wgrl_engine::testing::{backends, max_abs_diff, TestRng};
 use wgrl_engine::{Backend, BatchEnv, Env, Error, Policy, VecEnv};
 
 /// Random actions over 1.5x the declared bounds (so clipping is exercised).
@@ -27,7 +25,7 @@ fn visited_states<E: Env + Clone>(env: &E, n: usize, steps: u32, seed: u32) -> V
 
 /// One step from the same states and actions on CPU and GPU agrees within `tol`.
 pub fn parity<E: Env + Clone>(env: E, states: Vec<E::State>, tol: f32) {
-    let Some(gpu) = common::gpu(&format!("{} cpu-gpu parity", env.spec().name)) else {
+    let Some(gpu) = wgrl_engine::testing::gpu(&format!("{} cpu-gpu parity", env.spec().name)) else {
         return;
     };
     let n = states.len();
@@ -72,7 +70,7 @@ pub fn parity<E: Env + Clone>(env: E, states: Vec<E::State>, tol: f32) {
 /// at a float tie).
 pub fn same_episodes<E: Env + Clone>(env: E, n: usize, steps: u32, tol: f32, knife_edges: f64) {
     let name = env.spec().name;
-    let Some(gpu) = common::gpu(&format!("{name} same episodes on both backends")) else { return };
+    let Some(gpu) = wgrl_engine::testing::gpu(&format!("{name} same episodes on both backends")) else { return };
     let mut c = VecEnv::new(env.clone(), n, 9, Backend::Cpu).unwrap();
     let mut g = VecEnv::new(env.clone(), n, 9, gpu).unwrap();
     let w = env.spec().state_words();
@@ -91,7 +89,7 @@ pub fn same_episodes<E: Env + Clone>(env: E, n: usize, steps: u32, tol: f32, kni
     g.step_policy(Policy::Random, steps).unwrap();
     // The actions the runtime's policy chose are reported, and are the same on both backends.
     let (ca, ga) = (c.outputs().unwrap().actions.clone(), g.outputs().unwrap().actions.clone());
-    assert!(common::max_abs_diff(&ca, &ga) <= 1e-6, "{name}: random policy actions differ");
+    assert!(wgrl_engine::testing::max_abs_diff(&ca, &ga) <= 1e-6, "{name}: random policy actions differ");
     let bounds = env.spec().actions;
     assert!(ca
         .iter()

@@ -1,14 +1,13 @@
 //! The manipulation envs' own rules: success just inside and just outside each tolerance, the
 //! contact model held against parry3d, grasping, jamming.
 
-mod common;
-
-use common::TestRng;
 use parry3d::na::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use parry3d::shape::Cuboid;
+use wgrl_engine::testing::TestRng;
 use wgrl_engine::{Backend, BatchEnv, Env, Policy, VecEnv};
-use wgrl_envs::arm::{self, add, mul, rot, Arm, M3, V3};
+use wgrl_envs::arm::{self, rot, Arm};
 use wgrl_envs::insert::{self, Insert, State, BLOCK_HALF, BODY_EXTRA};
+use wgrl_envs::vec3::{self, add, mul, M3, V3};
 
 mod insert_rules {
     use super::*;
@@ -97,7 +96,7 @@ mod insert_rules {
         };
         let straight = push(0.0, 0.002);
         let sideways = push(0.004, 0.002);
-        let depth = |p: &V3| -arm::mul_t(&rh, &arm::sub(p, &s.hole))[2];
+        let depth = |p: &V3| -vec3::mul_t(&rh, &vec3::sub(p, &s.hole))[2];
         assert!((depth(&straight.pos) - (0.01 - 0.02 + 0.002)).abs() < 1e-6, "straight in moves in");
         assert!(depth(&sideways.pos) < depth(&straight.pos) - 0.0019, "friction stops the sideways push");
         assert!(sideways.cut > 0.004 - 0.0002);
@@ -134,9 +133,9 @@ fn touches(s: &State, pos: &V3, r: &M3, shrink: f32) -> bool {
 
 fn touches_container(s: &State, pos: &V3, r: &M3, shrink: f32) -> bool {
     let rh = Insert::hole_rot(s);
-    let q = arm::mul_t(&rh, &arm::sub(pos, &s.hole));
+    let q = vec3::mul_t(&rh, &vec3::sub(pos, &s.hole));
     let cube = Cuboid::new(Vector3::repeat(s.cube_half - shrink));
-    let at = iso(&q, &arm::mul_tm(&rh, r));
+    let at = iso(&q, &vec3::mul_tm(&rh, r));
     container(s).iter().any(|(p, c)| parry3d::query::intersection_test(p, c, &at, &cube).unwrap())
 }
 
@@ -239,7 +238,7 @@ mod drawer_rules {
             ..Default::default()
         };
         let (_, bar) = drawer::axes(&s);
-        let pos = add(&drawer::handle(&s, s.opening), &arm::scale(&bar, lateral));
+        let pos = add(&drawer::handle(&s, s.opening), &vec3::scale(&bar, lateral));
         s.arm = Arm { held: 1, width: 0.016, ..Arm::at(pos, s.yaw + yaw_err, 0.0) };
         s
     }
@@ -248,7 +247,7 @@ mod drawer_rules {
     /// privileged observation.
     fn pull(s: State, along: f32, sideways: f32) -> (State, Vec<f32>) {
         let (out, bar) = drawer::axes(&s);
-        let v = add(&arm::scale(&out, along), &arm::scale(&bar, sideways));
+        let v = add(&vec3::scale(&out, along), &vec3::scale(&bar, sideways));
         let mut e = VecEnv::new(Drawer::default(), 1, 0, Backend::Cpu).unwrap();
         e.set_state(&[s]).unwrap();
         e.step(&[v[0], v[1], v[2], 0.0, 1.0]).unwrap();
@@ -314,7 +313,7 @@ mod drawer_rules {
         let s = held(0.0, 0.0);
         let a = |across: f32, yaw_err: f32, up: f32| {
             let (out, _) = drawer::axes(&s);
-            let p = add(&drawer::handle(&s, s.opening), &arm::scale(&out, across));
+            let p = add(&drawer::handle(&s, s.opening), &vec3::scale(&out, across));
             drawer::bar_grip(&s, &Arm::at([p[0], p[1], p[2] + up], s.yaw + yaw_err, 0.0))
         };
         assert!(a(0.0, 0.0, 0.0).graspable && (a(0.0, 0.0, 0.0).width - 0.016).abs() < 1e-6);

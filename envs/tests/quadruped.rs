@@ -7,7 +7,7 @@ use wgrl_envs::Quadruped;
 
 /// Forward and sideways base velocity and yaw rate, in the base frame.
 fn base_velocity(s: &State) -> [f32; 3] {
-    let v = wgrl_envs::arm::mul_t(&quat_rot(&s.quat), &s.vel);
+    let v = wgrl_envs::vec3::mul_t(&quat_rot(&s.quat), &s.vel);
     [v[0], v[1], s.omega[2]]
 }
 
