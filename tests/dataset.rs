@@ -2,8 +2,6 @@
 //! message validates against its declared schema, damaged files keep their complete episodes,
 //! and Ctrl-C leaves a valid file.
 
-
-
 use serde_json::Value;
 use std::sync::atomic::AtomicBool;
 use wgrl_engine::{Backend, Policy};

@@ -3,8 +3,6 @@
 //!
 //! The golden frames are `tests/data/golden/<env>.png`; `WGRL_BLESS=1` rewrites them.
 
-
-
 use base64::Engine as _;
 use std::process::{Command, Output};
 use wgrl_engine::render::{Image, Renderer};

@@ -28,7 +28,10 @@ pub fn compose(name: &str, source: &str) -> Result<String, Error> {
 /// An env kernel: the preamble generated from Rust (widths, structs, constants), the env's
 /// source, and the shared runtime entry points.
 pub fn compose_env(name: &str, preamble: &str, env_source: &str) -> Result<String, Error> {
-    compose(name, &format!("// generated from Rust\n{preamble}// {name}'s source\n{env_source}\n#import common/runtime\n"))
+    compose(
+        name,
+        &format!("// generated from Rust\n{preamble}// {name}'s source\n{env_source}\n#import common/runtime\n"),
+    )
 }
 
 fn splice(name: &str, source: &str, done: &mut Vec<String>, out: &mut String) -> Result<(), Error> {

@@ -52,3 +52,21 @@ impl TestRng {
         lo + (hi - lo) * self.next_f32()
     }
 }
+
+/// A device buffer's first `bytes` bytes, read back through a staging buffer (tests only: the
+/// runtime's own readbacks reuse their staging buffers).
+pub fn read_f32(ctx: &GpuContext, src: &wgpu::Buffer, bytes: u64) -> Vec<f32> {
+    let staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("test read"),
+        size: bytes,
+        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    });
+    let mut enc = ctx.device.create_command_encoder(&Default::default());
+    enc.copy_buffer_to_buffer(src, 0, &staging, 0, bytes);
+    ctx.queue.submit([enc.finish()]);
+    staging.slice(..).map_async(wgpu::MapMode::Read, |r| r.unwrap());
+    ctx.device.poll(wgpu::PollType::wait_indefinitely()).unwrap();
+    let v = bytemuck::cast_slice(&staging.slice(..).get_mapped_range().unwrap()).to_vec();
+    v
+}

@@ -2,6 +2,7 @@
 //! what `outputs()` reads back, and actions copied into them on the device step the envs exactly
 //! as host actions do.
 
+use wgrl_engine::testing::read_f32;
 use wgrl_engine::{Backend, BatchEnv, GpuContext, Policy, VecEnv};
 use wgrl_envs::Nav;
 
@@ -13,22 +14,6 @@ fn user_buffer(ctx: &GpuContext, bytes: u64) -> wgpu::Buffer {
         usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
         mapped_at_creation: false,
     })
-}
-
-fn read(ctx: &GpuContext, src: &wgpu::Buffer, bytes: u64) -> Vec<f32> {
-    let staging = ctx.device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some("read"),
-        size: bytes,
-        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-        mapped_at_creation: false,
-    });
-    let mut enc = ctx.device.create_command_encoder(&Default::default());
-    enc.copy_buffer_to_buffer(src, 0, &staging, 0, bytes);
-    ctx.queue.submit([enc.finish()]);
-    staging.slice(..).map_async(wgpu::MapMode::Read, |r| r.unwrap());
-    ctx.device.poll(wgpu::PollType::wait_indefinitely()).unwrap();
-    let v = bytemuck::cast_slice(&staging.slice(..).get_mapped_range().unwrap()).to_vec();
-    v
 }
 
 #[test]
@@ -47,7 +32,7 @@ fn device_copies_match_host_readback_and_host_actions() {
     let mut enc = ctx.device.create_command_encoder(&Default::default());
     enc.copy_buffer_to_buffer(device.gpu_buffers().unwrap().obs, 0, &learner_obs, 0, obs_bytes);
     ctx.queue.submit([enc.finish()]);
-    assert_eq!(read(ctx, &learner_obs, obs_bytes), device.outputs().unwrap().obs);
+    assert_eq!(read_f32(ctx, &learner_obs, obs_bytes), device.outputs().unwrap().obs);
 
     // Actions in, device to device.
     let actions: Vec<f32> = (0..n * 2).map(|k| if k % 2 == 0 { 0.8 } else { (k as f32 * 0.37).sin() }).collect();

@@ -153,3 +153,60 @@ fn belt_expert_installs_the_belt() {
     let random = rollout(wgrl_envs::Belt::default(), 256, 600, Policy::Random);
     assert!(random.success < 0.01, "random play installs {}", random.success);
 }
+
+/// Runs the WGSL expert on the GPU and, at every state it visits, the CPU expert on the same
+/// state: the share of (env, step) pairs whose actions differ by more than `TOL` in any entry,
+/// and the largest difference seen.
+struct ExpertParity(Backend);
+
+/// Float differences between the backends' expert arithmetic (sin/cos, sqrt, fused ops).
+const TOL: f32 = 1e-3;
+
+impl wgrl_envs::EnvVisitor for ExpertParity {
+    type Output = (f64, f32);
+    fn visit<E: Env + Clone>(self, env: E) -> (f64, f32) {
+        let Backend::Gpu(ctx) = self.0 else { unreachable!() };
+        let (n, steps) = (64, 120);
+        let ad = env.spec().action_dim();
+        let mut v = VecEnv::new(env.clone(), n, 23, self.0).unwrap();
+        let (mut differ, mut worst) = (0usize, 0.0f32);
+        let mut cpu = vec![0.0f32; ad];
+        for _ in 0..steps {
+            let states = v.get_state().unwrap();
+            v.step_policy(Policy::Expert { noise: 0.0 }, 1).unwrap();
+            let gpu = wgrl_engine::testing::read_f32(ctx, v.gpu_buffers().unwrap().actions, (n * ad * 4) as u64);
+            for (i, s) in states.iter().enumerate() {
+                // Noise 0: the draws are not used.
+                let mut draws = wgrl_engine::rng::Draws::new(23, wgrl_engine::rng::STREAM_EXPERT, i as u32, 0);
+                env.expert(s, 0.0, &mut draws, &mut cpu);
+                // The kernel records the actions it applied: clipped to the bounds.
+                for (a, b) in cpu.iter_mut().zip(env.spec().actions) {
+                    *a = a.clamp(b.low, b.high);
+                }
+                let d = wgrl_engine::testing::max_abs_diff(&cpu, &gpu[i * ad..(i + 1) * ad]);
+                worst = worst.max(d);
+                differ += (d > TOL) as usize;
+            }
+        }
+        (differ as f64 / (n * steps) as f64, worst)
+    }
+}
+
+#[test]
+fn wgsl_experts_act_as_the_cpu_experts_step_by_step() {
+    let Some(gpu) = wgrl_engine::testing::gpu("expert parity") else { return };
+    for name in wgrl_envs::NAMES {
+        let (share, worst) = wgrl_envs::visit(name, ExpertParity(gpu)).unwrap();
+        println!(
+            "{name}: {:.3} % of expert actions differ by more than {TOL}, largest difference {worst:.2e}",
+            100.0 * share
+        );
+        // A state within float noise of one of the experts' switches (a stage change, a grasp
+        // test) may take the other branch on one backend: rare, never systematic.
+        assert!(
+            share <= 0.01,
+            "{name}: {:.2} % of the WGSL expert's actions differ from the CPU expert's",
+            100.0 * share
+        );
+    }
+}

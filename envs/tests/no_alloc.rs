@@ -1,4 +1,5 @@
-//! The CPU backend's per-step hot path allocates nothing: counted with a global allocator.
+//! The CPU backend's per-step hot path allocates nothing, for every registered env: counted with
+//! a global allocator.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -35,9 +36,19 @@ fn allocations_per_step<E: Env>(env: E) -> usize {
     ALLOCATIONS.load(Ordering::SeqCst) - before
 }
 
+struct Count;
+
+impl wgrl_envs::EnvVisitor for Count {
+    type Output = usize;
+    fn visit<E: Env + Clone>(self, env: E) -> usize {
+        allocations_per_step(env)
+    }
+}
+
 #[test]
-fn cpu_steps_do_not_allocate() {
+fn cpu_steps_of_every_env_do_not_allocate() {
     // One test function: the counter is global, so nothing else may run beside it.
-    assert_eq!(allocations_per_step(wgrl_envs::Pendulum::default()), 0, "pendulum");
-    assert_eq!(allocations_per_step(wgrl_envs::Nav::default()), 0, "nav");
+    for name in wgrl_envs::NAMES {
+        assert_eq!(wgrl_envs::visit(name, Count).unwrap(), 0, "{name}");
+    }
 }
