@@ -16,6 +16,7 @@
 
 use crate::vec3::{add, mul_t, mul_tm, norm, scale, sub, M3, V3};
 use wgrl_engine::math::{clip, sincos};
+use wgrl_engine::EnvSpec;
 
 wgrl_engine::wgsl_consts! {
     pub fn declare_consts("ARM_") {
@@ -323,6 +324,60 @@ pub fn wrist_camera(arm: &Arm) -> wgrl_engine::Camera {
     let eye = sub(&add(&arm.pos, &scale(&z, FINGER_LENGTH + 0.02)), &scale(&y, 0.06));
     let target = sub(&arm.pos, &scale(&z, 0.1));
     wgrl_engine::Camera { eye, target, up: y, fov_y: 75f32.to_radians() }
+}
+
+/// The manipulation paper's stage-based dense reward (its Eqs. 8–10), for one episode: the
+/// episode is split into runs of equal stage index (the privileged observation `stage`); each
+/// run's sub-goal is the end-effector pose where the run ends (the observation after its last
+/// step); the reward of step t is r = r_p + r_p·r_o with r_p = exp(−d_p/σ), r_o = exp(−d_θ/σ),
+/// d_p the distance from the end-effector position after the step to the sub-goal's and d_θ
+/// = ‖log(R* Rᵀ)‖ the angle between their orientations. The end effector is read from the
+/// observations `<prefix>tcp_x`, `_y`, `_z`, `_yaw` and, where present, `_pitch` (prefix `""`,
+/// or `a_` / `b_` for one handover arm).
+///
+/// `obs` and `priv_obs` hold `steps + 1` rows: the observation before every step, then the
+/// terminal one.
+pub fn dense_stage_rewards(
+    spec: &EnvSpec,
+    obs: &[f32],
+    priv_obs: &[f32],
+    sigma: f32,
+    prefix: &str,
+) -> Result<Vec<f32>, String> {
+    let find = |names: &[&str], name: &str| names.iter().position(|n| *n == name);
+    let need = |name: String| {
+        find(spec.obs, &name).ok_or_else(|| format!("{} has no observation '{name}' (an end-effector pose)", spec.name))
+    };
+    let [x, y, z, yaw] = ["x", "y", "z", "yaw"].map(|k| need(format!("{prefix}tcp_{k}")));
+    let (x, y, z, yaw) = (x?, y?, z?, yaw?);
+    let pitch = find(spec.obs, &format!("{prefix}tcp_pitch"));
+    let stage = find(spec.priv_obs, "stage")
+        .ok_or_else(|| format!("{} has no privileged observation 'stage' to split episodes by", spec.name))?;
+    if sigma.is_nan() || sigma <= 0.0 {
+        return Err(format!("sigma must be positive, not {sigma}"));
+    }
+    let (od, pd) = (spec.obs_dim(), spec.priv_dim());
+    let n = (obs.len() / od).checked_sub(1).ok_or("an episode has at least its terminal observation")?;
+    if priv_obs.len() != (n + 1) * pd {
+        return Err(format!("{} observations but {} privileged ones", n + 1, priv_obs.len() / pd));
+    }
+    let pose = |t: usize| {
+        let o = &obs[t * od..(t + 1) * od];
+        ([o[x], o[y], o[z]], rot(o[yaw], pitch.map_or(0.0, |k| o[k])))
+    };
+    let mut rewards = Vec::with_capacity(n);
+    let mut start = 0;
+    while start < n {
+        let s = priv_obs[start * pd + stage];
+        let end = (start..n).find(|&t| priv_obs[t * pd + stage] != s).unwrap_or(n);
+        let (goal, goal_rot) = pose(end);
+        for t in start..end {
+            let (p, r) = pose(t + 1);
+            rewards.push(pose_reward(&p, &r, &goal, &goal_rot, sigma, sigma));
+        }
+        start = end;
+    }
+    Ok(rewards)
 }
 
 #[cfg(test)]

@@ -13,7 +13,7 @@
 //! the terminal observation, terminated where the new goal is reached, else truncated so that
 //! learners bootstrap from the next observation).
 
-use crate::dataset::Episode;
+use crate::Episode;
 use wgrl_engine::rng::{Draws, STREAM_DATA};
 use wgrl_envs::nav;
 

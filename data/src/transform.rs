@@ -1,0 +1,193 @@
+//! Transforms of whole datasets: summaries, returns-to-go, filters (successful episodes, the
+//! top fraction by return), writing a filtered set and merging files.
+
+use crate::format::*;
+use crate::read::*;
+use crate::record::*;
+use serde_json::{json, Value};
+use std::path::{Path, PathBuf};
+
+/// `wgrl dataset info`: counts, success rate and return statistics.
+pub fn summary(d: &Dataset) -> Value {
+    let stats: Vec<EpisodeStats> = d.episodes.iter().map(EpisodeStats::of).collect();
+    summary_of(&d.info, &stats, &d.damage, &[(d.info.clone(), d.episodes.len())])
+}
+
+/// [`summary`] of a file, streamed (for files larger than memory), with the episodes of each
+/// run a merged file holds.
+pub fn summarize(path: &Path) -> Result<Value, DatasetError> {
+    let mut stats = Vec::new();
+    let mut sources: Vec<(RunInfo, usize)> = Vec::new();
+    let (info, damage) = stream(path, |run, ep| {
+        stats.push(EpisodeStats::of(&ep));
+        match sources.iter_mut().find(|(r, _)| r == run) {
+            Some((_, n)) => *n += 1,
+            None => sources.push((run.clone(), 1)),
+        }
+        Ok(())
+    })?;
+    Ok(summary_of(&info, &stats, &damage, &sources))
+}
+
+/// What a summary needs of an episode.
+struct EpisodeStats {
+    ret: f64,
+    len: usize,
+    success: bool,
+    terminated: bool,
+}
+
+impl EpisodeStats {
+    pub(crate) fn of(e: &Episode) -> Self {
+        Self { ret: e.ret(), len: e.len(), success: e.succeeded(), terminated: e.terminated }
+    }
+}
+
+fn summary_of(
+    info: &RunInfo,
+    episodes: &[EpisodeStats],
+    damage: &Option<String>,
+    sources: &[(RunInfo, usize)],
+) -> Value {
+    let n = episodes.len().max(1) as f64;
+    let mean = episodes.iter().map(|e| e.ret).sum::<f64>() / n;
+    let std = (episodes.iter().map(|e| (e.ret - mean).powi(2)).sum::<f64>() / n).sqrt();
+    let successes = episodes.iter().filter(|e| e.success).count();
+    let terminated = episodes.iter().filter(|e| e.terminated).count();
+    json!({
+        "env": info.env,
+        "policy": info.policy,
+        "noise": info.noise,
+        "seed": info.seed,
+        "episodes": episodes.len(),
+        "steps": episodes.iter().map(|e| e.len).sum::<usize>(),
+        "success_rate": successes as f64 / n,
+        "terminated": terminated,
+        "truncated": episodes.len() - terminated,
+        "return": {
+            "mean": mean,
+            "std": std,
+            "min": episodes.iter().map(|e| e.ret).fold(f64::INFINITY, f64::min),
+            "max": episodes.iter().map(|e| e.ret).fold(f64::NEG_INFINITY, f64::max),
+        },
+        "per_task": { info.env.clone(): episodes.len() },
+        "sources": sources
+            .iter()
+            .map(|(r, n)| json!({"policy": r.policy, "noise": r.noise, "seed": r.seed, "episodes": n}))
+            .collect::<Vec<_>>(),
+        "damage": damage,
+    })
+}
+
+/// Discounted returns-to-go of one episode, `G_t = r_t + γ G_{t+1}` with `G` = 0 after its last
+/// step: episodes are already split at terminations and truncations, and a truncated episode's
+/// tail is not estimated (Cal-QL's Monte-Carlo lower bound uses these).
+pub fn returns_to_go(episode: &Episode, gamma: f32) -> Vec<f32> {
+    let mut g = 0.0f64;
+    let mut out = vec![0.0f32; episode.len()];
+    for (o, &r) in out.iter_mut().zip(&episode.rewards).rev() {
+        g = r as f64 + gamma as f64 * g;
+        *o = g as f32;
+    }
+    out
+}
+
+/// The filtered-BC paper's success filter: the episodes that end in success (y = 1).
+pub fn successful(episodes: &[Episode]) -> Vec<Episode> {
+    episodes.iter().filter(|e| e.succeeded()).cloned().collect()
+}
+
+/// %BC: the top `fraction` of episodes (at least one when there are any) by discounted return
+/// `G_0`, kept in their original order; ties keep the earlier episode.
+pub fn top_fraction(episodes: &[Episode], fraction: f64, gamma: f32) -> Result<Vec<Episode>, String> {
+    if !(fraction > 0.0 && fraction <= 1.0) {
+        return Err(format!("top fraction {fraction} is not in (0, 1]"));
+    }
+    let keep = ((episodes.len() as f64 * fraction).ceil() as usize).min(episodes.len());
+    let mut order: Vec<(usize, f32)> = episodes
+        .iter()
+        .enumerate()
+        .map(|(i, e)| (i, returns_to_go(e, gamma).first().copied().unwrap_or(0.0)))
+        .collect();
+    order.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+    let mut chosen: Vec<usize> = order[..keep].iter().map(|&(i, _)| i).collect();
+    chosen.sort_unstable();
+    Ok(chosen.into_iter().map(|i| episodes[i].clone()).collect())
+}
+
+/// Writes `episodes` of a dataset's run to a new file (a filtered or merged dataset).
+pub fn write(path: &Path, info: &RunInfo, episodes: Vec<Episode>, config: &Value) -> Result<u64, DatasetError> {
+    let mut recorder = Recorder::create(path, info.clone(), config)?;
+    recorder.write(episodes)?;
+    recorder.finish()
+}
+
+/// Merges datasets of one env into `out` (e.g. expert demonstrations and policy rollouts, as
+/// CopRL's offline buffers are built), streaming: each input's episodes keep their run's policy,
+/// noise and seed (a step channel per run) and their env and episode indices; later inputs'
+/// simulation times follow the earlier ones'. Damaged inputs contribute their complete episodes
+/// (the returned notes say so). Returns the episodes taken from each input and the notes.
+pub fn merge(inputs: &[PathBuf], out: &Path) -> Result<(Vec<usize>, Vec<String>), DatasetError> {
+    let config = json!({"merged_from": inputs});
+    // Opened at the first episode, under its run (the file-level run of the merged file).
+    let mut rec: Option<(Recorder, RunInfo, PathBuf)> = None;
+    let (mut counts, mut notes) = (Vec::new(), Vec::new());
+    let mut offset = 0u64;
+    let mut each_input = |path: &PathBuf, rec: &mut Option<(Recorder, RunInfo, PathBuf)>| -> Result<(), DatasetError> {
+        let (mut n, mut end) = (0usize, offset);
+        let (_, damage) = stream(path, |run, mut ep| {
+            let (r, head, first) = match rec {
+                Some(open) => open,
+                None => rec.insert((Recorder::create(out, run.clone(), &config)?, run.clone(), path.clone())),
+            };
+            let dims = |r: &RunInfo| (r.env.clone(), r.obs_dim, r.priv_dim, r.action_dim);
+            if dims(run) != dims(head) {
+                return Err(DatasetError::Format {
+                    path: path.clone(),
+                    message: format!(
+                        "holds {} ({}/{}/{} obs/priv/action dims) but {} holds {} ({}/{}/{}): only one env's datasets merge",
+                        run.env,
+                        run.obs_dim,
+                        run.priv_dim,
+                        run.action_dim,
+                        first.display(),
+                        head.env,
+                        head.obs_dim,
+                        head.priv_dim,
+                        head.action_dim
+                    ),
+                });
+            }
+            ep.start_step += offset;
+            end = end.max(ep.start_step + ep.len() as u64);
+            n += 1;
+            if run == head {
+                r.write(vec![ep])
+            } else {
+                r.write_from(run, vec![ep])
+            }
+        })?;
+        if let Some(d) = damage {
+            notes.push(format!("{}: {d}", path.display()));
+        }
+        counts.push(n);
+        offset = end;
+        Ok(())
+    };
+    for path in inputs {
+        if let Err(e) = each_input(path, &mut rec) {
+            // No half-merged file: the recorder would finish what it has, so remove it.
+            if let Some((r, _, _)) = rec.take() {
+                drop(r);
+                let _ = std::fs::remove_file(out);
+            }
+            return Err(e);
+        }
+    }
+    let (rec, _, _) = rec.ok_or_else(|| DatasetError::Format {
+        path: out.into(),
+        message: "no complete episode in the inputs: nothing to merge".into(),
+    })?;
+    rec.finish()?;
+    Ok((counts, notes))
+}
