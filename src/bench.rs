@@ -172,7 +172,7 @@ fn bench_one(name: &str, n: usize, args: &Args, backend: Backend, policy: Policy
             None => per_call,
         };
         if let Some(r) = &mut renderer {
-            crate::render::render_now(r, env.as_mut(), view)?;
+            wgrl_data::render::render_now(r, env.as_mut(), view)?;
         }
         env.step_policy(policy, chunk as u32)?;
         if per_call > 1 {
@@ -234,7 +234,7 @@ fn bench_recording(
     policy: Policy,
     alone: &Record,
 ) -> Result<Record> {
-    use wgrl_learn::dataset::{collect, Actor, Recorder, RunInfo, StepEncoding};
+    use wgrl_data::{collect, ActionSource, Recorder, RunInfo, StepEncoding};
     let mut env = wgrl_envs::make(name, n, args.seed, backend)?;
     let path = std::env::temp_dir().join(format!("wgrl-bench-{}-{name}-{n}.mcap", std::process::id()));
     let info = RunInfo { encoding: StepEncoding::Cdr, ..RunInfo::new(env.spec(), args.seed, &args.policy, args.noise) };
@@ -249,7 +249,7 @@ fn bench_recording(
             let _ = end.recv_timeout(duration);
             stop.store(true, std::sync::atomic::Ordering::Relaxed);
         });
-        let stats = collect(env.as_mut(), Actor::Runtime(policy), None, false, usize::MAX, &mut recorder, stop);
+        let stats = collect(env.as_mut(), ActionSource::Runtime(policy), None, false, usize::MAX, &mut recorder, stop);
         drop(ended);
         stats
     })?;

@@ -8,9 +8,9 @@ use serde_json::json;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
+use wgrl_data::{collect, FrameSource, Recorder, RunInfo};
 use wgrl_engine::render::Renderer;
 use wgrl_engine::{Backend, BackendKind, BatchEnv};
-use wgrl_learn::dataset::{collect, FrameSource, Recorder, RunInfo};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -84,8 +84,8 @@ pub fn run(args: Args) -> Result<()> {
     };
     let mut frames = |env: &mut dyn BatchEnv| -> Result<Vec<Vec<u8>>, String> {
         let (view, r) = renderer.as_mut().expect("a camera");
-        let images = render::render_now(r, env, *view).map_err(|e| e.to_string())?;
-        images.iter().map(|img| render::png_bytes(img).map_err(|e| e.to_string())).collect()
+        let images = wgrl_data::render::render_now(r, env, *view).map_err(|e| e.to_string())?;
+        images.iter().map(|img| wgrl_data::render::png_bytes(img).map_err(|e| e.to_string())).collect()
     };
     let camera = if args.camera.is_some() { Some(&mut frames as FrameSource) } else { None };
     let stats = policy.with(args.num_envs, |actor| {

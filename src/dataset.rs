@@ -4,9 +4,8 @@
 
 use anyhow::{bail, Result};
 use serde_json::json;
-use wgrl_learn::dataset::{
-    dense_stage_rewards, export_minari, export_npz, merge, read, successful, summarize, top_fraction, write,
-};
+use wgrl_data::{export_minari, export_npz, merge, read, successful, summarize, top_fraction, write};
+use wgrl_envs::arm::dense_stage_rewards;
 
 #[derive(clap::Subcommand)]
 pub enum Command {
@@ -139,7 +138,7 @@ pub fn run(command: Command) -> Result<()> {
             let spec = wgrl_envs::spec(&d.info.env)?;
             let mut episodes = d.episodes.clone();
             for ep in &mut episodes {
-                let dense = dense_stage_rewards(spec, ep, sigma, &ee).map_err(anyhow::Error::msg)?;
+                let dense = dense_stage_rewards(spec, &ep.obs, &ep.priv_obs, sigma, &ee).map_err(anyhow::Error::msg)?;
                 for (r, x) in ep.rewards.iter_mut().zip(dense) {
                     *r = if add { *r + x } else { x };
                 }
@@ -165,8 +164,8 @@ pub fn run(command: Command) -> Result<()> {
                     d.info.env
                 );
             }
-            let cfg = wgrl_learn::relabel::RelabelConfig { per_step, mean_offset, negatives, seed };
-            let relabeled = wgrl_learn::relabel::relabel(&d.episodes, &cfg).map_err(anyhow::Error::msg)?;
+            let cfg = wgrl_data::nav::RelabelConfig { per_step, mean_offset, negatives, seed };
+            let relabeled = wgrl_data::nav::relabel(&d.episodes, &cfg).map_err(anyhow::Error::msg)?;
             let reached = relabeled.iter().filter(|e| e.terminated).count();
             let n = relabeled.len();
             let config = json!({"relabeled_from": path, "per_step": per_step, "mean_offset": mean_offset, "negatives": negatives, "seed": seed});

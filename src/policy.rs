@@ -2,8 +2,8 @@
 //! (`collect`, `render`): a runtime policy next to the simulation, or a trained run's policy.
 
 use anyhow::{bail, Context, Result};
+use wgrl_data::ActionSource;
 use wgrl_engine::{Backend, Policy};
-use wgrl_learn::dataset::Actor;
 use wgrl_learn::train::CheckpointPolicy;
 
 pub enum PolicyArg {
@@ -38,16 +38,16 @@ impl PolicyArg {
     }
 
     /// Runs `f` with the actor of this policy for a batch of `n` envs.
-    pub fn with<R>(&self, n: usize, f: impl FnOnce(Actor<'_>) -> R) -> R {
+    pub fn with<R>(&self, n: usize, f: impl FnOnce(ActionSource<'_>) -> R) -> R {
         match self {
-            Self::Runtime(p) => f(Actor::Runtime(*p)),
+            Self::Runtime(p) => f(ActionSource::Runtime(*p)),
             Self::Checkpoint { policy, noise, seed } => {
                 let step = std::cell::Cell::new(0u32);
                 let act = |obs: &[f32]| {
                     step.set(step.get() + 1);
                     policy.act_noisy(obs, n, *noise, *seed, step.get())
                 };
-                f(Actor::Host(&act))
+                f(ActionSource::Host(&act))
             }
         }
     }

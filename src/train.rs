@@ -83,7 +83,7 @@ pub fn train(args: TrainArgs) -> Result<()> {
                 None => None,
             };
             let cfg =
-                RunConfig::from_toml(&args.env, algo, backend.name(), text.as_deref()).with_context(|| match &args
+                RunConfig::from_toml(&args.env, algo, backend.into(), text.as_deref()).with_context(|| match &args
                     .config
                 {
                     Some(p) => format!("{}", p.display()),

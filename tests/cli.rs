@@ -350,7 +350,7 @@ fn train_eval_and_resume() {
     let data = tmp("from-checkpoint.mcap");
     let o = collect(&data, "pendulum", &policy, 2, 2, &[]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let d = wgrl_learn::dataset::read(&data).unwrap();
+    let d = wgrl_data::read(&data).unwrap();
     assert_eq!((d.episodes.len(), d.info.policy.as_str()), (2, policy.as_str()));
     let o = collect(&tmp("wrong-env.mcap"), "nav", &policy, 1, 1, &[]);
     assert!(stderr(&o).contains("the run trained on pendulum, not nav"), "{}", stderr(&o));
@@ -359,7 +359,7 @@ fn train_eval_and_resume() {
         let path = tmp(name);
         let o = collect(&path, "pendulum", &policy, 2, 2, &["--noise", "0.5"]);
         assert!(o.status.success(), "{}", stderr(&o));
-        wgrl_learn::dataset::read(&path).unwrap().episodes
+        wgrl_data::read(&path).unwrap().episodes
     };
     let (a, b) = (noisy("noisy-a.mcap"), noisy("noisy-b.mcap"));
     assert_eq!(a[0].actions, b[0].actions);

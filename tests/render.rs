@@ -256,7 +256,7 @@ fn collected_datasets_carry_camera_frames_beside_the_steps() {
             .collect::<Vec<_>>(),
     ));
     let bytes = std::fs::read(&path).unwrap();
-    let schema: serde_json::Value = serde_json::from_str(wgrl_learn::dataset::COMPRESSED_IMAGE_SCHEMA).unwrap();
+    let schema: serde_json::Value = serde_json::from_str(wgrl_data::COMPRESSED_IMAGE_SCHEMA).unwrap();
     let props = schema["properties"].as_object().unwrap();
     let (mut steps, mut frames) = (std::collections::BTreeSet::new(), std::collections::BTreeSet::new());
     for msg in mcap::MessageStream::new(&bytes).unwrap() {
@@ -279,7 +279,7 @@ fn collected_datasets_carry_camera_frames_beside_the_steps() {
     assert!(!steps.is_empty());
     assert_eq!(frames, steps, "one frame per step, at the step's time, of the step's env");
     // The dataset reads back as before.
-    assert_eq!(wgrl_learn::dataset::read(&path).unwrap().episodes.len(), 3);
+    assert_eq!(wgrl_data::read(&path).unwrap().episodes.len(), 3);
 }
 
 /// The schema text of the file's first schema record.
@@ -304,7 +304,7 @@ fn a_recorded_episode_replays_into_frames() {
             .chain(["--num-envs", "2", "--seed", "4", "--backend", "cpu", "--out", data.to_str().unwrap()])
             .collect::<Vec<_>>(),
     ));
-    let dataset = wgrl_learn::dataset::read(&data).unwrap();
+    let dataset = wgrl_data::read(&data).unwrap();
     let dir = tmp("replay");
     let o = wgrl(&[
         "render",

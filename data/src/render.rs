@@ -33,12 +33,12 @@ pub enum Output {
 }
 
 impl Output {
-    /// What a path asks for: `.gif`, `.mcap`, or (no extension) a directory of PNGs.
+    /// What a path asks for: `.gif` (with `grid`, one GIF of all episodes), `.mcap`, or (no
+    /// extension) a directory of PNGs.
     pub fn of(path: &Path, grid: bool) -> Result<Self, String> {
         match path.extension().and_then(|e| e.to_str()) {
             Some("gif") if grid => Ok(Output::GridGif),
             Some("gif") => Ok(Output::Gif),
-            _ if grid => Err(format!("{}: a grid is written as one .gif", path.display())),
             Some("mcap") => Ok(Output::Mcap),
             None => Ok(Output::Pngs),
             Some(other) => Err(format!("{}: .{other} is not .gif, .mcap or a directory", path.display())),

@@ -3,9 +3,9 @@
 
 use crate::env::{load_lane, store_lane, Block, Env, FLAG_SUCCESS, FLAG_TERMINATED, FLAG_TRUNCATED, LANES};
 use crate::math::clip;
+use crate::outputs::{EpisodeCounters, Outputs, Policy};
 use crate::pool::Pool;
 use crate::rng::{Draws, STREAM_EXPERT, STREAM_POLICY};
-use crate::vec_env::{Episode, Outputs, Policy};
 
 crate::wgsl_consts! {
     pub(crate) fn declare_expert_draws("") {
@@ -75,7 +75,7 @@ impl<E: Env> CpuRuntime<E> {
             }
         });
         let out = &mut self.out;
-        out.episodes.fill(Episode::default());
+        out.episodes.fill(EpisodeCounters::default());
         out.flags.fill(0);
         out.reward.fill(0.0);
     }
@@ -185,7 +185,7 @@ struct BlockJob<'a, E: Env> {
     flags: &'a mut [u32],
     final_obs: &'a mut [f32],
     final_priv_obs: &'a mut [f32],
-    episodes: &'a mut [Episode],
+    episodes: &'a mut [EpisodeCounters],
 }
 
 /// Steps one block, with the whole pass compiled a second time for AVX2 where the CPU has it:
@@ -268,7 +268,7 @@ fn choose_actions<E: Env>(
     seed: u32,
     first: usize,
     state: &[u32],
-    episodes: &[Episode],
+    episodes: &[EpisodeCounters],
     actions: &mut [f32],
 ) {
     let bounds = env.spec().actions;

@@ -5,8 +5,8 @@
 use crate::backend::GpuContext;
 use crate::env::Env;
 use crate::layout::Preamble;
+use crate::outputs::{EpisodeCounters, Outputs, Policy, GPU_ORDER};
 use crate::shader;
-use crate::vec_env::{Episode, Outputs, Policy};
 use crate::Error;
 use wgpu::util::DeviceExt;
 
@@ -43,7 +43,7 @@ crate::wgsl_consts! {
 
 /// The device buffers of a batch on the GPU backend, for device-to-device copies (a learner's
 /// tensors in, actions out) with no host round trip. Layouts are those of [`Outputs`]
-/// (`[N, dim]` row-major f32; flags u32; episodes as [`Episode`]); `actions` is `[N, action_dim]`
+/// (`[N, dim]` row-major f32; flags u32; episodes as [`EpisodeCounters`]); `actions` is `[N, action_dim]`
 /// f32, read by [`BatchEnv::step_device_actions`](crate::BatchEnv::step_device_actions).
 /// Buffers may be padded past their `N x dim` values.
 pub struct GpuBuffers<'a> {
@@ -65,7 +65,7 @@ pub(crate) struct GpuRuntime<E: Env> {
     runtime_buf: wgpu::Buffer,
     states: wgpu::Buffer,
     actions: wgpu::Buffer,
-    /// obs, priv_obs, reward, flags, final_obs, final_priv_obs, episodes: the order of [`Outputs`].
+    /// The outputs in [`GPU_ORDER`] (all but `actions`).
     outputs: [wgpu::Buffer; 7],
     staging: wgpu::Buffer,
     /// Every step's outputs of [`GpuRuntime::step_policy_history`], back to back; grown on demand.
@@ -106,7 +106,7 @@ pub fn env_preamble<E: Env>(env: &E) -> Preamble {
     crate::cpu::declare_expert_draws(&mut p);
     declare_policies(&mut p);
     p.declare::<Runtime>();
-    p.declare::<Episode>();
+    p.declare::<EpisodeCounters>();
     p.declare::<E::State>();
     p.declare::<E::Params>();
     env.wgsl_consts(&mut p);
@@ -171,11 +171,11 @@ impl<E: Env> GpuRuntime<E> {
             n64 * f,
             n64 * spec.obs_dim() as u64 * f,
             n64 * spec.priv_dim() as u64 * f,
-            n64 * std::mem::size_of::<Episode>() as u64,
+            n64 * std::mem::size_of::<EpisodeCounters>() as u64,
         ];
-        let names = ["obs", "priv_obs", "reward", "flags", "final_obs", "final_priv_obs", "episodes"];
+        // The buffers of GPU_ORDER but its last (`actions`, made above: the kernel's input too).
         let outputs: [wgpu::Buffer; 7] =
-            std::array::from_fn(|k| storage(ctx, names[k], sizes[k], wgpu::BufferUsages::empty()));
+            std::array::from_fn(|k| storage(ctx, GPU_ORDER[k], sizes[k], wgpu::BufferUsages::empty()));
         let staging = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("staging"),
             // Buffers are padded (see `storage`), so the staging size comes from their real sizes.
@@ -276,7 +276,7 @@ impl<E: Env> GpuRuntime<E> {
     }
 
     pub(crate) fn reset(&mut self) {
-        // Episode bookkeeping back to zero (episode 0 of every env), on the device.
+        // Episode counters back to zero (episode 0 of every env), on the device.
         let mut enc = self.ctx.device.create_command_encoder(&Default::default());
         enc.clear_buffer(&self.outputs[5], 0, None);
         self.ctx.queue.submit([enc.finish()]);

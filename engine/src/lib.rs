@@ -19,6 +19,7 @@ mod error;
 mod gpu;
 pub mod layout;
 pub mod math;
+pub mod outputs;
 mod pool;
 pub mod render;
 pub mod rng;
@@ -35,9 +36,10 @@ pub use env::{
 pub use error::Error;
 pub use gpu::{env_kernel, env_preamble, GpuBuffers};
 pub use layout::{Preamble, WgslStruct, WgslType};
+pub use outputs::{EpisodeCounters, Outputs, Policy};
 pub use scene::{Camera, Primitive, Shape, View};
 pub use spec::{ActionBound, EnvSpec, FieldKind, StateField};
-pub use vec_env::{BatchEnv, Episode, Outputs, Policy, VecEnv, Views};
+pub use vec_env::{BatchEnv, VecEnv, Views};
 
 /// Writes a file atomically: to a temporary beside it, then renamed over it, so an interrupted
 /// run never leaves a half-written file.

@@ -51,7 +51,7 @@ impl EnvVisitor for Layouts {
         let kernel = wgrl_engine::env_kernel(&env).unwrap();
         shader::check_layouts(&preamble, &kernel).unwrap_or_else(|e| panic!("{}: {e}", spec.name));
         let names: Vec<&str> = preamble.structs().iter().map(|s| s.name).collect();
-        for want in ["Runtime", "Episode", "State", "Params"] {
+        for want in ["Runtime", "EpisodeCounters", "State", "Params"] {
             assert!(names.contains(&want), "{}: the preamble declares no {want} ({names:?})", spec.name);
         }
         for (constant, value) in

@@ -19,7 +19,7 @@ pub enum LearnError {
     #[error(transparent)]
     Engine(#[from] wgrl_engine::Error),
     #[error(transparent)]
-    Dataset(#[from] crate::dataset::DatasetError),
+    Dataset(#[from] wgrl_data::DatasetError),
 }
 
 impl LearnError {

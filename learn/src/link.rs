@@ -164,11 +164,11 @@ fn resource_int(t: &Tensor<1, Int>) -> Resource {
     resource_of(t.clone().try_into_primitive::<burn::backend::Wgpu>().expect("tensor on burn's wgpu device"))
 }
 
-/// 4-byte words of the engine's `Episode` record (index, length, ret, final_length, final_return,
+/// 4-byte words of the engine's `EpisodeCounters` (index, length, ret, final_length, final_return,
 /// successes).
-const EPISODE_WORDS: usize = std::mem::size_of::<wgrl_engine::Episode>() / 4;
+const EPISODE_WORDS: usize = std::mem::size_of::<wgrl_engine::EpisodeCounters>() / 4;
 /// Column of `final_return` in it.
-const FINAL_RETURN: usize = std::mem::offset_of!(wgrl_engine::Episode, final_return) / 4;
+const FINAL_RETURN: usize = std::mem::offset_of!(wgrl_engine::EpisodeCounters, final_return) / 4;
 
 /// Persistent tensors the env's outputs are copied into each step, with their buffers.
 pub struct DeviceLink {
@@ -180,7 +180,7 @@ pub struct DeviceLink {
     flags: (Tensor<1, Int>, Resource),
     final_obs: (Tensor<2>, Resource),
     final_priv_obs: (Tensor<2>, Resource),
-    /// `[N, EPISODE_WORDS]`: the engine's `Episode` records; only `final_return` is read.
+    /// `[N, EPISODE_WORDS]`: the engine's `EpisodeCounters`s; only `final_return` is read.
     episodes: (Tensor<2>, Resource),
 }
 

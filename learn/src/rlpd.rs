@@ -12,12 +12,9 @@ pub fn config(action_dim: usize) -> SacConfig {
         num_qs: 10,
         num_min_qs: 2,
         critic_layer_norm: true,
-        actor_q: "mean".into(),
+        actor_q: crate::sac::ActorQ::Mean,
         utd: 20,
         target_entropy: Some(-(action_dim as f64) / 2.0),
         ..SacConfig::default()
     }
 }
-
-/// Fraction of every minibatch drawn from the offline buffer.
-pub const OFFLINE_RATIO: f64 = 0.5;

@@ -35,7 +35,7 @@ pub struct SacConfig {
     pub num_min_qs: usize,
     pub critic_layer_norm: bool,
     /// Actor objective over the ensemble: "min" (SAC) or "mean" (RLPD).
-    pub actor_q: String,
+    pub actor_q: ActorQ,
     pub init_alpha: f64,
     /// Entropy target; `None` means −action_dim.
     pub target_entropy: Option<f64>,
@@ -54,6 +54,16 @@ pub struct SacConfig {
     pub weight_decay: f64,
 }
 
+/// How the actor reads the critic ensemble.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ActorQ {
+    /// The minimum over the critics (SAC).
+    Min,
+    /// Their mean (RLPD).
+    Mean,
+}
+
 impl Default for SacConfig {
     fn default() -> Self {
         Self {
@@ -67,7 +77,7 @@ impl Default for SacConfig {
             num_qs: 2,
             num_min_qs: 2,
             critic_layer_norm: false,
-            actor_q: "min".into(),
+            actor_q: ActorQ::Min,
             init_alpha: 1.0,
             target_entropy: None,
             backup_entropy: true,
@@ -143,9 +153,9 @@ impl SacConfig {
         let obs = b.obs.clone().autodiff();
         let sample = actor.net().sample_with(obs.clone(), noise.autodiff());
         let q = critic.q(self.critic_input(&obs, &b.priv_obs.clone().autodiff(), sample.action.clone()));
-        let q: Tensor<1> = match self.actor_q.as_str() {
-            "mean" => q.mean_dim(0).squeeze_dim(0),
-            _ => q.min_dim(0).squeeze_dim(0),
+        let q: Tensor<1> = match self.actor_q {
+            ActorQ::Mean => q.mean_dim(0).squeeze_dim(0),
+            ActorQ::Min => q.min_dim(0).squeeze_dim(0),
         };
         let alpha = temperature.net().alpha().autodiff();
         let mut q_term = q.mean();
@@ -208,9 +218,6 @@ impl AlgoConfig for SacConfig {
         }
         if self.num_min_qs == 0 || self.num_min_qs > self.num_qs {
             return bad("num_min_qs", "must be in 1..=num_qs");
-        }
-        if self.actor_q != "min" && self.actor_q != "mean" {
-            return bad("actor_q", "must be \"min\" or \"mean\"");
         }
         if self.batch_size == 0 || self.utd == 0 {
             return bad(if self.utd == 0 { "utd" } else { "batch_size" }, "must be at least 1");

@@ -100,7 +100,9 @@ fn sac_trains_on_the_gpu_path_and_reads_back_a_constant() {
     "#;
     let mut by_n = Vec::new();
     for n in [8usize, 32] {
-        let mut cfg = RunConfig::from_toml("pendulum", Algo::Sac, "gpu", Some(toml)).unwrap();
+        let mut cfg =
+            RunConfig::from_toml("pendulum", Algo::Sac, wgrl_learn::train::config::RunBackend::Gpu, Some(toml))
+                .unwrap();
         cfg.train.num_envs = n;
         let dir = std::env::temp_dir().join(format!("wgrl-gpu-sac-{n}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);

@@ -4,6 +4,7 @@
 
 use wgrl_engine::Backend;
 use wgrl_learn::algo::Algo;
+use wgrl_learn::train::config::RunBackend;
 use wgrl_learn::train::{evaluate_checkpoint, read_run_config, Quiet, RunConfig, Trainer};
 
 fn run_dir(name: &str) -> std::path::PathBuf {
@@ -41,7 +42,7 @@ fn sac_learns_pendulum() {
         critic_lr = 1e-3
         alpha_lr = 1e-3
     "#;
-    let cfg = RunConfig::from_toml("pendulum", Algo::Sac, "cpu", Some(toml)).unwrap();
+    let cfg = RunConfig::from_toml("pendulum", Algo::Sac, RunBackend::Cpu, Some(toml)).unwrap();
     let dir = run_dir("sac");
     let mut t = Trainer::new(cfg, &dir, Backend::Cpu, false).unwrap();
     let s = t.run(&mut Quiet).unwrap();
@@ -77,7 +78,7 @@ fn resume_continues_from_the_checkpoint() {
         hidden = [16]
         batch_size = 32
     "#;
-    let cfg = RunConfig::from_toml("pendulum", Algo::Sac, "cpu", Some(toml)).unwrap();
+    let cfg = RunConfig::from_toml("pendulum", Algo::Sac, RunBackend::Cpu, Some(toml)).unwrap();
     let dir = run_dir("resume");
     let first = Trainer::new(cfg.clone(), &dir, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
     // Updates start once 100 random steps are stored: one per env step from step 100 on.
@@ -132,7 +133,7 @@ fn bc_on_20_expert_episodes(train: &str) -> String {
 #[test]
 fn bc_on_expert_data_imitates_the_expert() {
     let _turn = turn();
-    let cfg = RunConfig::from_toml("pendulum", Algo::Bc, "cpu", Some(&bc_on_20_expert_episodes(""))).unwrap();
+    let cfg = RunConfig::from_toml("pendulum", Algo::Bc, RunBackend::Cpu, Some(&bc_on_20_expert_episodes(""))).unwrap();
     let dir = run_dir("bc");
     let s = Trainer::new(cfg, &dir, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
     eprintln!("BC pendulum expert: {s:?}");
@@ -144,7 +145,7 @@ fn bc_on_expert_data_imitates_the_expert() {
 #[test]
 fn chunked_transitions_match_a_hand_computation() {
     let _turn = turn();
-    use wgrl_learn::dataset::Episode;
+    use wgrl_data::Episode;
     let spec = wgrl_envs::spec("pendulum").unwrap();
     let ep = |n: usize, terminated: bool| Episode {
         env_index: 0,
@@ -199,7 +200,7 @@ fn chunked_transitions_match_a_hand_computation() {
 fn bc_on_action_chunks_imitates_the_expert_open_loop() {
     let _turn = turn();
     let toml = bc_on_20_expert_episodes("chunk = 3");
-    let cfg = RunConfig::from_toml("pendulum", Algo::Bc, "cpu", Some(&toml)).unwrap();
+    let cfg = RunConfig::from_toml("pendulum", Algo::Bc, RunBackend::Cpu, Some(&toml)).unwrap();
     let dir = run_dir("bc-chunk");
     let s = Trainer::new(cfg, &dir, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
     eprintln!("BC pendulum expert, chunks of 3 executed open-loop: {s:?}");
@@ -219,14 +220,14 @@ fn bc_on_action_chunks_imitates_the_expert_open_loop() {
         hidden = [16]
         batch_size = 16
     "#;
-    let cfg = RunConfig::from_toml("pendulum", Algo::Calql, "cpu", Some(calql));
+    let cfg = RunConfig::from_toml("pendulum", Algo::Calql, RunBackend::Cpu, Some(calql));
     let cfg = cfg.unwrap_or_else(|e| panic!("{e}"));
     let dir2 = run_dir("calql-chunk");
     let s = Trainer::new(cfg, &dir2, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
     assert_eq!(s.updates, 20);
     assert!(evaluate_checkpoint(&dir2, 2, 5, Backend::Cpu).unwrap().return_mean.is_finite());
     // One chunk is one decision: the learner discounts by γ^h.
-    let cfg = RunConfig::from_toml("pendulum", Algo::Calql, "cpu", Some(calql)).unwrap();
+    let cfg = RunConfig::from_toml("pendulum", Algo::Calql, RunBackend::Cpu, Some(calql)).unwrap();
     let g = wgrl_learn::train::agent_config(&cfg)["gamma"].as_f64().unwrap();
     assert!((g - 0.99f64.powi(3)).abs() < 1e-12, "gamma {g}");
     std::fs::remove_dir_all(&dir).unwrap();
@@ -250,7 +251,7 @@ fn online_chunks_are_stored_per_window_and_dropped_across_episode_ends() {
         hidden = [16]
         batch_size = 16
     "#;
-    let cfg = RunConfig::from_toml("pendulum", Algo::Sac, "cpu", Some(toml)).unwrap();
+    let cfg = RunConfig::from_toml("pendulum", Algo::Sac, RunBackend::Cpu, Some(toml)).unwrap();
     let dir = run_dir("online-chunk");
     let s = Trainer::new(cfg.clone(), &dir, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
     // Updates start at learning_starts: one, at the last step.
@@ -278,15 +279,15 @@ fn online_chunks_are_stored_per_window_and_dropped_across_episode_ends() {
 #[test]
 fn filtered_bc_fine_tunes_a_trained_policy_with_lora() {
     use std::sync::atomic::AtomicBool;
+    use wgrl_data::{self, Actor, Recorder, RunInfo};
     use wgrl_learn::bc::{Bc, BcConfig};
-    use wgrl_learn::dataset::{self, Actor, Recorder, RunInfo};
     use wgrl_learn::train::CheckpointPolicy;
     let _turn = turn();
     let pre = run_dir("fbc-pretrained");
     let pretrain = "[train]\nenv_steps = 0\noffline_updates = 400\neval_every = 400\neval_episodes = 10\n\
                     normalize_obs = true\ndataset_policy = \"expert\"\ndataset_noise = 0.3\ndataset_episodes = 20\n\
                     [bc]\nhidden = [32, 32]\nbatch_size = 64\nlr = 1e-3\n";
-    let cfg = RunConfig::from_toml("nav", Algo::Bc, "cpu", Some(pretrain)).unwrap();
+    let cfg = RunConfig::from_toml("nav", Algo::Bc, RunBackend::Cpu, Some(pretrain)).unwrap();
     Trainer::new(cfg, &pre, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
 
     // Its own rollouts, recorded as `wgrl collect --policy checkpoint:DIR --noise 0.3` records them.
@@ -312,7 +313,7 @@ fn filtered_bc_fine_tunes_a_trained_policy_with_lora() {
          dataset = {rollouts:?}\ndataset_filter = \"success\"\ninit_from = {pre:?}\n\
          [fbc]\nhidden = [32, 32]\nbatch_size = 64\nlr = 1e-3\nlora_rank = 4\nlora_alpha = 8.0\n"
     );
-    let cfg = RunConfig::from_toml("nav", Algo::Fbc, "cpu", Some(&fine_tune)).unwrap();
+    let cfg = RunConfig::from_toml("nav", Algo::Fbc, RunBackend::Cpu, Some(&fine_tune)).unwrap();
     let s = Trainer::new(cfg.clone(), &tuned, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
     eprintln!("FBC + LoRA on {kept} successful nav episodes: {s:?}");
     assert!(s.eval_success_rate.is_finite());
@@ -348,10 +349,11 @@ fn filtered_bc_fine_tunes_a_trained_policy_with_lora() {
     // A run on another env, or of another learner, cannot start from it.
     let bad = run_dir("fbc-bad");
     let nowhere =
-        RunConfig::from_toml("nav", Algo::Fbc, "cpu", Some(&fine_tune.replace("fbc-pretrained", "fbc-none"))).unwrap();
+        RunConfig::from_toml("nav", Algo::Fbc, RunBackend::Cpu, Some(&fine_tune.replace("fbc-pretrained", "fbc-none")))
+            .unwrap();
     let err = Trainer::new(nowhere, &bad, Backend::Cpu, false).err().unwrap().to_string();
     assert!(err.contains("train.init_from: ") && err.contains("config.json"), "{err}");
-    let on_pendulum = RunConfig::from_toml("pendulum", Algo::Fbc, "cpu", Some(&fine_tune)).unwrap();
+    let on_pendulum = RunConfig::from_toml("pendulum", Algo::Fbc, RunBackend::Cpu, Some(&fine_tune)).unwrap();
     let err = Trainer::new(on_pendulum, &bad, Backend::Cpu, false).err().unwrap().to_string();
     assert!(err.contains("train.init_from") && err.contains("a run on nav, not pendulum"), "{err}");
     let sac = RunConfig::from_toml(

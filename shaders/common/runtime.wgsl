@@ -1,7 +1,7 @@
 // The batched runtime around an env kernel: one invocation per env steps it, keeps the
 // episode bookkeeping and does the same-step autoreset, as engine/src/cpu.rs does.
 // The preamble generated from Rust (engine/src/gpu.rs, env_preamble) declares the FLAG_,
-// POLICY_ and STREAM_ constants, Runtime, Episode, and the env's widths, State and Params;
+// POLICY_ and STREAM_ constants, Runtime, EpisodeCounters, and the env's widths, State and Params;
 // the env source defines action_bounds, env_reset, env_step, env_observe and env_expert.
 #import common/rng
 #import common/math
@@ -23,7 +23,7 @@ struct StepResult {
 @group(0) @binding(7) var<storage, read_write> flags: array<u32>;
 @group(0) @binding(8) var<storage, read_write> final_obs: array<f32>;
 @group(0) @binding(9) var<storage, read_write> final_priv_obs: array<f32>;
-@group(0) @binding(10) var<storage, read_write> episodes: array<Episode>;
+@group(0) @binding(10) var<storage, read_write> episodes: array<EpisodeCounters>;
 
 var<private> nonfinite_action: bool;
 var<private> expert_action: array<f32, ACT_DIM>;

@@ -1,13 +1,13 @@
 //! MCAP datasets: collect -> read gives back exactly the transitions the envs produced, every
 //! message validates against its declared schema, damaged files keep their complete episodes,
-//! and Ctrl-C leaves a valid file.
+//! transforms and exports keep what they say, and outside readers (NumPy, h5py and Minari, the
+//! official `mcap` reader with its ROS 2 decoder) read the files.
 
 use serde_json::Value;
 use std::sync::atomic::AtomicBool;
+use wgrl_data::cdr::STEP_MSG;
+use wgrl_data::{collect, read, summary, ActionSource, Recorder, RunInfo, StepEncoding, EPISODE_SCHEMA, STEP_SCHEMA};
 use wgrl_engine::{Backend, Policy};
-use wgrl_learn::dataset::{
-    collect, read, summary, Actor, Recorder, RunInfo, StepEncoding, EPISODE_SCHEMA, STEP_MSG, STEP_SCHEMA,
-};
 
 fn tmp(name: &str) -> std::path::PathBuf {
     let dir = std::env::temp_dir().join(format!("wgrl-dataset-{}", std::process::id()));
@@ -32,8 +32,9 @@ fn record_as(
     let mut env = wgrl_envs::make(name, n, 3, Backend::Cpu).unwrap();
     let info = RunInfo { encoding, ..RunInfo::new(env.spec(), 3, "test", 0.0) };
     let mut rec = Recorder::create(&path, info, &serde_json::json!({"test": true})).unwrap();
-    let stats = collect(env.as_mut(), Actor::Runtime(policy), None, false, episodes, &mut rec, &AtomicBool::new(false))
-        .unwrap();
+    let stats =
+        collect(env.as_mut(), ActionSource::Runtime(policy), None, false, episodes, &mut rec, &AtomicBool::new(false))
+            .unwrap();
     assert_eq!(stats.episodes, episodes);
     rec.finish().unwrap();
     path
@@ -175,12 +176,12 @@ fn conforms(root: &Value, schema: &Value, v: &Value, at: &str) -> Result<(), Str
 
 #[test]
 fn every_envs_scene_conforms_to_the_scene_schema_and_broken_ones_do_not() {
-    let schema: Value = serde_json::from_str(wgrl_learn::dataset::SCENE_UPDATE_SCHEMA).unwrap();
+    let schema: Value = serde_json::from_str(wgrl_data::foxglove::SCENE_UPDATE_SCHEMA).unwrap();
     // Every env's first scene conforms; together they hold every kind of primitive wgrl writes.
     let (mut kinds, mut belt) = (std::collections::BTreeSet::new(), Value::Null);
     for name in wgrl_envs::NAMES {
         let scene = wgrl_envs::make(name, 1, 0, Backend::Cpu).unwrap().scenes().unwrap().remove(0);
-        let msg = wgrl_learn::dataset::scene_message(&scene, "env0", [0.0; 3], 1_500_000_000);
+        let msg = wgrl_data::foxglove::scene_message(&scene, "env0", [0.0; 3], 1_500_000_000);
         let msg: Value = serde_json::from_slice(&msg).unwrap();
         assert_eq!(conforms(&schema, &schema, &msg, "$"), Ok(()), "{name}");
         for kind in ["cubes", "spheres", "cylinders", "lines"] {
@@ -245,7 +246,7 @@ fn gpu_collection_in_blocks_records_what_stepping_one_at_a_time_does() {
         let mut env = wgrl_envs::make("nav", 16, 5, backend).unwrap();
         let mut rec =
             Recorder::create(&path, RunInfo::new(env.spec(), 5, "test", 0.3), &serde_json::json!({})).unwrap();
-        let policy = Actor::Runtime(Policy::Expert { noise: 0.3 });
+        let policy = ActionSource::Runtime(Policy::Expert { noise: 0.3 });
         let stats = collect(env.as_mut(), policy, None, scenes, 40, &mut rec, &AtomicBool::new(false)).unwrap();
         assert_eq!(stats.episodes, 40);
         rec.finish().unwrap();
@@ -310,36 +311,11 @@ fn a_truncated_file_keeps_its_complete_episodes() {
     assert!(e.contains("junk.mcap") && e.contains("MCAP"), "{e}");
 }
 
-#[test]
-fn ctrl_c_leaves_a_valid_file() {
-    let path = tmp("interrupted.mcap");
-    let child = std::process::Command::new(env!("CARGO_BIN_EXE_wgrl"))
-        .args(["collect", "--env", "nav", "--policy", "random", "--episodes", "100000000", "--num-envs", "256"])
-        .args(["--backend", "cpu", "--out", path.to_str().unwrap()])
-        .stdout(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    // The `.partial` file appears after the Ctrl-C handler is installed; then let it record a while.
-    let partial = std::path::PathBuf::from(format!("{}.partial", path.display()));
-    let start = std::time::Instant::now();
-    while !partial.exists() && start.elapsed() < std::time::Duration::from_secs(60) {
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
-    std::thread::sleep(std::time::Duration::from_millis(1500));
-    let status = std::process::Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
-    assert!(status.success());
-    let out = child.wait_with_output().unwrap();
-    assert!(out.status.success(), "collect after Ctrl-C: {:?}", out.status);
-    assert!(String::from_utf8_lossy(&out.stdout).starts_with("interrupted: "));
-    let d = read(&path).unwrap();
-    assert!(d.damage.is_none() && !d.episodes.is_empty(), "{:?}, {} episodes", d.damage, d.episodes.len());
-}
-
-fn synthetic(rewards: &[f32], success: bool) -> wgrl_learn::dataset::Episode {
+fn synthetic(rewards: &[f32], success: bool) -> wgrl_data::Episode {
     let n = rewards.len();
     let mut s = vec![false; n];
     s[n - 1] = success;
-    wgrl_learn::dataset::Episode {
+    wgrl_data::Episode {
         env_index: 0,
         index: 0,
         obs: vec![0.0; n + 1],
@@ -356,7 +332,7 @@ fn synthetic(rewards: &[f32], success: bool) -> wgrl_learn::dataset::Episode {
 
 #[test]
 fn returns_to_go_by_hand() {
-    use wgrl_learn::dataset::returns_to_go;
+    use wgrl_data::returns_to_go;
     // G2 = 3, G1 = 2 + 0.5 * 3 = 3.5, G0 = 1 + 0.5 * 3.5 = 2.75.
     assert_eq!(returns_to_go(&synthetic(&[1.0, 2.0, 3.0], false), 0.5), vec![2.75, 3.5, 3.0]);
     assert_eq!(returns_to_go(&synthetic(&[-1.0], true), 0.9), vec![-1.0]);
@@ -364,14 +340,14 @@ fn returns_to_go_by_hand() {
 
 #[test]
 fn filters_keep_exactly_what_they_say() {
-    use wgrl_learn::dataset::{successful, top_fraction, write};
+    use wgrl_data::{successful, top_fraction, write};
     let eps: Vec<_> =
         [(&[1.0f32, 1.0][..], true), (&[5.0][..], false), (&[0.0, 0.0, 9.0][..], true), (&[2.0][..], false)]
             .iter()
             .enumerate()
-            .map(|(k, (r, s))| wgrl_learn::dataset::Episode { index: k as u32, ..synthetic(r, *s) })
+            .map(|(k, (r, s))| wgrl_data::Episode { index: k as u32, ..synthetic(r, *s) })
             .collect();
-    let idx = |v: Vec<wgrl_learn::dataset::Episode>| v.iter().map(|e| e.index).collect::<Vec<_>>();
+    let idx = |v: Vec<wgrl_data::Episode>| v.iter().map(|e| e.index).collect::<Vec<_>>();
     assert_eq!(idx(successful(&eps)), [0, 2]);
     // Undiscounted returns 2, 5, 9, 2: the top half is episodes 1 and 2, in file order.
     assert_eq!(idx(top_fraction(&eps, 0.5, 1.0).unwrap()), [1, 2]);
@@ -409,7 +385,7 @@ fn npz_export_holds_the_episodes() {
     let path = record("nav", "export.mcap", 8, 12, Policy::Expert { noise: 0.5 });
     let d = read(&path).unwrap();
     let out = tmp("export.npz");
-    wgrl_learn::dataset::export_npz(&d, &out).unwrap();
+    wgrl_data::export_npz(&d, &out).unwrap();
     let mut z = zip::ZipArchive::new(std::fs::File::open(&out).unwrap()).unwrap();
     let steps = d.steps();
     let (header, obs) = npy(&mut z, "observations");
@@ -447,13 +423,12 @@ fn npz_export_holds_the_episodes() {
 
 #[test]
 fn scenes_are_recorded_as_foxglove_scene_updates_beside_the_steps() {
-    let path = std::env::temp_dir().join(format!("wgrl-scene-{}.mcap", std::process::id()));
-    let o = std::process::Command::new(env!("CARGO_BIN_EXE_wgrl"))
-        .args(["collect", "--env", "insert-top", "--episodes", "3", "--num-envs", "4", "--scene", "--backend", "cpu"])
-        .args(["--out", path.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let path = tmp("scene.mcap");
+    let mut env = wgrl_envs::make("insert-top", 4, 0, Backend::Cpu).unwrap();
+    let mut rec = Recorder::create(&path, RunInfo::new(env.spec(), 0, "expert", 0.0), &serde_json::json!({})).unwrap();
+    let expert = ActionSource::Runtime(Policy::Expert { noise: 0.0 });
+    collect(env.as_mut(), expert, None, true, 3, &mut rec, &AtomicBool::new(false)).unwrap();
+    rec.finish().unwrap();
     let bytes = std::fs::read(&path).unwrap();
     let (mut steps, mut scenes) = (std::collections::BTreeSet::new(), std::collections::BTreeSet::new());
     let mut first_cube = std::collections::BTreeMap::new();
@@ -510,7 +485,7 @@ fn scenes_are_recorded_as_foxglove_scene_updates_beside_the_steps() {
 
 #[test]
 fn dense_stage_rewards_follow_the_papers_equations() {
-    use wgrl_learn::dataset::dense_stage_rewards;
+    use wgrl_envs::arm::dense_stage_rewards;
     let spec = wgrl_envs::spec("insert-top").unwrap();
     let (od, pd) = (spec.obs_dim(), spec.priv_dim());
     let stage = spec.priv_obs.iter().position(|n| *n == "stage").unwrap();
@@ -523,8 +498,8 @@ fn dense_stage_rewards_follow_the_papers_equations() {
     let mut priv_obs = vec![0.0; 4 * pd];
     priv_obs[2 * pd + stage] = 1.0;
     priv_obs[3 * pd + stage] = 1.0;
-    let ep = wgrl_learn::dataset::Episode { obs, priv_obs, ..synthetic(&[0.0, 0.0, 1.0], false) };
-    let r = dense_stage_rewards(spec, &ep, 0.25, "").unwrap();
+    let ep = wgrl_data::Episode { obs, priv_obs, ..synthetic(&[0.0, 0.0, 1.0], false) };
+    let r = dense_stage_rewards(spec, &ep.obs, &ep.priv_obs, 0.25, "").unwrap();
     // Step 0 reaches (0.1, 0, 0) at yaw 0; stage 0's sub-goal is where it ends, (0.2, 0, 0) at
     // yaw 0.5: d_p = 0.1, d_theta = 0.5, r = e^-0.4 (1 + e^-2). Steps 1 and 2 reach their
     // sub-goals: r = 2.
@@ -532,52 +507,20 @@ fn dense_stage_rewards_follow_the_papers_equations() {
     assert!((r[0] - want).abs() < 2e-4, "{} vs {want}", r[0]);
     assert!(r[1..].iter().all(|x| (x - 2.0).abs() < 1e-5), "{r:?}");
     let nav = wgrl_envs::spec("nav").unwrap();
-    let err = dense_stage_rewards(nav, &ep, 0.25, "").unwrap_err();
+    let err = dense_stage_rewards(nav, &ep.obs, &ep.priv_obs, 0.25, "").unwrap_err();
     assert!(err.contains("no observation 'tcp_x'"), "{err}");
-    assert!(dense_stage_rewards(spec, &ep, 0.0, "").unwrap_err().contains("sigma"));
-}
-
-#[test]
-fn annotate_rewrites_rewards_of_a_collected_dataset() {
-    let dir = std::env::temp_dir().join(format!("wgrl-annotate-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let (raw, dense, added) = (dir.join("raw.mcap"), dir.join("dense.mcap"), dir.join("added.mcap"));
-    let run = |args: &[&str]| {
-        let o = std::process::Command::new(env!("CARGO_BIN_EXE_wgrl")).args(args).output().unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    };
-    let p = |x: &std::path::Path| x.to_str().unwrap().to_string();
-    run(&["collect", "--env", "drawer", "--episodes", "4", "--num-envs", "2", "--backend", "cpu", "--out", &p(&raw)]);
-    run(&["dataset", "annotate", &p(&raw), "--dense-stage", "--sigma", "0.25", "--out", &p(&dense)]);
-    run(&["dataset", "annotate", &p(&raw), "--dense-stage", "--add", "--out", &p(&added)]);
-    let (raw, dense, added) = (read(&raw).unwrap(), read(&dense).unwrap(), read(&added).unwrap());
-    assert_eq!(dense.episodes.len(), 4);
-    for ((a, b), c) in raw.episodes.iter().zip(&dense.episodes).zip(&added.episodes) {
-        assert_eq!((a.obs.clone(), a.actions.clone()), (b.obs.clone(), b.actions.clone()), "only rewards change");
-        assert!(b.rewards.iter().all(|&r| r > 0.0 && r <= 2.0));
-        let last = *b.rewards.last().unwrap();
-        assert!((last - 2.0).abs() < 1e-5, "the last step reaches the last stage's end: {last}");
-        for ((x, y), z) in a.rewards.iter().zip(&b.rewards).zip(&c.rewards) {
-            assert!((x + y - z).abs() < 1e-5);
-        }
-    }
+    assert!(dense_stage_rewards(spec, &ep.obs, &ep.priv_obs, 0.0, "").unwrap_err().contains("sigma"));
 }
 
 /// Nav episodes of the expert with noise, collected on the CPU.
-fn nav_episodes(n: usize) -> Vec<wgrl_learn::dataset::Episode> {
-    let path = std::env::temp_dir().join(format!("wgrl-nav-{}-{n}.mcap", std::process::id()));
-    let o = std::process::Command::new(env!("CARGO_BIN_EXE_wgrl"))
-        .args(["collect", "--env", "nav", "--noise", "0.5", "--episodes", &n.to_string(), "--num-envs", "4"])
-        .args(["--backend", "cpu", "--out", path.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+fn nav_episodes(n: usize) -> Vec<wgrl_data::Episode> {
+    let path = record("nav", &format!("nav-{n}.mcap"), 4, n, Policy::Expert { noise: 0.5 });
     read(&path).unwrap().episodes
 }
 
 #[test]
 fn relabeling_toward_the_recorded_goal_gives_back_the_recording() {
-    use wgrl_learn::relabel::{poses, relabel_step};
+    use wgrl_data::nav::{poses, relabel_step};
     let (od, pd) = (wgrl_envs::nav::SPEC.obs_dim(), wgrl_envs::nav::SPEC.priv_dim());
     let mut worst = [0.0f32; 3];
     for ep in nav_episodes(6) {
@@ -600,7 +543,7 @@ fn relabeling_toward_the_recorded_goal_gives_back_the_recording() {
 
 #[test]
 fn relabeled_goals_are_reached_where_they_were_taken() {
-    use wgrl_learn::relabel::{relabel, RelabelConfig};
+    use wgrl_data::nav::{relabel, RelabelConfig};
     let episodes = nav_episodes(4);
     let steps: usize = episodes.iter().map(|e| e.len()).sum();
     // Goals one step ahead: every relabeled transition reaches its goal.
@@ -623,7 +566,7 @@ fn streaming_hands_over_the_same_episodes_and_stops_on_request() {
     let path = record("nav", "stream.mcap", 8, 20, Policy::Random);
     let whole = read(&path).unwrap();
     let mut seen = Vec::new();
-    let (info, damage) = wgrl_learn::dataset::stream(&path, |_, ep| {
+    let (info, damage) = wgrl_data::stream(&path, |_, ep| {
         seen.push(ep);
         Ok(())
     })
@@ -631,10 +574,10 @@ fn streaming_hands_over_the_same_episodes_and_stops_on_request() {
     assert_eq!((info, damage, seen), (whole.info.clone(), None, whole.episodes.clone()));
     // A consumer's error ends the stream with that error.
     let mut n = 0;
-    let err = wgrl_learn::dataset::stream(&path, |_, _| {
+    let err = wgrl_data::stream(&path, |_, _| {
         n += 1;
         if n == 3 {
-            return Err(wgrl_learn::dataset::DatasetError::Camera("stop here".into()));
+            return Err(wgrl_data::DatasetError::Camera("stop here".into()));
         }
         Ok(())
     })
@@ -663,82 +606,6 @@ fn staged_envs_log_the_stage_of_every_step() {
     // Reach, grasped, half open, open (and still moving: success needs it at rest).
     assert_eq!(stages.into_iter().collect::<Vec<_>>(), vec![0, 1, 2, 3]);
     assert_eq!(read(&path).unwrap().episodes.len(), 4, "and it reads back");
-}
-
-#[test]
-fn merge_keeps_every_episode_and_where_it_came_from() {
-    let dir = std::env::temp_dir().join(format!("wgrl-merge-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let run = |args: &[&str]| std::process::Command::new(env!("CARGO_BIN_EXE_wgrl")).args(args).output().unwrap();
-    let ok = |args: &[&str]| {
-        let o = run(args);
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    };
-    let p = |x: &std::path::Path| x.to_str().unwrap().to_string();
-    let (expert, random, nav) = (dir.join("expert.mcap"), dir.join("random.mcap"), dir.join("nav.mcap"));
-    let (merged, twice, bad) = (dir.join("merged.mcap"), dir.join("twice.mcap"), dir.join("bad.mcap"));
-    let collect = |policy: &str, n: &str, out: &std::path::Path| {
-        ok(&[
-            "collect",
-            "--env",
-            "drawer",
-            "--policy",
-            policy,
-            "--episodes",
-            n,
-            "--num-envs",
-            "2",
-            "--backend",
-            "cpu",
-            "--out",
-            &p(out),
-        ])
-    };
-    collect("expert", "6", &expert);
-    collect("random", "5", &random);
-    ok(&["dataset", "merge", &p(&expert), &p(&random), "--out", &p(&merged)]);
-    // Both runs used seed 0: the same (env, episode) indices occur in both, in one file.
-    let (a, b, m) = (read(&expert).unwrap(), read(&random).unwrap(), read(&merged).unwrap());
-    assert_eq!(m.episodes.len(), 11);
-    let same = |x: &wgrl_learn::dataset::Episode, y: &wgrl_learn::dataset::Episode| {
-        (x.env_index, x.index, &x.obs, &x.priv_obs, &x.actions, &x.rewards, &x.success, x.terminated)
-            == (y.env_index, y.index, &y.obs, &y.priv_obs, &y.actions, &y.rewards, &y.success, y.terminated)
-    };
-    for (x, y) in a.episodes.iter().chain(&b.episodes).zip(&m.episodes) {
-        assert!(same(x, y), "episode (env {}, {}) changed in the merge", x.env_index, x.index);
-    }
-    // The second input's simulation time follows the first's.
-    let end_a = a.episodes.iter().map(|e| e.start_step + e.len() as u64).max().unwrap();
-    assert!(m.episodes[6..].iter().all(|e| e.start_step >= end_a));
-    // Each episode keeps its run: policy per episode, and per source in `info`.
-    let mut policies = Vec::new();
-    wgrl_learn::dataset::stream(&merged, |run, _| {
-        policies.push(run.policy.clone());
-        Ok(())
-    })
-    .unwrap();
-    assert_eq!(policies, [vec!["expert"; 6], vec!["random"; 5]].concat());
-    let info: Value = serde_json::from_slice(&run(&["dataset", "info", &p(&merged), "--json"]).stdout).unwrap();
-    let sources: Vec<(String, u64)> = info["sources"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|s| (s["policy"].as_str().unwrap().to_string(), s["episodes"].as_u64().unwrap()))
-        .collect();
-    assert_eq!(sources, [("expert".to_string(), 6), ("random".to_string(), 5)]);
-    // A merged file merges again; equal runs share a channel.
-    ok(&["dataset", "merge", &p(&merged), &p(&expert), "--out", &p(&twice)]);
-    let info: Value = serde_json::from_slice(&run(&["dataset", "info", &p(&twice), "--json"]).stdout).unwrap();
-    assert_eq!(info["episodes"], 17);
-    assert_eq!(info["sources"].as_array().unwrap().len(), 2, "{}", info["sources"]);
-    // Another env's dataset is refused, by name, and no output is left behind.
-    ok(&["collect", "--env", "nav", "--episodes", "2", "--backend", "cpu", "--out", &p(&nav)]);
-    let o = run(&["dataset", "merge", &p(&expert), &p(&nav), "--out", &p(&bad)]);
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("holds nav") && err.contains("drawer"), "{err}");
-    assert!(!bad.exists() && !dir.join("bad.mcap.partial").exists());
-    let o = run(&["dataset", "merge", &p(&expert), &p(&random), "--out", &p(&expert)]);
-    assert!(String::from_utf8_lossy(&o.stderr).contains("also an input"));
 }
 
 #[test]
@@ -792,7 +659,7 @@ fn cdr_steps_read_back_the_same_episodes_as_json() {
     // Merged and filtered files keep their encoding; a torn CDR file is reported and keeps only
     // whole episodes (of its whole chunks: this small file has one, so none).
     let out = tmp("steps-cdr-kept.mcap");
-    wgrl_learn::dataset::write(&out, &cdr.info, cdr.episodes.clone(), &serde_json::json!({})).unwrap();
+    wgrl_data::write(&out, &cdr.info, cdr.episodes.clone(), &serde_json::json!({})).unwrap();
     assert_eq!(read(&out).unwrap().info.encoding, StepEncoding::Cdr);
     let torn = tmp("steps-cdr-torn.mcap");
     std::fs::write(&torn, &bytes[..bytes.len() / 2]).unwrap();
@@ -855,7 +722,7 @@ fn minari_export_holds_the_episodes_bit_for_bit() {
     let path = record("nav", "minari.mcap", 8, 12, Policy::Expert { noise: 0.5 });
     let d = read(&path).unwrap();
     let dir = tmp("minari-nav");
-    wgrl_learn::dataset::export_minari(&d, &dir).unwrap();
+    wgrl_data::export_minari(&d, &dir).unwrap();
     let data = dir.join("data");
     assert!(data.join("main_data.hdf5").exists() && !data.join("main_data.hdf5.partial").exists());
     let meta: Value = serde_json::from_slice(&std::fs::read(data.join("metadata.json")).unwrap()).unwrap();

@@ -1,0 +1,291 @@
+//! A run's settings: the loop's (`[train]`), the learner's (`[<algo>]`), and the run as
+//! `config.json` records it.
+
+use super::*;
+use crate::agent::{flush_denormals, Agent, LearnError};
+use crate::algo::{self, Algo};
+use crate::link::Link;
+use crate::normalize::{Normalizer, NormalizerState};
+use crate::replay::{Batch, Replay};
+use burn::tensor::{Device, Distribution, Tensor, TensorData};
+use serde::{Deserialize, Serialize};
+use serde_json::{json, Value};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use wgrl_data as dataset;
+use wgrl_engine::{Backend, EnvSpec};
+
+/// The loop's settings (`[train]` in a config file). Every field has a default; unknown keys are
+/// errors ([`algo::overlay`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct LoopConfig {
+    /// Online env steps, summed over the parallel envs (0: offline only).
+    pub env_steps: u64,
+    /// Updates from the dataset alone before any online step (offline RL, or pretraining).
+    pub offline_updates: u64,
+    pub num_envs: usize,
+    pub seed: u64,
+    /// Env steps with uniform random actions before the first update (online from scratch).
+    pub learning_starts: u64,
+    /// Online replay capacity, in transitions.
+    pub buffer_size: usize,
+    /// Agent updates per online env transition (each update may hold several minibatches: UTD).
+    pub updates_per_step: f64,
+    /// Evaluate every this many env steps (online) or updates (offline).
+    pub eval_every: u64,
+    pub eval_episodes: usize,
+    /// Write a metrics line every this many env steps (online) or updates (offline).
+    pub log_every: u64,
+    /// Checkpoint every this many env steps (online) or updates (offline); 0: only at the end.
+    pub checkpoint_every: u64,
+    /// Checkpoints hold the online replay buffer (`replay.bin`, the stored rows), so `--resume`
+    /// continues with the transitions it had; off, a resumed run refills an empty buffer.
+    pub checkpoint_replay: bool,
+    /// Normalize observations with running statistics (frozen after the offline phase).
+    pub normalize_obs: bool,
+    /// An MCAP dataset (`wgrl collect`) for offline training and 50/50 online batches.
+    pub dataset: Option<PathBuf>,
+    /// Or collect one in memory first: "expert", "random" or "zero" ("" = none).
+    pub dataset_policy: DatasetPolicy,
+    pub dataset_noise: f32,
+    pub dataset_episodes: usize,
+    /// Keep only successful episodes (filtered BC) or the top fraction by discounted return.
+    pub dataset_filter: DatasetFilter,
+    /// Online minibatches are half offline, half online (RLPD, CopRL, LiReN). Unset: on for
+    /// every algorithm given a dataset except plain SAC.
+    pub mix_offline: Option<bool>,
+    /// Fine-tune the policy of this `wgrl train` run directory (bc or fbc runs, for bc and fbc):
+    /// its latest checkpoint, and its observation-normalization statistics, kept frozen.
+    pub init_from: Option<PathBuf>,
+    /// Action chunk length h (Q-chunking, the manipulation paper's Eq. 12): the actor emits h
+    /// actions executed open-loop, the critic scores the whole chunk, targets are
+    /// Σ_{k<h} γ^k r_{t+k} + γ^h Q̄(s_{t+h}, ·), and chunks crossing an episode end are dropped
+    /// (offline data, online collection, evaluation); 1 is off.
+    pub chunk: usize,
+}
+
+impl Default for LoopConfig {
+    fn default() -> Self {
+        Self {
+            env_steps: 100_000,
+            offline_updates: 0,
+            num_envs: 1,
+            seed: 0,
+            learning_starts: 5_000,
+            buffer_size: 1_000_000,
+            updates_per_step: 1.0,
+            eval_every: 5_000,
+            eval_episodes: 10,
+            log_every: 1_000,
+            checkpoint_every: 0,
+            checkpoint_replay: true,
+            normalize_obs: false,
+            dataset: None,
+            dataset_policy: DatasetPolicy::None,
+            dataset_noise: 0.0,
+            dataset_episodes: 100,
+            dataset_filter: DatasetFilter::All,
+            mix_offline: None,
+            init_from: None,
+            chunk: 1,
+        }
+    }
+}
+
+impl LoopConfig {
+    fn validate(&self) -> Result<(), LearnError> {
+        let bad = |key: &str, why: &str| Err(LearnError::Config(format!("train.{key}: {why}")));
+        if self.num_envs == 0 {
+            return bad("num_envs", "must be at least 1");
+        }
+        if self.chunk == 0 {
+            return bad("chunk", "must be at least 1");
+        }
+        if self.buffer_size == 0 {
+            return bad("buffer_size", "must be at least 1");
+        }
+        if !(self.updates_per_step >= 0.0 && self.updates_per_step.is_finite()) {
+            return bad("updates_per_step", "must be a non-negative number");
+        }
+        if self.eval_episodes == 0 {
+            return bad("eval_episodes", "must be at least 1");
+        }
+        if self.eval_every == 0 || self.log_every == 0 {
+            return bad(if self.eval_every == 0 { "eval_every" } else { "log_every" }, "must be at least 1");
+        }
+        if self.dataset.is_some() && self.dataset_policy != DatasetPolicy::None {
+            return bad("dataset_policy", "give either a dataset file or a policy to collect one, not both");
+        }
+        Ok(())
+    }
+
+    fn has_dataset(&self) -> bool {
+        self.dataset.is_some() || self.dataset_policy != DatasetPolicy::None
+    }
+}
+
+/// Which of a dataset's episodes a run keeps (`train.dataset_filter`: "", "success" or "top:F").
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub enum DatasetFilter {
+    #[default]
+    All,
+    /// The successful episodes (filtered BC).
+    Success,
+    /// The top fraction `F` (0 < F ≤ 1) by discounted return (%BC).
+    Top(f64),
+}
+
+impl TryFrom<String> for DatasetFilter {
+    type Error = String;
+    fn try_from(s: String) -> Result<Self, String> {
+        match s.as_str() {
+            "" => Ok(Self::All),
+            "success" => Ok(Self::Success),
+            _ => match s.strip_prefix("top:").and_then(|f| f.parse::<f64>().ok()) {
+                Some(f) if f > 0.0 && f <= 1.0 => Ok(Self::Top(f)),
+                _ => Err(format!("'{s}' is not \"\", \"success\" or \"top:F\" with 0 < F ≤ 1")),
+            },
+        }
+    }
+}
+
+impl From<DatasetFilter> for String {
+    fn from(f: DatasetFilter) -> String {
+        match f {
+            DatasetFilter::All => String::new(),
+            DatasetFilter::Success => "success".into(),
+            DatasetFilter::Top(f) => format!("top:{f}"),
+        }
+    }
+}
+
+/// The policy that collects a run's own dataset (`train.dataset_policy`; "" for none).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub enum DatasetPolicy {
+    #[default]
+    None,
+    Expert,
+    Random,
+    Zero,
+}
+
+impl TryFrom<String> for DatasetPolicy {
+    type Error = String;
+    fn try_from(s: String) -> Result<Self, String> {
+        match s.as_str() {
+            "" => Ok(Self::None),
+            "expert" => Ok(Self::Expert),
+            "random" => Ok(Self::Random),
+            "zero" => Ok(Self::Zero),
+            _ => Err(format!("'{s}' is not \"expert\", \"random\", \"zero\" or empty")),
+        }
+    }
+}
+
+impl From<DatasetPolicy> for String {
+    fn from(p: DatasetPolicy) -> String {
+        p.name().into()
+    }
+}
+
+impl DatasetPolicy {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::None => "",
+            Self::Expert => "expert",
+            Self::Random => "random",
+            Self::Zero => "zero",
+        }
+    }
+
+    /// The runtime policy that collects, with the expert's action noise.
+    pub fn policy(self, noise: f32) -> Option<wgrl_engine::Policy> {
+        match self {
+            Self::None => None,
+            Self::Expert => Some(wgrl_engine::Policy::Expert { noise }),
+            Self::Random => Some(wgrl_engine::Policy::Random),
+            Self::Zero => Some(wgrl_engine::Policy::Zero),
+        }
+    }
+}
+
+/// Where a run's simulation and learner ran (`config.json`'s `backend`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RunBackend {
+    Cpu,
+    Gpu,
+}
+
+impl From<Backend> for RunBackend {
+    fn from(b: Backend) -> Self {
+        match b {
+            Backend::Cpu => Self::Cpu,
+            Backend::Gpu(_) => Self::Gpu,
+        }
+    }
+}
+
+/// Everything a run was asked to do, as `config.json` records it.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RunConfig {
+    pub env: String,
+    pub algo: Algo,
+    pub backend: RunBackend,
+    pub train: LoopConfig,
+    /// The algorithm's resolved config (its defaults with the file's overrides).
+    pub algo_config: Value,
+}
+
+impl RunConfig {
+    /// The learner's discount γ; `None` for the learners without one (BC, filtered BC). A
+    /// discounting learner's config without `gamma` is an error, never a default.
+    pub fn gamma(&self) -> Result<Option<f32>, LearnError> {
+        if matches!(self.algo, Algo::Bc | Algo::Fbc) {
+            return Ok(None);
+        }
+        // (CQL and Cal-QL flatten SAC's settings into theirs: `gamma` is at the top for all.)
+        match self.algo_config.get("gamma").and_then(Value::as_f64) {
+            Some(g) => Ok(Some(g as f32)),
+            None => Err(LearnError::Config(format!("{}.gamma: missing from the run's config", self.algo.name()))),
+        }
+    }
+
+    /// From an optional TOML text with `[train]` and `[<algo>]` tables; unknown tables or keys
+    /// are errors naming them.
+    pub fn from_toml(env: &str, algo: Algo, backend: RunBackend, text: Option<&str>) -> Result<Self, LearnError> {
+        let mut table: toml::Table = match text {
+            Some(t) => t.parse().map_err(|e: toml::de::Error| LearnError::Config(e.message().to_string()))?,
+            None => toml::Table::new(),
+        };
+        let train_v = table.remove("train").unwrap_or(toml::Value::Table(Default::default()));
+        let algo_v = table.remove(algo.name()).unwrap_or(toml::Value::Table(Default::default()));
+        if let Some(key) = table.keys().next() {
+            return Err(LearnError::Config(format!(
+                "unknown table or key '{key}' (expected [train] and [{}])",
+                algo.name()
+            )));
+        }
+        let json = |v: toml::Value| serde_json::to_value(v).expect("TOML is JSON");
+        let mut train: LoopConfig = algo::overlay("train", LoopConfig::default(), json(train_v))?;
+        if algo == Algo::Fbc && train.dataset_filter == DatasetFilter::All {
+            // Filtered BC without a stated filter keeps the successful episodes (the paper's y = 1).
+            train.dataset_filter = DatasetFilter::Success;
+        }
+        let spec = wgrl_envs::spec(env)?;
+        let algo_config = algo::resolve_config(algo, spec, json(algo_v))?;
+        let cfg = RunConfig { env: env.into(), algo, backend, train, algo_config };
+        cfg.train.validate()?;
+        if cfg.algo.needs_dataset() && !cfg.train.has_dataset() {
+            return Err(LearnError::Config(format!(
+                "algo {} learns from data: set train.dataset or train.dataset_policy",
+                algo.name()
+            )));
+        }
+        Ok(cfg)
+    }
+}

@@ -1,0 +1,179 @@
+//! Deterministic evaluation on envs seeded apart from training, and a run's trained policy
+//! acting on host observations ([`CheckpointPolicy`]).
+
+use super::*;
+use crate::agent::{flush_denormals, Agent, LearnError};
+use crate::algo::{self, Algo};
+use crate::link::Link;
+use crate::normalize::{Normalizer, NormalizerState};
+use crate::replay::{Batch, Replay};
+use burn::tensor::{Device, Distribution, Tensor, TensorData};
+use serde::{Deserialize, Serialize};
+use serde_json::{json, Value};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use wgrl_data as dataset;
+use wgrl_engine::{Backend, EnvSpec};
+
+/// Mean, spread and success of deterministic evaluation episodes.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct EvalResult {
+    pub episodes: usize,
+    pub return_mean: f64,
+    pub return_std: f64,
+    pub success_rate: f64,
+    /// Bytes this evaluation read back from the learner's device.
+    #[serde(skip)]
+    pub readback_bytes: u64,
+}
+
+/// Maps policy actions in `[-1, 1]` to the env's bounds, on the device.
+struct ActionScale {
+    low: Tensor<2>,
+    range: Tensor<2>,
+}
+
+impl ActionScale {
+    fn new(spec: &EnvSpec, device: &Device) -> Self {
+        let row = |f: &dyn Fn(&wgrl_engine::ActionBound) -> f32| {
+            let v: Vec<f32> = spec.actions.iter().map(f).collect();
+            Tensor::<2>::from_data(TensorData::new(v, [1, spec.action_dim()]), device)
+        };
+        Self { low: row(&|b| b.low), range: row(&|b| b.high - b.low) }
+    }
+
+    fn apply(&self, a: Tensor<2>) -> Tensor<2> {
+        (a.clamp(-1.0, 1.0) + 1.0) * 0.5 * self.range.clone() + self.low.clone()
+    }
+}
+
+/// Runs every one of `episodes` envs (seeded apart from training) for one episode with the
+/// deterministic policy and reports their returns and success. Episode results are accumulated
+/// on the device and read back once at the end.
+/// Deterministic evaluation: the first episode of each of `episodes` envs. With `chunk` > 1 the
+/// agent emits `chunk` actions at a time, executed open-loop.
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate(
+    agent: &dyn Agent,
+    norm: &Normalizer,
+    env_name: &str,
+    episodes: usize,
+    seed: u32,
+    backend: Backend,
+    devices: &Devices,
+    chunk: usize,
+) -> Result<EvalResult, LearnError> {
+    let mut env = wgrl_envs::make(env_name, episodes, seed, backend)?;
+    let spec = env.spec().clone();
+    let mut link = Link::new(env.as_mut(), &devices.plain)?;
+    let scale = ActionScale::new(&spec, &devices.plain);
+    let (mut obs, _) = link.observe(env.as_mut())?;
+    let zeros = || Tensor::<1>::zeros([episodes], &devices.plain);
+    let (mut finished, mut returns, mut successes) = (zeros(), zeros(), zeros());
+    // Every episode ends by the time limit; the check for an earlier end reads 4 bytes.
+    let limit = spec.max_episode_steps as usize + 1;
+    let mut readback_bytes = 0u64;
+    let ad = spec.action_dim();
+    let mut plan: Option<Tensor<2>> = None;
+    for step in 1..=limit {
+        let k = (step - 1) % chunk;
+        if k == 0 {
+            plan = Some(agent.act(norm.apply(obs.clone()), true));
+        }
+        let chosen = plan.as_ref().expect("planned").clone().narrow(1, k * ad, ad);
+        let action = scale.apply(chosen);
+        let s = link.step(env.as_mut(), action)?;
+        let first = s.done * (finished.clone().neg() + 1.0);
+        returns = returns + first.clone() * s.final_return;
+        successes = successes + first.clone() * s.success;
+        finished = finished + first;
+        obs = s.obs;
+        if step % 25 == 0 {
+            readback_bytes += 4;
+            if finished.clone().sum().into_scalar::<f32>() as usize == episodes {
+                break;
+            }
+        }
+    }
+    readback_bytes += 3 * 4 * episodes as u64;
+    let host = |t: Tensor<1>| t.into_data().try_into_vec::<f32>().expect("f32");
+    let (finished, returns, successes) = (host(finished), host(returns), host(successes));
+    let done: Vec<(f64, bool)> =
+        (0..episodes).filter(|&i| finished[i] > 0.5).map(|i| (returns[i] as f64, successes[i] > 0.5)).collect();
+    let n = done.len().max(1) as f64;
+    let mean = done.iter().map(|r| r.0).sum::<f64>() / n;
+    let var = done.iter().map(|r| (r.0 - mean).powi(2)).sum::<f64>() / n;
+    Ok(EvalResult {
+        episodes: done.len(),
+        return_mean: mean,
+        return_std: var.sqrt(),
+        success_rate: done.iter().filter(|r| r.1).count() as f64 / n,
+        readback_bytes,
+    })
+}
+
+/// A run's trained policy, loaded from its checkpoint, acting deterministically on host
+/// observations: `--policy checkpoint:DIR` of `wgrl collect` and `wgrl render`. (Training and
+/// evaluation keep observations on the device; this crosses to the host every step.)
+pub struct CheckpointPolicy {
+    /// The env the run trained on.
+    pub env: String,
+    agent: Box<dyn Agent>,
+    norm: Normalizer,
+    scale: ActionScale,
+    devices: Devices,
+    /// The run's action chunk length (`train.chunk`).
+    pub chunk: usize,
+    /// The env's action bounds (one per action).
+    bounds: &'static [wgrl_engine::ActionBound],
+}
+
+impl CheckpointPolicy {
+    pub fn load(dir: &Path, backend: Backend, seed: u32) -> Result<Self, LearnError> {
+        let cfg = read_run_config(dir)?;
+        let spec = wgrl_envs::spec(&cfg.env)?;
+        let devices = Devices::for_backend(backend, seed as u64)?;
+        let mut agent = make_agent(&cfg, spec, &devices.train)?;
+        let ck = checkpoint_dir(dir)?;
+        agent.load(&ck)?;
+        let progress = Progress::read(&ck)?;
+        let norm = Normalizer::from_state(&progress.normalizer, &devices.plain);
+        let scale = ActionScale::new(spec, &devices.plain);
+        let chunk = cfg.train.chunk;
+        Ok(Self { env: cfg.env, agent, norm, scale, devices, chunk, bounds: spec.actions })
+    }
+
+    /// Actions in env units, `[n, action_dim]` row-major, for observations `[n, obs_dim]`. A
+    /// chunked policy re-plans every step and executes its chunk's first action (receding
+    /// horizon, as the quadruped paper runs its chunked policy).
+    pub fn act(&self, obs: &[f32], n: usize) -> Vec<f32> {
+        let o = Tensor::<2>::from_data(TensorData::new(obs.to_vec(), [n, obs.len() / n.max(1)]), &self.devices.plain);
+        let plan = self.agent.act(self.norm.apply(o), true);
+        let a = self.scale.apply(plan.narrow(1, 0, self.bounds.len()));
+        a.into_data().try_into_vec::<f32>().expect("f32 actions")
+    }
+
+    /// [`CheckpointPolicy::act`] with Gaussian exploration noise of `noise` × half of each
+    /// action's range added, clipped to the bounds (as `--noise` perturbs the scripted experts).
+    /// The draws come from the counter-based generator keyed by `seed`, the env and `step`, so a
+    /// seeded collection repeats.
+    pub fn act_noisy(&self, obs: &[f32], n: usize, noise: f32, seed: u32, step: u32) -> Vec<f32> {
+        let mut a = self.act(obs, n);
+        if noise > 0.0 {
+            for (env, row) in a.chunks_exact_mut(self.bounds.len()).enumerate() {
+                let mut draws = wgrl_engine::rng::Draws::new(seed, wgrl_engine::rng::STREAM_POLICY, env as u32, step);
+                for (x, b) in row.iter_mut().zip(self.bounds) {
+                    *x = (*x + noise * 0.5 * (b.high - b.low) * draws.normal()).clamp(b.low, b.high);
+                }
+            }
+        }
+        a
+    }
+}
+
+/// Evaluates a run directory's checkpoint (`wgrl eval`).
+pub fn evaluate_checkpoint(dir: &Path, episodes: usize, seed: u32, backend: Backend) -> Result<EvalResult, LearnError> {
+    let p = CheckpointPolicy::load(dir, backend, seed)?;
+    evaluate(p.agent.as_ref(), &p.norm, &p.env, episodes, seed, backend, &p.devices, p.chunk)
+}

@@ -1,0 +1,87 @@
+//! The run directory: `config.json` (resolved), `metrics.jsonl`, `checkpoint/` (swapped in
+//! whole), `summary.json`.
+
+use super::*;
+use crate::agent::{flush_denormals, Agent, LearnError};
+use crate::algo::{self, Algo};
+use crate::link::Link;
+use crate::normalize::{Normalizer, NormalizerState};
+use crate::replay::{Batch, Replay};
+use burn::tensor::{Device, Distribution, Tensor, TensorData};
+use serde::{Deserialize, Serialize};
+use serde_json::{json, Value};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use wgrl_data as dataset;
+use wgrl_engine::{Backend, EnvSpec};
+
+/// What `summary.json` holds.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Summary {
+    pub env: String,
+    pub algo: String,
+    pub seed: u64,
+    pub env_steps: u64,
+    pub updates: u64,
+    pub wall_seconds: f64,
+    pub eval_return_mean: f64,
+    pub eval_return_std: f64,
+    pub eval_success_rate: f64,
+    /// Bytes read back from the GPU to the host per online env step: the logged statistics and
+    /// evaluation results, amortised (null on the CPU backend, where everything is host memory).
+    pub readback_bytes_per_env_step: Option<f64>,
+}
+
+/// Where a run stands, as its checkpoint records it.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct Progress {
+    env_steps: u64,
+    updates: u64,
+    offline_updates_done: u64,
+    wall_seconds: f64,
+    normalizer: NormalizerState,
+}
+
+impl Progress {
+    /// What checkpoint directory `ck` records.
+    fn read(ck: &Path) -> Result<Self, LearnError> {
+        let path = ck.join("progress.json");
+        let text = std::fs::read_to_string(&path).map_err(|e| LearnError::file(&path, e))?;
+        serde_json::from_str(&text).map_err(|e| LearnError::file(&path, e))
+    }
+}
+
+/// Swaps the complete checkpoint `tmp` in as `dir/checkpoint`: the old one is renamed to
+/// `checkpoint.old` first, so an interruption between the renames leaves one complete
+/// checkpoint ([`checkpoint_dir`] finds it).
+pub fn install_checkpoint(dir: &Path, tmp: &Path) -> Result<(), LearnError> {
+    let ck = dir.join("checkpoint");
+    let old = dir.join("checkpoint.old");
+    let _ = std::fs::remove_dir_all(&old);
+    if ck.exists() {
+        std::fs::rename(&ck, &old).map_err(|e| LearnError::file(&ck, e))?;
+    }
+    std::fs::rename(tmp, &ck).map_err(|e| LearnError::file(&ck, e))?;
+    let _ = std::fs::remove_dir_all(&old);
+    Ok(())
+}
+
+/// The checkpoint directory of run `dir` (a swap interrupted between its two renames leaves
+/// `checkpoint.old`, which is then the latest complete one).
+pub fn checkpoint_dir(dir: &Path) -> Result<PathBuf, LearnError> {
+    for name in ["checkpoint", "checkpoint.old"] {
+        let p = dir.join(name);
+        if p.join("progress.json").exists() {
+            return Ok(p);
+        }
+    }
+    Err(LearnError::file(dir, "holds no checkpoint (checkpoint/progress.json)"))
+}
+
+/// Reads a run's `config.json`.
+pub fn read_run_config(dir: &Path) -> Result<RunConfig, LearnError> {
+    let path = dir.join("config.json");
+    let text = std::fs::read_to_string(&path).map_err(|e| LearnError::file(&path, e))?;
+    serde_json::from_str(&text).map_err(|e| LearnError::file(&path, e))
+}

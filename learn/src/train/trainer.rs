@@ -1,0 +1,491 @@
+//! The training loops: offline updates, then online collection with updates (UTD), evaluation,
+//! logging and checkpoints; fine-tuning starts from another run's policy.
+
+use super::config::DatasetFilter;
+use super::*;
+use crate::agent::{flush_denormals, Agent, LearnError};
+use crate::algo::{self, Algo};
+use crate::link::Link;
+use crate::normalize::{Normalizer, NormalizerState};
+use crate::replay::{Batch, Replay};
+use burn::tensor::{Device, Distribution, Tensor, TensorData};
+use serde::{Deserialize, Serialize};
+use serde_json::{json, Value};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use wgrl_data as dataset;
+use wgrl_engine::{Backend, EnvSpec};
+
+/// Hooks the CLI gives a run: a progress line and an interrupt flag.
+pub trait Observer {
+    fn progress(&mut self, _phase: &str, _done: u64, _total: u64, _line: &str) {}
+    fn stop_requested(&self) -> bool {
+        false
+    }
+}
+
+/// Does nothing (tests, library callers).
+pub struct Quiet;
+
+impl Observer for Quiet {}
+
+/// A training run in `dir`.
+pub struct Trainer {
+    cfg: RunConfig,
+    dir: PathBuf,
+    spec: EnvSpec,
+    backend: Backend,
+    devices: Devices,
+    agent: Box<dyn Agent>,
+    norm: Normalizer,
+    progress: Progress,
+    metrics: std::fs::File,
+    started: Instant,
+    last_eval: Option<EvalResult>,
+    readback_bytes: u64,
+    online_env_steps: u64,
+    /// Training episodes finished since the last log line, summed on the device.
+    train_episodes: EpisodeSums,
+    /// The online replay buffer between online phases (restored from a checkpoint on resume).
+    replay: Option<Replay>,
+}
+
+/// Return, count and successes of finished episodes, accumulated on the device.
+#[derive(Default)]
+struct EpisodeSums {
+    sums: Option<[Tensor<1>; 3]>,
+}
+
+impl EpisodeSums {
+    fn add(&mut self, s: &crate::link::Step) {
+        let new = [
+            (s.done.clone() * s.final_return.clone()).sum(),
+            s.done.clone().sum(),
+            (s.done.clone() * s.success.clone()).sum(),
+        ];
+        self.sums = Some(match self.sums.take() {
+            None => new,
+            Some([r, c, k]) => {
+                let [nr, nc, nk] = new;
+                [r + nr, c + nc, k + nk]
+            }
+        });
+    }
+
+    /// `train_return_sum`, `train_episodes`, `train_successes` since the last call.
+    fn take(&mut self) -> Vec<(&'static str, Tensor<1>)> {
+        match self.sums.take() {
+            None => Vec::new(),
+            Some([r, c, k]) => vec![("train_return_sum", r), ("train_episodes", c), ("train_successes", k)],
+        }
+    }
+}
+
+impl Trainer {
+    /// Starts a run in `dir` (created), or continues the one there when `resume` is set.
+    pub fn new(cfg: RunConfig, dir: &Path, backend: Backend, resume: bool) -> Result<Self, LearnError> {
+        let spec = wgrl_envs::spec(&cfg.env)?.clone();
+        let devices = Devices::for_backend(backend, cfg.train.seed)?;
+        std::fs::create_dir_all(dir).map_err(|e| LearnError::file(dir, e))?;
+        let mut agent = make_agent(&cfg, &spec, &devices.train)?;
+        let mut norm = Normalizer::new(spec.obs_dim(), cfg.train.normalize_obs, &devices.plain);
+        let mut progress =
+            Progress { env_steps: 0, updates: 0, offline_updates_done: 0, wall_seconds: 0.0, normalizer: norm.state() };
+        let mut replay = None;
+        if resume {
+            let ck = checkpoint_dir(dir)?;
+            agent.load(&ck)?;
+            progress = Progress::read(&ck)?;
+            norm = Normalizer::from_state(&progress.normalizer, &devices.plain);
+            let path = ck.join("replay.bin");
+            if path.exists() {
+                let bytes = std::fs::read(&path).map_err(|e| LearnError::file(&path, e))?;
+                let capacity = cfg.train.buffer_size.max(cfg.train.num_envs);
+                let dims = (spec.obs_dim(), spec.priv_dim(), cfg.train.chunk * spec.action_dim());
+                let r = Replay::from_bytes(&bytes, capacity, dims, &devices.plain)
+                    .map_err(|e| LearnError::file(&path, e))?;
+                replay = Some(r);
+            }
+        } else if let Some(from) = &cfg.train.init_from {
+            norm = start_from(&cfg, from, agent.as_mut(), &devices)?;
+            progress.normalizer = norm.state();
+        }
+        let config_path = dir.join("config.json");
+        let text = serde_json::to_string_pretty(&cfg).expect("JSON");
+        wgrl_engine::write_atomic(&config_path, text.as_bytes()).map_err(|e| LearnError::file(&config_path, e))?;
+        let metrics_path = dir.join("metrics.jsonl");
+        let metrics = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&metrics_path)
+            .map_err(|e| LearnError::file(&metrics_path, e))?;
+        Ok(Self {
+            cfg,
+            dir: dir.to_path_buf(),
+            spec,
+            backend,
+            devices,
+            agent,
+            norm,
+            progress,
+            metrics,
+            started: Instant::now(),
+            last_eval: None,
+            readback_bytes: 0,
+            online_env_steps: 0,
+            train_episodes: EpisodeSums::default(),
+            replay,
+        })
+    }
+
+    fn wall(&self) -> f64 {
+        self.progress.wall_seconds + self.started.elapsed().as_secs_f64()
+    }
+
+    fn eval(&mut self) -> Result<EvalResult, LearnError> {
+        let seed = (self.cfg.train.seed as u32) ^ 0x5eed_e7a1;
+        let r = evaluate(
+            self.agent.as_ref(),
+            &self.norm,
+            &self.cfg.env,
+            self.cfg.train.eval_episodes,
+            seed,
+            self.backend,
+            &self.devices,
+            self.cfg.train.chunk,
+        )?;
+        self.readback_bytes += r.readback_bytes;
+        self.last_eval = Some(r.clone());
+        Ok(r)
+    }
+
+    fn log(
+        &mut self,
+        phase: &str,
+        stats: &crate::agent::UpdateStats,
+        eval: Option<&EvalResult>,
+    ) -> Result<(), LearnError> {
+        let mut line = json!({
+            "phase": phase,
+            "env_steps": self.progress.env_steps,
+            "updates": self.progress.updates,
+            "wall_seconds": self.wall(),
+        });
+        for (name, t) in stats.iter().cloned().chain(self.train_episodes.take()) {
+            line[name] = json!(t.into_scalar::<f32>() as f64);
+            self.readback_bytes += 4;
+        }
+        if let Some(e) = eval {
+            line["eval_return"] = json!(e.return_mean);
+            line["eval_return_std"] = json!(e.return_std);
+            line["eval_success"] = json!(e.success_rate);
+        }
+        let path = self.dir.join("metrics.jsonl");
+        writeln!(self.metrics, "{line}").map_err(|e| LearnError::file(&path, e))
+    }
+
+    /// Writes `checkpoint/` atomically: into `checkpoint.tmp/`, then swapped in.
+    pub fn checkpoint(&mut self) -> Result<(), LearnError> {
+        let replay = self.replay.take();
+        let done = self.checkpoint_with(replay.as_ref());
+        self.replay = replay;
+        done
+    }
+
+    /// [`Trainer::checkpoint`], with the online replay buffer the running phase holds.
+    fn checkpoint_with(&mut self, replay: Option<&Replay>) -> Result<(), LearnError> {
+        let tmp = self.dir.join("checkpoint.tmp");
+        let _ = std::fs::remove_dir_all(&tmp);
+        std::fs::create_dir_all(&tmp).map_err(|e| LearnError::file(&tmp, e))?;
+        self.agent.save(&tmp)?;
+        if let Some(r) = replay.filter(|_| self.cfg.train.checkpoint_replay) {
+            let path = tmp.join("replay.bin");
+            wgrl_engine::write_atomic(&path, &r.to_bytes()).map_err(|e| LearnError::file(&path, e))?;
+        }
+        self.progress.normalizer = self.norm.state();
+        let mut p = self.progress.clone();
+        p.wall_seconds = self.wall();
+        let path = tmp.join("progress.json");
+        let text = serde_json::to_string_pretty(&p).expect("JSON");
+        wgrl_engine::write_atomic(&path, text.as_bytes()).map_err(|e| LearnError::file(&path, e))?;
+        install_checkpoint(&self.dir, &tmp)
+    }
+
+    /// The dataset the config names (read or collected), filtered, as one offline buffer.
+    fn offline_buffer(&mut self) -> Result<Option<Replay>, LearnError> {
+        let t = &self.cfg.train;
+        let episodes = if let Some(path) = &t.dataset {
+            let d = dataset::read(path)?;
+            if d.info.env != self.cfg.env {
+                return Err(LearnError::Config(format!(
+                    "train.dataset: {} holds env '{}', not '{}'",
+                    path.display(),
+                    d.info.env,
+                    self.cfg.env
+                )));
+            }
+            d.episodes
+        } else if let Some(policy) = t.dataset_policy.policy(t.dataset_noise) {
+            let path = self.dir.join("dataset.mcap");
+            if !path.exists() {
+                let n = t.dataset_episodes.min(1024);
+                let mut env = wgrl_envs::make(&self.cfg.env, n, (t.seed as u32) ^ 0xda7a, self.backend)?;
+                // CDR: the run's own copy of its data, written and read back at binary speed.
+                let info = dataset::RunInfo {
+                    encoding: dataset::StepEncoding::Cdr,
+                    ..dataset::RunInfo::new(env.spec(), env.seed(), t.dataset_policy.name(), t.dataset_noise)
+                };
+                let mut rec = dataset::Recorder::create(&path, info, &json!({"collected_by": "wgrl train"}))?;
+                let stop = std::sync::atomic::AtomicBool::new(false);
+                dataset::collect(
+                    env.as_mut(),
+                    dataset::ActionSource::Runtime(policy),
+                    None,
+                    false,
+                    t.dataset_episodes,
+                    &mut rec,
+                    &stop,
+                )?;
+                rec.finish()?;
+            }
+            dataset::read(&path)?.episodes
+        } else {
+            return Ok(None);
+        };
+        let episodes = match t.dataset_filter {
+            DatasetFilter::All => episodes,
+            DatasetFilter::Success => dataset::successful(&episodes),
+            // %BC ranks episodes by their return discounted at the usual 0.99, whatever learns.
+            DatasetFilter::Top(f) => dataset::top_fraction(&episodes, f, 0.99).map_err(LearnError::Config)?,
+        };
+        if episodes.is_empty() {
+            return Err(LearnError::Config("train.dataset: no episodes left after filtering".into()));
+        }
+        let gamma = undiscounted_without_gamma(self.cfg.gamma()?);
+        let batch = match self.cfg.train.chunk {
+            1 => episodes_to_batch(&self.spec, &episodes, gamma, &self.devices.plain),
+            h => episodes_to_chunks(&self.spec, &episodes, h, gamma, &self.devices.plain),
+        };
+        if batch.is_empty() {
+            return Err(LearnError::Config(format!(
+                "train.chunk: no episode is {} steps long: no chunk fits",
+                self.cfg.train.chunk
+            )));
+        }
+        if self.cfg.train.normalize_obs && !self.norm.frozen {
+            self.norm.update(&batch.obs);
+        }
+        Ok(Some(Replay::from_batch(batch)))
+    }
+
+    fn normalized(&self, mut b: Batch) -> Batch {
+        b.obs = self.norm.apply(b.obs);
+        b.next_obs = self.norm.apply(b.next_obs);
+        b
+    }
+
+    /// Runs the offline phase (if any), then the online phase (if any); writes `summary.json`.
+    pub fn run(&mut self, observer: &mut dyn Observer) -> Result<Summary, LearnError> {
+        let offline = self.offline_buffer()?;
+        let bs = self.agent.batch_size();
+        let mb = self.agent.minibatches();
+        let t = self.cfg.train.clone();
+        if let Some(off) = &offline {
+            while self.progress.offline_updates_done < t.offline_updates {
+                if observer.stop_requested() {
+                    break;
+                }
+                let batch = self.normalized(off.sample(bs * mb));
+                let stats = self.agent.update(&batch);
+                self.progress.updates += 1;
+                self.progress.offline_updates_done += 1;
+                let k = self.progress.offline_updates_done;
+                let eval =
+                    if k.is_multiple_of(t.eval_every) || k == t.offline_updates { Some(self.eval()?) } else { None };
+                if k.is_multiple_of(t.log_every) || eval.is_some() {
+                    self.log("offline", &stats, eval.as_ref())?;
+                    let line = self.status_line();
+                    observer.progress("offline", k, t.offline_updates, &line);
+                }
+                if t.checkpoint_every > 0 && k.is_multiple_of(t.checkpoint_every) {
+                    self.checkpoint()?;
+                }
+            }
+        }
+        // Fine-tuning keeps the statistics the offline data gave (the filtered-BC paper's finding).
+        if offline.is_some() {
+            self.norm.frozen = true;
+        }
+        if t.env_steps > self.progress.env_steps && !observer.stop_requested() {
+            let mix = t.mix_offline.unwrap_or(self.cfg.algo != Algo::Sac);
+            self.online(offline.as_ref().filter(|_| mix), observer)?;
+        }
+        self.checkpoint()?;
+        let eval = match self.last_eval.clone() {
+            Some(e) => e,
+            None => self.eval()?,
+        };
+        let summary = Summary {
+            env: self.cfg.env.clone(),
+            algo: self.cfg.algo.name().into(),
+            seed: t.seed,
+            env_steps: self.progress.env_steps,
+            updates: self.progress.updates,
+            wall_seconds: self.wall(),
+            eval_return_mean: eval.return_mean,
+            eval_return_std: eval.return_std,
+            eval_success_rate: eval.success_rate,
+            readback_bytes_per_env_step: match (self.backend, self.online_env_steps) {
+                (Backend::Cpu, _) | (_, 0) => None,
+                (_, n) => Some(self.readback_bytes as f64 / n as f64),
+            },
+        };
+        let path = self.dir.join("summary.json");
+        let text = serde_json::to_string_pretty(&summary).expect("JSON");
+        wgrl_engine::write_atomic(&path, text.as_bytes()).map_err(|e| LearnError::file(&path, e))?;
+        Ok(summary)
+    }
+
+    fn status_line(&self) -> String {
+        match &self.last_eval {
+            Some(e) => format!("eval return {:.1} success {:.2}", e.return_mean, e.success_rate),
+            None => String::new(),
+        }
+    }
+
+    fn online(&mut self, offline: Option<&Replay>, observer: &mut dyn Observer) -> Result<(), LearnError> {
+        let t = self.cfg.train.clone();
+        let (n, spec) = (t.num_envs, self.spec.clone());
+        let (od, pd, ad) = (spec.obs_dim(), spec.priv_dim(), spec.action_dim());
+        let plain = self.devices.plain.clone();
+        let seed = (t.seed as u32).wrapping_add(self.progress.env_steps as u32);
+        let mut env = wgrl_envs::make(&self.cfg.env, n, seed, self.backend)?;
+        let mut link = Link::new(env.as_mut(), &plain)?;
+        let scale = ActionScale::new(&spec, &plain);
+        let mut replay = match self.replay.take() {
+            Some(r) => r,
+            // Transitions hold whole chunks of actions.
+            None => Replay::new(t.buffer_size.max(n), od, pd, t.chunk * ad, &plain),
+        };
+        let (bs, mb) = (self.agent.batch_size(), self.agent.minibatches());
+        let no_mc_return = Tensor::<1>::zeros([n], &plain);
+        let mut owed_updates = 0.0f64;
+        let mut stats = Vec::new();
+        // Uniform random actions first, unless the agent was pretrained (offline, or resumed).
+        let pretrained = t.offline_updates > 0 || self.progress.updates > 0;
+        let random_phase = if pretrained { 0 } else { t.learning_starts };
+        let start_steps = self.progress.env_steps;
+        let (mut obs, mut priv_obs) = link.observe(env.as_mut())?;
+        let h = t.chunk;
+        let gamma = undiscounted_without_gamma(self.cfg.gamma()?);
+        let mut window = ChunkWindow::new(h, gamma, n, &plain);
+        while self.progress.env_steps < t.env_steps {
+            if observer.stop_requested() {
+                break;
+            }
+            self.norm.update(&obs);
+            // A chunk of h actions is planned every h steps (h = 1: every step).
+            if window.k == 0 {
+                let plan = if self.progress.env_steps < random_phase {
+                    Tensor::<2>::random([n, h * ad], Distribution::Uniform(-1.0, 1.0), &plain)
+                } else {
+                    self.agent.act(self.norm.apply(obs.clone()), false)
+                };
+                window.begin(plan, obs.clone(), priv_obs.clone());
+            }
+            let action = window.action(ad);
+            let step = link.step(env.as_mut(), scale.apply(action))?;
+            self.train_episodes.add(&step);
+            if let Some(done) = window.record(&step, no_mc_return.clone()) {
+                if h > 1 {
+                    self.readback_bytes += 4;
+                }
+                replay.push(&done);
+            }
+            (obs, priv_obs) = (step.obs, step.priv_obs);
+            self.progress.env_steps += n as u64;
+            self.online_env_steps += n as u64;
+            if self.progress.env_steps >= random_phase.min(t.env_steps) && replay.len() >= bs / 2 {
+                owed_updates += t.updates_per_step * n as f64;
+                while owed_updates >= 1.0 {
+                    owed_updates -= 1.0;
+                    let sample = match offline {
+                        Some(off) => {
+                            let half = bs / 2;
+                            Batch::interleave(&off.sample(half * mb), &replay.sample(half * mb), mb)
+                        }
+                        None => replay.sample(bs * mb),
+                    };
+                    stats = self.agent.update(&self.normalized(sample));
+                    self.progress.updates += 1;
+                }
+            }
+            let (s, prev) = (self.progress.env_steps, self.progress.env_steps - n as u64);
+            let crossed = |every: u64| s / every != prev / every || s >= t.env_steps;
+            let eval = if crossed(t.eval_every) { Some(self.eval()?) } else { None };
+            if crossed(t.log_every) || eval.is_some() {
+                self.log("online", &stats, eval.as_ref())?;
+                let line = self.status_line();
+                observer.progress("online", s - start_steps, t.env_steps - start_steps, &line);
+            }
+            if t.checkpoint_every > 0 && crossed(t.checkpoint_every) {
+                self.checkpoint_with(Some(&replay))?;
+            }
+        }
+        self.replay = Some(replay);
+        Ok(())
+    }
+}
+
+/// The run's learner: for action chunks of length h its actions are h env actions wide and its
+/// discount is γ^h (one chunk is one decision).
+fn make_agent(cfg: &RunConfig, spec: &EnvSpec, device: &Device) -> Result<Box<dyn Agent>, LearnError> {
+    let dims = (spec.obs_dim(), spec.priv_dim(), cfg.train.chunk * spec.action_dim());
+    algo::make_dims(cfg.algo, &agent_config(cfg), dims, device)
+}
+
+/// The learner's config of a run: the algorithm's table, with γ^h for action chunks of length h.
+pub fn agent_config(cfg: &RunConfig) -> Value {
+    let h = cfg.train.chunk;
+    let mut algo_cfg = cfg.algo_config.clone();
+    // (CQL and Cal-QL flatten SAC's settings into theirs: `gamma` is at the top for all.)
+    if let Some(g) = algo_cfg.get("gamma").and_then(Value::as_f64).filter(|_| h > 1) {
+        algo_cfg["gamma"] = g.powi(h as i32).into();
+    }
+    algo_cfg
+}
+
+/// The discount of the reward sums and returns-to-go stored with transitions. A learner
+/// without γ (BC) reads neither: they are kept undiscounted rather than given a made-up γ.
+fn undiscounted_without_gamma(gamma: Option<f32>) -> f32 {
+    gamma.unwrap_or(1.0)
+}
+
+/// Puts the policy of the run in `from` (its latest checkpoint) into `agent` and returns that
+/// run's observation normalizer, frozen: fine-tuning keeps the statistics the policy was trained
+/// with (the filtered-BC paper's §3.5 found that recomputing them on its own rollouts hurt).
+fn start_from(
+    cfg: &RunConfig,
+    from: &Path,
+    agent: &mut dyn Agent,
+    devices: &Devices,
+) -> Result<Normalizer, LearnError> {
+    let bad = |why: String| LearnError::Config(format!("train.init_from: {}: {why}", from.display()));
+    let named = |e: LearnError| LearnError::Config(format!("train.init_from: {e}"));
+    let run = read_run_config(from).map_err(named)?;
+    if run.env != cfg.env {
+        return Err(bad(format!("a run on {}, not {}", run.env, cfg.env)));
+    }
+    if !matches!(run.algo, Algo::Bc | Algo::Fbc) {
+        return Err(bad(format!("a {} run; bc and fbc start from bc or fbc runs", run.algo.name())));
+    }
+    if run.train.chunk != cfg.train.chunk {
+        return Err(bad(format!("its train.chunk is {}, this run's {}", run.train.chunk, cfg.train.chunk)));
+    }
+    let ck = checkpoint_dir(from).map_err(named)?;
+    agent.start_from(&run.algo_config, &ck)?;
+    let mut norm = Normalizer::from_state(&Progress::read(&ck).map_err(named)?.normalizer, &devices.plain);
+    norm.frozen = true;
+    Ok(norm)
+}

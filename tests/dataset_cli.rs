@@ -1,0 +1,138 @@
+//! `wgrl dataset` and `wgrl collect` on files: Ctrl-C leaves a valid file, annotate rewrites a
+//! collected dataset's rewards, merge keeps every episode and where it came from.
+
+use serde_json::Value;
+use wgrl_data::read;
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("wgrl-dataset-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+#[test]
+fn ctrl_c_leaves_a_valid_file() {
+    let path = tmp("interrupted.mcap");
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_wgrl"))
+        .args(["collect", "--env", "nav", "--policy", "random", "--episodes", "100000000", "--num-envs", "256"])
+        .args(["--backend", "cpu", "--out", path.to_str().unwrap()])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The `.partial` file appears after the Ctrl-C handler is installed; then let it record a while.
+    let partial = std::path::PathBuf::from(format!("{}.partial", path.display()));
+    let start = std::time::Instant::now();
+    while !partial.exists() && start.elapsed() < std::time::Duration::from_secs(60) {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let status = std::process::Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    assert!(status.success());
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "collect after Ctrl-C: {:?}", out.status);
+    assert!(String::from_utf8_lossy(&out.stdout).starts_with("interrupted: "));
+    let d = read(&path).unwrap();
+    assert!(d.damage.is_none() && !d.episodes.is_empty(), "{:?}, {} episodes", d.damage, d.episodes.len());
+}
+
+#[test]
+fn annotate_rewrites_rewards_of_a_collected_dataset() {
+    let dir = std::env::temp_dir().join(format!("wgrl-annotate-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (raw, dense, added) = (dir.join("raw.mcap"), dir.join("dense.mcap"), dir.join("added.mcap"));
+    let run = |args: &[&str]| {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_wgrl")).args(args).output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    let p = |x: &std::path::Path| x.to_str().unwrap().to_string();
+    run(&["collect", "--env", "drawer", "--episodes", "4", "--num-envs", "2", "--backend", "cpu", "--out", &p(&raw)]);
+    run(&["dataset", "annotate", &p(&raw), "--dense-stage", "--sigma", "0.25", "--out", &p(&dense)]);
+    run(&["dataset", "annotate", &p(&raw), "--dense-stage", "--add", "--out", &p(&added)]);
+    let (raw, dense, added) = (read(&raw).unwrap(), read(&dense).unwrap(), read(&added).unwrap());
+    assert_eq!(dense.episodes.len(), 4);
+    for ((a, b), c) in raw.episodes.iter().zip(&dense.episodes).zip(&added.episodes) {
+        assert_eq!((a.obs.clone(), a.actions.clone()), (b.obs.clone(), b.actions.clone()), "only rewards change");
+        assert!(b.rewards.iter().all(|&r| r > 0.0 && r <= 2.0));
+        let last = *b.rewards.last().unwrap();
+        assert!((last - 2.0).abs() < 1e-5, "the last step reaches the last stage's end: {last}");
+        for ((x, y), z) in a.rewards.iter().zip(&b.rewards).zip(&c.rewards) {
+            assert!((x + y - z).abs() < 1e-5);
+        }
+    }
+}
+
+#[test]
+fn merge_keeps_every_episode_and_where_it_came_from() {
+    let dir = std::env::temp_dir().join(format!("wgrl-merge-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let run = |args: &[&str]| std::process::Command::new(env!("CARGO_BIN_EXE_wgrl")).args(args).output().unwrap();
+    let ok = |args: &[&str]| {
+        let o = run(args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    let p = |x: &std::path::Path| x.to_str().unwrap().to_string();
+    let (expert, random, nav) = (dir.join("expert.mcap"), dir.join("random.mcap"), dir.join("nav.mcap"));
+    let (merged, twice, bad) = (dir.join("merged.mcap"), dir.join("twice.mcap"), dir.join("bad.mcap"));
+    let collect = |policy: &str, n: &str, out: &std::path::Path| {
+        ok(&[
+            "collect",
+            "--env",
+            "drawer",
+            "--policy",
+            policy,
+            "--episodes",
+            n,
+            "--num-envs",
+            "2",
+            "--backend",
+            "cpu",
+            "--out",
+            &p(out),
+        ])
+    };
+    collect("expert", "6", &expert);
+    collect("random", "5", &random);
+    ok(&["dataset", "merge", &p(&expert), &p(&random), "--out", &p(&merged)]);
+    // Both runs used seed 0: the same (env, episode) indices occur in both, in one file.
+    let (a, b, m) = (read(&expert).unwrap(), read(&random).unwrap(), read(&merged).unwrap());
+    assert_eq!(m.episodes.len(), 11);
+    let same = |x: &wgrl_data::Episode, y: &wgrl_data::Episode| {
+        (x.env_index, x.index, &x.obs, &x.priv_obs, &x.actions, &x.rewards, &x.success, x.terminated)
+            == (y.env_index, y.index, &y.obs, &y.priv_obs, &y.actions, &y.rewards, &y.success, y.terminated)
+    };
+    for (x, y) in a.episodes.iter().chain(&b.episodes).zip(&m.episodes) {
+        assert!(same(x, y), "episode (env {}, {}) changed in the merge", x.env_index, x.index);
+    }
+    // The second input's simulation time follows the first's.
+    let end_a = a.episodes.iter().map(|e| e.start_step + e.len() as u64).max().unwrap();
+    assert!(m.episodes[6..].iter().all(|e| e.start_step >= end_a));
+    // Each episode keeps its run: policy per episode, and per source in `info`.
+    let mut policies = Vec::new();
+    wgrl_data::stream(&merged, |run, _| {
+        policies.push(run.policy.clone());
+        Ok(())
+    })
+    .unwrap();
+    assert_eq!(policies, [vec!["expert"; 6], vec!["random"; 5]].concat());
+    let info: Value = serde_json::from_slice(&run(&["dataset", "info", &p(&merged), "--json"]).stdout).unwrap();
+    let sources: Vec<(String, u64)> = info["sources"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| (s["policy"].as_str().unwrap().to_string(), s["episodes"].as_u64().unwrap()))
+        .collect();
+    assert_eq!(sources, [("expert".to_string(), 6), ("random".to_string(), 5)]);
+    // A merged file merges again; equal runs share a channel.
+    ok(&["dataset", "merge", &p(&merged), &p(&expert), "--out", &p(&twice)]);
+    let info: Value = serde_json::from_slice(&run(&["dataset", "info", &p(&twice), "--json"]).stdout).unwrap();
+    assert_eq!(info["episodes"], 17);
+    assert_eq!(info["sources"].as_array().unwrap().len(), 2, "{}", info["sources"]);
+    // Another env's dataset is refused, by name, and no output is left behind.
+    ok(&["collect", "--env", "nav", "--episodes", "2", "--backend", "cpu", "--out", &p(&nav)]);
+    let o = run(&["dataset", "merge", &p(&expert), &p(&nav), "--out", &p(&bad)]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("holds nav") && err.contains("drawer"), "{err}");
+    assert!(!bad.exists() && !dir.join("bad.mcap.partial").exists());
+    let o = run(&["dataset", "merge", &p(&expert), &p(&random), "--out", &p(&expert)]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("also an input"));
+}
