@@ -28,7 +28,7 @@ pub enum Command {
         #[arg(long)]
         out: std::path::PathBuf,
     },
-    /// Rewrites the rewards as the manipulation paper's stage-based dense reward (Eqs. 8-10):
+    /// Rewrites the rewards as [CopRL]'s stage-based dense reward (Eqs. 8-10):
     /// per stage, r = r_p + r_p r_o toward the end-effector pose where the stage ends.
     Annotate {
         path: std::path::PathBuf,
@@ -46,7 +46,7 @@ pub enum Command {
         #[arg(long)]
         out: std::path::PathBuf,
     },
-    /// Hindsight goal relabeling of a `nav` dataset (the navigation paper's): each transition
+    /// Hindsight goal relabeling of a `nav` dataset ([LiReN]'s): each transition
     /// with future states of its trajectory (positives) and other trajectories' displacements
     /// (negatives) as goals, rewards and success recomputed; written as one-step episodes.
     Relabel {

@@ -1,4 +1,4 @@
-//! Hindsight goal relabeling for `nav` datasets, as the navigation paper does it: every
+//! Hindsight goal relabeling for `nav` datasets, as [LiReN] does it: every
 //! transition is relabeled with goals that are future states of its own trajectory (positives,
 //! at an exponentially distributed offset) or displacements taken from other trajectories
 //! (negatives), and its reward and success are recomputed for the new goal.

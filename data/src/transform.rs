@@ -92,7 +92,7 @@ pub fn returns_to_go(episode: &Episode, gamma: f32) -> Vec<f32> {
     out
 }
 
-/// The filtered-BC paper's success filter: the episodes that end in success (y = 1).
+/// [FBC]'s success filter: the episodes that end in success (y = 1).
 pub fn successful(episodes: &[Episode]) -> Vec<Episode> {
     episodes.iter().filter(|e| e.succeeded()).cloned().collect()
 }

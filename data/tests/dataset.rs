@@ -9,6 +9,20 @@ use wgrl_data::cdr::STEP_MSG;
 use wgrl_data::{collect, read, summary, ActionSource, Recorder, RunInfo, StepEncoding, EPISODE_SCHEMA, STEP_SCHEMA};
 use wgrl_engine::{Backend, Policy};
 
+/// Whether `python3` imports `module`; without it, a skip line, or under `WGRL_REQUIRE_PYTHON=1`
+/// (as `.ci/run` sets) a failure: the outside readers' checks must not skip there.
+fn python_has(module: &str, check: &str) -> bool {
+    let ok = std::process::Command::new("python3")
+        .args(["-c", &format!("import {module}")])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !ok {
+        assert!(std::env::var("WGRL_REQUIRE_PYTHON").as_deref() != Ok("1"), "{check}: WGRL_REQUIRE_PYTHON=1 but python3 cannot import {module}");
+        eprintln!("SKIP {check}: python3 cannot import {module}");
+    }
+    ok
+}
+
 fn tmp(name: &str) -> std::path::PathBuf {
     let dir = std::env::temp_dir().join(format!("wgrl-dataset-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -406,18 +420,15 @@ fn npz_export_holds_the_episodes() {
     let lengths: Vec<i64> = lengths.chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().unwrap())).collect();
     assert_eq!(lengths, d.episodes.iter().map(|e| e.len() as i64).collect::<Vec<_>>());
 
-    // NumPy itself reads it, where Python has NumPy (not required on CI).
+    // NumPy itself reads it (CI installs it and sets WGRL_REQUIRE_PYTHON=1).
     let check = format!(
         "import numpy as np; z = np.load('{}'); L = z['episode_lengths']; \
          assert z['observations'].shape == (L.sum() + len(L), 22); assert z['actions'].dtype == np.float32",
         out.display()
     );
-    match std::process::Command::new("python3").args(["-c", "import numpy"]).status() {
-        Ok(s) if s.success() => {
-            let s = std::process::Command::new("python3").args(["-c", &check]).status().unwrap();
-            assert!(s.success(), "numpy could not read the export");
-        }
-        _ => eprintln!("SKIP numpy check of the npz export: python3 with numpy not found"),
+    if python_has("numpy", "the numpy check of the npz export") {
+        let s = std::process::Command::new("python3").args(["-c", &check]).status().unwrap();
+        assert!(s.success(), "numpy could not read the export");
     }
 }
 
@@ -649,12 +660,9 @@ fn cdr_steps_read_back_the_same_episodes_as_json() {
         path.to_str().unwrap(),
         json.steps()
     );
-    match std::process::Command::new("python3").args(["-c", "import mcap_ros2.decoder"]).status() {
-        Ok(s) if s.success() => {
-            let s = std::process::Command::new("python3").args(["-c", &check]).status().unwrap();
-            assert!(s.success(), "the official MCAP ROS 2 decoder failed on the CDR steps");
-        }
-        _ => eprintln!("SKIP the official ROS 2 decoder check: python3 with mcap-ros2-support not found"),
+    if python_has("mcap_ros2.decoder", "the official ROS 2 decoder check (pip install mcap-ros2-support)") {
+        let s = std::process::Command::new("python3").args(["-c", &check]).status().unwrap();
+        assert!(s.success(), "the official MCAP ROS 2 decoder failed on the CDR steps");
     }
     // Merged and filtered files keep their encoding; a torn CDR file is reported and keeps only
     // whole episodes (of its whole chunks: this small file has one, so none).
@@ -729,12 +737,15 @@ fn minari_export_holds_the_episodes_bit_for_bit() {
     assert_eq!((meta["total_episodes"].as_u64(), meta["total_steps"].as_u64()), (Some(12), Some(d.steps() as u64)));
     assert_eq!(meta["dataset_id"], "wgrl/nav/test-v0");
     // Minari itself (`pip install minari h5py`) opens the directory and hands back every
-    // episode; with h5py alone, libhdf5 reads the groups. Neither is required on CI.
+    // episode; with h5py alone, libhdf5 reads the groups. CI installs both.
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/read_minari.py");
-    let out = match std::process::Command::new("python3").args(["-c", "import h5py"]).status() {
-        Ok(s) if s.success() => std::process::Command::new("python3").arg(script).arg(&data).output().unwrap(),
-        _ => return eprintln!("SKIP reading the Minari export back: python3 with h5py not found"),
-    };
+    if !python_has("h5py", "reading the Minari export back") {
+        return;
+    }
+    if std::env::var("WGRL_REQUIRE_PYTHON").as_deref() == Ok("1") {
+        assert!(python_has("minari", "Minari's own reader"), "minari is required");
+    }
+    let out = std::process::Command::new("python3").arg(script).arg(&data).output().unwrap();
     assert!(out.status.success(), "the Minari export did not read back: {}", String::from_utf8_lossy(&out.stderr));
     let v: Value = serde_json::from_slice(&out.stdout).unwrap();
     eprintln!("Minari export read back with {}", v["reader"]);

@@ -113,8 +113,8 @@ impl Primitive {
     }
 }
 
-/// Which camera to look through: the env's fixed third-person view, or one on the gripper (the
-/// manipulation paper's wrist camera; arm envs only).
+/// Which camera to look through: the env's fixed third-person view, or one on the gripper
+/// ([CopRL]'s wrist camera; arm envs only).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum View {
     Third,

@@ -243,7 +243,7 @@ pub fn nearest_half(a: f32, near: f32) -> f32 {
     a - h * wgrl_engine::math::floor((a - near) / h + 0.5)
 }
 
-/// The manipulation paper's dense reward toward a sub-goal pose (its Eqs. 8–10):
+/// [CopRL]'s dense reward toward a sub-goal pose (its Eqs. 8–10):
 /// r_p + r_p·r_o with r_p = exp(−d_p/σ_pos), r_o = exp(−d_θ/σ_rot), d_p the distance between the
 /// positions and d_θ = ‖log(R* Rᵀ)‖ the angle between the orientations.
 #[inline(always)]
@@ -326,7 +326,7 @@ pub fn wrist_camera(arm: &Arm) -> wgrl_engine::Camera {
     wgrl_engine::Camera { eye, target, up: y, fov_y: 75f32.to_radians() }
 }
 
-/// The manipulation paper's stage-based dense reward (its Eqs. 8–10), for one episode: the
+/// [CopRL]'s stage-based dense reward (its Eqs. 8–10), for one episode: the
 /// episode is split into runs of equal stage index (the privileged observation `stage`); each
 /// run's sub-goal is the end-effector pose where the run ends (the observation after its last
 /// step); the reward of step t is r = r_p + r_p·r_o with r_p = exp(−d_p/σ), r_o = exp(−d_θ/σ),

@@ -1,4 +1,4 @@
-//! `belt`: loop a deformable belt over a second pulley (the manipulation paper's "install the
+//! `belt`: loop a deformable belt over a second pulley ([CopRL]'s "install the
 //! belt" task). The belt is a closed chain of particles solved by position-based dynamics; it
 //! starts looped loosely around pulley A and must be pinched, stretched, carried over pulley
 //! B's cap and let go beyond it, so that it contracts around both pulleys under tension.

@@ -1,4 +1,4 @@
-//! `drawer`: grasp a drawer's handle and pull the drawer open (the manipulation paper's third
+//! `drawer`: grasp a drawer's handle and pull the drawer open ([CopRL]'s third
 //! task). The drawer slides on rails along its axis; pulling must follow that axis: a lateral
 //! offset of the hand from the handle's line, or a yaw misalignment, presses the drawer against
 //! its rails, and when rail friction beats the pull the drawer binds (it stops until the

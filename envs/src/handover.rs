@@ -1,4 +1,4 @@
-//! `handover`: two arms pass a bar from one to the other (the manipulation paper's bimanual
+//! `handover`: two arms pass a bar from one to the other ([CopRL]'s bimanual
 //! task, on its 30 Hz Piper arms). Arm A (on the −y side) grasps the bar from the table and
 //! brings it to the handover zone; arm B (on the +y side) grasps its other end; A releases; B
 //! places the bar in a target zone on its side. A drop (the bar let go above the table) ends

@@ -1,5 +1,5 @@
 //! `insert-top` and `insert-side`: grasp a cube from the table and insert it into the square hole
-//! of a container (the manipulation paper's first two tasks). The two differ only in the
+//! of a container ([CopRL]'s first two tasks). The two differ only in the
 //! container's tilt: upright for `insert-top` (the gripper needs position and yaw), tilted by
 //! 30°–60° about a horizontal axis for `insert-side` (the gripper must also pitch to the hole's
 //! axis and move in along it).

@@ -1,4 +1,4 @@
-//! `nav`: differential-drive goal navigation in the spirit of LiReN (the navigation paper).
+//! `nav`: differential-drive goal navigation in the spirit of LiReN ([LiReN]).
 //!
 //! A unicycle robot (disc of radius 0.2 m) in a 10 m x 10 m walled arena with 3-8 randomized
 //! obstacles (circles and rotated boxes) and two keepout zones, driving to a goal pose.

@@ -26,7 +26,7 @@
 //!   commanded to move, and a termination penalty; weights in [`Params`]. Terminated when the
 //!   base tips over (its up axis below 60° from vertical) or drops below `min_height`;
 //!   truncated at 20 s (1000 steps).
-//! - `quadruped-nav` (the quadruped paper's setting): actions (3) are the velocity command
+//! - `quadruped-nav` ([QuadVLA]'s setting): actions (3) are the velocity command
 //!   (vx, vy, ωz) in [-1, 1] (scaled to the command bounds) fed to [`Quadruped::gait`]; the goal
 //!   is a point 1-2.5 m away. obs (14): base velocities, projected gravity, the goal in the base
 //!   frame, last action. Reward as that paper: +10 at success, -0.01 per step, -0.01 per unit of

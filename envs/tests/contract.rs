@@ -1,4 +1,4 @@
-//! The batched env contract of DESIGN.md, checked for every env on both backends:
+//! The batched env contract of docs/design.md, checked for every env on both backends:
 //! CPU-vs-GPU one-step parity, same-step autoreset conformance, determinism, bad input.
 
 use wgrl_engine::rng::Draws;

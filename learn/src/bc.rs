@@ -1,9 +1,9 @@
 //! Behaviour cloning: a deterministic tanh policy regressed on dataset actions,
 //! `mean (π(s) − a)²` (CORL's `any_percent_bc.py`). Filtered BC (`fbc`) is the same learner on
-//! the episodes a filter keeps: the successful ones (the filtered-BC paper) or the top fraction
+//! the episodes a filter keeps: the successful ones ([FBC]) or the top fraction
 //! by discounted return (%BC); the training loop applies `train.dataset_filter`. Started from a
 //! trained run (`train.init_from`), it fine-tunes that policy, with LoRA adapters when
-//! `lora_rank` > 0 (the filtered-BC paper's §3.6). rl-algorithms.md §7.
+//! `lora_rank` > 0 ([FBC]'s §3.6). [%BC], [FBC].
 
 use std::path::Path;
 
@@ -27,7 +27,7 @@ pub struct BcConfig {
     /// Rank r of LoRA adapters on every layer of the policy, whose own weights are then frozen;
     /// 0: no adapters, every weight trains.
     pub lora_rank: usize,
-    /// LoRA's α: adapters add (α / r)·A·B (the filtered-BC paper: r = 8, α / r = 2).
+    /// LoRA's α: adapters add (α / r)·A·B ([FBC]: r = 8, α / r = 2).
     pub lora_alpha: f64,
 }
 

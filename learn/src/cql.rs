@@ -1,6 +1,6 @@
 //! CQL (Kumar et al. 2020), CQL(H) with importance sampling, on the SAC networks; and Cal-QL
 //! (Nakamoto et al. 2023): the same with the policy-action Q values inside the logsumexp bounded
-//! below by the data's Monte-Carlo return-to-go. rl-algorithms.md §3, §4.
+//! below by the data's Monte-Carlo return-to-go. [CQL], [Cal-QL].
 //!
 //! Per critic j: `α_cql·mean_B(logsumexp_k[Q_j(s,a_k) − log p(a_k)] − Q_j(s,a_data))` over
 //! `n_actions` uniform actions, actions of π(·|s) and of π(·|s′) (all evaluated at s, as the

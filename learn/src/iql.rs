@@ -1,7 +1,7 @@
 //! IQL (Kostrikov et al. 2021): an expectile value function on the target critics' min at data
 //! actions, Q regressed on r + γ·m·V(s′), and an advantage-weighted (AWR) actor with the
 //! exponentiated advantage clipped at 100. Q is never evaluated at policy actions.
-//! Update order as the official `learner.py`: V, actor, Q, Polyak. rl-algorithms.md §5.
+//! Update order as the official `learner.py`: V, actor, Q, Polyak. [IQL].
 
 use std::path::Path;
 

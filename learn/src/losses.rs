@@ -1,4 +1,4 @@
-//! Loss pieces shared by the algorithms, each written once (rl-algorithms.md §1–§8).
+//! Loss pieces shared by the algorithms, each written once (docs/references.md).
 
 use burn::tensor::Tensor;
 

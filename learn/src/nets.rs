@@ -311,7 +311,7 @@ impl DeterministicActor {
         self.net.polyak(&online.net, tau);
     }
 
-    /// The same policy with LoRA adapters (Hu et al. 2021; the filtered-BC paper's §3.6) on
+    /// The same policy with LoRA adapters (Hu et al. 2021; [FBC]'s §3.6) on
     /// every layer's weight: `W + (alpha / rank)·A·B`, `A` `[in, rank]` ~ U(±1/√in) (PEFT's
     /// default), `B` `[rank, out]` = 0, so it starts out computing exactly what it computed
     /// before. Every base weight and bias is frozen: an optimizer moves only `A` and `B`.

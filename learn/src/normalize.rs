@@ -1,4 +1,4 @@
-//! Observation normalization with statistics that can be frozen: the filtered-BC paper found that
+//! Observation normalization with statistics that can be frozen: [FBC] found that
 //! recomputing them on self-generated data hurts, so fine-tuning keeps the original ones.
 
 use burn::tensor::{Device, Tensor, TensorData};

@@ -1,7 +1,7 @@
 //! RLPD (Ball et al. 2023): SAC with 10 LayerNorm critics, the target a min over a random pair of
 //! them, the actor on the ensemble mean, UTD 20, H̄ = −d/2, and symmetric sampling: every update
 //! slice is half offline data, half online (the training loop interleaves the two buffers with
-//! [`crate::replay::Batch::interleave`]). rl-algorithms.md §2 (`ikostrikov/rlpd`).
+//! [`crate::replay::Batch::interleave`]). [RLPD] (`ikostrikov/rlpd`).
 
 use crate::sac::SacConfig;
 

@@ -1,7 +1,7 @@
 //! SAC (Haarnoja et al. 2018) with a critic ensemble, and the options RLPD and the manipulation
 //! paper add: a random subset of target critics (REDQ), LayerNorm critics, UTD > 1, mean-Q actor,
 //! and the paper's actor loss (its Eq. 7: Q normalized by 1/avg|Q|, entropy, BC on data actions).
-//! rl-algorithms.md §1, §2.
+//! [SAC], [RLPD].
 
 use std::path::Path;
 
@@ -15,7 +15,7 @@ use crate::losses::ensemble_mse;
 use crate::nets::{ActionSample, Critic, GaussianActor};
 use crate::replay::Batch;
 
-/// Every field has a default (SB3 / jaxrl, rl-algorithms.md §1); unknown keys are errors
+/// Every field has a default (SB3 / jaxrl, [SAC]); unknown keys are errors
 /// (checked by [`crate::algo`] against these fields, so that CQL can flatten this struct into
 /// its own).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -43,9 +43,9 @@ pub struct SacConfig {
     pub backup_entropy: bool,
     /// Critic updates per actor update, each on its own minibatch (RLPD's UTD ratio).
     pub utd: usize,
-    /// Scale the actor's Q term by 1/avg|Q| (the manipulation paper's λ, after TD3+BC).
+    /// Scale the actor's Q term by 1/avg|Q| ([CopRL]'s λ, after TD3+BC).
     pub actor_q_normalize: bool,
-    /// Weight η of ‖a* − a_data‖₂ in the actor loss (the manipulation paper's Eq. 7); 0 is off.
+    /// Weight η of ‖a* − a_data‖₂ in the actor loss ([CopRL]'s Eq. 7); 0 is off.
     pub actor_bc_weight: f64,
     /// The critic sees the privileged observation next to the policy observation.
     pub privileged_critic: bool,

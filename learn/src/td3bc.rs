@@ -1,7 +1,7 @@
 //! TD3+BC (Fujimoto & Gu 2021): TD3's clipped double-Q critic with target policy smoothing, and
 //! every `policy_freq` critic steps an actor step on `−λ·mean Q₁(s, π(s)) + mean (π(s) − a)²`
-//! with λ = α / mean|Q₁| (detached; the manipulation paper's normalized actor loss comes from
-//! here). Targets move only on actor steps. rl-algorithms.md §6.
+//! with λ = α / mean|Q₁| (detached; [CopRL]'s normalized actor loss comes from
+//! here). Targets move only on actor steps. [TD3+BC].
 
 use std::path::Path;
 

@@ -13,7 +13,7 @@ fn run_dir(name: &str) -> std::path::PathBuf {
     d
 }
 
-/// A uniform random policy on pendulum scores about −1200 (rl-algorithms.md §11.1).
+/// A uniform random policy on pendulum scores about −1200 ([SAC]'s pendulum anchors).
 const RANDOM_RETURN: f64 = -1200.0;
 
 /// burn's CPU device draws from one process-wide generator that each run seeds: runs in
@@ -274,7 +274,7 @@ fn online_chunks_are_stored_per_window_and_dropped_across_episode_ends() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// The filtered-BC paper's loop: a BC policy runs, its successful episodes are kept, and the
+/// [FBC]'s loop: a BC policy runs, its successful episodes are kept, and the
 /// policy is fine-tuned on them with LoRA adapters under the original normalization statistics.
 #[test]
 fn filtered_bc_fine_tunes_a_trained_policy_with_lora() {

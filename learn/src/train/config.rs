@@ -59,7 +59,7 @@ pub struct LoopConfig {
     /// Fine-tune the policy of this `wgrl train` run directory (bc or fbc runs, for bc and fbc):
     /// its latest checkpoint, and its observation-normalization statistics, kept frozen.
     pub init_from: Option<PathBuf>,
-    /// Action chunk length h (Q-chunking, the manipulation paper's Eq. 12): the actor emits h
+    /// Action chunk length h (Q-chunking, [CopRL]'s Eq. 12): the actor emits h
     /// actions executed open-loop, the critic scores the whole chunk, targets are
     /// Σ_{k<h} γ^k r_{t+k} + γ^h Q̄(s_{t+h}, ·), and chunks crossing an episode end are dropped
     /// (offline data, online collection, evaluation); 1 is off.

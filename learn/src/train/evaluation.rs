@@ -146,7 +146,7 @@ impl CheckpointPolicy {
 
     /// Actions in env units, `[n, action_dim]` row-major, for observations `[n, obs_dim]`. A
     /// chunked policy re-plans every step and executes its chunk's first action (receding
-    /// horizon, as the quadruped paper runs its chunked policy).
+    /// horizon, as [QuadVLA] runs its chunked policy).
     pub fn act(&self, obs: &[f32], n: usize) -> Vec<f32> {
         let o = Tensor::<2>::from_data(TensorData::new(obs.to_vec(), [n, obs.len() / n.max(1)]), &self.devices.plain);
         let plan = self.agent.act(self.norm.apply(o), true);

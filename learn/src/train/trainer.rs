@@ -313,7 +313,7 @@ impl Trainer {
                 }
             }
         }
-        // Fine-tuning keeps the statistics the offline data gave (the filtered-BC paper's finding).
+        // Fine-tuning keeps the statistics the offline data gave ([FBC]'s finding).
         if offline.is_some() {
             self.norm.frozen = true;
         }
@@ -464,7 +464,7 @@ fn undiscounted_without_gamma(gamma: Option<f32>) -> f32 {
 
 /// Puts the policy of the run in `from` (its latest checkpoint) into `agent` and returns that
 /// run's observation normalizer, frozen: fine-tuning keeps the statistics the policy was trained
-/// with (the filtered-BC paper's §3.5 found that recomputing them on its own rollouts hurt).
+/// with ([FBC]'s §3.5 found that recomputing them on its own rollouts hurt).
 fn start_from(
     cfg: &RunConfig,
     from: &Path,
