@@ -223,5 +223,5 @@ pub(crate) fn record_step(
         }
     }
     stats.episodes += done.len();
-    recorder.send(Batch { source: None, episodes: done, recycle: true })
+    recorder.send(WriteBatch { source: None, episodes: done, recycle: true })
 }

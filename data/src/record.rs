@@ -107,7 +107,7 @@ impl StepRecord {
 /// do not hold up the simulation. The file is written as `<path>.partial` and renamed to `path`
 /// when finished; a run that dies leaves the `.partial` file, readable up to the damage.
 pub struct Recorder {
-    tx: Option<mpsc::SyncSender<Batch>>,
+    tx: Option<mpsc::SyncSender<WriteBatch>>,
     /// Written episodes of [`collect`]'s batches, handed back so that it refills their buffers
     /// instead of allocating (and page-faulting in) fresh ones for every episode. Unbounded, as
     /// the collector takes one back for each episode it hands over.
@@ -135,7 +135,7 @@ impl Recorder {
         // A short queue: if the writer falls behind, the simulation waits rather than memory grows.
         // A batch is one step's finished episodes, which can be every env's (1024 belt episodes
         // are 120 MB): at 256 batches, pendulum ran 13 s ahead of its writer.
-        let (tx, rx) = mpsc::sync_channel::<Batch>(4);
+        let (tx, rx) = mpsc::sync_channel::<WriteBatch>(4);
         let (spare_tx, spares) = mpsc::channel::<Episode>();
         let final_path = path.to_path_buf();
         let thread = std::thread::Builder::new()
@@ -152,17 +152,17 @@ impl Recorder {
 
     /// Queues complete episodes of the recorder's run for writing.
     pub fn write(&mut self, episodes: Vec<Episode>) -> Result<(), DatasetError> {
-        self.send(Batch { source: None, episodes, recycle: false })
+        self.send(WriteBatch { source: None, episodes, recycle: false })
     }
 
     /// Queues complete episodes of another run of the same env (a merged dataset): they go to a
     /// step channel of their own whose metadata is `source`, so each episode keeps its policy,
     /// noise and seed.
     pub fn write_from(&mut self, source: &RunInfo, episodes: Vec<Episode>) -> Result<(), DatasetError> {
-        self.send(Batch { source: Some(source.clone()), episodes, recycle: false })
+        self.send(WriteBatch { source: Some(source.clone()), episodes, recycle: false })
     }
 
-    pub(crate) fn send(&mut self, batch: Batch) -> Result<(), DatasetError> {
+    pub(crate) fn send(&mut self, batch: WriteBatch) -> Result<(), DatasetError> {
         if batch.episodes.is_empty() {
             return Ok(());
         }
@@ -201,7 +201,7 @@ impl Drop for Recorder {
 }
 
 /// Episodes for the writer thread.
-pub(crate) struct Batch {
+pub(crate) struct WriteBatch {
     /// The run they come from (`None`: the recorder's own).
     pub(crate) source: Option<RunInfo>,
     pub(crate) episodes: Vec<Episode>,
@@ -212,7 +212,7 @@ pub(crate) struct Batch {
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn write_all(
     mut w: McapWriter,
-    rx: mpsc::Receiver<Batch>,
+    rx: mpsc::Receiver<WriteBatch>,
     spares: mpsc::Sender<Episode>,
     info: RunInfo,
     step: u16,
@@ -238,7 +238,7 @@ pub(crate) fn write_all(
         *sequence = this.wrapping_add(1);
         w.write_message(channel, this, time, buf).map_err(io_err)
     };
-    for Batch { source, episodes: batch, recycle } in rx {
+    for WriteBatch { source, episodes: batch, recycle } in rx {
         let k = match source {
             None => 0,
             // Every step channel of a file has the file's encoding.

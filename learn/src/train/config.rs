@@ -1,20 +1,12 @@
 //! A run's settings: the loop's (`[train]`), the learner's (`[<algo>]`), and the run as
 //! `config.json` records it.
 
-use super::*;
-use crate::agent::{flush_denormals, Agent, LearnError};
+use crate::agent::LearnError;
 use crate::algo::{self, Algo};
-use crate::link::Link;
-use crate::normalize::{Normalizer, NormalizerState};
-use crate::replay::{Batch, Replay};
-use burn::tensor::{Device, Distribution, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
-use serde_json::{json, Value};
-use std::io::Write;
-use std::path::{Path, PathBuf};
-use std::time::Instant;
-use wgrl_data as dataset;
-use wgrl_engine::{Backend, EnvSpec};
+use serde_json::Value;
+use std::path::PathBuf;
+use wgrl_engine::Backend;
 
 /// The loop's settings (`[train]` in a config file). Every field has a default; unknown keys are
 /// errors ([`algo::overlay`]).

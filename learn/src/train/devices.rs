@@ -1,20 +1,9 @@
 //! The learner's devices: burn's CPU backend (flex) beside the CPU simulation, burn's wgpu
 //! backend on the engine's own device beside the GPU simulation.
 
-use super::*;
-use crate::agent::{flush_denormals, Agent, LearnError};
-use crate::algo::{self, Algo};
-use crate::link::Link;
-use crate::normalize::{Normalizer, NormalizerState};
-use crate::replay::{Batch, Replay};
-use burn::tensor::{Device, Distribution, Tensor, TensorData};
-use serde::{Deserialize, Serialize};
-use serde_json::{json, Value};
-use std::io::Write;
-use std::path::{Path, PathBuf};
-use std::time::Instant;
-use wgrl_data as dataset;
-use wgrl_engine::{Backend, EnvSpec};
+use crate::agent::{flush_denormals, LearnError};
+use burn::tensor::Device;
+use wgrl_engine::Backend;
 
 /// The learner's devices: the autodiff one for training, the plain one for everything else.
 #[derive(Clone, Debug)]

@@ -1,19 +1,15 @@
 //! Deterministic evaluation on envs seeded apart from training, and a run's trained policy
 //! acting on host observations ([`CheckpointPolicy`]).
 
-use super::*;
-use crate::agent::{flush_denormals, Agent, LearnError};
-use crate::algo::{self, Algo};
+use super::devices::Devices;
+use super::run_dir::{checkpoint_dir, read_run_config, Progress};
+use super::trainer::make_agent;
+use crate::agent::{Agent, LearnError};
 use crate::link::Link;
-use crate::normalize::{Normalizer, NormalizerState};
-use crate::replay::{Batch, Replay};
-use burn::tensor::{Device, Distribution, Tensor, TensorData};
-use serde::{Deserialize, Serialize};
-use serde_json::{json, Value};
-use std::io::Write;
-use std::path::{Path, PathBuf};
-use std::time::Instant;
-use wgrl_data as dataset;
+use crate::normalize::Normalizer;
+use burn::tensor::{Device, Tensor, TensorData};
+use serde::Serialize;
+use std::path::Path;
 use wgrl_engine::{Backend, EnvSpec};
 
 /// Mean, spread and success of deterministic evaluation episodes.
@@ -29,13 +25,13 @@ pub struct EvalResult {
 }
 
 /// Maps policy actions in `[-1, 1]` to the env's bounds, on the device.
-struct ActionScale {
-    low: Tensor<2>,
-    range: Tensor<2>,
+pub(crate) struct ActionScale {
+    pub(crate) low: Tensor<2>,
+    pub(crate) range: Tensor<2>,
 }
 
 impl ActionScale {
-    fn new(spec: &EnvSpec, device: &Device) -> Self {
+    pub(crate) fn new(spec: &EnvSpec, device: &Device) -> Self {
         let row = |f: &dyn Fn(&wgrl_engine::ActionBound) -> f32| {
             let v: Vec<f32> = spec.actions.iter().map(f).collect();
             Tensor::<2>::from_data(TensorData::new(v, [1, spec.action_dim()]), device)
@@ -43,7 +39,7 @@ impl ActionScale {
         Self { low: row(&|b| b.low), range: row(&|b| b.high - b.low) }
     }
 
-    fn apply(&self, a: Tensor<2>) -> Tensor<2> {
+    pub(crate) fn apply(&self, a: Tensor<2>) -> Tensor<2> {
         (a.clamp(-1.0, 1.0) + 1.0) * 0.5 * self.range.clone() + self.low.clone()
     }
 }

@@ -1,20 +1,11 @@
 //! The run directory: `config.json` (resolved), `metrics.jsonl`, `checkpoint/` (swapped in
 //! whole), `summary.json`.
 
-use super::*;
-use crate::agent::{flush_denormals, Agent, LearnError};
-use crate::algo::{self, Algo};
-use crate::link::Link;
-use crate::normalize::{Normalizer, NormalizerState};
-use crate::replay::{Batch, Replay};
-use burn::tensor::{Device, Distribution, Tensor, TensorData};
+use super::config::RunConfig;
+use crate::agent::LearnError;
+use crate::normalize::NormalizerState;
 use serde::{Deserialize, Serialize};
-use serde_json::{json, Value};
-use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::time::Instant;
-use wgrl_data as dataset;
-use wgrl_engine::{Backend, EnvSpec};
 
 /// What `summary.json` holds.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -35,17 +26,17 @@ pub struct Summary {
 
 /// Where a run stands, as its checkpoint records it.
 #[derive(Clone, Debug, Serialize, Deserialize)]
-struct Progress {
-    env_steps: u64,
-    updates: u64,
-    offline_updates_done: u64,
-    wall_seconds: f64,
-    normalizer: NormalizerState,
+pub(crate) struct Progress {
+    pub(crate) env_steps: u64,
+    pub(crate) updates: u64,
+    pub(crate) offline_updates_done: u64,
+    pub(crate) wall_seconds: f64,
+    pub(crate) normalizer: NormalizerState,
 }
 
 impl Progress {
     /// What checkpoint directory `ck` records.
-    fn read(ck: &Path) -> Result<Self, LearnError> {
+    pub(crate) fn read(ck: &Path) -> Result<Self, LearnError> {
         let path = ck.join("progress.json");
         let text = std::fs::read_to_string(&path).map_err(|e| LearnError::file(&path, e))?;
         serde_json::from_str(&text).map_err(|e| LearnError::file(&path, e))

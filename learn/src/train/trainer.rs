@@ -1,15 +1,17 @@
 //! The training loops: offline updates, then online collection with updates (UTD), evaluation,
 //! logging and checkpoints; fine-tuning starts from another run's policy.
 
-use super::config::DatasetFilter;
-use super::*;
-use crate::agent::{flush_denormals, Agent, LearnError};
+use super::config::{DatasetFilter, RunConfig};
+use super::devices::Devices;
+use super::evaluation::{evaluate, ActionScale, EvalResult};
+use super::run_dir::{checkpoint_dir, install_checkpoint, read_run_config, Progress, Summary};
+use super::transitions::{episodes_to_batch, episodes_to_chunks, ChunkWindow};
+use crate::agent::{Agent, LearnError};
 use crate::algo::{self, Algo};
 use crate::link::Link;
-use crate::normalize::{Normalizer, NormalizerState};
+use crate::normalize::Normalizer;
 use crate::replay::{Batch, Replay};
-use burn::tensor::{Device, Distribution, Tensor, TensorData};
-use serde::{Deserialize, Serialize};
+use burn::tensor::{Device, Distribution, Tensor};
 use serde_json::{json, Value};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -440,7 +442,7 @@ impl Trainer {
 
 /// The run's learner: for action chunks of length h its actions are h env actions wide and its
 /// discount is γ^h (one chunk is one decision).
-fn make_agent(cfg: &RunConfig, spec: &EnvSpec, device: &Device) -> Result<Box<dyn Agent>, LearnError> {
+pub(crate) fn make_agent(cfg: &RunConfig, spec: &EnvSpec, device: &Device) -> Result<Box<dyn Agent>, LearnError> {
     let dims = (spec.obs_dim(), spec.priv_dim(), cfg.train.chunk * spec.action_dim());
     algo::make_dims(cfg.algo, &agent_config(cfg), dims, device)
 }

@@ -1,23 +1,13 @@
 //! Episodes to transitions: one-step transitions and Q-chunking's windows, from datasets
 //! (host episodes) and from online collection (device steps).
 
-use super::*;
-use crate::agent::{flush_denormals, Agent, LearnError};
-use crate::algo::{self, Algo};
-use crate::link::Link;
-use crate::normalize::{Normalizer, NormalizerState};
-use crate::replay::{Batch, Replay};
-use burn::tensor::{Device, Distribution, Tensor, TensorData};
-use serde::{Deserialize, Serialize};
-use serde_json::{json, Value};
-use std::io::Write;
-use std::path::{Path, PathBuf};
-use std::time::Instant;
+use crate::replay::Batch;
+use burn::tensor::{Device, Tensor};
 use wgrl_data as dataset;
-use wgrl_engine::{Backend, EnvSpec};
+use wgrl_engine::EnvSpec;
 
 /// Env-unit actions back to `[-1, 1]` (dataset actions).
-fn unscale_actions(spec: &EnvSpec, a: &mut [f32]) {
+pub(crate) fn unscale_actions(spec: &EnvSpec, a: &mut [f32]) {
     let d = spec.action_dim();
     for row in a.chunks_mut(d) {
         for (x, b) in row.iter_mut().zip(spec.actions) {
@@ -98,25 +88,25 @@ pub fn episodes_to_batch(spec: &EnvSpec, episodes: &[dataset::Episode], gamma: f
 /// chunk's end its transition (the observation it started from, the chunk, Σ_{k<h} γ^k r, the
 /// observation after it, the last step's mask) is kept for the envs whose episode did not end
 /// before the chunk's last step (the others' chunks crossed an episode end and are dropped).
-struct ChunkWindow {
-    h: usize,
-    gamma: f32,
+pub(crate) struct ChunkWindow {
+    pub(crate) h: usize,
+    pub(crate) gamma: f32,
     /// Steps of the current chunk taken so far.
-    k: usize,
-    plan: Option<Tensor<2>>,
-    start: Option<(Tensor<2>, Tensor<2>)>,
-    ret: Tensor<1>,
+    pub(crate) k: usize,
+    pub(crate) plan: Option<Tensor<2>>,
+    pub(crate) start: Option<(Tensor<2>, Tensor<2>)>,
+    pub(crate) ret: Tensor<1>,
     /// 1 while the env's episode has not ended inside the chunk.
-    alive: Tensor<1>,
+    pub(crate) alive: Tensor<1>,
 }
 
 impl ChunkWindow {
-    fn new(h: usize, gamma: f32, n: usize, device: &Device) -> Self {
+    pub(crate) fn new(h: usize, gamma: f32, n: usize, device: &Device) -> Self {
         let zeros = Tensor::<1>::zeros([n], device);
         Self { h, gamma, k: 0, plan: None, start: None, ret: zeros.clone(), alive: zeros + 1.0 }
     }
 
-    fn begin(&mut self, plan: Tensor<2>, obs: Tensor<2>, priv_obs: Tensor<2>) {
+    pub(crate) fn begin(&mut self, plan: Tensor<2>, obs: Tensor<2>, priv_obs: Tensor<2>) {
         self.plan = Some(plan);
         self.start = Some((obs, priv_obs));
         // Without chunks every step is its own transition: nothing to accumulate.
@@ -127,13 +117,13 @@ impl ChunkWindow {
     }
 
     /// The current step's actions (stored units, `[n, ad]`).
-    fn action(&self, ad: usize) -> Tensor<2> {
+    pub(crate) fn action(&self, ad: usize) -> Tensor<2> {
         self.plan.as_ref().expect("a planned chunk").clone().narrow(1, self.k * ad, ad)
     }
 
     /// Accounts for `step`; at the chunk's end, the transitions to store (`None` before it, or
     /// when every env's chunk crossed an episode end).
-    fn record(&mut self, step: &crate::link::Step, mc_return: Tensor<1>) -> Option<Batch> {
+    pub(crate) fn record(&mut self, step: &crate::link::Step, mc_return: Tensor<1>) -> Option<Batch> {
         let (obs, priv_obs) = self.start.clone().expect("a started chunk");
         let plan = self.plan.clone().expect("a planned chunk");
         if self.h == 1 {
