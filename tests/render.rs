@@ -256,7 +256,7 @@ fn collected_datasets_carry_camera_frames_beside_the_steps() {
             .collect::<Vec<_>>(),
     ));
     let bytes = std::fs::read(&path).unwrap();
-    let schema: serde_json::Value = serde_json::from_str(wgrl_data::COMPRESSED_IMAGE_SCHEMA).unwrap();
+    let schema: serde_json::Value = serde_json::from_str(wgrl_data::foxglove::COMPRESSED_IMAGE_SCHEMA).unwrap();
     let props = schema["properties"].as_object().unwrap();
     let (mut steps, mut frames) = (std::collections::BTreeSet::new(), std::collections::BTreeSet::new());
     for msg in mcap::MessageStream::new(&bytes).unwrap() {

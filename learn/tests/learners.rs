@@ -7,6 +7,7 @@ use wgrl_learn::algo::{self, Algo};
 use wgrl_learn::losses::{calql_bound, cql_logsumexp, expectile_loss};
 use wgrl_learn::nets::{tanh_gaussian_log_prob, Critic, EnsembleLayerNorm, GaussianActor, Mlp, MlpShape};
 use wgrl_learn::replay::{Batch, Replay};
+use wgrl_learn::train::config::RunBackend;
 use wgrl_learn::train::RunConfig;
 
 /// burn's CPU device draws from one process-wide generator: tests in parallel threads would
@@ -309,7 +310,7 @@ fn rlpd_minibatches_are_exactly_half_offline() {
 #[test]
 fn config_errors_name_the_key() {
     let err =
-        |text: &str, algo: Algo| RunConfig::from_toml("pendulum", algo, "cpu", Some(text)).unwrap_err().to_string();
+        |text: &str, algo: Algo| RunConfig::from_toml("pendulum", algo, RunBackend::Cpu, Some(text)).unwrap_err().to_string();
     assert!(err("[sac]\nlearning_rate = 1.0\n", Algo::Sac).contains("sac.learning_rate: unknown key"));
     assert!(err("[sac]\ngamma = 2.0\n", Algo::Sac).contains("sac.gamma"));
     assert!(err("[train]\nnum_env = 4\n", Algo::Sac).contains("num_env"));
@@ -318,10 +319,10 @@ fn config_errors_name_the_key() {
     assert!(err("[train]\ndataset_filter = \"best\"\n", Algo::Sac).contains("dataset_filter"));
     assert!(err("[sac]\nhidden = \"big\"\n", Algo::Sac).contains("hidden"));
     // Offline learners need data.
-    assert!(RunConfig::from_toml("pendulum", Algo::Iql, "cpu", None).unwrap_err().to_string().contains("dataset"));
+    assert!(RunConfig::from_toml("pendulum", Algo::Iql, RunBackend::Cpu, None).unwrap_err().to_string().contains("dataset"));
     // Defaults resolve, and RLPD's differ from SAC's.
     let rlpd =
-        RunConfig::from_toml("pendulum", Algo::Rlpd, "cpu", Some("[train]\ndataset_policy = \"expert\"\n")).unwrap();
+        RunConfig::from_toml("pendulum", Algo::Rlpd, RunBackend::Cpu, Some("[train]\ndataset_policy = \"expert\"\n")).unwrap();
     assert_eq!(rlpd.algo_config["num_qs"], 10);
     assert_eq!(rlpd.algo_config["utd"], 20);
     assert_eq!(rlpd.algo_config["critic_layer_norm"], true);
@@ -420,9 +421,9 @@ fn adamw_decays_weights_decoupled_from_the_gradient() {
             assert!((a - factor * b).abs() < 1e-6, "wd {wd}: {a} vs {factor} x {b}");
         }
     }
-    let err = RunConfig::from_toml("pendulum", Algo::Sac, "cpu", Some("[sac]\nweight_decay = -1.0\n")).unwrap_err();
+    let err = RunConfig::from_toml("pendulum", Algo::Sac, RunBackend::Cpu, Some("[sac]\nweight_decay = -1.0\n")).unwrap_err();
     assert!(err.to_string().contains("weight_decay"), "{err}");
-    let ok = RunConfig::from_toml("pendulum", Algo::Sac, "cpu", Some("[sac]\nweight_decay = 0.01\n")).unwrap();
+    let ok = RunConfig::from_toml("pendulum", Algo::Sac, RunBackend::Cpu, Some("[sac]\nweight_decay = 0.01\n")).unwrap();
     assert_eq!(ok.algo_config["weight_decay"], 0.01);
 }
 
@@ -481,7 +482,7 @@ fn every_shipped_config_parses() {
         // Files are named <algo>-<what>.toml.
         let algo: Algo = name.split('-').next().unwrap().parse().unwrap();
         let text = std::fs::read_to_string(&path).unwrap();
-        RunConfig::from_toml("pendulum", algo, "cpu", Some(&text)).unwrap_or_else(|e| panic!("{name}: {e}"));
+        RunConfig::from_toml("pendulum", algo, RunBackend::Cpu, Some(&text)).unwrap_or_else(|e| panic!("{name}: {e}"));
         seen += 1;
     }
     assert!(seen >= 7, "{seen} configs in {}", dir.display());

@@ -279,7 +279,7 @@ fn online_chunks_are_stored_per_window_and_dropped_across_episode_ends() {
 #[test]
 fn filtered_bc_fine_tunes_a_trained_policy_with_lora() {
     use std::sync::atomic::AtomicBool;
-    use wgrl_data::{self, Actor, Recorder, RunInfo};
+    use wgrl_data::{self as dataset, ActionSource, Recorder, RunInfo};
     use wgrl_learn::bc::{Bc, BcConfig};
     use wgrl_learn::train::CheckpointPolicy;
     let _turn = turn();
@@ -302,7 +302,7 @@ fn filtered_bc_fine_tunes_a_trained_policy_with_lora() {
         step.set(step.get() + 1);
         policy.act_noisy(obs, 16, 0.3, 5, step.get())
     };
-    dataset::collect(env.as_mut(), Actor::Host(&act), None, false, 48, &mut rec, &AtomicBool::new(false)).unwrap();
+    dataset::collect(env.as_mut(), ActionSource::Host(&act), None, false, 48, &mut rec, &AtomicBool::new(false)).unwrap();
     rec.finish().unwrap();
     let kept = dataset::read(&rollouts).unwrap().episodes.iter().filter(|e| e.succeeded()).count();
     assert!(kept > 0, "the pretrained policy never succeeded");
@@ -359,7 +359,7 @@ fn filtered_bc_fine_tunes_a_trained_policy_with_lora() {
     let sac = RunConfig::from_toml(
         "nav",
         Algo::Sac,
-        "cpu",
+        RunBackend::Cpu,
         Some(
             &fine_tune
                 .replace("[fbc]\nhidden = [32, 32]\nbatch_size = 64\nlr = 1e-3\nlora_rank = 4\nlora_alpha = 8.0\n", ""),
