@@ -145,7 +145,7 @@ fn bench_on_the_gpu_when_there_is_one() {
 #[test]
 fn replay_matches_gymnasium_and_keeps_the_order() {
     let trace: Value = serde_json::from_str(
-        &std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/pendulum_trace.json")).unwrap(),
+        &std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/envs/tests/data/pendulum_trace.json")).unwrap(),
     )
     .unwrap();
     let cases: Vec<Value> = trace["traces"]

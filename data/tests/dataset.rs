@@ -17,7 +17,10 @@ fn python_has(module: &str, check: &str) -> bool {
         .status()
         .is_ok_and(|s| s.success());
     if !ok {
-        assert!(std::env::var("WGRL_REQUIRE_PYTHON").as_deref() != Ok("1"), "{check}: WGRL_REQUIRE_PYTHON=1 but python3 cannot import {module}");
+        assert!(
+            std::env::var("WGRL_REQUIRE_PYTHON").as_deref() != Ok("1"),
+            "{check}: WGRL_REQUIRE_PYTHON=1 but python3 cannot import {module}"
+        );
         eprintln!("SKIP {check}: python3 cannot import {module}");
     }
     ok

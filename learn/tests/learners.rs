@@ -309,8 +309,9 @@ fn rlpd_minibatches_are_exactly_half_offline() {
 
 #[test]
 fn config_errors_name_the_key() {
-    let err =
-        |text: &str, algo: Algo| RunConfig::from_toml("pendulum", algo, RunBackend::Cpu, Some(text)).unwrap_err().to_string();
+    let err = |text: &str, algo: Algo| {
+        RunConfig::from_toml("pendulum", algo, RunBackend::Cpu, Some(text)).unwrap_err().to_string()
+    };
     assert!(err("[sac]\nlearning_rate = 1.0\n", Algo::Sac).contains("sac.learning_rate: unknown key"));
     assert!(err("[sac]\ngamma = 2.0\n", Algo::Sac).contains("sac.gamma"));
     assert!(err("[train]\nnum_env = 4\n", Algo::Sac).contains("num_env"));
@@ -319,10 +320,14 @@ fn config_errors_name_the_key() {
     assert!(err("[train]\ndataset_filter = \"best\"\n", Algo::Sac).contains("dataset_filter"));
     assert!(err("[sac]\nhidden = \"big\"\n", Algo::Sac).contains("hidden"));
     // Offline learners need data.
-    assert!(RunConfig::from_toml("pendulum", Algo::Iql, RunBackend::Cpu, None).unwrap_err().to_string().contains("dataset"));
+    assert!(RunConfig::from_toml("pendulum", Algo::Iql, RunBackend::Cpu, None)
+        .unwrap_err()
+        .to_string()
+        .contains("dataset"));
     // Defaults resolve, and RLPD's differ from SAC's.
     let rlpd =
-        RunConfig::from_toml("pendulum", Algo::Rlpd, RunBackend::Cpu, Some("[train]\ndataset_policy = \"expert\"\n")).unwrap();
+        RunConfig::from_toml("pendulum", Algo::Rlpd, RunBackend::Cpu, Some("[train]\ndataset_policy = \"expert\"\n"))
+            .unwrap();
     assert_eq!(rlpd.algo_config["num_qs"], 10);
     assert_eq!(rlpd.algo_config["utd"], 20);
     assert_eq!(rlpd.algo_config["critic_layer_norm"], true);
@@ -421,9 +426,11 @@ fn adamw_decays_weights_decoupled_from_the_gradient() {
             assert!((a - factor * b).abs() < 1e-6, "wd {wd}: {a} vs {factor} x {b}");
         }
     }
-    let err = RunConfig::from_toml("pendulum", Algo::Sac, RunBackend::Cpu, Some("[sac]\nweight_decay = -1.0\n")).unwrap_err();
+    let err =
+        RunConfig::from_toml("pendulum", Algo::Sac, RunBackend::Cpu, Some("[sac]\nweight_decay = -1.0\n")).unwrap_err();
     assert!(err.to_string().contains("weight_decay"), "{err}");
-    let ok = RunConfig::from_toml("pendulum", Algo::Sac, RunBackend::Cpu, Some("[sac]\nweight_decay = 0.01\n")).unwrap();
+    let ok =
+        RunConfig::from_toml("pendulum", Algo::Sac, RunBackend::Cpu, Some("[sac]\nweight_decay = 0.01\n")).unwrap();
     assert_eq!(ok.algo_config["weight_decay"], 0.01);
 }
 

@@ -302,7 +302,8 @@ fn filtered_bc_fine_tunes_a_trained_policy_with_lora() {
         step.set(step.get() + 1);
         policy.act_noisy(obs, 16, 0.3, 5, step.get())
     };
-    dataset::collect(env.as_mut(), ActionSource::Host(&act), None, false, 48, &mut rec, &AtomicBool::new(false)).unwrap();
+    dataset::collect(env.as_mut(), ActionSource::Host(&act), None, false, 48, &mut rec, &AtomicBool::new(false))
+        .unwrap();
     rec.finish().unwrap();
     let kept = dataset::read(&rollouts).unwrap().episodes.iter().filter(|e| e.succeeded()).count();
     assert!(kept > 0, "the pretrained policy never succeeded");
