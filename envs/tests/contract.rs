@@ -287,6 +287,37 @@ pub fn bad_input<E: Env + Clone>(env: E) {
     }
 }
 
+/// The checks every registered env gets by itself, with the same sizes for all.
+struct Deterministic;
+impl wgrl_envs::EnvVisitor for Deterministic {
+    type Output = ();
+    fn visit<E: Env + Clone>(self, env: E) {
+        determinism(env, 64, 200);
+    }
+}
+
+struct BadInput;
+impl wgrl_envs::EnvVisitor for BadInput {
+    type Output = ();
+    fn visit<E: Env + Clone>(self, env: E) {
+        bad_input(env);
+    }
+}
+
+#[test]
+fn every_env_is_deterministic() {
+    for name in wgrl_envs::NAMES {
+        wgrl_envs::visit(name, Deterministic).unwrap();
+    }
+}
+
+#[test]
+fn every_env_refuses_or_clips_bad_input() {
+    for name in wgrl_envs::NAMES {
+        wgrl_envs::visit(name, BadInput).unwrap();
+    }
+}
+
 mod pendulum {
     use super::*;
     use wgrl_envs::pendulum::{Pendulum, State};
@@ -309,16 +340,6 @@ mod pendulum {
     fn autoreset_conformance() {
         autoreset(Pendulum::default(), 16, 450);
     }
-
-    #[test]
-    fn deterministic() {
-        determinism(Pendulum::default(), 100, 250);
-    }
-
-    #[test]
-    fn bad_input_is_refused_or_clipped() {
-        bad_input(Pendulum::default());
-    }
 }
 
 mod nav {
@@ -340,16 +361,6 @@ mod nav {
     #[test]
     fn autoreset_conformance() {
         autoreset(Nav::default(), 16, 650);
-    }
-
-    #[test]
-    fn deterministic() {
-        determinism(Nav::default(), 64, 120);
-    }
-
-    #[test]
-    fn bad_input_is_refused_or_clipped() {
-        bad_input(Nav::default());
     }
 }
 
@@ -374,18 +385,6 @@ mod insert {
     fn autoreset_conformance() {
         autoreset(Insert::top(), 16, 450);
         autoreset(Insert::side(), 16, 550);
-    }
-
-    #[test]
-    fn deterministic() {
-        determinism(Insert::top(), 64, 120);
-        determinism(Insert::side(), 64, 120);
-    }
-
-    #[test]
-    fn bad_input_is_refused_or_clipped() {
-        bad_input(Insert::top());
-        bad_input(Insert::side());
     }
 }
 
@@ -423,16 +422,6 @@ mod drawer {
     fn autoreset_conformance() {
         autoreset(Drawer::default(), 16, 350);
     }
-
-    #[test]
-    fn deterministic() {
-        determinism(Drawer::default(), 64, 120);
-    }
-
-    #[test]
-    fn bad_input_is_refused_or_clipped() {
-        bad_input(Drawer::default());
-    }
 }
 
 mod handover {
@@ -460,16 +449,6 @@ mod handover {
     fn autoreset_conformance() {
         autoreset(Handover::default(), 16, 950);
     }
-
-    #[test]
-    fn deterministic() {
-        determinism(Handover::default(), 64, 200);
-    }
-
-    #[test]
-    fn bad_input_is_refused_or_clipped() {
-        bad_input(Handover::default());
-    }
 }
 
 mod belt {
@@ -490,16 +469,6 @@ mod belt {
     #[test]
     fn autoreset_conformance() {
         autoreset(Belt::default(), 16, 450);
-    }
-
-    #[test]
-    fn deterministic() {
-        determinism(Belt::default(), 64, 120);
-    }
-
-    #[test]
-    fn bad_input_is_refused_or_clipped() {
-        bad_input(Belt::default());
     }
 }
 
@@ -529,18 +498,6 @@ mod quadruped {
     fn autoreset_conformance() {
         autoreset(Quadruped::default(), 16, 400);
         autoreset(Quadruped::nav(), 16, 600);
-    }
-
-    #[test]
-    fn deterministic() {
-        determinism(Quadruped::default(), 64, 120);
-        determinism(Quadruped::nav(), 64, 120);
-    }
-
-    #[test]
-    fn bad_input_is_refused_or_clipped() {
-        bad_input(Quadruped::default());
-        bad_input(Quadruped::nav());
     }
 }
 
