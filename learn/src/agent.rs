@@ -90,7 +90,7 @@ pub trait Agent {
     fn load(&mut self, dir: &Path) -> Result<(), LearnError>;
     /// Continues from the policy in `checkpoint`, trained by a run whose learner config was
     /// `from` (`train.init_from`); only behaviour cloning fine-tunes a trained run's policy.
-    fn start_from(&mut self, _from: &serde_json::Value, _checkpoint: &Path) -> Result<(), LearnError> {
+    fn start_from(&mut self, _from: &crate::algo::LearnerConfig, _checkpoint: &Path) -> Result<(), LearnError> {
         Err(LearnError::Config("train.init_from: only bc and fbc start from a trained run".into()))
     }
 }

@@ -87,47 +87,99 @@ pub trait AlgoConfig: Serialize + DeserializeOwned {
     fn validate(&self) -> Result<(), String>;
 }
 
-/// `defaults` with `overrides` applied, checked, as JSON.
-fn resolve<C: AlgoConfig>(algo: Algo, defaults: C, overrides: Value) -> Result<Value, LearnError> {
-    let cfg = overlay(algo.name(), defaults, overrides)?;
-    cfg.validate().map_err(|e| LearnError::Config(format!("{}.{e}", algo.name())))?;
-    Ok(serde_json::to_value(cfg).expect("JSON"))
+/// A learner's resolved config, one variant per config type. It is written as the bare config,
+/// so `config.json` keeps its layout; the run's `algo` says which variant to read it as.
+#[derive(Clone, Debug, Serialize)]
+#[serde(untagged)]
+pub enum LearnerConfig {
+    /// SAC and RLPD.
+    Sac(SacConfig),
+    /// CQL and Cal-QL.
+    Cql(CqlConfig),
+    Iql(IqlConfig),
+    Td3bc(Td3BcConfig),
+    /// BC and filtered BC.
+    Bc(BcConfig),
 }
 
-/// The algorithm's full config: its defaults for this env with `overrides` applied, validated.
-pub fn resolve_config(algo: Algo, spec: &EnvSpec, overrides: Value) -> Result<Value, LearnError> {
-    match algo {
-        Algo::Sac => resolve(algo, SacConfig::default(), overrides),
-        Algo::Rlpd => resolve(algo, crate::rlpd::config(spec.action_dim()), overrides),
-        Algo::Cql => resolve(algo, CqlConfig::default(), overrides),
-        Algo::Calql => resolve(algo, CqlConfig::calql(), overrides),
-        Algo::Iql => resolve(algo, IqlConfig::default(), overrides),
-        Algo::Td3bc => resolve(algo, Td3BcConfig::default(), overrides),
-        Algo::Bc | Algo::Fbc => resolve(algo, BcConfig::default(), overrides),
+impl LearnerConfig {
+    /// Reads `value` as `algo`'s config; errors name the algorithm.
+    pub fn parse(algo: Algo, value: &Value) -> Result<Self, LearnError> {
+        fn parse<C: DeserializeOwned>(algo: Algo, v: &Value) -> Result<C, LearnError> {
+            C::deserialize(v).map_err(|e| LearnError::Config(format!("{}: {e}", algo.name())))
+        }
+        Ok(match algo {
+            Algo::Sac | Algo::Rlpd => Self::Sac(parse(algo, value)?),
+            Algo::Cql | Algo::Calql => Self::Cql(parse(algo, value)?),
+            Algo::Iql => Self::Iql(parse(algo, value)?),
+            Algo::Td3bc => Self::Td3bc(parse(algo, value)?),
+            Algo::Bc | Algo::Fbc => Self::Bc(parse(algo, value)?),
+        })
+    }
+
+    /// The discount γ, for the learners that have one (not BC).
+    pub fn gamma(&self) -> Option<f64> {
+        match self {
+            Self::Sac(c) => Some(c.gamma),
+            Self::Cql(c) => Some(c.sac.gamma),
+            Self::Iql(c) => Some(c.gamma),
+            Self::Td3bc(c) => Some(c.gamma),
+            Self::Bc(_) => None,
+        }
+    }
+
+    /// The same config with γ replaced (a learner without γ is unchanged).
+    pub fn with_gamma(mut self, gamma: f64) -> Self {
+        match &mut self {
+            Self::Sac(c) => c.gamma = gamma,
+            Self::Cql(c) => c.sac.gamma = gamma,
+            Self::Iql(c) => c.gamma = gamma,
+            Self::Td3bc(c) => c.gamma = gamma,
+            Self::Bc(_) => {}
+        }
+        self
+    }
+
+    /// As JSON, the way `config.json` holds it.
+    pub fn to_value(&self) -> Value {
+        serde_json::to_value(self).expect("configs are JSON")
     }
 }
 
+/// `defaults` with `overrides` applied and checked.
+fn resolve<C: AlgoConfig>(algo: Algo, defaults: C, overrides: Value) -> Result<C, LearnError> {
+    let cfg = overlay(algo.name(), defaults, overrides)?;
+    cfg.validate().map_err(|e| LearnError::Config(format!("{}.{e}", algo.name())))?;
+    Ok(cfg)
+}
+
+/// The algorithm's full config: its defaults for this env with `overrides` applied, validated.
+pub fn resolve_config(algo: Algo, spec: &EnvSpec, overrides: Value) -> Result<LearnerConfig, LearnError> {
+    use LearnerConfig as L;
+    Ok(match algo {
+        Algo::Sac => L::Sac(resolve(algo, SacConfig::default(), overrides)?),
+        Algo::Rlpd => L::Sac(resolve(algo, crate::rlpd::config(spec.action_dim()), overrides)?),
+        Algo::Cql => L::Cql(resolve(algo, CqlConfig::default(), overrides)?),
+        Algo::Calql => L::Cql(resolve(algo, CqlConfig::calql(), overrides)?),
+        Algo::Iql => L::Iql(resolve(algo, IqlConfig::default(), overrides)?),
+        Algo::Td3bc => L::Td3bc(resolve(algo, Td3BcConfig::default(), overrides)?),
+        Algo::Bc | Algo::Fbc => L::Bc(resolve(algo, BcConfig::default(), overrides)?),
+    })
+}
+
 /// Builds the learner from its resolved config on the autodiff `device`.
-pub fn make(algo: Algo, cfg: &Value, spec: &EnvSpec, device: &Device) -> Result<Box<dyn Agent>, LearnError> {
-    make_dims(algo, cfg, (spec.obs_dim(), spec.priv_dim(), spec.action_dim()), device)
+pub fn make(cfg: &LearnerConfig, spec: &EnvSpec, device: &Device) -> Box<dyn Agent> {
+    make_dims(cfg, (spec.obs_dim(), spec.priv_dim(), spec.action_dim()), device)
 }
 
 /// [`make`] for observation, privileged observation and action widths (an action chunk's is
 /// the chunk length times the env's).
-pub fn make_dims(
-    algo: Algo,
-    cfg: &Value,
-    (od, pd, ad): (usize, usize, usize),
-    device: &Device,
-) -> Result<Box<dyn Agent>, LearnError> {
-    fn parse<C: DeserializeOwned>(algo: Algo, v: &Value) -> Result<C, LearnError> {
-        C::deserialize(v).map_err(|e| LearnError::Config(format!("{}: {e}", algo.name())))
+pub fn make_dims(cfg: &LearnerConfig, (od, pd, ad): (usize, usize, usize), device: &Device) -> Box<dyn Agent> {
+    match cfg.clone() {
+        LearnerConfig::Sac(c) => Box::new(Sac::new(c, od, pd, ad, device)),
+        LearnerConfig::Cql(c) => Box::new(Cql::new(c, od, pd, ad, device)),
+        LearnerConfig::Iql(c) => Box::new(Iql::new(c, od, ad, device)),
+        LearnerConfig::Td3bc(c) => Box::new(Td3Bc::new(c, od, ad, device)),
+        LearnerConfig::Bc(c) => Box::new(Bc::new(c, od, ad, device)),
     }
-    Ok(match algo {
-        Algo::Sac | Algo::Rlpd => Box::new(Sac::new(parse(algo, cfg)?, od, pd, ad, device)),
-        Algo::Cql | Algo::Calql => Box::new(Cql::new(parse(algo, cfg)?, od, pd, ad, device)),
-        Algo::Iql => Box::new(Iql::new(parse(algo, cfg)?, od, ad, device)),
-        Algo::Td3bc => Box::new(Td3Bc::new(parse(algo, cfg)?, od, ad, device)),
-        Algo::Bc | Algo::Fbc => Box::new(Bc::new(parse(algo, cfg)?, od, ad, device)),
-    })
 }

@@ -105,8 +105,10 @@ impl Agent for Bc {
         self.actor.load(dir, "actor")
     }
 
-    fn start_from(&mut self, from: &serde_json::Value, checkpoint: &Path) -> Result<(), LearnError> {
-        let from = BcConfig::deserialize(from).map_err(|e| LearnError::Config(format!("train.init_from: {e}")))?;
+    fn start_from(&mut self, from: &crate::algo::LearnerConfig, checkpoint: &Path) -> Result<(), LearnError> {
+        let crate::algo::LearnerConfig::Bc(from) = from else {
+            return Err(LearnError::Config("train.init_from: a bc or fbc run's policy is needed".into()));
+        };
         if from.hidden != self.cfg.hidden {
             return Err(LearnError::Config(format!(
                 "bc.hidden: {:?} differs from the hidden layers {:?} of the run in train.init_from",

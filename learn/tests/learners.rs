@@ -328,9 +328,10 @@ fn config_errors_name_the_key() {
     let rlpd =
         RunConfig::from_toml("pendulum", Algo::Rlpd, RunBackend::Cpu, Some("[train]\ndataset_policy = \"expert\"\n"))
             .unwrap();
-    assert_eq!(rlpd.algo_config["num_qs"], 10);
-    assert_eq!(rlpd.algo_config["utd"], 20);
-    assert_eq!(rlpd.algo_config["critic_layer_norm"], true);
+    let rlpd = rlpd.algo_config.to_value();
+    assert_eq!(rlpd["num_qs"], 10);
+    assert_eq!(rlpd["utd"], 20);
+    assert_eq!(rlpd["critic_layer_norm"], true);
 }
 
 #[test]
@@ -352,7 +353,7 @@ fn every_algorithm_updates_saves_and_loads_to_identical_actions() {
             overrides["utd"] = 2.into();
         }
         let cfg = algo::resolve_config(algo, spec, overrides).unwrap();
-        let mut agent = algo::make(algo, &cfg, spec, &d).unwrap();
+        let mut agent = algo::make(&cfg, spec, &d);
         for _ in 0..3 {
             let stats = agent.update(&offline.sample(agent.batch_size() * agent.minibatches()));
             for (name, v) in stats {
@@ -362,7 +363,7 @@ fn every_algorithm_updates_saves_and_loads_to_identical_actions() {
         let dir = std::env::temp_dir().join(format!("wgrl-ck-{}-{}", algo.name(), std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         agent.save(&dir).unwrap();
-        let mut fresh = algo::make(algo, &cfg, spec, &d).unwrap();
+        let mut fresh = algo::make(&cfg, spec, &d);
         let before = vec_any(fresh.act(obs.clone(), true));
         fresh.load(&dir).unwrap();
         let (a, b) = (vec_any(agent.act(obs.clone(), true)), vec_any(fresh.act(obs.clone(), true)));
@@ -386,9 +387,9 @@ fn a_privileged_critic_reads_the_privileged_observation() {
     for algo in [Algo::Sac, Algo::Cql] {
         let overrides = serde_json::json!({"hidden": [8], "batch_size": 4, "privileged_critic": true});
         let cfg = algo::resolve_config(algo, spec, overrides).unwrap();
-        let sac = wgrl_learn::sac::Sac::new(serde_json::from_value(cfg.clone()).unwrap(), 22, 4, 2, &d);
+        let sac = wgrl_learn::sac::Sac::new(serde_json::from_value(cfg.to_value()).unwrap(), 22, 4, 2, &d);
         assert_eq!(sac.critic.net().net.layers[0].weight.dims(), [2, 22 + 4 + 2, 8]);
-        let mut agent = algo::make(algo, &cfg, spec, &d).unwrap();
+        let mut agent = algo::make(&cfg, spec, &d);
         let plain = d.clone().inner();
         let v = |n: usize, w: usize| (0..n * w).map(|i| (i % 7) as f32 * 0.1).collect::<Vec<_>>();
         let b = Batch::from_host(
@@ -431,7 +432,7 @@ fn adamw_decays_weights_decoupled_from_the_gradient() {
     assert!(err.to_string().contains("weight_decay"), "{err}");
     let ok =
         RunConfig::from_toml("pendulum", Algo::Sac, RunBackend::Cpu, Some("[sac]\nweight_decay = 0.01\n")).unwrap();
-    assert_eq!(ok.algo_config["weight_decay"], 0.01);
+    assert_eq!(ok.algo_config.to_value()["weight_decay"], 0.01);
 }
 
 #[test]
@@ -493,4 +494,23 @@ fn every_shipped_config_parses() {
         seen += 1;
     }
     assert!(seen >= 7, "{seen} configs in {}", dir.display());
+}
+
+#[test]
+fn run_configs_read_back_as_their_learners_configs() {
+    for algo in Algo::ALL {
+        let text = algo.needs_dataset().then_some("[train]\ndataset_policy = \"expert\"\n");
+        let cfg = RunConfig::from_toml("pendulum", algo, RunBackend::Cpu, text).unwrap();
+        let back: RunConfig = serde_json::from_str(&serde_json::to_string(&cfg).unwrap()).unwrap();
+        assert_eq!(back.algo_config.to_value(), cfg.algo_config.to_value(), "{}", algo.name());
+        // Only the discounting learners have a γ; BC is never given one.
+        assert_eq!(back.gamma(), cfg.gamma());
+        assert_eq!(cfg.gamma().is_none(), matches!(algo, Algo::Bc | Algo::Fbc), "{}", algo.name());
+    }
+    // A config.json whose learner table is not its algo's config is refused, naming the algo.
+    let sac = RunConfig::from_toml("pendulum", Algo::Sac, RunBackend::Cpu, None).unwrap();
+    let mut v = serde_json::to_value(&sac).unwrap();
+    v["algo_config"]["hidden"] = serde_json::json!("wide");
+    let err = serde_json::from_value::<RunConfig>(v).unwrap_err().to_string();
+    assert!(err.contains("sac"), "{err}");
 }

@@ -228,7 +228,7 @@ fn bc_on_action_chunks_imitates_the_expert_open_loop() {
     assert!(evaluate_checkpoint(&dir2, 2, 5, Backend::Cpu).unwrap().return_mean.is_finite());
     // One chunk is one decision: the learner discounts by γ^h.
     let cfg = RunConfig::from_toml("pendulum", Algo::Calql, RunBackend::Cpu, Some(calql)).unwrap();
-    let g = wgrl_learn::train::agent_config(&cfg)["gamma"].as_f64().unwrap();
+    let g = wgrl_learn::train::agent_config(&cfg).gamma().unwrap();
     assert!((g - 0.99f64.powi(3)).abs() < 1e-12, "gamma {g}");
     std::fs::remove_dir_all(&dir).unwrap();
     std::fs::remove_dir_all(&dir2).unwrap();

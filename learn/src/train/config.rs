@@ -2,7 +2,7 @@
 //! `config.json` records it.
 
 use crate::agent::LearnError;
-use crate::algo::{self, Algo};
+use crate::algo::{self, Algo, LearnerConfig};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use std::path::PathBuf;
@@ -223,28 +223,38 @@ impl From<Backend> for RunBackend {
 }
 
 /// Everything a run was asked to do, as `config.json` records it.
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize)]
 pub struct RunConfig {
     pub env: String,
     pub algo: Algo,
     pub backend: RunBackend,
     pub train: LoopConfig,
     /// The algorithm's resolved config (its defaults with the file's overrides).
-    pub algo_config: Value,
+    pub algo_config: LearnerConfig,
+}
+
+/// `config.json` as read: the learner's table is parsed as the config of the run's `algo`.
+#[derive(Deserialize)]
+struct StoredRunConfig {
+    env: String,
+    algo: Algo,
+    backend: RunBackend,
+    train: LoopConfig,
+    algo_config: Value,
+}
+
+impl<'de> Deserialize<'de> for RunConfig {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let s = StoredRunConfig::deserialize(d)?;
+        let algo_config = LearnerConfig::parse(s.algo, &s.algo_config).map_err(serde::de::Error::custom)?;
+        Ok(Self { env: s.env, algo: s.algo, backend: s.backend, train: s.train, algo_config })
+    }
 }
 
 impl RunConfig {
-    /// The learner's discount γ; `None` for the learners without one (BC, filtered BC). A
-    /// discounting learner's config without `gamma` is an error, never a default.
-    pub fn gamma(&self) -> Result<Option<f32>, LearnError> {
-        if matches!(self.algo, Algo::Bc | Algo::Fbc) {
-            return Ok(None);
-        }
-        // (CQL and Cal-QL flatten SAC's settings into theirs: `gamma` is at the top for all.)
-        match self.algo_config.get("gamma").and_then(Value::as_f64) {
-            Some(g) => Ok(Some(g as f32)),
-            None => Err(LearnError::Config(format!("{}.gamma: missing from the run's config", self.algo.name()))),
-        }
+    /// The learner's discount γ; `None` for the learners without one (BC, filtered BC).
+    pub fn gamma(&self) -> Option<f32> {
+        self.algo_config.gamma().map(|g| g as f32)
     }
 
     /// From an optional TOML text with `[train]` and `[<algo>]` tables; unknown tables or keys

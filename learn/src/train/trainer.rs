@@ -7,12 +7,12 @@ use super::evaluation::{evaluate, ActionScale, EvalResult};
 use super::run_dir::{checkpoint_dir, install_checkpoint, read_run_config, Progress, Summary};
 use super::transitions::{episodes_to_batch, episodes_to_chunks, ChunkWindow};
 use crate::agent::{Agent, LearnError};
-use crate::algo::{self, Algo};
+use crate::algo::{self, Algo, LearnerConfig};
 use crate::link::Link;
 use crate::normalize::Normalizer;
 use crate::replay::{Batch, Replay};
 use burn::tensor::{Device, Distribution, Tensor};
-use serde_json::{json, Value};
+use serde_json::json;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -264,7 +264,7 @@ impl Trainer {
         if episodes.is_empty() {
             return Err(LearnError::Config("train.dataset: no episodes left after filtering".into()));
         }
-        let gamma = undiscounted_without_gamma(self.cfg.gamma()?);
+        let gamma = undiscounted_without_gamma(self.cfg.gamma());
         let batch = match self.cfg.train.chunk {
             1 => episodes_to_batch(&self.spec, &episodes, gamma, &self.devices.plain),
             h => episodes_to_chunks(&self.spec, &episodes, h, gamma, &self.devices.plain),
@@ -380,7 +380,7 @@ impl Trainer {
         let start_steps = self.progress.env_steps;
         let (mut obs, mut priv_obs) = link.observe(env.as_mut())?;
         let h = t.chunk;
-        let gamma = undiscounted_without_gamma(self.cfg.gamma()?);
+        let gamma = undiscounted_without_gamma(self.cfg.gamma());
         let mut window = ChunkWindow::new(h, gamma, n, &plain);
         while self.progress.env_steps < t.env_steps {
             if observer.stop_requested() {
@@ -444,18 +444,16 @@ impl Trainer {
 /// discount is γ^h (one chunk is one decision).
 pub(crate) fn make_agent(cfg: &RunConfig, spec: &EnvSpec, device: &Device) -> Result<Box<dyn Agent>, LearnError> {
     let dims = (spec.obs_dim(), spec.priv_dim(), cfg.train.chunk * spec.action_dim());
-    algo::make_dims(cfg.algo, &agent_config(cfg), dims, device)
+    Ok(algo::make_dims(&agent_config(cfg), dims, device))
 }
 
 /// The learner's config of a run: the algorithm's table, with γ^h for action chunks of length h.
-pub fn agent_config(cfg: &RunConfig) -> Value {
+pub fn agent_config(cfg: &RunConfig) -> LearnerConfig {
     let h = cfg.train.chunk;
-    let mut algo_cfg = cfg.algo_config.clone();
-    // (CQL and Cal-QL flatten SAC's settings into theirs: `gamma` is at the top for all.)
-    if let Some(g) = algo_cfg.get("gamma").and_then(Value::as_f64).filter(|_| h > 1) {
-        algo_cfg["gamma"] = g.powi(h as i32).into();
+    match cfg.algo_config.gamma() {
+        Some(g) if h > 1 => cfg.algo_config.clone().with_gamma(g.powi(h as i32)),
+        _ => cfg.algo_config.clone(),
     }
-    algo_cfg
 }
 
 /// The discount of the reward sums and returns-to-go stored with transitions. A learner
