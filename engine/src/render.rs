@@ -349,14 +349,7 @@ impl Renderer {
 
 /// Rotates v by the unit quaternion q.
 fn rotate(q: [f32; 4], v: [f32; 3]) -> [f32; 3] {
-    let [x, y, z, w] = q;
-    // v + 2 w (u × v) + 2 u × (u × v), u = (x, y, z)
-    let t = [2.0 * (y * v[2] - z * v[1]), 2.0 * (z * v[0] - x * v[2]), 2.0 * (x * v[1] - y * v[0])];
-    [
-        v[0] + w * t[0] + (y * t[2] - z * t[1]),
-        v[1] + w * t[1] + (z * t[0] - x * t[2]),
-        v[2] + w * t[2] + (x * t[1] - y * t[0]),
-    ]
+    (glam::Quat::from_array(q) * glam::Vec3::from(v)).to_array()
 }
 
 fn instance(tile: f32, pos: [f32; 3], rot: [f32; 4], scale: [f32; 3], color: [f32; 4]) -> Instance {
@@ -369,16 +362,9 @@ fn instance(tile: f32, pos: [f32; 3], rot: [f32; 4], scale: [f32; 3], color: [f3
     Instance { at: [pos[0], pos[1], pos[2], tile], c0: col(0), c1: col(1), c2: col(2), color }
 }
 
-/// The rotation taking z onto the unit vector d.
+/// The rotation taking z onto the unit vector d (a half turn where d is −z).
 fn z_onto(d: [f32; 3]) -> [f32; 4] {
-    // Half-way quaternion between z and d; the opposite direction is a half turn about x.
-    let (x, y, z) = (-d[1], d[0], 1.0 + d[2]);
-    let n = (x * x + y * y + z * z).sqrt();
-    if n < 1e-6 {
-        [1.0, 0.0, 0.0, 0.0]
-    } else {
-        [x / n, y / n, 0.0, z / n]
-    }
+    glam::Quat::from_rotation_arc(glam::Vec3::Z, glam::Vec3::from(d)).to_array()
 }
 
 fn push_instances(lists: &mut [Vec<Instance>; 3], tile: f32, p: &Primitive) {

@@ -7,7 +7,8 @@ pub type Quat = [f32; 4];
 
 pub const IDENTITY: Quat = [0.0, 0.0, 0.0, 1.0];
 
-/// The rotation `Rz(yaw) Ry(pitch)` (the arm model's convention) as a quaternion.
+/// The rotation `Rz(yaw) Ry(pitch)` (the arm model's convention) as a quaternion. The half
+/// angles go through the engine's own `sincos`, so recorded scenes are the same bits everywhere.
 pub fn yaw_pitch(yaw: f32, pitch: f32) -> Quat {
     let (sy, cy) = crate::math::sincos(0.5 * yaw);
     let (sp, cp) = crate::math::sincos(0.5 * pitch);
@@ -28,14 +29,7 @@ pub fn about_y(angle: f32) -> Quat {
 
 /// `a` then `b` in the body frame (the Hamilton product a·b).
 pub fn compose(a: Quat, b: Quat) -> Quat {
-    let [ax, ay, az, aw] = a;
-    let [bx, by, bz, bw] = b;
-    [
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    ]
+    (glam::Quat::from_array(a) * glam::Quat::from_array(b)).to_array()
 }
 
 /// Shapes in their own frame (centred at the pose's position).
@@ -94,21 +88,14 @@ impl Primitive {
     }
     /// A capsule from `a` to `b` (a limb).
     pub fn segment(a: [f32; 3], b: [f32; 3], radius: f32, color: [f32; 4]) -> Self {
-        let d = sub3(b, a);
-        let len = dot3(d, d).sqrt();
-        let mid = [0.5 * (a[0] + b[0]), 0.5 * (a[1] + b[1]), 0.5 * (a[2] + b[2])];
+        let (a, b) = (glam::Vec3::from(a), glam::Vec3::from(b));
+        let (d, mid) = (b - a, (0.5 * (a + b)).to_array());
+        let len = d.length();
         if len < 1e-9 {
             return Self::sphere(mid, radius, color);
         }
-        let u = [d[0] / len, d[1] / len, d[2] / len];
-        // The shortest rotation taking +z to u (a half turn about x when u is -z).
-        let rot = if u[2] < -0.999_999 {
-            [1.0, 0.0, 0.0, 0.0]
-        } else {
-            let w = 1.0 + u[2];
-            let n = (w * w + u[0] * u[0] + u[1] * u[1]).sqrt();
-            [-u[1] / n, u[0] / n, 0.0, w / n]
-        };
+        // The shortest rotation taking +z along the segment (a half turn when it points down).
+        let rot = glam::Quat::from_rotation_arc(glam::Vec3::Z, d / len).to_array();
         Self::capsule(mid, rot, radius, 0.5 * len, color)
     }
 }
@@ -142,20 +129,6 @@ pub struct Camera {
     pub fov_y: f32,
 }
 
-fn sub3(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-}
-fn dot3(a: [f32; 3], b: [f32; 3]) -> f32 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-fn unit(a: [f32; 3]) -> [f32; 3] {
-    let n = dot3(a, a).sqrt();
-    [a[0] / n, a[1] / n, a[2] / n]
-}
-
 impl Camera {
     /// Looking from `eye` at `target`, z up, 50° field of view.
     pub fn looking(eye: [f32; 3], target: [f32; 3]) -> Self {
@@ -164,31 +137,9 @@ impl Camera {
 
     /// The view-projection matrix for WebGPU clip space (depth in [0, 1]), column-major.
     pub fn view_proj(&self, aspect: f32) -> [[f32; 4]; 4] {
-        let (near, far) = (0.01f32, 50.0f32);
-        let fwd = unit(sub3(self.target, self.eye));
-        let side = unit(cross(fwd, self.up));
-        let up = cross(side, fwd);
-        let e = self.eye;
-        let view = [
-            [side[0], up[0], -fwd[0], 0.0],
-            [side[1], up[1], -fwd[1], 0.0],
-            [side[2], up[2], -fwd[2], 0.0],
-            [-dot3(side, e), -dot3(up, e), dot3(fwd, e), 1.0],
-        ];
-        let f = 1.0 / (0.5 * self.fov_y).tan();
-        let proj = [
-            [f / aspect, 0.0, 0.0, 0.0],
-            [0.0, f, 0.0, 0.0],
-            [0.0, 0.0, far / (near - far), -1.0],
-            [0.0, 0.0, near * far / (near - far), 0.0],
-        ];
-        let mut m = [[0.0f32; 4]; 4];
-        for (c, col) in m.iter_mut().enumerate() {
-            for (r, x) in col.iter_mut().enumerate() {
-                *x = (0..4).map(|k| proj[k][r] * view[c][k]).sum();
-            }
-        }
-        m
+        use glam::{Mat4, Vec3};
+        let view = Mat4::look_at_rh(Vec3::from(self.eye), Vec3::from(self.target), Vec3::from(self.up));
+        (Mat4::perspective_rh(self.fov_y, aspect, 0.01, 50.0) * view).to_cols_array_2d()
     }
 }
 
