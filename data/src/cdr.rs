@@ -41,8 +41,8 @@ impl Cdr<'_> {
 
 /// Reading what [`Cdr`] writes.
 pub(crate) struct CdrReader<'a> {
-    pub(crate) data: &'a [u8],
-    pub(crate) at: usize,
+    data: &'a [u8],
+    at: usize,
 }
 
 impl CdrReader<'_> {

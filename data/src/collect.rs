@@ -178,7 +178,7 @@ pub fn collect(
 
 /// Appends one step's outputs to every env's running episode and hands the episodes it ends to
 /// `recorder` (up to `episodes` in all), each replaced by the env's next episode.
-pub(crate) fn record_step(
+fn record_step(
     running: &mut [Running],
     out: &Outputs,
     step: u64,

@@ -14,21 +14,21 @@ struct NpyArray {
 }
 
 impl NpyArray {
-    pub(crate) fn f32(name: &'static str, rows: usize, cols: usize, v: impl Iterator<Item = f32>) -> Self {
+    fn f32(name: &'static str, rows: usize, cols: usize, v: impl Iterator<Item = f32>) -> Self {
         let shape = if cols == 1 { vec![rows] } else { vec![rows, cols] };
         Self { name, descr: "<f4", shape, data: v.flat_map(f32::to_le_bytes).collect() }
     }
-    pub(crate) fn bools(name: &'static str, v: impl Iterator<Item = bool>) -> Self {
+    fn bools(name: &'static str, v: impl Iterator<Item = bool>) -> Self {
         let data: Vec<u8> = v.map(u8::from).collect();
         Self { name, descr: "|b1", shape: vec![data.len()], data }
     }
-    pub(crate) fn i64s(name: &'static str, v: impl Iterator<Item = i64>) -> Self {
+    fn i64s(name: &'static str, v: impl Iterator<Item = i64>) -> Self {
         let data: Vec<u8> = v.flat_map(i64::to_le_bytes).collect();
         Self { name, descr: "<i8", shape: vec![data.len() / 8], data }
     }
 
     /// The `.npy` (format 1.0) bytes: magic, header dict padded to 64 bytes, data.
-    pub(crate) fn npy(&self) -> Vec<u8> {
+    fn npy(&self) -> Vec<u8> {
         let shape = match self.shape.as_slice() {
             [n] => format!("({n},)"),
             dims => format!("({})", dims.iter().map(usize::to_string).collect::<Vec<_>>().join(", ")),

@@ -12,13 +12,13 @@ use std::thread::JoinHandle;
 /// Records of an MCAP file as read and decompressed: one buffer, and each record's opcode and
 /// bytes in it.
 #[derive(Default)]
-pub(crate) struct RecordBatch {
-    pub(crate) bytes: Vec<u8>,
-    pub(crate) records: Vec<(u8, std::ops::Range<usize>)>,
+struct RecordBatch {
+    bytes: Vec<u8>,
+    records: Vec<(u8, std::ops::Range<usize>)>,
 }
 
 impl RecordBatch {
-    pub(crate) fn push(&mut self, opcode: u8, data: &[u8]) {
+    fn push(&mut self, opcode: u8, data: &[u8]) {
         let start = self.bytes.len();
         self.bytes.extend_from_slice(data);
         self.records.push((opcode, start..self.bytes.len()));
@@ -26,7 +26,7 @@ impl RecordBatch {
 }
 
 /// Why reading stopped early.
-pub(crate) enum ReadEnd {
+enum ReadEnd {
     Io(std::io::Error),
     /// Where the file stops being MCAP (truncated, corrupt); the records before it were sent.
     Damage(String),
@@ -34,7 +34,7 @@ pub(crate) enum ReadEnd {
 
 /// A piece of the file for a decompressing thread: a chunk, the records between two chunks, or
 /// why the file ended early.
-pub(crate) enum Piece {
+enum Piece {
     Chunk(mcap::records::ChunkHeader, Vec<u8>),
     Records(RecordBatch),
     End(ReadEnd),
@@ -43,7 +43,7 @@ pub(crate) enum Piece {
 /// Threads that decompress chunks (up to 4, one per core): chunks are independent, and a single
 /// thread decompressing was the bottleneck of reading (belt: that thread busy all the time, the
 /// decoding 60 %).
-pub(crate) fn decompressors() -> usize {
+fn decompressors() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get()).min(4)
 }
 
@@ -57,7 +57,7 @@ struct Records {
 }
 
 impl Records {
-    pub(crate) fn open(file: std::fs::File) -> std::io::Result<Self> {
+    fn open(file: std::fs::File) -> std::io::Result<Self> {
         let (mut pieces, mut turns, mut threads) = (Vec::new(), Vec::new(), Vec::new());
         for k in 0..decompressors() {
             let (piece_tx, piece_rx) = mpsc::sync_channel(2);
@@ -72,7 +72,7 @@ impl Records {
     }
 
     /// The next batch of records; `None` at the end of the file.
-    pub(crate) fn next(&mut self) -> Option<Result<RecordBatch, ReadEnd>> {
+    fn next(&mut self) -> Option<Result<RecordBatch, ReadEnd>> {
         let batch = self.turns[self.next].recv().ok();
         self.next = (self.next + 1) % self.turns.len();
         batch
@@ -91,7 +91,7 @@ impl Drop for Records {
 
 /// Reads `file`'s records and deals them out as pieces, one to each receiver in turn, until the
 /// end, the damage, or a receiver hangs up.
-pub(crate) fn split(mut file: std::fs::File, to: Vec<mpsc::SyncSender<Piece>>) {
+fn split(mut file: std::fs::File, to: Vec<mpsc::SyncSender<Piece>>) {
     use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
     use std::io::Read;
     let mut reader = LinearReader::new_with_options(LinearReaderOptions::default().with_emit_chunks(true));
@@ -139,7 +139,7 @@ pub(crate) fn split(mut file: std::fs::File, to: Vec<mpsc::SyncSender<Piece>>) {
 /// Turns each piece into a batch of records: a chunk is decompressed, its CRC checked before
 /// any of its records are used (a flipped bit in compressed data can decompress to wrong numbers
 /// without zstd noticing), and split into records.
-pub(crate) fn decompress(pieces: mpsc::Receiver<Piece>, done: mpsc::SyncSender<Result<RecordBatch, ReadEnd>>) {
+fn decompress(pieces: mpsc::Receiver<Piece>, done: mpsc::SyncSender<Result<RecordBatch, ReadEnd>>) {
     let mut zstd = zstd::bulk::Decompressor::new();
     for piece in pieces {
         let batch = match piece {
@@ -156,7 +156,7 @@ pub(crate) fn decompress(pieces: mpsc::Receiver<Piece>, done: mpsc::SyncSender<R
     }
 }
 
-pub(crate) fn unchunk(
+fn unchunk(
     zstd: &mut zstd::bulk::Decompressor,
     header: &mcap::records::ChunkHeader,
     data: Vec<u8>,
@@ -287,13 +287,13 @@ struct Assembly {
 
 impl Assembly {
     /// What to report where the file stops being readable.
-    pub(crate) fn damaged(&self, e: &dyn std::fmt::Display) -> String {
+    fn damaged(&self, e: &dyn std::fmt::Display) -> String {
         format!("{e} after {} messages; {} complete episodes before it are kept", self.messages, self.complete)
     }
 
     /// Takes one record; a step message that ends an episode gives back that episode and the
     /// run of its channel. Errors are the file's format faults, described.
-    pub(crate) fn take(&mut self, record: mcap::records::Record<'_>) -> Result<Option<(&RunInfo, Episode)>, String> {
+    fn take(&mut self, record: mcap::records::Record<'_>) -> Result<Option<(&RunInfo, Episode)>, String> {
         match record {
             mcap::records::Record::Channel(c) => {
                 if c.topic == STEP_TOPIC {

@@ -13,27 +13,27 @@ use std::thread::JoinHandle;
 
 /// A `/rl/step` message (schema `wgrl.Step`), serialized straight from the episode's arrays.
 #[derive(serde::Serialize)]
-pub(crate) struct StepMessage<'a> {
-    pub(crate) env: u32,
-    pub(crate) episode: u32,
-    pub(crate) t: u32,
-    pub(crate) obs: &'a [f32],
-    pub(crate) priv_obs: &'a [f32],
-    pub(crate) action: &'a [f32],
-    pub(crate) reward: f32,
-    pub(crate) terminated: bool,
-    pub(crate) truncated: bool,
-    pub(crate) success: bool,
+struct StepMessage<'a> {
+    env: u32,
+    episode: u32,
+    t: u32,
+    obs: &'a [f32],
+    priv_obs: &'a [f32],
+    action: &'a [f32],
+    reward: f32,
+    terminated: bool,
+    truncated: bool,
+    success: bool,
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub(crate) stage: Option<u32>,
+    stage: Option<u32>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub(crate) final_obs: Option<&'a [f32]>,
+    final_obs: Option<&'a [f32]>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub(crate) final_priv_obs: Option<&'a [f32]>,
+    final_priv_obs: Option<&'a [f32]>,
 }
 
 impl StepMessage<'_> {
-    pub(crate) fn to_cdr(&self, buf: &mut Vec<u8>) {
+    fn to_cdr(&self, buf: &mut Vec<u8>) {
         let mut w = Cdr::start(buf);
         w.u32(self.env);
         w.u32(self.episode);
@@ -183,7 +183,7 @@ impl Recorder {
         self.join()
     }
 
-    pub(crate) fn join(&mut self) -> Result<u64, DatasetError> {
+    fn join(&mut self) -> Result<u64, DatasetError> {
         self.tx.take();
         match self.thread.take() {
             Some(t) => t.join().unwrap_or_else(|_| {
@@ -210,7 +210,7 @@ pub(crate) struct WriteBatch {
 }
 
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn write_all(
+fn write_all(
     mut w: McapWriter,
     rx: mpsc::Receiver<WriteBatch>,
     spares: mpsc::Sender<Episode>,

@@ -38,7 +38,7 @@ struct EpisodeStats {
 }
 
 impl EpisodeStats {
-    pub(crate) fn of(e: &Episode) -> Self {
+    fn of(e: &Episode) -> Self {
         Self { ret: e.ret(), len: e.len(), success: e.succeeded(), terminated: e.terminated }
     }
 }

@@ -3,7 +3,7 @@
 //! exactly as Rust lays it out (sizes and field offsets).
 
 use wgrl_engine::layout::WgslStruct;
-use wgrl_engine::{env_preamble, shader, Env, EnvSpec, FieldKind};
+use wgrl_engine::{env_preamble, shader, Env, EnvSpec};
 use wgrl_envs::{EnvVisitor, NAMES};
 
 const SHADERS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shaders");
@@ -59,10 +59,14 @@ impl EnvVisitor for Layouts {
         {
             assert!(kernel.contains(&format!("const {constant}: u32 = {value}u;")), "{}: {constant}", spec.name);
         }
-        // The spec's state fields name the state value's words in order.
+        // The spec's state fields name the state value's words in order: as many words, and the
+        // same top-level fields (a nested struct's words are named `field.member`).
         let state = E::State::rust_layout();
         assert_eq!(spec.state_words() * 4, state.size, "{}: spec.state words vs State's size", spec.name);
-        assert!(spec.state.iter().all(|f| matches!(f.kind, FieldKind::F32 | FieldKind::U32)));
+        let mut named: Vec<&str> = spec.state.iter().map(|f| f.name.split('.').next().unwrap()).collect();
+        named.dedup();
+        let fields: Vec<&str> = state.fields.iter().map(|(f, _)| *f).collect();
+        assert_eq!(named, fields, "{}: spec.state names vs State's fields", spec.name);
     }
 }
 
