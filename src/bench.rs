@@ -1,5 +1,6 @@
 //! `wgrl bench`: simulation-only throughput (no learner), per env, backend and batch size, and
-//! with `--record` the same collection recorded to MCAP, so recording's cost is one command.
+//! with `--record` the same collection recorded to MCAP, so recording's cost is one command; with
+//! `--learner`, a learner's update rate instead ([`crate::learner_bench`]).
 //!
 //! Actions come from a policy next to the simulation (zero, uniform random, or the scripted
 //! expert on the CPU), so nothing crosses to the host per step. On the GPU many steps are encoded
@@ -51,6 +52,15 @@ pub struct Args {
     /// Also write the records as a JSON array here.
     #[arg(long)]
     json: Option<std::path::PathBuf>,
+    /// Time learner updates instead of the simulation: algorithms, comma separated (sac, rlpd,
+    /// cql, calql, iql, td3bc, bc, fbc), with the env's observation and action widths. --steps
+    /// counts updates (default: as many as fit in about 5 seconds).
+    #[arg(long, value_delimiter = ',')]
+    learner: Vec<String>,
+    /// With --learner: a learner config key=value (as in the config file's algo table; values
+    /// in JSON, e.g. hidden=[256,256]), repeatable.
+    #[arg(long = "set")]
+    set: Vec<String>,
 }
 
 #[derive(Clone, Serialize)]
@@ -85,6 +95,12 @@ pub fn run(args: Args, process_start: Instant) -> Result<()> {
     let backend = Backend::select(kind)?;
     let ready = process_start.elapsed();
     let envs: Vec<&str> = if args.env == "all" { wgrl_envs::NAMES.to_vec() } else { args.env.split(',').collect() };
+    if !args.learner.is_empty() {
+        return bench_learners(&args, &envs, backend);
+    }
+    if !args.set.is_empty() {
+        bail!("--set: learner config overrides need --learner");
+    }
     let mut policy: Policy = args.policy.parse()?;
     if let Policy::Expert { noise } = &mut policy {
         *noise = args.noise;
@@ -128,6 +144,23 @@ pub fn run(args: Args, process_start: Instant) -> Result<()> {
         wgrl::write_atomic(path, text.as_bytes()).with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
+}
+
+fn bench_learners(args: &Args, envs: &[&str], backend: Backend) -> Result<()> {
+    use crate::learner_bench;
+    let set = learner_bench::overrides(&args.set)?;
+    let mut records = Vec::new();
+    for name in &args.learner {
+        let algo: wgrl_learn::algo::Algo = name.parse()?;
+        for env in envs {
+            records.push(learner_bench::run(algo, env, backend, &set, args.steps, args.seed)?);
+        }
+    }
+    learner_bench::print(&records);
+    match &args.json {
+        Some(path) => learner_bench::write_json(path, &records),
+        None => Ok(()),
+    }
 }
 
 fn truncate(s: &str, n: usize) -> String {

@@ -4,6 +4,7 @@ mod bench;
 mod collect;
 mod dataset;
 mod info;
+mod learner_bench;
 mod policy;
 mod render;
 mod replay;
@@ -28,7 +29,7 @@ struct Cli {
 enum Command {
     /// Backends and adapters found, and the one `auto` picks.
     Info(info::Args),
-    /// Simulation-only throughput of an env over batch sizes.
+    /// Simulation-only throughput of an env over batch sizes, or a learner's update rate.
     Bench(bench::Args),
     /// Steps envs from given states with given actions and prints every output.
     Replay(replay::Args),

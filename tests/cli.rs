@@ -91,6 +91,46 @@ fn bench_writes_records() {
 }
 
 #[test]
+fn bench_times_learner_updates_with_config_overrides() {
+    let path = tmp("bench-learner.json");
+    let o = wgrl(&[
+        "bench",
+        "--env",
+        "nav",
+        "--backend",
+        "cpu",
+        "--learner",
+        "cql,bc",
+        "--steps",
+        "2",
+        "--set",
+        "hidden=[32,32]",
+        "--set",
+        "batch_size=16",
+        "--json",
+        path.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let records: Vec<Value> = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    assert_eq!(records.len(), 2);
+    for (r, algo) in records.iter().zip(["cql", "bc"]) {
+        assert_eq!(r["algo"], algo);
+        assert_eq!(r["env"], "nav");
+        assert_eq!(r["updates"], 2);
+        assert_eq!(r["batch_size"], 16);
+        assert_eq!(r["config"]["hidden"], serde_json::json!([32, 32]), "{r}");
+        assert!(r["updates_per_sec"].as_f64().unwrap() > 0.0);
+    }
+    // Bad input names what was wrong.
+    let o = wgrl(&["bench", "--env", "pendulum", "--backend", "cpu", "--learner", "cql", "--set", "n_actoins=4"]);
+    assert!(!o.status.success() && stderr(&o).contains("n_actoins: unknown key"), "{}", stderr(&o));
+    let o = wgrl(&["bench", "--env", "pendulum", "--backend", "cpu", "--learner", "dqn"]);
+    assert!(!o.status.success() && stderr(&o).contains("'dqn' is not one of"), "{}", stderr(&o));
+    let o = wgrl(&["bench", "--env", "pendulum", "--backend", "cpu", "--set", "utd=2"]);
+    assert!(!o.status.success() && stderr(&o).contains("--set: learner config overrides need --learner"));
+}
+
+#[test]
 fn bench_times_recording_next_to_the_simulation_alone() {
     let path = tmp("bench-record.json");
     let args = ["bench", "--env", "pendulum", "--backend", "cpu", "--num-envs", "64", "--steps", "20", "--record"];

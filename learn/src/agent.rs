@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use burn::module::Module;
-use burn::optim::{AdamConfig, AdamWConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{AdamConfig, AdamWConfig, GradientsAccumulator, GradientsParams, ModuleOptimizer};
 use burn::store::ModuleRecord;
 use burn::tensor::{Bytes, Device, Tensor};
 
@@ -134,6 +134,47 @@ impl<M: Module> Trained<M> {
         let net = self.net.take().expect("network present between steps");
         let grads = GradientsParams::from_grads(loss.backward(), &net);
         self.net = Some(self.optim.step(self.lr, net, grads));
+    }
+
+    /// One optimizer step on a loss that is a sum over the `rows` of a batch: `part(net, range)`
+    /// gives the rows' share of the loss (the range's mean weighted by its share of the rows) with
+    /// what the caller wants back from it. When `split`, the two halves of the rows run forward
+    /// and backward side by side on the two learner threads, each on its own copy of the network
+    /// (its own autodiff graph), and their gradients are summed: the update of the whole batch,
+    /// with both cores on it. Else one part covers every row. `part` must draw no random numbers.
+    pub fn step_rows<T: Send>(
+        &mut self,
+        split: bool,
+        rows: usize,
+        part: impl Fn(&M, std::ops::Range<usize>) -> (Tensor<1>, T) + Sync,
+    ) -> Vec<T>
+    where
+        M: Sync,
+    {
+        let net = self.net.take().expect("network present between steps");
+        if !split || rows < 2 {
+            let (loss, out) = part(&net, 0..rows);
+            let grads = GradientsParams::from_grads(loss.backward(), &net);
+            self.net = Some(self.optim.step(self.lr, net, grads));
+            return vec![out];
+        }
+        let device = net.devices()[0].clone();
+        let half = |range: std::ops::Range<usize>| {
+            let copy = net.clone().fork(&device);
+            let (loss, out) = part(&copy, range);
+            (GradientsParams::from_grads(loss.backward(), &copy), out)
+        };
+        let (mut first, mut second) = (None, None);
+        let mid = rows / 2;
+        side_by_side(true, || second = Some(half(mid..rows)), || first = Some(half(0..mid)));
+        let mut sum = GradientsAccumulator::<M>::new();
+        let mut outs = Vec::with_capacity(2);
+        for (grads, out) in [first, second].into_iter().map(|h| h.expect("both halves ran")) {
+            sum.accumulate(&net, grads);
+            outs.push(out);
+        }
+        self.net = Some(self.optim.step(self.lr, net, sum.grads()));
+        outs
     }
 
     pub fn save(&self, dir: &Path, name: &str) -> Result<(), LearnError> {

@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 use crate::agent::{Agent, LearnError, Trained, UpdateStats};
 use crate::algo::AlgoConfig;
 use crate::losses::{calql_bound, cql_logsumexp, ensemble_mse};
-use crate::nets::GaussianActor;
+use crate::nets::{Critic, GaussianActor};
 use crate::replay::Batch;
 use crate::sac::{Sac, SacConfig};
 
@@ -57,6 +57,52 @@ impl CqlConfig {
     }
 }
 
+impl CqlConfig {
+    /// The conservative gap per critic, `[E]`: mean over states of the logsumexp term minus the
+    /// data Q. Returns it with the data Q values `[E, B]` (one batched critic pass for all) and the
+    /// rate at which Cal-QL's bound lifted a policy action's Q.
+    pub fn conservative_gap(
+        &self,
+        critic: &Critic,
+        actor: &GaussianActor,
+        b: &Batch,
+        draws: &Proposals,
+    ) -> (Tensor<1>, Tensor<2>, Tensor<1>) {
+        let (bs, k) = (b.len(), self.n_actions);
+        let ad = b.action.dims()[1];
+        let device = b.obs.device();
+        let repeat = |x: &Tensor<2>| {
+            let d = x.dims()[1];
+            x.clone().unsqueeze_dim::<3>(1).expand([bs, k, d]).reshape([bs * k, d])
+        };
+        let (obs_k, priv_k) = (repeat(&b.obs), repeat(&b.priv_obs));
+        // π(·|s) and π(·|s′) once per state; their k samples share each state's distribution.
+        let at_s = actor.sample_repeated_with(b.obs.clone(), k, draws.noise_s.clone());
+        let at_next = actor.sample_repeated_with(b.next_obs.clone(), k, draws.noise_next.clone());
+        let actions = Tensor::cat(vec![b.action.clone(), draws.uniform.clone(), at_s.action, at_next.action], 0);
+        let obs_all = Tensor::cat(vec![b.obs.clone(), obs_k.clone(), obs_k.clone(), obs_k], 0);
+        let priv_all = Tensor::cat(vec![b.priv_obs.clone(), priv_k.clone(), priv_k.clone(), priv_k], 0);
+        let q = critic.q(self.sac.critic_input(&obs_all, &priv_all, actions));
+        let e = q.dims()[0];
+        let q_data = q.clone().narrow(1, 0, bs);
+        let proposals = |i: usize| q.clone().narrow(1, bs + i * bs * k, bs * k).reshape([e, bs, k]);
+        let (q_unif, mut q_s, mut q_next) = (proposals(0), proposals(1), proposals(2));
+        let mut bound_rate = Tensor::<1>::zeros([1], &device);
+        if self.calql {
+            let mc = b.mc_return.clone();
+            bound_rate = q_s.clone().inner().lower(mc.clone().reshape([1, bs, 1]).expand([e, bs, k])).float().mean();
+            q_s = calql_bound(q_s, mc.clone());
+            q_next = calql_bound(q_next, mc);
+        }
+        let log_unif = Tensor::<2>::full([bs, k], ad as f64 * 0.5f64.ln(), &device);
+        let densities =
+            Tensor::cat(vec![log_unif, at_s.log_prob.reshape([bs, k]), at_next.log_prob.reshape([bs, k])], 1);
+        let lse = cql_logsumexp(Tensor::cat(vec![q_unif, q_s, q_next], 2), densities);
+        let gap: Tensor<1> = (lse - q_data.clone()).mean_dim(1).squeeze_dim(1);
+        (gap, q_data, bound_rate)
+    }
+}
+
 impl AlgoConfig for CqlConfig {
     fn validate(&self) -> Result<(), String> {
         self.sac.validate()?;
@@ -93,69 +139,83 @@ impl Cql {
         Self { cfg, sac, multiplier }
     }
 
-    /// The conservative gap per critic, `[E]`: mean over states of the logsumexp term minus the
-    /// data Q. Returns it with the data Q values `[E, B]` (one batched critic pass for all).
-    pub fn conservative_gap(&self, actor: &GaussianActor, b: &Batch) -> (Tensor<1>, Tensor<2>, Tensor<1>) {
-        let (bs, k) = (b.len(), self.cfg.n_actions);
-        let ad = b.action.dims()[1];
-        let device = b.obs.device();
-        let repeat = |x: &Tensor<2>| {
-            let d = x.dims()[1];
-            x.clone().unsqueeze_dim::<3>(1).expand([bs, k, d]).reshape([bs * k, d])
-        };
-        let (obs_k, priv_k) = (repeat(&b.obs), repeat(&b.priv_obs));
-        let uniform = Tensor::<2>::random([bs * k, ad], Distribution::Uniform(-1.0, 1.0), &device);
-        let at_s = actor.sample(obs_k.clone());
-        let at_next = actor.sample(repeat(&b.next_obs));
-        let actions = Tensor::cat(vec![b.action.clone(), uniform, at_s.action, at_next.action], 0);
-        let obs_all = Tensor::cat(vec![b.obs.clone(), obs_k.clone(), obs_k.clone(), obs_k], 0);
-        let priv_all = Tensor::cat(vec![b.priv_obs.clone(), priv_k.clone(), priv_k.clone(), priv_k], 0);
-        let q = self.sac.critic.net().q(self.sac.cfg.critic_input(&obs_all, &priv_all, actions));
-        let e = q.dims()[0];
-        let q_data = q.clone().narrow(1, 0, bs);
-        let proposals = |i: usize| q.clone().narrow(1, bs + i * bs * k, bs * k).reshape([e, bs, k]);
-        let (q_unif, mut q_s, mut q_next) = (proposals(0), proposals(1), proposals(2));
-        let mut bound_rate = Tensor::<1>::zeros([1], &device);
-        if self.cfg.calql {
-            let mc = b.mc_return.clone();
-            bound_rate = q_s.clone().inner().lower(mc.clone().reshape([1, bs, 1]).expand([e, bs, k])).float().mean();
-            q_s = calql_bound(q_s, mc.clone());
-            q_next = calql_bound(q_next, mc);
-        }
-        let log_unif = Tensor::<2>::full([bs, k], ad as f64 * 0.5f64.ln(), &device);
-        let densities =
-            Tensor::cat(vec![log_unif, at_s.log_prob.reshape([bs, k]), at_next.log_prob.reshape([bs, k])], 1);
-        let lse = cql_logsumexp(Tensor::cat(vec![q_unif, q_s, q_next], 2), densities);
-        let gap: Tensor<1> = (lse - q_data.clone()).mean_dim(1).squeeze_dim(1);
-        (gap, q_data, bound_rate)
-    }
-
     fn critic_update(&mut self, actor: &GaussianActor, b: &Batch, stats: &mut UpdateStats, log: bool) {
-        let y = self.sac.td_target(actor, b).autodiff();
-        let (gap, q_data, bound_rate) = self.conservative_gap(actor, b);
-        let td = ensemble_mse(q_data.clone(), y);
+        let bs = b.len();
+        // Every random draw happens here, before the batch's halves run side by side.
+        let y = self.sac.td_target(actor, b);
+        let draws = Proposals::draw(bs * self.cfg.n_actions, b.action.dims()[1], actor);
         let weight = match self.cfg.target_gap {
             Some(_) => self.multiplier.net().log_value.val().inner().exp().clamp(0.0, 1e6),
-            None => Tensor::from_floats([self.cfg.cql_alpha as f32], &gap.device()).inner(),
+            None => Tensor::from_floats([self.cfg.cql_alpha as f32], &y.device()),
         };
         let shift = self.cfg.target_gap.unwrap_or(0.0);
-        let conservative = ((gap.clone() - shift) * weight.clone().autodiff()).sum();
+        let k = self.cfg.n_actions;
+        let cfg = &self.cfg;
+        // Each part's share of the batch loss: its means weighted by its share of the states.
+        let part = |critic: &Critic, rows: std::ops::Range<usize>| {
+            let share = rows.len() as f64 / bs as f64;
+            let (b, draws) = (b.rows(rows.start, rows.len()), draws.states(rows.clone(), k));
+            let (gap, q_data, bound_rate) = cfg.conservative_gap(critic, actor, &b, &draws);
+            let td = ensemble_mse(q_data.clone(), y.clone().narrow(0, rows.start, rows.len()).autodiff());
+            let conservative = ((gap.clone() - shift) * weight.clone().autodiff()).sum();
+            let loss = (td.clone() + conservative).mul_scalar(share);
+            let parts = [td.inner(), gap.inner().mean(), q_data.inner().mean(), bound_rate];
+            (loss, parts.map(|t| t.mul_scalar(share)))
+        };
+        let split = self.sac.split;
+        let parts = self.sac.critic.step_rows(split, bs, part);
+        self.sac.target.polyak(self.sac.critic.net(), self.sac.cfg.tau);
+        let sum = |i: usize| parts.iter().map(|p| p[i].clone()).reduce(|a, b| a + b).expect("one part at least");
+        let gap = sum(1);
         if log {
-            stats.push(("critic_loss", td.clone().inner()));
-            stats.push(("cql_gap", gap.clone().inner().mean()));
+            stats.push(("critic_loss", sum(0)));
+            stats.push(("cql_gap", gap.clone()));
             stats.push(("cql_alpha", weight));
-            stats.push(("q_mean", q_data.inner().mean()));
+            stats.push(("q_mean", sum(2)));
             if self.cfg.calql {
-                stats.push(("calql_bound_rate", bound_rate));
+                stats.push(("calql_bound_rate", sum(3)));
             }
         }
-        self.sac.critic_step(td + conservative);
         if self.cfg.target_gap.is_some() {
-            // Maximise α·(gap − target) over α ≥ 0: minimise its negative.
-            let gap_const = gap.inner().detach().mean().sub_scalar(shift).autodiff();
+            // Maximise α·(gap − target) over α ≥ 0: minimise its negative (the gap averaged over
+            // the critics).
+            let gap_const = gap.sub_scalar(shift).autodiff();
             let alpha = self.multiplier.net().log_value.val().exp();
             self.multiplier.step((alpha * gap_const).neg().sum());
         }
+    }
+}
+
+/// The random draws of CQL's action proposals for one minibatch, `[B·k, A]` each, state-major:
+/// uniform actions and the standard normal noise of the samples of π(·|s) and π(·|s′).
+pub struct Proposals {
+    uniform: Tensor<2>,
+    noise_s: Tensor<2>,
+    noise_next: Tensor<2>,
+}
+
+impl Proposals {
+    fn draw(rows: usize, action_dim: usize, actor: &GaussianActor) -> Self {
+        let device = actor.net.layers[0].weight.val().inner().device();
+        Self {
+            uniform: Tensor::random([rows, action_dim], Distribution::Uniform(-1.0, 1.0), &device),
+            noise_s: actor.noise(rows),
+            noise_next: actor.noise(rows),
+        }
+    }
+
+    /// The draws of the states `states` (`k` rows each).
+    fn states(&self, states: std::ops::Range<usize>, k: usize) -> Self {
+        let rows = |t: &Tensor<2>| t.clone().narrow(0, states.start * k, states.len() * k);
+        Self { uniform: rows(&self.uniform), noise_s: rows(&self.noise_s), noise_next: rows(&self.noise_next) }
+    }
+}
+
+impl Cql {
+    /// The conservative weight α_cql now (the Lagrange multiplier's value, or the fixed weight's
+    /// start value when there is none), on the plain device.
+    pub fn multiplier_value(&self) -> Tensor<1> {
+        self.multiplier.net().log_value.val().inner().exp()
     }
 }
 

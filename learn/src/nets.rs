@@ -261,12 +261,20 @@ impl GaussianActor {
         self.net.layers.last().expect("an MLP has layers").weight.dims()[2] / 2
     }
 
+    /// `k` samples per observation, `[B·k, A]`, state-major (row `i·k + j`: sample `j` of state
+    /// `i`), from `noise` `[B·k, A]`. The network runs once per state, not once per sample:
+    /// CQL's proposals draw 10 actions from each state's one distribution.
+    pub fn sample_repeated_with(&self, obs: Tensor<2>, k: usize, noise: Tensor<2>) -> ActionSample {
+        let (mean, log_std) = self.dist(obs);
+        let [b, d] = mean.dims();
+        let repeat = |x: Tensor<2>| x.unsqueeze_dim::<3>(1).expand([b, k, d]).reshape([b * k, d]);
+        squashed_sample(repeat(mean), repeat(log_std), noise)
+    }
+
     /// The sample `tanh(mean + std·noise)` for given standard normal `noise` `[B, A]`.
     pub fn sample_with(&self, obs: Tensor<2>, noise: Tensor<2>) -> ActionSample {
         let (mean, log_std) = self.dist(obs);
-        let pre = mean.clone() + log_std.clone().exp() * noise;
-        let log_prob = tanh_gaussian_log_prob(pre.clone(), mean, log_std);
-        ActionSample { action: pre.tanh(), log_prob }
+        squashed_sample(mean, log_std, noise)
     }
 
     /// log π(a|s) of given actions in `(-1, 1)` (dataset actions: clip to ±(1−1e-5) first).
@@ -277,6 +285,13 @@ impl GaussianActor {
         let pre = ((a.clone() + 1.0) / (a.neg() + 1.0)).log() * 0.5;
         tanh_gaussian_log_prob(pre, mean, log_std)
     }
+}
+
+/// `tanh(mean + std·noise)` and its log-density.
+fn squashed_sample(mean: Tensor<2>, log_std: Tensor<2>, noise: Tensor<2>) -> ActionSample {
+    let pre = mean.clone() + log_std.clone().exp() * noise;
+    let log_prob = tanh_gaussian_log_prob(pre.clone(), mean, log_std);
+    ActionSample { action: pre.tanh(), log_prob }
 }
 
 /// log-density of `tanh(u)`, `u ~ N(mean, exp(log_std)²)`, at pre-squash `u`, summed over the

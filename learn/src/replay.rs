@@ -29,6 +29,23 @@ impl Batch {
         self.len() == 0
     }
 
+    /// `n` synthetic transitions of the given (observation, privileged, action) widths:
+    /// observations N(0, 1), actions U(−1, 1), rewards N(0, 1), no terminals, returns N(0, 10²).
+    /// For benchmarks, whose cost does not depend on the values.
+    pub fn random(n: usize, (od, pd, ad): (usize, usize, usize), device: &Device) -> Batch {
+        let normal = |d: usize| Tensor::<2>::random([n, d], Distribution::Normal(0.0, 1.0), device);
+        Batch {
+            obs: normal(od),
+            priv_obs: normal(pd),
+            action: Tensor::random([n, ad], Distribution::Uniform(-1.0, 1.0), device),
+            reward: Tensor::random([n], Distribution::Normal(0.0, 1.0), device),
+            mask: Tensor::ones([n], device),
+            next_obs: normal(od),
+            next_priv_obs: normal(pd),
+            mc_return: Tensor::random([n], Distribution::Normal(0.0, 10.0), device),
+        }
+    }
+
     /// Rows `start..start + len`.
     pub fn rows(&self, start: usize, len: usize) -> Batch {
         Batch {

@@ -118,23 +118,33 @@ impl SacConfig {
     /// One critic step towards the TD target on minibatch `b`, then the Polyak average of the
     /// targets; logs the loss and mean Q when `stats` is given. `next` gives a' ~ π(·|s'), asked
     /// for only after the critic's own forward pass (the split update computes it on the other
-    /// thread meanwhile).
+    /// thread meanwhile). With `split_rows`, the batch's halves run on the two learner threads
+    /// ([`Trained::step_rows`]).
     fn critic_update(
         &self,
         critic: &mut Trained<Critic>,
         target: &mut Critic,
-        (backup, next): (&Backup, impl FnOnce() -> ActionSample),
+        (backup, next): (&Backup, impl Fn() -> ActionSample + Sync),
         b: &Batch,
         stats: Option<&mut UpdateStats>,
+        split_rows: bool,
     ) {
-        let q = critic.net().q(self.critic_input(&b.obs, &b.priv_obs, b.action.clone()));
-        let y = self.td_target(target, next(), backup, b).autodiff();
-        let loss = ensemble_mse(q.clone(), y);
+        let (bs, y) = (b.len(), std::sync::OnceLock::new());
+        let target_now = &*target;
+        let part = |net: &Critic, rows: std::ops::Range<usize>| {
+            let share = rows.len() as f64 / bs as f64;
+            let part = b.rows(rows.start, rows.len());
+            let q = net.q(self.critic_input(&part.obs, &part.priv_obs, part.action.clone()));
+            let y: &Tensor<1> = y.get_or_init(|| self.td_target(target_now, next(), backup, b));
+            let loss = ensemble_mse(q.clone(), y.clone().narrow(0, rows.start, rows.len()).autodiff());
+            (loss.clone().mul_scalar(share), [loss.inner(), q.inner().mean()].map(|t| t.mul_scalar(share)))
+        };
+        let parts = critic.step_rows(split_rows, bs, part);
         if let Some(stats) = stats {
-            stats.push(("critic_loss", loss.clone().inner()));
-            stats.push(("q_mean", q.inner().mean()));
+            let sum = |i: usize| parts.iter().map(|p| p[i].clone()).reduce(|a, b| a + b).expect("one part at least");
+            stats.push(("critic_loss", sum(0)));
+            stats.push(("q_mean", sum(1)));
         }
-        critic.step(loss);
         target.polyak(critic.net(), self.tau);
     }
 
@@ -305,12 +315,6 @@ impl Sac {
         self.cfg.td_target(&self.target, backup.next_action(b), &backup, b)
     }
 
-    /// One critic step on `loss`, then Polyak-average the targets.
-    pub fn critic_step(&mut self, loss: Tensor<1>) {
-        self.critic.step(loss);
-        self.target.polyak(self.critic.net(), self.cfg.tau);
-    }
-
     /// One actor step and one temperature step on minibatch `b`, against the current critic.
     pub fn actor_step(&mut self, b: &Batch, stats: &mut UpdateStats) {
         let noise = self.actor.net().noise(b.len());
@@ -346,7 +350,7 @@ impl Sac {
             let b = batch.rows(k * bs, bs);
             let backup = self.backup(&actor, &b);
             let next = || backup.next_action(&b);
-            self.cfg.critic_update(&mut self.critic, &mut self.target, (&backup, next), &b, None);
+            self.cfg.critic_update(&mut self.critic, &mut self.target, (&backup, next), &b, None, self.split);
         }
         let b = batch.rows((utd - 1) * bs, bs);
         let backup = self.backup(&actor, &b);
@@ -361,7 +365,7 @@ impl Sac {
             *split,
             || {
                 let next = || next_action.wait().clone();
-                cfg.critic_update(critic, target, (&backup, next), &b, Some(&mut critic_stats))
+                cfg.critic_update(critic, target, (&backup, next), &b, Some(&mut critic_stats), false)
             },
             || {
                 // The cell is fresh, so this set always succeeds.

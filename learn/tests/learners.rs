@@ -126,6 +126,24 @@ fn actor_log_prob_of_its_own_samples_agrees_with_the_sampling_path() {
 }
 
 #[test]
+fn repeated_samples_equal_samples_of_the_repeated_observations() {
+    let (_turn, d) = device();
+    let actor = GaussianActor::new(3, 2, &[8, 8], &d);
+    let (b, k) = (4, 5);
+    let obs = Tensor::<2>::random([b, 3], burn::tensor::Distribution::Normal(0.0, 1.0), &d);
+    let noise = actor.noise(b * k);
+    let repeated = obs.clone().unsqueeze_dim::<3>(1).expand([b, k, 3]).reshape([b * k, 3]);
+    let once = actor.sample_repeated_with(obs, k, noise.clone());
+    let each = actor.sample_with(repeated, noise);
+    let (a1, a2) = (vec_any(once.action), vec_any(each.action));
+    assert!(max_rel_diff(&a1, &a2) < 1e-6, "{a1:?} vs {a2:?}");
+    let (l1, l2) = (vec1(once.log_prob), vec1(each.log_prob));
+    assert!(max_rel_diff(&l1, &l2) < 1e-5, "{l1:?} vs {l2:?}");
+    // State-major rows: sample j of state i is row i·k + j, so the rows of one state differ.
+    assert_ne!(a1[0..2], a1[2..4]);
+}
+
+#[test]
 fn polyak_with_tau_one_copies_and_with_tau_zero_keeps() {
     let (_turn, d) = device();
     let shape = MlpShape { members: 3, d_in: 4, hidden: vec![8], d_out: 1, layer_norm: true };
@@ -209,6 +227,71 @@ fn a_sac_update_split_over_two_threads_equals_the_one_thread_update() {
     let q = |s: &Sac| vec_any(s.critic.net().q(Tensor::cat(vec![obs.clone(), obs.clone().narrow(1, 0, 1)], 1)));
     assert_eq!(q(&split), q(&one));
     assert_eq!(vec_any(split.temperature.net().alpha()), vec_any(one.temperature.net().alpha()));
+}
+
+/// A learner's copy through its checkpoint files (the same networks and optimizer states).
+fn twin<A: wgrl_learn::agent::Agent>(a: &A, mut b: A, tag: &str) -> A {
+    let dir = std::env::temp_dir().join(format!("wgrl-twin-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    a.save(&dir).unwrap();
+    b.load(&dir).unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+    b
+}
+
+fn max_rel_diff(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter().zip(b).map(|(x, y)| (x - y).abs() / x.abs().max(y.abs()).max(1e-3)).fold(0.0, f32::max)
+}
+
+/// CQL and RLPD's critic steps run the batch's halves on two threads and sum their gradients
+/// ([`wgrl_learn::agent::Trained::step_rows`]): the same update as the whole batch on one thread,
+/// up to the order of float additions.
+#[test]
+fn critic_steps_over_the_batch_halves_equal_the_whole_batch_step() {
+    use wgrl_learn::agent::Agent;
+    use wgrl_learn::cql::{Cql, CqlConfig};
+    use wgrl_learn::sac::{Sac, SacConfig};
+    let (_turn, d) = device();
+    let d = d.autodiff();
+    let small = SacConfig { hidden: vec![16, 16], batch_size: 8, ..SacConfig::default() };
+    let obs = Tensor::<2>::random([4, 3], burn::tensor::Distribution::Normal(0.0, 1.0), &d.clone().inner());
+    let input = Tensor::cat(vec![obs.clone(), obs.clone().narrow(1, 0, 1)], 1);
+    // CQL with the Lagrange multiplier (its step reads the summed gap) and Cal-QL's bound.
+    let cql = CqlConfig { sac: small.clone(), target_gap: Some(1.0), calql: true, ..CqlConfig::default() };
+    let mut halves = Cql::new(cql.clone(), 3, 2, 1, &d);
+    let mut whole = twin(&halves, Cql::new(cql, 3, 2, 1, &d), "cql");
+    whole.sac.split = false;
+    // RLPD: utd 3, so two of its critic steps run over halves.
+    let rlpd = SacConfig { utd: 3, num_qs: 4, critic_layer_norm: true, ..small };
+    let mut rlpd_halves = Sac::new(rlpd.clone(), 3, 2, 1, &d);
+    let mut rlpd_whole = twin(&rlpd_halves, Sac::new(rlpd, 3, 2, 1, &d), "rlpd");
+    rlpd_whole.split = false;
+    let batch = rows(&d.clone().inner(), 8, 0.5, -1.0);
+    let batch3 = rows(&d.clone().inner(), 24, -0.5, 1.0);
+    let q = |c: &wgrl_learn::nets::Critic| vec_any(c.q(input.clone()));
+    let (cql_before, rlpd_before) = (q(halves.sac.critic.net()), q(rlpd_halves.critic.net()));
+    for agent in [&mut halves, &mut whole] {
+        d.seed(11);
+        for _ in 0..3 {
+            agent.update(&batch);
+        }
+    }
+    for agent in [&mut rlpd_halves, &mut rlpd_whole] {
+        d.seed(12);
+        for _ in 0..2 {
+            agent.update(&batch3);
+        }
+    }
+    assert!(halves.sac.split && rlpd_halves.split, "the CPU backend splits critic steps");
+    let (a, b) = (q(halves.sac.critic.net()), q(whole.sac.critic.net()));
+    assert!(max_rel_diff(&a, &b) < 1e-4, "CQL critics differ: {a:?} vs {b:?}");
+    assert!(max_rel_diff(&a, &cql_before) > 1e-3, "the CQL updates moved the critics");
+    let (a, b) = (q(rlpd_halves.critic.net()), q(rlpd_whole.critic.net()));
+    assert!(max_rel_diff(&a, &b) < 1e-4, "RLPD critics differ: {a:?} vs {b:?}");
+    assert!(max_rel_diff(&a, &rlpd_before) > 1e-3, "the RLPD updates moved the critics");
+    let alpha = |c: &Cql| vec_any(c.multiplier_value());
+    assert!(max_rel_diff(&alpha(&halves), &alpha(&whole)) < 1e-4, "the Lagrange multipliers differ");
 }
 
 #[test]
