@@ -1,6 +1,6 @@
-//! `wgrl dataset info|filter|annotate|relabel|merge|export`: what an episode dataset holds, the
-//! filtered-BC / %BC filters, the stage-based dense reward, hindsight relabeling, merging, and
-//! NumPy and Minari (HDF5) export.
+//! `wgrl dataset make|info|filter|annotate|relabel|merge|export`: the standard datasets of every
+//! env, what an episode dataset holds, the filtered-BC / %BC filters, the stage-based dense
+//! reward, hindsight relabeling, merging, and NumPy and Minari (HDF5) export.
 
 use anyhow::{bail, Result};
 use serde_json::json;
@@ -9,6 +9,19 @@ use wgrl_envs::arm::dense_stage_rewards;
 
 #[derive(clap::Subcommand)]
 pub enum Command {
+    /// Makes one of an env's standard datasets (expert, medium, random, mixed: docs/datasets.md),
+    /// deterministically: the same env, kind and seed give the same bytes on every machine.
+    Make {
+        #[arg(long)]
+        env: String,
+        /// expert, medium, random or mixed.
+        #[arg(long)]
+        kind: String,
+        #[arg(long, default_value_t = 0)]
+        seed: u32,
+        #[arg(long)]
+        out: std::path::PathBuf,
+    },
     /// Episodes, steps, success rate and return statistics.
     Info {
         path: std::path::PathBuf,
@@ -87,6 +100,7 @@ pub enum Command {
 
 pub fn run(command: Command) -> Result<()> {
     match command {
+        Command::Make { env, kind, seed, out } => make(&env, &kind, seed, &out),
         Command::Info { path, json } => {
             // Streamed: files larger than memory are fine.
             let s = summarize(&path)?;
@@ -182,7 +196,7 @@ pub fn run(command: Command) -> Result<()> {
             if paths.iter().any(|p| p == &out) {
                 bail!("dataset merge: --out {} is also an input", out.display());
             }
-            let (counts, notes) = merge(&paths, &out)?;
+            let (counts, notes) = merge(&paths, &out, &json!({"merged_from": paths}))?;
             for note in notes {
                 eprintln!("warning: damaged file: {note}");
             }
@@ -192,6 +206,70 @@ pub fn run(command: Command) -> Result<()> {
         }
         Command::Export { path, format, out } => export(&path, &format, &out),
     }
+}
+
+/// Envs per collection of a standard dataset: fixed, since it decides which episodes finish first.
+const MAKE_NUM_ENVS: usize = 64;
+
+fn make(env: &str, kind: &str, seed: u32, out: &std::path::Path) -> Result<()> {
+    use wgrl_data::standard::{recipe, Kind};
+    use wgrl_data::{collect, Recorder, RunInfo, StepEncoding};
+    if out.extension().and_then(|e| e.to_str()) != Some("mcap") {
+        bail!("--out {}: the dataset file must end in .mcap", out.display());
+    }
+    let kind: Kind = kind.parse().map_err(|e: String| anyhow::anyhow!("--kind: {e}"))?;
+    let recipe = recipe(env).map_err(|e| anyhow::anyhow!("--env: {e}"))?;
+    // The CPU backend: its results do not depend on the machine or its thread count.
+    let backend = wgrl_engine::Backend::Cpu;
+    let parts = recipe.parts(kind);
+    let made_by = |part: Option<usize>| {
+        json!({"wgrl dataset make": {"env": env, "kind": kind.name(), "seed": seed, "episodes": recipe.episodes,
+            "part": part, "parts": parts.iter().map(|p| json!({"policy": p.policy, "noise": p.noise,
+            "episodes": p.episodes, "seed": part_seed(seed, p.seed_offset)})).collect::<Vec<_>>()},
+            "num_envs": MAKE_NUM_ENVS, "backend": "cpu", "wgrl": env!("CARGO_PKG_VERSION")})
+    };
+    let never = std::sync::atomic::AtomicBool::new(false);
+    let mut files = Vec::new();
+    for (i, part) in parts.iter().enumerate() {
+        let path = match parts.len() {
+            1 => out.to_path_buf(),
+            _ => std::path::PathBuf::from(format!("{}.part{i}.mcap", out.display())),
+        };
+        let part_seed = part_seed(seed, part.seed_offset);
+        let policy = crate::policy::PolicyArg::parse(part.policy, part.noise, env, backend, part_seed)?;
+        let mut batch = wgrl_envs::make(env, MAKE_NUM_ENVS, part_seed, backend)?;
+        let info =
+            RunInfo { encoding: StepEncoding::Cdr, ..RunInfo::new(batch.spec(), part_seed, part.policy, part.noise) };
+        let mut recorder = Recorder::create(&path, info, &made_by(Some(i)))?;
+        policy.with(MAKE_NUM_ENVS, |actor| {
+            collect(batch.as_mut(), actor, None, false, part.episodes, &mut recorder, &never)
+        })?;
+        recorder.finish()?;
+        files.push(path);
+    }
+    if files.len() > 1 {
+        let merged = merge(&files, out, &made_by(None));
+        for f in &files {
+            let _ = std::fs::remove_file(f);
+        }
+        merged?;
+    }
+    let s = summarize(out)?;
+    println!(
+        "{env} {}: {} episodes, {} steps, success {:.3}, return mean {:.3} -> {}",
+        kind.name(),
+        s["episodes"],
+        s["steps"],
+        s["success_rate"].as_f64().unwrap_or(0.0),
+        s["return"]["mean"].as_f64().unwrap_or(0.0),
+        out.display()
+    );
+    Ok(())
+}
+
+/// The seed of one collection of a standard dataset: apart for every part of every kind.
+fn part_seed(seed: u32, offset: u32) -> u32 {
+    seed.wrapping_mul(8).wrapping_add(offset)
 }
 
 fn export(path: &std::path::Path, format: &str, out: &std::path::Path) -> Result<()> {

@@ -136,3 +136,86 @@ fn merge_keeps_every_episode_and_where_it_came_from() {
     let o = run(&["dataset", "merge", &p(&expert), &p(&random), "--out", &p(&expert)]);
     assert!(String::from_utf8_lossy(&o.stderr).contains("also an input"));
 }
+
+/// The metadata a dataset file carries about what made it (its `config.json` attachment).
+fn made_by(path: &std::path::Path) -> Value {
+    let bytes = std::fs::read(path).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().expect("a summary section");
+    let index = summary.attachment_indexes.iter().find(|a| a.name == "config.json").expect("config.json");
+    serde_json::from_slice(&mcap::read::attachment(&bytes, index).unwrap().data).unwrap()
+}
+
+#[test]
+fn standard_datasets_are_made_deterministically_and_say_what_made_them() {
+    let run = |args: &[&str]| std::process::Command::new(env!("CARGO_BIN_EXE_wgrl")).args(args).output().unwrap();
+    let make = |kind: &str, seed: &str, out: &std::path::Path| {
+        let o = run(&[
+            "dataset",
+            "make",
+            "--env",
+            "drawer",
+            "--kind",
+            kind,
+            "--seed",
+            seed,
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    let (a, b, c) = (tmp("mixed-a.mcap"), tmp("mixed-b.mcap"), tmp("mixed-seed1.mcap"));
+    make("mixed", "0", &a);
+    make("mixed", "0", &b);
+    make("mixed", "1", &c);
+    assert!(std::fs::read(&a).unwrap() == std::fs::read(&b).unwrap(), "the same command gave different bytes");
+    assert!(std::fs::read(&a).unwrap() != std::fs::read(&c).unwrap(), "another seed gave the same bytes");
+    // Mixed: a third each of expert, medium and random episodes, their runs kept apart.
+    let recipe = wgrl_data::standard::recipe("drawer").unwrap();
+    let d = read(&a).unwrap();
+    assert_eq!(d.episodes.len(), recipe.episodes);
+    let mut sources = Vec::new();
+    wgrl_data::stream(&a, |run, _| {
+        sources.push((run.policy.clone(), run.noise));
+        Ok(())
+    })
+    .unwrap();
+    sources.dedup();
+    let expected = [("expert", recipe.expert_noise), ("expert", recipe.medium_noise), ("random", 0.0)];
+    assert_eq!(sources, expected.map(|(p, n)| (p.to_string(), n)));
+    let meta = &made_by(&a)["wgrl dataset make"];
+    assert_eq!(
+        (meta["env"].as_str(), meta["kind"].as_str(), meta["seed"].as_u64()),
+        (Some("drawer"), Some("mixed"), Some(0))
+    );
+    assert_eq!(meta["parts"].as_array().unwrap().len(), 3, "{meta}");
+    // No part files are left behind.
+    let left: Vec<_> = std::fs::read_dir(a.parent().unwrap())
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|n| n.starts_with("mixed-a.mcap."))
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
+    // Bad input names what was wrong.
+    let o = run(&["dataset", "make", "--env", "drawer", "--kind", "meduim", "--out", tmp("x.mcap").to_str().unwrap()]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("'meduim' is not a dataset kind"));
+    let o = run(&["dataset", "make", "--env", "pendulm", "--kind", "expert", "--out", tmp("x.mcap").to_str().unwrap()]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no standard datasets for env 'pendulm'"));
+}
+
+#[test]
+fn every_env_has_standard_datasets_whose_mixed_parts_sum_to_its_size() {
+    use wgrl_data::standard::{recipe, Kind};
+    for env in wgrl_envs::NAMES {
+        let r = recipe(env).unwrap_or_else(|e| panic!("{e}"));
+        for kind in Kind::ALL {
+            let parts = r.parts(kind);
+            assert_eq!(parts.iter().map(|p| p.episodes).sum::<usize>(), r.episodes, "{env} {}", kind.name());
+        }
+        let offsets: Vec<u32> = Kind::ALL.iter().flat_map(|&k| r.parts(k)).map(|p| p.seed_offset).collect();
+        let mut unique = offsets.clone();
+        unique.sort();
+        unique.dedup();
+        assert_eq!(unique.len(), offsets.len(), "{env}: two parts share a seed");
+        assert!(r.expert_noise < r.medium_noise, "{env}");
+    }
+}

@@ -43,6 +43,7 @@ pub mod nav;
 pub mod read;
 pub mod record;
 pub mod render;
+pub mod standard;
 pub mod transform;
 
 pub use collect::{collect, ActionSource, CollectStats, FrameSource};

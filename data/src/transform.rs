@@ -126,9 +126,9 @@ pub fn write(path: &Path, info: &RunInfo, episodes: Vec<Episode>, config: &Value
 /// CopRL's offline buffers are built), streaming: each input's episodes keep their run's policy,
 /// noise and seed (a step channel per run) and their env and episode indices; later inputs'
 /// simulation times follow the earlier ones'. Damaged inputs contribute their complete episodes
-/// (the returned notes say so). Returns the episodes taken from each input and the notes.
-pub fn merge(inputs: &[PathBuf], out: &Path) -> Result<(Vec<usize>, Vec<String>), DatasetError> {
-    let config = json!({"merged_from": inputs});
+/// (the returned notes say so). `config` goes into the file's metadata (what made it). Returns the
+/// episodes taken from each input and the notes.
+pub fn merge(inputs: &[PathBuf], out: &Path, config: &Value) -> Result<(Vec<usize>, Vec<String>), DatasetError> {
     // Opened at the first episode, under its run (the file-level run of the merged file).
     let mut rec: Option<(Recorder, RunInfo, PathBuf)> = None;
     let (mut counts, mut notes) = (Vec::new(), Vec::new());
@@ -138,7 +138,7 @@ pub fn merge(inputs: &[PathBuf], out: &Path) -> Result<(Vec<usize>, Vec<String>)
         let (_, damage) = stream(path, |run, mut ep| {
             let (r, head, first) = match rec {
                 Some(open) => open,
-                None => rec.insert((Recorder::create(out, run.clone(), &config)?, run.clone(), path.clone())),
+                None => rec.insert((Recorder::create(out, run.clone(), config)?, run.clone(), path.clone())),
             };
             let dims = |r: &RunInfo| (r.env.clone(), r.obs_dim, r.priv_dim, r.action_dim);
             if dims(run) != dims(head) {

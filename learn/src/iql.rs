@@ -9,7 +9,7 @@ use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
-use crate::agent::{save_module, Agent, LearnError, Trained, UpdateStats};
+use crate::agent::{save_module, side_by_side, Agent, LearnError, Trained, UpdateStats};
 use crate::algo::AlgoConfig;
 use crate::losses::{ensemble_mse, expectile_loss};
 use crate::nets::{Critic, GaussianActor, Mlp, MlpShape};
@@ -82,6 +82,8 @@ pub struct Iql {
     pub critic: Trained<Critic>,
     pub target: Critic,
     pub value: Trained<Mlp>,
+    /// Run the actor and critic steps on two threads (set on the CPU backend).
+    pub split: bool,
 }
 
 impl Iql {
@@ -99,6 +101,7 @@ impl Iql {
             critic: Trained::with_decay(critic, cfg.critic_lr, cfg.weight_decay),
             target,
             value: Trained::new(Mlp::new(&value_shape, device), cfg.value_lr),
+            split: crate::agent::on_cpu(device),
             cfg,
         }
     }
@@ -124,25 +127,37 @@ impl Agent for Iql {
         let value_loss = expectile_loss(q_target.clone().autodiff() - v, self.cfg.expectile);
         stats.push(("value_loss", value_loss.clone().inner()));
         self.value.step(value_loss);
-        // Actor: AWR with the new V.
+        // Actor (AWR with the new V) and Q (towards r + γ·m·V(s′)) depend on V alone: on the CPU
+        // backend they run side by side, on the two learner threads (neither draws a number).
         let value = self.value.net().valid();
-        let adv = q_target - Self::v(&value, obs.clone());
-        let weight = (adv.clone() * self.cfg.beta).exp().clamp_max(self.cfg.max_weight);
-        stats.push(("adv_mean", adv.mean()));
-        stats.push(("weight_clip_rate", weight.clone().greater_equal_elem(self.cfg.max_weight).float().mean()));
-        let log_prob = self.actor.net().log_prob(obs.clone().autodiff(), b.action.clone().autodiff());
-        let actor_loss = (log_prob * weight.autodiff()).mean().neg();
-        stats.push(("actor_loss", actor_loss.clone().inner()));
-        self.actor.step(actor_loss);
-        // Q: towards r + γ·m·V(s′).
-        let next_v = Self::v(&value, b.next_obs.clone().inner());
-        let y = b.reward.clone().inner() + b.mask.clone().inner() * next_v * self.cfg.gamma;
-        let q = self.critic.net().q(data_in);
-        let critic_loss = ensemble_mse(q.clone(), y.autodiff());
-        stats.push(("critic_loss", critic_loss.clone().inner()));
-        stats.push(("q_mean", q.inner().mean()));
-        self.critic.step(critic_loss);
-        self.target.polyak(self.critic.net(), self.cfg.tau);
+        let (mut actor_stats, mut critic_stats) = (UpdateStats::new(), UpdateStats::new());
+        let Iql { cfg, actor, critic, target, split, .. } = self;
+        side_by_side(
+            *split,
+            || {
+                let next_v = Self::v(&value, b.next_obs.clone().inner());
+                let y = b.reward.clone().inner() + b.mask.clone().inner() * next_v * cfg.gamma;
+                let q = critic.net().q(data_in);
+                let critic_loss = ensemble_mse(q.clone(), y.autodiff());
+                critic_stats.push(("critic_loss", critic_loss.clone().inner()));
+                critic_stats.push(("q_mean", q.inner().mean()));
+                critic.step(critic_loss);
+                target.polyak(critic.net(), cfg.tau);
+            },
+            || {
+                let adv = q_target - Self::v(&value, obs.clone());
+                let weight = (adv.clone() * cfg.beta).exp().clamp_max(cfg.max_weight);
+                actor_stats.push(("adv_mean", adv.mean()));
+                actor_stats
+                    .push(("weight_clip_rate", weight.clone().greater_equal_elem(cfg.max_weight).float().mean()));
+                let log_prob = actor.net().log_prob(obs.clone().autodiff(), b.action.clone().autodiff());
+                let actor_loss = (log_prob * weight.autodiff()).mean().neg();
+                actor_stats.push(("actor_loss", actor_loss.clone().inner()));
+                actor.step(actor_loss);
+            },
+        );
+        stats.extend(actor_stats);
+        stats.extend(critic_stats);
         stats
     }
 

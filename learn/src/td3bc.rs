@@ -85,6 +85,8 @@ pub struct Td3Bc {
     pub critic: Trained<Critic>,
     pub target: Critic,
     steps: u64,
+    /// Run the critic step's batch halves on two threads (set on the CPU backend).
+    pub split: bool,
 }
 
 impl Td3Bc {
@@ -96,6 +98,7 @@ impl Td3Bc {
             target: critic.valid(),
             actor: Trained::with_decay(actor, cfg.actor_lr, cfg.weight_decay),
             critic: Trained::with_decay(critic, cfg.critic_lr, cfg.weight_decay),
+            split: crate::agent::on_cpu(device),
             cfg,
             steps: 0,
         }
@@ -124,11 +127,19 @@ impl Agent for Td3Bc {
         let next_a = (next_a + noise).clamp(-1.0, 1.0);
         let q_next: Tensor<1> = self.target.q(Tensor::cat(vec![next_obs, next_a], 1)).min_dim(0).squeeze_dim(0);
         let y = b.reward.clone().inner() + b.mask.clone().inner() * q_next * self.cfg.gamma;
-        let q = self.critic.net().q(Tensor::cat(vec![b.obs.clone(), b.action.clone()], 1));
-        let critic_loss = ensemble_mse(q.clone(), y.autodiff());
-        stats.push(("critic_loss", critic_loss.clone().inner()));
-        stats.push(("q_mean", q.inner().mean()));
-        self.critic.step(critic_loss);
+        // The critic step over the batch's halves on the two learner threads (CPU backend).
+        let bs = b.len();
+        let part = |critic: &Critic, rows: std::ops::Range<usize>| {
+            let share = rows.len() as f64 / bs as f64;
+            let part = b.rows(rows.start, rows.len());
+            let q = critic.q(Tensor::cat(vec![part.obs, part.action], 1));
+            let loss = ensemble_mse(q.clone(), y.clone().narrow(0, rows.start, rows.len()).autodiff());
+            (loss.clone().mul_scalar(share), [loss.inner(), q.inner().mean()].map(|t| t.mul_scalar(share)))
+        };
+        let parts = self.critic.step_rows(self.split, bs, part);
+        let sum = |i: usize| parts.iter().map(|p| p[i].clone()).reduce(|a, b| a + b).expect("one part at least");
+        stats.push(("critic_loss", sum(0)));
+        stats.push(("q_mean", sum(1)));
         self.steps += 1;
         if self.steps.is_multiple_of(self.cfg.policy_freq as u64) {
             let obs = b.obs.clone().autodiff();

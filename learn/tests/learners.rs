@@ -246,7 +246,8 @@ fn max_rel_diff(a: &[f32], b: &[f32]) -> f32 {
 
 /// CQL and RLPD's critic steps run the batch's halves on two threads and sum their gradients
 /// ([`wgrl_learn::agent::Trained::step_rows`]): the same update as the whole batch on one thread,
-/// up to the order of float additions.
+/// up to the order of float additions (1e-6; weighting the halves equally instead of by their
+/// rows moves the critics by 2e-5 (CQL) and 8e-3 (RLPD) here).
 #[test]
 fn critic_steps_over_the_batch_halves_equal_the_whole_batch_step() {
     use wgrl_learn::agent::Agent;
@@ -254,7 +255,9 @@ fn critic_steps_over_the_batch_halves_equal_the_whole_batch_step() {
     use wgrl_learn::sac::{Sac, SacConfig};
     let (_turn, d) = device();
     let d = d.autodiff();
-    let small = SacConfig { hidden: vec![16, 16], batch_size: 8, ..SacConfig::default() };
+    // An odd batch: halves of 3 and 4 rows, whose shares of the loss differ (with equal halves a
+    // wrong weighting would only scale the gradient, which Adam does not see).
+    let small = SacConfig { hidden: vec![16, 16], batch_size: 7, ..SacConfig::default() };
     let obs = Tensor::<2>::random([4, 3], burn::tensor::Distribution::Normal(0.0, 1.0), &d.clone().inner());
     let input = Tensor::cat(vec![obs.clone(), obs.clone().narrow(1, 0, 1)], 1);
     // CQL with the Lagrange multiplier (its step reads the summed gap) and Cal-QL's bound.
@@ -267,31 +270,68 @@ fn critic_steps_over_the_batch_halves_equal_the_whole_batch_step() {
     let mut rlpd_halves = Sac::new(rlpd.clone(), 3, 2, 1, &d);
     let mut rlpd_whole = twin(&rlpd_halves, Sac::new(rlpd, 3, 2, 1, &d), "rlpd");
     rlpd_whole.split = false;
-    let batch = rows(&d.clone().inner(), 8, 0.5, -1.0);
-    let batch3 = rows(&d.clone().inner(), 24, -0.5, 1.0);
+    let batch = rows(&d.clone().inner(), 7, 0.5, -1.0);
+    let batch3 = rows(&d.clone().inner(), 21, -0.5, 1.0);
     let q = |c: &wgrl_learn::nets::Critic| vec_any(c.q(input.clone()));
     let (cql_before, rlpd_before) = (q(halves.sac.critic.net()), q(rlpd_halves.critic.net()));
     for agent in [&mut halves, &mut whole] {
         d.seed(11);
-        for _ in 0..3 {
+        for _ in 0..10 {
             agent.update(&batch);
         }
     }
     for agent in [&mut rlpd_halves, &mut rlpd_whole] {
         d.seed(12);
-        for _ in 0..2 {
+        for _ in 0..5 {
             agent.update(&batch3);
         }
     }
     assert!(halves.sac.split && rlpd_halves.split, "the CPU backend splits critic steps");
     let (a, b) = (q(halves.sac.critic.net()), q(whole.sac.critic.net()));
-    assert!(max_rel_diff(&a, &b) < 1e-4, "CQL critics differ: {a:?} vs {b:?}");
+    assert!(max_rel_diff(&a, &b) < 1e-6, "CQL critics differ: {a:?} vs {b:?}");
     assert!(max_rel_diff(&a, &cql_before) > 1e-3, "the CQL updates moved the critics");
     let (a, b) = (q(rlpd_halves.critic.net()), q(rlpd_whole.critic.net()));
-    assert!(max_rel_diff(&a, &b) < 1e-4, "RLPD critics differ: {a:?} vs {b:?}");
+    assert!(max_rel_diff(&a, &b) < 1e-6, "RLPD critics differ: {a:?} vs {b:?}");
     assert!(max_rel_diff(&a, &rlpd_before) > 1e-3, "the RLPD updates moved the critics");
     let alpha = |c: &Cql| vec_any(c.multiplier_value());
-    assert!(max_rel_diff(&alpha(&halves), &alpha(&whole)) < 1e-4, "the Lagrange multipliers differ");
+    assert!(max_rel_diff(&alpha(&halves), &alpha(&whole)) < 1e-6, "the Lagrange multipliers differ");
+}
+
+/// IQL's actor and critic steps side by side, and TD3+BC's critic step over the batch halves:
+/// the same networks as the one-thread updates.
+#[test]
+fn iql_and_td3bc_on_two_threads_equal_their_one_thread_updates() {
+    use wgrl_learn::agent::Agent;
+    use wgrl_learn::iql::{Iql, IqlConfig};
+    use wgrl_learn::td3bc::{Td3Bc, Td3BcConfig};
+    let (_turn, d) = device();
+    let d = d.autodiff();
+    let obs = Tensor::<2>::random([4, 3], burn::tensor::Distribution::Normal(0.0, 1.0), &d.clone().inner());
+    let input = Tensor::cat(vec![obs.clone(), obs.clone().narrow(1, 0, 1)], 1);
+    let iql = IqlConfig { hidden: vec![16, 16], batch_size: 7, ..IqlConfig::default() };
+    let mut iql_split = Iql::new(iql.clone(), 3, 1, &d);
+    let mut iql_one = twin(&iql_split, Iql::new(iql, 3, 1, &d), "iql");
+    iql_one.split = false;
+    let td3 = Td3BcConfig { hidden: vec![16, 16], batch_size: 7, ..Td3BcConfig::default() };
+    let mut td3_split = Td3Bc::new(td3.clone(), 3, 1, &d);
+    let mut td3_one = twin(&td3_split, Td3Bc::new(td3, 3, 1, &d), "td3bc");
+    td3_one.split = false;
+    assert!(iql_split.split && td3_split.split, "the CPU backend splits updates");
+    let batch = rows(&d.clone().inner(), 7, 0.5, -1.0);
+    let agents: [&mut dyn Agent; 4] = [&mut iql_split, &mut iql_one, &mut td3_split, &mut td3_one];
+    for agent in agents {
+        d.seed(13);
+        for _ in 0..10 {
+            agent.update(&batch);
+        }
+    }
+    let q = |c: &wgrl_learn::nets::Critic| vec_any(c.q(input.clone()));
+    assert_eq!(q(iql_split.critic.net()), q(iql_one.critic.net()));
+    assert_eq!(vec_any(iql_split.act(obs.clone(), true)), vec_any(iql_one.act(obs.clone(), true)));
+    let (a, b) = (q(td3_split.critic.net()), q(td3_one.critic.net()));
+    assert!(max_rel_diff(&a, &b) < 1e-6, "TD3+BC critics differ: {a:?} vs {b:?}");
+    let (a, b) = (vec_any(td3_split.act(obs.clone(), true)), vec_any(td3_one.act(obs, true)));
+    assert!(max_rel_diff(&a, &b) < 1e-6, "TD3+BC actors differ: {a:?} vs {b:?}");
 }
 
 #[test]
