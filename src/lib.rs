@@ -3,4 +3,6 @@
 pub use wgrl_engine as engine;
 pub use wgrl_envs as envs;
 
+pub mod stats;
+
 pub use wgrl_engine::write_atomic;

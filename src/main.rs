@@ -1,5 +1,6 @@
 //! `wgrl`: the command-line front of the engine. One file per subcommand.
 
+mod aggregate;
 mod bench;
 mod collect;
 mod dataset;
@@ -44,6 +45,9 @@ enum Command {
     Train(train::TrainArgs),
     /// Evaluates a run's checkpoint with the deterministic policy.
     Eval(train::EvalArgs),
+    /// Scores of the finished runs under a directory: scores.csv and baselines.md (per-cell
+    /// statistics over seeds, IQM with bootstrap CIs, optimality gap, probability of improvement).
+    Aggregate(aggregate::Args),
 }
 
 fn main() -> ExitCode {
@@ -71,6 +75,7 @@ fn main() -> ExitCode {
         Command::Dataset(c) => dataset::run(c),
         Command::Train(a) => train::train(a),
         Command::Eval(a) => train::eval(a),
+        Command::Aggregate(a) => aggregate::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

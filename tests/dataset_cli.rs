@@ -219,3 +219,26 @@ fn every_env_has_standard_datasets_whose_mixed_parts_sum_to_its_size() {
         assert!(r.expert_noise < r.medium_noise, "{env}");
     }
 }
+
+/// The reference scores that normalize baseline scores are the standard `expert` and `random`
+/// datasets' (seed 0): a change to an env or its expert that moves them fails here.
+#[test]
+fn reference_scores_are_those_of_the_standard_datasets() {
+    for r in &wgrl_data::standard::RECIPES {
+        for (kind, declared) in [("expert", r.expert_score), ("random", r.random_score)] {
+            let out = tmp(&format!("ref-{}-{kind}.mcap", r.env));
+            let o = std::process::Command::new(env!("CARGO_BIN_EXE_wgrl"))
+                .args(["dataset", "make", "--env", r.env, "--kind", kind, "--out", out.to_str().unwrap()])
+                .output()
+                .unwrap();
+            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+            let s = wgrl_data::summarize(&out).unwrap();
+            let (made, tolerance) = match r.by_return {
+                true => (s["return"]["mean"].as_f64().unwrap(), 0.01),
+                false => (s["success_rate"].as_f64().unwrap(), 0.001),
+            };
+            assert!((made - declared).abs() <= tolerance, "{} {kind}: declared {declared}, made {made}", r.env);
+            std::fs::remove_file(&out).unwrap();
+        }
+    }
+}

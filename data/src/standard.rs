@@ -47,20 +47,97 @@ pub struct Recipe {
     /// The noise at which the expert succeeds about half the time (pendulum and quadruped,
     /// which have no success: about halfway between the expert's and random return).
     pub medium_noise: f32,
+    /// The reference scores of normalized scores: the `expert` and `random` datasets' success
+    /// rates (seed 0), or their mean returns where the env has no success (`by_return`).
+    pub expert_score: f64,
+    pub random_score: f64,
+    pub by_return: bool,
 }
 
 /// Every env's recipe. Medium levels come from the expert's noise-success curves
 /// (docs/benchmarks.md) and were checked with `wgrl dataset make` (docs/datasets.md's table).
 pub const RECIPES: [Recipe; 9] = [
-    Recipe { env: "pendulum", episodes: 200, expert_noise: 0.1, medium_noise: 1.5 },
-    Recipe { env: "nav", episodes: 500, expert_noise: 0.1, medium_noise: 6.0 },
-    Recipe { env: "insert-top", episodes: 300, expert_noise: 0.05, medium_noise: 0.13 },
-    Recipe { env: "insert-side", episodes: 300, expert_noise: 0.05, medium_noise: 0.13 },
-    Recipe { env: "drawer", episodes: 300, expert_noise: 0.05, medium_noise: 0.15 },
-    Recipe { env: "handover", episodes: 300, expert_noise: 0.05, medium_noise: 0.2 },
-    Recipe { env: "belt", episodes: 300, expert_noise: 0.05, medium_noise: 0.16 },
-    Recipe { env: "quadruped", episodes: 100, expert_noise: 0.05, medium_noise: 0.13 },
-    Recipe { env: "quadruped-nav", episodes: 300, expert_noise: 0.05, medium_noise: 0.3 },
+    Recipe {
+        env: "pendulum",
+        episodes: 200,
+        expert_noise: 0.1,
+        medium_noise: 1.5,
+        expert_score: -141.59,
+        random_score: -1229.7,
+        by_return: true,
+    },
+    Recipe {
+        env: "nav",
+        episodes: 500,
+        expert_noise: 0.1,
+        medium_noise: 6.0,
+        expert_score: 0.966,
+        random_score: 0.014,
+        by_return: false,
+    },
+    Recipe {
+        env: "insert-top",
+        episodes: 300,
+        expert_noise: 0.05,
+        medium_noise: 0.13,
+        expert_score: 1.0,
+        random_score: 0.0,
+        by_return: false,
+    },
+    Recipe {
+        env: "insert-side",
+        episodes: 300,
+        expert_noise: 0.05,
+        medium_noise: 0.13,
+        expert_score: 1.0,
+        random_score: 0.0,
+        by_return: false,
+    },
+    Recipe {
+        env: "drawer",
+        episodes: 300,
+        expert_noise: 0.05,
+        medium_noise: 0.15,
+        expert_score: 1.0,
+        random_score: 0.0,
+        by_return: false,
+    },
+    Recipe {
+        env: "handover",
+        episodes: 300,
+        expert_noise: 0.05,
+        medium_noise: 0.2,
+        expert_score: 1.0,
+        random_score: 0.0,
+        by_return: false,
+    },
+    Recipe {
+        env: "belt",
+        episodes: 300,
+        expert_noise: 0.05,
+        medium_noise: 0.16,
+        expert_score: 1.0,
+        random_score: 0.0,
+        by_return: false,
+    },
+    Recipe {
+        env: "quadruped",
+        episodes: 100,
+        expert_noise: 0.05,
+        medium_noise: 0.13,
+        expert_score: 17.9,
+        random_score: -3.32,
+        by_return: true,
+    },
+    Recipe {
+        env: "quadruped-nav",
+        episodes: 300,
+        expert_noise: 0.05,
+        medium_noise: 0.3,
+        expert_score: 0.907,
+        random_score: 0.03,
+        by_return: false,
+    },
 ];
 
 /// The recipe of `env`, or an error naming the envs that have one.
@@ -82,6 +159,13 @@ pub struct Part {
 }
 
 impl Recipe {
+    /// 100 · (score − random) / (expert − random) of an evaluation's success rate, or of its mean
+    /// return where the env has no success.
+    pub fn normalized(&self, mean_return: f64, success_rate: f64) -> f64 {
+        let score = if self.by_return { mean_return } else { success_rate };
+        100.0 * (score - self.random_score) / (self.expert_score - self.random_score)
+    }
+
     /// The collection runs of `kind`, in the order they are merged.
     pub fn parts(&self, kind: Kind) -> Vec<Part> {
         let expert = Part { policy: "expert", noise: self.expert_noise, episodes: self.episodes, seed_offset: 0 };

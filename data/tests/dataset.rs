@@ -9,23 +9,6 @@ use wgrl_data::cdr::STEP_MSG;
 use wgrl_data::{collect, read, summary, ActionSource, Recorder, RunInfo, StepEncoding, EPISODE_SCHEMA, STEP_SCHEMA};
 use wgrl_engine::{Backend, Policy};
 
-/// Whether `python3` imports `module`; without it, a skip line, or under `WGRL_REQUIRE_PYTHON=1`
-/// (as `.ci/run` sets) a failure: the outside readers' checks must not skip there.
-fn python_has(module: &str, check: &str) -> bool {
-    let ok = std::process::Command::new("python3")
-        .args(["-c", &format!("import {module}")])
-        .status()
-        .is_ok_and(|s| s.success());
-    if !ok {
-        assert!(
-            std::env::var("WGRL_REQUIRE_PYTHON").as_deref() != Ok("1"),
-            "{check}: WGRL_REQUIRE_PYTHON=1 but python3 cannot import {module}"
-        );
-        eprintln!("SKIP {check}: python3 cannot import {module}");
-    }
-    ok
-}
-
 fn tmp(name: &str) -> std::path::PathBuf {
     let dir = std::env::temp_dir().join(format!("wgrl-dataset-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -429,7 +412,7 @@ fn npz_export_holds_the_episodes() {
          assert z['observations'].shape == (L.sum() + len(L), 22); assert z['actions'].dtype == np.float32",
         out.display()
     );
-    if python_has("numpy", "the numpy check of the npz export") {
+    if wgrl_engine::testing::python_has("numpy", "the numpy check of the npz export") {
         let s = std::process::Command::new("python3").args(["-c", &check]).status().unwrap();
         assert!(s.success(), "numpy could not read the export");
     }
@@ -663,7 +646,10 @@ fn cdr_steps_read_back_the_same_episodes_as_json() {
         path.to_str().unwrap(),
         json.steps()
     );
-    if python_has("mcap_ros2.decoder", "the official ROS 2 decoder check (pip install mcap-ros2-support)") {
+    if wgrl_engine::testing::python_has(
+        "mcap_ros2.decoder",
+        "the official ROS 2 decoder check (pip install mcap-ros2-support)",
+    ) {
         let s = std::process::Command::new("python3").args(["-c", &check]).status().unwrap();
         assert!(s.success(), "the official MCAP ROS 2 decoder failed on the CDR steps");
     }
@@ -742,12 +728,12 @@ fn minari_export_holds_the_episodes_bit_for_bit() {
     // Minari itself (`pip install minari h5py`) opens the directory and hands back every
     // episode; with h5py alone, libhdf5 reads the groups. CI installs both.
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/read_minari.py");
-    if !python_has("h5py", "reading the Minari export back") {
+    if !wgrl_engine::testing::python_has("h5py", "reading the Minari export back") {
         return;
     }
     // Under WGRL_REQUIRE_PYTHON=1 Minari's own reader must be there too, not h5py alone.
     if std::env::var("WGRL_REQUIRE_PYTHON").as_deref() == Ok("1") {
-        python_has("minari", "Minari's own reader");
+        wgrl_engine::testing::python_has("minari", "Minari's own reader");
     }
     let out = std::process::Command::new("python3").arg(script).arg(&data).output().unwrap();
     assert!(out.status.success(), "the Minari export did not read back: {}", String::from_utf8_lossy(&out.stderr));

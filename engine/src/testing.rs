@@ -33,6 +33,23 @@ pub fn gpu(test: &str) -> Option<crate::Backend> {
 }
 
 /// Largest |a - b| over two slices of equal length.
+/// Whether `python3` imports `module`; without it, a skip line, or under `WGRL_REQUIRE_PYTHON=1`
+/// (as `.ci/run` sets) a failure: the outside readers' and libraries' checks must not skip there.
+pub fn python_has(module: &str, check: &str) -> bool {
+    let ok = std::process::Command::new("python3")
+        .args(["-c", &format!("import {module}")])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !ok {
+        assert!(
+            std::env::var("WGRL_REQUIRE_PYTHON").as_deref() != Ok("1"),
+            "{check}: WGRL_REQUIRE_PYTHON=1 but python3 cannot import {module}"
+        );
+        eprintln!("SKIP {check}: python3 cannot import {module}");
+    }
+    ok
+}
+
 pub fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len());
     a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)

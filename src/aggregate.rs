@@ -1,0 +1,243 @@
+//! `wgrl aggregate RUN_ROOT`: every finished run under a directory (each `wgrl train` run
+//! directory with a `summary.json`) into a long-format `scores.csv`, per-cell statistics over
+//! seeds, and per-learner aggregates over envs (IQM of normalized scores with a stratified
+//! bootstrap CI, optimality gap, probability of improvement), with `baselines.md` to read.
+
+use anyhow::{bail, Context, Result};
+use serde_json::Value;
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use wgrl::stats::{bootstrap_ci, bootstrap_ci_pair, iqm, mean, optimality_gap, pooled, probability_of_improvement};
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// The directory holding the run directories (searched recursively).
+    root: PathBuf,
+    /// Where scores.csv and baselines.md go (default: ROOT).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Bootstrap resamples per interval.
+    #[arg(long, default_value_t = 2000)]
+    reps: u32,
+    /// Seed of the bootstrap (the same runs and seed give the same intervals).
+    #[arg(long, default_value_t = 0)]
+    seed: u32,
+}
+
+/// One finished run.
+#[derive(Clone, Debug)]
+pub struct Score {
+    pub env: String,
+    pub learner: String,
+    pub dataset: String,
+    pub seed: u64,
+    pub env_steps: u64,
+    pub updates: u64,
+    pub ret: f64,
+    pub success: f64,
+    /// 100 · (score − random) / (expert − random), the score being the success rate or, where
+    /// the env has no success, the return.
+    pub normalized: f64,
+    pub wall_seconds: f64,
+    /// The run directory, relative to the root aggregated.
+    pub run: String,
+}
+
+type Cell = (String, String, String);
+
+pub fn run(args: Args) -> Result<()> {
+    let scores = read_runs(&args.root)?;
+    if scores.is_empty() {
+        bail!("{}: no finished run (a directory with summary.json and config.json) under it", args.root.display());
+    }
+    let out = args.out.clone().unwrap_or_else(|| args.root.clone());
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    wgrl::write_atomic(&out.join("scores.csv"), scores_csv(&scores).as_bytes())?;
+    let md = report(&scores, args.reps, args.seed);
+    wgrl::write_atomic(&out.join("baselines.md"), md.as_bytes())?;
+    println!(
+        "{} runs -> {} and {}",
+        scores.len(),
+        out.join("scores.csv").display(),
+        out.join("baselines.md").display()
+    );
+    Ok(())
+}
+
+/// Every run directory under `root` that has finished.
+pub fn read_runs(root: &Path) -> Result<Vec<Score>> {
+    let mut dirs = Vec::new();
+    find_runs(root, &mut dirs)?;
+    dirs.sort();
+    dirs.iter().map(|d| read_run(d, root)).collect()
+}
+
+fn find_runs(dir: &Path, found: &mut Vec<PathBuf>) -> Result<()> {
+    if dir.join("summary.json").is_file() {
+        found.push(dir.to_path_buf());
+        return Ok(());
+    }
+    let entries = std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))?;
+    for entry in entries {
+        let path = entry?.path();
+        if path.is_dir() {
+            find_runs(&path, found)?;
+        }
+    }
+    Ok(())
+}
+
+fn read_json(path: &Path) -> Result<Value> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))
+}
+
+fn read_run(dir: &Path, root: &Path) -> Result<Score> {
+    let summary = read_json(&dir.join("summary.json"))?;
+    let config = read_json(&dir.join("config.json"))?;
+    let field = |v: &Value, k: &str| -> Result<Value> {
+        v.get(k).cloned().with_context(|| format!("{}: no '{k}' in its summary or config", dir.display()))
+    };
+    let text = |v: Value| v.as_str().map(String::from).unwrap_or_default();
+    let num = |v: Value| v.as_f64().unwrap_or(f64::NAN);
+    let env = text(field(&summary, "env")?);
+    let (ret, success) = (num(field(&summary, "eval_return_mean")?), num(field(&summary, "eval_success_rate")?));
+    let recipe = wgrl_data::standard::recipe(&env).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
+    Ok(Score {
+        learner: text(field(&summary, "algo")?),
+        dataset: dataset_label(&env, &config["train"]),
+        seed: field(&summary, "seed")?.as_u64().unwrap_or(0),
+        env_steps: field(&summary, "env_steps")?.as_u64().unwrap_or(0),
+        updates: field(&summary, "updates")?.as_u64().unwrap_or(0),
+        normalized: recipe.normalized(ret, success),
+        wall_seconds: num(field(&summary, "wall_seconds")?),
+        ret,
+        success,
+        env,
+        run: dir.strip_prefix(root).unwrap_or(dir).display().to_string(),
+    })
+}
+
+/// What a run trained from: a dataset file's name (`nav-medium.mcap` of nav: `medium`), the
+/// in-memory collection it asked for, or `online`.
+fn dataset_label(env: &str, train: &Value) -> String {
+    if let Some(path) = train["dataset"].as_str() {
+        let stem = Path::new(path).file_stem().and_then(|s| s.to_str()).unwrap_or(path);
+        return stem.strip_prefix(&format!("{env}-")).unwrap_or(stem).to_string();
+    }
+    match train["dataset_policy"].as_str() {
+        Some(p) if !p.is_empty() => format!("{p}-noise{}", train["dataset_noise"].as_f64().unwrap_or(0.0)),
+        _ => "online".to_string(),
+    }
+}
+
+fn scores_csv(scores: &[Score]) -> String {
+    let mut s = String::from("env,learner,dataset,seed,env_steps,updates,return,success,normalized,wall_seconds,run\n");
+    let quote =
+        |x: &str| if x.contains([',', '"', '\n']) { format!("\"{}\"", x.replace('"', "\"\"")) } else { x.into() };
+    for r in scores {
+        let _ = writeln!(
+            s,
+            "{},{},{},{},{},{},{},{},{},{},{}",
+            quote(&r.env),
+            quote(&r.learner),
+            quote(&r.dataset),
+            r.seed,
+            r.env_steps,
+            r.updates,
+            r.ret,
+            r.success,
+            r.normalized,
+            r.wall_seconds,
+            quote(&r.run)
+        );
+    }
+    s
+}
+
+/// Per-cell statistics over seeds and per-learner aggregates, as Markdown.
+pub fn report(scores: &[Score], reps: u32, seed: u32) -> String {
+    let mut cells: BTreeMap<Cell, Vec<&Score>> = BTreeMap::new();
+    for s in scores {
+        cells.entry((s.env.clone(), s.learner.clone(), s.dataset.clone())).or_default().push(s);
+    }
+    let mut md = String::from("# Baselines\n\n");
+    let _ = writeln!(
+        md,
+        "Made by `wgrl aggregate` from {} runs; 95 % confidence intervals from {reps} stratified bootstrap \
+         resamples (seed {seed}); normalized score = 100 · (score − random) / (expert − random), the score being \
+         the evaluation success rate, or the return where the env has no success.\n",
+        scores.len()
+    );
+    md.push_str("| env | learner | dataset | seeds | return (mean) | success (mean) | normalized: mean | IQM [95 % CI] | wall s (mean) |\n");
+    md.push_str("|---|---|---|---|---|---|---|---|---|\n");
+    for ((env, learner, dataset), runs) in &cells {
+        let norm: Vec<f64> = runs.iter().map(|r| r.normalized).collect();
+        let (lo, hi) = bootstrap_ci(&[norm.clone()], |t| iqm(&pooled(t)), reps, seed, 0.95);
+        let avg = |f: fn(&Score) -> f64| mean(&runs.iter().map(|r| f(r)).collect::<Vec<_>>());
+        let _ = writeln!(
+            md,
+            "| {env} | {learner} | {dataset} | {} | {:.2} | {:.3} | {:.1} | {:.1} [{lo:.1}, {hi:.1}] | {:.0} |",
+            runs.len(),
+            avg(|r| r.ret),
+            avg(|r| r.success),
+            mean(&norm),
+            iqm(&norm),
+            avg(|r| r.wall_seconds)
+        );
+    }
+    // Across envs: the tasks of a learner are its (env, dataset) cells.
+    let mut by_learner: BTreeMap<String, BTreeMap<(String, String), Vec<f64>>> = BTreeMap::new();
+    for ((env, learner, dataset), runs) in &cells {
+        let tasks = by_learner.entry(learner.clone()).or_default();
+        tasks.insert((env.clone(), dataset.clone()), runs.iter().map(|r| r.normalized).collect());
+    }
+    md.push_str("\n## Per learner, over its envs and datasets\n\n");
+    md.push_str(
+        "| learner | tasks | runs | IQM [95 % CI] | mean | optimality gap [95 % CI] |\n|---|---|---|---|---|---|\n",
+    );
+    for (learner, tasks) in &by_learner {
+        let t: Vec<Vec<f64>> = tasks.values().cloned().collect();
+        let (lo, hi) = bootstrap_ci(&t, |t| iqm(&pooled(t)), reps, seed, 0.95);
+        let (glo, ghi) = bootstrap_ci(&t, |t| optimality_gap(&pooled(t), 100.0), reps, seed, 0.95);
+        let all = pooled(&t);
+        let _ = writeln!(
+            md,
+            "| {learner} | {} | {} | {:.1} [{lo:.1}, {hi:.1}] | {:.1} | {:.1} [{glo:.1}, {ghi:.1}] |",
+            t.len(),
+            all.len(),
+            iqm(&all),
+            mean(&all),
+            optimality_gap(&all, 100.0)
+        );
+    }
+    let learners: Vec<&String> = by_learner.keys().collect();
+    if learners.len() > 1 {
+        md.push_str("\n## Probability of improvement, P(row > column) [95 % CI], over the tasks both ran\n\n|   |");
+        for l in &learners {
+            let _ = write!(md, " {l} |");
+        }
+        md.push_str("\n|---|");
+        md.push_str(&"---|".repeat(learners.len()));
+        md.push('\n');
+        for x in &learners {
+            let _ = write!(md, "| {x} |");
+            for y in &learners {
+                let common: Vec<&(String, String)> =
+                    by_learner[*x].keys().filter(|k| by_learner[*y].contains_key(*k)).collect();
+                if x == y || common.is_empty() {
+                    md.push_str(" – |");
+                    continue;
+                }
+                let xs: Vec<Vec<f64>> = common.iter().map(|k| by_learner[*x][*k].clone()).collect();
+                let ys: Vec<Vec<f64>> = common.iter().map(|k| by_learner[*y][*k].clone()).collect();
+                let p = probability_of_improvement(&xs, &ys);
+                let (lo, hi) = bootstrap_ci_pair(&xs, &ys, probability_of_improvement, reps, seed, 0.95);
+                let _ = write!(md, " {p:.2} [{lo:.2}, {hi:.2}] |");
+            }
+            md.push('\n');
+        }
+    }
+    md
+}
