@@ -25,12 +25,22 @@ pub struct Args {
     seed: u32,
 }
 
+impl Args {
+    /// Everything under `root`, into `root`, with the default bootstrap.
+    pub fn new(root: PathBuf) -> Self {
+        Self { root, out: None, reps: 2000, seed: 0 }
+    }
+}
+
 /// One finished run.
 #[derive(Clone, Debug)]
 pub struct Score {
     pub env: String,
     pub learner: String,
     pub dataset: String,
+    /// A short hash of the run's resolved config without its seed and dataset path: runs of one
+    /// cell share it (a sweep over a config key makes several per learner and dataset).
+    pub config: String,
     pub seed: u64,
     pub env_steps: u64,
     pub updates: u64,
@@ -44,7 +54,8 @@ pub struct Score {
     pub run: String,
 }
 
-type Cell = (String, String, String);
+/// env, learner, dataset, config.
+type Cell = (String, String, String, String);
 
 pub fn run(args: Args) -> Result<()> {
     let scores = read_runs(&args.root)?;
@@ -107,6 +118,7 @@ fn read_run(dir: &Path, root: &Path) -> Result<Score> {
     Ok(Score {
         learner: text(field(&summary, "algo")?),
         dataset: dataset_label(&env, &config["train"]),
+        config: config_hash(&config),
         seed: field(&summary, "seed")?.as_u64().unwrap_or(0),
         env_steps: field(&summary, "env_steps")?.as_u64().unwrap_or(0),
         updates: field(&summary, "updates")?.as_u64().unwrap_or(0),
@@ -132,17 +144,30 @@ fn dataset_label(env: &str, train: &Value) -> String {
     }
 }
 
+fn config_hash(config: &Value) -> String {
+    let mut c = config.clone();
+    if let Some(train) = c.get_mut("train").and_then(Value::as_object_mut) {
+        train.remove("seed");
+        train.remove("dataset");
+    }
+    let text = c.to_string();
+    let h = text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3));
+    format!("{:08x}", h as u32)
+}
+
 fn scores_csv(scores: &[Score]) -> String {
-    let mut s = String::from("env,learner,dataset,seed,env_steps,updates,return,success,normalized,wall_seconds,run\n");
+    let mut s =
+        String::from("env,learner,dataset,config,seed,env_steps,updates,return,success,normalized,wall_seconds,run\n");
     let quote =
         |x: &str| if x.contains([',', '"', '\n']) { format!("\"{}\"", x.replace('"', "\"\"")) } else { x.into() };
     for r in scores {
         let _ = writeln!(
             s,
-            "{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{}",
             quote(&r.env),
             quote(&r.learner),
             quote(&r.dataset),
+            r.config,
             r.seed,
             r.env_steps,
             r.updates,
@@ -160,7 +185,7 @@ fn scores_csv(scores: &[Score]) -> String {
 pub fn report(scores: &[Score], reps: u32, seed: u32) -> String {
     let mut cells: BTreeMap<Cell, Vec<&Score>> = BTreeMap::new();
     for s in scores {
-        cells.entry((s.env.clone(), s.learner.clone(), s.dataset.clone())).or_default().push(s);
+        cells.entry((s.env.clone(), s.learner.clone(), s.dataset.clone(), s.config.clone())).or_default().push(s);
     }
     let mut md = String::from("# Baselines\n\n");
     let _ = writeln!(
@@ -170,15 +195,15 @@ pub fn report(scores: &[Score], reps: u32, seed: u32) -> String {
          the evaluation success rate, or the return where the env has no success.\n",
         scores.len()
     );
-    md.push_str("| env | learner | dataset | seeds | return (mean) | success (mean) | normalized: mean | IQM [95 % CI] | wall s (mean) |\n");
-    md.push_str("|---|---|---|---|---|---|---|---|---|\n");
-    for ((env, learner, dataset), runs) in &cells {
+    md.push_str("| env | learner | dataset | config | seeds | return (mean) | success (mean) | normalized: mean | IQM [95 % CI] | wall s (mean) |\n");
+    md.push_str("|---|---|---|---|---|---|---|---|---|---|\n");
+    for ((env, learner, dataset, config), runs) in &cells {
         let norm: Vec<f64> = runs.iter().map(|r| r.normalized).collect();
-        let (lo, hi) = bootstrap_ci(&[norm.clone()], |t| iqm(&pooled(t)), reps, seed, 0.95);
+        let (lo, hi) = bootstrap_ci(std::slice::from_ref(&norm), |t| iqm(&pooled(t)), reps, seed, 0.95);
         let avg = |f: fn(&Score) -> f64| mean(&runs.iter().map(|r| f(r)).collect::<Vec<_>>());
         let _ = writeln!(
             md,
-            "| {env} | {learner} | {dataset} | {} | {:.2} | {:.3} | {:.1} | {:.1} [{lo:.1}, {hi:.1}] | {:.0} |",
+            "| {env} | {learner} | {dataset} | {config} | {} | {:.2} | {:.3} | {:.1} | {:.1} [{lo:.1}, {hi:.1}] | {:.0} |",
             runs.len(),
             avg(|r| r.ret),
             avg(|r| r.success),
@@ -187,10 +212,16 @@ pub fn report(scores: &[Score], reps: u32, seed: u32) -> String {
             avg(|r| r.wall_seconds)
         );
     }
-    // Across envs: the tasks of a learner are its (env, dataset) cells.
+    // Across envs: the tasks of a learner (of one config) are its (env, dataset) cells; the
+    // learner is named with its config where it ran several.
+    let mut configs: BTreeMap<&String, std::collections::BTreeSet<&String>> = BTreeMap::new();
+    for (_, learner, _, config) in cells.keys() {
+        configs.entry(learner).or_default().insert(config);
+    }
     let mut by_learner: BTreeMap<String, BTreeMap<(String, String), Vec<f64>>> = BTreeMap::new();
-    for ((env, learner, dataset), runs) in &cells {
-        let tasks = by_learner.entry(learner.clone()).or_default();
+    for ((env, learner, dataset, config), runs) in &cells {
+        let name = if configs[learner].len() > 1 { format!("{learner} ({config})") } else { learner.clone() };
+        let tasks = by_learner.entry(name).or_default();
         tasks.insert((env.clone(), dataset.clone()), runs.iter().map(|r| r.normalized).collect());
     }
     md.push_str("\n## Per learner, over its envs and datasets\n\n");

@@ -211,7 +211,7 @@ pub fn run(command: Command) -> Result<()> {
 /// Envs per collection of a standard dataset: fixed, since it decides which episodes finish first.
 const MAKE_NUM_ENVS: usize = 64;
 
-fn make(env: &str, kind: &str, seed: u32, out: &std::path::Path) -> Result<()> {
+pub(crate) fn make(env: &str, kind: &str, seed: u32, out: &std::path::Path) -> Result<()> {
     use wgrl_data::standard::{recipe, Kind};
     use wgrl_data::{collect, Recorder, RunInfo, StepEncoding};
     if out.extension().and_then(|e| e.to_str()) != Some("mcap") {

@@ -9,6 +9,7 @@ mod learner_bench;
 mod policy;
 mod render;
 mod replay;
+mod sweep;
 mod train;
 
 use clap::{Parser, Subcommand};
@@ -48,6 +49,13 @@ enum Command {
     /// Scores of the finished runs under a directory: scores.csv and baselines.md (per-cell
     /// statistics over seeds, IQM with bootstrap CIs, optimality gap, probability of improvement).
     Aggregate(aggregate::Args),
+    /// Sweeps: a base config and axes expanded into trials, each run in its own directory,
+    /// finished ones skipped and interrupted ones resumed.
+    #[command(subcommand)]
+    Sweep(sweep::Command),
+    /// The baseline suite: a sweep file expanded, every trial run, the scores aggregated.
+    #[command(subcommand)]
+    Baselines(sweep::Baselines),
 }
 
 fn main() -> ExitCode {
@@ -76,6 +84,8 @@ fn main() -> ExitCode {
         Command::Train(a) => train::train(a),
         Command::Eval(a) => train::eval(a),
         Command::Aggregate(a) => aggregate::run(a),
+        Command::Sweep(c) => sweep::run(c),
+        Command::Baselines(c) => sweep::baselines(c),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

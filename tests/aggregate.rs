@@ -153,15 +153,21 @@ fn aggregate_reads_run_directories_into_scores_and_a_report() {
     ok(&["aggregate", &p(&root.join("runs")), "--out", &p(&root), "--reps", "200"]);
     let csv = std::fs::read_to_string(root.join("scores.csv")).unwrap();
     let lines: Vec<&str> = csv.lines().collect();
-    assert_eq!(lines[0], "env,learner,dataset,seed,env_steps,updates,return,success,normalized,wall_seconds,run");
+    assert_eq!(
+        lines[0],
+        "env,learner,dataset,config,seed,env_steps,updates,return,success,normalized,wall_seconds,run"
+    );
     assert_eq!(lines.len(), 5, "{csv}");
     let row: Vec<&str> = lines[1].split(',').collect();
-    assert_eq!((row[0], row[1], row[2], row[3], row[5]), ("drawer", "bc", "medium", "0", "5"), "{csv}");
+    assert_eq!((row[0], row[1], row[2], row[4], row[6]), ("drawer", "bc", "medium", "0", "5"), "{csv}");
     // Normalized: drawer scores by success, the expert's 1.0 and random's 0.0.
-    let (success, normalized): (f64, f64) = (row[7].parse().unwrap(), row[8].parse().unwrap());
+    let (success, normalized): (f64, f64) = (row[8].parse().unwrap(), row[9].parse().unwrap());
     assert!((normalized - 100.0 * success).abs() < 1e-9, "{csv}");
     let md = std::fs::read_to_string(root.join("baselines.md")).unwrap();
-    assert!(md.contains("| drawer | bc | medium | 2 |") && md.contains("| drawer | td3bc | medium | 2 |"), "{md}");
+    let cell = |learner: &str| {
+        md.lines().any(|l| l.starts_with(&format!("| drawer | {learner} | medium | ")) && l.contains(" | 2 | "))
+    };
+    assert!(cell("bc") && cell("td3bc"), "{md}");
     assert!(md.contains("Probability of improvement") && md.contains("| bc | 1 | 2 |"), "{md}");
     // The same runs and seed give the same report.
     let again = root.join("again");

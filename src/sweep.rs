@@ -1,0 +1,374 @@
+//! `wgrl sweep expand|run|status` and `wgrl baselines run`: a sweep (a base config and axes over
+//! envs, learners, standard datasets, seeds and any config key) expanded into an ordered list of
+//! trials (`ROOT/trials.jsonl`), each run into its own directory `ROOT/<trial id>/` by a `wgrl
+//! train` process of its own. A finished trial (its `summary.json` exists) is skipped; an
+//! interrupted one resumes from its last checkpoint, or starts over if it wrote none.
+//!
+//! A sweep file:
+//!
+//! ```toml
+//! [axes]                       # the full grid of these
+//! env = ["pendulum", "drawer"]
+//! algo = ["bc", "iql"]
+//! dataset = ["medium", "mixed"] # standard dataset kinds (made under ROOT/datasets), or "none"
+//! seed = [0, 1, 2, 3, 4]
+//! "iql.expectile" = [0.7, 0.9]  # any config key: train.<key> or <algo>.<key>
+//! [[tied]]                     # lists zipped together, as one more axis
+//! algo = ["rlpd", "calql"]
+//! "train.env_steps" = [2000, 1000]
+//! [base.train]                 # every trial's [train] table
+//! offline_updates = 5000
+//! [base.cql]                   # every cql trial's [cql] table
+//! n_actions = 4
+//! ```
+
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use wgrl_learn::algo::Algo;
+use wgrl_learn::train::config::RunBackend;
+use wgrl_learn::train::RunConfig;
+
+#[derive(clap::Subcommand)]
+pub enum Command {
+    /// Expands a sweep file into ROOT/trials.jsonl (checks every trial's config).
+    Expand {
+        sweep: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Runs trials of an expanded sweep: --index I (default: $SLURM_ARRAY_TASK_ID, then
+    /// $JOB_COMPLETION_INDEX), --indices a..b (b excluded), or --all.
+    Run {
+        root: PathBuf,
+        #[arg(long, conflicts_with_all = ["indices", "all"])]
+        index: Option<usize>,
+        #[arg(long, conflicts_with = "all")]
+        indices: Option<String>,
+        #[arg(long)]
+        all: bool,
+        /// cpu, gpu or auto, for every trial.
+        #[arg(long, default_value = "cpu")]
+        backend: String,
+    },
+    /// Done, started (interrupted or running) and missing trials.
+    Status { root: PathBuf },
+}
+
+/// `wgrl baselines run SUITE.toml --out ROOT`: expand, run every trial, aggregate.
+#[derive(clap::Subcommand)]
+pub enum Baselines {
+    Run {
+        suite: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value = "cpu")]
+        backend: String,
+    },
+}
+
+/// One fully resolved trial.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Trial {
+    pub index: usize,
+    /// A short hash of everything but the seed, then the seed: stable across expansions.
+    pub id: String,
+    pub env: String,
+    pub algo: String,
+    /// A standard dataset kind, or "none".
+    pub dataset: String,
+    pub seed: u64,
+    /// The `wgrl train --config` file, without the dataset path (filled in at run time).
+    pub config: String,
+}
+
+pub fn run(command: Command) -> Result<()> {
+    match command {
+        Command::Expand { sweep, out } => {
+            let trials = expand_file(&sweep, &out)?;
+            println!("{} trials -> {}", trials.len(), out.join("trials.jsonl").display());
+            Ok(())
+        }
+        Command::Run { root, index, indices, all, backend } => {
+            let trials = read_trials(&root)?;
+            let range = match (index, indices, all) {
+                (_, _, true) => 0..trials.len(),
+                (Some(i), _, _) => i..i + 1,
+                (None, Some(r), _) => parse_range(&r)?,
+                (None, None, false) => {
+                    let i = ["SLURM_ARRAY_TASK_ID", "JOB_COMPLETION_INDEX"]
+                        .iter()
+                        .find_map(|v| std::env::var(v).ok())
+                        .context("sweep run: give --index, --indices or --all (or set SLURM_ARRAY_TASK_ID)")?;
+                    let i: usize = i.trim().parse().with_context(|| format!("task index '{i}'"))?;
+                    i..i + 1
+                }
+            };
+            if range.end > trials.len() {
+                bail!(
+                    "sweep run: {} has {} trials; index {} is past them",
+                    root.display(),
+                    trials.len(),
+                    range.end - 1
+                );
+            }
+            for t in &trials[range] {
+                run_trial(&root, t, &backend)?;
+            }
+            Ok(())
+        }
+        Command::Status { root } => {
+            let trials = read_trials(&root)?;
+            let mut counts = BTreeMap::new();
+            for t in &trials {
+                let state = trial_state(&root.join(&t.id));
+                *counts.entry(state).or_insert(0usize) += 1;
+                if state != "done" {
+                    println!("{:>5} {} {} {} {} seed {}: {state}", t.index, t.id, t.env, t.algo, t.dataset, t.seed);
+                }
+            }
+            let summary: Vec<String> = counts.iter().map(|(k, v)| format!("{v} {k}")).collect();
+            println!("{} trials: {}", trials.len(), summary.join(", "));
+            Ok(())
+        }
+    }
+}
+
+pub fn baselines(command: Baselines) -> Result<()> {
+    let Baselines::Run { suite, out, backend } = command;
+    let trials = expand_file(&suite, &out)?;
+    for t in &trials {
+        run_trial(&out, t, &backend)?;
+    }
+    crate::aggregate::run(crate::aggregate::Args::new(out))
+}
+
+fn parse_range(text: &str) -> Result<std::ops::Range<usize>> {
+    let (a, b) = text.split_once("..").with_context(|| format!("--indices {text}: expected a..b"))?;
+    let (a, b): (usize, usize) = (a.trim().parse()?, b.trim().parse()?);
+    if a >= b {
+        bail!("--indices {text}: empty range");
+    }
+    Ok(a..b)
+}
+
+fn trial_state(dir: &Path) -> &'static str {
+    if dir.join("summary.json").exists() {
+        "done"
+    } else if dir.exists() {
+        "started"
+    } else {
+        "missing"
+    }
+}
+
+/// Expands `sweep` into `out/trials.jsonl`; an existing expansion must be the same one (so a
+/// rerun continues it rather than renumbering its trials).
+fn expand_file(sweep: &Path, out: &Path) -> Result<Vec<Trial>> {
+    let text = std::fs::read_to_string(sweep).with_context(|| format!("reading {}", sweep.display()))?;
+    let trials = expand(&text).with_context(|| format!("{}", sweep.display()))?;
+    let lines: String = trials.iter().map(|t| serde_json::to_string(t).expect("JSON") + "\n").collect();
+    let path = out.join("trials.jsonl");
+    if let Ok(old) = std::fs::read_to_string(&path) {
+        if old != lines {
+            bail!("{}: holds another expansion; give a new --out, or remove it to start over", path.display());
+        }
+        return Ok(trials);
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    wgrl::write_atomic(&path, lines.as_bytes())?;
+    Ok(trials)
+}
+
+fn read_trials(root: &Path) -> Result<Vec<Trial>> {
+    let path = root.join("trials.jsonl");
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {} (run sweep expand)", path.display()))?;
+    text.lines()
+        .enumerate()
+        .map(|(i, l)| serde_json::from_str(l).with_context(|| format!("{}: line {}", path.display(), i + 1)))
+        .collect()
+}
+
+/// The trials of a sweep file, in order: the grid of `[axes]` (in the order written, the last
+/// axis varying fastest) and each `[[tied]]` group as one more axis.
+pub fn expand(text: &str) -> Result<Vec<Trial>> {
+    let mut doc: toml::Table = text.parse().map_err(|e: toml::de::Error| anyhow::anyhow!("{}", e.message()))?;
+    let take_table = |doc: &mut toml::Table, key: &str| -> Result<toml::Table> {
+        match doc.remove(key) {
+            None => Ok(toml::Table::new()),
+            Some(toml::Value::Table(t)) => Ok(t),
+            Some(_) => bail!("{key}: expected a table"),
+        }
+    };
+    let axes_table = take_table(&mut doc, "axes")?;
+    let base = take_table(&mut doc, "base")?;
+    let tied = match doc.remove("tied") {
+        None => Vec::new(),
+        Some(toml::Value::Array(a)) => a,
+        Some(_) => bail!("tied: expected [[tied]] tables"),
+    };
+    if let Some(key) = doc.keys().next() {
+        bail!("unknown key '{key}' (expected [axes], [[tied]] and [base.*])");
+    }
+    // Each axis: a list of assignments (key, value) per point.
+    let mut axes: Vec<Vec<Vec<(String, toml::Value)>>> = Vec::new();
+    for (key, v) in axes_table {
+        let toml::Value::Array(values) = v else { bail!("axes.{key}: expected a list") };
+        if values.is_empty() {
+            bail!("axes.{key}: empty list");
+        }
+        axes.push(values.into_iter().map(|x| vec![(key.clone(), x)]).collect());
+    }
+    for (i, group) in tied.into_iter().enumerate() {
+        let toml::Value::Table(group) = group else { bail!("tied[{i}]: expected a table") };
+        let mut len = None;
+        let mut columns = Vec::new();
+        for (key, v) in group {
+            let toml::Value::Array(values) = v else { bail!("tied[{i}].{key}: expected a list") };
+            if *len.get_or_insert(values.len()) != values.len() {
+                bail!("tied[{i}]: its lists differ in length ({key} has {})", values.len());
+            }
+            columns.push((key, values));
+        }
+        let n = len.unwrap_or(0);
+        axes.push((0..n).map(|j| columns.iter().map(|(k, vs)| (k.clone(), vs[j].clone())).collect()).collect());
+    }
+    let mut points: Vec<Vec<(String, toml::Value)>> = vec![Vec::new()];
+    for axis in &axes {
+        points = points.iter().flat_map(|p| axis.iter().map(move |a| [p.clone(), a.clone()].concat())).collect();
+    }
+    points.iter().enumerate().map(|(index, p)| resolve(index, p, &base)).collect()
+}
+
+fn resolve(index: usize, point: &[(String, toml::Value)], base: &toml::Table) -> Result<Trial> {
+    let get = |name: &str| point.iter().rev().find(|(k, _)| k == name).map(|(_, v)| v.clone());
+    let text = |name: &str| -> Result<String> {
+        match get(name) {
+            Some(toml::Value::String(s)) => Ok(s),
+            Some(v) => bail!("trial {index}: {name} = {v}: expected a string"),
+            None => bail!("trial {index}: no {name} (give it an axis)"),
+        }
+    };
+    let (env, algo) = (text("env")?, text("algo")?);
+    let parsed: Algo = algo.parse().map_err(|e| anyhow::anyhow!("trial {index}: {e}"))?;
+    let dataset = match get("dataset") {
+        None => "none".to_string(),
+        Some(_) => text("dataset")?,
+    };
+    if dataset != "none" {
+        dataset.parse::<wgrl_data::standard::Kind>().map_err(|e| anyhow::anyhow!("trial {index}: dataset: {e}"))?;
+    }
+    let seed = match get("seed") {
+        None => 0,
+        Some(toml::Value::Integer(s)) if s >= 0 => s as u64,
+        Some(v) => bail!("trial {index}: seed = {v}: expected a non-negative integer"),
+    };
+    // [train] and [<algo>]: the base tables, then the point's keys for them.
+    let mut tables: BTreeMap<String, toml::Table> = BTreeMap::new();
+    for name in ["train", algo.as_str()] {
+        if let Some(toml::Value::Table(t)) = base.get(name) {
+            tables.insert(name.to_string(), t.clone());
+        }
+    }
+    for (key, value) in point {
+        if let Some((table, field)) = key.split_once('.') {
+            // Another learner's keys do not apply to this trial.
+            if table == "train" || table == algo {
+                tables.entry(table.to_string()).or_default().insert(field.to_string(), value.clone());
+            } else if table.parse::<Algo>().is_err() {
+                bail!("axis {key}: '{table}' is neither train nor a learner");
+            }
+        } else if !["env", "algo", "dataset", "seed"].contains(&key.as_str()) {
+            bail!("axis {key}: expected env, algo, dataset, seed, train.<key> or <algo>.<key>");
+        }
+    }
+    if let Some(train) = tables.get("train") {
+        for reserved in ["dataset", "seed"] {
+            if train.contains_key(reserved) {
+                bail!("train.{reserved}: set by the sweep (the dataset and seed axes)");
+            }
+        }
+    }
+    let config = toml::to_string(&tables).expect("TOML");
+    // Checked now, with a stand-in dataset, so that a bad key fails the expansion, not trial 57.
+    let check = with_dataset(&config, (dataset != "none").then_some(Path::new("check.mcap")));
+    RunConfig::from_toml(&env, parsed, RunBackend::Cpu, Some(&check))
+        .map_err(|e| anyhow::anyhow!("trial {index}: {e}"))?;
+    let id = format!("{:08x}-s{seed}", fnv1a(&format!("{env}\n{algo}\n{dataset}\n{config}")) as u32);
+    Ok(Trial { index, id, env, algo, dataset, seed, config })
+}
+
+/// The trial's config with `train.dataset` set.
+fn with_dataset(config: &str, dataset: Option<&Path>) -> String {
+    let mut table: toml::Table = config.parse().expect("the sweep wrote it");
+    if let Some(path) = dataset {
+        let train = table.entry("train").or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        if let toml::Value::Table(t) = train {
+            t.insert("dataset".into(), toml::Value::String(path.display().to_string()));
+        }
+    }
+    toml::to_string(&table).expect("TOML")
+}
+
+fn fnv1a(text: &str) -> u64 {
+    text.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
+}
+
+/// Runs one trial (if it has not finished) by a `wgrl train` process of its own.
+fn run_trial(root: &Path, t: &Trial, backend: &str) -> Result<()> {
+    let dir = root.join(&t.id);
+    if dir.join("summary.json").exists() {
+        return Ok(());
+    }
+    let exe = std::env::current_exe().context("finding the wgrl binary")?;
+    let mut cmd = std::process::Command::new(&exe);
+    let resume = wgrl_learn::train::checkpoint_dir(&dir).is_ok();
+    if resume {
+        cmd.args(["train", "--env", &t.env, "--algo", &t.algo, "--backend", backend, "--resume"]).arg(&dir);
+    } else {
+        let _ = std::fs::remove_dir_all(&dir);
+        let dataset = match t.dataset.as_str() {
+            "none" => None,
+            kind => Some(standard_dataset(root, &t.env, kind)?),
+        };
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        let config = dir.join("trial.toml");
+        wgrl::write_atomic(&config, with_dataset(&t.config, dataset.as_deref()).as_bytes())?;
+        cmd.args(["train", "--env", &t.env, "--algo", &t.algo, "--backend", backend, "--seed", &t.seed.to_string()])
+            .arg("--config")
+            .arg(&config)
+            .arg("--out")
+            .arg(&dir);
+    }
+    eprintln!(
+        "trial {} ({}): {} {} {} seed {}{}",
+        t.index,
+        t.id,
+        t.env,
+        t.algo,
+        t.dataset,
+        t.seed,
+        if resume { ", resumed" } else { "" }
+    );
+    let status = cmd.stdout(std::process::Stdio::null()).status().context("starting wgrl train")?;
+    if !status.success() {
+        bail!("trial {} ({}) failed: {status}; its directory is {}", t.index, t.id, dir.display());
+    }
+    Ok(())
+}
+
+/// `ROOT/datasets/<env>-<kind>.mcap`, made (seed 0) if it is not there yet.
+fn standard_dataset(root: &Path, env: &str, kind: &str) -> Result<PathBuf> {
+    let path = root.join("datasets").join(format!("{env}-{kind}.mcap"));
+    if !path.exists() {
+        std::fs::create_dir_all(root.join("datasets"))?;
+        // Made under a name of this process's own, then renamed: tasks of a cluster array that
+        // need the same dataset at once each make the same bytes, and none sees a partial file.
+        let tmp = root.join("datasets").join(format!("{env}-{kind}.{}.mcap", std::process::id()));
+        crate::dataset::make(env, kind, 0, &tmp)?;
+        std::fs::rename(&tmp, &path).with_context(|| format!("renaming to {}", path.display()))?;
+    }
+    Ok(path)
+}

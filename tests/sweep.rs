@@ -1,0 +1,146 @@
+//! `wgrl sweep` and `wgrl baselines run`: expansion (grid, tied lists, stable ids, checked
+//! configs), trials run into their own directories, finished ones skipped, started ones redone.
+
+use serde_json::Value;
+
+fn wgrl(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_wgrl")).args(args).output().unwrap()
+}
+
+fn ok(args: &[&str]) -> String {
+    let o = wgrl(args);
+    assert!(o.status.success(), "wgrl {args:?}: {}", String::from_utf8_lossy(&o.stderr));
+    String::from_utf8_lossy(&o.stdout).to_string()
+}
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("wgrl-sweep-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+const SWEEP: &str = r#"
+[axes]
+env = ["drawer"]
+algo = ["bc", "td3bc"]
+dataset = ["medium"]
+seed = [0, 1]
+
+[[tied]]
+"train.offline_updates" = [4, 6]
+"train.eval_episodes" = [2, 3]
+
+[base.train]
+env_steps = 0
+eval_every = 2
+log_every = 2
+
+[base.td3bc]
+alpha = 2.0
+"#;
+
+fn trials(root: &std::path::Path) -> Vec<Value> {
+    let text = std::fs::read_to_string(root.join("trials.jsonl")).unwrap();
+    text.lines().map(|l| serde_json::from_str(l).unwrap()).collect()
+}
+
+#[test]
+fn a_sweep_expands_into_ordered_trials_with_stable_ids() {
+    let file = tmp("expand.toml");
+    std::fs::write(&file, SWEEP).unwrap();
+    let (a, b) = (tmp("expand-a"), tmp("expand-b"));
+    for root in [&a, &b] {
+        let _ = std::fs::remove_dir_all(root);
+        ok(&["sweep", "expand", file.to_str().unwrap(), "--out", root.to_str().unwrap()]);
+    }
+    let t = trials(&a);
+    assert_eq!(t, trials(&b), "the same sweep gives the same trials");
+    // 2 algos x 2 seeds x 2 tied points, the last axis fastest.
+    assert_eq!(t.len(), 8);
+    let key = |x: &Value| (x["algo"].as_str().unwrap().to_string(), x["seed"].as_u64().unwrap());
+    assert_eq!(key(&t[0]), ("bc".into(), 0));
+    assert_eq!(key(&t[2]), ("bc".into(), 1));
+    assert_eq!(key(&t[4]), ("td3bc".into(), 0));
+    assert!(t[0]["config"].as_str().unwrap().contains("offline_updates = 4"));
+    assert!(t[1]["config"].as_str().unwrap().contains("offline_updates = 6"));
+    // The base table of a learner reaches its trials only.
+    assert!(
+        t[4]["config"].as_str().unwrap().contains("alpha = 2.0") && !t[0]["config"].as_str().unwrap().contains("alpha")
+    );
+    // Ids: the config's hash, then the seed; seeds of one config share the hash.
+    let id = |i: usize| t[i]["id"].as_str().unwrap().to_string();
+    assert_eq!(id(0).replace("-s0", ""), id(2).replace("-s1", ""));
+    assert_ne!(id(0), id(1));
+    let mut ids: Vec<String> = (0..8).map(id).collect();
+    ids.sort();
+    ids.dedup();
+    assert_eq!(ids.len(), 8);
+    // Expanding another sweep into the same root is refused.
+    std::fs::write(&file, SWEEP.replace("seed = [0, 1]", "seed = [0, 1, 2]")).unwrap();
+    let o = wgrl(&["sweep", "expand", file.to_str().unwrap(), "--out", a.to_str().unwrap()]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("holds another expansion"));
+}
+
+#[test]
+fn bad_sweeps_name_what_is_wrong() {
+    let cases = [
+        (SWEEP.replace("\"train.eval_episodes\" = [2, 3]", "\"train.eval_episodes\" = [2]"), "differ in length"),
+        (SWEEP.replace("[base.td3bc]\nalpha", "[base.td3bc]\nalhpa"), "alhpa"),
+        (SWEEP.replace("dataset = [\"medium\"]", "dataset = [\"meduim\"]"), "'meduim' is not a dataset kind"),
+        (SWEEP.replace("seed = [0, 1]", "seed = [0, 1]\nnoise = [1]"), "axis noise"),
+        (SWEEP.replace("[base.train]\n", "[base.train]\nseed = 3\n"), "train.seed: set by the sweep"),
+    ];
+    for (i, (text, needle)) in cases.iter().enumerate() {
+        let file = tmp(&format!("bad{i}.toml"));
+        std::fs::write(&file, text).unwrap();
+        let o = wgrl(&["sweep", "expand", file.to_str().unwrap(), "--out", tmp(&format!("bad{i}")).to_str().unwrap()]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && err.contains(needle), "case {i}: {err}");
+    }
+}
+
+#[test]
+fn trials_run_once_into_their_directories_and_a_started_one_is_redone() {
+    let file = tmp("run.toml");
+    std::fs::write(&file, SWEEP).unwrap();
+    let root = tmp("run-root");
+    let _ = std::fs::remove_dir_all(&root);
+    let r = root.to_str().unwrap();
+    ok(&["sweep", "expand", file.to_str().unwrap(), "--out", r]);
+    let t = trials(&root);
+    let dir = |i: usize| root.join(t[i]["id"].as_str().unwrap());
+    // SLURM_ARRAY_TASK_ID picks the trial when no index is given.
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_wgrl"))
+        .args(["sweep", "run", r])
+        .env("SLURM_ARRAY_TASK_ID", "1")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(dir(1).join("summary.json").exists() && !dir(0).exists());
+    let summary: Value = serde_json::from_str(&std::fs::read_to_string(dir(1).join("summary.json")).unwrap()).unwrap();
+    assert_eq!(
+        (summary["algo"].as_str(), summary["seed"].as_u64(), summary["updates"].as_u64()),
+        (Some("bc"), Some(0), Some(6))
+    );
+    // The standard dataset was made once, under the root.
+    assert!(root.join("datasets/drawer-medium.mcap").exists());
+    // A finished trial is not run again.
+    let before = std::fs::metadata(dir(1).join("summary.json")).unwrap().modified().unwrap();
+    ok(&["sweep", "run", r, "--index", "1"]);
+    assert_eq!(before, std::fs::metadata(dir(1).join("summary.json")).unwrap().modified().unwrap());
+    // A trial that started and left no checkpoint starts over.
+    std::fs::create_dir_all(dir(2)).unwrap();
+    std::fs::write(dir(2).join("config.json"), "{ torn").unwrap();
+    let status = ok(&["sweep", "status", r]);
+    assert!(status.contains("1 done") && status.contains("1 started") && status.contains("6 missing"), "{status}");
+    ok(&["sweep", "run", r, "--indices", "2..4"]);
+    assert!(dir(2).join("summary.json").exists() && dir(3).join("summary.json").exists());
+    let o = wgrl(&["sweep", "run", r, "--index", "8"]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("has 8 trials"));
+    // The suite command: the same expansion, the rest of the trials, then the scores.
+    ok(&["baselines", "run", file.to_str().unwrap(), "--out", r]);
+    assert!(ok(&["sweep", "status", r]).contains("8 trials: 8 done"));
+    let csv = std::fs::read_to_string(root.join("scores.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 9, "{csv}");
+    assert!(std::fs::read_to_string(root.join("baselines.md")).unwrap().contains("| drawer | td3bc | medium |"));
+}
