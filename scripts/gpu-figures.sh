@@ -25,17 +25,19 @@ adapters = json.load(open(sys.argv[1]))['adapters']
 hard = [a for a in adapters if a['type'] != 'Cpu']
 print((hard or adapters)[0]['name'] + ('' if hard else ' (software: not a GPU figure)'))" "$OUT_DIR/info.json")
 echo "== $gpu"
-# A dry run on a software adapter: ENVS=pendulum,nav SIZES=64,256 TRAIN_STEPS=300 scripts/gpu-figures.sh
+# A dry run on a software adapter:
+#   ENVS=pendulum SIZES=64 LEARNERS=sac TRAIN_STEPS=300 scripts/gpu-figures.sh
 SIZES="${SIZES:-1024,16384,262144,1048576}"
 ENVS="${ENVS:-all}"
 TRAIN_STEPS="${TRAIN_STEPS:-5000}"
+LEARNERS="${LEARNERS:-sac,cql,rlpd}"
 
 # 1. Simulation: every env, four sizes (random actions on the device).
 "$WGRL" bench --env "$ENVS" --backend gpu --num-envs "$SIZES" --json "$OUT_DIR/sim.json" \
     | tee "$OUT_DIR/sim.txt"
 
 # 2. Learner updates on burn's wgpu backend, pendulum widths, the learners' defaults.
-"$WGRL" bench --env pendulum --backend gpu --learner sac,cql,rlpd --json "$OUT_DIR/learners.json" \
+"$WGRL" bench --env pendulum --backend gpu --learner "$LEARNERS" --json "$OUT_DIR/learners.json" \
     | tee "$OUT_DIR/learners.txt"
 
 # 3. The online loop: SAC on pendulum (RL Zoo's settings), 5000 env steps, one env.

@@ -115,8 +115,13 @@ fn read_run(dir: &Path, root: &Path) -> Result<Score> {
     let env = text(field(&summary, "env")?);
     let (ret, success) = (num(field(&summary, "eval_return_mean")?), num(field(&summary, "eval_success_rate")?));
     let recipe = wgrl_data::standard::recipe(&env).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
+    // A sweep's trial may name its learner (`label`); else the algo names it.
+    let label = read_json(&dir.join("trial.json")).ok().and_then(|t| t["label"].as_str().map(String::from));
     Ok(Score {
-        learner: text(field(&summary, "algo")?),
+        learner: match label {
+            Some(l) => l,
+            None => text(field(&summary, "algo")?),
+        },
         dataset: dataset_label(&env, &config["train"]),
         config: config_hash(&config),
         seed: field(&summary, "seed")?.as_u64().unwrap_or(0),

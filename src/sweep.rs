@@ -13,6 +13,7 @@
 //! dataset = ["medium", "mixed"] # standard dataset kinds (made under ROOT/datasets), or "none"
 //! seed = [0, 1, 2, 3, 4]
 //! "iql.expectile" = [0.7, 0.9]  # any config key: train.<key> or <algo>.<key>
+//! # label = [...]              # the learner's name in the scores (default: the algo)
 //! [[tied]]                     # lists zipped together, as one more axis
 //! algo = ["rlpd", "calql"]
 //! "train.env_steps" = [2000, 1000]
@@ -78,6 +79,8 @@ pub struct Trial {
     pub algo: String,
     /// A standard dataset kind, or "none".
     pub dataset: String,
+    /// The learner's name in the scores (the `label` axis; default: the algo).
+    pub label: String,
     pub seed: u64,
     /// The `wgrl train --config` file, without the dataset path (filled in at run time).
     pub config: String,
@@ -252,6 +255,10 @@ fn resolve(index: usize, point: &[(String, toml::Value)], base: &toml::Table) ->
         }
     };
     let (env, algo) = (text("env")?, text("algo")?);
+    let label = match get("label") {
+        None => algo.clone(),
+        Some(_) => text("label")?,
+    };
     let parsed: Algo = algo.parse().map_err(|e| anyhow::anyhow!("trial {index}: {e}"))?;
     let dataset = match get("dataset") {
         None => "none".to_string(),
@@ -280,8 +287,8 @@ fn resolve(index: usize, point: &[(String, toml::Value)], base: &toml::Table) ->
             } else if table.parse::<Algo>().is_err() {
                 bail!("axis {key}: '{table}' is neither train nor a learner");
             }
-        } else if !["env", "algo", "dataset", "seed"].contains(&key.as_str()) {
-            bail!("axis {key}: expected env, algo, dataset, seed, train.<key> or <algo>.<key>");
+        } else if !["env", "algo", "dataset", "seed", "label"].contains(&key.as_str()) {
+            bail!("axis {key}: expected env, algo, dataset, seed, label, train.<key> or <algo>.<key>");
         }
     }
     if let Some(train) = tables.get("train") {
@@ -296,8 +303,8 @@ fn resolve(index: usize, point: &[(String, toml::Value)], base: &toml::Table) ->
     let check = with_dataset(&config, (dataset != "none").then_some(Path::new("check.mcap")));
     RunConfig::from_toml(&env, parsed, RunBackend::Cpu, Some(&check))
         .map_err(|e| anyhow::anyhow!("trial {index}: {e}"))?;
-    let id = format!("{:08x}-s{seed}", fnv1a(&format!("{env}\n{algo}\n{dataset}\n{config}")) as u32);
-    Ok(Trial { index, id, env, algo, dataset, seed, config })
+    let id = format!("{:08x}-s{seed}", fnv1a(&format!("{env}\n{algo}\n{label}\n{dataset}\n{config}")) as u32);
+    Ok(Trial { index, id, env, algo, dataset, label, seed, config })
 }
 
 /// The trial's config with `train.dataset` set.
@@ -334,6 +341,8 @@ fn run_trial(root: &Path, t: &Trial, backend: &str) -> Result<()> {
             kind => Some(standard_dataset(root, &t.env, kind)?),
         };
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        // What `wgrl aggregate` names the learner by.
+        wgrl::write_atomic(&dir.join("trial.json"), serde_json::to_string_pretty(t)?.as_bytes())?;
         let config = dir.join("trial.toml");
         wgrl::write_atomic(&config, with_dataset(&t.config, dataset.as_deref()).as_bytes())?;
         cmd.args(["train", "--env", &t.env, "--algo", &t.algo, "--backend", backend, "--seed", &t.seed.to_string()])

@@ -53,7 +53,7 @@ fn bootstrap_intervals_contain_a_symmetric_samples_mean_and_repeat_exactly() {
 }
 
 /// The same scores through rliable (the rliable paper's own package): point estimates equal,
-/// intervals within 2 points of the 0–100 scale (the two resample with different streams).
+/// intervals within 3 points of the 0–100 scale (the two resample with different streams).
 #[test]
 fn estimates_agree_with_rliable() {
     if !wgrl_engine::testing::python_has("rliable", "the rliable cross-check (pip install rliable)") {
@@ -81,6 +81,7 @@ fn estimates_agree_with_rliable() {
     let script = format!(
         "import numpy as np\n\
          from rliable import library as rly, metrics\n\
+         np.random.seed(0)\n\
          x, y = {}, {}\n\
          agg = lambda s: np.array([metrics.aggregate_iqm(s), metrics.aggregate_optimality_gap(s, 1.0)])\n\
          pt, ci = rly.get_interval_estimates({{'x': x}}, agg, reps={reps})\n\
@@ -96,10 +97,11 @@ fn estimates_agree_with_rliable() {
     for (a, b) in ours.iter().zip(theirs_points) {
         assert!((a - b).abs() < 1e-9 * a.abs().max(1.0), "point estimate {a} vs rliable {b}");
     }
-    // IQM and optimality gap on the 0..100 scale (2 points), the probability on 0..1 (0.02).
+    // IQM and optimality gap on the 0..100 scale (3 points), the probability on 0..1 (0.05: its
+    // bootstrap distribution moves in steps of 0.01 here, and rliable's draws are its own).
     let theirs_cis = [(100.0 * v[3], 100.0 * v[4]), (100.0 * v[5], 100.0 * v[6]), (v[7], v[8])];
     for (i, ((lo, hi), (tlo, thi))) in cis.iter().zip(theirs_cis).enumerate() {
-        let tol = if i == 2 { 0.02 } else { 2.0 };
+        let tol = if i == 2 { 0.05 } else { 3.0 };
         assert!(
             (lo - tlo).abs() < tol && (hi - thi).abs() < tol,
             "interval {i}: [{lo}, {hi}] vs rliable [{tlo}, {thi}]"

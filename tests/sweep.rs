@@ -144,3 +144,21 @@ fn trials_run_once_into_their_directories_and_a_started_one_is_redone() {
     assert_eq!(csv.lines().count(), 9, "{csv}");
     assert!(std::fs::read_to_string(root.join("baselines.md")).unwrap().contains("| drawer | td3bc | medium |"));
 }
+
+/// The shipped suites expand, every trial's config checked; the recipe keeps its label.
+#[test]
+fn the_shipped_baseline_suites_expand() {
+    for (name, count) in [("offline", 540), ("online", 180)] {
+        let root = tmp(&format!("shipped-{name}"));
+        let _ = std::fs::remove_dir_all(&root);
+        let file = format!("{}/configs/baselines/{name}.toml", env!("CARGO_MANIFEST_DIR"));
+        ok(&["sweep", "expand", &file, "--out", root.to_str().unwrap()]);
+        let t = trials(&root);
+        assert_eq!(t.len(), count, "{name}");
+        let envs: std::collections::BTreeSet<&str> = t.iter().map(|x| x["env"].as_str().unwrap()).collect();
+        assert_eq!(envs.len(), wgrl_envs::NAMES.len(), "{name} covers every env");
+    }
+    let t = trials(&tmp("shipped-online"));
+    let labels: std::collections::BTreeSet<&str> = t.iter().map(|x| x["label"].as_str().unwrap()).collect();
+    assert_eq!(labels, ["calql", "coprl", "rlpd", "sac"].into_iter().collect());
+}
