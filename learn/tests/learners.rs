@@ -609,6 +609,10 @@ fn every_shipped_config_parses() {
     let mut seen = 0;
     for entry in std::fs::read_dir(&dir).unwrap() {
         let path = entry.unwrap().path();
+        if path.is_dir() {
+            // configs/baselines holds sweep files, which tests/sweep.rs expands.
+            continue;
+        }
         let name = path.file_stem().unwrap().to_str().unwrap().to_string();
         // Files are named <algo>-<what>.toml.
         let algo: Algo = name.split('-').next().unwrap().parse().unwrap();
