@@ -156,9 +156,17 @@ fn parse_range(text: &str) -> Result<std::ops::Range<usize>> {
     Ok(a..b)
 }
 
+/// done, failed (its `wgrl train` exited with an error), started (running, or interrupted) or
+/// missing.
 fn trial_state(dir: &Path) -> &'static str {
+    let meta: Option<serde_json::Value> =
+        std::fs::read_to_string(dir.join("meta.json")).ok().and_then(|t| serde_json::from_str(&t).ok());
     if dir.join("summary.json").exists() {
         "done"
+    } else if meta
+        .is_some_and(|m| m["exit"].as_i64().is_some_and(|c| c != 0) || m["exit"].is_null() && m.get("ended").is_some())
+    {
+        "failed"
     } else if dir.exists() {
         "started"
     } else {
@@ -361,11 +369,31 @@ fn run_trial(root: &Path, t: &Trial, backend: &str) -> Result<()> {
         t.seed,
         if resume { ", resumed" } else { "" }
     );
+    let env_of = |names: [&str; 2]| names.iter().find_map(|v| std::env::var(v).ok());
+    let (job, task) =
+        (env_of(["SLURM_JOB_ID", "SLURM_ARRAY_JOB_ID"]), env_of(["SLURM_ARRAY_TASK_ID", "JOB_COMPLETION_INDEX"]));
+    let mut meta = serde_json::json!({
+        "wgrl": env!("CARGO_PKG_VERSION"),
+        "host": std::fs::read_to_string("/etc/hostname").map(|h| h.trim().to_string()).unwrap_or_default(),
+        "backend": backend,
+        "job": job,
+        "task": task,
+        "resumed": resume,
+        "started": unix_seconds(),
+    });
+    wgrl::write_atomic(&dir.join("meta.json"), serde_json::to_string_pretty(&meta)?.as_bytes())?;
     let status = cmd.stdout(std::process::Stdio::null()).status().context("starting wgrl train")?;
+    meta["ended"] = unix_seconds().into();
+    meta["exit"] = status.code().into();
+    wgrl::write_atomic(&dir.join("meta.json"), serde_json::to_string_pretty(&meta)?.as_bytes())?;
     if !status.success() {
         bail!("trial {} ({}) failed: {status}; its directory is {}", t.index, t.id, dir.display());
     }
     Ok(())
+}
+
+fn unix_seconds() -> f64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64())
 }
 
 /// `ROOT/datasets/<env>-<kind>.mcap`, made (seed 0) if it is not there yet.

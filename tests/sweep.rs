@@ -122,6 +122,12 @@ fn trials_run_once_into_their_directories_and_a_started_one_is_redone() {
         (summary["algo"].as_str(), summary["seed"].as_u64(), summary["updates"].as_u64()),
         (Some("bc"), Some(0), Some(6))
     );
+    let meta: Value = serde_json::from_str(&std::fs::read_to_string(dir(1).join("meta.json")).unwrap()).unwrap();
+    assert_eq!(
+        (meta["task"].as_str(), meta["exit"].as_i64(), meta["resumed"].as_bool()),
+        (Some("1"), Some(0), Some(false))
+    );
+    assert!(meta["ended"].as_f64().unwrap() >= meta["started"].as_f64().unwrap());
     // The standard dataset was made once, under the root.
     assert!(root.join("datasets/drawer-medium.mcap").exists());
     // A finished trial is not run again.
@@ -135,6 +141,17 @@ fn trials_run_once_into_their_directories_and_a_started_one_is_redone() {
     assert!(status.contains("1 done") && status.contains("1 started") && status.contains("6 missing"), "{status}");
     ok(&["sweep", "run", r, "--indices", "2..4"]);
     assert!(dir(2).join("summary.json").exists() && dir(3).join("summary.json").exists());
+    // A trial killed after its last checkpoint, before its summary: resumed from the checkpoint.
+    std::fs::remove_file(dir(3).join("summary.json")).unwrap();
+    ok(&["sweep", "run", r, "--index", "3"]);
+    let meta: Value = serde_json::from_str(&std::fs::read_to_string(dir(3).join("meta.json")).unwrap()).unwrap();
+    assert_eq!(meta["resumed"].as_bool(), Some(true));
+    let summary: Value = serde_json::from_str(&std::fs::read_to_string(dir(3).join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["updates"].as_u64(), Some(6));
+    // A trial whose training fails is reported as failed.
+    std::fs::create_dir_all(dir(4)).unwrap();
+    std::fs::write(dir(4).join("meta.json"), r#"{"exit": 1, "ended": 0.0}"#).unwrap();
+    assert!(ok(&["sweep", "status", r]).contains("1 failed"));
     let o = wgrl(&["sweep", "run", r, "--index", "8"]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("has 8 trials"));
     // The suite command: the same expansion, the rest of the trials, then the scores.
