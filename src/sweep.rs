@@ -116,10 +116,7 @@ pub fn run(command: Command) -> Result<()> {
                     range.end - 1
                 );
             }
-            for t in &trials[range] {
-                run_trial(&root, t, &backend)?;
-            }
-            Ok(())
+            run_trials(&root, &trials[range], &backend)
         }
         Command::Status { root } => {
             let trials = read_trials(&root)?;
@@ -141,10 +138,10 @@ pub fn run(command: Command) -> Result<()> {
 pub fn baselines(command: Baselines) -> Result<()> {
     let Baselines::Run { suite, out, backend } = command;
     let trials = expand_file(&suite, &out)?;
-    for t in &trials {
-        run_trial(&out, t, &backend)?;
-    }
-    crate::aggregate::run(crate::aggregate::Args::new(out))
+    let ran = run_trials(&out, &trials, &backend);
+    // The scores of what finished, also when some trials failed.
+    crate::aggregate::run(crate::aggregate::Args::new(out))?;
+    ran
 }
 
 fn parse_range(text: &str) -> Result<std::ops::Range<usize>> {
@@ -331,13 +328,34 @@ fn fnv1a(text: &str) -> u64 {
     text.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
 }
 
+/// Runs `trials` in order; a failed trial does not stop the others, and the error at the end
+/// names every one that failed.
+fn run_trials(root: &Path, trials: &[Trial], backend: &str) -> Result<()> {
+    let mut failed = Vec::new();
+    for t in trials {
+        if let Err(e) = run_trial(root, t, backend) {
+            eprintln!("error: {e:#}");
+            failed.push(t.index.to_string());
+        }
+    }
+    match failed.len() {
+        0 => Ok(()),
+        n => bail!("{n} of {} trials failed: {} (see `wgrl sweep status`)", trials.len(), failed.join(", ")),
+    }
+}
+
 /// Runs one trial (if it has not finished) by a `wgrl train` process of its own.
 fn run_trial(root: &Path, t: &Trial, backend: &str) -> Result<()> {
     let dir = root.join(&t.id);
     if dir.join("summary.json").exists() {
         return Ok(());
     }
-    let exe = std::env::current_exe().context("finding the wgrl binary")?;
+    let mut exe = std::env::current_exe().context("finding the wgrl binary")?;
+    // Rebuilt while a long sweep runs, the binary's old file is gone: Linux then names it
+    // "<path> (deleted)", and the new build at <path> runs the remaining trials.
+    if let Some(path) = exe.to_str().and_then(|p| p.strip_suffix(" (deleted)")) {
+        exe = PathBuf::from(path);
+    }
     let mut cmd = std::process::Command::new(&exe);
     let resume = wgrl_learn::train::checkpoint_dir(&dir).is_ok();
     if resume {
