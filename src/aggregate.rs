@@ -52,6 +52,9 @@ pub struct Score {
     pub wall_seconds: f64,
     /// The run directory, relative to the root aggregated.
     pub run: String,
+    /// Normalized score at each evaluation (`metrics.jsonl`), against env steps for a run
+    /// with an online phase, else against updates.
+    pub curve: Vec<(f64, f64)>,
 }
 
 /// env, learner, dataset, config.
@@ -67,8 +70,14 @@ pub fn run(args: Args) -> Result<()> {
     wgrl::write_atomic(&out.join("scores.csv"), scores_csv(&scores).as_bytes())?;
     let md = report(&scores, args.reps, args.seed);
     wgrl::write_atomic(&out.join("baselines.md"), md.as_bytes())?;
+    let plots = plots(&scores, args.reps, args.seed);
+    let n = plots.len();
+    for (name, canvas) in plots {
+        let png = wgrl_data::render::png_bytes(&canvas.into_image()).context("encoding a plot")?;
+        wgrl::write_atomic(&out.join(name), &png)?;
+    }
     println!(
-        "{} runs -> {} and {}",
+        "{} runs -> {}, {} and {n} PNG plots",
         scores.len(),
         out.join("scores.csv").display(),
         out.join("baselines.md").display()
@@ -115,6 +124,18 @@ fn read_run(dir: &Path, root: &Path) -> Result<Score> {
     let env = text(field(&summary, "env")?);
     let (ret, success) = (num(field(&summary, "eval_return_mean")?), num(field(&summary, "eval_success_rate")?));
     let recipe = wgrl_data::standard::recipe(&env).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
+    let online = field(&summary, "env_steps")?.as_u64().unwrap_or(0) > 0;
+    let curve = std::fs::read_to_string(dir.join("metrics.jsonl"))
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+        .filter(|m| m.get("eval_return").is_some())
+        .map(|m| {
+            let x = m[if online { "env_steps" } else { "updates" }].as_f64().unwrap_or(0.0);
+            let num = |k: &str| m[k].as_f64().unwrap_or(f64::NAN);
+            (x, recipe.normalized(num("eval_return"), num("eval_success")))
+        })
+        .collect();
     // A sweep's trial may name its learner (`label`); else the algo names it.
     let label = read_json(&dir.join("trial.json")).ok().and_then(|t| t["label"].as_str().map(String::from));
     Ok(Score {
@@ -123,7 +144,7 @@ fn read_run(dir: &Path, root: &Path) -> Result<Score> {
             None => text(field(&summary, "algo")?),
         },
         dataset: dataset_label(&env, &config["train"]),
-        config: config_hash(&config),
+        config: config_hash(dir, &config),
         seed: field(&summary, "seed")?.as_u64().unwrap_or(0),
         env_steps: field(&summary, "env_steps")?.as_u64().unwrap_or(0),
         updates: field(&summary, "updates")?.as_u64().unwrap_or(0),
@@ -133,6 +154,7 @@ fn read_run(dir: &Path, root: &Path) -> Result<Score> {
         success,
         env,
         run: dir.strip_prefix(root).unwrap_or(dir).display().to_string(),
+        curve,
     })
 }
 
@@ -149,13 +171,25 @@ fn dataset_label(env: &str, train: &Value) -> String {
     }
 }
 
-fn config_hash(config: &Value) -> String {
-    let mut c = config.clone();
-    if let Some(train) = c.get_mut("train").and_then(Value::as_object_mut) {
-        train.remove("seed");
-        train.remove("dataset");
-    }
-    let text = c.to_string();
+/// A sweep trial's config overrides (`trial.json`: the same on every env), else the run's
+/// resolved config without what differs between the runs of one setting (env, backend, seed,
+/// dataset path; the resolved learner config can still depend on the env's widths).
+fn config_hash(dir: &Path, config: &Value) -> String {
+    let text = match read_json(&dir.join("trial.json")).ok().and_then(|t| t["config"].as_str().map(String::from)) {
+        Some(overrides) => overrides,
+        None => {
+            let mut c = config.clone();
+            if let Some(obj) = c.as_object_mut() {
+                obj.remove("env");
+                obj.remove("backend");
+            }
+            if let Some(train) = c.get_mut("train").and_then(Value::as_object_mut) {
+                train.remove("seed");
+                train.remove("dataset");
+            }
+            c.to_string()
+        }
+    };
     let h = text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3));
     format!("{:08x}", h as u32)
 }
@@ -186,12 +220,86 @@ fn scores_csv(scores: &[Score]) -> String {
     s
 }
 
-/// Per-cell statistics over seeds and per-learner aggregates, as Markdown.
-pub fn report(scores: &[Score], reps: u32, seed: u32) -> String {
+/// The cells of `scores`: runs grouped by env, learner, dataset and config.
+fn cells(scores: &[Score]) -> BTreeMap<Cell, Vec<&Score>> {
     let mut cells: BTreeMap<Cell, Vec<&Score>> = BTreeMap::new();
     for s in scores {
         cells.entry((s.env.clone(), s.learner.clone(), s.dataset.clone(), s.config.clone())).or_default().push(s);
     }
+    cells
+}
+
+/// The name of each (learner, config): the learner's, with the config's hash where the learner
+/// ran under several configs.
+fn learner_names(cells: &BTreeMap<Cell, Vec<&Score>>) -> BTreeMap<(String, String), String> {
+    let mut configs: BTreeMap<&String, std::collections::BTreeSet<&String>> = BTreeMap::new();
+    for (_, learner, _, config) in cells.keys() {
+        configs.entry(learner).or_default().insert(config);
+    }
+    let mut names = BTreeMap::new();
+    for (_, learner, _, config) in cells.keys() {
+        let name = if configs[learner].len() > 1 { format!("{learner} ({config})") } else { learner.clone() };
+        names.insert((learner.clone(), config.clone()), name);
+    }
+    names
+}
+
+/// Learning curves per env (`curves-<env>.png`: each cell's mean normalized score over its
+/// seeds at every evaluation, with a 95 % bootstrap band) and the per-learner IQM with its CI
+/// (`aggregate.png`).
+pub fn plots(scores: &[Score], reps: u32, seed: u32) -> Vec<(String, wgrl::plot::Canvas)> {
+    use wgrl::plot::{interval_chart, line_chart, Interval, Series};
+    let cells = cells(scores);
+    let names = learner_names(&cells);
+    let mut by_env: BTreeMap<&String, Vec<Series>> = BTreeMap::new();
+    for ((env, learner, dataset, config), runs) in &cells {
+        // The evaluations every seed of the cell has.
+        let xs: Vec<f64> = runs[0]
+            .curve
+            .iter()
+            .map(|p| p.0)
+            .filter(|x| runs.iter().all(|r| r.curve.iter().any(|p| p.0 == *x)))
+            .collect();
+        let points = xs
+            .iter()
+            .map(|&x| {
+                let ys: Vec<f64> = runs.iter().filter_map(|r| r.curve.iter().find(|p| p.0 == x).map(|p| p.1)).collect();
+                let (lo, hi) = bootstrap_ci(std::slice::from_ref(&ys), |t| mean(&pooled(t)), reps.min(500), seed, 0.95);
+                (x, mean(&ys), lo, hi)
+            })
+            .collect();
+        let name = format!("{} {dataset}", names[&(learner.clone(), config.clone())]);
+        by_env.entry(env).or_default().push(Series { name, points });
+    }
+    let mut out = Vec::new();
+    for (env, series) in by_env {
+        let online = scores.iter().any(|s| &s.env == env && s.env_steps > 0);
+        let x_label = if online { "env steps" } else { "updates" };
+        let title = format!("{env}: normalized score, mean over seeds, 95% CI");
+        out.push((format!("curves-{env}.png"), line_chart(&title, x_label, "score", &series)));
+    }
+    let mut by_learner: BTreeMap<String, Vec<Vec<f64>>> = BTreeMap::new();
+    for ((_, learner, _, config), runs) in &cells {
+        let name = names[&(learner.clone(), config.clone())].clone();
+        by_learner.entry(name).or_default().push(runs.iter().map(|r| r.normalized).collect());
+    }
+    let rows: Vec<Interval> = by_learner
+        .iter()
+        .map(|(name, tasks)| {
+            let (lo, hi) = bootstrap_ci(tasks, |t| iqm(&pooled(t)), reps, seed, 0.95);
+            Interval { name: name.clone(), value: iqm(&pooled(tasks)), lo, hi }
+        })
+        .collect();
+    out.push((
+        "aggregate.png".into(),
+        interval_chart("IQM of normalized scores over envs, 95% CI", "normalized score", &rows),
+    ));
+    out
+}
+
+/// Per-cell statistics over seeds and per-learner aggregates, as Markdown.
+pub fn report(scores: &[Score], reps: u32, seed: u32) -> String {
+    let cells = cells(scores);
     let mut md = String::from("# Baselines\n\n");
     let _ = writeln!(
         md,
@@ -217,15 +325,11 @@ pub fn report(scores: &[Score], reps: u32, seed: u32) -> String {
             avg(|r| r.wall_seconds)
         );
     }
-    // Across envs: the tasks of a learner (of one config) are its (env, dataset) cells; the
-    // learner is named with its config where it ran several.
-    let mut configs: BTreeMap<&String, std::collections::BTreeSet<&String>> = BTreeMap::new();
-    for (_, learner, _, config) in cells.keys() {
-        configs.entry(learner).or_default().insert(config);
-    }
+    // Across envs: the tasks of a learner (of one config) are its (env, dataset) cells.
+    let names = learner_names(&cells);
     let mut by_learner: BTreeMap<String, BTreeMap<(String, String), Vec<f64>>> = BTreeMap::new();
     for ((env, learner, dataset, config), runs) in &cells {
-        let name = if configs[learner].len() > 1 { format!("{learner} ({config})") } else { learner.clone() };
+        let name = names[&(learner.clone(), config.clone())].clone();
         let tasks = by_learner.entry(name).or_default();
         tasks.insert((env.clone(), dataset.clone()), runs.iter().map(|r| r.normalized).collect());
     }

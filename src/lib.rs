@@ -3,6 +3,7 @@
 pub use wgrl_engine as engine;
 pub use wgrl_envs as envs;
 
+pub mod plot;
 pub mod stats;
 
 pub use wgrl_engine::write_atomic;

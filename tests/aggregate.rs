@@ -171,6 +171,12 @@ fn aggregate_reads_run_directories_into_scores_and_a_report() {
     };
     assert!(cell("bc") && cell("td3bc"), "{md}");
     assert!(md.contains("Probability of improvement") && md.contains("| bc | 1 | 2 |"), "{md}");
+    // The plots: PNG files a decoder reads, one learning-curve chart per env and the aggregate.
+    for name in ["curves-drawer.png", "aggregate.png"] {
+        let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(root.join(name)).unwrap()));
+        let info = decoder.read_info().unwrap().info().clone();
+        assert!(info.width >= 500 && info.height >= 100, "{name}: {}x{}", info.width, info.height);
+    }
     // The same runs and seed give the same report.
     let again = root.join("again");
     ok(&["aggregate", &p(&root.join("runs")), "--out", &p(&again), "--reps", "200"]);
@@ -178,4 +184,32 @@ fn aggregate_reads_run_directories_into_scores_and_a_report() {
     // A root without runs says so.
     let o = run(&["aggregate", &p(&root.join("runs/unfinished"))]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("no finished run"));
+}
+
+#[test]
+fn charts_draw_their_series_in_their_colours() {
+    use wgrl::plot::{interval_chart, line_chart, ticks, Interval, Series};
+    assert_eq!(ticks(0.0, 100.0, 5), vec![0.0, 20.0, 40.0, 60.0, 80.0, 100.0]);
+    assert_eq!(ticks(0.0, 20_000.0, 6), vec![0.0, 5000.0, 10_000.0, 15_000.0, 20_000.0]);
+    let count = |c: &wgrl::plot::Canvas, rgb: [u8; 3]| {
+        (0..c.height).flat_map(|y| (0..c.width).map(move |x| (x, y))).filter(|&(x, y)| c.pixel(x, y) == rgb).count()
+    };
+    let blue = [0, 114, 178];
+    let orange = [230, 159, 0];
+    let series = vec![
+        Series { name: "bc medium".into(), points: vec![(0.0, 10.0, 5.0, 15.0), (1000.0, 60.0, 50.0, 70.0)] },
+        Series { name: "iql mixed".into(), points: vec![(0.0, 0.0, 0.0, 0.0), (1000.0, 90.0, 80.0, 95.0)] },
+    ];
+    let c = line_chart("drawer", "updates", "score", &series);
+    assert!(count(&c, blue) > 500 && count(&c, orange) > 500, "{} {}", count(&c, blue), count(&c, orange));
+    let rows = vec![
+        Interval { name: "bc".into(), value: 40.0, lo: 30.0, hi: 50.0 },
+        Interval { name: "iql".into(), value: 70.0, lo: 65.0, hi: 90.0 },
+    ];
+    let c = interval_chart("iqm", "normalized score", &rows);
+    // Each row's point marker is drawn in its colour.
+    let (first, second) = (count(&c, blue), count(&c, orange));
+    assert!(first > 50 && second > 50, "{first} {second}");
+    let image = c.into_image();
+    assert_eq!(image.rgba.len(), (image.width * image.height * 4) as usize);
 }
