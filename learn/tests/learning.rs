@@ -373,3 +373,50 @@ fn filtered_bc_fine_tunes_a_trained_policy_with_lora() {
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
+
+#[test]
+fn reward_scale_is_a_thousand_over_the_spread_of_episode_returns() {
+    let episode = |rewards: Vec<f32>| wgrl_data::Episode {
+        env_index: 0,
+        index: 0,
+        obs: Vec::new(),
+        priv_obs: Vec::new(),
+        actions: Vec::new(),
+        success: vec![false; rewards.len()],
+        rewards,
+        terminated: false,
+        start_step: 0,
+        frames: Vec::new(),
+        scenes: Vec::new(),
+    };
+    let eps = [episode(vec![1.0, 1.0]), episode(vec![7.0]), episode(vec![-1.0, -2.0])];
+    assert_eq!(wgrl_learn::train::reward_scale(&eps), 100.0);
+    assert_eq!(wgrl_learn::train::reward_scale(&eps[1..2]), 1.0, "one return: no spread, no scaling");
+}
+
+/// `train.normalize_rewards`: the first IQL update's critic loss (a regression of near-zero
+/// initial Q values on the rewards) grows with the square of the scale.
+#[test]
+fn normalized_rewards_reach_the_learner_scaled() {
+    let _turn = turn();
+    let first_critic_loss = |extra: &str, name: &str| {
+        let toml = format!(
+            "[train]\nenv_steps = 0\noffline_updates = 1\neval_every = 1\neval_episodes = 1\nlog_every = 1\n\
+             dataset_policy = \"expert\"\ndataset_noise = 1.0\ndataset_episodes = 8\n{extra}\n\
+             [iql]\nhidden = [16, 16]\nbatch_size = 64\n"
+        );
+        let cfg = RunConfig::from_toml("pendulum", Algo::Iql, RunBackend::Cpu, Some(&toml)).unwrap();
+        let dir = run_dir(name);
+        Trainer::new(cfg, &dir, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
+        let line = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
+        let m: serde_json::Value = serde_json::from_str(line.lines().next().unwrap()).unwrap();
+        let episodes = wgrl_data::read(&dir.join("dataset.mcap")).unwrap().episodes;
+        std::fs::remove_dir_all(&dir).unwrap();
+        (m["critic_loss"].as_f64().unwrap(), wgrl_learn::train::reward_scale(&episodes) as f64)
+    };
+    let (plain, _) = first_critic_loss("", "iql-rewards");
+    let (scaled, scale) = first_critic_loss("normalize_rewards = true", "iql-rewards-scaled");
+    let ratio = scaled / plain;
+    assert!(scale > 1.5, "the test needs a scale away from 1: {scale}");
+    assert!(ratio > 0.5 * scale * scale && ratio < 2.0 * scale * scale, "loss ratio {ratio}, scale {scale}");
+}

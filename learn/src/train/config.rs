@@ -37,6 +37,11 @@ pub struct LoopConfig {
     pub checkpoint_replay: bool,
     /// Normalize observations with running statistics (frozen after the offline phase).
     pub normalize_obs: bool,
+    /// Scale the rewards (and Monte-Carlo returns) the learner sees by 1000 / (max − min episode
+    /// return) of the offline dataset, as IQL does on D4RL's locomotion data: with returns of a
+    /// few units, IQL's advantage weights exp(β·A) are nearly flat and it imitates every action
+    /// alike. Evaluation returns stay in the env's units.
+    pub normalize_rewards: bool,
     /// An MCAP dataset (`wgrl collect`) for offline training and 50/50 online batches.
     pub dataset: Option<PathBuf>,
     /// Or collect one in memory first: "expert", "random" or "zero" ("" = none).
@@ -74,6 +79,7 @@ impl Default for LoopConfig {
             checkpoint_every: 0,
             checkpoint_replay: true,
             normalize_obs: false,
+            normalize_rewards: false,
             dataset: None,
             dataset_policy: DatasetPolicy::None,
             dataset_noise: 0.0,

@@ -51,6 +51,20 @@ pub struct Trainer {
     train_episodes: EpisodeSums,
     /// The online replay buffer between online phases (restored from a checkpoint on resume).
     replay: Option<Replay>,
+    /// What the learner's rewards are multiplied by (`train.normalize_rewards`), set from the
+    /// offline dataset; 1 without one.
+    reward_scale: f32,
+}
+
+/// IQL's reward scale: 1000 / (max − min episode return); 1 where every return is the same.
+pub fn reward_scale(episodes: &[dataset::Episode]) -> f32 {
+    let returns = episodes.iter().map(|e| e.ret());
+    let (lo, hi) = returns.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), r| (a.min(r), b.max(r)));
+    if hi - lo > 1e-9 {
+        (1000.0 / (hi - lo)) as f32
+    } else {
+        1.0
+    }
 }
 
 /// Return, count and successes of finished episodes, accumulated on the device.
@@ -138,6 +152,7 @@ impl Trainer {
             online_env_steps: 0,
             train_episodes: EpisodeSums::default(),
             replay,
+            reward_scale: 1.0,
         })
     }
 
@@ -278,12 +293,19 @@ impl Trainer {
         if self.cfg.train.normalize_obs && !self.norm.frozen {
             self.norm.update(&batch.obs);
         }
+        if self.cfg.train.normalize_rewards {
+            self.reward_scale = reward_scale(&episodes);
+        }
         Ok(Some(Replay::from_batch(batch)))
     }
 
     fn normalized(&self, mut b: Batch) -> Batch {
         b.obs = self.norm.apply(b.obs);
         b.next_obs = self.norm.apply(b.next_obs);
+        if self.reward_scale != 1.0 {
+            b.reward = b.reward.mul_scalar(self.reward_scale);
+            b.mc_return = b.mc_return.mul_scalar(self.reward_scale);
+        }
         b
     }
 
