@@ -1,5 +1,5 @@
 //! Aggregate statistics of runs over seeds and tasks, with the definitions of the rliable paper
-//! (Agarwal et al. 2021, "Deep RL at the edge of the statistical precipice"): the interquartile
+//! ([rliable] in docs/references.md): the interquartile
 //! mean, the optimality gap, the probability of improvement, and percentile confidence intervals
 //! from a stratified bootstrap (runs resampled within each task). The bootstrap draws from the
 //! engine's counter-based RNG, so the same scores and seed give the same intervals.

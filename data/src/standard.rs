@@ -1,4 +1,4 @@
-//! The standard datasets of every env (`wgrl dataset make`), as D4RL names its own: `expert`
+//! The standard datasets of every env (`wgrl dataset make`), as [D4RL] names its own: `expert`
 //! (the scripted expert at a small action noise), `medium` (the expert at the noise where it
 //! succeeds about half the time), `random` (uniform actions) and `mixed` (a third of each, merged
 //! as a replay buffer holds them). Sizes are fixed per env, in episodes; made on the CPU backend,
