@@ -1,8 +1,8 @@
 //! Aggregate statistics of runs over seeds and tasks, with the definitions of the rliable paper
-//! ([rliable] in docs/references.md): the interquartile
-//! mean, the optimality gap, the probability of improvement, and percentile confidence intervals
-//! from a stratified bootstrap (runs resampled within each task). The bootstrap draws from the
-//! engine's counter-based RNG, so the same scores and seed give the same intervals.
+//! ([rliable] in docs/references.md): the interquartile mean, the optimality gap, the
+//! probability of improvement, and percentile confidence intervals from a stratified bootstrap
+//! (runs resampled within each task). The bootstrap draws from the engine's counter-based RNG,
+//! so the same scores and seed give the same intervals.
 //!
 //! Scores come as `tasks`: one `Vec` of run scores per task (an env, or an env and dataset).
 
