@@ -39,7 +39,8 @@ enum Command {
     Collect(collect::Args),
     /// Renders episodes offscreen to GIF, PNG frames or MCAP images.
     Render(render::Args),
-    /// Looks into episode datasets.
+    /// Makes the standard datasets and looks into, filters, annotates, relabels, merges and
+    /// exports episode datasets.
     #[command(subcommand)]
     Dataset(dataset::Command),
     /// Trains a learner (online, offline or offline-to-online) into a run directory.

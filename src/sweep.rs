@@ -53,13 +53,15 @@ pub enum Command {
         #[arg(long, default_value = "cpu")]
         backend: String,
     },
-    /// Done, started (interrupted or running) and missing trials.
+    /// Done, failed, started (interrupted or running) and missing trials.
     Status { root: PathBuf },
 }
 
 /// `wgrl baselines run SUITE.toml --out ROOT`: expand, run every trial, aggregate.
 #[derive(clap::Subcommand)]
 pub enum Baselines {
+    /// Expands SUITE into --out (or continues its expansion there), runs every trial not yet
+    /// done, and aggregates the scores of the finished ones.
     Run {
         suite: PathBuf,
         #[arg(long)]
