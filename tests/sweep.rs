@@ -75,6 +75,18 @@ fn a_sweep_expands_into_ordered_trials_with_stable_ids() {
     ids.sort();
     ids.dedup();
     assert_eq!(ids.len(), 8);
+    // Axes vary in the order written, the last fastest (not in the order of their names).
+    let written = tmp("written.toml");
+    std::fs::write(
+        &written,
+        "[axes]\nseed = [0, 1]\nenv = [\"drawer\"]\nalgo = [\"bc\", \"td3bc\"]\ndataset = [\"medium\"]\n",
+    )
+    .unwrap();
+    let w = tmp("written");
+    let _ = std::fs::remove_dir_all(&w);
+    ok(&["sweep", "expand", written.to_str().unwrap(), "--out", w.to_str().unwrap()]);
+    let order: Vec<(String, u64)> = trials(&w).iter().map(key).collect();
+    assert_eq!(order, [("bc", 0), ("td3bc", 0), ("bc", 1), ("td3bc", 1)].map(|(a, s)| (a.to_string(), s)));
     // Expanding another sweep into the same root is refused.
     std::fs::write(&file, SWEEP.replace("seed = [0, 1]", "seed = [0, 1, 2]")).unwrap();
     let o = wgrl(&["sweep", "expand", file.to_str().unwrap(), "--out", a.to_str().unwrap()]);
