@@ -141,7 +141,8 @@ impl<M: Module> Trained<M> {
     /// what the caller wants back from it. When `split`, the two halves of the rows run forward
     /// and backward side by side on the two learner threads, each on its own copy of the network
     /// (its own autodiff graph), and their gradients are summed: the update of the whole batch,
-    /// with both cores on it. Else one part covers every row. `part` must draw no random numbers.
+    /// with both cores on it. Else one part covers every row. `part` must draw no random numbers,
+    /// and a split step must not run inside [`side_by_side`]'s halves (both threads are busy).
     pub fn step_rows<T: Send>(
         &mut self,
         split: bool,
