@@ -124,10 +124,18 @@ pub fn run(command: Command) -> Result<()> {
             let trials = read_trials(&root)?;
             let mut counts = BTreeMap::new();
             for t in &trials {
-                let state = trial_state(&root.join(&t.id));
+                let dir = root.join(&t.id);
+                let state = trial_state(&dir);
                 *counts.entry(state).or_insert(0usize) += 1;
                 if state != "done" {
-                    println!("{:>5} {} {} {} {} seed {}: {state}", t.index, t.id, t.env, t.algo, t.dataset, t.seed);
+                    let why = match state {
+                        "failed" => format!(": {}", last_line(&dir.join("train.log"))),
+                        _ => String::new(),
+                    };
+                    println!(
+                        "{:>5} {} {} {} {} seed {}: {state}{why}",
+                        t.index, t.id, t.env, t.algo, t.dataset, t.seed
+                    );
                 }
             }
             let summary: Vec<String> = counts.iter().map(|(k, v)| format!("{v} {k}")).collect();
@@ -153,6 +161,12 @@ fn parse_range(text: &str) -> Result<std::ops::Range<usize>> {
         bail!("--indices {text}: empty range");
     }
     Ok(a..b)
+}
+
+/// The last non-empty line of a log (a failed trial's error), or a note that there is none.
+fn last_line(path: &Path) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    text.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("(no log)").trim().to_string()
 }
 
 /// done, failed (its `wgrl train` exited with an error), started (running, or interrupted) or
@@ -402,7 +416,9 @@ fn run_trial(root: &Path, t: &Trial, backend: &str) -> Result<()> {
         "started": unix_seconds(),
     });
     wgrl::write_atomic(&dir.join("meta.json"), serde_json::to_string_pretty(&meta)?.as_bytes())?;
-    let status = cmd.stdout(std::process::Stdio::null()).status().context("starting wgrl train")?;
+    // The trial's own log: what `wgrl train` printed, appended across resumes.
+    let log = std::fs::OpenOptions::new().create(true).append(true).open(dir.join("train.log"))?;
+    let status = cmd.stdout(log.try_clone()?).stderr(log).status().context("starting wgrl train")?;
     meta["ended"] = unix_seconds().into();
     meta["exit"] = status.code().into();
     wgrl::write_atomic(&dir.join("meta.json"), serde_json::to_string_pretty(&meta)?.as_bytes())?;

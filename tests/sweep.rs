@@ -163,7 +163,15 @@ fn trials_run_once_into_their_directories_and_a_started_one_is_redone() {
     // A trial whose training fails is reported as failed.
     std::fs::create_dir_all(dir(4)).unwrap();
     std::fs::write(dir(4).join("meta.json"), r#"{"exit": 1, "ended": 0.0}"#).unwrap();
-    assert!(ok(&["sweep", "status", r]).contains("1 failed"));
+    std::fs::write(dir(4).join("train.log"), "starting\nerror: train.dataset: no episodes left after filtering\n\n")
+        .unwrap();
+    let status = ok(&["sweep", "status", r]);
+    assert!(
+        status.contains("1 failed") && status.contains("failed: error: train.dataset: no episodes left"),
+        "{status}"
+    );
+    // A trial's log holds what its `wgrl train` printed.
+    assert!(std::fs::read_to_string(dir(1).join("train.log")).unwrap().contains("run directory"));
     let o = wgrl(&["sweep", "run", r, "--index", "8"]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("has 8 trials"));
     // The suite command: the same expansion, the rest of the trials, then the scores.
