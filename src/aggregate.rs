@@ -190,8 +190,7 @@ fn config_hash(dir: &Path, config: &Value) -> String {
             c.to_string()
         }
     };
-    let h = text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3));
-    format!("{:08x}", h as u32)
+    wgrl::short_hash(&text)
 }
 
 fn scores_csv(scores: &[Score]) -> String {

@@ -64,8 +64,8 @@ pub fn run(algo: Algo, env: &str, backend: Backend, set: &Value, updates: Option
         for _ in 0..n {
             last = agent.update(&buffer.sample(rows));
         }
-        // Reading a statistic waits for the device to finish every queued update.
-        last.into_iter().map(|(_, t)| t.into_scalar::<f32>()).sum::<f32>()
+        // One read of the statistics' sum: it waits for the device to finish every queued update.
+        last.into_iter().map(|(_, t)| t).reduce(|a, b| a + b).map_or(0.0, |t| t.into_scalar::<f32>())
     };
     update(WARMUP);
     let start = Instant::now();

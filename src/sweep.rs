@@ -176,9 +176,8 @@ fn trial_state(dir: &Path) -> &'static str {
         std::fs::read_to_string(dir.join("meta.json")).ok().and_then(|t| serde_json::from_str(&t).ok());
     if dir.join("summary.json").exists() {
         "done"
-    } else if meta
-        .is_some_and(|m| m["exit"].as_i64().is_some_and(|c| c != 0) || m["exit"].is_null() && m.get("ended").is_some())
-    {
+    } else if meta.is_some_and(|m| m.get("ended").is_some() && m["exit"].as_i64() != Some(0)) {
+        // Ended other than with exit code 0: an error, or a signal (no code).
         "failed"
     } else if dir.exists() {
         "started"
@@ -324,7 +323,7 @@ fn resolve(index: usize, point: &[(String, toml::Value)], base: &toml::Table) ->
     let check = with_dataset(&config, (dataset != "none").then_some(Path::new("check.mcap")));
     RunConfig::from_toml(&env, parsed, RunBackend::Cpu, Some(&check))
         .map_err(|e| anyhow::anyhow!("trial {index}: {e}"))?;
-    let id = format!("{:08x}-s{seed}", fnv1a(&format!("{env}\n{algo}\n{label}\n{dataset}\n{config}")) as u32);
+    let id = format!("{}-s{seed}", wgrl::short_hash(&format!("{env}\n{algo}\n{label}\n{dataset}\n{config}")));
     Ok(Trial { index, id, env, algo, dataset, label, seed, config })
 }
 
@@ -338,10 +337,6 @@ fn with_dataset(config: &str, dataset: Option<&Path>) -> String {
         }
     }
     toml::to_string(&table).expect("TOML")
-}
-
-fn fnv1a(text: &str) -> u64 {
-    text.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
 }
 
 /// Runs `trials` in order; a failed trial does not stop the others, and the error at the end

@@ -136,46 +136,47 @@ impl<M: Module> Trained<M> {
         self.net = Some(self.optim.step(self.lr, net, grads));
     }
 
-    /// One optimizer step on a loss that is a sum over the `rows` of a batch: `part(net, range)`
-    /// gives the rows' share of the loss (the range's mean weighted by its share of the rows) with
-    /// what the caller wants back from it. When `split`, the two halves of the rows run forward
-    /// and backward side by side on the two learner threads, each on its own copy of the network
-    /// (its own autodiff graph), and their gradients are summed: the update of the whole batch,
-    /// with both cores on it. Else one part covers every row. `part` must draw no random numbers,
-    /// and a split step must not run inside [`side_by_side`]'s halves (both threads are busy).
-    pub fn step_rows<T: Send>(
+    /// One optimizer step on a loss that is a mean over the `rows` of a batch: `part(net, range)`
+    /// gives the mean loss over those rows and `N` statistics (means over them too). When
+    /// `split`, the two halves of the rows run forward and backward side by side on the two
+    /// learner threads, each on its own copy of the network (its own autodiff graph), and their
+    /// gradients are summed, each half weighted by its share of the rows: the update of the whole
+    /// batch, with both cores on it. Else one part covers every row. Returns the statistics of
+    /// the whole batch. `part` must draw no random numbers, and a split step must not run inside
+    /// [`side_by_side`]'s halves (both threads are busy).
+    pub fn step_rows<const N: usize>(
         &mut self,
         split: bool,
         rows: usize,
-        part: impl Fn(&M, std::ops::Range<usize>) -> (Tensor<1>, T) + Sync,
-    ) -> Vec<T>
+        part: impl Fn(&M, std::ops::Range<usize>) -> (Tensor<1>, [Tensor<1>; N]) + Sync,
+    ) -> [Tensor<1>; N]
     where
         M: Sync,
     {
         let net = self.net.take().expect("network present between steps");
         if !split || rows < 2 {
-            let (loss, out) = part(&net, 0..rows);
+            let (loss, stats) = part(&net, 0..rows);
             let grads = GradientsParams::from_grads(loss.backward(), &net);
             self.net = Some(self.optim.step(self.lr, net, grads));
-            return vec![out];
+            return stats;
         }
         let device = net.devices()[0].clone();
         let half = |range: std::ops::Range<usize>| {
+            let share = range.len() as f64 / rows as f64;
             let copy = net.clone().fork(&device);
-            let (loss, out) = part(&copy, range);
-            (GradientsParams::from_grads(loss.backward(), &copy), out)
+            let (loss, stats) = part(&copy, range);
+            (GradientsParams::from_grads(loss.mul_scalar(share).backward(), &copy), stats.map(|t| t.mul_scalar(share)))
         };
         let (mut first, mut second) = (None, None);
         let mid = rows / 2;
         side_by_side(true, || second = Some(half(mid..rows)), || first = Some(half(0..mid)));
+        let ((grads_a, stats_a), (grads_b, stats_b)) = (first.expect("ran"), second.expect("ran"));
         let mut sum = GradientsAccumulator::<M>::new();
-        let mut outs = Vec::with_capacity(2);
-        for (grads, out) in [first, second].into_iter().map(|h| h.expect("both halves ran")) {
-            sum.accumulate(&net, grads);
-            outs.push(out);
-        }
+        sum.accumulate(&net, grads_a);
+        sum.accumulate(&net, grads_b);
         self.net = Some(self.optim.step(self.lr, net, sum.grads()));
-        outs
+        let mut stats_b = stats_b.into_iter();
+        stats_a.map(|a| a + stats_b.next().expect("N statistics"))
     }
 
     pub fn save(&self, dir: &Path, name: &str) -> Result<(), LearnError> {

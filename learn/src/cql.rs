@@ -55,9 +55,7 @@ impl CqlConfig {
     pub fn calql() -> Self {
         Self { calql: true, ..Self::default() }
     }
-}
 
-impl CqlConfig {
     /// The conservative gap per critic, `[E]`: mean over states of the logsumexp term minus the
     /// data Q. Returns it with the data Q values `[E, B]` (one batched critic pass for all) and the
     /// rate at which Cal-QL's bound lifted a policy action's Q.
@@ -139,6 +137,12 @@ impl Cql {
         Self { cfg, sac, multiplier }
     }
 
+    /// The conservative weight α_cql now (the Lagrange multiplier's value, or the fixed weight's
+    /// start value when there is none), on the plain device.
+    pub fn multiplier_value(&self) -> Tensor<1> {
+        self.multiplier.net().log_value.val().inner().exp()
+    }
+
     fn critic_update(&mut self, actor: &GaussianActor, b: &Batch, stats: &mut UpdateStats, log: bool) {
         let bs = b.len();
         // Every random draw happens here, before the batch's halves run side by side.
@@ -151,29 +155,22 @@ impl Cql {
         let shift = self.cfg.target_gap.unwrap_or(0.0);
         let k = self.cfg.n_actions;
         let cfg = &self.cfg;
-        // Each part's share of the batch loss: its means weighted by its share of the states.
         let part = |critic: &Critic, rows: std::ops::Range<usize>| {
-            let share = rows.len() as f64 / bs as f64;
             let (b, draws) = (b.rows(rows.start, rows.len()), draws.states(rows.clone(), k));
             let (gap, q_data, bound_rate) = cfg.conservative_gap(critic, actor, &b, &draws);
             let td = ensemble_mse(q_data.clone(), y.clone().narrow(0, rows.start, rows.len()).autodiff());
             let conservative = ((gap.clone() - shift) * weight.clone().autodiff()).sum();
-            let loss = (td.clone() + conservative).mul_scalar(share);
-            let parts = [td.inner(), gap.inner().mean(), q_data.inner().mean(), bound_rate];
-            (loss, parts.map(|t| t.mul_scalar(share)))
+            (td.clone() + conservative, [td.inner(), gap.inner().mean(), q_data.inner().mean(), bound_rate])
         };
-        let split = self.sac.split;
-        let parts = self.sac.critic.step_rows(split, bs, part);
+        let [td, gap, q_mean, bound_rate] = self.sac.critic.step_rows(self.sac.split, bs, part);
         self.sac.target.polyak(self.sac.critic.net(), self.sac.cfg.tau);
-        let sum = |i: usize| parts.iter().map(|p| p[i].clone()).reduce(|a, b| a + b).expect("one part at least");
-        let gap = sum(1);
         if log {
-            stats.push(("critic_loss", sum(0)));
+            stats.push(("critic_loss", td));
             stats.push(("cql_gap", gap.clone()));
             stats.push(("cql_alpha", weight));
-            stats.push(("q_mean", sum(2)));
+            stats.push(("q_mean", q_mean));
             if self.cfg.calql {
-                stats.push(("calql_bound_rate", sum(3)));
+                stats.push(("calql_bound_rate", bound_rate));
             }
         }
         if self.cfg.target_gap.is_some() {
@@ -208,14 +205,6 @@ impl Proposals {
     fn states(&self, states: std::ops::Range<usize>, k: usize) -> Self {
         let rows = |t: &Tensor<2>| t.clone().narrow(0, states.start * k, states.len() * k);
         Self { uniform: rows(&self.uniform), noise_s: rows(&self.noise_s), noise_next: rows(&self.noise_next) }
-    }
-}
-
-impl Cql {
-    /// The conservative weight α_cql now (the Lagrange multiplier's value, or the fixed weight's
-    /// start value when there is none), on the plain device.
-    pub fn multiplier_value(&self) -> Tensor<1> {
-        self.multiplier.net().log_value.val().inner().exp()
     }
 }
 

@@ -132,18 +132,16 @@ impl SacConfig {
         let (bs, y) = (b.len(), std::sync::OnceLock::new());
         let target_now = &*target;
         let part = |net: &Critic, rows: std::ops::Range<usize>| {
-            let share = rows.len() as f64 / bs as f64;
             let part = b.rows(rows.start, rows.len());
             let q = net.q(self.critic_input(&part.obs, &part.priv_obs, part.action.clone()));
             let y: &Tensor<1> = y.get_or_init(|| self.td_target(target_now, next(), backup, b));
             let loss = ensemble_mse(q.clone(), y.clone().narrow(0, rows.start, rows.len()).autodiff());
-            (loss.clone().mul_scalar(share), [loss.inner(), q.inner().mean()].map(|t| t.mul_scalar(share)))
+            (loss.clone(), [loss.inner(), q.inner().mean()])
         };
-        let parts = critic.step_rows(split_rows, bs, part);
+        let [loss, q_mean] = critic.step_rows(split_rows, bs, part);
         if let Some(stats) = stats {
-            let sum = |i: usize| parts.iter().map(|p| p[i].clone()).reduce(|a, b| a + b).expect("one part at least");
-            stats.push(("critic_loss", sum(0)));
-            stats.push(("q_mean", sum(1)));
+            stats.push(("critic_loss", loss));
+            stats.push(("q_mean", q_mean));
         }
         target.polyak(critic.net(), self.tau);
     }

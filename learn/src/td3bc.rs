@@ -128,18 +128,15 @@ impl Agent for Td3Bc {
         let q_next: Tensor<1> = self.target.q(Tensor::cat(vec![next_obs, next_a], 1)).min_dim(0).squeeze_dim(0);
         let y = b.reward.clone().inner() + b.mask.clone().inner() * q_next * self.cfg.gamma;
         // The critic step over the batch's halves on the two learner threads (CPU backend).
-        let bs = b.len();
         let part = |critic: &Critic, rows: std::ops::Range<usize>| {
-            let share = rows.len() as f64 / bs as f64;
             let part = b.rows(rows.start, rows.len());
             let q = critic.q(Tensor::cat(vec![part.obs, part.action], 1));
             let loss = ensemble_mse(q.clone(), y.clone().narrow(0, rows.start, rows.len()).autodiff());
-            (loss.clone().mul_scalar(share), [loss.inner(), q.inner().mean()].map(|t| t.mul_scalar(share)))
+            (loss.clone(), [loss.inner(), q.inner().mean()])
         };
-        let parts = self.critic.step_rows(self.split, bs, part);
-        let sum = |i: usize| parts.iter().map(|p| p[i].clone()).reduce(|a, b| a + b).expect("one part at least");
-        stats.push(("critic_loss", sum(0)));
-        stats.push(("q_mean", sum(1)));
+        let [loss, q_mean] = self.critic.step_rows(self.split, b.len(), part);
+        stats.push(("critic_loss", loss));
+        stats.push(("q_mean", q_mean));
         self.steps += 1;
         if self.steps.is_multiple_of(self.cfg.policy_freq as u64) {
             let obs = b.obs.clone().autodiff();
