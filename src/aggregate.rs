@@ -9,6 +9,7 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use wgrl::stats::{bootstrap_ci, bootstrap_ci_pair, iqm, mean, optimality_gap, pooled, probability_of_improvement};
+use wgrl_learn::train::Summary;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -114,17 +115,14 @@ fn read_json(path: &Path) -> Result<Value> {
 }
 
 fn read_run(dir: &Path, root: &Path) -> Result<Score> {
-    let summary = read_json(&dir.join("summary.json"))?;
+    let path = dir.join("summary.json");
+    let summary: Summary = serde_json::from_value(read_json(&path)?).with_context(|| format!("{}", path.display()))?;
     let config = read_json(&dir.join("config.json"))?;
-    let field = |v: &Value, k: &str| -> Result<Value> {
-        v.get(k).cloned().with_context(|| format!("{}: no '{k}' in its summary or config", dir.display()))
-    };
-    let text = |v: Value| v.as_str().map(String::from).unwrap_or_default();
-    let num = |v: Value| v.as_f64().unwrap_or(f64::NAN);
-    let env = text(field(&summary, "env")?);
-    let (ret, success) = (num(field(&summary, "eval_return_mean")?), num(field(&summary, "eval_success_rate")?));
-    let recipe = wgrl_data::standard::recipe(&env).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
-    let online = field(&summary, "env_steps")?.as_u64().unwrap_or(0) > 0;
+    // A sweep's trial (`trial.json`) may name its learner and says which overrides made it.
+    let trial: Option<crate::sweep::Trial> =
+        read_json(&dir.join("trial.json")).ok().and_then(|t| serde_json::from_value(t).ok());
+    let recipe = wgrl_data::standard::recipe(&summary.env).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
+    let online = summary.env_steps > 0;
     let curve = std::fs::read_to_string(dir.join("metrics.jsonl"))
         .unwrap_or_default()
         .lines()
@@ -136,23 +134,18 @@ fn read_run(dir: &Path, root: &Path) -> Result<Score> {
             (x, recipe.normalized(num("eval_return"), num("eval_success")))
         })
         .collect();
-    // A sweep's trial may name its learner (`label`); else the algo names it.
-    let label = read_json(&dir.join("trial.json")).ok().and_then(|t| t["label"].as_str().map(String::from));
     Ok(Score {
-        learner: match label {
-            Some(l) => l,
-            None => text(field(&summary, "algo")?),
-        },
-        dataset: dataset_label(&env, &config["train"]),
-        config: config_hash(dir, &config),
-        seed: field(&summary, "seed")?.as_u64().unwrap_or(0),
-        env_steps: field(&summary, "env_steps")?.as_u64().unwrap_or(0),
-        updates: field(&summary, "updates")?.as_u64().unwrap_or(0),
-        normalized: recipe.normalized(ret, success),
-        wall_seconds: num(field(&summary, "wall_seconds")?),
-        ret,
-        success,
-        env,
+        learner: trial.as_ref().map_or(summary.algo.clone(), |t| t.label.clone()),
+        dataset: dataset_label(&summary.env, &config["train"]),
+        config: config_hash(trial.as_ref(), &config),
+        seed: summary.seed,
+        env_steps: summary.env_steps,
+        updates: summary.updates,
+        normalized: recipe.normalized(summary.eval_return_mean, summary.eval_success_rate),
+        wall_seconds: summary.wall_seconds,
+        ret: summary.eval_return_mean,
+        success: summary.eval_success_rate,
+        env: summary.env,
         run: dir.strip_prefix(root).unwrap_or(dir).display().to_string(),
         curve,
     })
@@ -174,9 +167,9 @@ fn dataset_label(env: &str, train: &Value) -> String {
 /// A sweep trial's config overrides (`trial.json`: the same on every env), else the run's
 /// resolved config without what differs between the runs of one setting (env, backend, seed,
 /// dataset path; the resolved learner config can still depend on the env's widths).
-fn config_hash(dir: &Path, config: &Value) -> String {
-    let text = match read_json(&dir.join("trial.json")).ok().and_then(|t| t["config"].as_str().map(String::from)) {
-        Some(overrides) => overrides,
+fn config_hash(trial: Option<&crate::sweep::Trial>, config: &Value) -> String {
+    let text = match trial {
+        Some(t) => t.config.clone(),
         None => {
             let mut c = config.clone();
             if let Some(obj) = c.as_object_mut() {
