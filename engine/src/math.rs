@@ -3,18 +3,19 @@
 //! polynomials (`shaders/common/math.wgsl` is the same code, operation for operation). They are
 //! branch-free, so loops over structure-of-arrays state vectorize.
 
-const FRAC_2_PI: f32 = std::f32::consts::FRAC_2_PI;
+// Public for the sincos twins outside this file (the CubeCL pilot, pilots/cube).
+pub const FRAC_2_PI: f32 = std::f32::consts::FRAC_2_PI;
 // pi/2 split in three (Cody-Waite) so that x - k*pi/2 is exact for |k| < 2^15.
-const PIO2_HI: f32 = 1.570_312_5;
-const PIO2_MID: f32 = 4.837_513e-4;
-const PIO2_LO: f32 = 7.549_79e-8;
+pub const PIO2_HI: f32 = 1.570_312_5;
+pub const PIO2_MID: f32 = 4.837_513e-4;
+pub const PIO2_LO: f32 = 7.549_79e-8;
 // Cephes sinf/cosf minimax coefficients on [-pi/4, pi/4].
-const S1: f32 = -1.666_665_5e-1;
-const S2: f32 = 8.332_161e-3;
-const S3: f32 = -1.951_529_6e-4;
-const C1: f32 = 4.166_664_6e-2;
-const C2: f32 = -1.388_731_6e-3;
-const C3: f32 = 2.443_315_7e-5;
+pub const S1: f32 = -1.666_665_5e-1;
+pub const S2: f32 = 8.332_161e-3;
+pub const S3: f32 = -1.951_529_6e-4;
+pub const C1: f32 = 4.166_664_6e-2;
+pub const C2: f32 = -1.388_731_6e-3;
+pub const C3: f32 = 2.443_315_7e-5;
 
 /// floor for |x| < 2^31, branch-free (vectorizes without SSE4.1's roundps).
 #[inline(always)]
