@@ -86,12 +86,20 @@ pub fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
-/// Every run directory under `root` that has finished.
+/// Every run directory under `root` that has finished (an interrupted run is left out, with a
+/// line saying so).
 pub fn read_runs(root: &Path) -> Result<Vec<Score>> {
     let mut dirs = Vec::new();
     find_runs(root, &mut dirs)?;
     dirs.sort();
-    dirs.iter().map(|d| read_run(d, root)).collect()
+    let mut scores = Vec::new();
+    for d in &dirs {
+        match read_run(d, root)? {
+            Some(s) => scores.push(s),
+            None => eprintln!("{}: interrupted, left out (resume it to count it)", d.display()),
+        }
+    }
+    Ok(scores)
 }
 
 fn find_runs(dir: &Path, found: &mut Vec<PathBuf>) -> Result<()> {
@@ -114,9 +122,12 @@ fn read_json(path: &Path) -> Result<Value> {
     serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))
 }
 
-fn read_run(dir: &Path, root: &Path) -> Result<Score> {
+fn read_run(dir: &Path, root: &Path) -> Result<Option<Score>> {
     let path = dir.join("summary.json");
     let summary: Summary = serde_json::from_value(read_json(&path)?).with_context(|| format!("{}", path.display()))?;
+    if summary.interrupted {
+        return Ok(None);
+    }
     let config = read_json(&dir.join("config.json"))?;
     // A sweep's trial (`trial.json`) may name its learner and says which overrides made it.
     let trial: Option<crate::sweep::Trial> =
@@ -134,7 +145,7 @@ fn read_run(dir: &Path, root: &Path) -> Result<Score> {
             (x, recipe.normalized(num("eval_return"), num("eval_success")))
         })
         .collect();
-    Ok(Score {
+    Ok(Some(Score {
         learner: trial.as_ref().map_or(summary.algo.clone(), |t| t.label.clone()),
         dataset: dataset_label(&summary.env, &config["train"]),
         config: config_hash(trial.as_ref(), &config),
@@ -148,7 +159,7 @@ fn read_run(dir: &Path, root: &Path) -> Result<Score> {
         env: summary.env,
         run: dir.strip_prefix(root).unwrap_or(dir).display().to_string(),
         curve,
-    })
+    }))
 }
 
 /// What a run trained from: a dataset file's name (`nav-medium.mcap` of nav: `medium`), the

@@ -1,8 +1,9 @@
 //! `wgrl sweep expand|run|status` and `wgrl baselines run`: a sweep (a base config and axes over
 //! envs, learners, standard datasets, seeds and any config key) expanded into an ordered list of
 //! trials (`ROOT/trials.jsonl`), each run into its own directory `ROOT/<trial id>/` by a `wgrl
-//! train` process of its own. A finished trial (its `summary.json` exists) is skipped; an
-//! interrupted one resumes from its last checkpoint, or starts over if it wrote none.
+//! train` process of its own. A finished trial (its `summary.json` says it ran its budget) is
+//! skipped; an interrupted one resumes from its last checkpoint, or starts over if it wrote none.
+//! `wgrl sweep slurm` writes (and submits) the Slurm job array that runs a sweep, a trial per task.
 //!
 //! A sweep file:
 //!
@@ -27,6 +28,7 @@ use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use wgrl_learn::algo::Algo;
 use wgrl_learn::train::config::RunBackend;
 use wgrl_learn::train::RunConfig;
@@ -53,8 +55,38 @@ pub enum Command {
         #[arg(long, default_value = "cpu")]
         backend: String,
     },
-    /// Done, failed, started (interrupted or running) and missing trials.
+    /// Done, interrupted, failed, started (running, or killed) and missing trials.
     Status { root: PathBuf },
+    /// Writes ROOT/slurm.sh, a Slurm job array that runs the sweep a trial per task (requeued
+    /// and resumed when its time runs out), and with --submit submits it with sbatch.
+    Slurm(SlurmArgs),
+}
+
+#[derive(clap::Args)]
+pub struct SlurmArgs {
+    root: PathBuf,
+    #[arg(long)]
+    partition: Option<String>,
+    #[arg(long)]
+    gpus_per_task: Option<u32>,
+    /// Also the trial's threads (`SLURM_CPUS_PER_TASK` becomes `WGRL_THREADS`).
+    #[arg(long, default_value_t = 2)]
+    cpus_per_task: u32,
+    /// Each task's time limit, in Slurm's format (`4:00:00`, `30`, `1-00:00:00`).
+    #[arg(long)]
+    time: Option<String>,
+    /// At most this many tasks at once (`--array=...%K`).
+    #[arg(long)]
+    max_parallel: Option<usize>,
+    /// cpu, gpu or auto, for every trial.
+    #[arg(long, default_value = "cpu")]
+    backend: String,
+    /// Seconds before the time limit at which a trial is told to checkpoint and stop.
+    #[arg(long, default_value_t = 120)]
+    warn_seconds: u32,
+    /// Submits the script with sbatch and prints the job id.
+    #[arg(long)]
+    submit: bool,
 }
 
 /// `wgrl baselines run SUITE.toml --out ROOT`: expand, run every trial, aggregate.
@@ -142,7 +174,82 @@ pub fn run(command: Command) -> Result<()> {
             println!("{} trials: {}", trials.len(), summary.join(", "));
             Ok(())
         }
+        Command::Slurm(args) => slurm(args),
     }
+}
+
+/// `wgrl sweep slurm`: the job-array script, and its submission.
+fn slurm(a: SlurmArgs) -> Result<()> {
+    let trials = read_trials(&a.root)?;
+    if a.gpus_per_task.is_some() && a.backend == "cpu" {
+        bail!("--gpus-per-task with --backend cpu would run nothing on the GPUs; give --backend gpu");
+    }
+    if !["cpu", "gpu", "auto"].contains(&a.backend.as_str()) {
+        bail!("--backend {}: expected cpu, gpu or auto", a.backend);
+    }
+    if a.max_parallel == Some(0) || a.cpus_per_task == 0 {
+        bail!("--max-parallel and --cpus-per-task must be at least 1");
+    }
+    let root = std::fs::canonicalize(&a.root).with_context(|| format!("{}", a.root.display()))?;
+    let logs = root.join("slurm");
+    std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
+    let exe = std::env::current_exe().context("finding the wgrl binary")?;
+    let quote = |p: &Path| format!("'{}'", p.display().to_string().replace('\'', "'\\''"));
+    let name = root.file_name().map_or("sweep".into(), |n| n.to_string_lossy().to_string());
+    let mut directives = vec![
+        format!("--job-name=wgrl-{name}"),
+        format!("--array=0-{}{}", trials.len() - 1, a.max_parallel.map_or(String::new(), |k| format!("%{k}"))),
+        format!("--output={}/%A_%a.out", logs.display()),
+        "--open-mode=append".into(),
+        format!("--cpus-per-task={}", a.cpus_per_task),
+        "--requeue".into(),
+        format!("--signal=B:USR1@{}", a.warn_seconds),
+    ];
+    directives.extend(a.partition.map(|p| format!("--partition={p}")));
+    directives.extend(a.gpus_per_task.map(|g| format!("--gpus-per-task={g}")));
+    directives.extend(a.time.map(|t| format!("--time={t}")));
+    let script = format!(
+        r#"#!/bin/bash
+# Written by `wgrl sweep slurm` for the {n} trials of {root}: a task per trial.
+{directives}
+set -u
+# Slurm sends USR1 {warn} s before the time limit: the trial checkpoints and stops, and the task
+# goes back in the queue, where `sweep run` resumes it from that checkpoint.
+on_warning() {{
+    kill -TERM "$pid" 2>/dev/null
+    wait "$pid"
+    scontrol requeue "${{SLURM_ARRAY_JOB_ID}}_${{SLURM_ARRAY_TASK_ID}}"
+    exit 0
+}}
+trap on_warning USR1
+{exe} sweep run {qroot} --backend {backend} &
+pid=$!
+wait "$pid"
+"#,
+        n = trials.len(),
+        root = root.display(),
+        directives = directives.iter().map(|d| format!("#SBATCH {d}")).collect::<Vec<_>>().join("\n"),
+        warn = a.warn_seconds,
+        exe = quote(&exe),
+        qroot = quote(&root),
+        backend = a.backend,
+    );
+    let path = root.join("slurm.sh");
+    wgrl::write_atomic(&path, script.as_bytes())?;
+    println!("{} ({} tasks)", path.display(), trials.len());
+    if a.submit {
+        let out = std::process::Command::new("sbatch")
+            .arg("--parsable")
+            .arg(&path)
+            .output()
+            .context("running sbatch (is this a Slurm login node?)")?;
+        if !out.status.success() {
+            bail!("sbatch {}: {}", path.display(), String::from_utf8_lossy(&out.stderr).trim());
+        }
+        let id = String::from_utf8_lossy(&out.stdout).trim().to_string();
+        println!("submitted job {id}; logs in {}", logs.display());
+    }
+    Ok(())
 }
 
 pub fn baselines(command: Baselines) -> Result<()> {
@@ -169,21 +276,24 @@ fn last_line(path: &Path) -> String {
     text.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("(no log)").trim().to_string()
 }
 
-/// done, failed (its `wgrl train` exited with an error), started (running, or interrupted) or
-/// missing.
+/// done, interrupted (stopped by a signal, resumable), failed (its `wgrl train` exited with an
+/// error), started (running, or killed) or missing.
 fn trial_state(dir: &Path) -> &'static str {
     let meta: Option<serde_json::Value> =
         std::fs::read_to_string(dir.join("meta.json")).ok().and_then(|t| serde_json::from_str(&t).ok());
-    if dir.join("summary.json").exists() {
-        "done"
-    } else if meta.is_some_and(|m| m.get("ended").is_some() && m["exit"].as_i64() != Some(0)) {
+    match summary_of(dir) {
+        Some(s) if !s.interrupted => "done",
+        Some(_) => "interrupted",
         // Ended other than with exit code 0: an error, or a signal (no code).
-        "failed"
-    } else if dir.exists() {
-        "started"
-    } else {
-        "missing"
+        None if meta.is_some_and(|m| m.get("ended").is_some() && m["exit"].as_i64() != Some(0)) => "failed",
+        None if dir.exists() => "started",
+        None => "missing",
     }
+}
+
+/// The trial's `summary.json`, where it has one.
+fn summary_of(dir: &Path) -> Option<wgrl_learn::train::Summary> {
+    std::fs::read_to_string(dir.join("summary.json")).ok().and_then(|t| serde_json::from_str(&t).ok())
 }
 
 /// Expands `sweep` into `out/trials.jsonl`; an existing expansion must be the same one (so a
@@ -340,13 +450,27 @@ fn with_dataset(config: &str, dataset: Option<&Path>) -> String {
 }
 
 /// Runs `trials` in order; a failed trial does not stop the others, and the error at the end
-/// names every one that failed.
+/// names every one that failed. SIGINT or SIGTERM (Ctrl-C, `scancel`, the Slurm script's
+/// warning before the time limit) is passed on to the running trial, which checkpoints and
+/// stops; no further trial starts, and the error says so.
 fn run_trials(root: &Path, trials: &[Trial], backend: &str) -> Result<()> {
+    ctrlc::set_handler(|| {
+        STOP.store(true, Ordering::SeqCst);
+        let pid = CHILD.load(Ordering::SeqCst);
+        if pid != 0 {
+            // The trial may not share our process group (a signal sent to this process alone).
+            let _ = std::process::Command::new("kill").args(["-TERM", &pid.to_string()]).status();
+        }
+    })
+    .context("installing the signal handler")?;
     let mut failed = Vec::new();
-    for t in trials {
+    for (k, t) in trials.iter().enumerate() {
         if let Err(e) = run_trial(root, t, backend) {
             eprintln!("error: {e:#}");
             failed.push(t.index.to_string());
+        }
+        if STOP.load(Ordering::SeqCst) {
+            bail!("interrupted: trial {} checkpointed, {} trials not started", t.index, trials.len() - k - 1);
         }
     }
     match failed.len() {
@@ -355,12 +479,18 @@ fn run_trials(root: &Path, trials: &[Trial], backend: &str) -> Result<()> {
     }
 }
 
+/// Set by a signal: no further trial starts.
+static STOP: AtomicBool = AtomicBool::new(false);
+/// The running trial's process id (0: none), for passing a signal on.
+static CHILD: AtomicU32 = AtomicU32::new(0);
+
 /// Runs one trial (if it has not finished) by a `wgrl train` process of its own.
 fn run_trial(root: &Path, t: &Trial, backend: &str) -> Result<()> {
     let dir = root.join(&t.id);
-    if dir.join("summary.json").exists() {
+    if trial_state(&dir) == "done" {
         return Ok(());
     }
+    let _lock = TrialLock::take(root, t)?;
     let mut exe = std::env::current_exe().context("finding the wgrl binary")?;
     // Rebuilt while a long sweep runs, the binary's old file is gone: Linux then names it
     // "<path> (deleted)", and the new build at <path> runs the remaining trials.
@@ -413,7 +543,15 @@ fn run_trial(root: &Path, t: &Trial, backend: &str) -> Result<()> {
     wgrl::write_atomic(&dir.join("meta.json"), serde_json::to_string_pretty(&meta)?.as_bytes())?;
     // The trial's own log: what `wgrl train` printed, appended across resumes.
     let log = std::fs::OpenOptions::new().create(true).append(true).open(dir.join("train.log"))?;
-    let status = cmd.stdout(log.try_clone()?).stderr(log).status().context("starting wgrl train")?;
+    // Threads follow the scheduler's allotment.
+    if let (Ok(c), Err(_)) = (std::env::var("SLURM_CPUS_PER_TASK"), std::env::var("WGRL_THREADS")) {
+        cmd.env("WGRL_THREADS", c);
+    }
+    let mut child = cmd.stdout(log.try_clone()?).stderr(log).spawn().context("starting wgrl train")?;
+    CHILD.store(child.id(), Ordering::SeqCst);
+    let status = child.wait().context("waiting for wgrl train");
+    CHILD.store(0, Ordering::SeqCst);
+    let status = status?;
     meta["ended"] = unix_seconds().into();
     meta["exit"] = status.code().into();
     wgrl::write_atomic(&dir.join("meta.json"), serde_json::to_string_pretty(&meta)?.as_bytes())?;
@@ -421,6 +559,51 @@ fn run_trial(root: &Path, t: &Trial, backend: &str) -> Result<()> {
         bail!("trial {} ({}) failed: {status}; its directory is {}", t.index, t.id, dir.display());
     }
     Ok(())
+}
+
+/// `ROOT/<trial id>.lock`, held while a task runs the trial, so that two tasks given the same
+/// index (a requeue racing the old task, a mistyped array) cannot interleave in its directory.
+/// It names the host and process; a lock of this host whose process is gone is taken over.
+struct TrialLock(PathBuf);
+
+impl TrialLock {
+    fn take(root: &Path, t: &Trial) -> Result<Self> {
+        let path = root.join(format!("{}.lock", t.id));
+        let host = std::fs::read_to_string("/etc/hostname").map(|h| h.trim().to_string()).unwrap_or_default();
+        let me = format!("{host} {}", std::process::id());
+        for _ in 0..2 {
+            match std::fs::OpenOptions::new().write(true).create_new(true).open(&path) {
+                Ok(mut f) => {
+                    use std::io::Write;
+                    f.write_all(me.as_bytes())?;
+                    return Ok(TrialLock(path));
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                    let holder = std::fs::read_to_string(&path).unwrap_or_default();
+                    let (h, pid) = holder.split_once(' ').unwrap_or(("", ""));
+                    let alive = Path::new("/proc").join(pid.trim()).exists();
+                    if h != host || alive {
+                        bail!(
+                            "trial {} ({}) is being run by {holder} (lock {}); remove the lock if that task is gone",
+                            t.index,
+                            t.id,
+                            path.display()
+                        );
+                    }
+                    // A task of this host that died holding it.
+                    let _ = std::fs::remove_file(&path);
+                }
+                Err(e) => return Err(e).with_context(|| format!("creating {}", path.display())),
+            }
+        }
+        bail!("trial {} ({}): could not take {}", t.index, t.id, path.display())
+    }
+}
+
+impl Drop for TrialLock {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
 }
 
 fn unix_seconds() -> f64 {

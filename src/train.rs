@@ -129,6 +129,9 @@ pub fn train(args: TrainArgs) -> Result<()> {
     observer.bar.finish_and_clear();
     println!("{}", serde_json::to_string_pretty(&summary)?);
     eprintln!("run directory: {}", dir.display());
+    if summary.interrupted {
+        eprintln!("interrupted: checkpointed; continue with wgrl train --resume {}", dir.display());
+    }
     Ok(())
 }
 

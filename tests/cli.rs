@@ -440,7 +440,7 @@ fn train_eval_and_resume() {
 }
 
 #[test]
-fn ctrl_c_during_training_leaves_a_checkpoint_and_a_summary() {
+fn ctrl_c_during_training_leaves_a_checkpoint_and_an_interrupted_summary() {
     let config = tmp("ctrl-c.toml");
     std::fs::write(
         &config,
@@ -469,6 +469,15 @@ fn ctrl_c_during_training_leaves_a_checkpoint_and_a_summary() {
     let summary: Value = serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
     let steps = summary["env_steps"].as_u64().unwrap();
     assert!((100..100_000_000).contains(&steps), "{summary}");
+    // Stopped short of its budget: not a finished run.
+    assert_eq!(summary["interrupted"], true, "{summary}");
+    assert!(stderr(&out).contains("interrupted: checkpointed; continue with wgrl train --resume"));
     let o = wgrl(&["eval", "--env", "pendulum", "--checkpoint", run.to_str().unwrap(), "--episodes", "2"]);
     assert!(o.status.success(), "{}", stderr(&o));
+    // Resumed to a small budget, it finishes.
+    let r = run.to_str().unwrap();
+    let o = wgrl(&["train", "--env", "pendulum", "--algo", "sac", "--resume", r, "--steps", &(steps + 20).to_string()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let summary: Value = serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    assert_eq!((summary["interrupted"].as_bool(), summary["env_steps"].as_u64()), (Some(false), Some(steps + 20)));
 }

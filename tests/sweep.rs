@@ -199,3 +199,136 @@ fn the_shipped_baseline_suites_expand() {
     let labels: std::collections::BTreeSet<&str> = t.iter().map(|x| x["label"].as_str().unwrap()).collect();
     assert_eq!(labels, ["calql", "coprl", "rlpd", "sac"].into_iter().collect());
 }
+
+/// One short and one long pendulum BC trial (the long one runs some seconds, checkpointing
+/// every 500 updates).
+const SHORT_AND_LONG: &str = r#"
+[axes]
+env = ["pendulum"]
+algo = ["bc"]
+dataset = ["expert"]
+"train.offline_updates" = [300, 20000]
+
+[base.train]
+env_steps = 0
+eval_every = 20000
+eval_episodes = 2
+checkpoint_every = 500
+log_every = 500
+
+[base.bc]
+hidden = [64, 64]
+"#;
+
+fn expand_short_and_long(name: &str) -> (std::path::PathBuf, Vec<std::path::PathBuf>) {
+    let file = tmp(&format!("{name}.toml"));
+    std::fs::write(&file, SHORT_AND_LONG).unwrap();
+    let root = tmp(name);
+    let _ = std::fs::remove_dir_all(&root);
+    ok(&["sweep", "expand", file.to_str().unwrap(), "--out", root.to_str().unwrap()]);
+    let dirs = trials(&root).iter().map(|t| root.join(t["id"].as_str().unwrap())).collect();
+    (root, dirs)
+}
+
+fn wait_for(what: &str, secs: u64, mut done: impl FnMut() -> bool) {
+    let start = std::time::Instant::now();
+    while !done() {
+        assert!(start.elapsed().as_secs() < secs, "waited {secs} s for {what}");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+}
+
+/// Every `updates` the trial logged, in order.
+fn logged_updates(dir: &std::path::Path) -> Vec<u64> {
+    let text = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
+    text.lines().map(|l| serde_json::from_str::<Value>(l).unwrap()["updates"].as_u64().unwrap()).collect()
+}
+
+/// SIGTERM to `sweep run` alone (as a scheduler's warning reaches it) reaches the trial: it
+/// checkpoints and is marked interrupted, not done, and no later trial starts; the next run
+/// resumes it from that checkpoint.
+#[test]
+fn a_signalled_sweep_checkpoints_its_trial_and_the_next_run_resumes_it() {
+    let (root, dirs) = expand_short_and_long("signalled");
+    let r = root.to_str().unwrap();
+    ok(&["sweep", "run", r, "--index", "0"]);
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_wgrl"))
+        .args(["sweep", "run", r, "--indices", "1..2"])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for("the long trial's first checkpoint", 300, || dirs[1].join("checkpoint").is_dir());
+    assert!(std::process::Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap().success());
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("interrupted: trial 1 checkpointed"), "{err}");
+    let summary: Value = serde_json::from_str(&std::fs::read_to_string(dirs[1].join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["interrupted"], true, "{summary}");
+    let stopped_at = summary["updates"].as_u64().unwrap();
+    assert!((500..20000).contains(&stopped_at), "{summary}");
+    assert!(ok(&["sweep", "status", r]).contains("2 trials: 1 done, 1 interrupted"));
+    // An interrupted run is not a result.
+    let agg = wgrl(&["aggregate", r, "--out", tmp("signalled-agg").to_str().unwrap()]);
+    assert!(String::from_utf8_lossy(&agg.stderr).contains("interrupted, left out"));
+
+    let first_started = std::fs::read_to_string(dirs[0].join("meta.json")).unwrap();
+    ok(&["sweep", "run", r, "--all"]);
+    assert!(ok(&["sweep", "status", r]).contains("2 trials: 2 done"));
+    assert_eq!(std::fs::read_to_string(dirs[0].join("meta.json")).unwrap(), first_started, "trial 0 ran once");
+    let meta: Value = serde_json::from_str(&std::fs::read_to_string(dirs[1].join("meta.json")).unwrap()).unwrap();
+    assert_eq!(meta["resumed"], true);
+    // Resumed from the checkpoint: the log goes on from where it stopped, nothing logged twice.
+    let updates = logged_updates(&dirs[1]);
+    assert!(updates.windows(2).all(|w| w[0] < w[1]), "{updates:?}");
+    assert_eq!(*updates.last().unwrap(), 20000);
+}
+
+/// A trial another live task holds is refused, naming the lock; a dead task's lock is taken over.
+#[test]
+fn two_tasks_on_one_trial_do_not_interleave() {
+    let (root, dirs) = expand_short_and_long("locked");
+    let r = root.to_str().unwrap();
+    let id = dirs[0].file_name().unwrap().to_str().unwrap().to_string();
+    let lock = root.join(format!("{id}.lock"));
+    let host = std::fs::read_to_string("/etc/hostname").unwrap_or_default().trim().to_string();
+    // This test process is alive: its lock holds.
+    std::fs::write(&lock, format!("{host} {}", std::process::id())).unwrap();
+    let o = wgrl(&["sweep", "run", r, "--index", "0"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("is being run by") && err.contains(".lock"), "{err}");
+    assert!(!dirs[0].join("summary.json").exists());
+    // A process id that is not running (beyond the kernel's pid_max): taken over.
+    std::fs::write(&lock, format!("{host} 4194305")).unwrap();
+    ok(&["sweep", "run", r, "--index", "0"]);
+    assert!(dirs[0].join("summary.json").exists() && !lock.exists());
+}
+
+/// `sweep slurm` writes the job array (a task per trial, the limits asked for, requeue and the
+/// warning signal) and refuses what could not run.
+#[test]
+fn sweep_slurm_writes_a_job_array() {
+    let (root, _) = expand_short_and_long("slurm-script");
+    let r = root.to_str().unwrap();
+    let args = ["--partition", "gpu", "--gpus-per-task", "1", "--cpus-per-task", "4", "--time", "2:00:00"];
+    ok(&[&["sweep", "slurm", r, "--max-parallel", "1", "--backend", "gpu"][..], &args[..]].concat());
+    let script = std::fs::read_to_string(root.join("slurm.sh")).unwrap();
+    for line in [
+        "#SBATCH --array=0-1%1",
+        "#SBATCH --partition=gpu",
+        "#SBATCH --gpus-per-task=1",
+        "#SBATCH --cpus-per-task=4",
+        "#SBATCH --time=2:00:00",
+        "#SBATCH --requeue",
+        "#SBATCH --signal=B:USR1@120",
+        "trap on_warning USR1",
+    ] {
+        assert!(script.lines().any(|l| l == line), "no '{line}' in\n{script}");
+    }
+    assert!(
+        script.contains(&format!("sweep run '{}' --backend gpu &", std::fs::canonicalize(&root).unwrap().display()))
+    );
+    let o = wgrl(&["sweep", "slurm", r, "--gpus-per-task", "1"]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--backend gpu"));
+    let o = wgrl(&["sweep", "slurm", r, "--backend", "tpu"]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--backend tpu"));
+}

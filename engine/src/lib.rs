@@ -41,6 +41,12 @@ pub use scene::{Camera, Primitive, Shape, View};
 pub use spec::{ActionBound, EnvSpec, FieldKind, StateField};
 pub use vec_env::{BatchEnv, VecEnv, Views};
 
+/// Threads the process computes on: `WGRL_THREADS` (a sweep sets it from Slurm's
+/// `SLURM_CPUS_PER_TASK`), else one per available core.
+pub fn threads() -> usize {
+    pool::Pool::global().threads()
+}
+
 /// Writes a file atomically: to a temporary beside it, then renamed over it, so an interrupted
 /// run never leaves a half-written file.
 pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> std::io::Result<()> {

@@ -33,6 +33,12 @@ pub fn on_cpu(device: &Device) -> bool {
     *device == Device::flex()
 }
 
+/// Whether a learner on `device` runs halves of its update on two threads: on the CPU, when the
+/// process has two or more (`wgrl_engine::threads`).
+pub fn split_halves(device: &Device) -> bool {
+    on_cpu(device) && wgrl_engine::threads() >= 2
+}
+
 /// Runs `a` and `b` at once when `split` (`a` on the learners' second CPU thread, `b` on this
 /// one), else `b` then `a` (so `a` may wait for something `b` hands it). Each half must draw no
 /// random numbers: the device's generator is shared, and the order of draws would depend on timing.

@@ -101,7 +101,7 @@ impl Iql {
             critic: Trained::with_decay(critic, cfg.critic_lr, cfg.weight_decay),
             target,
             value: Trained::new(Mlp::new(&value_shape, device), cfg.value_lr),
-            split: crate::agent::on_cpu(device),
+            split: crate::agent::split_halves(device),
             cfg,
         }
     }

@@ -289,7 +289,7 @@ impl Sac {
             target,
             temperature: Trained::new(Temperature::new(cfg.init_alpha, device), cfg.alpha_lr),
             target_entropy,
-            split: crate::agent::on_cpu(device),
+            split: crate::agent::split_halves(device),
             cfg,
         }
     }

@@ -98,7 +98,7 @@ impl Td3Bc {
             target: critic.valid(),
             actor: Trained::with_decay(actor, cfg.actor_lr, cfg.weight_decay),
             critic: Trained::with_decay(critic, cfg.critic_lr, cfg.weight_decay),
-            split: crate::agent::on_cpu(device),
+            split: crate::agent::split_halves(device),
             cfg,
             steps: 0,
         }

@@ -22,6 +22,11 @@ pub struct Summary {
     /// Bytes read back from the GPU to the host per online env step: the logged statistics and
     /// evaluation results, amortised (null on the CPU backend, where everything is host memory).
     pub readback_bytes_per_env_step: Option<f64>,
+    /// Stopped by a signal (Ctrl-C, SIGTERM, a scheduler's warning) before its budget was spent:
+    /// the checkpoint holds where it stopped, `--resume` continues, and sweeps and `wgrl
+    /// aggregate` do not count it as finished.
+    #[serde(default)]
+    pub interrupted: bool,
 }
 
 /// Where a run stands, as its checkpoint records it.

@@ -364,6 +364,8 @@ impl Trainer {
                 (Backend::Cpu, _) | (_, 0) => None,
                 (_, n) => Some(self.readback_bytes as f64 / n as f64),
             },
+            interrupted: self.progress.offline_updates_done < t.offline_updates && offline.is_some()
+                || self.progress.env_steps < t.env_steps,
         };
         let path = self.dir.join("summary.json");
         let text = serde_json::to_string_pretty(&summary).expect("JSON");
