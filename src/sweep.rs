@@ -535,6 +535,8 @@ fn run_trial(root: &Path, t: &Trial, backend: &str) -> Result<()> {
         "wgrl": env!("CARGO_PKG_VERSION"),
         "host": std::fs::read_to_string("/etc/hostname").map(|h| h.trim().to_string()).unwrap_or_default(),
         "backend": backend,
+        // The GPUs a scheduler gave the task (wgrl picks the adapter on the first).
+        "cuda_visible_devices": std::env::var("CUDA_VISIBLE_DEVICES").ok(),
         "job": job,
         "task": task,
         "resumed": resume,
@@ -553,6 +555,7 @@ fn run_trial(root: &Path, t: &Trial, backend: &str) -> Result<()> {
     CHILD.store(0, Ordering::SeqCst);
     let status = status?;
     meta["ended"] = unix_seconds().into();
+    meta["adapter"] = summary_of(&dir).map(|s| s.adapter).into();
     meta["exit"] = status.code().into();
     wgrl::write_atomic(&dir.join("meta.json"), serde_json::to_string_pretty(&meta)?.as_bytes())?;
     if !status.success() {

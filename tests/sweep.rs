@@ -277,6 +277,7 @@ fn a_signalled_sweep_checkpoints_its_trial_and_the_next_run_resumes_it() {
     assert_eq!(std::fs::read_to_string(dirs[0].join("meta.json")).unwrap(), first_started, "trial 0 ran once");
     let meta: Value = serde_json::from_str(&std::fs::read_to_string(dirs[1].join("meta.json")).unwrap()).unwrap();
     assert_eq!(meta["resumed"], true);
+    assert!(meta["adapter"].as_str().unwrap().starts_with("native ("), "{meta}");
     // Resumed from the checkpoint: the log goes on from where it stopped, nothing logged twice.
     let updates = logged_updates(&dirs[1]);
     assert!(updates.windows(2).all(|w| w[0] < w[1]), "{updates:?}");

@@ -3,6 +3,8 @@
 //! `--backend cpu|gpu|auto` (or `WGRL_BACKEND`) chooses; `WGRL_ADAPTER=<substring>` picks an
 //! adapter by name. `auto` takes a hardware GPU when there is one and the CPU backend otherwise;
 //! a software adapter (lavapipe/llvmpipe) is used when named or by `gpu` with nothing else.
+//! Under a scheduler that hands out GPUs by `CUDA_VISIBLE_DEVICES` (which Vulkan ignores), the
+//! adapter is the one on that GPU's PCI bus ([`scheduled_adapter`]), or an error.
 
 use crate::Error;
 use std::sync::OnceLock;
@@ -109,6 +111,56 @@ pub fn adapters() -> Vec<wgpu::Adapter> {
     pollster::block_on(instance().enumerate_adapters(wgpu::Backends::all()))
 }
 
+/// Which of `adapters` (name, PCI bus id as wgpu reports it, software?) is the GPU the scheduler
+/// gave this process: the first entry of `visible` (`CUDA_VISIBLE_DEVICES`: an index, which
+/// Slurm and nvidia-smi number in PCI bus order, or a `GPU-...` UUID), found in `gpus`
+/// (nvidia-smi's `index, uuid, pci.bus_id` rows, `None` without nvidia-smi) and matched to an
+/// adapter by bus id. Where the bus ids say nothing, a lone hardware adapter for a lone visible
+/// GPU is taken (the scheduler hid the others). Otherwise an error, rather than every trial on
+/// the same GPU.
+pub fn scheduled_adapter(
+    visible: &str,
+    gpus: Option<&str>,
+    adapters: &[(String, String, bool)],
+) -> Result<usize, String> {
+    let entries: Vec<&str> = visible.split(',').map(str::trim).filter(|e| !e.is_empty()).collect();
+    let first = match entries.first() {
+        Some(&e) if e != "-1" && e != "NoDevFiles" => e,
+        _ => return Err(format!("CUDA_VISIBLE_DEVICES='{visible}' gives this process no GPU")),
+    };
+    let hardware: Vec<usize> = (0..adapters.len()).filter(|&i| !adapters[i].2).collect();
+    let bus = |text: &str| -> Option<Vec<u32>> {
+        let parts: Option<Vec<u32>> =
+            text.trim().split([':', '.']).map(|p| u32::from_str_radix(p.trim(), 16).ok()).collect();
+        parts.filter(|p| p.len() == 4)
+    };
+    let wanted = gpus.and_then(|table| {
+        table.lines().find_map(|row| {
+            let cols: Vec<&str> = row.split(',').map(str::trim).collect();
+            (cols.len() == 3 && (cols[0] == first || cols[1] == first)).then(|| bus(cols[2])).flatten()
+        })
+    });
+    if let Some(want) = &wanted {
+        if let Some(&i) = hardware.iter().find(|&&i| bus(&adapters[i].1).as_ref() == Some(want)) {
+            return Ok(i);
+        }
+    }
+    if entries.len() == 1 && hardware.len() == 1 && adapters[hardware[0]].1.trim().is_empty() {
+        return Ok(hardware[0]);
+    }
+    let names: Vec<String> = hardware.iter().map(|&i| format!("{} (bus {:?})", adapters[i].0, adapters[i].1)).collect();
+    Err(format!(
+        "CUDA_VISIBLE_DEVICES='{visible}': cannot tell which adapter is GPU {first} ({}; adapters: {}); \
+         set WGRL_ADAPTER to its name",
+        match &wanted {
+            Some(b) => format!("nvidia-smi puts it on bus {b:x?}, which no adapter reports"),
+            None if gpus.is_none() => "no nvidia-smi to ask".to_string(),
+            None => "nvidia-smi does not list it".to_string(),
+        },
+        if names.is_empty() { "none in hardware".to_string() } else { names.join(", ") }
+    ))
+}
+
 fn is_software(info: &wgpu::AdapterInfo) -> bool {
     info.device_type == wgpu::DeviceType::Cpu
 }
@@ -133,6 +185,22 @@ impl GpuContext {
                 all.into_iter()
                     .find(|a| a.get_info().name.to_ascii_lowercase().contains(&w))
                     .ok_or_else(|| Error::NoAdapter(format!("WGRL_ADAPTER='{want}' matches none of {names:?}")))?
+            }
+            None if std::env::var("CUDA_VISIBLE_DEVICES").is_ok_and(|v| !v.trim().is_empty()) => {
+                let visible = std::env::var("CUDA_VISIBLE_DEVICES").unwrap_or_default();
+                let gpus = std::process::Command::new("nvidia-smi")
+                    .args(["--query-gpu=index,uuid,pci.bus_id", "--format=csv,noheader"])
+                    .output()
+                    .ok()
+                    .filter(|o| o.status.success())
+                    .map(|o| String::from_utf8_lossy(&o.stdout).to_string());
+                let found: Vec<(String, String, bool)> = all
+                    .iter()
+                    .map(|a| a.get_info())
+                    .map(|i| (i.name.clone(), i.device_pci_bus_id.clone(), is_software(&i)))
+                    .collect();
+                let k = scheduled_adapter(&visible, gpus.as_deref(), &found).map_err(Error::NoAdapter)?;
+                all.into_iter().nth(k).expect("an index into the adapters")
             }
             None => {
                 // Hardware first; a software adapter only when nothing else exists.
@@ -163,5 +231,42 @@ impl GpuContext {
         }))
         .map_err(|e| Error::NoAdapter(format!("{}: request_device failed: {e}", info.name)))?;
         Ok(GpuContext { instance: instance().clone(), adapter, device, queue, info })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::scheduled_adapter;
+
+    fn adapters(buses: &[&str]) -> Vec<(String, String, bool)> {
+        let mut v: Vec<(String, String, bool)> =
+            buses.iter().enumerate().map(|(i, b)| (format!("NVIDIA H100 #{i}"), b.to_string(), false)).collect();
+        v.push(("llvmpipe".into(), String::new(), true));
+        v
+    }
+
+    const SMI: &str = "0, GPU-aaaa, 00000000:18:00.0\n1, GPU-bbbb, 00000000:2A:00.0\n2, GPU-cccc, 00000000:3B:00.0\n";
+
+    #[test]
+    fn the_visible_gpu_is_found_by_its_bus_by_index_or_uuid() {
+        // wgpu lists them in its own order, with a 4-digit domain.
+        let a = adapters(&["0000:3b:00.0", "0000:18:00.0", "0000:2a:00.0"]);
+        assert_eq!(scheduled_adapter("1", Some(SMI), &a), Ok(2));
+        assert_eq!(scheduled_adapter("2,0", Some(SMI), &a), Ok(0), "the first entry");
+        assert_eq!(scheduled_adapter("GPU-aaaa", Some(SMI), &a), Ok(1));
+    }
+
+    #[test]
+    fn what_cannot_be_told_apart_is_an_error_not_a_guess() {
+        let a = adapters(&["", ""]);
+        let e = scheduled_adapter("1", Some(SMI), &a).unwrap_err();
+        assert!(e.contains("cannot tell which adapter is GPU 1") && e.contains("WGRL_ADAPTER"), "{e}");
+        let e = scheduled_adapter("1", None, &a).unwrap_err();
+        assert!(e.contains("no nvidia-smi"), "{e}");
+        assert!(scheduled_adapter("7", Some(SMI), &adapters(&["0000:18:00.0"])).unwrap_err().contains("does not list"));
+        assert!(scheduled_adapter("-1", Some(SMI), &a).unwrap_err().contains("no GPU"));
+        assert!(scheduled_adapter("", Some(SMI), &a).unwrap_err().contains("no GPU"));
+        // The scheduler hid the other GPUs: one visible, one hardware adapter.
+        assert_eq!(scheduled_adapter("0", None, &adapters(&[""])), Ok(0));
     }
 }

@@ -27,6 +27,9 @@ pub struct Summary {
     /// aggregate` do not count it as finished.
     #[serde(default)]
     pub interrupted: bool,
+    /// What it ran on: the wgpu adapter's name, or the CPU backend and its threads.
+    #[serde(default)]
+    pub adapter: String,
 }
 
 /// Where a run stands, as its checkpoint records it.

@@ -366,6 +366,7 @@ impl Trainer {
             },
             interrupted: self.progress.offline_updates_done < t.offline_updates && offline.is_some()
                 || self.progress.env_steps < t.env_steps,
+            adapter: self.backend.adapter_name(),
         };
         let path = self.dir.join("summary.json");
         let text = serde_json::to_string_pretty(&summary).expect("JSON");
