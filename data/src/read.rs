@@ -94,7 +94,11 @@ impl Drop for Records {
 fn split(mut file: std::fs::File, to: Vec<mpsc::SyncSender<Piece>>) {
     use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
     use std::io::Read;
-    let mut reader = LinearReader::new_with_options(LinearReaderOptions::default().with_emit_chunks(true));
+    // A corrupt length must not make the reader allocate without bound: records are refused past
+    // 1 GiB (wgrl writes 4 MiB chunks), and the file is fed in pieces, so that a length pointing
+    // past the end costs no more than the file has.
+    let options = LinearReaderOptions::default().with_emit_chunks(true).with_record_length_limit(1 << 30);
+    let mut reader = LinearReader::new_with_options(options);
     let mut turn = 0;
     let mut send = |piece| {
         let sent = to[turn].send(piece).is_ok();
@@ -105,7 +109,7 @@ fn split(mut file: std::fs::File, to: Vec<mpsc::SyncSender<Piece>>) {
     let end = loop {
         match reader.next_event() {
             None => break None,
-            Some(Ok(LinearReadEvent::ReadRequest(need))) => match file.read(reader.insert(need)) {
+            Some(Ok(LinearReadEvent::ReadRequest(need))) => match file.read(reader.insert(need.min(8 << 20))) {
                 Ok(n) => reader.notify_read(n),
                 Err(e) => break Some(ReadEnd::Io(e)),
             },
