@@ -54,6 +54,8 @@ pub struct Trainer {
     /// What the learner's rewards are multiplied by (`train.normalize_rewards`), set from the
     /// offline dataset; 1 without one.
     reward_scale: f32,
+    /// Continued from a checkpoint, whose normalizer already holds the offline data.
+    resumed: bool,
 }
 
 /// IQL's reward scale: 1000 / (max − min episode return); 1 where every return is the same.
@@ -131,12 +133,15 @@ impl Trainer {
         let text = serde_json::to_string_pretty(&cfg).expect("JSON");
         wgrl_engine::write_atomic(&config_path, text.as_bytes()).map_err(|e| LearnError::file(&config_path, e))?;
         let metrics_path = dir.join("metrics.jsonl");
+        if resume {
+            keep_metrics_up_to(&metrics_path, &progress)?;
+        }
         let metrics = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
             .open(&metrics_path)
             .map_err(|e| LearnError::file(&metrics_path, e))?;
-        Ok(Self {
+        let trainer = Self {
             cfg,
             dir: dir.to_path_buf(),
             spec,
@@ -153,7 +158,23 @@ impl Trainer {
             train_episodes: EpisodeSums::default(),
             replay,
             reward_scale: 1.0,
-        })
+            resumed: resume,
+        };
+        trainer.reseed();
+        Ok(trainer)
+    }
+
+    /// Seeds the learner's random stream from the run's seed and where the run stands, at the
+    /// start and after every checkpoint. A run resumed from a checkpoint then draws what the
+    /// uninterrupted run drew after it, so an offline run killed anywhere and resumed ends bit for
+    /// bit where an uninterrupted one does. (Online runs start fresh episodes on resume.)
+    fn reseed(&self) {
+        let p = &self.progress;
+        let mut z = self.cfg.train.seed ^ p.updates.rotate_left(32) ^ p.env_steps.wrapping_mul(0x9e37_79b9_7f4a_7c15);
+        // splitmix64's finalizer: nearby positions give unrelated seeds.
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        self.devices.plain.seed(z ^ (z >> 31));
     }
 
     fn wall(&self) -> f64 {
@@ -226,7 +247,9 @@ impl Trainer {
         let path = tmp.join("progress.json");
         let text = serde_json::to_string_pretty(&p).expect("JSON");
         wgrl_engine::write_atomic(&path, text.as_bytes()).map_err(|e| LearnError::file(&path, e))?;
-        install_checkpoint(&self.dir, &tmp)
+        install_checkpoint(&self.dir, &tmp)?;
+        self.reseed();
+        Ok(())
     }
 
     /// The dataset the config names (read or collected), filtered, as one offline buffer.
@@ -290,7 +313,7 @@ impl Trainer {
                 self.cfg.train.chunk
             )));
         }
-        if self.cfg.train.normalize_obs && !self.norm.frozen {
+        if self.cfg.train.normalize_obs && !self.norm.frozen && !self.resumed {
             self.norm.update(&batch.obs);
         }
         if self.cfg.train.normalize_rewards {
@@ -513,4 +536,24 @@ fn start_from(
     let mut norm = Normalizer::from_state(&Progress::read(&ck).map_err(named)?.normalizer, &devices.plain);
     norm.frozen = true;
     Ok(norm)
+}
+
+/// Drops the lines of `metrics.jsonl` written after the checkpoint a run resumes from (a run
+/// killed between checkpoints logged them, and logs them again), so every update is logged once.
+fn keep_metrics_up_to(path: &Path, at: &Progress) -> Result<(), LearnError> {
+    let Ok(text) = std::fs::read_to_string(path) else { return Ok(()) };
+    let kept: String = text
+        .lines()
+        .filter(|l| {
+            serde_json::from_str::<serde_json::Value>(l).is_ok_and(|m| {
+                m["updates"].as_u64().is_some_and(|u| u <= at.updates)
+                    && m["env_steps"].as_u64().is_some_and(|e| e <= at.env_steps)
+            })
+        })
+        .map(|l| format!("{l}\n"))
+        .collect();
+    if kept.len() != text.len() {
+        wgrl_engine::write_atomic(path, kept.as_bytes()).map_err(|e| LearnError::file(path, e))?;
+    }
+    Ok(())
 }
