@@ -490,7 +490,9 @@ fn run_trial(root: &Path, t: &Trial, backend: &str) -> Result<()> {
     if trial_state(&dir) == "done" {
         return Ok(());
     }
-    let _lock = TrialLock::take(root, t)?;
+    // `ROOT/<trial id>.lock`: two tasks given the same index (a requeue racing the old task, a
+    // mistyped array) cannot interleave in the trial's directory.
+    let _lock = wgrl_engine::WriteLock::beside(&dir).with_context(|| format!("trial {} ({})", t.index, t.id))?;
     let mut exe = std::env::current_exe().context("finding the wgrl binary")?;
     // Rebuilt while a long sweep runs, the binary's old file is gone: Linux then names it
     // "<path> (deleted)", and the new build at <path> runs the remaining trials.
@@ -562,51 +564,6 @@ fn run_trial(root: &Path, t: &Trial, backend: &str) -> Result<()> {
         bail!("trial {} ({}) failed: {status}; its directory is {}", t.index, t.id, dir.display());
     }
     Ok(())
-}
-
-/// `ROOT/<trial id>.lock`, held while a task runs the trial, so that two tasks given the same
-/// index (a requeue racing the old task, a mistyped array) cannot interleave in its directory.
-/// It names the host and process; a lock of this host whose process is gone is taken over.
-struct TrialLock(PathBuf);
-
-impl TrialLock {
-    fn take(root: &Path, t: &Trial) -> Result<Self> {
-        let path = root.join(format!("{}.lock", t.id));
-        let host = std::fs::read_to_string("/etc/hostname").map(|h| h.trim().to_string()).unwrap_or_default();
-        let me = format!("{host} {}", std::process::id());
-        for _ in 0..2 {
-            match std::fs::OpenOptions::new().write(true).create_new(true).open(&path) {
-                Ok(mut f) => {
-                    use std::io::Write;
-                    f.write_all(me.as_bytes())?;
-                    return Ok(TrialLock(path));
-                }
-                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
-                    let holder = std::fs::read_to_string(&path).unwrap_or_default();
-                    let (h, pid) = holder.split_once(' ').unwrap_or(("", ""));
-                    let alive = Path::new("/proc").join(pid.trim()).exists();
-                    if h != host || alive {
-                        bail!(
-                            "trial {} ({}) is being run by {holder} (lock {}); remove the lock if that task is gone",
-                            t.index,
-                            t.id,
-                            path.display()
-                        );
-                    }
-                    // A task of this host that died holding it.
-                    let _ = std::fs::remove_file(&path);
-                }
-                Err(e) => return Err(e).with_context(|| format!("creating {}", path.display())),
-            }
-        }
-        bail!("trial {} ({}): could not take {}", t.index, t.id, path.display())
-    }
-}
-
-impl Drop for TrialLock {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.0);
-    }
 }
 
 fn unix_seconds() -> f64 {

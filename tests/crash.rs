@@ -105,3 +105,157 @@ fn an_offline_run_killed_anywhere_resumes_to_the_uninterrupted_result() {
     // every 100 updates above, equal to the last bit, are what holds them to each other.
     assert_eq!(progress(&killed), progress(&whole), "the same position and normalizer statistics");
 }
+
+fn wgrl(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_wgrl")).args(args).output().unwrap()
+}
+
+/// Episodes of a finished MCAP file, or `None` where it is not there.
+fn episodes_in(path: &Path) -> Option<usize> {
+    path.exists().then(|| {
+        let d = wgrl_data::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        assert!(d.damage.is_none(), "{} is damaged: {:?}", path.display(), d.damage);
+        d.episodes.len()
+    })
+}
+
+/// `kill -9` at moments spread over each dataset command's run: its output is then absent or the
+/// whole new file (never a part under the final name), the `.partial` it leaves reads up to its
+/// damage, and the rerun (taking over the dead process's lock) writes the whole output.
+#[test]
+fn dataset_commands_killed_anywhere_leave_no_half_output() {
+    let kills: usize = std::env::var("WGRL_KILLS").ok().and_then(|v| v.parse().ok()).unwrap_or(6) / 2 + 1;
+    let base = std::env::temp_dir().join(format!("wgrl-crash-data-{}", std::process::id()));
+    std::fs::create_dir_all(&base).unwrap();
+    let p = |name: &str| base.join(name).display().to_string();
+    for (env, kind) in [("nav", "mixed"), ("drawer", "medium")] {
+        let o = wgrl(&["dataset", "make", "--env", env, "--kind", kind, "--out", &p(&format!("{env}.mcap"))]);
+        assert!(o.status.success());
+    }
+    let (nav, drawer) = (p("nav.mcap"), p("drawer.mcap"));
+    let out = p("out.mcap");
+    let commands: Vec<(&str, Vec<String>)> = vec![
+        (
+            "collect",
+            ["collect", "--env", "nav", "--policy", "random", "--episodes", "400", "--num-envs", "16"]
+                .map(String::from)
+                .to_vec(),
+        ),
+        ("filter", vec!["dataset".into(), "filter".into(), nav.clone(), "--success".into()]),
+        ("merge", vec!["dataset".into(), "merge".into(), nav.clone(), nav.clone()]),
+        ("annotate", vec!["dataset".into(), "annotate".into(), drawer.clone(), "--dense-stage".into()]),
+        ("relabel", vec!["dataset".into(), "relabel".into(), nav.clone()]),
+    ];
+    let mut x: u64 = 0x9e37_79b9_7f4a_7c15;
+    for (name, args) in &commands {
+        let args: Vec<&str> = args.iter().map(String::as_str).chain(["--out", &out]).collect();
+        let _ = std::fs::remove_file(&out);
+        let start = std::time::Instant::now();
+        assert!(wgrl(&args).status.success(), "{name}");
+        let took = start.elapsed().as_millis() as u64;
+        let whole = episodes_in(Path::new(&out)).unwrap();
+        for _ in 0..kills {
+            let _ = std::fs::remove_file(&out);
+            x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            let mut child = Command::new(env!("CARGO_BIN_EXE_wgrl"))
+                .args(&args)
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .spawn()
+                .unwrap();
+            std::thread::sleep(Duration::from_millis(5 + (x >> 33) % took.max(20)));
+            let _ = child.kill();
+            let _ = child.wait();
+            match episodes_in(Path::new(&out)) {
+                None => {}
+                Some(n) => assert_eq!(n, whole, "{name}: a finished output is the whole output"),
+            }
+            let partial = format!("{out}.partial");
+            if Path::new(&partial).exists() {
+                let d = wgrl_data::read(Path::new(&partial));
+                // Cut before its first channel it is refused with a clear error; else it reads.
+                if let Ok(d) = d {
+                    assert!(d.episodes.len() <= whole, "{name}");
+                }
+            }
+            let o = wgrl(&args);
+            assert!(o.status.success(), "{name} after a kill: {}", String::from_utf8_lossy(&o.stderr));
+            assert_eq!(episodes_in(Path::new(&out)), Some(whole), "{name}: the rerun writes the whole output");
+        }
+    }
+    // Export, its own format: absent or whole.
+    let npz = p("out.npz");
+    for _ in 0..kills {
+        let _ = std::fs::remove_file(&npz);
+        let mut child = Command::new(env!("CARGO_BIN_EXE_wgrl"))
+            .args(["dataset", "export", &nav, "--format", "npz", "--out", &npz])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        std::thread::sleep(Duration::from_millis(5 + (x >> 33) % 400));
+        let _ = child.kill();
+        let _ = child.wait();
+        if Path::new(&npz).exists() {
+            let zip = zip::ZipArchive::new(std::fs::File::open(&npz).unwrap()).expect("a finished npz is a whole zip");
+            assert!(zip.file_names().any(|n| n == "episode_lengths.npy"));
+        }
+    }
+}
+
+/// A second writer of the same output fails at once, naming the lock; the first one's file is
+/// whole.
+#[test]
+fn two_writers_of_one_output_do_not_interleave() {
+    let base = std::env::temp_dir().join(format!("wgrl-crash-two-{}", std::process::id()));
+    std::fs::create_dir_all(&base).unwrap();
+    let out = base.join("two.mcap").display().to_string();
+    let args =
+        ["collect", "--env", "nav", "--policy", "random", "--episodes", "4000", "--num-envs", "16", "--out", &out];
+    let first = Command::new(env!("CARGO_BIN_EXE_wgrl"))
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let lock = format!("{out}.lock");
+    let start = std::time::Instant::now();
+    while !Path::new(&lock).exists() {
+        assert!(start.elapsed() < Duration::from_secs(60), "the first writer never took its lock");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let second = wgrl(&args);
+    let err = String::from_utf8_lossy(&second.stderr);
+    assert!(
+        !second.status.success() && err.contains("being written by another process") && err.contains("two.mcap.lock"),
+        "{err}"
+    );
+    assert!(first.wait_with_output().unwrap().status.success());
+    assert_eq!(episodes_in(Path::new(&out)), Some(4000));
+    assert!(!Path::new(&lock).exists(), "the lock goes with its writer");
+    // A run directory too: a second `wgrl train` into it is refused.
+    let run = base.join("run");
+    let cfg = base.join("slow.toml");
+    std::fs::write(
+        &cfg,
+        "[train]\nenv_steps = 100000000\nlearning_starts = 50\n[sac]\nhidden = [16]\nbatch_size = 16\n",
+    )
+    .unwrap();
+    let r = run.display().to_string();
+    let c = cfg.display().to_string();
+    let mut trainer = Command::new(env!("CARGO_BIN_EXE_wgrl"))
+        .args(["train", "--env", "pendulum", "--algo", "sac", "--config", &c, "--out", &r])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    while !run.join("train.lock").exists() {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let o = wgrl(&["train", "--env", "pendulum", "--algo", "sac", "--resume", &r]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("being written by another process"), "{err}");
+    let _ = trainer.kill();
+    let _ = trainer.wait();
+}

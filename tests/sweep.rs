@@ -296,7 +296,7 @@ fn two_tasks_on_one_trial_do_not_interleave() {
     std::fs::write(&lock, format!("{host} {}", std::process::id())).unwrap();
     let o = wgrl(&["sweep", "run", r, "--index", "0"]);
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && err.contains("is being run by") && err.contains(".lock"), "{err}");
+    assert!(!o.status.success() && err.contains("being written by another process") && err.contains(".lock"), "{err}");
     assert!(!dirs[0].join("summary.json").exists());
     // A process id that is not running (beyond the kernel's pid_max): taken over.
     std::fs::write(&lock, format!("{host} 4194305")).unwrap();

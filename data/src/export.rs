@@ -50,6 +50,7 @@ impl NpyArray {
 /// per-step arrays hold `len` rows per episode, and `episode_lengths` splits them. Written
 /// atomically (temporary file, then rename).
 pub fn export_npz(d: &Dataset, path: &Path) -> Result<(), DatasetError> {
+    let _lock = wgrl_engine::WriteLock::beside(path)?;
     let eps = &d.episodes;
     let steps = d.steps();
     let (od, pd, ad) = (d.info.obs_dim, d.info.priv_dim, d.info.action_dim);
@@ -101,6 +102,7 @@ pub fn export_npz(d: &Dataset, path: &Path) -> Result<(), DatasetError> {
 /// is written atomically (temporary file, then rename).
 pub fn export_minari(d: &Dataset, dir: &Path) -> Result<(), DatasetError> {
     use crate::hdf5::{Dtype, H5Writer};
+    let _lock = wgrl_engine::WriteLock::beside(dir)?;
     let spec = wgrl_envs::spec(&d.info.env)?;
     let data_dir = dir.join("data");
     let io = |p: &Path| {

@@ -114,11 +114,14 @@ pub struct Recorder {
     spares: mpsc::Receiver<Episode>,
     thread: Option<JoinHandle<Result<u64, DatasetError>>>,
     path: PathBuf,
+    /// `<path>.lock`: one writer of `path` at a time.
+    _lock: wgrl_engine::WriteLock,
 }
 
 impl Recorder {
     /// Starts a file for episodes of `info`'s run, with `config` attached as `config.json`.
     pub fn create(path: &Path, info: RunInfo, config: &Value) -> Result<Self, DatasetError> {
+        let lock = wgrl_engine::WriteLock::beside(path)?;
         let partial = PathBuf::from(format!("{}.partial", path.display()));
         let file =
             std::fs::File::create(&partial).map_err(|source| DatasetError::Io { path: partial.clone(), source })?;
@@ -142,7 +145,7 @@ impl Recorder {
             .name("wgrl-recorder".into())
             .spawn(move || write_all(w, rx, spare_tx, info, step, episode, partial, final_path))
             .map_err(|source| DatasetError::Io { path: path.to_path_buf(), source })?;
-        Ok(Self { tx: Some(tx), spares, thread: Some(thread), path: path.to_path_buf() })
+        Ok(Self { tx: Some(tx), spares, thread: Some(thread), path: path.to_path_buf(), _lock: lock })
     }
 
     /// A written episode whose buffers can be refilled, if the writer has one to spare.

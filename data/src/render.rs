@@ -104,6 +104,7 @@ pub fn replay(
 
 /// Writes `rendered` to `path` as `output`.
 pub fn write(path: &Path, output: Output, rendered: &Rendered) -> Result<(), DatasetError> {
+    let _lock = wgrl_engine::WriteLock::beside(path)?;
     let delay = (100.0 / rendered.hz).round().max(2.0) as u16;
     let episodes = &rendered.episodes;
     match output {

@@ -19,4 +19,6 @@ pub enum Error {
     Shader { name: String, message: String },
     #[error("unknown backend '{0}' (expected cpu, gpu or auto)")]
     UnknownBackend(String),
+    #[error("{what} is being written by another process ({holder}; lock {lock}): wait for it, or remove the lock if that process is gone")]
+    Busy { what: String, holder: String, lock: String },
 }

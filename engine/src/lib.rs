@@ -18,6 +18,7 @@ pub mod env;
 mod error;
 mod gpu;
 pub mod layout;
+pub mod lock;
 pub mod math;
 pub mod outputs;
 mod pool;
@@ -36,6 +37,7 @@ pub use env::{
 pub use error::Error;
 pub use gpu::{env_kernel, env_preamble, GpuBuffers};
 pub use layout::{Preamble, WgslStruct, WgslType};
+pub use lock::WriteLock;
 pub use outputs::{EpisodeCounters, Outputs, Policy};
 pub use scene::{Camera, Primitive, Shape, View};
 pub use spec::{ActionBound, EnvSpec, FieldKind, StateField};

@@ -56,6 +56,8 @@ pub struct Trainer {
     reward_scale: f32,
     /// Continued from a checkpoint, whose normalizer already holds the offline data.
     resumed: bool,
+    /// `<dir>/train.lock`: one process trains a run directory at a time.
+    _lock: wgrl_engine::WriteLock,
 }
 
 /// IQL's reward scale: 1000 / (max − min episode return); 1 where every return is the same.
@@ -106,6 +108,7 @@ impl Trainer {
         let spec = wgrl_envs::spec(&cfg.env)?.clone();
         let devices = Devices::for_backend(backend, cfg.train.seed)?;
         std::fs::create_dir_all(dir).map_err(|e| LearnError::file(dir, e))?;
+        let lock = wgrl_engine::WriteLock::take(&dir.join("train.lock"), dir)?;
         let mut agent = make_agent(&cfg, &spec, &devices.train)?;
         let mut norm = Normalizer::new(spec.obs_dim(), cfg.train.normalize_obs, &devices.plain);
         let mut progress =
@@ -159,6 +162,7 @@ impl Trainer {
             replay,
             reward_scale: 1.0,
             resumed: resume,
+            _lock: lock,
         };
         trainer.reseed();
         Ok(trainer)
