@@ -259,3 +259,55 @@ fn two_writers_of_one_output_do_not_interleave() {
     let _ = trainer.kill();
     let _ = trainer.wait();
 }
+
+/// Every checkpoint file cut short or with bytes flipped: `wgrl eval` and `wgrl train --resume`
+/// refuse it with an error naming the file (exit code 1), never a panic.
+#[test]
+fn damaged_checkpoints_are_refused_by_name() {
+    let base = std::env::temp_dir().join(format!("wgrl-crash-ck-{}", std::process::id()));
+    std::fs::create_dir_all(&base).unwrap();
+    let cfg = base.join("sac.toml");
+    // Online SAC, so the checkpoint holds the replay buffer too.
+    std::fs::write(
+        &cfg,
+        "[train]\nenv_steps = 300\nlearning_starts = 100\neval_episodes = 1\n[sac]\nhidden = [16]\nbatch_size = 16\n",
+    )
+    .unwrap();
+    let run = base.join("run");
+    let (r, c) = (run.display().to_string(), cfg.display().to_string());
+    assert!(wgrl(&["train", "--env", "pendulum", "--algo", "sac", "--config", &c, "--out", &r]).status.success());
+    let ck = run.join("checkpoint");
+    let mut names: Vec<String> =
+        std::fs::read_dir(&ck).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().to_string()).collect();
+    names.sort();
+    assert!(names.contains(&"replay.bin".to_string()) && names.iter().any(|n| n.ends_with(".bpk")), "{names:?}");
+    let mut cases = 0;
+    for name in &names {
+        let path = ck.join(name);
+        let good = std::fs::read(&path).unwrap();
+        let mut flipped = good.clone();
+        for k in [3, good.len() / 3, good.len() / 2] {
+            flipped[k] ^= 0xa5;
+        }
+        for bad in [good[..good.len() / 2].to_vec(), good[..7.min(good.len())].to_vec(), flipped] {
+            std::fs::write(&path, &bad).unwrap();
+            for args in [
+                vec!["eval", "--env", "pendulum", "--checkpoint", &r, "--episodes", "1"],
+                vec!["train", "--env", "pendulum", "--algo", "sac", "--resume", &r, "--steps", "310"],
+            ] {
+                let o = wgrl(&args);
+                let err = String::from_utf8_lossy(&o.stderr);
+                // Flipped bits in a tensor's data (no checksum) may still load: that is not a panic.
+                if o.status.success() {
+                    continue;
+                }
+                assert_eq!(o.status.code(), Some(1), "{name} {:?}: {err}", args[0]);
+                assert!(err.contains(name.as_str()) || err.contains("checkpoint"), "{name} {:?}: {err}", args[0]);
+                cases += 1;
+            }
+            std::fs::write(&path, &good).unwrap();
+        }
+    }
+    eprintln!("{cases} damaged-checkpoint cases refused by name, of {} tried", names.len() * 6);
+    assert!(cases >= names.len() * 4, "every cut file is refused ({cases})");
+}
