@@ -9,6 +9,7 @@ mod learner_bench;
 mod policy;
 mod render;
 mod replay;
+mod soak;
 mod sweep;
 mod train;
 
@@ -35,6 +36,9 @@ enum Command {
     Bench(bench::Args),
     /// Steps envs from given states with given actions and prints every output.
     Replay(replay::Args),
+    /// Runs every env for long under random, bang-bang, zero and expert actions, checking that
+    /// observations, rewards and state stay finite.
+    Soak(soak::Args),
     /// Records complete episodes of a policy to an MCAP file.
     Collect(collect::Args),
     /// Renders episodes offscreen to GIF, PNG frames or MCAP images.
@@ -79,6 +83,7 @@ fn main() -> ExitCode {
         Command::Info(a) => info::run(a),
         Command::Bench(a) => bench::run(a, started),
         Command::Replay(a) => replay::run(a),
+        Command::Soak(a) => soak::run(a),
         Command::Collect(a) => collect::run(a),
         Command::Render(a) => render::run(a),
         Command::Dataset(c) => dataset::run(c),
