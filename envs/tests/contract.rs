@@ -267,7 +267,22 @@ pub fn bad_input<E: Env + Clone>(env: E) {
             assert!(matches!(e, Error::NonFiniteAction { env: 5, .. }), "{e:?}");
             assert!(e.to_string().contains("env 5"), "{e}");
         }
+        // NaN payloads (quiet, negative, signalling) are NaN too.
+        for bits in [0x7fc0_0001u32, 0xffc1_2345, 0x7f80_0001] {
+            let mut a = vec![0.0; n * ad];
+            a[2 * ad] = f32::from_bits(bits);
+            assert!(matches!(v.step(&a), Err(Error::NonFiniteAction { env: 2, .. })), "NaN {bits:#x} accepted");
+        }
         assert_eq!(v.state_words().unwrap(), before, "a refused step changed the state");
+        // Every finite class steps (clipped where beyond the bounds) to finite outputs:
+        // subnormals, ±0, the smallest normal, ±f32::MAX.
+        let mut u = VecEnv::new(env.clone(), n, 3, backend).unwrap();
+        for x in [f32::from_bits(1), -f32::from_bits(0x7f_ffff), 0.0, -0.0, f32::MIN_POSITIVE, f32::MAX, f32::MIN] {
+            u.step(&vec![x; n * ad]).unwrap();
+            let out = u.outputs().unwrap();
+            let finite = out.obs.iter().chain(&out.priv_obs).chain(&out.reward).all(|y| y.is_finite());
+            assert!(finite, "{}: action {x:e} gave a non-finite output", spec.name);
+        }
         // Out of range = clipped to the bounds.
         let (lo, hi): (Vec<f32>, Vec<f32>) = spec.actions.iter().map(|b| (b.low, b.high)).unzip();
         let far: Vec<f32> = (0..n)
