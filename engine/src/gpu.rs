@@ -142,16 +142,8 @@ impl<E: Env> GpuRuntime<E> {
         };
         let f = 4u64;
         let n64 = n as u64;
+        // `VecEnv::new` has checked that every buffer fits the adapter's binding limit.
         let state_bytes = n64 * std::mem::size_of::<E::State>() as u64;
-        if state_bytes > limits.max_storage_buffer_binding_size {
-            return Err(Error::Invalid {
-                field: "num_envs".into(),
-                reason: format!(
-                    "{n} {} states take {state_bytes} bytes, over this adapter's storage binding limit of {} bytes",
-                    spec.name, limits.max_storage_buffer_binding_size
-                ),
-            });
-        }
         let runtime_buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("runtime"),
             contents: bytemuck::bytes_of(&uniform),

@@ -32,6 +32,52 @@ pub struct VecEnv<E: Env> {
     inner: Inner<E>,
 }
 
+/// Refuses a batch that cannot fit, before anything is allocated, naming the limit and the
+/// largest batch that fits: on the GPU, each per-env buffer against the adapter's storage
+/// binding limit; on the host, the outputs (and on the CPU backend the states) against the
+/// memory the kernel says is available (a batch beyond it would be killed, not refused).
+fn check_fits(spec: &EnvSpec, n: usize, backend: Backend) -> Result<(), Error> {
+    let (od, pd, ad) = (spec.obs_dim() as u64, spec.priv_dim() as u64, spec.action_dim() as u64);
+    let state = 4 * spec.state_words() as u64;
+    let episodes = std::mem::size_of::<crate::EpisodeCounters>() as u64;
+    let too_many = |what: String, per: u64, limit: u64| Error::Invalid {
+        field: "num_envs".into(),
+        reason: format!(
+            "{n} {} envs need {} bytes of {what}, over {limit} bytes: at most {} fit",
+            spec.name,
+            n as u64 * per,
+            limit / per.max(1)
+        ),
+    };
+    if let Backend::Gpu(ctx) = backend {
+        let limit = ctx.device.limits().max_storage_buffer_binding_size;
+        let buffers =
+            [("states", state), ("obs", 4 * od), ("priv_obs", 4 * pd), ("actions", 4 * ad), ("episodes", episodes)];
+        let (name, per) = buffers.into_iter().max_by_key(|b| b.1).expect("buffers");
+        if n as u64 * per > limit {
+            return Err(too_many(format!("{name} (this adapter's storage binding limit)"), per, limit));
+        }
+    }
+    // The host's copy of the outputs, both backends: actions, obs, priv_obs, final ones, reward,
+    // flags and episode counters.
+    let cpu_state = if matches!(backend, Backend::Cpu) { state } else { 0 };
+    let host = 4 * (ad + 2 * od + 2 * pd + 2) + episodes + cpu_state;
+    if let Some(available) = mem_available() {
+        if n as u64 * host > available {
+            return Err(too_many("host memory (MemAvailable)".into(), host, available));
+        }
+    }
+    Ok(())
+}
+
+/// The kernel's estimate of the memory available to a new allocation, where it gives one.
+fn mem_available() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}
+
 impl<E: Env> VecEnv<E> {
     /// Creates `num_envs` envs and resets them all to episode 0 under `seed`.
     pub fn new(env: E, num_envs: usize, seed: u32, backend: Backend) -> Result<Self, Error> {
@@ -46,6 +92,7 @@ impl<E: Env> VecEnv<E> {
             spec.name
         );
         assert!(spec.priv_dim() > 0 && spec.obs_dim() > 0 && spec.action_dim() > 0);
+        check_fits(spec, num_envs, backend)?;
         let inner = match backend {
             Backend::Cpu => Inner::Cpu(CpuRuntime::new(&env, num_envs, seed)),
             Backend::Gpu(ctx) => Inner::Gpu(GpuRuntime::new(&env, ctx, num_envs, seed)?),

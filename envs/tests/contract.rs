@@ -564,3 +564,27 @@ fn every_env_describes_its_scene() {
         assert!(v.scene_of(&words[..w - 1]).unwrap_err().to_string().contains("words given"));
     }
 }
+
+/// A batch that cannot fit is refused before anything is allocated, naming the limit and the
+/// largest batch that fits.
+#[test]
+fn batches_that_cannot_fit_are_refused_naming_the_largest_that_fits() {
+    let e = match wgrl_envs::make("pendulum", 100_000_000_000, 0, wgrl_engine::Backend::Cpu) {
+        Err(e) => e.to_string(),
+        Ok(_) => panic!("1e11 envs accepted"),
+    };
+    assert!(e.contains("host memory") && e.contains("at most"), "{e}");
+    if let Some(gpu) = wgrl_engine::testing::gpu("batches that cannot fit") {
+        let limit = match gpu {
+            wgrl_engine::Backend::Gpu(ctx) => ctx.device.limits().max_storage_buffer_binding_size,
+            _ => unreachable!(),
+        };
+        let per = 4 * wgrl_envs::spec("belt").unwrap().state_words() as u64;
+        let fits = (limit / per) as usize;
+        let e = match wgrl_envs::make("belt", fits + 1, 0, gpu) {
+            Err(e) => e.to_string(),
+            Ok(_) => panic!("a belt batch over the binding limit accepted"),
+        };
+        assert!(e.contains("storage binding limit") && e.contains(&format!("at most {fits} fit")), "{e}");
+    }
+}
