@@ -311,3 +311,84 @@ fn damaged_checkpoints_are_refused_by_name() {
     eprintln!("{cases} damaged-checkpoint cases refused by name, of {} tried", names.len() * 6);
     assert!(cases >= names.len() * 4, "every cut file is refused ({cases})");
 }
+
+/// A full disk (a 2 MiB tmpfs, where this process may mount one): `collect`, `dataset export`
+/// and `train`'s checkpoints fail with an error that says so, nothing appears under a final
+/// name, no temporary is left behind, and a collection's `.partial` keeps its complete episodes.
+#[test]
+fn a_full_disk_fails_clearly_and_leaves_no_half_file() {
+    let disk = std::env::temp_dir().join(format!("wgrl-full-{}", std::process::id()));
+    std::fs::create_dir_all(&disk).unwrap();
+    let d = disk.display().to_string();
+    if !Command::new("mount").args(["-t", "tmpfs", "-o", "size=2m", "tmpfs", &d]).status().is_ok_and(|s| s.success()) {
+        eprintln!("SKIP a_full_disk_fails_clearly_and_leaves_no_half_file: cannot mount a tmpfs (not root?)");
+        return;
+    }
+    struct Unmount(String);
+    impl Drop for Unmount {
+        fn drop(&mut self) {
+            let _ = Command::new("umount").arg(&self.0).status();
+        }
+    }
+    let _unmount = Unmount(d.clone());
+    let full = |o: &std::process::Output, what: &str| {
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{what} succeeded on a full disk");
+        assert!(err.contains("No space left on device"), "{what}: {err}");
+        assert_eq!(err.matches("No space left on device").count(), 1, "{what} says it once: {err}");
+    };
+    let out = disk.join("nav.mcap");
+    let o = wgrl(&[
+        "collect",
+        "--env",
+        "nav",
+        "--policy",
+        "random",
+        "--episodes",
+        "400",
+        "--num-envs",
+        "16",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    full(&o, "collect");
+    assert!(!out.exists());
+    let kept = wgrl_data::read(&disk.join("nav.mcap.partial")).unwrap();
+    assert!(!kept.episodes.is_empty() && kept.damage.is_some(), "the partial keeps its complete episodes");
+    std::fs::remove_file(disk.join("nav.mcap.partial")).unwrap();
+
+    let source = std::env::temp_dir().join(format!("wgrl-full-src-{}.mcap", std::process::id()));
+    assert!(wgrl(&["dataset", "make", "--env", "nav", "--kind", "mixed", "--out", source.to_str().unwrap()])
+        .status
+        .success());
+    let npz = disk.join("nav.npz");
+    full(
+        &wgrl(&["dataset", "export", source.to_str().unwrap(), "--format", "npz", "--out", npz.to_str().unwrap()]),
+        "export",
+    );
+    let left: Vec<_> = std::fs::read_dir(&disk).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert!(left.is_empty(), "export left {left:?}");
+
+    let cfg = std::env::temp_dir().join(format!("wgrl-full-{}.toml", std::process::id()));
+    std::fs::write(&cfg, "[train]\nenv_steps = 300\nlearning_starts = 100\neval_episodes = 1\ncheckpoint_every = 100\n[sac]\nhidden = [256, 256]\nbatch_size = 16\n").unwrap();
+    let run = disk.join("run");
+    let o = wgrl(&[
+        "train",
+        "--env",
+        "pendulum",
+        "--algo",
+        "sac",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+    ]);
+    full(&o, "train");
+    assert!(!run.join("checkpoint").exists() && !run.join("summary.json").exists());
+    let stray: Vec<_> = std::fs::read_dir(run.join("checkpoint.tmp"))
+        .map(|d| {
+            d.map(|e| e.unwrap().file_name().to_string_lossy().to_string()).filter(|n| n.contains(".tmp")).collect()
+        })
+        .unwrap_or_default();
+    assert!(stray.is_empty(), "temporaries left: {stray:?}");
+}

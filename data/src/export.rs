@@ -3,7 +3,7 @@
 use crate::format::*;
 use crate::read::*;
 use std::io::BufWriter;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// One array of an `.npz` file: little-endian data and its NumPy dtype and shape.
 struct NpyArray {
@@ -48,7 +48,7 @@ impl NpyArray {
 /// Exports a dataset as NumPy `.npz` arrays, Minari-style: `observations` and
 /// `priv_observations` hold each episode's `len + 1` rows (its terminal one included), the
 /// per-step arrays hold `len` rows per episode, and `episode_lengths` splits them. Written
-/// atomically (temporary file, then rename).
+/// atomically (built in memory, then a temporary file renamed).
 pub fn export_npz(d: &Dataset, path: &Path) -> Result<(), DatasetError> {
     let _lock = wgrl_engine::WriteLock::beside(path)?;
     let eps = &d.episodes;
@@ -68,24 +68,18 @@ pub fn export_npz(d: &Dataset, path: &Path) -> Result<(), DatasetError> {
         NpyArray::i64s("episode_env_index", eps.iter().map(|e| e.env_index as i64)),
         NpyArray::i64s("episode_index", eps.iter().map(|e| e.index as i64)),
     ];
-    let tmp = PathBuf::from(format!("{}.partial", path.display()));
-    let io = |p: &Path| {
-        let p = p.to_path_buf();
-        move |source| DatasetError::Io { path: p, source }
-    };
     let zip_err = |e: zip::result::ZipError| DatasetError::Format { path: path.into(), message: e.to_string() };
-    let file = std::fs::File::create(&tmp).map_err(io(&tmp))?;
-    let mut z = zip::ZipWriter::new(BufWriter::new(file));
+    // Built in memory (the dataset already is), then written atomically: a failed write (a full
+    // disk) leaves nothing behind.
+    let mut z = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
     let options =
         zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Deflated).large_file(true);
     for a in &arrays {
         z.start_file(format!("{}.npy", a.name), options).map_err(zip_err)?;
-        std::io::Write::write_all(&mut z, &a.npy()).map_err(io(&tmp))?;
+        std::io::Write::write_all(&mut z, &a.npy()).map_err(|e| zip_err(e.into()))?;
     }
-    let mut w = z.finish().map_err(zip_err)?;
-    std::io::Write::flush(&mut w).map_err(io(&tmp))?;
-    drop(w);
-    std::fs::rename(&tmp, path).map_err(io(path))
+    let bytes = z.finish().map_err(zip_err)?.into_inner();
+    wgrl_engine::write_atomic(path, &bytes).map_err(|source| DatasetError::Io { path: path.into(), source })
 }
 
 /// Exports a dataset as a Minari dataset directory (Minari 0.5's HDF5 format): `<dir>/data/`
