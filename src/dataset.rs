@@ -4,7 +4,7 @@
 
 use anyhow::{bail, Result};
 use serde_json::json;
-use wgrl_data::{export_minari, export_npz, merge, read, successful, summarize, top_fraction, write};
+use wgrl_data::{export_minari, export_npz, filter_file, merge, read, summarize, write, Keep};
 use wgrl_envs::arm::dense_stage_rewards;
 
 #[derive(clap::Subcommand)]
@@ -130,20 +130,17 @@ pub fn run(command: Command) -> Result<()> {
             Ok(())
         }
         Command::Filter { path, success, top_fraction: fraction, gamma, out } => {
-            let d = read(&path)?;
-            warn_damage(&path, &d.damage);
-            let (kept, rule) = match (success, fraction) {
-                (true, _) => (successful(&d.episodes), "success".to_string()),
-                (false, Some(f)) => (
-                    top_fraction(&d.episodes, f, gamma).map_err(anyhow::Error::msg)?,
-                    format!("top {f} by return (gamma {gamma})"),
-                ),
+            let (keep, rule) = match (success, fraction) {
+                (true, _) => (Keep::Success, "success".to_string()),
+                (false, Some(f)) => {
+                    (Keep::TopFraction { fraction: f, gamma }, format!("top {f} by return (gamma {gamma})"))
+                }
                 (false, None) => bail!("dataset filter: give --success or --top-fraction F"),
             };
-            let config = json!({"filtered_from": path, "rule": rule, "episodes_in": d.episodes.len(), "episodes_out": kept.len()});
-            let n = kept.len();
-            write(&out, &d.info, kept, &config)?;
-            println!("{}: kept {n} of {} episodes ({rule}) -> {}", path.display(), d.episodes.len(), out.display());
+            let config = |kept: usize, of: usize| json!({"filtered_from": path, "rule": rule, "episodes_in": of, "episodes_out": kept});
+            let done = filter_file(&path, &out, keep, config)?;
+            warn_damage(&path, &done.damage);
+            println!("{}: kept {} of {} episodes ({rule}) -> {}", path.display(), done.kept, done.of, out.display());
             Ok(())
         }
         Command::Annotate { path, dense_stage: _, sigma, add, ee, out } => {

@@ -54,4 +54,6 @@ pub use format::{
 };
 pub use read::{read, stream, Dataset};
 pub use record::Recorder;
-pub use transform::{merge, returns_to_go, successful, summarize, summary, top_fraction, write};
+pub use transform::{
+    filter_file, merge, returns_to_go, successful, summarize, summary, top_fraction, write, Filtered, Keep,
+};

@@ -100,22 +100,96 @@ pub fn successful(episodes: &[Episode]) -> Vec<Episode> {
 /// %BC: the top `fraction` of episodes (at least one when there are any) by discounted return
 /// `G_0`, kept in their original order; ties keep the earlier episode.
 pub fn top_fraction(episodes: &[Episode], fraction: f64, gamma: f32) -> Result<Vec<Episode>, String> {
+    let returns: Vec<f32> = episodes.iter().map(|e| first_return(e, gamma)).collect();
+    Ok(top_indices(&returns, fraction)?.into_iter().map(|i| episodes[i].clone()).collect())
+}
+
+fn first_return(e: &Episode, gamma: f32) -> f32 {
+    returns_to_go(e, gamma).first().copied().unwrap_or(0.0)
+}
+
+/// The indices, in order, of the top `fraction` of `returns` (at least one); ties keep the
+/// earlier.
+fn top_indices(returns: &[f32], fraction: f64) -> Result<Vec<usize>, String> {
     if !(fraction > 0.0 && fraction <= 1.0) {
         return Err(format!("top fraction {fraction} is not in (0, 1]"));
     }
-    let keep = ((episodes.len() as f64 * fraction).ceil() as usize).min(episodes.len());
-    let mut order: Vec<(usize, f32)> = episodes
-        .iter()
-        .enumerate()
-        .map(|(i, e)| (i, returns_to_go(e, gamma).first().copied().unwrap_or(0.0)))
-        .collect();
+    let keep = ((returns.len() as f64 * fraction).ceil() as usize).min(returns.len());
+    let mut order: Vec<(usize, f32)> = returns.iter().copied().enumerate().collect();
     order.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
     let mut chosen: Vec<usize> = order[..keep].iter().map(|&(i, _)| i).collect();
     chosen.sort_unstable();
-    Ok(chosen.into_iter().map(|i| episodes[i].clone()).collect())
+    Ok(chosen)
 }
 
-/// Writes `episodes` of a dataset's run to a new file (a filtered or merged dataset).
+/// Which episodes [`filter_file`] keeps.
+#[derive(Clone, Copy, Debug)]
+pub enum Keep {
+    Success,
+    /// [`top_fraction`]'s rule.
+    TopFraction {
+        fraction: f64,
+        gamma: f32,
+    },
+}
+
+/// What [`filter_file`] did.
+#[derive(Debug)]
+pub struct Filtered {
+    pub kept: usize,
+    pub of: usize,
+    /// The input's damage, where it is damaged (its complete episodes were filtered).
+    pub damage: Option<String>,
+}
+
+/// [`successful`] or [`top_fraction`] from file to file, streaming: a first pass over `path`
+/// decides (a flag or a return per episode), a second writes what it keeps. Memory stays a few
+/// chunks and the episodes being assembled, whatever the file's size. `config(kept, of)` is the
+/// output's metadata.
+pub fn filter_file(
+    path: &Path,
+    out: &Path,
+    keep: Keep,
+    config: impl FnOnce(usize, usize) -> Value,
+) -> Result<Filtered, DatasetError> {
+    if let Keep::TopFraction { fraction, .. } = keep {
+        top_indices(&[], fraction).map_err(|message| DatasetError::Format { path: path.into(), message })?;
+    }
+    let mut scores = Vec::new();
+    let (info, damage) = stream(path, |_, e| {
+        scores.push(match keep {
+            Keep::Success => e.succeeded() as u8 as f32,
+            Keep::TopFraction { gamma, .. } => first_return(&e, gamma),
+        });
+        Ok(())
+    })?;
+    let chosen: Vec<bool> = match keep {
+        Keep::Success => scores.iter().map(|&s| s > 0.0).collect(),
+        Keep::TopFraction { fraction, .. } => {
+            let mut c = vec![false; scores.len()];
+            let top = top_indices(&scores, fraction)
+                .map_err(|message| DatasetError::Format { path: path.into(), message })?;
+            for i in top {
+                c[i] = true;
+            }
+            c
+        }
+    };
+    let kept = chosen.iter().filter(|&&c| c).count();
+    let mut recorder = Recorder::create(out, info.clone(), &config(kept, chosen.len()))?;
+    let mut k = 0;
+    stream(path, |_, e| {
+        let take = chosen.get(k).copied().unwrap_or(false);
+        k += 1;
+        if take {
+            recorder.write(vec![e])?;
+        }
+        Ok(())
+    })?;
+    recorder.finish()?;
+    Ok(Filtered { kept, of: chosen.len(), damage })
+}
+
 pub fn write(path: &Path, info: &RunInfo, episodes: Vec<Episode>, config: &Value) -> Result<u64, DatasetError> {
     let mut recorder = Recorder::create(path, info.clone(), config)?;
     recorder.write(episodes)?;

@@ -769,3 +769,31 @@ fn minari_export_holds_the_episodes_bit_for_bit() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// Filtering from file to file streams (two passes) and keeps exactly what the in-memory rules
+/// keep, in order.
+#[test]
+fn filtering_a_file_keeps_what_the_in_memory_rules_keep() {
+    let path = record("nav", "to-filter.mcap", 16, 96, Policy::Random);
+    let whole = read(&path).unwrap();
+    for (keep, want) in [
+        (wgrl_data::Keep::Success, wgrl_data::successful(&whole.episodes)),
+        (
+            wgrl_data::Keep::TopFraction { fraction: 0.25, gamma: 0.99 },
+            wgrl_data::top_fraction(&whole.episodes, 0.25, 0.99).unwrap(),
+        ),
+    ] {
+        let out = tmp("filtered.mcap");
+        let done = wgrl_data::filter_file(&path, &out, keep, |k, of| serde_json::json!({"kept": k, "of": of})).unwrap();
+        assert_eq!((done.kept, done.of), (want.len(), whole.episodes.len()));
+        assert_eq!(read(&out).unwrap().episodes, want, "{keep:?}");
+    }
+    let e = wgrl_data::filter_file(
+        &path,
+        &tmp("never.mcap"),
+        wgrl_data::Keep::TopFraction { fraction: 1.5, gamma: 0.9 },
+        |_, _| serde_json::json!({}),
+    );
+    assert!(e.unwrap_err().to_string().contains("top fraction 1.5"));
+    assert!(!tmp("never.mcap").exists());
+}
