@@ -392,3 +392,74 @@ fn a_full_disk_fails_clearly_and_leaves_no_half_file() {
         .unwrap_or_default();
     assert!(stray.is_empty(), "temporaries left: {stray:?}");
 }
+
+/// `kill -9` during `wgrl render` (on whatever adapter exists): a GIF is absent or whole, a
+/// directory of PNG frames is absent or holds every frame; a rerun writes the whole output.
+#[test]
+fn a_killed_render_leaves_whole_output_or_none() {
+    if wgrl_engine::testing::gpu_or_skip("a_killed_render_leaves_whole_output_or_none").is_none() {
+        return;
+    }
+    let kills: usize = std::env::var("WGRL_KILLS").ok().and_then(|v| v.parse().ok()).unwrap_or(6) / 2 + 1;
+    let base = std::env::temp_dir().join(format!("wgrl-crash-render-{}", std::process::id()));
+    std::fs::create_dir_all(&base).unwrap();
+    let (gif, pngs) = (base.join("r.gif"), base.join("frames"));
+    let render = |out: &Path| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_wgrl"));
+        c.args([
+            "render",
+            "--env",
+            "pendulum",
+            "--policy",
+            "random",
+            "--episodes",
+            "2",
+            "--num-envs",
+            "2",
+            "--size",
+            "32x32",
+        ]);
+        if out.extension().is_some_and(|e| e == "gif") {
+            c.arg("--grid"); // one GIF of both envs
+        }
+        c.arg("--out").arg(out).stdout(Stdio::null()).stderr(Stdio::null());
+        c
+    };
+    let whole_gif = |p: &Path| {
+        let d = gif::DecodeOptions::new().read_info(std::fs::File::open(p).unwrap());
+        let mut d = d.expect("a finished GIF decodes");
+        let mut frames = 0;
+        while d.read_next_frame().unwrap().is_some() {
+            frames += 1;
+        }
+        frames
+    };
+    let frames_in = |p: &Path| -> usize {
+        (0..2).map(|k| std::fs::read_dir(p.join(format!("episode_{k}"))).map_or(0, |d| d.count())).sum()
+    };
+    let start = std::time::Instant::now();
+    assert!(render(&gif).status().unwrap().success() && render(&pngs).status().unwrap().success());
+    let took = (start.elapsed().as_millis() as u64 / 2).max(20);
+    let (gif_frames, png_frames) = (whole_gif(&gif), frames_in(&pngs));
+    assert_eq!(png_frames, 400);
+    let mut x: u64 = 0x1234_5678_9abc_def1;
+    for _ in 0..kills {
+        for out in [&gif, &pngs] {
+            let _ = std::fs::remove_file(out);
+            let _ = std::fs::remove_dir_all(out);
+            x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            let mut child = render(out).spawn().unwrap();
+            std::thread::sleep(Duration::from_millis(5 + (x >> 33) % took));
+            let _ = child.kill();
+            let _ = child.wait();
+            if out.exists() {
+                match out == &gif {
+                    true => assert_eq!(whole_gif(out), gif_frames, "a GIF under its name is whole"),
+                    false => assert_eq!(frames_in(out), png_frames, "a frames directory under its name is whole"),
+                }
+            }
+            assert!(render(out).status().unwrap().success(), "the rerun after a kill");
+        }
+    }
+    assert_eq!((whole_gif(&gif), frames_in(&pngs)), (gif_frames, png_frames));
+}

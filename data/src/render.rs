@@ -117,17 +117,27 @@ pub fn write(path: &Path, output: Output, rendered: &Rendered) -> Result<(), Dat
             Ok(())
         }
         Output::Pngs => {
+            // Into `<path>.partial/`, renamed into place when every frame is written: a killed
+            // render leaves no directory of some of the frames under the final name.
+            let io = |p: &Path| {
+                let p = p.to_path_buf();
+                move |source| DatasetError::Io { path: p, source }
+            };
+            let partial = PathBuf::from(format!("{}.partial", path.display()));
+            let _ = std::fs::remove_dir_all(&partial);
             for (k, (_, frames)) in episodes.iter().enumerate() {
-                let dir = path.join(format!("episode_{k}"));
-                std::fs::create_dir_all(&dir).map_err(|source| DatasetError::Io { path: dir.clone(), source })?;
+                let dir = partial.join(format!("episode_{k}"));
+                std::fs::create_dir_all(&dir).map_err(io(&dir))?;
                 for (t, img) in frames.iter().enumerate() {
                     let file = dir.join(format!("{t:05}.png"));
                     let bytes = png_bytes(img).map_err(|e| encoding(&file, e))?;
-                    wgrl_engine::write_atomic(&file, &bytes)
-                        .map_err(|source| DatasetError::Io { path: file, source })?;
+                    std::fs::write(&file, &bytes).map_err(io(&file))?;
                 }
             }
-            Ok(())
+            if path.exists() {
+                std::fs::remove_dir_all(path).map_err(io(path))?;
+            }
+            std::fs::rename(&partial, path).map_err(io(path))
         }
         Output::Mcap => write_mcap(path, rendered),
     }
