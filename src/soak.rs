@@ -6,8 +6,7 @@
 
 use anyhow::{bail, Result};
 use std::time::Instant;
-use wgrl_engine::testing::TestRng;
-use wgrl_engine::{Backend, BackendKind, FieldKind, Outputs, Policy};
+use wgrl_engine::{rng, Backend, BackendKind, FieldKind, Outputs, Policy};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -60,9 +59,12 @@ pub fn run(args: Args) -> Result<()> {
             let mut env = wgrl_envs::make(name, args.num_envs, args.seed, backend)?;
             let spec = env.spec();
             let (od, pd, ad, n) = (spec.obs_dim(), spec.priv_dim(), spec.action_dim(), args.num_envs);
-            // Which state words are floats (the rest are counters and flags).
-            let float_words: Vec<bool> =
-                spec.state.iter().flat_map(|f| std::iter::repeat_n(matches!(f.kind, FieldKind::F32), f.len)).collect();
+            // Each state word's field, and whether it is a float (the rest are counters and flags).
+            let words_of: Vec<(&str, bool)> = spec
+                .state
+                .iter()
+                .flat_map(|f| std::iter::repeat_n((f.name, matches!(f.kind, FieldKind::F32)), f.len))
+                .collect();
             let runtime = match policy.as_str() {
                 "random" => Some(Policy::Random),
                 "zero" => Some(Policy::Zero),
@@ -70,7 +72,6 @@ pub fn run(args: Args) -> Result<()> {
                 "bang" => None,
                 other => bail!("--policy {other}: expected random, bang, zero or expert"),
             };
-            let mut rng = TestRng(0x50a4 ^ args.seed as u64);
             let mut actions = vec![0.0f32; n * ad];
             let batched = args.steps.div_ceil(n as u64);
             let (mut max_obs, mut max_r, mut episodes) = (0.0f32, 0.0f32, 0u64);
@@ -80,9 +81,12 @@ pub fn run(args: Args) -> Result<()> {
                 match runtime {
                     Some(p) => env.step_policy(p, 1)?,
                     None => {
+                        // A bound per action entry, picked by the counter RNG (reproducible).
                         for (k, a) in actions.iter_mut().enumerate() {
                             let b = &spec.actions[k % ad];
-                            *a = if rng.next_f32() < 0.5 { b.low } else { b.high };
+                            let bits =
+                                rng::hash(args.seed, rng::STREAM_POLICY, (k / ad) as u32, t as u32, (k % ad) as u32);
+                            *a = if bits & 1 == 0 { b.low } else { b.high };
                         }
                         env.step(&actions)?;
                     }
@@ -94,28 +98,13 @@ pub fn run(args: Args) -> Result<()> {
                 }
                 max_obs = out.obs.iter().fold(max_obs, |m, x| m.max(x.abs()));
                 max_r = out.reward.iter().fold(max_r, |m, x| m.max(x.abs()));
-                episodes += out
-                    .flags
-                    .iter()
-                    .filter(|&&f| f & (wgrl_engine::FLAG_TERMINATED | wgrl_engine::FLAG_TRUNCATED) != 0)
-                    .count() as u64;
+                episodes += (0..n).filter(|&i| out.done(i)).count() as u64;
                 if (t + 1) % args.check_every == 0 || t + 1 == batched {
                     let words = env.state_words()?;
-                    let w = float_words.len();
-                    if let Some(k) = words
-                        .iter()
-                        .enumerate()
-                        .position(|(k, &x)| float_words[k % w] && !f32::from_bits(x).is_finite())
-                    {
-                        let field = spec
-                            .state
-                            .iter()
-                            .scan(0, |at, f| {
-                                *at += f.len;
-                                Some((*at, f.name))
-                            })
-                            .find(|(end, _)| k % w < *end)
-                            .map_or("?", |(_, name)| name);
+                    let w = words_of.len();
+                    let bad = |(k, x): (usize, &u32)| words_of[k % w].1 && !f32::from_bits(*x).is_finite();
+                    if let Some(k) = words.iter().enumerate().position(bad) {
+                        let field = words_of[k % w].0;
                         failure = Some(format!("{name} {policy}: step {t}: non-finite state {field} in env {}", k / w));
                         break;
                     }

@@ -535,7 +535,7 @@ fn run_trial(root: &Path, t: &Trial, backend: &str) -> Result<()> {
         (env_of(["SLURM_JOB_ID", "SLURM_ARRAY_JOB_ID"]), env_of(["SLURM_ARRAY_TASK_ID", "JOB_COMPLETION_INDEX"]));
     let mut meta = serde_json::json!({
         "wgrl": env!("CARGO_PKG_VERSION"),
-        "host": std::fs::read_to_string("/etc/hostname").map(|h| h.trim().to_string()).unwrap_or_default(),
+        "host": wgrl_engine::lock::host(),
         "backend": backend,
         // The GPUs a scheduler gave the task (wgrl picks the adapter on the first).
         "cuda_visible_devices": std::env::var("CUDA_VISIBLE_DEVICES").ok(),

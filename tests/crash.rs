@@ -63,7 +63,7 @@ fn progress(dir: &Path) -> Value {
 
 #[test]
 fn an_offline_run_killed_anywhere_resumes_to_the_uninterrupted_result() {
-    let kills: usize = std::env::var("WGRL_KILLS").ok().and_then(|v| v.parse().ok()).unwrap_or(6);
+    let kills: usize = wgrl_engine::testing::count_from_env("WGRL_KILLS", 6);
     let base = std::env::temp_dir().join(format!("wgrl-crash-{}", std::process::id()));
     std::fs::create_dir_all(&base).unwrap();
     let config = base.join("run.toml");
@@ -124,7 +124,7 @@ fn episodes_in(path: &Path) -> Option<usize> {
 /// damage, and the rerun (taking over the dead process's lock) writes the whole output.
 #[test]
 fn dataset_commands_killed_anywhere_leave_no_half_output() {
-    let kills: usize = std::env::var("WGRL_KILLS").ok().and_then(|v| v.parse().ok()).unwrap_or(6) / 2 + 1;
+    let kills: usize = wgrl_engine::testing::count_from_env("WGRL_KILLS", 6) / 2 + 1;
     let base = std::env::temp_dir().join(format!("wgrl-crash-data-{}", std::process::id()));
     std::fs::create_dir_all(&base).unwrap();
     let p = |name: &str| base.join(name).display().to_string();
@@ -400,7 +400,7 @@ fn a_killed_render_leaves_whole_output_or_none() {
     if wgrl_engine::testing::gpu_or_skip("a_killed_render_leaves_whole_output_or_none").is_none() {
         return;
     }
-    let kills: usize = std::env::var("WGRL_KILLS").ok().and_then(|v| v.parse().ok()).unwrap_or(6) / 2 + 1;
+    let kills: usize = wgrl_engine::testing::count_from_env("WGRL_KILLS", 6) / 2 + 1;
     let base = std::env::temp_dir().join(format!("wgrl-crash-render-{}", std::process::id()));
     std::fs::create_dir_all(&base).unwrap();
     let (gif, pngs) = (base.join("r.gif"), base.join("frames"));

@@ -5,7 +5,7 @@
 
 use std::io::Write;
 use std::process::{Command, Stdio};
-use wgrl_engine::testing::TestRng;
+use wgrl_engine::testing::{count_from_env, mutate, TestRng};
 
 const REQUESTS: [(&str, &str); 3] = [
     ("pendulum", r#"{"state": {"theta": 0.5, "theta_dot": 0.0}, "actions": [[1.0], [-2.0], [0.5]]}"#),
@@ -16,39 +16,13 @@ const REQUESTS: [(&str, &str); 3] = [
     ("pendulum", r#"{"state": {"theta": 0.0, "theta_dot": 8.0}, "actions": [[100.0], [-100.0], [0.0]]}"#),
 ];
 
-fn mutate(text: &str, rng: &mut TestRng) -> String {
-    let mut b = text.as_bytes().to_vec();
-    let at = |rng: &mut TestRng, len: usize| ((rng.next_f32() * len as f32) as usize).min(len.saturating_sub(1));
-    match (rng.next_f32() * 5.0) as usize {
-        0 => {
-            let i = at(rng, b.len());
-            b[i] ^= 1 << ((rng.next_f32() * 8.0) as u32).min(7);
-        }
-        1 => b.truncate(at(rng, b.len())),
-        2 => {
-            let i = at(rng, b.len());
-            let n = (1 + (rng.next_f32() * 30.0) as usize).min(b.len() - i);
-            let region = b[i..i + n].to_vec();
-            b.splice(i..i, region);
-        }
-        3 => {
-            let spliced =
-                ["1e39", "-1e39", "NaN", "Infinity", "1e400", "99999999999999999999", "null", "[]", "{}", "-0"];
-            let i = at(rng, b.len());
-            let s = spliced[(rng.next_f32() * spliced.len() as f32) as usize % spliced.len()];
-            b.splice(i..i, s.bytes());
-        }
-        _ => {
-            let i = at(rng, b.len());
-            b[i] = 32 + (rng.next_f32() * 95.0) as u8;
-        }
-    }
-    String::from_utf8_lossy(&b).to_string()
-}
+/// Values spliced into the text: out of range, non-finite, of the wrong type.
+const NUMBERS: [&[u8]; 10] =
+    [b"1e39", b"-1e39", b"NaN", b"Infinity", b"1e400", b"99999999999999999999", b"null", b"[]", b"{}", b"-0"];
 
 #[test]
 fn mutated_replay_requests_end_in_a_result_or_a_clear_error() {
-    let cases: usize = std::env::var("WGRL_FUZZ_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(150);
+    let cases = count_from_env("WGRL_FUZZ_CASES", 150);
     let dir = std::env::temp_dir().join(format!("wgrl-hostile-replay-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let input = dir.join("in.json");
@@ -56,7 +30,7 @@ fn mutated_replay_requests_end_in_a_result_or_a_clear_error() {
     let (mut ran, mut refused) = (0, 0);
     for case in 0..cases {
         let (env, text) = REQUESTS[case % REQUESTS.len()];
-        let bad = mutate(text, &mut rng);
+        let bad = String::from_utf8_lossy(&mutate(text.as_bytes(), &NUMBERS, &mut rng).0).to_string();
         std::fs::File::create(&input).unwrap().write_all(bad.as_bytes()).unwrap();
         let o = Command::new(env!("CARGO_BIN_EXE_wgrl"))
             .args(["replay", "--env", env, "--backend", "cpu", "--input"])

@@ -8,6 +8,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
+mod common;
+
+use common::{logged_updates, wait_for};
 use serde_json::Value;
 
 fn ok(args: &[&str]) -> String {
@@ -34,33 +37,6 @@ fn cluster_or_skip(test: &str) -> bool {
     up
 }
 
-const SWEEP: &str = r#"
-[axes]
-env = ["pendulum"]
-algo = ["bc"]
-dataset = ["expert"]
-"train.offline_updates" = [300, 20000]
-seed = [0, 1, 2, 3]
-
-[base.train]
-env_steps = 0
-eval_every = 20000
-eval_episodes = 2
-checkpoint_every = 500
-log_every = 500
-
-[base.bc]
-hidden = [64, 64]
-"#;
-
-fn wait_for(what: &str, secs: u64, mut done: impl FnMut() -> bool) {
-    let start = Instant::now();
-    while !done() {
-        assert!(start.elapsed().as_secs() < secs, "waited {secs} s for {what}");
-        std::thread::sleep(Duration::from_millis(200));
-    }
-}
-
 fn queued(job: &str) -> bool {
     !slurm("squeue", &["-h", "-j", job]).trim().is_empty()
 }
@@ -77,7 +53,7 @@ fn a_sweep_runs_as_a_slurm_array_and_a_cancelled_task_resumes_when_requeued() {
     let base = std::env::temp_dir().join(format!("wgrl-slurm-{}", std::process::id()));
     std::fs::create_dir_all(&base).unwrap();
     let file = base.join("sweep.toml");
-    std::fs::write(&file, SWEEP).unwrap();
+    std::fs::write(&file, common::short_and_long("[0, 1, 2, 3]")).unwrap();
     let root = base.join("root");
     let r = root.to_str().unwrap();
     ok(&["sweep", "expand", file.to_str().unwrap(), "--out", r]);
@@ -130,11 +106,7 @@ fn a_sweep_runs_as_a_slurm_array_and_a_cancelled_task_resumes_when_requeued() {
     }
     let meta = json(&dir(5).join("meta.json"));
     assert_eq!(meta["resumed"], true);
-    let updates: Vec<u64> = std::fs::read_to_string(dir(5).join("metrics.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str::<Value>(l).unwrap()["updates"].as_u64().unwrap())
-        .collect();
+    let updates = logged_updates(&dir(5));
     assert!(updates.windows(2).all(|w| w[0] < w[1]), "resumed from the checkpoint, nothing twice: {updates:?}");
     eprintln!(
         "slurm: 8 trials (one cancelled at {stopped_at} updates) in {:.1} s from sbatch; the requeued one in {:.1} s more",

@@ -1,6 +1,9 @@
 //! `wgrl sweep` and `wgrl baselines run`: expansion (grid, tied lists, stable ids, checked
 //! configs), trials run into their own directories, finished ones skipped, started ones redone.
 
+mod common;
+
+use common::{logged_updates, wait_for};
 use serde_json::Value;
 
 fn wgrl(args: &[&str]) -> std::process::Output {
@@ -200,48 +203,14 @@ fn the_shipped_baseline_suites_expand() {
     assert_eq!(labels, ["calql", "coprl", "rlpd", "sac"].into_iter().collect());
 }
 
-/// One short and one long pendulum BC trial (the long one runs some seconds, checkpointing
-/// every 500 updates).
-const SHORT_AND_LONG: &str = r#"
-[axes]
-env = ["pendulum"]
-algo = ["bc"]
-dataset = ["expert"]
-"train.offline_updates" = [300, 20000]
-
-[base.train]
-env_steps = 0
-eval_every = 20000
-eval_episodes = 2
-checkpoint_every = 500
-log_every = 500
-
-[base.bc]
-hidden = [64, 64]
-"#;
-
 fn expand_short_and_long(name: &str) -> (std::path::PathBuf, Vec<std::path::PathBuf>) {
     let file = tmp(&format!("{name}.toml"));
-    std::fs::write(&file, SHORT_AND_LONG).unwrap();
+    std::fs::write(&file, common::short_and_long("[0]")).unwrap();
     let root = tmp(name);
     let _ = std::fs::remove_dir_all(&root);
     ok(&["sweep", "expand", file.to_str().unwrap(), "--out", root.to_str().unwrap()]);
     let dirs = trials(&root).iter().map(|t| root.join(t["id"].as_str().unwrap())).collect();
     (root, dirs)
-}
-
-fn wait_for(what: &str, secs: u64, mut done: impl FnMut() -> bool) {
-    let start = std::time::Instant::now();
-    while !done() {
-        assert!(start.elapsed().as_secs() < secs, "waited {secs} s for {what}");
-        std::thread::sleep(std::time::Duration::from_millis(50));
-    }
-}
-
-/// Every `updates` the trial logged, in order.
-fn logged_updates(dir: &std::path::Path) -> Vec<u64> {
-    let text = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
-    text.lines().map(|l| serde_json::from_str::<Value>(l).unwrap()["updates"].as_u64().unwrap()).collect()
 }
 
 /// SIGTERM to `sweep run` alone (as a scheduler's warning reaches it) reaches the trial: it

@@ -99,10 +99,7 @@ pub fn export_minari(d: &Dataset, dir: &Path) -> Result<(), DatasetError> {
     let _lock = wgrl_engine::WriteLock::beside(dir)?;
     let spec = wgrl_envs::spec(&d.info.env)?;
     let data_dir = dir.join("data");
-    let io = |p: &Path| {
-        let p = p.to_path_buf();
-        move |source| DatasetError::Io { path: p, source }
-    };
+    let io = DatasetError::io;
     std::fs::create_dir_all(&data_dir).map_err(io(&data_dir))?;
     let path = data_dir.join("main_data.hdf5");
     let tmp = data_dir.join("main_data.hdf5.partial");

@@ -70,6 +70,14 @@ pub enum DatasetError {
     Camera(String),
 }
 
+impl DatasetError {
+    /// An I/O error's wrapper naming `path`, for `map_err`.
+    pub(crate) fn io(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> DatasetError {
+        let path = path.to_path_buf();
+        move |source| DatasetError::Io { path, source }
+    }
+}
+
 /// One complete episode.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Episode {

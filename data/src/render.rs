@@ -119,10 +119,7 @@ pub fn write(path: &Path, output: Output, rendered: &Rendered) -> Result<(), Dat
         Output::Pngs => {
             // Into `<path>.partial/`, renamed into place when every frame is written: a killed
             // render leaves no directory of some of the frames under the final name.
-            let io = |p: &Path| {
-                let p = p.to_path_buf();
-                move |source| DatasetError::Io { path: p, source }
-            };
+            let io = DatasetError::io;
             let partial = PathBuf::from(format!("{}.partial", path.display()));
             let _ = std::fs::remove_dir_all(&partial);
             for (k, (_, frames)) in episodes.iter().enumerate() {
@@ -210,10 +207,7 @@ fn write_gif(path: &Path, frames: &[Image], delay: u16) -> Result<(), DatasetErr
 /// `frame_id` names the env. Written to `<path>.partial`, then renamed into place.
 fn write_mcap(path: &Path, rendered: &Rendered) -> Result<(), DatasetError> {
     let partial = PathBuf::from(format!("{}.partial", path.display()));
-    let io = |p: &Path| {
-        let p = p.to_path_buf();
-        move |source| DatasetError::Io { path: p, source }
-    };
+    let io = DatasetError::io;
     let file = std::fs::File::create(&partial).map_err(io(&partial))?;
     let mut w = McapWriter::create(file, "wgrl").map_err(io(&partial))?;
     let schema = w.add_schema("foxglove.CompressedImage", "jsonschema", COMPRESSED_IMAGE_SCHEMA.as_bytes());

@@ -155,23 +155,22 @@ pub fn filter_file(
     if let Keep::TopFraction { fraction, .. } = keep {
         top_indices(&[], fraction).map_err(|message| DatasetError::Format { path: path.into(), message })?;
     }
-    let mut scores = Vec::new();
+    // First pass: what each episode is judged by.
+    let (mut succeeded, mut returns) = (Vec::new(), Vec::new());
     let (info, damage) = stream(path, |_, e| {
-        scores.push(match keep {
-            Keep::Success => e.succeeded() as u8 as f32,
-            Keep::TopFraction { gamma, .. } => first_return(&e, gamma),
-        });
+        succeeded.push(e.succeeded());
+        if let Keep::TopFraction { gamma, .. } = keep {
+            returns.push(first_return(&e, gamma));
+        }
         Ok(())
     })?;
-    let chosen: Vec<bool> = match keep {
-        Keep::Success => scores.iter().map(|&s| s > 0.0).collect(),
+    let chosen = match keep {
+        Keep::Success => succeeded,
         Keep::TopFraction { fraction, .. } => {
-            let mut c = vec![false; scores.len()];
-            let top = top_indices(&scores, fraction)
+            let top = top_indices(&returns, fraction)
                 .map_err(|message| DatasetError::Format { path: path.into(), message })?;
-            for i in top {
-                c[i] = true;
-            }
+            let mut c = vec![false; returns.len()];
+            top.into_iter().for_each(|i| c[i] = true);
             c
         }
     };
@@ -190,6 +189,7 @@ pub fn filter_file(
     Ok(Filtered { kept, of: chosen.len(), damage })
 }
 
+/// Writes `episodes` of a dataset's run to a new file (a filtered or merged dataset).
 pub fn write(path: &Path, info: &RunInfo, episodes: Vec<Episode>, config: &Value) -> Result<u64, DatasetError> {
     let mut recorder = Recorder::create(path, info.clone(), config)?;
     recorder.write(episodes)?;

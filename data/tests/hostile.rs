@@ -9,7 +9,7 @@ use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
 use wgrl_data::{collect, read, ActionSource, Recorder, RunInfo, StepEncoding};
-use wgrl_engine::testing::TestRng;
+use wgrl_engine::testing::{count_from_env, mutate, TestRng};
 use wgrl_engine::{Backend, Policy};
 
 fn tmp(name: &str) -> std::path::PathBuf {
@@ -29,62 +29,13 @@ fn record(file: &str, encoding: StepEncoding) -> Vec<u8> {
     std::fs::read(&path).unwrap()
 }
 
-/// One mutation of `bytes`, chosen by `rng`; says what it did.
-fn mutate(bytes: &[u8], rng: &mut TestRng) -> (Vec<u8>, String) {
-    let mut b = bytes.to_vec();
-    let at = |rng: &mut TestRng, len: usize| ((rng.next_f32() * len as f32) as usize).min(len.saturating_sub(1));
-    let kind = (rng.next_f32() * 6.0) as usize;
-    let what = match kind {
-        0 => {
-            let n = 1 + (rng.next_f32() * 8.0) as usize;
-            for _ in 0..n {
-                let i = at(rng, b.len());
-                b[i] ^= 1 << ((rng.next_f32() * 8.0) as u32).min(7);
-            }
-            format!("{n} bit flips")
-        }
-        1 => {
-            let cut = at(rng, b.len());
-            b.truncate(cut);
-            format!("cut at {cut}")
-        }
-        2 => {
-            // A length or size field made huge: 8 bytes of 0xff, or a large power of two.
-            let i = at(rng, b.len().saturating_sub(8));
-            let v: u64 = if rng.next_f32() < 0.5 { u64::MAX } else { 1 << (20 + (rng.next_f32() * 43.0) as u32) };
-            b[i..i + 8].copy_from_slice(&v.to_le_bytes());
-            format!("u64 {v:#x} at {i}")
-        }
-        3 => {
-            let i = at(rng, b.len());
-            let n = (1 + (rng.next_f32() * 4096.0) as usize).min(b.len() - i);
-            b[i..i + n].fill(0);
-            format!("{n} zeros at {i}")
-        }
-        4 => {
-            // A region repeated in place: records that overlap, chunks twice.
-            let i = at(rng, b.len());
-            let n = (1 + (rng.next_f32() * 65536.0) as usize).min(b.len() - i);
-            let region = b[i..i + n].to_vec();
-            let j = at(rng, b.len());
-            b.splice(j..j, region);
-            format!("{n} bytes from {i} repeated at {j}")
-        }
-        _ => {
-            let i = at(rng, b.len());
-            let n = (1 + (rng.next_f32() * 64.0) as usize).min(b.len() - i);
-            for x in &mut b[i..i + n] {
-                *x = (rng.next_f32() * 256.0) as u8;
-            }
-            format!("{n} random bytes at {i}")
-        }
-    };
-    (b, what)
-}
+/// Lengths and sizes made huge, little-endian, as a corrupt header would hold them.
+const HUGE: [&[u8]; 4] =
+    [&u64::MAX.to_le_bytes(), &(1u64 << 62).to_le_bytes(), &(1u64 << 40).to_le_bytes(), &(1u64 << 31).to_le_bytes()];
 
 #[test]
 fn mutated_datasets_never_panic_hang_or_balloon() {
-    let cases: usize = std::env::var("WGRL_FUZZ_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(400);
+    let cases = count_from_env("WGRL_FUZZ_CASES", 400);
     let originals = [record("json.mcap", StepEncoding::Json), record("cdr.mcap", StepEncoding::Cdr)];
     let whole: Vec<Vec<wgrl_data::Episode>> = originals
         .iter()
@@ -98,7 +49,7 @@ fn mutated_datasets_never_panic_hang_or_balloon() {
     let mut rng = TestRng(0x5eed);
     let (mut read_ok, mut damaged, mut refused, mut slowest) = (0, 0, 0, Duration::ZERO);
     for case in 0..cases {
-        let (bytes, what) = mutate(&originals[case % 2], &mut rng);
+        let (bytes, what) = mutate(&originals[case % 2], &HUGE, &mut rng);
         std::fs::write(&path, &bytes).unwrap();
         let start = Instant::now();
         let result = std::panic::catch_unwind(AssertUnwindSafe(|| read(&path)));

@@ -11,7 +11,8 @@ use crate::Error;
 #[derive(Debug)]
 pub struct WriteLock(PathBuf);
 
-fn host() -> String {
+/// This machine's host name (what a lock and a sweep's `meta.json` record).
+pub fn host() -> String {
     std::fs::read_to_string("/etc/hostname").map(|h| h.trim().to_string()).unwrap_or_default()
 }
 

@@ -15,6 +15,8 @@ crate::wgsl_consts! {
         pub const STREAM_STEP: u32 = 0x5354_4550; // "STEP"
         /// Draws of dataset pipelines (hindsight relabeling), per episode of the dataset.
         pub const STREAM_DATA: u32 = 0x4441_5441; // "DATA"
+        /// The learner's seed at each checkpoint of a run, keyed by its position there.
+        pub const STREAM_LEARNER: u32 = 0x4c52_4e52; // "LRNR"
     }
 }
 

@@ -70,6 +70,72 @@ impl TestRng {
     }
 }
 
+/// A count a bounded CI test takes from the environment (`WGRL_FUZZ_CASES`, `WGRL_KILLS`), so a
+/// longer one-off run is the same test; `default` where unset.
+pub fn count_from_env(name: &str, default: usize) -> usize {
+    std::env::var(name).ok().and_then(|v| v.parse().ok()).unwrap_or(default)
+}
+
+/// One random mutation of `bytes` for the hostile-input tests, and what it did: bit flips, a
+/// cut, a zeroed, repeated or random region, or one of `tokens` written over the bytes or
+/// inserted among them (huge lengths for a binary format, odd numbers for a text one).
+pub fn mutate(bytes: &[u8], tokens: &[&[u8]], rng: &mut TestRng) -> (Vec<u8>, String) {
+    let mut b = bytes.to_vec();
+    let at = |rng: &mut TestRng, len: usize| ((rng.next_f32() * len as f32) as usize).min(len.saturating_sub(1));
+    let upto = |rng: &mut TestRng, most: usize, room: usize| (1 + (rng.next_f32() * most as f32) as usize).min(room);
+    let token = tokens[(rng.next_f32() * tokens.len() as f32) as usize % tokens.len()];
+    let what = match (rng.next_f32() * 7.0) as usize {
+        0 => {
+            let n = upto(rng, 8, 8);
+            for _ in 0..n {
+                let i = at(rng, b.len());
+                b[i] ^= 1 << ((rng.next_f32() * 8.0) as u32).min(7);
+            }
+            format!("{n} bit flips")
+        }
+        1 => {
+            let cut = at(rng, b.len());
+            b.truncate(cut);
+            format!("cut at {cut}")
+        }
+        2 => {
+            let i = at(rng, b.len().saturating_sub(token.len()));
+            let end = (i + token.len()).min(b.len());
+            b[i..end].copy_from_slice(&token[..end - i]);
+            format!("{token:?} written at {i}")
+        }
+        3 => {
+            let i = at(rng, b.len());
+            b.splice(i..i, token.iter().copied());
+            format!("{token:?} inserted at {i}")
+        }
+        4 => {
+            let i = at(rng, b.len());
+            let n = upto(rng, 4096, b.len() - i);
+            b[i..i + n].fill(0);
+            format!("{n} zeros at {i}")
+        }
+        5 => {
+            // A region repeated in place: records that overlap, chunks twice.
+            let i = at(rng, b.len());
+            let n = upto(rng, 65536, b.len() - i);
+            let region = b[i..i + n].to_vec();
+            let j = at(rng, b.len());
+            b.splice(j..j, region);
+            format!("{n} bytes from {i} repeated at {j}")
+        }
+        _ => {
+            let i = at(rng, b.len());
+            let n = upto(rng, 64, b.len() - i);
+            for x in &mut b[i..i + n] {
+                *x = (rng.next_f32() * 256.0) as u8;
+            }
+            format!("{n} random bytes at {i}")
+        }
+    };
+    (b, what)
+}
+
 /// A device buffer's first `bytes` bytes, read back through a staging buffer (tests only: the
 /// runtime's own readbacks reuse their staging buffers).
 pub fn read_f32(ctx: &GpuContext, src: &wgpu::Buffer, bytes: u64) -> Vec<f32> {

@@ -3,45 +3,18 @@
 //! a config or an error, never a panic. `WGRL_FUZZ_CASES` sets the count (default 2000).
 
 use std::panic::AssertUnwindSafe;
-use wgrl_engine::testing::TestRng;
+use wgrl_engine::testing::{count_from_env, mutate, TestRng};
 use wgrl_learn::algo::Algo;
 use wgrl_learn::train::config::RunBackend;
 use wgrl_learn::train::RunConfig;
 
-fn mutate(text: &str, rng: &mut TestRng) -> String {
-    let mut b = text.as_bytes().to_vec();
-    let at = |rng: &mut TestRng, len: usize| ((rng.next_f32() * len as f32) as usize).min(len.saturating_sub(1));
-    match (rng.next_f32() * 5.0) as usize {
-        0 => {
-            let i = at(rng, b.len());
-            b[i] ^= 1 << ((rng.next_f32() * 8.0) as u32).min(7);
-        }
-        1 => b.truncate(at(rng, b.len())),
-        2 => {
-            let i = at(rng, b.len());
-            let n = (1 + (rng.next_f32() * 40.0) as usize).min(b.len() - i);
-            let region = b[i..i + n].to_vec();
-            let j = at(rng, b.len());
-            b.splice(j..j, region);
-        }
-        3 => {
-            let big =
-                ["18446744073709551616", "-1", "1e309", "nan", "inf", "9223372036854775807", "0", "[]", "{}", "\"\""];
-            let i = at(rng, b.len());
-            let s = big[(rng.next_f32() * big.len() as f32) as usize % big.len()];
-            b.splice(i..i, s.bytes());
-        }
-        _ => {
-            let i = at(rng, b.len());
-            b[i] = (rng.next_f32() * 128.0) as u8;
-        }
-    }
-    String::from_utf8_lossy(&b).to_string()
-}
+/// Values spliced into the text: out of range, non-finite, of the wrong type.
+const NUMBERS: [&[u8]; 10] =
+    [b"18446744073709551616", b"-1", b"1e309", b"nan", b"inf", b"9223372036854775807", b"0", b"[]", b"{}", b"\"\""];
 
 #[test]
 fn mutated_configs_end_in_a_config_or_an_error() {
-    let cases: usize = std::env::var("WGRL_FUZZ_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(2000);
+    let cases = count_from_env("WGRL_FUZZ_CASES", 2000);
     let dir = format!("{}/../configs", env!("CARGO_MANIFEST_DIR"));
     let mut files: Vec<(String, String)> = std::fs::read_dir(&dir)
         .unwrap()
@@ -55,7 +28,7 @@ fn mutated_configs_end_in_a_config_or_an_error() {
     let (mut accepted, mut refused) = (0, 0);
     for case in 0..cases {
         let (name, text) = &files[case % files.len()];
-        let bad = mutate(text, &mut rng);
+        let bad = String::from_utf8_lossy(&mutate(text.as_bytes(), &NUMBERS, &mut rng).0).to_string();
         let algo = Algo::ALL[case % Algo::ALL.len()];
         let env = ["pendulum", "nav", "drawer"][case % 3];
         let r =

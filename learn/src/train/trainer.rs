@@ -173,12 +173,11 @@ impl Trainer {
     /// uninterrupted run drew after it, so an offline run killed anywhere and resumed ends bit for
     /// bit where an uninterrupted one does. (Online runs start fresh episodes on resume.)
     fn reseed(&self) {
+        use wgrl_engine::rng::{hash, STREAM_LEARNER};
         let p = &self.progress;
-        let mut z = self.cfg.train.seed ^ p.updates.rotate_left(32) ^ p.env_steps.wrapping_mul(0x9e37_79b9_7f4a_7c15);
-        // splitmix64's finalizer: nearby positions give unrelated seeds.
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        self.devices.plain.seed(z ^ (z >> 31));
+        let (seed, updates, steps) = (self.cfg.train.seed as u32, p.updates as u32, p.env_steps as u32);
+        let word = |draw| hash(seed, STREAM_LEARNER, updates, steps, draw) as u64;
+        self.devices.plain.seed(word(0) << 32 | word(1));
     }
 
     fn wall(&self) -> f64 {

@@ -14,7 +14,7 @@ use cubecl::server::Handle;
 use cubecl::wgpu::{AutoCompiler, WgpuDevice, WgpuRuntime, WgpuSetup};
 use cubecl_runtime::runtime::Runtime;
 use wgrl_engine::rng::{STREAM_POLICY, STREAM_RESET};
-use wgrl_engine::{EpisodeCounters, GpuContext, FLAG_NONFINITE_ACTION, FLAG_TRUNCATED};
+use wgrl_engine::{EpisodeCounters, GpuContext, Outputs, FLAG_NONFINITE_ACTION, FLAG_TRUNCATED};
 use wgrl_envs::pendulum::{Params, SPEC};
 
 const OBS: usize = 3;
@@ -217,20 +217,6 @@ pub fn step_kernel(
     }
 }
 
-/// What the pilot reads back, in the layouts of the engine's `Outputs`.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Readback {
-    pub states: Vec<f32>,
-    pub actions: Vec<f32>,
-    pub obs: Vec<f32>,
-    pub priv_obs: Vec<f32>,
-    pub reward: Vec<f32>,
-    pub flags: Vec<u32>,
-    pub final_obs: Vec<f32>,
-    pub final_priv_obs: Vec<f32>,
-    pub episodes: Vec<u32>,
-}
-
 /// N pendulums stepped by the `#[cube]` kernels on the engine's wgpu device.
 pub struct CubePendulum {
     client: Client,
@@ -374,19 +360,20 @@ impl CubePendulum {
         cubecl::future::block_on(self.client.sync()).expect("cubecl sync");
     }
 
-    pub fn read(&self) -> Readback {
-        let f = |h: &Handle| bytemuck::cast_slice::<u8, f32>(&self.client.read_one_unchecked(h.clone())).to_vec();
-        let u = |h: &Handle| bytemuck::cast_slice::<u8, u32>(&self.client.read_one_unchecked(h.clone())).to_vec();
-        Readback {
-            states: f(&self.states),
+    /// The states (θ, θ̇ per env) and the step's outputs, as the engine's [`Outputs`].
+    pub fn read(&self) -> (Vec<f32>, Outputs) {
+        let read = |h: &Handle| self.client.read_one_unchecked(h.clone());
+        let f = |h: &Handle| bytemuck::pod_collect_to_vec::<u8, f32>(&read(h));
+        let out = Outputs {
             actions: f(&self.actions),
             obs: f(&self.obs),
             priv_obs: f(&self.priv_obs),
             reward: f(&self.reward),
-            flags: u(&self.flags),
+            flags: bytemuck::pod_collect_to_vec(&read(&self.flags)),
             final_obs: f(&self.final_obs),
             final_priv_obs: f(&self.final_priv_obs),
-            episodes: u(&self.episodes),
-        }
+            episodes: bytemuck::pod_collect_to_vec(&read(&self.episodes)),
+        };
+        (f(&self.states), out)
     }
 }

@@ -3,7 +3,7 @@
 //! limits (truncation, autoreset, `final_obs`) under the random policy, with out-of-range host
 //! actions, and with a NaN action.
 
-use wgrl_cube_pilot::{CubePendulum, Readback};
+use wgrl_cube_pilot::CubePendulum;
 
 /// CubeCL fuses every `a * b + c` into `fma` (see the crate docs), so floats agree to rounding,
 /// not bit for bit.
@@ -11,41 +11,30 @@ const TOLERANCE: f32 = 1e-5;
 use wgrl_engine::testing::{gpu_or_skip, max_abs_diff, TestRng};
 use wgrl_engine::{Backend, BatchEnv, Outputs, Policy, FLAG_NONFINITE_ACTION, FLAG_TRUNCATED};
 
-/// Largest |cube − engine| over the float outputs, after checking that the integer outputs
-/// (flags, episode indices and lengths, successes) are equal; panics naming the first field and
-/// env that differs.
-fn compare(what: &str, cube: &Readback, out: &Outputs, states: &[u32]) -> f32 {
-    let n = out.reward.len();
-    let engine_states: &[f32] = bytemuck::cast_slice(states);
-    let episodes: &[u32] = bytemuck::cast_slice(&out.episodes);
-    // EpisodeCounters: index, length, ret (f32), final_length, final_return (f32), successes.
-    let (ints, floats): (Vec<usize>, Vec<usize>) = (0..6).partition(|k| *k != 2 && *k != 4);
-    let pick = |v: &[u32], cols: &[usize]| -> Vec<u32> {
-        (0..n).flat_map(|i| cols.iter().map(move |&k| v[6 * i + k])).collect()
+/// Largest |cube − engine| over the float outputs, relative to each field's scale, after
+/// checking that the integer outputs (flags, episode indices and lengths, successes) are equal;
+/// panics naming the first field that differs.
+fn compare(what: &str, (cube_states, cube): &(Vec<f32>, Outputs), out: &Outputs, states: &[u32]) -> f32 {
+    let counts = |o: &Outputs| -> Vec<[u32; 4]> {
+        o.episodes.iter().map(|e| [e.index, e.length, e.final_length, e.successes]).collect()
     };
-    let as_f32 = |v: Vec<u32>| -> Vec<f32> { v.into_iter().map(f32::from_bits).collect() };
-    for (name, got, want) in [
-        ("flags", cube.flags[..n].to_vec(), out.flags.clone()),
-        ("episode counters", pick(&cube.episodes, &ints), pick(episodes, &ints)),
-    ] {
-        if let Some(k) = got.iter().zip(&want).position(|(a, b)| a != b) {
-            panic!("{what}: {name} differ at word {k}: cube {}, engine {}", got[k], want[k]);
-        }
-    }
-    let fields: [(&str, &[f32], &[f32]); 9] = [
-        ("states", &cube.states, engine_states),
+    assert_eq!(cube.flags, out.flags, "{what}: flags differ");
+    assert_eq!(counts(cube), counts(out), "{what}: episode counters differ");
+    let returns = |o: &Outputs| -> Vec<f32> { o.episodes.iter().flat_map(|e| [e.ret, e.final_return]).collect() };
+    let engine_states: &[f32] = bytemuck::cast_slice(states);
+    let fields: [(&str, &[f32], &[f32]); 8] = [
+        ("states", cube_states, engine_states),
         ("actions", &cube.actions, &out.actions),
         ("obs", &cube.obs, &out.obs),
         ("priv_obs", &cube.priv_obs, &out.priv_obs),
         ("reward", &cube.reward, &out.reward),
         ("final_obs", &cube.final_obs, &out.final_obs),
         ("final_priv_obs", &cube.final_priv_obs, &out.final_priv_obs),
-        ("returns", &as_f32(pick(&cube.episodes, &floats)), &as_f32(pick(episodes, &floats))),
-        ("", &[], &[]),
+        ("returns", &returns(cube), &returns(out)),
     ];
     let mut worst = 0.0f32;
-    for (name, got, want) in fields.iter().filter(|f| !f.0.is_empty()) {
-        let d = max_abs_diff(&got[..want.len()], want);
+    for (name, got, want) in fields {
+        let d = max_abs_diff(got, want);
         assert!(d.is_finite(), "{what}: {name} is not finite");
         worst = worst.max(d / want.iter().fold(1.0f32, |m, x| m.max(x.abs())));
     }
@@ -83,7 +72,7 @@ fn cube_pendulum_matches_the_native_and_wgsl_backends_to_rounding() {
             e.step_policy(Policy::Random, 1).unwrap();
         }
         check(&format!("random step {t}"), &cube, &mut engines);
-        truncations += cube.read().flags.iter().filter(|&&f| f & FLAG_TRUNCATED != 0).count();
+        truncations += cube.read().1.flags.iter().filter(|&&f| f & FLAG_TRUNCATED != 0).count();
     }
     assert_eq!(truncations, 2 * n, "every env reaches the time limit twice");
 
@@ -106,9 +95,9 @@ fn cube_pendulum_matches_the_native_and_wgsl_backends_to_rounding() {
     let cpu = &mut engines[0];
     cpu.step(&actions).unwrap();
     let mut got = cube.read();
-    assert_eq!(got.flags[3] & FLAG_NONFINITE_ACTION, FLAG_NONFINITE_ACTION, "the NaN is reported");
-    got.flags[3] &= !FLAG_NONFINITE_ACTION;
-    got.actions[3] = 0.0;
+    assert_eq!(got.1.flags[3] & FLAG_NONFINITE_ACTION, FLAG_NONFINITE_ACTION, "the NaN is reported");
+    got.1.flags[3] &= !FLAG_NONFINITE_ACTION;
+    got.1.actions[3] = 0.0;
     let states = cpu.state_words().unwrap();
     worst = worst.max(compare("NaN step (cpu)", &got, cpu.outputs().unwrap(), &states));
     eprintln!("largest difference, relative to each field's scale: {worst:e}");
