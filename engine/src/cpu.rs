@@ -3,7 +3,7 @@
 
 use crate::env::{load_lane, store_lane, Block, Env, FLAG_SUCCESS, FLAG_TERMINATED, FLAG_TRUNCATED, LANES};
 use crate::math::clip;
-use crate::outputs::{EpisodeCounters, Outputs, Policy};
+use crate::outputs::{Autoreset, EpisodeCounters, Outputs, Policy};
 use crate::pool::Pool;
 use crate::rng::{Draws, STREAM_EXPERT, STREAM_POLICY};
 
@@ -20,6 +20,7 @@ pub(crate) struct CpuRuntime<E: Env> {
     words: usize,
     /// `blocks x words x LANES`.
     state: Vec<u32>,
+    pub(crate) autoreset: Autoreset,
     pub(crate) out: Outputs,
     _env: std::marker::PhantomData<E>,
 }
@@ -34,6 +35,7 @@ impl<E: Env> CpuRuntime<E> {
             seed,
             words,
             state: vec![0; blocks * words * LANES],
+            autoreset: Autoreset::SameStep,
             out: Outputs::new(spec, n),
             _env: std::marker::PhantomData,
         }
@@ -58,8 +60,10 @@ impl<E: Env> CpuRuntime<E> {
         }
     }
 
-    pub(crate) fn reset(&mut self, env: &E) {
-        let (od, pd, seed) = (env.spec().obs_dim(), env.spec().priv_dim(), self.seed);
+    /// Restarts every env at episode 0 under `seed`.
+    pub(crate) fn reset(&mut self, env: &E, seed: u32) {
+        self.seed = seed;
+        let (od, pd) = (env.spec().obs_dim(), env.spec().priv_dim());
         let state = Chunks::new(&mut self.state, self.words * LANES);
         let obs = Chunks::new(&mut self.out.obs, LANES * od);
         let priv_obs = Chunks::new(&mut self.out.priv_obs, LANES * pd);
@@ -80,11 +84,33 @@ impl<E: Env> CpuRuntime<E> {
         out.reward.fill(0.0);
     }
 
+    /// Starts a fresh episode in every masked env (see [`crate::VecEnv::reset_envs`]).
+    pub(crate) fn reset_envs(&mut self, env: &E, mask: &[bool]) {
+        let (od, pd) = (env.spec().obs_dim(), env.spec().priv_dim());
+        for i in (0..self.n).filter(|&i| mask[i]) {
+            let block = self.block_of(i);
+            let e = &mut self.out.episodes[i];
+            let s = if e.length > 0 {
+                e.index += 1;
+                e.length = 0;
+                e.ret = 0.0;
+                let s = env.reset(&mut Draws::reset(self.seed, i as u32, e.index));
+                store_lane(&mut self.state[block], i % LANES, &s);
+                s
+            } else {
+                load_lane(&self.state[block], i % LANES)
+            };
+            env.observe(&s, &mut self.out.obs[i * od..(i + 1) * od], &mut self.out.priv_obs[i * pd..(i + 1) * pd]);
+            self.out.reward[i] = 0.0;
+            self.out.flags[i] = 0;
+        }
+    }
+
     /// One step of every env, with `actions` (already checked) or with `policy`.
     pub(crate) fn step(&mut self, env: &E, actions: Option<&[f32]>, policy: Policy) {
         let spec = env.spec();
         let (ad, od, pd, words) = (spec.action_dim(), spec.obs_dim(), spec.priv_dim(), self.words);
-        let (seed, max_steps) = (self.seed, spec.max_episode_steps);
+        let (seed, max_steps, next_step) = (self.seed, spec.max_episode_steps, self.autoreset == Autoreset::NextStep);
         let out = &mut self.out;
         let state = Chunks::new(&mut self.state, words * LANES);
         let applied = Chunks::new(&mut out.actions, LANES * ad);
@@ -118,6 +144,7 @@ impl<E: Env> CpuRuntime<E> {
                     policy,
                     seed,
                     max_steps,
+                    next_step,
                     first,
                     actions,
                     applied,
@@ -173,6 +200,8 @@ struct BlockJob<'a, E: Env> {
     policy: Policy,
     seed: u32,
     max_steps: u32,
+    /// [`Autoreset::NextStep`]: envs whose episode ended at the last step are held for this one.
+    next_step: bool,
     first: usize,
     /// Host actions of this block, or `None` to take them from `policy`.
     actions: Option<&'a [f32]>,
@@ -206,7 +235,10 @@ unsafe fn block_pass_avx2<E: Env>(job: BlockJob<'_, E>) {
     block_pass(job)
 }
 
-/// Actions, env step, episode bookkeeping and same-step autoreset of one block.
+// A block's held lanes are the bits of a u64.
+const _: () = assert!(LANES <= 64);
+
+/// Actions, env step, episode bookkeeping and autoreset of one block.
 #[inline(always)]
 fn block_pass<E: Env>(job: BlockJob<'_, E>) {
     let BlockJob {
@@ -214,6 +246,7 @@ fn block_pass<E: Env>(job: BlockJob<'_, E>) {
         policy,
         seed,
         max_steps,
+        next_step,
         first,
         actions,
         applied,
@@ -228,12 +261,33 @@ fn block_pass<E: Env>(job: BlockJob<'_, E>) {
     } = job;
     let spec = env.spec();
     let (od, pd, lanes) = (spec.obs_dim(), spec.priv_dim(), reward.len());
+    let done = |f: u32| f & (FLAG_TERMINATED | FLAG_TRUNCATED) != 0;
+    // Lanes held this step (bit l), and their states, kept aside while the block steps.
+    let held: u64 = if next_step { (0..lanes).filter(|&l| done(flags[l])).fold(0, |m, l| m | 1 << l) } else { 0 };
+    let kept = (held != 0).then(|| {
+        let mut kept = [<E::State as bytemuck::Zeroable>::zeroed(); LANES];
+        for l in (0..lanes).filter(|l| held & 1 << l != 0) {
+            kept[l] = load_lane(state, l);
+        }
+        kept
+    });
     match actions {
         Some(a) => applied.copy_from_slice(a),
         None => choose_actions(env, policy, seed, first, state, episodes, applied),
     }
     env.step_block(Block { lanes, state, actions: applied, obs, priv_obs, reward, flags });
-    for ((e, r), f) in episodes.iter_mut().zip(reward.iter()).zip(flags.iter_mut()) {
+    if let Some(kept) = kept {
+        for l in (0..lanes).filter(|l| held & 1 << l != 0) {
+            store_lane(state, l, &kept[l]);
+            env.observe(&kept[l], &mut obs[l * od..(l + 1) * od], &mut priv_obs[l * pd..(l + 1) * pd]);
+            reward[l] = 0.0;
+            flags[l] = 0;
+        }
+    }
+    for (l, ((e, r), f)) in episodes.iter_mut().zip(reward.iter()).zip(flags.iter_mut()).enumerate() {
+        if held & 1 << l != 0 {
+            continue;
+        }
         e.length += 1;
         e.ret += *r;
         if *f & FLAG_TERMINATED == 0 && e.length >= max_steps {
@@ -242,7 +296,7 @@ fn block_pass<E: Env>(job: BlockJob<'_, E>) {
     }
     // Same-step autoreset of the (few) envs whose episode ended.
     for l in 0..lanes {
-        if flags[l] & (FLAG_TERMINATED | FLAG_TRUNCATED) == 0 {
+        if !done(flags[l]) {
             continue;
         }
         final_obs[l * od..(l + 1) * od].copy_from_slice(&obs[l * od..(l + 1) * od]);
@@ -256,7 +310,10 @@ fn block_pass<E: Env>(job: BlockJob<'_, E>) {
         e.ret = 0.0;
         let s = env.reset(&mut Draws::reset(seed, (first + l) as u32, e.index));
         store_lane(state, l, &s);
-        env.observe(&s, &mut obs[l * od..(l + 1) * od], &mut priv_obs[l * pd..(l + 1) * pd]);
+        // Under NextStep `obs` keeps the terminal observation until the held step.
+        if !next_step {
+            env.observe(&s, &mut obs[l * od..(l + 1) * od], &mut priv_obs[l * pd..(l + 1) * pd]);
+        }
     }
 }
 

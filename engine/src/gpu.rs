@@ -5,7 +5,7 @@
 use crate::backend::GpuContext;
 use crate::env::Env;
 use crate::layout::Preamble;
-use crate::outputs::{EpisodeCounters, Outputs, Policy, GPU_ORDER};
+use crate::outputs::{Autoreset, EpisodeCounters, Outputs, Policy, GPU_ORDER};
 use crate::shader;
 use crate::Error;
 use wgpu::util::DeviceExt;
@@ -26,8 +26,9 @@ struct Runtime {
     row_threads: u32,
     /// Action noise of the expert policy.
     noise: f32,
-    _pad0: u32,
-    _pad1: u32,
+    /// One of the `AUTORESET_*` codes.
+    autoreset: u32,
+    _pad: u32,
 }
 }
 
@@ -38,6 +39,9 @@ crate::wgsl_consts! {
         const POLICY_ZERO: u32 = 1;
         const POLICY_RANDOM: u32 = 2;
         const POLICY_EXPERT: u32 = 3;
+        /// [`Autoreset`] modes.
+        const AUTORESET_SAME_STEP: u32 = 0;
+        const AUTORESET_NEXT_STEP: u32 = 1;
     }
 }
 
@@ -70,10 +74,14 @@ pub(crate) struct GpuRuntime<E: Env> {
     staging: wgpu::Buffer,
     /// Every step's outputs of [`GpuRuntime::step_policy_history`], back to back; grown on demand.
     history: Option<wgpu::Buffer>,
+    /// The envs [`GpuRuntime::reset_envs`] restarts (binding 11), and its host words.
+    reset_mask: wgpu::Buffer,
+    mask_words: Vec<u32>,
     bind_group: wgpu::BindGroup,
     step_pipe: wgpu::ComputePipeline,
     reset_pipe: wgpu::ComputePipeline,
     observe_pipe: wgpu::ComputePipeline,
+    reset_masked_pipe: wgpu::ComputePipeline,
     workgroups: (u32, u32),
     out: Outputs,
     _env: std::marker::PhantomData<E>,
@@ -137,8 +145,8 @@ impl<E: Env> GpuRuntime<E> {
             policy: 0,
             row_threads: workgroups.0 * WORKGROUP,
             noise: 0.0,
-            _pad0: 0,
-            _pad1: 0,
+            autoreset: AUTORESET_SAME_STEP,
+            _pad: 0,
         };
         let f = 4u64;
         let n64 = n as u64;
@@ -155,6 +163,7 @@ impl<E: Env> GpuRuntime<E> {
             usage: wgpu::BufferUsages::UNIFORM,
         });
         let states = storage(ctx, "states", state_bytes, wgpu::BufferUsages::empty());
+        let reset_mask = storage(ctx, "reset_mask", n64 * f, wgpu::BufferUsages::empty());
         let actions = storage(ctx, "actions", n64 * spec.action_dim() as u64 * f, wgpu::BufferUsages::empty());
         let sizes = [
             n64 * spec.obs_dim() as u64 * f,
@@ -194,10 +203,12 @@ impl<E: Env> GpuRuntime<E> {
             entry(3, rw),
         ];
         entries.extend((0..7).map(|k| entry(4 + k, rw)));
+        entries.push(entry(11, wgpu::BufferBindingType::Storage { read_only: true }));
         let layout =
             device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor { label: Some("env"), entries: &entries });
         let mut bufs: Vec<&wgpu::Buffer> = vec![&runtime_buf, &params_buf, &states, &actions];
         bufs.extend(outputs.iter());
+        bufs.push(&reset_mask);
         let bind_entries: Vec<wgpu::BindGroupEntry> = bufs
             .iter()
             .enumerate()
@@ -233,9 +244,12 @@ impl<E: Env> GpuRuntime<E> {
             step_pipe: pipe("step_main"),
             reset_pipe: pipe("reset_main"),
             observe_pipe: pipe("observe_main"),
+            reset_masked_pipe: pipe("reset_masked_main"),
             outputs,
             staging,
             history: None,
+            reset_mask,
+            mask_words: vec![0; n],
             bind_group,
             workgroups,
             out: Outputs::new(spec, n),
@@ -259,18 +273,43 @@ impl<E: Env> GpuRuntime<E> {
         }
     }
 
-    fn set_policy(&mut self, policy: u32, noise: f32) {
-        if (self.uniform.policy, self.uniform.noise) != (policy, noise) {
-            self.uniform.policy = policy;
-            self.uniform.noise = noise;
-            self.ctx.queue.write_buffer(&self.runtime_buf, 0, bytemuck::bytes_of(&self.uniform));
+    /// Changes the runtime uniform, uploading it only when it differs.
+    fn set_uniform(&mut self, change: impl FnOnce(&mut Runtime)) {
+        let mut u = self.uniform;
+        change(&mut u);
+        if bytemuck::bytes_of(&u) != bytemuck::bytes_of(&self.uniform) {
+            self.uniform = u;
+            self.ctx.queue.write_buffer(&self.runtime_buf, 0, bytemuck::bytes_of(&u));
         }
     }
 
-    pub(crate) fn reset(&mut self) {
+    fn set_policy(&mut self, policy: u32, noise: f32) {
+        self.set_uniform(|u| (u.policy, u.noise) = (policy, noise));
+    }
+
+    pub(crate) fn set_autoreset(&mut self, mode: Autoreset) {
+        let code = match mode {
+            Autoreset::SameStep => AUTORESET_SAME_STEP,
+            Autoreset::NextStep => AUTORESET_NEXT_STEP,
+        };
+        self.set_uniform(|u| u.autoreset = code);
+    }
+
+    /// Starts a fresh episode in every masked env (see [`crate::VecEnv::reset_envs`]).
+    pub(crate) fn reset_envs(&mut self, mask: &[bool]) {
+        for (w, &m) in self.mask_words.iter_mut().zip(mask) {
+            *w = m as u32;
+        }
+        self.ctx.queue.write_buffer(&self.reset_mask, 0, bytemuck::cast_slice(&self.mask_words));
+        self.dispatch(&self.reset_masked_pipe, 1);
+    }
+
+    /// Restarts every env at episode 0 under `seed`.
+    pub(crate) fn reset(&mut self, seed: u32) {
+        self.set_uniform(|u| u.seed = seed);
         // Episode counters back to zero (episode 0 of every env), on the device.
         let mut enc = self.ctx.device.create_command_encoder(&Default::default());
-        enc.clear_buffer(&self.outputs[5], 0, None);
+        enc.clear_buffer(self.buffers().episodes, 0, None);
         self.ctx.queue.submit([enc.finish()]);
         self.dispatch(&self.reset_pipe, 1);
     }

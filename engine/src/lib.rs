@@ -4,7 +4,8 @@
 //!   `WGRL_ADAPTER`) and holds the one wgpu device of the process.
 //! - [`env`]: the [`Env`] trait an environment implements (state as a plain value, a batched CPU
 //!   step over structure-of-arrays blocks, a WGSL kernel).
-//! - [`VecEnv`]: N environments stepping together on either backend, with same-step autoreset,
+//! - [`VecEnv`]: N environments stepping together on either backend, with same-step (or
+//!   Gymnasium's next-step) autoreset, masked resets,
 //!   `final_obs`, `terminated` vs `truncated`, and per-episode return, length and success.
 //! - [`rng`]: the counter-based RNG, bit-identical on both backends.
 //! - [`shader`]: WGSL composition (`#import`) and naga validation.
@@ -38,7 +39,7 @@ pub use error::Error;
 pub use gpu::{env_kernel, env_preamble, GpuBuffers};
 pub use layout::{Preamble, WgslStruct, WgslType};
 pub use lock::WriteLock;
-pub use outputs::{EpisodeCounters, Outputs, Policy};
+pub use outputs::{Autoreset, EpisodeCounters, Outputs, Policy};
 pub use scene::{Camera, Primitive, Shape, View};
 pub use spec::{ActionBound, EnvSpec, FieldKind, StateField};
 pub use vec_env::{BatchEnv, VecEnv, Views};

@@ -60,6 +60,21 @@ impl std::str::FromStr for Policy {
     }
 }
 
+/// When a batch starts the next episode of an env whose episode ended, in Gymnasium's terms.
+/// Either way the env's state is the next episode's first at the end step (its counters are
+/// advanced and `final_obs` holds the terminal observation), so both modes give the same
+/// transitions: they differ only in what `obs` shows and in the step after the end.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Autoreset {
+    /// wgrl's native mode: at the end step `obs` is already the next episode's first observation.
+    #[default]
+    SameStep,
+    /// Gymnasium's default: at the end step `obs` is the terminal observation; the next step
+    /// ignores that env's action and gives the next episode's first observation, reward 0 and
+    /// flags 0, advancing nothing (the env is held for one step).
+    NextStep,
+}
+
 /// Host copies of every per-step output, `[N, dim]` row-major.
 #[derive(Clone, Debug, Default)]
 pub struct Outputs {

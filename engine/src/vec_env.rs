@@ -3,7 +3,8 @@
 //! Autoreset is same-step: at the step where an episode ends, `obs` already holds the first
 //! observation of the next episode, `final_obs` the terminal observation (rows valid where the
 //! env's `terminated` or `truncated` flag is set), and `episodes[i].final_return/final_length`
-//! the finished episode. `terminated` is an MDP terminal (bootstrap mask 0); `truncated` is the
+//! the finished episode ([`Autoreset::NextStep`] defers the new observation by one step, as
+//! Gymnasium's default does). `terminated` is an MDP terminal (bootstrap mask 0); `truncated` is the
 //! time limit (bootstrap from `final_obs`). Every reset draws a fresh state from the counter RNG
 //! keyed by (seed, env index, episode index).
 
@@ -11,7 +12,7 @@ use crate::backend::Backend;
 use crate::cpu::CpuRuntime;
 use crate::env::Env;
 use crate::gpu::{GpuBuffers, GpuRuntime};
-use crate::outputs::{Outputs, Policy};
+use crate::outputs::{Autoreset, Outputs, Policy};
 use crate::scene::{Camera, Primitive, View};
 use crate::spec::EnvSpec;
 use crate::Error;
@@ -29,6 +30,7 @@ pub struct VecEnv<E: Env> {
     backend: Backend,
     num_envs: usize,
     seed: u32,
+    autoreset: Autoreset,
     inner: Inner<E>,
 }
 
@@ -97,7 +99,7 @@ impl<E: Env> VecEnv<E> {
             Backend::Cpu => Inner::Cpu(CpuRuntime::new(&env, num_envs, seed)),
             Backend::Gpu(ctx) => Inner::Gpu(GpuRuntime::new(&env, ctx, num_envs, seed)?),
         };
-        let mut v = Self { env, backend, num_envs, seed, inner };
+        let mut v = Self { env, backend, num_envs, seed, autoreset: Autoreset::SameStep, inner };
         v.reset();
         Ok(v)
     }
@@ -108,9 +110,46 @@ impl<E: Env> VecEnv<E> {
 
     /// Restarts every env at episode 0 (the same initial states as a new `VecEnv`).
     pub fn reset(&mut self) {
+        self.reset_seed(self.seed);
+    }
+
+    /// Restarts every env at episode 0 under a new seed (the states of a new `VecEnv` with it).
+    pub fn reset_seed(&mut self, seed: u32) {
+        self.seed = seed;
         match &mut self.inner {
-            Inner::Cpu(r) => r.reset(&self.env),
-            Inner::Gpu(r) => r.reset(),
+            Inner::Cpu(r) => r.reset(&self.env, seed),
+            Inner::Gpu(r) => r.reset(seed),
+        }
+    }
+
+    /// Starts a fresh episode in every env where `mask` is true, now, without stepping: an
+    /// episode that has taken steps is abandoned (not counted as finished) for the next episode
+    /// index; an env at its episode's start keeps it. Masked envs get their first observation,
+    /// reward 0 and flags 0; the others are untouched.
+    pub fn reset_envs(&mut self, mask: &[bool]) -> Result<(), Error> {
+        if mask.len() != self.num_envs {
+            return Err(Error::Invalid {
+                field: "reset_mask".into(),
+                reason: format!("{} entries for {} envs", mask.len(), self.num_envs),
+            });
+        }
+        match &mut self.inner {
+            Inner::Cpu(r) => r.reset_envs(&self.env, mask),
+            Inner::Gpu(r) => r.reset_envs(mask),
+        }
+        Ok(())
+    }
+
+    pub fn autoreset(&self) -> Autoreset {
+        self.autoreset
+    }
+
+    /// Sets the autoreset mode of the next steps (the default is [`Autoreset::SameStep`]).
+    pub fn set_autoreset(&mut self, mode: Autoreset) {
+        self.autoreset = mode;
+        match &mut self.inner {
+            Inner::Cpu(r) => r.autoreset = mode,
+            Inner::Gpu(r) => r.set_autoreset(mode),
         }
     }
 
@@ -180,6 +219,13 @@ pub trait BatchEnv {
     fn seed(&self) -> u32;
     fn backend(&self) -> Backend;
     fn reset(&mut self);
+    /// See [`VecEnv::reset_seed`].
+    fn reset_seed(&mut self, seed: u32);
+    /// See [`VecEnv::reset_envs`].
+    fn reset_envs(&mut self, mask: &[bool]) -> Result<(), Error>;
+    fn autoreset(&self) -> Autoreset;
+    /// See [`VecEnv::set_autoreset`].
+    fn set_autoreset(&mut self, mode: Autoreset);
     /// One step of every env with host actions `[N, action_dim]`. Out-of-range values are clipped
     /// to the spec's bounds; a NaN/Inf anywhere is an error naming the env, and nothing steps.
     fn step(&mut self, actions: &[f32]) -> Result<(), Error>;
@@ -230,6 +276,18 @@ impl<E: Env> BatchEnv for VecEnv<E> {
     }
     fn reset(&mut self) {
         VecEnv::reset(self)
+    }
+    fn reset_seed(&mut self, seed: u32) {
+        VecEnv::reset_seed(self, seed)
+    }
+    fn reset_envs(&mut self, mask: &[bool]) -> Result<(), Error> {
+        VecEnv::reset_envs(self, mask)
+    }
+    fn autoreset(&self) -> Autoreset {
+        self.autoreset
+    }
+    fn set_autoreset(&mut self, mode: Autoreset) {
+        VecEnv::set_autoreset(self, mode)
     }
     fn step(&mut self, actions: &[f32]) -> Result<(), Error> {
         self.check_actions(actions)?;

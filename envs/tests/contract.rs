@@ -1,9 +1,10 @@
 //! The batched env contract of docs/design.md, checked for every env on both backends:
-//! CPU-vs-GPU one-step parity, same-step autoreset conformance, determinism, bad input.
+//! CPU-vs-GPU one-step parity, same-step autoreset conformance, next-step autoreset and masked
+//! resets, determinism, bad input.
 
 use wgrl_engine::rng::Draws;
 use wgrl_engine::testing::{backends, max_abs_diff, TestRng};
-use wgrl_engine::{Backend, BatchEnv, Env, Error, Policy, VecEnv};
+use wgrl_engine::{Autoreset, Backend, BatchEnv, Env, Error, Outputs, Policy, VecEnv};
 
 /// Random actions over 1.5x the declared bounds (so clipping is exercised).
 fn random_actions<E: Env>(env: &E, n: usize, rng: &mut TestRng) -> Vec<f32> {
@@ -188,6 +189,120 @@ pub fn autoreset<E: Env + Clone>(env: E, n: usize, steps: usize) {
     }
 }
 
+/// Gymnasium's next-step autoreset gives the same transitions as same-step, bit for bit, once
+/// its held steps are set aside: at an end `obs` is the terminal observation (`final_obs` too),
+/// and the step after it ignores the action and shows the next episode's first observation
+/// (what same-step showed at the end) with reward 0, no flags and the counters unchanged.
+pub fn next_step<E: Env + Clone>(env: E, n: usize) {
+    let spec = env.spec();
+    let (od, steps) = (spec.obs_dim(), spec.max_episode_steps as usize + 2);
+    let row = |v: &[f32], i: usize, d: usize| v[i * d..(i + 1) * d].to_vec();
+    for backend in backends(&format!("{} next-step autoreset", spec.name)) {
+        let at = format!("{} on {}", spec.name, backend.name());
+        let mut same = VecEnv::new(env.clone(), n, 4, backend).unwrap();
+        let mut next = VecEnv::new(env.clone(), n, 4, backend).unwrap();
+        next.set_autoreset(Autoreset::NextStep);
+        assert_eq!(next.autoreset(), Autoreset::NextStep);
+        let mut a = vec![Outputs::default(); steps];
+        // Every held step delays the next-step batch by one.
+        let mut b = vec![Outputs::default(); 2 * steps];
+        same.step_policy_history(Policy::Random, &mut a).unwrap();
+        next.step_policy_history(Policy::Random, &mut b).unwrap();
+        let (mut ends, mut holds) = (0, 0);
+        for i in 0..n {
+            let mut t = 0;
+            for (j, o) in b.iter().enumerate() {
+                if t == steps {
+                    break;
+                }
+                let held = j > 0 && b[j - 1].done(i);
+                if held {
+                    holds += 1;
+                    assert_eq!(row(&o.obs, i, od), row(&a[t - 1].obs, i, od), "{at}: env {i} held step {j}: obs");
+                    assert_eq!((o.reward[i], o.flags[i]), (0.0, 0), "{at}: env {i} held step {j}: reward, flags");
+                    assert_eq!(o.episodes[i], a[t - 1].episodes[i], "{at}: env {i} held step {j}: counters");
+                    continue;
+                }
+                let want = &a[t];
+                assert_eq!((o.reward[i], o.flags[i]), (want.reward[i], want.flags[i]), "{at}: env {i} step {j}");
+                assert_eq!(o.episodes[i], want.episodes[i], "{at}: env {i} step {j}: counters");
+                assert_eq!(row(&o.actions, i, spec.action_dim()), row(&want.actions, i, spec.action_dim()));
+                let shown = if want.done(i) { &want.final_obs } else { &want.obs };
+                assert_eq!(row(&o.obs, i, od), row(shown, i, od), "{at}: env {i} step {j}: obs");
+                if want.done(i) {
+                    ends += 1;
+                    assert_eq!(row(&o.final_obs, i, od), row(&want.final_obs, i, od), "{at}: env {i}");
+                    let pd = spec.priv_dim();
+                    assert_eq!(row(&o.priv_obs, i, pd), row(&want.final_priv_obs, i, pd), "{at}: env {i}");
+                }
+                t += 1;
+            }
+            assert_eq!(t, steps, "{at}: env {i} did not cover the same-step run");
+        }
+        assert!(ends >= n && holds >= n, "{at}: {ends} ends, {holds} held steps");
+    }
+}
+
+/// `reset_envs` starts a fresh episode in the masked envs only: a running episode is abandoned
+/// for the next index, an env at its start keeps it, a repeat changes nothing, a mask of the
+/// wrong length is refused; `reset_seed` gives a new batch's states under that seed.
+pub fn masked_reset<E: Env + Clone>(env: E) {
+    let spec = env.spec();
+    let (n, od) = (16, spec.obs_dim());
+    for backend in backends(&format!("{} masked reset", spec.name)) {
+        let at = format!("{} on {}", spec.name, backend.name());
+        let mut v = VecEnv::new(env.clone(), n, 6, backend).unwrap();
+        let (initial, initial_obs) = (v.state_words().unwrap(), v.outputs().unwrap().obs.clone());
+        v.step_policy(Policy::Random, 3).unwrap();
+        // Env 1 at an episode's start, as after an end.
+        v.reset_envs(&(0..n).map(|i| i == 1).collect::<Vec<_>>()).unwrap();
+        let before = v.outputs().unwrap().clone();
+        let states = v.state_words().unwrap();
+        let mask: Vec<bool> = (0..n).map(|i| i % 3 == 1).collect();
+        v.reset_envs(&mask).unwrap();
+        let after = v.outputs().unwrap().clone();
+        let words = spec.state_words();
+        let new_states = v.state_words().unwrap();
+        for i in 0..n {
+            let (e0, e1) = (before.episodes[i], after.episodes[i]);
+            let state = |w: &[u32]| w[i * words..(i + 1) * words].to_vec();
+            if !mask[i] {
+                assert_eq!(state(&new_states), state(&states), "{at}: unmasked env {i} changed");
+                assert_eq!(after.obs[i * od..(i + 1) * od], before.obs[i * od..(i + 1) * od], "{at}: env {i}");
+                assert_eq!((e1, after.reward[i], after.flags[i]), (e0, before.reward[i], before.flags[i]));
+                continue;
+            }
+            assert_eq!((after.reward[i], after.flags[i], e1.length, e1.ret), (0.0, 0, 0, 0.0), "{at}: env {i}");
+            assert_eq!(
+                (e1.final_length, e1.final_return, e1.successes),
+                (e0.final_length, e0.final_return, e0.successes)
+            );
+            if e0.length == 0 {
+                assert_eq!(e1.index, e0.index, "{at}: env {i} at its start was restarted");
+                assert_eq!(state(&new_states), state(&states), "{at}: env {i} at its start changed");
+            } else {
+                assert_eq!(e1.index, e0.index + 1, "{at}: env {i}: episode index");
+            }
+            let s = env.reset(&mut Draws::reset(6, i as u32, e1.index));
+            let (mut o, mut p) = (vec![0.0; od], vec![0.0; spec.priv_dim()]);
+            env.observe(&s, &mut o, &mut p);
+            assert!(max_abs_diff(&after.obs[i * od..(i + 1) * od], &o) <= 1e-5, "{at}: env {i}: not the reset obs");
+        }
+        assert!(before.episodes[1].length == 0 && before.episodes[4].length > 0, "{at}: both cases covered");
+        v.reset_envs(&mask).unwrap();
+        assert_eq!(v.state_words().unwrap(), new_states, "{at}: a repeated reset changed states");
+        let e = v.reset_envs(&[true; 3]).unwrap_err();
+        assert!(e.to_string().contains("reset_mask") && e.to_string().contains("3 entries for 16"), "{e}");
+        v.reset_seed(9);
+        assert_eq!(v.seed(), 9);
+        let reseeded = v.state_words().unwrap();
+        assert!(reseeded != initial, "{at}: seed 9 drew the states of seed 6");
+        v.reset_seed(6);
+        assert_eq!(v.state_words().unwrap(), initial, "{at}: reset_seed(6) is not a new batch under seed 6");
+        assert_eq!(v.outputs().unwrap().obs, initial_obs, "{at}: reset_seed(6) obs");
+    }
+}
+
 /// Same backend, seed and actions give bit-identical outputs; another seed differs.
 pub fn determinism<E: Env + Clone>(env: E, n: usize, steps: u32) {
     for backend in backends(&format!("{} determinism", env.spec().name)) {
@@ -308,6 +423,22 @@ impl wgrl_envs::EnvVisitor for Deterministic {
     type Output = ();
     fn visit<E: Env + Clone>(self, env: E) {
         determinism(env, 64, 200);
+    }
+}
+
+struct Resets;
+impl wgrl_envs::EnvVisitor for Resets {
+    type Output = ();
+    fn visit<E: Env + Clone>(self, env: E) {
+        next_step(env.clone(), 8);
+        masked_reset(env);
+    }
+}
+
+#[test]
+fn every_env_autoresets_next_step_and_resets_masked_envs() {
+    for name in wgrl_envs::NAMES {
+        wgrl_envs::visit(name, Resets).unwrap();
     }
 }
 

@@ -1,7 +1,7 @@
 // The batched runtime around an env kernel: one invocation per env steps it, keeps the
 // episode bookkeeping and does the same-step autoreset, as engine/src/cpu.rs does.
 // The preamble generated from Rust (engine/src/gpu.rs, env_preamble) declares the FLAG_,
-// POLICY_ and STREAM_ constants, Runtime, EpisodeCounters, and the env's widths, State and Params;
+// POLICY_, AUTORESET_ and STREAM_ constants, Runtime, EpisodeCounters, and the env's widths, State and Params;
 // the env source defines action_bounds, env_reset, env_step, env_observe and env_expert.
 #import common/rng
 #import common/math
@@ -24,6 +24,8 @@ struct StepResult {
 @group(0) @binding(8) var<storage, read_write> final_obs: array<f32>;
 @group(0) @binding(9) var<storage, read_write> final_priv_obs: array<f32>;
 @group(0) @binding(10) var<storage, read_write> episodes: array<EpisodeCounters>;
+// Nonzero for the envs `reset_masked_main` restarts.
+@group(0) @binding(11) var<storage, read> reset_mask: array<u32>;
 
 var<private> nonfinite_action: bool;
 var<private> expert_action: array<f32, ACT_DIM>;
@@ -50,6 +52,16 @@ fn action(i: u32, k: u32) -> f32 {
     return a;
 }
 
+// Under a runtime policy, the actions it chose (clipped) go to the actions buffer.
+fn write_policy_actions(i: u32) {
+    if rt.policy != POLICY_BUFFER {
+        for (var k = 0u; k < ACT_DIM; k = k + 1u) {
+            let b = action_bounds(k);
+            actions[i * ACT_DIM + k] = clip(action(i, k), b.x, b.y);
+        }
+    }
+}
+
 fn env_index(gid: vec3<u32>) -> u32 {
     return gid.x + gid.y * rt.row_threads;
 }
@@ -68,17 +80,21 @@ fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
         r.next = e.length * EXPERT_DRAWS_PER_STEP;
         expert_action = env_expert(s, rt.noise, &r);
     }
+    // Autoreset NextStep: an env whose episode ended at the last step is held for this one; it
+    // shows the next episode's first observation (its state since the end).
+    if rt.autoreset == AUTORESET_NEXT_STEP && (flags[i] & (FLAG_TERMINATED | FLAG_TRUNCATED)) != 0u {
+        write_policy_actions(i);
+        env_observe(i, s);
+        reward[i] = 0.0;
+        flags[i] = 0u;
+        return;
+    }
     let r = env_step(i, &s);
     env_observe(i, s);
     var e = episodes[i];
     e.length = e.length + 1u;
     e.ret = e.ret + r.reward;
-    if rt.policy != POLICY_BUFFER {
-        for (var k = 0u; k < ACT_DIM; k = k + 1u) {
-            let b = action_bounds(k);
-            actions[i * ACT_DIM + k] = clip(action(i, k), b.x, b.y);
-        }
-    }
+    write_policy_actions(i);
     var f = select(0u, FLAG_TERMINATED, r.terminated) | select(0u, FLAG_SUCCESS, r.success);
     f = f | select(0u, FLAG_NONFINITE_ACTION, nonfinite_action);
     if !r.terminated && e.length >= rt.max_steps {
@@ -99,7 +115,10 @@ fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
         e.length = 0u;
         e.ret = 0.0;
         s = env_reset(i, e.index);
-        env_observe(i, s);
+        // Under NextStep obs keeps the terminal observation until the held step.
+        if rt.autoreset != AUTORESET_NEXT_STEP {
+            env_observe(i, s);
+        }
     }
     flags[i] = f;
     states[i] = s;
@@ -128,4 +147,27 @@ fn observe_main(@builtin(global_invocation_id) gid: vec3<u32>) {
         return;
     }
     env_observe(i, states[i]);
+}
+
+// Starts a fresh episode in every masked env: a running one (length > 0) is abandoned for the
+// next episode index; one at its first step keeps its state. As CpuRuntime::reset_envs does.
+@compute @workgroup_size(64)
+fn reset_masked_main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = env_index(gid);
+    if i >= rt.num_envs || reset_mask[i] == 0u {
+        return;
+    }
+    var s = states[i];
+    var e = episodes[i];
+    if e.length > 0u {
+        e.index = e.index + 1u;
+        e.length = 0u;
+        e.ret = 0.0;
+        s = env_reset(i, e.index);
+        states[i] = s;
+        episodes[i] = e;
+    }
+    env_observe(i, s);
+    reward[i] = 0.0;
+    flags[i] = 0u;
 }
