@@ -563,7 +563,7 @@ fn env_expert(s: State, noise: f32, r: ptr<function, Rng>) -> array<f32, ACT_DIM
     fn device_nonfinite_actions_are_zeroed_and_flagged() {
         let Some(ctx) = crate::testing::gpu_or_skip("device non-finite actions") else { return };
         let mut rt = GpuRuntime::new(&Tiny, ctx, 3, 0).unwrap();
-        rt.reset();
+        rt.reset(0);
         // Written straight into the device buffer, as a learner's actions would be.
         ctx.queue.write_buffer(rt.buffers().actions, 0, bytemuck::cast_slice(&[0.5f32, f32::NAN, f32::NEG_INFINITY]));
         rt.step_device_actions();
