@@ -212,8 +212,9 @@ impl<E: Env> VecEnv<E> {
 /// Every env's scene, and its camera of a view (`None` where the env has none).
 pub type Views = (Vec<Vec<Primitive>>, Vec<Option<Camera>>);
 
-/// The object-safe face of a [`VecEnv`], for code that picks the env at run time (the CLI).
-pub trait BatchEnv {
+/// The object-safe face of a [`VecEnv`], for code that picks the env at run time (the CLI, the
+/// Python package, which hands it between threads).
+pub trait BatchEnv: Send + Sync {
     fn spec(&self) -> &'static EnvSpec;
     fn num_envs(&self) -> usize;
     fn seed(&self) -> u32;
