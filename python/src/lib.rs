@@ -90,7 +90,7 @@ impl Batch {
 /// SAFETY: `addr` must point to `len` initialized values of `T` that stay alive and unwritten
 /// for the slice's use (the caller holds the NumPy array it took them from).
 unsafe fn caller_slice<'a, T>(addr: usize, len: usize) -> PyResult<&'a [T]> {
-    if len > 0 && (addr == 0 || addr % std::mem::align_of::<T>() != 0) {
+    if len > 0 && (addr == 0 || !addr.is_multiple_of(std::mem::align_of::<T>())) {
         return Err(PyValueError::new_err(format!("array address {addr:#x} is not aligned for its type")));
     }
     Ok(if len == 0 { &[] } else { unsafe { std::slice::from_raw_parts(addr as *const T, len) } })
@@ -99,7 +99,14 @@ unsafe fn caller_slice<'a, T>(addr: usize, len: usize) -> PyResult<&'a [T]> {
 #[pymethods]
 impl Batch {
     #[new]
-    fn new(py: Python<'_>, env: &str, num_envs: usize, seed: u64, backend: &str, autoreset_mode: &str) -> PyResult<Self> {
+    fn new(
+        py: Python<'_>,
+        env: &str,
+        num_envs: usize,
+        seed: u64,
+        backend: &str,
+        autoreset_mode: &str,
+    ) -> PyResult<Self> {
         let mode = Mode::parse(autoreset_mode)?;
         let seed = seed_u32(seed)?;
         let kind: BackendKind = backend.parse().map_err(py_err)?;
@@ -135,11 +142,8 @@ impl Batch {
         d.set_item("action_high", s.actions.iter().map(|a| a.high).collect::<Vec<_>>())?;
         d.set_item("max_episode_steps", s.max_episode_steps)?;
         d.set_item("control_hz", s.control_hz)?;
-        let fields: Vec<(&str, &str, usize)> = s
-            .state
-            .iter()
-            .map(|f| (f.name, if f.kind == FieldKind::F32 { "f32" } else { "u32" }, f.len))
-            .collect();
+        let fields: Vec<(&str, &str, usize)> =
+            s.state.iter().map(|f| (f.name, if f.kind == FieldKind::F32 { "f32" } else { "u32" }, f.len)).collect();
         d.set_item("state", fields)?;
         d.set_item("num_envs", self.env.num_envs())?;
         d.set_item("seed", self.env.seed())?;
@@ -171,9 +175,12 @@ impl Batch {
         // EpisodeCounters: six 4-byte words, described field by field on the Python side.
         let words = std::mem::size_of::<EpisodeCounters>() / 4;
         d.set_item("episodes", (out.episodes.as_ptr() as usize, n, words, "<u4"))?;
-        for (name, v) in
-            [("terminated", &self.terminated), ("truncated", &self.truncated), ("done", &self.done), ("success", &self.success)]
-        {
+        for (name, v) in [
+            ("terminated", &self.terminated),
+            ("truncated", &self.truncated),
+            ("done", &self.done),
+            ("success", &self.success),
+        ] {
             d.set_item(name, (v.as_ptr() as usize, n, 1, "|b1"))?;
         }
         Ok(d)
@@ -250,7 +257,7 @@ impl Batch {
 
     /// Replaces every env's state (`N x state_words` words) and recomputes the observations.
     fn set_state_words(&mut self, words: &[u8]) -> PyResult<()> {
-        if words.len() % 4 != 0 {
+        if !words.len().is_multiple_of(4) {
             return Err(PyValueError::new_err(format!("{} bytes are not whole 4-byte words", words.len())));
         }
         let words: Vec<u32> = bytemuck::pod_collect_to_vec(words);
@@ -337,9 +344,10 @@ impl DatasetFile {
     /// `priv_observations` with `len + 1` rows (the terminal one last), `actions`, `rewards`,
     /// `terminations`, `truncations` and `success` with `len` rows; and its ids.
     fn episode<'py>(&self, py: Python<'py>, k: usize) -> PyResult<Bound<'py, PyDict>> {
-        let e = self.data.episodes.get(k).ok_or_else(|| {
-            PyValueError::new_err(format!("episode {k}: the file has {}", self.data.episodes.len()))
-        })?;
+        let e =
+            self.data.episodes.get(k).ok_or_else(|| {
+                PyValueError::new_err(format!("episode {k}: the file has {}", self.data.episodes.len()))
+            })?;
         let d = PyDict::new(py);
         let f32s = |v: &[f32]| PyBytes::new(py, bytemuck::cast_slice(v));
         d.set_item("observations", f32s(&e.obs))?;

@@ -64,6 +64,8 @@ def test_render_mode_rgb_array(gpu):
     frames = env.render()
     assert frames.shape == (3, 48, 64, 3) and frames.dtype == np.uint8
     assert frames.std() > 5, "a blank frame"
+    assert np.array_equal(wgrl.render(env, "third", 64, 48), frames)
+    assert wgrl.render(env, "wrist", 32, 32).shape == (3, 32, 32, 3)
     single = wgrl.make("insert-top", render_mode="rgb_array")
     single.reset(seed=0)
     assert single.render().shape == (256, 256, 3)

@@ -19,7 +19,7 @@ from gymnasium.vector.utils import batch_space
 from . import datasets
 from ._core import Batch, env_names
 
-__all__ = ["make_vec", "make", "VectorEnv", "Env", "env_names", "datasets"]
+__all__ = ["make_vec", "make", "render", "VectorEnv", "Env", "env_names", "datasets"]
 
 # EpisodeCounters of the engine, one record per env.
 _EPISODE_DTYPE = np.dtype(
@@ -243,6 +243,11 @@ def make_vec(
         render_mode=render_mode,
         **kwargs,
     )
+
+
+def render(env: VectorEnv, camera: str = "third", width: int = 256, height: int = 256) -> np.ndarray:
+    """Every env's current frame: ``[N, height, width, 3]`` uint8 (see :meth:`VectorEnv.frames`)."""
+    return env.unwrapped.frames(camera, width, height)
 
 
 class Env(gym.Env):
