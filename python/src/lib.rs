@@ -12,6 +12,34 @@ use wgrl_engine::{
     FLAG_TERMINATED, FLAG_TRUNCATED,
 };
 
+/// The extension's allocator: the system's, with every allocation aligned to 64 bytes. The
+/// output buffers NumPy views then meet XLA's alignment, so `jax.dlpack.from_dlpack` takes them
+/// without a copy (it copies a buffer aligned to less). The extension allocates little else.
+struct Aligned64;
+
+fn widen(l: std::alloc::Layout) -> std::alloc::Layout {
+    l.align_to(64).expect("64 is a power of two")
+}
+
+// SAFETY: every block is allocated and freed by System under the same widened layout.
+unsafe impl std::alloc::GlobalAlloc for Aligned64 {
+    unsafe fn alloc(&self, l: std::alloc::Layout) -> *mut u8 {
+        unsafe { std::alloc::System.alloc(widen(l)) }
+    }
+    unsafe fn alloc_zeroed(&self, l: std::alloc::Layout) -> *mut u8 {
+        unsafe { std::alloc::System.alloc_zeroed(widen(l)) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: std::alloc::Layout) {
+        unsafe { std::alloc::System.dealloc(p, widen(l)) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: std::alloc::Layout, size: usize) -> *mut u8 {
+        unsafe { std::alloc::System.realloc(p, widen(l), size) }
+    }
+}
+
+#[global_allocator]
+static ALLOCATOR: Aligned64 = Aligned64;
+
 /// The Python exception of an engine error: bad input is a `ValueError`, a busy file an
 /// `OSError`, the rest (the GPU, a shader) a `RuntimeError`; the message is the engine's.
 fn py_err(e: Error) -> PyErr {

@@ -19,6 +19,8 @@ def test_outputs_are_views_refilled_in_place():
     obs2, r, term, trunc, _ = env.step(np.ones((32, 1), np.float32))
     assert obs2 is obs and not np.array_equal(obs, before), "obs is not the engine's buffer"
     assert obs.base is not None and not obs.flags.owndata
+    # 64-byte aligned, as XLA wants for a zero-copy DLPack import.
+    assert all(a.ctypes.data % 64 == 0 for a in (obs, r, term, trunc))
     # The views keep the batch alive after the env object is gone.
     del env
     assert np.isfinite(obs).all() and r.shape == (32,)
@@ -49,12 +51,19 @@ def test_dlpack_consumers_see_the_same_memory():
     assert view.ctypes.data == obs.ctypes.data
     env.step(np.ones((16, 1), np.float32))
     assert np.array_equal(view, obs), "the DLPack view does not follow the buffer"
+    # Where PyTorch or JAX is installed (not in CI's environment), they see the same memory too.
     try:
         import torch
+
+        assert torch.from_dlpack(obs).data_ptr() == obs.ctypes.data
     except ImportError:
-        return
-    t = torch.from_dlpack(obs)
-    assert t.data_ptr() == obs.ctypes.data
+        pass
+    try:
+        import jax
+
+        assert jax.dlpack.from_dlpack(obs).unsafe_buffer_pointer() == obs.ctypes.data
+    except ImportError:
+        pass
 
 
 def test_the_gil_is_released_while_the_envs_step():
