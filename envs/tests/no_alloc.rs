@@ -3,7 +3,7 @@
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
-use wgrl_engine::{Backend, BatchEnv, Env, Policy, VecEnv};
+use wgrl_engine::{Autoreset, Backend, BatchEnv, Env, Policy, VecEnv};
 
 struct Counting;
 static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
@@ -21,9 +21,12 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
-fn allocations_per_step<E: Env>(env: E) -> usize {
-    let n = 4096;
+fn allocations_per_step<E: Env>(env: E, mode: Autoreset) -> usize {
+    // 16 blocks of envs. Larger batches kept the test past libtest's 60 s, whose "has been
+    // running" line allocates on the harness's thread and would be counted.
+    let n = 1024;
     let mut v = VecEnv::new(env, n, 1, Backend::Cpu).unwrap();
+    v.set_autoreset(mode);
     let actions = vec![0.1f32; n * v.spec().action_dim()];
     // Warm up the thread pool, then count over steps that include autoresets.
     v.step_policy(Policy::Random, 5).unwrap();
@@ -41,7 +44,8 @@ struct Count;
 impl wgrl_envs::EnvVisitor for Count {
     type Output = usize;
     fn visit<E: Env + Clone>(self, env: E) -> usize {
-        allocations_per_step(env)
+        // Next-step autoreset holds envs for a step: that path too.
+        allocations_per_step(env.clone(), Autoreset::SameStep) + allocations_per_step(env, Autoreset::NextStep)
     }
 }
 
