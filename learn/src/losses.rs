@@ -37,3 +37,11 @@ pub fn ensemble_mse(q: Tensor<2>, y: Tensor<1>) -> Tensor<1> {
     let e = q.dims()[0];
     (q - y.unsqueeze_dim::<2>(0)).square().mean().mul_scalar(e as f64)
 }
+
+/// `mean Q · λ` with λ = 1 / mean|Q| (detached): the normalized actor objective of TD3+BC and
+/// [CopRL], whose gradient keeps its direction at a scale free of the reward's. λ is 1/mean|Q|,
+/// not 1/|mean Q|: the two differ where Q changes sign, and the latter explodes near mean Q = 0.
+pub fn q_normalized_mean(q: Tensor<1>) -> Tensor<1> {
+    let scale = q.clone().detach().abs().mean().add_scalar(1e-6);
+    q.mean() / scale
+}

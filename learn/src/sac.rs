@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::agent::{side_by_side, Agent, LearnError, Trained, UpdateStats};
 use crate::algo::AlgoConfig;
-use crate::losses::ensemble_mse;
+use crate::losses::{ensemble_mse, q_normalized_mean};
 use crate::nets::{ActionSample, Critic, GaussianActor};
 use crate::replay::Batch;
 
@@ -27,7 +27,12 @@ pub struct SacConfig {
     pub actor_lr: f64,
     pub critic_lr: f64,
     pub alpha_lr: f64,
+    /// Hidden widths of the actor and the critics, unless one of the two below is given.
     pub hidden: Vec<usize>,
+    /// The actor's own hidden widths ([CopRL]'s actor has 4 layers, its critic 3).
+    pub actor_hidden: Option<Vec<usize>>,
+    /// The critics' own hidden widths.
+    pub critic_hidden: Option<Vec<usize>>,
     pub batch_size: usize,
     /// Critic ensemble size.
     pub num_qs: usize,
@@ -37,13 +42,15 @@ pub struct SacConfig {
     /// Actor objective over the ensemble: "min" (SAC) or "mean" (RLPD).
     pub actor_q: ActorQ,
     pub init_alpha: f64,
+    /// Learn α toward the entropy target; false keeps α = `init_alpha` ([CopRL]'s fixed β = 0.01).
+    pub learn_alpha: bool,
     /// Entropy target; `None` means −action_dim.
     pub target_entropy: Option<f64>,
     /// Subtract α·log π(a'|s') in the backup.
     pub backup_entropy: bool,
     /// Critic updates per actor update, each on its own minibatch (RLPD's UTD ratio).
     pub utd: usize,
-    /// Scale the actor's Q term by 1/avg|Q| ([CopRL]'s λ, after TD3+BC).
+    /// Scale the actor's Q term by λ = 1/mean|Q| ([CopRL]'s λ, after TD3+BC; `q_normalized_mean`).
     pub actor_q_normalize: bool,
     /// Weight η of ‖a* − a_data‖₂ in the actor loss ([CopRL]'s Eq. 7); 0 is off.
     pub actor_bc_weight: f64,
@@ -73,12 +80,15 @@ impl Default for SacConfig {
             critic_lr: 3e-4,
             alpha_lr: 3e-4,
             hidden: vec![256, 256],
+            actor_hidden: None,
+            critic_hidden: None,
             batch_size: 256,
             num_qs: 2,
             num_min_qs: 2,
             critic_layer_norm: false,
             actor_q: ActorQ::Min,
             init_alpha: 1.0,
+            learn_alpha: true,
             target_entropy: None,
             backup_entropy: true,
             utd: 1,
@@ -146,8 +156,8 @@ impl SacConfig {
         target.polyak(critic.net(), self.tau);
     }
 
-    /// One actor step and one temperature step on minibatch `b`, scoring the actor's actions
-    /// (reparameterised with `noise`) with `critic`, a copy without gradients.
+    /// One actor step and (unless α is fixed) one temperature step on minibatch `b`, scoring the
+    /// actor's actions (reparameterised with `noise`) with `critic`, a copy without gradients.
     fn actor_update(
         &self,
         actor: &mut Trained<GaussianActor>,
@@ -166,10 +176,7 @@ impl SacConfig {
             ActorQ::Min => q.min_dim(0).squeeze_dim(0),
         };
         let alpha = temperature.net().alpha().autodiff();
-        let mut q_term = q.mean();
-        if self.actor_q_normalize {
-            q_term = q_term.clone() / q_term.detach().abs().add_scalar(1e-6);
-        }
+        let q_term = if self.actor_q_normalize { q_normalized_mean(q) } else { q.mean() };
         let entropy_term = (sample.log_prob.clone() * alpha).mean();
         let mut loss = entropy_term - q_term;
         if self.actor_bc_weight > 0.0 {
@@ -180,9 +187,11 @@ impl SacConfig {
         actor.step(loss);
         let log_prob = sample.log_prob.inner().detach();
         stats.push(("entropy", log_prob.clone().mean().neg()));
-        let log_alpha = temperature.net().log_alpha.val();
-        let alpha_loss = (log_alpha * (log_prob.add_scalar(target_entropy)).autodiff()).mean().neg();
-        temperature.step(alpha_loss);
+        if self.learn_alpha {
+            let log_alpha = temperature.net().log_alpha.val();
+            let alpha_loss = (log_alpha * (log_prob.add_scalar(target_entropy)).autodiff()).mean().neg();
+            temperature.step(alpha_loss);
+        }
         stats.push(("alpha", temperature.net().alpha()));
         stats
     }
@@ -230,8 +239,11 @@ impl AlgoConfig for SacConfig {
         if self.batch_size == 0 || self.utd == 0 {
             return bad(if self.utd == 0 { "utd" } else { "batch_size" }, "must be at least 1");
         }
-        if self.hidden.is_empty() || self.hidden.contains(&0) {
-            return bad("hidden", "needs at least one layer, every width ≥ 1");
+        let widths = [("hidden", Some(&self.hidden)), ("actor_hidden", self.actor_hidden.as_ref())];
+        for (key, w) in widths.into_iter().chain([("critic_hidden", self.critic_hidden.as_ref())]) {
+            if w.is_some_and(|w| w.is_empty() || w.contains(&0)) {
+                return bad(key, "needs at least one layer, every width ≥ 1");
+            }
         }
         for (k, v) in [("actor_lr", self.actor_lr), ("critic_lr", self.critic_lr), ("alpha_lr", self.alpha_lr)] {
             if !(v > 0.0 && v.is_finite()) {
@@ -279,9 +291,10 @@ impl Sac {
     /// `device` must be an autodiff device.
     pub fn new(cfg: SacConfig, obs_dim: usize, priv_dim: usize, action_dim: usize, device: &Device) -> Self {
         let critic_in = obs_dim + if cfg.privileged_critic { priv_dim } else { 0 } + action_dim;
-        let critic = Critic::new(cfg.num_qs, critic_in, &cfg.hidden, cfg.critic_layer_norm, device);
+        let critic_hidden = cfg.critic_hidden.as_ref().unwrap_or(&cfg.hidden);
+        let critic = Critic::new(cfg.num_qs, critic_in, critic_hidden, cfg.critic_layer_norm, device);
         let target = critic.valid();
-        let actor = GaussianActor::new(obs_dim, action_dim, &cfg.hidden, device);
+        let actor = GaussianActor::new(obs_dim, action_dim, cfg.actor_hidden.as_ref().unwrap_or(&cfg.hidden), device);
         let target_entropy = cfg.target_entropy.unwrap_or(-(action_dim as f64));
         Self {
             actor: Trained::with_decay(actor, cfg.actor_lr, cfg.weight_decay),

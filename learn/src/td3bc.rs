@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::agent::{load_module, save_module, Agent, LearnError, Trained, UpdateStats};
 use crate::algo::AlgoConfig;
-use crate::losses::ensemble_mse;
+use crate::losses::{ensemble_mse, q_normalized_mean};
 use crate::nets::{Critic, DeterministicActor};
 use crate::replay::Batch;
 
@@ -143,9 +143,8 @@ impl Agent for Td3Bc {
             let pi = self.actor.net().forward(obs.clone());
             let critic = self.critic.net().clone().no_grad();
             let q1: Tensor<1> = critic.q(Tensor::cat(vec![obs, pi.clone()], 1)).narrow(0, 0, 1).reshape([b.len()]);
-            let lambda = q1.clone().detach().abs().mean().add_scalar(1e-6).recip().mul_scalar(self.cfg.alpha);
             let bc = (pi - b.action.clone().autodiff()).square().mean();
-            let actor_loss = (q1.mean() * lambda).neg() + bc.clone();
+            let actor_loss = q_normalized_mean(q1).mul_scalar(-self.cfg.alpha) + bc.clone();
             stats.push(("actor_loss", actor_loss.clone().inner()));
             stats.push(("bc_loss", bc.inner()));
             self.actor.step(actor_loss);

@@ -4,7 +4,7 @@
 
 use burn::tensor::{Device, Tensor, TensorData};
 use wgrl_learn::algo::{self, Algo};
-use wgrl_learn::losses::{calql_bound, cql_logsumexp, expectile_loss};
+use wgrl_learn::losses::{calql_bound, cql_logsumexp, expectile_loss, q_normalized_mean};
 use wgrl_learn::nets::{tanh_gaussian_log_prob, Critic, EnsembleLayerNorm, GaussianActor, Mlp, MlpShape};
 use wgrl_learn::replay::{Batch, Replay};
 use wgrl_learn::train::config::RunBackend;
@@ -35,6 +35,16 @@ fn vec_any<const D: usize>(t: Tensor<D>) -> Vec<f32> {
 
 fn scalar(t: Tensor<1>) -> f64 {
     vec1(t)[0] as f64
+}
+
+#[test]
+fn the_normalized_q_term_divides_by_the_mean_absolute_q() {
+    let (_turn, d) = device();
+    // mean Q = -1, mean |Q| = 3: λ·mean Q = -1/3 (1/|mean Q| would give -1).
+    assert!((scalar(q_normalized_mean(t1(&[2.0, -4.0], &d))) + 1.0 / 3.0).abs() < 1e-6);
+    // Same sign everywhere: ±1, whatever the scale.
+    assert!((scalar(q_normalized_mean(t1(&[300.0, 500.0, 400.0], &d))) - 1.0).abs() < 1e-6);
+    assert!((scalar(q_normalized_mean(t1(&[-0.02, -0.06], &d))) + 1.0).abs() < 1e-4);
 }
 
 #[test]
@@ -227,6 +237,44 @@ fn a_sac_update_split_over_two_threads_equals_the_one_thread_update() {
     let q = |s: &Sac| vec_any(s.critic.net().q(Tensor::cat(vec![obs.clone(), obs.clone().narrow(1, 0, 1)], 1)));
     assert_eq!(q(&split), q(&one));
     assert_eq!(vec_any(split.temperature.net().alpha()), vec_any(one.temperature.net().alpha()));
+}
+
+/// [CopRL]'s settings: a fixed entropy weight β and an actor deeper than the critic.
+#[test]
+fn sac_keeps_a_fixed_alpha_and_builds_separate_actor_and_critic_depths() {
+    use wgrl_learn::agent::Agent;
+    use wgrl_learn::algo::AlgoConfig;
+    use wgrl_learn::sac::{Sac, SacConfig};
+    let (_turn, d) = device();
+    let d = d.autodiff();
+    let base = SacConfig { hidden: vec![16, 16], batch_size: 8, init_alpha: 0.01, ..SacConfig::default() };
+    let fixed = SacConfig {
+        learn_alpha: false,
+        actor_hidden: Some(vec![8, 8, 8, 8]),
+        critic_hidden: Some(vec![8, 8, 8]),
+        ..base.clone()
+    };
+    let batch = rows(&d.clone().inner(), 8, 0.5, -1.0);
+    // α before and after three updates.
+    let alphas = |cfg: SacConfig| {
+        let mut agent = Sac::new(cfg, 3, 2, 1, &d);
+        let before = vec_any(agent.temperature.net().alpha())[0];
+        for _ in 0..3 {
+            agent.update(&batch);
+        }
+        ((before, vec_any(agent.temperature.net().alpha())[0]), agent)
+    };
+    let ((before, after), agent) = alphas(fixed);
+    assert!((before - 0.01).abs() < 1e-7 && after == before, "a fixed alpha moved: {before} -> {after}");
+    // Four hidden layers and an output layer; three and one.
+    assert_eq!((agent.actor.net().net.layers.len(), agent.critic.net().net.layers.len()), (5, 4));
+    let ((before, after), agent) = alphas(base);
+    assert!(after != before, "the default learns alpha");
+    assert_eq!((agent.actor.net().net.layers.len(), agent.critic.net().net.layers.len()), (3, 3));
+    let bad = SacConfig { actor_hidden: Some(vec![]), ..SacConfig::default() };
+    assert!(bad.validate().unwrap_err().starts_with("actor_hidden:"));
+    let bad = SacConfig { critic_hidden: Some(vec![4, 0]), ..SacConfig::default() };
+    assert!(bad.validate().unwrap_err().starts_with("critic_hidden:"));
 }
 
 /// A learner's copy through its checkpoint files (the same networks and optimizer states).
