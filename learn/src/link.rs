@@ -44,6 +44,7 @@ impl Step {
             mask: self.mask.clone(),
             next_obs: self.next_obs.clone(),
             next_priv_obs: self.next_priv_obs.clone(),
+            demo: Tensor::zeros([self.reward.dims()[0]], &self.reward.device()),
             mc_return,
         }
     }

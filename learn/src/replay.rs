@@ -18,6 +18,11 @@ pub struct Batch {
     /// Monte-Carlo return-to-go of the transition's episode from this step (Cal-QL); zeros where
     /// unknown (online transitions).
     pub mc_return: Tensor<1>,
+    /// 1 for demonstration rows (an offline dataset's), 0 for the agent's own online ones: the
+    /// weight of each row in the actor's behaviour-cloning term ([CopRL]'s Eq. 7 clones the
+    /// demonstrations, not the agent). Not stored in `replay.bin`: the online buffer holds no
+    /// demonstrations.
+    pub demo: Tensor<1>,
 }
 
 impl Batch {
@@ -43,7 +48,15 @@ impl Batch {
             next_obs: normal(od),
             next_priv_obs: normal(pd),
             mc_return: Tensor::random([n], Distribution::Normal(0.0, 10.0), device),
+            demo: Tensor::ones([n], device),
         }
+    }
+
+    /// The same rows, all marked as demonstrations (`true`) or as the agent's own (`false`).
+    pub fn with_demo(self, demo: bool) -> Batch {
+        let n = self.len();
+        let device = self.reward.device();
+        Batch { demo: if demo { Tensor::ones([n], &device) } else { Tensor::zeros([n], &device) }, ..self }
     }
 
     /// Rows `start..start + len`.
@@ -57,6 +70,7 @@ impl Batch {
             next_obs: self.next_obs.clone().narrow(0, start, len),
             next_priv_obs: self.next_priv_obs.clone().narrow(0, start, len),
             mc_return: self.mc_return.clone().narrow(0, start, len),
+            demo: self.demo.clone().narrow(0, start, len),
         }
     }
 
@@ -70,12 +84,14 @@ impl Batch {
             mask: self.mask.clone().select(0, idx.clone()),
             next_obs: self.next_obs.clone().select(0, idx.clone()),
             next_priv_obs: self.next_priv_obs.clone().select(0, idx.clone()),
-            mc_return: self.mc_return.clone().select(0, idx),
+            mc_return: self.mc_return.clone().select(0, idx.clone()),
+            demo: self.demo.clone().select(0, idx),
         }
     }
 
     /// Host rows into tensors on `device` (`obs`, `next_obs` `[n, od]` …), taking the vectors
-    /// over rather than copying them (an offline dataset's columns are gigabytes).
+    /// over rather than copying them (an offline dataset's columns are gigabytes). The rows are
+    /// marked as demonstrations ([`Batch::with_demo`] says otherwise).
     #[allow(clippy::too_many_arguments)]
     pub fn from_host(
         device: &Device,
@@ -103,6 +119,7 @@ impl Batch {
             next_obs: t2(next_obs),
             next_priv_obs: t2(next_priv_obs),
             mc_return: t1(mc_return),
+            demo: Tensor::ones([n], device),
         }
     }
 
@@ -129,6 +146,7 @@ impl Batch {
             next_obs: mix2(a.next_obs.clone(), b.next_obs.clone(), slices),
             next_priv_obs: mix2(a.next_priv_obs.clone(), b.next_priv_obs.clone(), slices),
             mc_return: mix1(a.mc_return.clone(), b.mc_return.clone(), slices),
+            demo: mix1(a.demo.clone(), b.demo.clone(), slices),
         }
     }
 }
@@ -158,6 +176,7 @@ impl Replay {
             next_obs: z2(obs_dim),
             next_priv_obs: z2(priv_dim),
             mc_return: z1(),
+            demo: z1(),
         };
         Self { data: Some(data), capacity, len: 0, next: 0 }
     }
@@ -205,7 +224,8 @@ impl Replay {
                 mask: d.mask.slice_assign([at.clone()], rows.mask),
                 next_obs: d.next_obs.slice_assign([at.clone()], rows.next_obs),
                 next_priv_obs: d.next_priv_obs.slice_assign([at.clone()], rows.next_priv_obs),
-                mc_return: d.mc_return.slice_assign([at], rows.mc_return),
+                mc_return: d.mc_return.slice_assign([at.clone()], rows.mc_return),
+                demo: d.demo.slice_assign([at], rows.demo),
             });
             self.next = (self.next + run) % self.capacity;
             self.len = (self.len + run).min(self.capacity);
@@ -310,7 +330,7 @@ impl Replay {
         };
         let (o, p, a, r, m, no, np, mc) =
             (field(od), field(pd), field(ad), field(1), field(1), field(od), field(pd), field(1));
-        let stored = Batch::from_host(device, o, p, a, r, m, no, np, mc);
+        let stored = Batch::from_host(device, o, p, a, r, m, no, np, mc).with_demo(false);
         let mut replay = Replay::new(capacity, od, pd, ad, device);
         if len > 0 {
             replay.push(&stored);

@@ -52,7 +52,8 @@ pub struct SacConfig {
     pub utd: usize,
     /// Scale the actor's Q term by λ = 1/mean|Q| ([CopRL]'s λ, after TD3+BC; `q_normalized_mean`).
     pub actor_q_normalize: bool,
-    /// Weight η of ‖a* − a_data‖₂ in the actor loss ([CopRL]'s Eq. 7); 0 is off.
+    /// Weight η of ‖a* − a_data‖₂ in the actor loss ([CopRL]'s Eq. 7), averaged over the batch's
+    /// demonstration rows (`Batch::demo`); 0 is off.
     pub actor_bc_weight: f64,
     /// The critic sees the privileged observation next to the policy observation.
     pub privileged_critic: bool,
@@ -180,8 +181,11 @@ impl SacConfig {
         let entropy_term = (sample.log_prob.clone() * alpha).mean();
         let mut loss = entropy_term - q_term;
         if self.actor_bc_weight > 0.0 {
+            // Over the demonstration rows only (the mean over them; nothing without any).
             let dist = (sample.action.clone() - b.action.clone().autodiff()).square().sum_dim(1).sqrt();
-            loss = loss + dist.mean() * self.actor_bc_weight;
+            let demo = b.demo.clone();
+            let rows = demo.clone().sum().clamp_min(1.0);
+            loss = loss + ((dist.squeeze_dim::<1>(1) * demo.autodiff()).sum() / rows.autodiff()) * self.actor_bc_weight;
         }
         stats.push(("actor_loss", loss.clone().inner()));
         actor.step(loss);

@@ -239,6 +239,38 @@ fn a_sac_update_split_over_two_threads_equals_the_one_thread_update() {
     assert_eq!(vec_any(split.temperature.net().alpha()), vec_any(one.temperature.net().alpha()));
 }
 
+/// [CopRL]'s Eq. 7 clones the demonstrations: with no demonstration row in the batch, the BC
+/// term changes nothing (the same networks, bit for bit, as without it); with them it does. And
+/// a checkpointed online buffer comes back holding no demonstrations.
+#[test]
+fn the_bc_term_clones_the_demonstration_rows_only() {
+    use wgrl_learn::agent::Agent;
+    use wgrl_learn::sac::{Sac, SacConfig};
+    let (_turn, d) = device();
+    let d = d.autodiff();
+    let plain = SacConfig { hidden: vec![16, 16], batch_size: 8, ..SacConfig::default() };
+    let bc = SacConfig { actor_bc_weight: 2.0, ..plain.clone() };
+    let obs = Tensor::<2>::random([4, 3], burn::tensor::Distribution::Normal(0.0, 1.0), &d.clone().inner());
+    // Actions after three updates on `batch`, from the same start.
+    let start = Sac::new(plain.clone(), 3, 2, 1, &d);
+    let acts = |cfg: SacConfig, batch: &Batch, tag: &str| {
+        let mut agent = twin(&start, Sac::new(cfg, 3, 2, 1, &d), tag);
+        d.seed(11);
+        for _ in 0..3 {
+            agent.update(batch);
+        }
+        vec_any(agent.act(obs.clone(), true))
+    };
+    let online = rows(&d.clone().inner(), 8, 0.5, -1.0).with_demo(false);
+    assert_eq!(acts(plain.clone(), &online, "p0"), acts(bc.clone(), &online, "b0"));
+    let demos = rows(&d.clone().inner(), 8, 0.5, -1.0);
+    assert!(acts(plain, &demos, "p1") != acts(bc, &demos, "b1"), "the BC term did nothing on demonstrations");
+    let mut replay = Replay::new(16, 3, 2, 1, &d.clone().inner());
+    replay.push(&rows(&d.clone().inner(), 8, 0.5, -1.0).with_demo(false));
+    let back = Replay::from_bytes(&replay.to_bytes(), 16, (3, 2, 1), &d.clone().inner()).unwrap();
+    assert_eq!(vec_any(back.contents().demo), vec![0.0; 8]);
+}
+
 /// [CopRL]'s settings: a fixed entropy weight β and an actor deeper than the critic.
 #[test]
 fn sac_keeps_a_fixed_alpha_and_builds_separate_actor_and_critic_depths() {
@@ -463,13 +495,16 @@ fn rlpd_minibatches_are_exactly_half_offline() {
     let (_turn, d) = device();
     let offline = Replay::from_batch(rows(&d, 50, 0.0, 1.0));
     let mut online = Replay::new(100, 3, 2, 1, &d);
-    online.push(&rows(&d, 40, 5000.0, 0.0));
+    online.push(&rows(&d, 40, 5000.0, 0.0).with_demo(false));
     let (bs, slices) = (16, 5);
     let mixed = Batch::interleave(&offline.sample(bs / 2 * slices), &online.sample(bs / 2 * slices), slices);
     assert_eq!(mixed.len(), bs * slices);
     for k in 0..slices {
         let r = vec_any(mixed.rows(k * bs, bs).reward);
         assert_eq!(r.iter().filter(|&&x| x == 1.0).count(), bs / 2, "slice {k}: {r:?}");
+        // The offline rows, and only they, are demonstrations (the BC term's rows).
+        let demo = vec_any(mixed.rows(k * bs, bs).demo);
+        assert!(demo.iter().zip(&r).all(|(&m, &x)| m == (x == 1.0) as u8 as f32), "slice {k}: {demo:?}");
         // Rows stay whole: the observation of an offline row is an offline observation.
         let o = vec_any(mixed.rows(k * bs, bs).obs);
         for (i, &x) in r.iter().enumerate() {
