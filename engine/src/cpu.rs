@@ -91,12 +91,7 @@ impl<E: Env> CpuRuntime<E> {
             let block = self.block_of(i);
             let e = &mut self.out.episodes[i];
             let s = if e.length > 0 {
-                e.index += 1;
-                e.length = 0;
-                e.ret = 0.0;
-                let s = env.reset(&mut Draws::reset(self.seed, i as u32, e.index));
-                store_lane(&mut self.state[block], i % LANES, &s);
-                s
+                next_episode(env, self.seed, i, e, &mut self.state[block], i % LANES)
             } else {
                 load_lane(&self.state[block], i % LANES)
             };
@@ -305,16 +300,31 @@ fn block_pass<E: Env>(job: BlockJob<'_, E>) {
         e.final_length = e.length;
         e.final_return = e.ret;
         e.successes += (flags[l] & FLAG_SUCCESS != 0) as u32;
-        e.index += 1;
-        e.length = 0;
-        e.ret = 0.0;
-        let s = env.reset(&mut Draws::reset(seed, (first + l) as u32, e.index));
-        store_lane(state, l, &s);
+        let s = next_episode(env, seed, first + l, e, state, l);
         // Under NextStep `obs` keeps the terminal observation until the held step.
         if !next_step {
             env.observe(&s, &mut obs[l * od..(l + 1) * od], &mut priv_obs[l * pd..(l + 1) * pd]);
         }
     }
+}
+
+/// Moves env `i` (lane `l` of its block's `state`) on to its next episode: counters advanced, a
+/// fresh initial state drawn and stored. Returns that state.
+#[inline(always)]
+fn next_episode<E: Env>(
+    env: &E,
+    seed: u32,
+    i: usize,
+    e: &mut EpisodeCounters,
+    state: &mut [u32],
+    l: usize,
+) -> E::State {
+    e.index += 1;
+    e.length = 0;
+    e.ret = 0.0;
+    let s = env.reset(&mut Draws::reset(seed, i as u32, e.index));
+    store_lane(state, l, &s);
+    s
 }
 
 /// Fills `actions` with the block's actions under a runtime policy.

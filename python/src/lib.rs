@@ -82,12 +82,12 @@ struct Batch {
     env: Box<dyn BatchEnv>,
     mode: Mode,
     /// Per env, from the flags of the last step or reset: what the NumPy bool arrays view.
+    /// Under `Disabled`, `done` marks the envs that ended and have not been reset since (a reset
+    /// clears their flags).
     terminated: Vec<bool>,
     truncated: Vec<bool>,
     done: Vec<bool>,
     success: Vec<bool>,
-    /// Under `Disabled`: envs that ended and have not been reset since.
-    pending: Vec<bool>,
     /// Made at the first render, remade when the frame size changes.
     renderer: Option<((u32, u32), Renderer)>,
 }
@@ -153,7 +153,6 @@ impl Batch {
             truncated: vec![false; n],
             done: vec![false; n],
             success: vec![false; n],
-            pending: vec![false; n],
             renderer: None,
         })
     }
@@ -219,7 +218,7 @@ impl Batch {
     /// a NaN/Inf, and under `disabled` an env that ended and was not reset.
     fn step(&mut self, py: Python<'_>, addr: usize, len: usize) -> PyResult<usize> {
         if self.mode == Mode::Disabled {
-            let ended: Vec<usize> = (0..self.pending.len()).filter(|&i| self.pending[i]).collect();
+            let ended: Vec<usize> = (0..self.done.len()).filter(|&i| self.done[i]).collect();
             if !ended.is_empty() {
                 let shown: Vec<String> = ended.iter().take(8).map(|i| i.to_string()).collect();
                 return Err(PyValueError::new_err(format!(
@@ -237,9 +236,6 @@ impl Batch {
                 self.read_flags()
             })
             .map_err(py_err)?;
-        if self.mode == Mode::Disabled {
-            self.pending.copy_from_slice(&self.done);
-        }
         Ok(ended)
     }
 
@@ -250,9 +246,8 @@ impl Batch {
             self.env.reset_seed(seed);
             self.read_flags()
         })
-        .map_err(py_err)?;
-        self.pending.fill(false);
-        Ok(())
+        .map_err(py_err)
+        .map(|_| ())
     }
 
     /// Starts a fresh episode in the envs of the bool mask at `addr` (`len` entries), or in every
@@ -270,11 +265,8 @@ impl Batch {
             self.env.reset_envs(mask)?;
             self.read_flags()
         })
-        .map_err(py_err)?;
-        for (p, &m) in self.pending.iter_mut().zip(mask) {
-            *p &= !m;
-        }
-        Ok(())
+        .map_err(py_err)
+        .map(|_| ())
     }
 
     /// Every env's state as little-endian 4-byte words, `N x state_words`.

@@ -214,35 +214,17 @@ class VectorEnv(gym.vector.VectorEnv):
         self._v = {}
 
 
-def make_vec(
-    env: str,
-    num_envs: int,
-    *,
-    backend: str = "auto",
-    seed: int = 0,
-    autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
-    copy: bool = False,
-    render_mode: str | None = None,
-    **kwargs,
-) -> VectorEnv:
+def make_vec(env: str, num_envs: int, **kwargs) -> VectorEnv:
     """``num_envs`` envs of ``env`` (one of :func:`env_names`) as a Gymnasium vector env.
 
-    ``backend``: ``cpu``, ``gpu`` or ``auto`` (a hardware GPU if there is one, else the CPU).
-    ``seed``: every env's episodes are drawn from (seed, env index, episode index).
-    ``autoreset_mode``: Gymnasium's ``NEXT_STEP`` (its default), ``SAME_STEP`` (wgrl's native
-    mode: ``info['final_obs']``) or ``DISABLED`` (``reset(options={'reset_mask': m})``).
-    ``copy``: return fresh arrays instead of views of the engine's buffers.
+    Keywords, all optional: ``backend`` (``cpu``, ``gpu`` or ``auto``: a hardware GPU if there
+    is one, else the CPU); ``seed`` (every env's episodes are drawn from (seed, env index,
+    episode index)); ``autoreset_mode`` (Gymnasium's ``NEXT_STEP``, its default; ``SAME_STEP``,
+    wgrl's native mode with ``info['final_obs']``; or ``DISABLED``, with
+    ``reset(options={'reset_mask': m})``); ``copy`` (fresh arrays instead of views of the
+    engine's buffers); ``render_mode``, ``render_size`` and ``camera`` (see :class:`VectorEnv`).
     """
-    return VectorEnv(
-        env,
-        num_envs,
-        backend=backend,
-        seed=seed,
-        autoreset_mode=autoreset_mode,
-        copy=copy,
-        render_mode=render_mode,
-        **kwargs,
-    )
+    return VectorEnv(env, num_envs, **kwargs)
 
 
 def render(env: VectorEnv, camera: str = "third", width: int = 256, height: int = 256) -> np.ndarray:
