@@ -56,12 +56,19 @@ pub trait Env: Send + Sync + 'static {
     fn spec(&self) -> &'static EnvSpec;
     fn params(&self) -> Self::Params;
     /// The env's WGSL source (with `#import` lines): `action_bounds`, `env_reset`, `env_step`,
-    /// `env_observe` and `env_expert`. `shaders/common/runtime.wgsl` does the rest; `State`,
+    /// `env_observe` and `env_expert`. The runtime ([`Env::gpu_threads`]) does the rest; `State`,
     /// `Params`, the widths and [`Env::wgsl_consts`] are generated ahead of it.
     fn wgsl(&self) -> &'static str;
     /// Declares the env's constants and variant flags in its kernel's preamble (those its
     /// Rust and WGSL both use).
     fn wgsl_consts(&self, _out: &mut Preamble) {}
+    /// Invocations per env on the GPU backend. 1 (the default): one invocation steps each env,
+    /// `env_step(i, s: ptr<function, State>)`, under `shaders/common/runtime.wgsl`. More: one
+    /// workgroup of that many steps each env, `env_step(i, lane)` on the workgroup's `state`,
+    /// under `shaders/common/runtime_group.wgsl` (the kernel sees it as `GROUP_THREADS`).
+    fn gpu_threads(&self) -> u32 {
+        1
+    }
 
     /// A fresh randomized initial state.
     fn reset(&self, draws: &mut Draws) -> Self::State;

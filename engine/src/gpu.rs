@@ -1,6 +1,7 @@
-//! The GPU backend: one thread per env running the env's WGSL kernel composed with
-//! `shaders/common/runtime.wgsl` (step, bookkeeping and same-step autoreset in one dispatch).
-//! Nothing is read back unless asked for.
+//! The GPU backend: the env's WGSL kernel composed with its runtime, one invocation per env
+//! (`shaders/common/runtime.wgsl`) or one workgroup per env (`runtime_group.wgsl`, for envs
+//! with [`Env::gpu_threads`] > 1); step, bookkeeping and autoreset in one dispatch. Nothing is
+//! read back unless asked for.
 
 use crate::backend::GpuContext;
 use crate::env::Env;
@@ -10,6 +11,7 @@ use crate::shader;
 use crate::Error;
 use wgpu::util::DeviceExt;
 
+/// Envs per workgroup under the one-invocation-per-env runtime.
 const WORKGROUP: u32 = 64;
 
 crate::wgsl_struct! {
@@ -118,13 +120,16 @@ pub fn env_preamble<E: Env>(env: &E) -> Preamble {
     p.declare::<E::State>();
     p.declare::<E::Params>();
     env.wgsl_consts(&mut p);
+    if env.gpu_threads() > 1 {
+        p.constant("GROUP_THREADS", &env.gpu_threads());
+    }
     p
 }
 
 /// Compiles (naga-validates) an env's kernel without a device.
 pub fn env_kernel<E: Env>(env: &E) -> Result<String, Error> {
     let name = env.spec().name;
-    let wgsl = shader::compose_env(name, env_preamble(env).text(), env.wgsl())?;
+    let wgsl = shader::compose_env(name, env_preamble(env).text(), env.wgsl(), env.gpu_threads() > 1)?;
     shader::validate(name, &wgsl)?;
     Ok(wgsl)
 }
@@ -135,7 +140,10 @@ impl<E: Env> GpuRuntime<E> {
         let wgsl = env_kernel(env)?;
         let device = &ctx.device;
         let limits = device.limits();
-        let groups = (n as u32).div_ceil(WORKGROUP);
+        let (groups, group_size) = match env.gpu_threads() {
+            1 => ((n as u32).div_ceil(WORKGROUP), WORKGROUP),
+            t => (n as u32, t),
+        };
         let max_x = limits.max_compute_workgroups_per_dimension;
         let workgroups = if groups <= max_x { (groups, 1) } else { (max_x, groups.div_ceil(max_x)) };
         let uniform = Runtime {
@@ -143,7 +151,7 @@ impl<E: Env> GpuRuntime<E> {
             seed,
             max_steps: spec.max_episode_steps,
             policy: 0,
-            row_threads: workgroups.0 * WORKGROUP,
+            row_threads: workgroups.0 * group_size,
             noise: 0.0,
             autoreset: AUTORESET_SAME_STEP,
             _pad: 0,

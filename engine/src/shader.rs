@@ -10,7 +10,9 @@ pub const COMMON: &[(&str, &str)] = &[
     ("common/math", include_str!("../../shaders/common/math.wgsl")),
     ("common/geometry", include_str!("../../shaders/common/geometry.wgsl")),
     ("common/arm", include_str!("../../shaders/common/arm.wgsl")),
+    ("common/batch", include_str!("../../shaders/common/batch.wgsl")),
     ("common/runtime", include_str!("../../shaders/common/runtime.wgsl")),
+    ("common/runtime_group", include_str!("../../shaders/common/runtime_group.wgsl")),
 ];
 
 fn module(path: &str) -> Option<&'static str> {
@@ -26,12 +28,11 @@ pub fn compose(name: &str, source: &str) -> Result<String, Error> {
 }
 
 /// An env kernel: the preamble generated from Rust (widths, structs, constants), the env's
-/// source, and the shared runtime entry points.
-pub fn compose_env(name: &str, preamble: &str, env_source: &str) -> Result<String, Error> {
-    compose(
-        name,
-        &format!("// generated from Rust\n{preamble}// {name}'s source\n{env_source}\n#import common/runtime\n"),
-    )
+/// source, and the runtime's entry points: `common/runtime` (one invocation per env) or, with
+/// `grouped`, `common/runtime_group` (one workgroup per env).
+pub fn compose_env(name: &str, preamble: &str, env_source: &str, grouped: bool) -> Result<String, Error> {
+    let runtime = if grouped { "common/runtime_group" } else { "common/runtime" };
+    compose(name, &format!("// generated from Rust\n{preamble}// {name}'s source\n{env_source}\n#import {runtime}\n"))
 }
 
 fn splice(name: &str, source: &str, done: &mut Vec<String>, out: &mut String) -> Result<(), Error> {
@@ -105,9 +106,10 @@ mod tests {
 
     #[test]
     fn every_common_module_validates_on_its_own() {
-        // The runtime and the arm model use constants and structs generated from Rust: they are
-        // validated inside every env kernel (wgrl-envs' shader tests).
-        for (path, src) in COMMON.iter().filter(|(p, _)| !matches!(*p, "common/runtime" | "common/arm")) {
+        // The runtimes and the arm model use constants and structs generated from Rust: they
+        // are validated inside every env kernel (wgrl-envs' shader tests).
+        let generic = |p: &str| p.starts_with("common/runtime") || matches!(p, "common/batch" | "common/arm");
+        for (path, src) in COMMON.iter().filter(|(p, _)| !generic(p)) {
             let wgsl = compose(path, src).unwrap();
             validate(path, &wgsl).unwrap();
         }

@@ -12,7 +12,9 @@
 //!   prediction with gravity and damping, then `ITERATIONS` Gauss-Seidel sweeps of stretch
 //!   constraints (neighbours, rest = length / PARTICLES, stiffness `stretch_k`), bend
 //!   constraints (particles two apart, rest twice that, stiffness `bend_k`) and contacts
-//!   (table, pegs and caps: projection out along the shortest way), then table friction.
+//!   (table, pegs and caps: projection out along the shortest way), then table friction. The
+//!   sweeps go in rounds of disjoint pairs (a colouring of the ring), so that the GPU kernel,
+//!   one workgroup per belt with a lane per particle, solves each round in parallel.
 //!   Randomized per episode: stretch and bend stiffness, damping, the belt's rest length (95 to
 //!   99 % of the path around both pegs, so a seated belt is stretched), pulley spacing, the
 //!   belt's initial loop around A.
@@ -52,6 +54,7 @@ wgrl_engine::wgsl_consts! {
     fn declare_consts("") {
         pub const SUBSTEPS: u32 = 4;
         pub const ITERATIONS: u32 = 2;
+        /// A multiple of 4 (the solver's rounds of disjoint pairs) and at most `GPU_THREADS`.
         pub const PARTICLES: usize = 24;
         pub const BELT_RADIUS: f32 = 0.004;
         pub const PEG_RADIUS: f32 = 0.02;
@@ -157,6 +160,10 @@ impl Default for Params {
         }
     }
 }
+
+/// The kernel's workgroup per belt: a lane per particle.
+const GPU_THREADS: u32 = 32;
+const _: () = assert!(PARTICLES % 4 == 0 && PARTICLES <= GPU_THREADS as usize);
 
 const A: ActionBound = ActionBound { name: "", low: -1.0, high: 1.0 };
 
@@ -390,11 +397,18 @@ impl Belt {
         }
         let seg = s.rest_length / PARTICLES as f32;
         for _ in 0..ITERATIONS {
-            for k in 0..PARTICLES {
-                distance(s, k, (k + 1) % PARTICLES, seg, s.stretch_k, pinned);
+            // Each constraint kind in two rounds of disjoint pairs, so that the kernel solves a
+            // round in parallel (one lane a pair): stretch pairs (a, a+1) with a even, then odd;
+            // bend pairs (a, a+2) with a mod 4 in {0, 1}, then in {2, 3}.
+            for round in 0..2 {
+                for a in (round..PARTICLES).step_by(2) {
+                    distance(s, a, (a + 1) % PARTICLES, seg, s.stretch_k, pinned);
+                }
             }
-            for k in 0..PARTICLES {
-                distance(s, k, (k + 2) % PARTICLES, 2.0 * seg, s.bend_k, pinned);
+            for round in 0..2 {
+                for a in (0..PARTICLES).filter(|a| (a / 2) % 2 == round) {
+                    distance(s, a, (a + 2) % PARTICLES, 2.0 * seg, s.bend_k, pinned);
+                }
             }
             for k in 0..PARTICLES {
                 if k != pinned {
@@ -536,6 +550,9 @@ impl Env for Belt {
     fn wgsl_consts(&self, out: &mut Preamble) {
         crate::arm::declare_consts(out);
         declare_consts(out);
+    }
+    fn gpu_threads(&self) -> u32 {
+        GPU_THREADS
     }
 
     /// Pulleys on the line x = `PULLEY_X`; the belt a circle lying on the table around A, its

@@ -1,4 +1,6 @@
-// Belt installation: the same model as envs/src/belt.rs, line by line.
+// Belt installation: the same model as envs/src/belt.rs, line by line. One workgroup per
+// belt (Belt::gpu_threads; common/runtime_group): its state in workgroup memory, one lane per
+// particle, the constraints solved in rounds of disjoint pairs.
 #import common/rng
 #import common/math
 #import common/arm
@@ -14,39 +16,38 @@ fn action_bounds(k: u32) -> vec2<f32> {
     return vec2<f32>(-1.0, 1.0);
 }
 
-fn point(s: ptr<function, State>, k: u32) -> vec3<f32> {
-    return vec3<f32>((*s).x[3u * k], (*s).x[3u * k + 1u], (*s).x[3u * k + 2u]);
+// The particles of the workgroup's belt (common/runtime_group's `state`).
+fn point(k: u32) -> vec3<f32> {
+    return vec3<f32>(state.x[3u * k], state.x[3u * k + 1u], state.x[3u * k + 2u]);
 }
 
-fn set_point(s: ptr<function, State>, k: u32, p: vec3<f32>) {
-    (*s).x[3u * k] = p.x;
-    (*s).x[3u * k + 1u] = p.y;
-    (*s).x[3u * k + 2u] = p.z;
+fn set_point(k: u32, p: vec3<f32>) {
+    state.x[3u * k] = p.x;
+    state.x[3u * k + 1u] = p.y;
+    state.x[3u * k + 2u] = p.z;
 }
 
 fn norm3(a: vec3<f32>) -> f32 {
     return sqrt(a.x * a.x + a.y * a.y + a.z * a.z);
 }
 
-fn distance(s: ptr<function, State>, i: u32, j: u32, rest: f32, k: f32, pinned: u32) {
+fn distance(i: u32, j: u32, rest: f32, k: f32, pinned: u32) {
     let wi = select(1.0, 0.0, i == pinned);
     let wj = select(1.0, 0.0, j == pinned);
-    let d = point(s, j) - point(s, i);
+    let d = point(j) - point(i);
     let len = norm3(d);
     if len < 1e-9 || wi + wj == 0.0 {
         return;
     }
     let c = k * (len - rest) / (len * (wi + wj));
-    for (var a = 0u; a < 3u; a = a + 1u) {
-        (*s).x[3u * i + a] = (*s).x[3u * i + a] + wi * c * d[a];
-        (*s).x[3u * j + a] = (*s).x[3u * j + a] - wj * c * d[a];
-    }
+    set_point(i, point(i) + wi * c * d);
+    set_point(j, point(j) - wj * c * d);
 }
 
-fn collide(s: ptr<function, State>, k: u32) {
-    var p = point(s, k);
+fn collide(k: u32) {
+    var p = point(k);
     for (var which = 0u; which < 2u; which = which + 1u) {
-        let c = select(vec2<f32>((*s).pulley_b[0], (*s).pulley_b[1]), vec2<f32>((*s).pulley_a[0], (*s).pulley_a[1]), which == 0u);
+        let c = select(pulley(state.pulley_b), pulley(state.pulley_a), which == 0u);
         let dx = p.x - c.x;
         let dy = p.y - c.y;
         let d = sqrt(dx * dx + dy * dy);
@@ -78,17 +79,17 @@ fn collide(s: ptr<function, State>, k: u32) {
     if p.z < BELT_RADIUS {
         p.z = BELT_RADIUS;
     }
-    set_point(s, k, p);
+    set_point(k, p);
 }
 
-fn encloses(s: State, c: vec2<f32>) -> bool {
+fn encloses(c: vec2<f32>) -> bool {
     var inside = false;
     for (var i = 0u; i < PARTICLES; i = i + 1u) {
         let j = (i + 1u) % PARTICLES;
-        let xi = s.x[3u * i];
-        let yi = s.x[3u * i + 1u];
-        let xj = s.x[3u * j];
-        let yj = s.x[3u * j + 1u];
+        let xi = state.x[3u * i];
+        let yi = state.x[3u * i + 1u];
+        let xj = state.x[3u * j];
+        let yj = state.x[3u * j + 1u];
         if (yi > c.y) != (yj > c.y) {
             let x = xi + (c.y - yi) * (xj - xi) / (yj - yi);
             if x > c.x {
@@ -99,128 +100,141 @@ fn encloses(s: State, c: vec2<f32>) -> bool {
     return inside;
 }
 
-fn stretch_ratio(s: State) -> f32 {
+fn stretch_ratio() -> f32 {
     var len = 0.0;
     for (var i = 0u; i < PARTICLES; i = i + 1u) {
         let j = (i + 1u) % PARTICLES;
-        let d = vec3<f32>(s.x[3u * j] - s.x[3u * i], s.x[3u * j + 1u] - s.x[3u * i + 1u], s.x[3u * j + 2u] - s.x[3u * i + 2u]);
+        let d = vec3<f32>(state.x[3u * j] - state.x[3u * i], state.x[3u * j + 1u] - state.x[3u * i + 1u], state.x[3u * j + 2u] - state.x[3u * i + 2u]);
         len = len + norm3(d);
     }
-    return len / s.rest_length;
+    return len / state.rest_length;
 }
 
-fn carry_point(s: State) -> Carry {
-    let dx = s.pulley_b[0] - s.pulley_a[0];
-    let dy = s.pulley_b[1] - s.pulley_a[1];
+fn carry_point() -> Carry {
+    let dx = state.pulley_b[0] - state.pulley_a[0];
+    let dy = state.pulley_b[1] - state.pulley_a[1];
     let d = sqrt(dx * dx + dy * dy);
     let u = vec2<f32>(dx / d, dy / d);
-    return Carry(u, vec2<f32>(s.pulley_b[0] + u.x * CARRY_BEYOND, s.pulley_b[1] + u.y * CARRY_BEYOND));
+    return Carry(u, vec2<f32>(state.pulley_b[0] + u.x * CARRY_BEYOND, state.pulley_b[1] + u.y * CARRY_BEYOND));
 }
 
 fn pulley(a: array<f32, 2>) -> vec2<f32> {
     return vec2<f32>(a[0], a[1]);
 }
 
-fn substep(s: ptr<function, State>, cmd: Command, h: f32) {
-    var next = arm_drive((*s).arm, cmd, h);
-    if (*s).arm.held == 1u && cmd.close {
-        next.width = arm_fingers((*s).arm, true, 2.0 * BELT_RADIUS, h);
-    } else {
-        next.held = 0u;
-        next.width = arm_fingers((*s).arm, cmd.close, 0.0, h);
-        if cmd.close && (*s).arm.held == 0u && (*s).arm.width > 2.0 * BELT_RADIUS && next.width <= 2.0 * BELT_RADIUS {
-            var best = 0u;
-            var best_d = F32_MAX;
-            for (var k = 0u; k < PARTICLES; k = k + 1u) {
-                let d = norm3(point(s, k) - v3(next.pos));
-                if d < best_d {
-                    best = k;
-                    best_d = d;
+// One substep of the workgroup's belt, every lane calling: the arm and the pinch on lane 0,
+// then one particle (or one constraint) per lane, in the order of envs/src/belt.rs.
+fn substep(lane: u32, cmd: Command, h: f32) {
+    if lane == 0u {
+        var next = arm_drive(state.arm, cmd, h);
+        if state.arm.held == 1u && cmd.close {
+            next.width = arm_fingers(state.arm, true, 2.0 * BELT_RADIUS, h);
+        } else {
+            next.held = 0u;
+            next.width = arm_fingers(state.arm, cmd.close, 0.0, h);
+            if cmd.close && state.arm.held == 0u && state.arm.width > 2.0 * BELT_RADIUS && next.width <= 2.0 * BELT_RADIUS {
+                var best = 0u;
+                var best_d = F32_MAX;
+                for (var k = 0u; k < PARTICLES; k = k + 1u) {
+                    let d = norm3(point(k) - v3(next.pos));
+                    if d < best_d {
+                        best = k;
+                        best_d = d;
+                    }
+                }
+                if best_d <= PINCH_RADIUS {
+                    next.held = 1u;
+                    next.width = 2.0 * BELT_RADIUS;
+                    state.pinched = best;
                 }
             }
-            if best_d <= PINCH_RADIUS {
-                next.held = 1u;
-                next.width = 2.0 * BELT_RADIUS;
-                (*s).pinched = best;
-            }
         }
+        state.arm = next;
     }
-    (*s).arm = next;
-    let pinned = select(PARTICLES, (*s).pinched, (*s).arm.held == 1u);
-    let keep = 1.0 - (*s).damping * h;
-    let fall = GRAVITY * h * h;
-    for (var k = 0u; k < PARTICLES; k = k + 1u) {
-        for (var a = 0u; a < 3u; a = a + 1u) {
-            let x = (*s).x[3u * k + a];
-            (*s).x[3u * k + a] = x + (x - (*s).prev[3u * k + a]) * keep;
-            (*s).prev[3u * k + a] = x;
+    workgroupBarrier();
+    let pinned = select(PARTICLES, state.pinched, state.arm.held == 1u);
+    if lane < PARTICLES {
+        let x = point(lane);
+        let prev = vec3<f32>(state.prev[3u * lane], state.prev[3u * lane + 1u], state.prev[3u * lane + 2u]);
+        var p = x + (x - prev) * (1.0 - state.damping * h);
+        p.z = p.z - GRAVITY * h * h;
+        if lane == pinned {
+            p = v3(state.arm.pos);
         }
-        (*s).x[3u * k + 2u] = (*s).x[3u * k + 2u] - fall;
+        set_point(lane, p);
+        state.prev[3u * lane] = x.x;
+        state.prev[3u * lane + 1u] = x.y;
+        state.prev[3u * lane + 2u] = x.z;
     }
-    if pinned < PARTICLES {
-        set_point(s, pinned, v3((*s).arm.pos));
-    }
-    let seg = (*s).rest_length / f32(PARTICLES);
+    workgroupBarrier();
+    let seg = state.rest_length / f32(PARTICLES);
     for (var it = 0u; it < ITERATIONS; it = it + 1u) {
-        for (var k = 0u; k < PARTICLES; k = k + 1u) {
-            distance(s, k, (k + 1u) % PARTICLES, seg, (*s).stretch_k, pinned);
-        }
-        for (var k = 0u; k < PARTICLES; k = k + 1u) {
-            distance(s, k, (k + 2u) % PARTICLES, 2.0 * seg, (*s).bend_k, pinned);
-        }
-        for (var k = 0u; k < PARTICLES; k = k + 1u) {
-            if k != pinned {
-                collide(s, k);
+        // Each round's pairs are disjoint: one lane each, no two touching a particle.
+        for (var round = 0u; round < 2u; round = round + 1u) {
+            if lane < PARTICLES / 2u {
+                let a = 2u * lane + round;
+                distance(a, (a + 1u) % PARTICLES, seg, state.stretch_k, pinned);
             }
+            workgroupBarrier();
+        }
+        for (var round = 0u; round < 2u; round = round + 1u) {
+            if lane < PARTICLES / 2u {
+                let a = 4u * (lane / 2u) + lane % 2u + 2u * round;
+                distance(a, (a + 2u) % PARTICLES, 2.0 * seg, state.bend_k, pinned);
+            }
+            workgroupBarrier();
+        }
+        if lane < PARTICLES && lane != pinned {
+            collide(lane);
+        }
+        workgroupBarrier();
+    }
+    if lane < PARTICLES && state.x[3u * lane + 2u] <= BELT_RADIUS + 1e-4 && lane != pinned {
+        for (var a = 0u; a < 2u; a = a + 1u) {
+            let p = state.prev[3u * lane + a];
+            state.x[3u * lane + a] = p + (state.x[3u * lane + a] - p) * (1.0 - state.table_friction);
         }
     }
-    for (var k = 0u; k < PARTICLES; k = k + 1u) {
-        if (*s).x[3u * k + 2u] <= BELT_RADIUS + 1e-4 && k != pinned {
-            for (var a = 0u; a < 2u; a = a + 1u) {
-                let p = (*s).prev[3u * k + a];
-                (*s).x[3u * k + a] = p + ((*s).x[3u * k + a] - p) * (1.0 - (*s).table_friction);
-            }
-        }
-    }
+    workgroupBarrier();
 }
 
-fn in_grooves(s: State) -> bool {
+fn in_grooves() -> bool {
     for (var k = 0u; k < PARTICLES; k = k + 1u) {
-        if !(s.x[3u * k + 2u] < PEG_HEIGHT - CAP_THICKNESS) {
+        if !(state.x[3u * k + 2u] < PEG_HEIGHT - CAP_THICKNESS) {
             return false;
         }
     }
     return true;
 }
 
-fn around_both(s: State) -> bool {
-    return encloses(s, pulley(s.pulley_a)) && encloses(s, pulley(s.pulley_b));
+fn around_both() -> bool {
+    return encloses(pulley(state.pulley_a)) && encloses(pulley(state.pulley_b));
 }
 
-fn seated(s: State, stretch: f32, around: bool) -> bool {
-    return s.arm.held == 0u && around && in_grooves(s) && stretch >= 1.0 && stretch <= params.max_stretch;
+fn seated(stretch: f32, around: bool) -> bool {
+    return state.arm.held == 0u && around && in_grooves() && stretch >= 1.0 && stretch <= params.max_stretch;
 }
 
-fn stage_of(s: State, stretch: f32) -> u32 {
-    let around = around_both(s);
-    if seated(s, stretch, around) {
+fn stage_of(stretch: f32) -> u32 {
+    let around = around_both();
+    if seated(stretch, around) {
         return STAGE_SEATED;
     }
     if around {
         return STAGE_OVER;
     }
-    if s.arm.held == 1u && stretch >= 1.0 {
+    if state.arm.held == 1u && stretch >= 1.0 {
         return STAGE_TAUT;
     }
-    return select(STAGE_REACH, STAGE_PINCHED, s.arm.held == 1u);
+    return select(STAGE_REACH, STAGE_PINCHED, state.arm.held == 1u);
 }
 
-fn pinch_target(s: State) -> u32 {
-    let c = carry_point(s);
+fn pinch_target() -> u32 {
+    let c = carry_point();
     var best = 0u;
     var best_d = -F32_MAX;
     for (var k = 0u; k < PARTICLES; k = k + 1u) {
-        let d = (s.x[3u * k] - s.pulley_a[0]) * c.u.x + (s.x[3u * k + 1u] - s.pulley_a[1]) * c.u.y;
+        let d = (state.x[3u * k] - state.pulley_a[0]) * c.u.x + (state.x[3u * k + 1u] - state.pulley_a[1]) * c.u.y;
         if d > best_d {
             best = k;
             best_d = d;
@@ -229,14 +243,10 @@ fn pinch_target(s: State) -> u32 {
     return best;
 }
 
-fn particle(s: State, k: u32) -> vec3<f32> {
-    return vec3<f32>(s.x[3u * k], s.x[3u * k + 1u], s.x[3u * k + 2u]);
-}
-
-fn subgoal(s: State, stage: u32) -> vec3<f32> {
-    let c = carry_point(s);
+fn subgoal(stage: u32) -> vec3<f32> {
+    let c = carry_point();
     if stage == STAGE_REACH {
-        return particle(s, pinch_target(s));
+        return point(pinch_target());
     }
     if stage == STAGE_PINCHED {
         return vec3<f32>(c.beyond, PEG_HEIGHT + 0.03);
@@ -247,104 +257,165 @@ fn subgoal(s: State, stage: u32) -> vec3<f32> {
     return vec3<f32>(c.beyond, 0.15);
 }
 
-fn env_reset(i: u32, episode: u32) -> State {
+// Moves the belt between `states[i]` and the workgroup's `state`: the particles a share per
+// lane, the rest on lane 0 (no whole-struct copy: see common/runtime_group).
+fn env_load(i: u32, lane: u32) {
+    for (var k = lane; k < 3u * PARTICLES; k = k + GROUP_THREADS) {
+        state.x[k] = states[i].x[k];
+        state.prev[k] = states[i].prev[k];
+    }
+    if lane == 0u {
+        state.arm = states[i].arm;
+        state.pulley_a = states[i].pulley_a;
+        state.pulley_b = states[i].pulley_b;
+        state.rest_length = states[i].rest_length;
+        state.stretch_k = states[i].stretch_k;
+        state.bend_k = states[i].bend_k;
+        state.damping = states[i].damping;
+        state.table_friction = states[i].table_friction;
+        state.pinched = states[i].pinched;
+        state.max_stage = states[i].max_stage;
+        state.pad0 = states[i].pad0;
+    }
+}
+
+fn env_store(i: u32, lane: u32) {
+    for (var k = lane; k < 3u * PARTICLES; k = k + GROUP_THREADS) {
+        states[i].x[k] = state.x[k];
+        states[i].prev[k] = state.prev[k];
+    }
+    if lane == 0u {
+        states[i].arm = state.arm;
+        states[i].pulley_a = state.pulley_a;
+        states[i].pulley_b = state.pulley_b;
+        states[i].rest_length = state.rest_length;
+        states[i].stretch_k = state.stretch_k;
+        states[i].bend_k = state.bend_k;
+        states[i].damping = state.damping;
+        states[i].table_friction = state.table_friction;
+        states[i].pinched = state.pinched;
+        states[i].max_stage = state.max_stage;
+        states[i].pad0 = state.pad0;
+    }
+}
+
+// Every lane draws the same numbers (counter-based); lane 0 writes the belt's parameters and
+// the arm, lane k particle k.
+fn env_reset(i: u32, episode: u32, lane: u32) {
     var d = rng_new(rt.seed, STREAM_RESET, i, episode);
-    var s: State;
     let spacing = rng_uniform(&d, params.spacing_min, params.spacing_max);
     let shift = rng_uniform(&d, -0.03, 0.03);
-    s.pulley_a = array<f32, 2>(PULLEY_X, shift - 0.5 * spacing);
-    s.pulley_b = array<f32, 2>(PULLEY_X, shift + 0.5 * spacing);
-    s.stretch_k = rng_uniform(&d, params.stretch_k_min, params.stretch_k_max);
-    s.bend_k = rng_uniform(&d, params.bend_k_min, params.bend_k_max);
-    s.damping = rng_uniform(&d, params.damping_min, params.damping_max);
-    s.table_friction = rng_uniform(&d, params.friction_min, params.friction_max);
+    let a = vec2<f32>(PULLEY_X, shift - 0.5 * spacing);
+    let stretch_k = rng_uniform(&d, params.stretch_k_min, params.stretch_k_max);
+    let bend_k = rng_uniform(&d, params.bend_k_min, params.bend_k_max);
+    let damping = rng_uniform(&d, params.damping_min, params.damping_max);
+    let table_friction = rng_uniform(&d, params.friction_min, params.friction_max);
     let around = 2.0 * spacing + TAU * (PEG_RADIUS + BELT_RADIUS);
-    s.rest_length = rng_uniform(&d, params.slack_min, params.slack_max) * around;
-    let radius = s.rest_length / TAU;
+    let rest_length = rng_uniform(&d, params.slack_min, params.slack_max) * around;
+    let radius = rest_length / TAU;
     let room = radius - PEG_RADIUS - 2.0 * BELT_RADIUS - 0.005;
     let o = sincos(rng_uniform(&d, -PI, PI));
     let off = rng_uniform(&d, 0.0, room);
-    let cx = s.pulley_a[0] + off * o.y;
-    let cy = s.pulley_a[1] + off * o.x;
+    let cx = a.x + off * o.y;
+    let cy = a.y + off * o.x;
     let phase = rng_uniform(&d, 0.0, TAU);
-    for (var k = 0u; k < PARTICLES; k = k + 1u) {
-        let t = sincos(phase + TAU * f32(k) / f32(PARTICLES));
-        s.x[3u * k] = cx + radius * t.y;
-        s.x[3u * k + 1u] = cy + radius * t.x;
-        s.x[3u * k + 2u] = BELT_RADIUS;
+    if lane < PARTICLES {
+        let t = sincos(phase + TAU * f32(lane) / f32(PARTICLES));
+        let p = vec3<f32>(cx + radius * t.y, cy + radius * t.x, BELT_RADIUS);
+        set_point(lane, p);
+        state.prev[3u * lane] = p.x;
+        state.prev[3u * lane + 1u] = p.y;
+        state.prev[3u * lane + 2u] = p.z;
     }
-    s.prev = s.x;
     let ax = rng_uniform(&d, 0.0, 0.1);
     let ay = rng_uniform(&d, -0.1, 0.1);
     let az = rng_uniform(&d, 0.12, 0.18);
-    s.arm = arm_at(vec3<f32>(ax, ay, az), 0.0, 0.0);
-    s.pinched = 0u;
-    s.max_stage = 0u;
-    s.pad0 = 0u;
-    return s;
+    if lane == 0u {
+        state.pulley_a = array<f32, 2>(a.x, a.y);
+        state.pulley_b = array<f32, 2>(PULLEY_X, shift + 0.5 * spacing);
+        state.stretch_k = stretch_k;
+        state.bend_k = bend_k;
+        state.damping = damping;
+        state.table_friction = table_friction;
+        state.rest_length = rest_length;
+        state.arm = arm_at(vec3<f32>(ax, ay, az), 0.0, 0.0);
+        state.pinched = 0u;
+        state.max_stage = 0u;
+        state.pad0 = 0u;
+    }
 }
 
-fn env_step(i: u32, s: ptr<function, State>) -> StepResult {
-    let cmd = command_from_action(vec3<f32>(action(i, 0u), action(i, 1u), action(i, 2u)), 0.0, action(i, 3u), action(i, 4u));
+// Every lane calls; the result is lane 0's.
+fn env_step(i: u32, lane: u32) -> StepResult {
+    var cmd: Command;
+    if lane == 0u {
+        cmd = command_from_action(vec3<f32>(action(i, 0u), action(i, 1u), action(i, 2u)), 0.0, action(i, 3u), action(i, 4u));
+    }
     let h = params.dt / f32(SUBSTEPS);
     for (var k = 0u; k < SUBSTEPS; k = k + 1u) {
-        substep(s, cmd, h);
+        substep(lane, cmd, h);
     }
-    let stretch = stretch_ratio(*s);
-    let stage = stage_of(*s, stretch);
-    let new_stages = select(0u, stage - (*s).max_stage, stage > (*s).max_stage);
-    (*s).max_stage = max((*s).max_stage, stage);
-    let success = stage == STAGE_SEATED;
-    let goal = subgoal(*s, stage);
-    let dense = pose_reward(v3((*s).arm.pos), arm_rot((*s).arm), goal, rot((*s).arm.yaw, 0.0), params.sigma_pos, params.sigma_rot);
-    let reward = params.w_stage * f32(new_stages) + select(0.0, params.w_success, success) + params.w_dense * dense;
-    return StepResult(reward, success, success);
+    var out = StepResult(0.0, false, false);
+    if lane == 0u {
+        let stretch = stretch_ratio();
+        let stage = stage_of(stretch);
+        let new_stages = select(0u, stage - state.max_stage, stage > state.max_stage);
+        state.max_stage = max(state.max_stage, stage);
+        let success = stage == STAGE_SEATED;
+        let goal = subgoal(stage);
+        let a = state.arm;
+        let dense = pose_reward(v3(a.pos), arm_rot(a), goal, rot(a.yaw, 0.0), params.sigma_pos, params.sigma_rot);
+        let reward = params.w_stage * f32(new_stages) + select(0.0, params.w_success, success) + params.w_dense * dense;
+        out = StepResult(reward, success, success);
+    }
+    return out;
 }
 
-fn env_observe(i: u32, s: State) {
-    let a = s.arm;
+// Of the workgroup's state (lane 0).
+fn env_observe(i: u32) {
+    let a = state.arm;
     let b = i * OBS_DIM;
     let ao = arm_observation(a);
     for (var k = 0u; k < 9u; k = k + 1u) {
         obs[b + k] = ao[k];
     }
-    obs[b + 9u] = s.pulley_a[0];
-    obs[b + 10u] = s.pulley_a[1];
-    obs[b + 11u] = s.pulley_b[0];
-    obs[b + 12u] = s.pulley_b[1];
+    obs[b + 9u] = state.pulley_a[0];
+    obs[b + 10u] = state.pulley_a[1];
+    obs[b + 11u] = state.pulley_b[0];
+    obs[b + 12u] = state.pulley_b[1];
     for (var k = 0u; k < 8u; k = k + 1u) {
         for (var c = 0u; c < 3u; c = c + 1u) {
-            obs[b + 13u + 3u * k + c] = s.x[9u * k + c];
+            obs[b + 13u + 3u * k + c] = state.x[9u * k + c];
         }
     }
-    let stretch = stretch_ratio(s);
-    let stage = stage_of(s, stretch);
-    let goal = subgoal(s, stage);
+    let stretch = stretch_ratio();
+    let stage = stage_of(stretch);
+    let goal = subgoal(stage);
     let p = i * PRIV_DIM;
     for (var k = 0u; k < 3u * PARTICLES; k = k + 1u) {
-        priv_obs[p + k] = s.x[k];
+        priv_obs[p + k] = state.x[k];
     }
     let t = p + 3u * PARTICLES;
-    priv_obs[t] = s.stretch_k;
-    priv_obs[t + 1u] = s.bend_k;
-    priv_obs[t + 2u] = s.damping;
-    priv_obs[t + 3u] = s.rest_length;
+    priv_obs[t] = state.stretch_k;
+    priv_obs[t + 1u] = state.bend_k;
+    priv_obs[t + 2u] = state.damping;
+    priv_obs[t + 3u] = state.rest_length;
     priv_obs[t + 4u] = stretch;
-    priv_obs[t + 5u] = select(-1.0, f32(s.pinched), a.held == 1u);
+    priv_obs[t + 5u] = select(-1.0, f32(state.pinched), a.held == 1u);
     priv_obs[t + 6u] = f32(stage);
     priv_obs[t + 7u] = goal.x;
     priv_obs[t + 8u] = goal.y;
     priv_obs[t + 9u] = goal.z;
-    priv_obs[t + 10u] = f32(s.max_stage);
-    priv_obs[t + 11u] = s.table_friction;
+    priv_obs[t + 10u] = f32(state.max_stage);
+    priv_obs[t + 11u] = state.table_friction;
 }
 
-// The expert of Belt::expert.
-fn env_expert(s: State, noise: f32, r: ptr<function, Rng>) -> array<f32, ACT_DIM> {
-    let a = s.arm;
-    let c = carry_point(s);
+// The expert of Belt::expert, for the workgroup's state (lane 0).
+fn env_expert(noise: f32, r: ptr<function, Rng>) -> array<f32, ACT_DIM> {
+    let a = state.arm;
+    let c = carry_point();
     let high = PEG_HEIGHT + 0.03;
-    let past_b = (a.pos[0] - s.pulley_b[0]) * c.u.x + (a.pos[1] - s.pulley_b[1]) * c.u.y > 0.6 * CARRY_BEYOND;
+    let past_b = (a.pos[0] - state.pulley_b[0]) * c.u.x + (a.pos[1] - state.pulley_b[1]) * c.u.y > 0.6 * CARRY_BEYOND;
     var goal: vec3<f32>;
     var close: bool;
     if a.held == 1u {
@@ -362,11 +433,11 @@ fn env_expert(s: State, noise: f32, r: ptr<function, Rng>) -> array<f32, ACT_DIM
             goal = v3(a.pos);
             close = false;
         }
-    } else if around_both(s) {
+    } else if around_both() {
         goal = vec3<f32>(a.pos[0], a.pos[1], 0.15);
         close = false;
     } else {
-        let g = approach(a, particle(s, pinch_target(s)), 0.0, 2.0 * BELT_RADIUS);
+        let g = approach(a, point(pinch_target()), 0.0, 2.0 * BELT_RADIUS);
         goal = g.goal;
         close = g.close;
     }
