@@ -719,3 +719,23 @@ fn batches_that_cannot_fit_are_refused_naming_the_largest_that_fits() {
         assert!(e.contains("storage binding limit") && e.contains(&format!("at most {fits} fit")), "{e}");
     }
 }
+
+/// Batches over 65535 workgroups are dispatched in two dimensions: under the grouped runtime
+/// (one workgroup per belt) that is any batch over 65535 belts. Every env of such a batch must
+/// step as on the CPU, those past the first row included.
+#[test]
+fn grouped_batches_over_65535_workgroups_step_every_env() {
+    let Some(gpu) = wgrl_engine::testing::gpu("a 2-D grouped dispatch") else { return };
+    let n = 65_535 + 5;
+    let stepped = |backend| {
+        let mut e = wgrl_envs::make("belt", n, 7, backend).unwrap();
+        e.reset();
+        e.step_policy(wgrl_engine::Policy::Random, 1).unwrap();
+        let o = e.outputs().unwrap();
+        (o.obs.clone(), o.episodes.iter().map(|c| c.length).collect::<Vec<_>>())
+    };
+    let (cpu, gpu) = (stepped(wgrl_engine::Backend::Cpu), stepped(gpu));
+    assert!(gpu.1.iter().all(|&l| l == 1), "an env of the second row did not step");
+    let worst = cpu.0.iter().zip(&gpu.0).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+    assert!(worst < 1e-4, "obs differ by {worst}");
+}
