@@ -163,7 +163,7 @@ impl Default for Params {
 
 /// The kernel's workgroup per belt: a lane per particle.
 const GPU_THREADS: u32 = 32;
-const _: () = assert!(PARTICLES % 4 == 0 && PARTICLES <= GPU_THREADS as usize);
+const _: () = assert!(PARTICLES.is_multiple_of(4) && PARTICLES <= GPU_THREADS as usize);
 
 const A: ActionBound = ActionBound { name: "", low: -1.0, high: 1.0 };
 
