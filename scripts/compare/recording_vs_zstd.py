@@ -23,7 +23,7 @@ import time
 LEVEL = -3  # data/src/mcap_writer.rs LEVEL
 CHUNK_OP = 0x06
 EPISODES = {"pendulum": 16384, "nav": 8192, "insert-top": 4096, "insert-side": 4096, "drawer": 4096,
-            "handover": 4096, "quadruped": 1024, "quadruped-nav": 1024, "belt": 1024}
+            "handover": 4096, "quadruped": 16384, "quadruped-nav": 16384, "belt": 1024}
 
 
 def chunks(path):
