@@ -64,8 +64,11 @@ pub trait Env: Send + Sync + 'static {
     fn wgsl_consts(&self, _out: &mut Preamble) {}
     /// Invocations per env on the GPU backend. 1 (the default): one invocation steps each env,
     /// `env_step(i, s: ptr<function, State>)`, under `shaders/common/runtime.wgsl`. More: one
-    /// workgroup of that many steps each env, `env_step(i, lane)` on the workgroup's `state`,
-    /// under `shaders/common/runtime_group.wgsl` (the kernel sees it as `GROUP_THREADS`).
+    /// workgroup of that many steps each env on the workgroup's `state`, under
+    /// `shaders/common/runtime_group.wgsl` (the kernel sees it as `GROUP_THREADS`); the env's
+    /// WGSL then defines `env_load`, `env_store`, `env_reset` and `env_step` with a `lane`
+    /// argument, and `env_observe(i)` and `env_expert(noise, r)` without a state (that file
+    /// says which lanes call what).
     fn gpu_threads(&self) -> u32 {
         1
     }
