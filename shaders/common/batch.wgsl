@@ -72,6 +72,15 @@ fn expert_rng(i: u32) -> Rng {
     return r;
 }
 
+// The counters of the episode after e's, as engine/src/cpu.rs's next_episode starts it.
+fn next_episode(e: EpisodeCounters) -> EpisodeCounters {
+    var n = e;
+    n.index = e.index + 1u;
+    n.length = 0u;
+    n.ret = 0.0;
+    return n;
+}
+
 // Autoreset NextStep: an env whose episode ended at the last step is held for this one; it
 // shows the next episode's first observation (its state since the end), which the caller
 // observes. Returns whether env i is held.
@@ -111,9 +120,7 @@ fn finish_step(i: u32, r: StepResult) -> bool {
         e.final_length = e.length;
         e.final_return = e.ret;
         e.successes = e.successes + select(0u, 1u, (f & FLAG_SUCCESS) != 0u);
-        e.index = e.index + 1u;
-        e.length = 0u;
-        e.ret = 0.0;
+        e = next_episode(e);
     }
     flags[i] = f;
     episodes[i] = e;

@@ -67,14 +67,11 @@ fn reset_masked_main(@builtin(global_invocation_id) gid: vec3<u32>) {
         return;
     }
     var s = states[i];
-    var e = episodes[i];
+    let e = episodes[i];
     if e.length > 0u {
-        e.index = e.index + 1u;
-        e.length = 0u;
-        e.ret = 0.0;
-        s = env_reset(i, e.index);
+        episodes[i] = next_episode(e);
+        s = env_reset(i, e.index + 1u);
         states[i] = s;
-        episodes[i] = e;
     }
     env_observe(i, s);
     reward[i] = 0.0;

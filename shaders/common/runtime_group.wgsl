@@ -2,7 +2,9 @@
 // workgroup of GROUP_THREADS invocations per env, its state in workgroup memory (`state`).
 // Every lane calls `env_load(i, lane)` and `env_store(i, lane)` (between `states[i]` and
 // `state`, each lane its share), `env_reset(i, episode, lane)` and `env_step(i, lane)`, which
-// may use workgroup barriers; `env_observe(i)` and `env_expert(noise, &r)` run on lane 0, which
+// may use workgroup barriers and writes the new state's observation (the env judges the
+// state once for reward and observation, as its CPU step does); `env_observe(i)` and
+// `env_expert(noise, &r)` run on lane 0, which
 // also keeps the books (common/batch). Why no `State` values and no whole-struct copies: a
 // private copy of a large state is what GPUs handle worst, and llvmpipe compiles either into
 // code that took minutes to build.
@@ -44,7 +46,6 @@ fn step_main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_ind
     }
     let r = env_step(i, lane);
     if lane == 0u {
-        env_observe(i);
         lane0_says = select(0u, 1u, finish_step(i, r));
         lane0_episode = episodes[i].index;
     }
@@ -115,11 +116,7 @@ fn reset_masked_main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invoca
     workgroupBarrier();
     if lane == 0u {
         if what == 2u {
-            var f = e;
-            f.index = e.index + 1u;
-            f.length = 0u;
-            f.ret = 0.0;
-            episodes[i] = f;
+            episodes[i] = next_episode(e);
         }
         env_observe(i);
         reward[i] = 0.0;

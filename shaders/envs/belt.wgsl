@@ -345,7 +345,8 @@ fn env_reset(i: u32, episode: u32, lane: u32) {
     }
 }
 
-// Every lane calls; the result is lane 0's.
+// Every lane calls; lane 0 judges the new state once, for the reward and the observation it
+// writes (as Belt::step_one and observe_at do), and its result is the step's.
 fn env_step(i: u32, lane: u32) -> StepResult {
     var cmd: Command;
     if lane == 0u {
@@ -367,12 +368,19 @@ fn env_step(i: u32, lane: u32) -> StepResult {
         let dense = pose_reward(v3(a.pos), arm_rot(a), goal, rot(a.yaw, 0.0), params.sigma_pos, params.sigma_rot);
         let reward = params.w_stage * f32(new_stages) + select(0.0, params.w_success, success) + params.w_dense * dense;
         out = StepResult(reward, success, success);
+        observe_at(i, stretch, stage, goal);
     }
     return out;
 }
 
 // Of the workgroup's state (lane 0).
 fn env_observe(i: u32) {
+    let stretch = stretch_ratio();
+    let stage = stage_of(stretch);
+    observe_at(i, stretch, stage, subgoal(stage));
+}
+
+fn observe_at(i: u32, stretch: f32, stage: u32, goal: vec3<f32>) {
     let a = state.arm;
     let b = i * OBS_DIM;
     let ao = arm_observation(a);
@@ -388,9 +396,6 @@ fn env_observe(i: u32) {
             obs[b + 13u + 3u * k + c] = state.x[9u * k + c];
         }
     }
-    let stretch = stretch_ratio();
-    let stage = stage_of(stretch);
-    let goal = subgoal(stage);
     let p = i * PRIV_DIM;
     for (var k = 0u; k < 3u * PARTICLES; k = k + 1u) {
         priv_obs[p + k] = state.x[k];
