@@ -292,13 +292,11 @@ pub fn approach(arm: &Arm, site: &V3, yaw: f32, narrow: f32) -> (V3, bool) {
     let (dx, dy) = (site[0] - arm.pos[0], site[1] - arm.pos[1]);
     let closing = arm.width < WIDTH_OPEN - 0.001 && arm.width >= narrow;
     let (tol, yaw_tol, height) = if closing { (0.007, 0.15, 0.01) } else { (0.004, 0.08, 0.005) };
-    let lined_up = (dx * dx + dy * dy).sqrt() < tol && (yaw - arm.yaw).abs() < yaw_tol;
+    let miss = ((dx * dx + dy * dy).sqrt() / tol).max((yaw - arm.yaw).abs() / yaw_tol);
     let low = (arm.pos[2] - site[2]).abs() < height;
     let mut goal = *site;
-    if !lined_up {
-        goal[2] += 0.04;
-    }
-    (goal, lined_up && low && arm.width >= narrow)
+    goal[2] += 0.04 * clip(miss - 0.5, 0.0, 1.0);
+    (goal, miss < 1.0 && low && arm.width >= narrow)
 }
 
 /// The gripper as primitives: two fingers at the current width and the palm above them.

@@ -6,8 +6,12 @@
 //!
 //! - Arm: [`crate::arm`], at 10 Hz with 4 physics substeps.
 //! - Actions: TCP velocity x, y, z, (pitch rate, side only), yaw rate, gripper; all in [-1, 1].
-//! - obs (20): TCP position, yaw, pitch, TCP velocity, finger width, held flag, cube position, yaw
-//!   and pitch, hole entry centre, hole yaw and tilt.
+//! - obs (27): TCP position, yaw, pitch, TCP velocity, finger width, held flag, cube position, yaw
+//!   and pitch, hole entry centre, hole yaw and tilt; then, as ManiSkill's state observations
+//!   give them, the task's relative quantities: the cube from the TCP, the cube's centre in the
+//!   hole's frame (lateral u, v; w out along the axis) and the cube's half size. A policy fitted
+//!   to demonstrations needs them at millimetre precision, which a small MLP does not reach by
+//!   differencing and rotating absolute positions itself.
 //! - privileged obs (16): contact (how far this step's held-cube motion was stopped, m), in-hole
 //!   flag, insertion depth of the cube's deepest point, the cube's lateral offset from the hole
 //!   axis (2), its orientation error, clearance, friction, cube half size, stage, and the stage's
@@ -177,6 +181,13 @@ const OBS: &[&str] = &[
     "hole_z",
     "hole_yaw",
     "hole_tilt",
+    "cube_from_tcp_x",
+    "cube_from_tcp_y",
+    "cube_from_tcp_z",
+    "cube_in_hole_u",
+    "cube_in_hole_v",
+    "cube_in_hole_w",
+    "cube_half",
 ];
 const PRIV: &[&str] = &[
     "contact",
@@ -531,6 +542,13 @@ impl Insert {
             s.hole[2],
             s.hole_yaw,
             s.tilt,
+            s.cube[0] - a.pos[0],
+            s.cube[1] - a.pos[1],
+            s.cube[2] - a.pos[2],
+            now.view.q[0],
+            now.view.q[1],
+            now.view.q[2],
+            s.cube_half,
         ]);
         let (v, (goal, gyaw, gpitch)) = (&now.view, now.goal);
         priv_obs.copy_from_slice(&[
@@ -636,26 +654,24 @@ impl Env for Insert {
         let (target, yaw, pitch, close) = if a.held == 1 {
             let (yaw, pitch) = Self::aligned_rot(s);
             let v = Self::view(s, &s.cube, &Self::cube_rot(s));
-            // Move in once near the axis at the mouth, centring on the way.
-            let on_axis = (v.q[0] * v.q[0] + v.q[1] * v.q[1]).sqrt() < 0.004 && v.angle < 0.05;
-            let stage = if v.in_hole || (on_axis && v.deep > -(0.035 + 2.0 * s.cube_half)) {
-                STAGE_INSERT
-            } else {
-                STAGE_CARRY
-            };
-            let (mut goal, _, _) = self.subgoal(s, stage);
-            if stage == STAGE_INSERT {
-                // Along the axis a centimetre at a time, correcting sideways on the way.
-                let r = rot(yaw, pitch);
-                let out = [r[0][2], r[1][2], r[2][2]];
-                let along = (v.q[2] - 0.01).max(s.cube_half - s.hole_depth);
-                goal = sub(&add(&s.hole, &scale(&out, along)), &mul(&r, &s.grasp));
-            }
-            // Carry high until over the mouth, so the cube clears the container.
+            // The cube's target along the hole's axis: a centimetre deeper than now, no deeper
+            // than seated, never farther out than the mouth's standoff; held back to the
+            // standoff in proportion to how far off the axis the cube is (1: 4 mm or 0.05 rad).
+            // The blend keeps the expert's action continuous in the state, so that what a
+            // regression learner fits from noisy demonstrations (their average) still goes in.
+            let miss = ((v.q[0] * v.q[0] + v.q[1] * v.q[1]).sqrt() / 0.004).max(v.angle / 0.05);
+            let off_axis = if v.in_hole { 0.0 } else { clip(miss - 0.5, 0.0, 1.0) };
+            let standoff = s.cube_half + 0.03;
+            let deeper = (v.q[2] - 0.01).max(s.cube_half - s.hole_depth).min(standoff);
+            let along = deeper + off_axis * (standoff - deeper);
+            let r = rot(yaw, pitch);
+            let out = [r[0][2], r[1][2], r[2][2]];
+            let mut goal = sub(&add(&s.hole, &scale(&out, along)), &mul(&r, &s.grasp));
+            // Carry high until over the mouth, so the cube clears the container (rising from
+            // 1.5 cm away to 2.5 cm, continuously).
             let (dx, dy) = (goal[0] - a.pos[0], goal[1] - a.pos[1]);
-            if stage == STAGE_CARRY && (dx * dx + dy * dy).sqrt() > 0.02 {
-                goal[2] = goal[2].max(s.hole[2] + 0.08);
-            }
+            let rise = clip(((dx * dx + dy * dy).sqrt() - 0.015) / 0.01, 0.0, 1.0);
+            goal[2] += rise * (s.hole[2] + 0.08 - goal[2]).max(0.0);
             (goal, yaw, pitch, true)
         } else {
             let yaw = nearest_quarter(s.cube_yaw, a.yaw);

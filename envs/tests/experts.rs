@@ -210,3 +210,36 @@ fn wgsl_experts_act_as_the_cpu_experts_step_by_step() {
         );
     }
 }
+
+/// The insert experts' TCP command is continuous in the state: moving the TCP 0.1 mm changes it
+/// by a few hundredths at most, at every state noisy expert episodes visit (near every threshold
+/// of the state machine). A switch there (hover 4 cm up until lined up within 4 mm; hold at the
+/// mouth until on the axis) makes the average of noisy demonstrations, which is what a
+/// regression learner fits, stop short of the switch: BC then hovers over the cube forever.
+#[test]
+fn insert_experts_steer_continuously() {
+    for env in [wgrl_envs::Insert::top(), wgrl_envs::Insert::side()] {
+        let name = env.spec().name;
+        let (n, ad) = (64, env.spec().action_dim());
+        let mut v = VecEnv::new(env.clone(), n, 29, Backend::Cpu).unwrap();
+        let (mut here, mut there) = (vec![0.0f32; ad], vec![0.0f32; ad]);
+        let mut worst = 0.0f32;
+        for _ in 0..250 {
+            for s in v.get_state().unwrap() {
+                for axis in 0..3 {
+                    let mut moved = s;
+                    moved.arm.pos[axis] += 1e-4;
+                    // Noise 0: the draws are not used.
+                    let mut draws = wgrl_engine::rng::Draws::new(29, wgrl_engine::rng::STREAM_EXPERT, 0, 0);
+                    env.expert(&s, 0.0, &mut draws, &mut here);
+                    env.expert(&moved, 0.0, &mut draws, &mut there);
+                    let d = wgrl_engine::testing::max_abs_diff(&here[..3], &there[..3]);
+                    worst = worst.max(d);
+                }
+            }
+            v.step_policy(Policy::Expert { noise: 0.12 }, 1).unwrap();
+        }
+        println!("{name}: largest change of the TCP command for a 0.1 mm move: {worst:.4}");
+        assert!(worst < 0.05, "{name}: the expert's TCP command jumps by {worst} for a 0.1 mm move");
+    }
+}

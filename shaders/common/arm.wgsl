@@ -182,13 +182,11 @@ fn approach(arm: Arm, site: vec3<f32>, yaw: f32, narrow: f32) -> Approach {
     let closing = arm.width < ARM_WIDTH_OPEN - 0.001 && arm.width >= narrow;
     let tol = select(0.004, 0.007, closing);
     let yaw_tol = select(0.08, 0.15, closing);
-    let lined_up = sqrt(dx * dx + dy * dy) < tol && abs(yaw - arm.yaw) < yaw_tol;
+    let miss = max(sqrt(dx * dx + dy * dy) / tol, abs(yaw - arm.yaw) / yaw_tol);
     let low = abs(arm.pos[2] - site.z) < select(0.005, 0.01, closing);
     var goal = site;
-    if !lined_up {
-        goal.z = goal.z + 0.04;
-    }
-    return Approach(goal, lined_up && low && arm.width >= narrow);
+    goal.z = goal.z + 0.04 * clip(miss - 0.5, 0.0, 1.0);
+    return Approach(goal, miss < 1.0 && low && arm.width >= narrow);
 }
 
 // A top-down arm's observation: TCP position, yaw, TCP velocity, finger width, held (as

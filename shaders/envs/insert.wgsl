@@ -281,6 +281,13 @@ fn env_observe(i: u32, s: State) {
     obs[b + 18u] = s.hole_yaw;
     obs[b + 19u] = s.tilt;
     let v = view(s, v3(s.cube), cube_rot(s));
+    obs[b + 20u] = s.cube[0] - a.pos[0];
+    obs[b + 21u] = s.cube[1] - a.pos[1];
+    obs[b + 22u] = s.cube[2] - a.pos[2];
+    obs[b + 23u] = v.q.x;
+    obs[b + 24u] = v.q.y;
+    obs[b + 25u] = v.q.z;
+    obs[b + 26u] = s.cube_half;
     let stage = stage_of(s, v);
     let goal = subgoal(s, stage);
     let p = i * PRIV_DIM;
@@ -313,20 +320,17 @@ fn env_expert(s: State, noise: f32, r: ptr<function, Rng>) -> array<f32, ACT_DIM
         yaw = aligned_yaw(s);
         pitch = s.tilt;
         let v = view(s, v3(s.cube), cube_rot(s));
-        let on_axis = sqrt(v.q.x * v.q.x + v.q.y * v.q.y) < 0.004 && v.angle < 0.05;
-        let insert = v.in_hole || (on_axis && v.deep > -(0.035 + 2.0 * s.cube_half));
-        let stage = select(STAGE_CARRY, STAGE_INSERT, insert);
-        goal = subgoal(s, stage).pos;
-        if insert {
-            let rr = rot(yaw, pitch);
-            let along = max(v.q.z - 0.01, s.cube_half - s.hole_depth);
-            goal = v3(s.hole) + rr[2] * along - rr * v3(s.grasp);
-        }
+        let miss = max(sqrt(v.q.x * v.q.x + v.q.y * v.q.y) / 0.004, v.angle / 0.05);
+        let off_axis = select(clip(miss - 0.5, 0.0, 1.0), 0.0, v.in_hole);
+        let standoff = s.cube_half + 0.03;
+        let deeper = min(max(v.q.z - 0.01, s.cube_half - s.hole_depth), standoff);
+        let along = deeper + off_axis * (standoff - deeper);
+        let rr = rot(yaw, pitch);
+        goal = v3(s.hole) + rr[2] * along - rr * v3(s.grasp);
         let dx = goal.x - a.pos[0];
         let dy = goal.y - a.pos[1];
-        if stage == STAGE_CARRY && sqrt(dx * dx + dy * dy) > 0.02 {
-            goal.z = max(goal.z, s.hole[2] + 0.08);
-        }
+        let rise = clip((sqrt(dx * dx + dy * dy) - 0.015) / 0.01, 0.0, 1.0);
+        goal.z = goal.z + rise * max(s.hole[2] + 0.08 - goal.z, 0.0);
         close = true;
     } else {
         yaw = nearest_quarter(s.cube_yaw, a.yaw);
