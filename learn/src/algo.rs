@@ -128,6 +128,12 @@ impl LearnerConfig {
         }
     }
 
+    /// Whether the learner reads transitions' Monte-Carlo returns (Cal-QL's bound): online
+    /// training then computes them as episodes end ([`crate::train::transitions::OnlineReturns`]).
+    pub fn reads_mc_returns(&self) -> bool {
+        matches!(self, Self::Cql(c) if c.calql)
+    }
+
     /// The same config with γ replaced (a learner without γ is unchanged).
     pub fn with_gamma(mut self, gamma: f64) -> Self {
         match &mut self {

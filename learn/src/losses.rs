@@ -23,8 +23,13 @@ pub fn cql_logsumexp(q: Tensor<3>, log_density: Tensor<2>) -> Tensor<2> {
     logsumexp(shifted, 2).squeeze_dim(2)
 }
 
+/// The Monte-Carlo return stored for a transition whose return is not known (its online episode
+/// has not ended): Cal-QL's bound leaves its Q values alone.
+pub const NO_MC_RETURN: f32 = f32::NEG_INFINITY;
+
 /// Cal-QL's calibration: policy-action Q values `[E, B, K]` are bounded below by the Monte-Carlo
-/// return-to-go `[B]` of the dataset trajectory (a no-op where `mc ≤ Q`).
+/// return-to-go `[B]` of the dataset trajectory (a no-op where `mc ≤ Q`, and where the return is
+/// [`NO_MC_RETURN`]).
 pub fn calql_bound(q_policy: Tensor<3>, mc_return: Tensor<1>) -> Tensor<3> {
     let [e, b, k] = q_policy.dims();
     let mc = mc_return.reshape([1, b, 1]).expand([e, b, k]);

@@ -490,6 +490,25 @@ fn replay_stores_what_was_pushed_and_overwrites_the_oldest_when_full() {
     assert!(Replay::from_bytes(&bytes[..bytes.len() - 4], 10, (3, 2, 1), &d).err().unwrap().contains("expected"));
 }
 
+/// The newest rows' Monte-Carlo returns are rewritten where they lie, across the ring's wrap,
+/// and no further back than the buffer holds.
+#[test]
+fn recent_mc_returns_land_on_the_newest_rows_across_the_wrap() {
+    let (_turn, d) = device();
+    let mut r = Replay::new(5, 3, 2, 1, &d);
+    r.push(&rows(&d, 4, 0.0, 1.0));
+    r.set_recent_mc_returns(t1(&[10.0, 11.0], &d));
+    assert_eq!(vec_any(r.contents().mc_return)[2..4], [10.0, 11.0]);
+    // Two more rows wrap into slots 4 and 0: the newest four are in slots 2, 3, 4 and 0.
+    r.push(&rows(&d, 2, 100.0, 2.0));
+    r.set_recent_mc_returns(t1(&[21.0, 22.0, 23.0, 24.0], &d));
+    let mc = vec_any(r.contents().mc_return);
+    assert_eq!((mc[2], mc[3], mc[4], mc[0]), (21.0, 22.0, 23.0, 24.0));
+    // More values than rows: only the newest five count.
+    r.set_recent_mc_returns(t1(&[9.0, 31.0, 32.0, 33.0, 34.0, 35.0], &d));
+    assert_eq!(vec_any(r.contents().mc_return), vec![35.0, 31.0, 32.0, 33.0, 34.0]);
+}
+
 #[test]
 fn rlpd_minibatches_are_exactly_half_offline() {
     let (_turn, d) = device();

@@ -274,6 +274,54 @@ fn online_chunks_are_stored_per_window_and_dropped_across_episode_ends() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// Online Cal-QL stores each transition's discounted return-to-go once its episode has ended,
+/// and no bound for an episode still running: two pendulum envs, 225 steps each (one whole
+/// 200-step episode, then 25 steps of the next), against the returns computed from the stored
+/// rewards by hand. (The online replay holds online steps only; the dataset has its own.)
+#[test]
+fn online_calql_stores_returns_to_go_as_episodes_end() {
+    let _turn = turn();
+    let toml = r#"
+        [train]
+        env_steps = 450
+        num_envs = 2
+        offline_updates = 1
+        dataset_policy = "expert"
+        dataset_episodes = 2
+        eval_every = 450
+        eval_episodes = 2
+        log_every = 450
+        [calql]
+        hidden = [16]
+        batch_size = 16
+        n_actions = 2
+        gamma = 0.9
+    "#;
+    let cfg = RunConfig::from_toml("pendulum", Algo::Calql, RunBackend::Cpu, Some(toml)).unwrap();
+    let dir = run_dir("online-calql-returns");
+    Trainer::new(cfg.clone(), &dir, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
+    let bytes = std::fs::read(dir.join("checkpoint/replay.bin")).unwrap();
+    let d = burn::tensor::Device::flex();
+    let stored = wgrl_learn::replay::Replay::from_bytes(&bytes, cfg.train.buffer_size, (3, 2, 1), &d).unwrap();
+    assert_eq!(stored.len(), 450);
+    let c = stored.contents();
+    let r = c.reward.into_data().try_into_vec::<f32>().unwrap();
+    let mc = c.mc_return.into_data().try_into_vec::<f32>().unwrap();
+    // Rows are pushed a step at a time, env 0 then env 1: row 2t + i is env i's step t.
+    for env in 0..2 {
+        let (mut g, row) = (0.0f64, |t: usize| 2 * t + env);
+        for t in (0..200).rev() {
+            g = r[row(t)] as f64 + 0.9 * g;
+            let got = mc[row(t)] as f64;
+            assert!((got - g).abs() <= 1e-4 * g.abs().max(1.0), "env {env} step {t}: {got} against {g}");
+        }
+        for t in 200..225 {
+            assert_eq!(mc[row(t)], wgrl_learn::losses::NO_MC_RETURN, "env {env} step {t} is still running");
+        }
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 /// [FBC]'s loop: a BC policy runs, its successful episodes are kept, and the
 /// policy is fine-tuned on them with LoRA adapters under the original normalization statistics.
 #[test]

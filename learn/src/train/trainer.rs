@@ -5,7 +5,7 @@ use super::config::{DatasetFilter, RunConfig};
 use super::devices::Devices;
 use super::evaluation::{evaluate, ActionScale, EvalResult};
 use super::run_dir::{checkpoint_dir, install_checkpoint, read_run_config, Progress, Summary};
-use super::transitions::{episodes_to_batch, episodes_to_chunks, ChunkWindow};
+use super::transitions::{episodes_to_batch, episodes_to_chunks, ChunkWindow, OnlineReturns};
 use crate::agent::{Agent, LearnError};
 use crate::algo::{self, Algo, LearnerConfig};
 use crate::link::Link;
@@ -422,7 +422,7 @@ impl Trainer {
             None => Replay::new(t.buffer_size.max(n), od, pd, t.chunk * ad, &plain),
         };
         let (bs, mb) = (self.agent.batch_size(), self.agent.minibatches());
-        let no_mc_return = Tensor::<1>::zeros([n], &plain);
+        let no_mc_return = Tensor::<1>::full([n], crate::losses::NO_MC_RETURN as f64, &plain);
         let mut owed_updates = 0.0f64;
         let mut stats = Vec::new();
         // Uniform random actions first, unless the agent was pretrained (offline, or resumed).
@@ -433,6 +433,10 @@ impl Trainer {
         let h = t.chunk;
         let gamma = undiscounted_without_gamma(self.cfg.gamma());
         let mut window = ChunkWindow::new(h, gamma, n, &plain);
+        // Cal-QL's bound needs each transition's return-to-go (one-step transitions; chunked
+        // ones keep NO_MC_RETURN: their rows are not pushed in step order).
+        let mut returns = (h == 1 && agent_config(&self.cfg).reads_mc_returns())
+            .then(|| OnlineReturns::new(gamma, spec.max_episode_steps as usize, n, &plain));
         while self.progress.env_steps < t.env_steps {
             if observer.stop_requested() {
                 break;
@@ -455,6 +459,9 @@ impl Trainer {
                     self.readback_bytes += 4;
                 }
                 replay.push(&done);
+            }
+            if let Some(returns) = returns.as_mut() {
+                replay.set_recent_mc_returns(returns.record(&step.reward, &step.done));
             }
             (obs, priv_obs) = (step.obs, step.priv_obs);
             self.progress.env_steps += n as u64;

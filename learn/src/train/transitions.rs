@@ -84,6 +84,56 @@ pub fn episodes_to_batch(spec: &EnvSpec, episodes: &[dataset::Episode], gamma: f
     Batch::from_host(device, obs, priv_obs, action, reward, mask, next_obs, next_priv_obs, mc_return)
 }
 
+/// Cal-QL's Monte-Carlo returns-to-go of online episodes, on the device the replay lives on:
+/// every recorded step adds its reward, discounted, to the return of each earlier step of the
+/// same episode; once an episode ends its steps' returns are final. Steps of an episode still
+/// running carry [`crate::losses::NO_MC_RETURN`] (Cal-QL's reference inserts an online episode
+/// only once it has ended; here its steps are sampled before that, without the bound). As in the
+/// offline datasets ([`dataset::returns_to_go`]), a truncated episode's return stops at its last
+/// step (its tail is not estimated). Only the last `horizon` steps are tracked: the env's longest
+/// episode, so every older step's episode has ended.
+pub(crate) struct OnlineReturns {
+    gamma: f32,
+    horizon: usize,
+    /// Per tracked step (oldest first) and env: Σ_k γ^k r over the step and those after it.
+    sum: Tensor<2>,
+    /// γ^(steps since) while the step's episode runs, 0 once it has ended.
+    weight: Tensor<2>,
+    /// Steps recorded so far, up to `horizon`.
+    steps: usize,
+}
+
+impl OnlineReturns {
+    pub(crate) fn new(gamma: f32, horizon: usize, n: usize, device: &Device) -> Self {
+        // At least two, so that a step's shift keeps one.
+        let horizon = horizon.max(2);
+        let zeros = Tensor::<2>::zeros([horizon, n], device);
+        Self { gamma, horizon, sum: zeros.clone(), weight: zeros, steps: 0 }
+    }
+
+    /// Accounts for a step of every env (`reward`, `done`: `[n]`) and returns the Monte-Carlo
+    /// returns of the tracked steps' transitions, `[steps · n]` in the order they were pushed.
+    pub(crate) fn record(&mut self, reward: &Tensor<1>, done: &Tensor<1>) -> Tensor<1> {
+        let (h, n) = (self.horizon, reward.dims()[0]);
+        let device = reward.device();
+        // The oldest tracked step leaves; the new one joins, its return still empty.
+        let shift = |t: &Tensor<2>, fill: f64| {
+            let kept = t.clone().narrow(0, 1, h - 1);
+            Tensor::cat(vec![kept, Tensor::<2>::full([1, n], fill, &device)], 0)
+        };
+        self.sum = shift(&self.sum, 0.0);
+        self.weight = shift(&self.weight, 1.0);
+        self.sum = self.sum.clone() + self.weight.clone() * reward.clone().unsqueeze_dim::<2>(0);
+        let running = done.clone().neg().add_scalar(1.0).unsqueeze_dim::<2>(0);
+        self.weight = self.weight.clone() * running * self.gamma;
+        self.steps = (self.steps + 1).min(h);
+        let rows = self.steps * n;
+        let ended = self.weight.clone().equal_elem(0.0);
+        let pending = Tensor::<2>::full([h, n], crate::losses::NO_MC_RETURN as f64, &device);
+        pending.mask_where(ended, self.sum.clone()).reshape([h * n]).narrow(0, (h - self.steps) * n, rows)
+    }
+}
+
 /// Q-chunking's online windows: every `h` env steps all envs plan a chunk together; at the
 /// chunk's end its transition (the observation it started from, the chunk, Σ_{k<h} γ^k r, the
 /// observation after it, the last step's mask) is kept for the envs whose episode did not end
