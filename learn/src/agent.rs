@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use burn::module::Module;
+use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::{AdamConfig, AdamWConfig, GradientsAccumulator, GradientsParams, ModuleOptimizer};
 use burn::store::ModuleRecord;
 use burn::tensor::{Bytes, Device, Tensor};
@@ -118,6 +118,9 @@ pub struct Trained<M: Module> {
     optim: ModuleOptimizer,
     pub lr: f64,
     weight_decay: f64,
+    /// Each step's gradients are scaled to at most this norm, taken over all of them together
+    /// (PyTorch's `clip_grad_norm_`, optax's `clip_by_global_norm`); `None`: not clipped.
+    pub max_grad_norm: Option<f64>,
 }
 
 impl<M: Module> Trained<M> {
@@ -128,7 +131,7 @@ impl<M: Module> Trained<M> {
 
     /// Trained with AdamW's decoupled `weight_decay` (Adam at 0).
     pub fn with_decay(net: M, lr: f64, weight_decay: f64) -> Self {
-        Self { net: Some(net), optim: adam(weight_decay), lr, weight_decay }
+        Self { net: Some(net), optim: adam(weight_decay), lr, weight_decay, max_grad_norm: None }
     }
 
     pub fn net(&self) -> &M {
@@ -139,6 +142,15 @@ impl<M: Module> Trained<M> {
     pub fn step(&mut self, loss: Tensor<1>) {
         let net = self.net.take().expect("network present between steps");
         let grads = GradientsParams::from_grads(loss.backward(), &net);
+        self.apply(net, grads);
+    }
+
+    /// The optimizer's step with `grads` (clipped first where `max_grad_norm` says).
+    fn apply(&mut self, net: M, grads: GradientsParams) {
+        let grads = match self.max_grad_norm {
+            Some(max) => clip_global_norm(&net, grads, max),
+            None => grads,
+        };
         self.net = Some(self.optim.step(self.lr, net, grads));
     }
 
@@ -163,7 +175,7 @@ impl<M: Module> Trained<M> {
         if !split || rows < 2 {
             let (loss, stats) = part(&net, 0..rows);
             let grads = GradientsParams::from_grads(loss.backward(), &net);
-            self.net = Some(self.optim.step(self.lr, net, grads));
+            self.apply(net, grads);
             return stats;
         }
         let device = net.devices()[0].clone();
@@ -180,7 +192,7 @@ impl<M: Module> Trained<M> {
         let mut sum = GradientsAccumulator::<M>::new();
         sum.accumulate(&net, grads_a);
         sum.accumulate(&net, grads_b);
-        self.net = Some(self.optim.step(self.lr, net, sum.grads()));
+        self.apply(net, sum.grads());
         let mut stats_b = stats_b.into_iter();
         stats_a.map(|a| a + stats_b.next().expect("N statistics"))
     }
@@ -202,6 +214,43 @@ impl<M: Module> Trained<M> {
             optim.from_bytes(Bytes::from_bytes_vec(bytes)).map_err(|e| LearnError::file(&path, format!("{e:?}")))?;
         Ok(())
     }
+}
+
+/// `grads` scaled by min(1, `max` / ‖g‖), ‖g‖ the L2 norm of all of `net`'s gradients together.
+pub fn clip_global_norm<M: Module>(net: &M, mut grads: GradientsParams, max: f64) -> GradientsParams {
+    struct SquaredNorm<'a> {
+        grads: &'a GradientsParams,
+        sum: Option<Tensor<1>>,
+    }
+    impl ModuleVisitor for SquaredNorm<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            if let Some(g) = self.grads.get::<D>(param.id) {
+                let s = g.square().sum();
+                self.sum = Some(match self.sum.take() {
+                    Some(sum) => sum + s,
+                    None => s,
+                });
+            }
+        }
+    }
+    struct Scale<'a> {
+        grads: &'a mut GradientsParams,
+        by: Tensor<1>,
+    }
+    impl ModuleVisitor for Scale<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            if let Some(g) = self.grads.remove::<D>(param.id) {
+                self.grads.register(param.id, g * self.by.clone().unsqueeze::<D>());
+            }
+        }
+    }
+    let mut norm = SquaredNorm { grads: &grads, sum: None };
+    net.visit(&mut norm);
+    let Some(sum) = norm.sum else { return grads };
+    // As PyTorch: max / (‖g‖ + 1e-6), at most 1.
+    let by = (sum.sqrt().add_scalar(1e-6)).recip().mul_scalar(max).clamp_max(1.0);
+    net.visit(&mut Scale { grads: &mut grads, by });
+    grads
 }
 
 pub fn save_module<M: Module>(net: &M, path: &Path) -> Result<(), LearnError> {

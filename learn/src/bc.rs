@@ -29,11 +29,52 @@ pub struct BcConfig {
     pub lora_rank: usize,
     /// LoRA's α: adapters add (α / r)·A·B ([FBC]: r = 8, α / r = 2).
     pub lora_alpha: f64,
+    /// Gradients scaled to at most this norm over all parameters together (PyTorch's
+    /// `clip_grad_norm_`; [FBC]: 1.0); 0 is off.
+    pub grad_clip_norm: f64,
+    /// Updates over which the learning rate rises linearly to `lr` ([FBC]: 2000).
+    pub warmup_updates: u64,
+    /// Updates after the warm-up over which it then falls by a half cosine to
+    /// `lr · final_lr_fraction`, where it stays; 0 keeps `lr` ([FBC]: cosine decay).
+    pub cosine_updates: u64,
+    /// Where the cosine ends, as a fraction of `lr` (openpi's default, behind [FBC]: 0.1).
+    pub final_lr_fraction: f64,
 }
 
 impl Default for BcConfig {
     fn default() -> Self {
-        Self { lr: 3e-4, hidden: vec![256, 256], batch_size: 256, weight_decay: 0.0, lora_rank: 0, lora_alpha: 16.0 }
+        Self {
+            lr: 3e-4,
+            hidden: vec![256, 256],
+            batch_size: 256,
+            weight_decay: 0.0,
+            lora_rank: 0,
+            lora_alpha: 16.0,
+            grad_clip_norm: 0.0,
+            warmup_updates: 0,
+            cosine_updates: 0,
+            final_lr_fraction: 0.1,
+        }
+    }
+}
+
+impl BcConfig {
+    /// The learning rate of update `t` (from 0): warm-up, cosine, then flat.
+    pub fn lr_at(&self, t: u64) -> f64 {
+        if t < self.warmup_updates {
+            return self.lr * (t + 1) as f64 / self.warmup_updates as f64;
+        }
+        let into = t - self.warmup_updates;
+        if self.cosine_updates == 0 {
+            return self.lr;
+        }
+        let end = self.lr * self.final_lr_fraction;
+        let done = (into as f64 / self.cosine_updates as f64).min(1.0);
+        end + (self.lr - end) * 0.5 * (1.0 + (std::f64::consts::PI * done).cos())
+    }
+
+    fn scheduled(&self) -> bool {
+        self.warmup_updates > 0 || self.cosine_updates > 0
     }
 }
 
@@ -48,6 +89,12 @@ impl AlgoConfig for BcConfig {
         if !(self.lora_alpha > 0.0 && self.lora_alpha.is_finite()) {
             return Err("lora_alpha: must be a positive number".into());
         }
+        if !(self.grad_clip_norm >= 0.0 && self.grad_clip_norm.is_finite()) {
+            return Err("grad_clip_norm: must be a non-negative number (0 is off)".into());
+        }
+        if !(0.0..=1.0).contains(&self.final_lr_fraction) {
+            return Err("final_lr_fraction: must be in [0, 1]".into());
+        }
         if self.batch_size == 0 || self.hidden.is_empty() || self.hidden.contains(&0) {
             let k = if self.batch_size == 0 { "batch_size" } else { "hidden" };
             return Err(format!("{k}: must be non-empty and positive"));
@@ -59,14 +106,19 @@ impl AlgoConfig for BcConfig {
 pub struct Bc {
     pub cfg: BcConfig,
     pub actor: Trained<DeterministicActor>,
+    /// Updates so far (the learning-rate schedule's position; checkpointed).
+    updates: u64,
 }
+
+/// The checkpoint file of the update count.
+const SCHEDULE: &str = "bc_schedule.json";
 
 impl Bc {
     /// With `cfg.lora_rank` > 0 the policy carries adapters from the start (a fine-tuned run's
     /// checkpoint loads into it); [`Agent::start_from`] puts a trained policy under them.
     pub fn new(cfg: BcConfig, obs_dim: usize, action_dim: usize, device: &Device) -> Self {
         let actor = DeterministicActor::new(obs_dim, action_dim, &cfg.hidden, device);
-        Self { actor: trained(&cfg, actor), cfg }
+        Self { actor: trained(&cfg, actor), cfg, updates: 0 }
     }
 }
 
@@ -76,7 +128,9 @@ fn trained(cfg: &BcConfig, actor: DeterministicActor) -> Trained<DeterministicAc
         0 => actor,
         rank => actor.with_lora(rank, cfg.lora_alpha),
     };
-    Trained::with_decay(actor, cfg.lr, cfg.weight_decay)
+    let mut t = Trained::with_decay(actor, cfg.lr, cfg.weight_decay);
+    t.max_grad_norm = (cfg.grad_clip_norm > 0.0).then_some(cfg.grad_clip_norm);
+    t
 }
 
 impl Agent for Bc {
@@ -88,8 +142,13 @@ impl Agent for Bc {
     fn update(&mut self, b: &Batch) -> UpdateStats {
         let pred = self.actor.net().forward(b.obs.clone().autodiff());
         let loss = (pred - b.action.clone().autodiff()).square().mean();
-        let stats = vec![("bc_loss", loss.clone().inner())];
+        let mut stats = vec![("bc_loss", loss.clone().inner())];
+        if self.cfg.scheduled() {
+            self.actor.lr = self.cfg.lr_at(self.updates);
+            stats.push(("lr", Tensor::from_floats([self.actor.lr as f32], &b.obs.device())));
+        }
         self.actor.step(loss);
+        self.updates += 1;
         stats
     }
 
@@ -98,11 +157,25 @@ impl Agent for Bc {
     }
 
     fn save(&self, dir: &Path) -> Result<(), LearnError> {
-        self.actor.save(dir, "actor")
+        self.actor.save(dir, "actor")?;
+        let path = dir.join(SCHEDULE);
+        let text = serde_json::json!({ "updates": self.updates }).to_string();
+        wgrl_engine::write_atomic(&path, text.as_bytes()).map_err(|e| LearnError::file(&path, e))
     }
 
     fn load(&mut self, dir: &Path) -> Result<(), LearnError> {
-        self.actor.load(dir, "actor")
+        self.actor.load(dir, "actor")?;
+        let path = dir.join(SCHEDULE);
+        self.updates = match std::fs::read_to_string(&path) {
+            Ok(text) => serde_json::from_str::<serde_json::Value>(&text)
+                .ok()
+                .and_then(|v| v["updates"].as_u64())
+                .ok_or_else(|| LearnError::file(&path, "expected {\"updates\": N}"))?,
+            // A checkpoint from before the schedule existed: only a constant rate can go on.
+            Err(_) if !self.cfg.scheduled() => 0,
+            Err(e) => return Err(LearnError::file(&path, e)),
+        };
+        Ok(())
     }
 
     fn start_from(&mut self, from: &crate::algo::LearnerConfig, checkpoint: &Path) -> Result<(), LearnError> {

@@ -743,3 +743,64 @@ fn run_configs_read_back_as_their_learners_configs() {
     let err = serde_json::from_value::<RunConfig>(v).unwrap_err().to_string();
     assert!(err.contains("sac"), "{err}");
 }
+
+/// [FBC]'s schedule: a linear warm-up to the peak, a half cosine down to a tenth of it, then
+/// flat.
+#[test]
+fn bc_learning_rate_warms_up_then_falls_by_a_cosine() {
+    use wgrl_learn::bc::BcConfig;
+    let cfg = BcConfig { lr: 1.0, warmup_updates: 4, cosine_updates: 4, ..BcConfig::default() };
+    let lr: Vec<f64> = [0, 3, 4, 6, 8, 100].iter().map(|&t| cfg.lr_at(t)).collect();
+    let want = [0.25, 1.0, 1.0, 0.1 + 0.9 * 0.5, 0.1, 0.1];
+    for (got, want) in lr.iter().zip(want) {
+        assert!((got - want).abs() < 1e-12, "{lr:?}");
+    }
+    assert_eq!(BcConfig::default().lr_at(12345), BcConfig::default().lr);
+}
+
+/// Clipping scales every gradient by max / ‖g‖, the norm over all of them together: weight
+/// gradients 3 and 3, bias gradient 4, ‖g‖ = √34.
+#[test]
+fn gradients_are_clipped_by_their_global_norm() {
+    use burn::optim::GradientsParams;
+    use wgrl_learn::nets::EnsembleLinear;
+    let (_turn, d) = device();
+    let layer = EnsembleLinear::new(1, 2, 1, &d.clone().autodiff());
+    let loss = layer.weight.val().sum().mul_scalar(3.0) + layer.bias.val().sum().mul_scalar(4.0);
+    let grads = GradientsParams::from_grads(loss.backward(), &layer);
+    let norm = 34f64.sqrt();
+    let clipped = wgrl_learn::agent::clip_global_norm(&layer, grads, 1.0);
+    let w = vec_any(clipped.get::<3>(layer.weight.id).unwrap());
+    let b = vec_any(clipped.get::<3>(layer.bias.id).unwrap());
+    let close = |x: f32, want: f64| (x as f64 - want).abs() < 1e-5;
+    assert!(w.iter().all(|&x| close(x, 3.0 / norm)) && close(b[0], 4.0 / norm), "{w:?} {b:?}");
+    // Under the bound, nothing changes.
+    let loss = layer.weight.val().sum().mul_scalar(3.0) + layer.bias.val().sum().mul_scalar(4.0);
+    let grads = GradientsParams::from_grads(loss.backward(), &layer);
+    let kept = wgrl_learn::agent::clip_global_norm(&layer, grads, 10.0);
+    assert!(vec_any(kept.get::<3>(layer.bias.id).unwrap()).iter().all(|&x| close(x, 4.0)));
+}
+
+/// A scheduled BC run's position survives a checkpoint: the loaded learner's next rate is the
+/// uninterrupted one's.
+#[test]
+fn bc_schedule_resumes_where_it_stopped() {
+    use wgrl_learn::agent::Agent;
+    use wgrl_learn::bc::{Bc, BcConfig};
+    let (_turn, d) = device();
+    let cfg = BcConfig { hidden: vec![8], batch_size: 4, warmup_updates: 3, cosine_updates: 5, grad_clip_norm: 1.0, ..BcConfig::default() };
+    let mut bc = Bc::new(cfg.clone(), 3, 1, &d.clone().autodiff());
+    let batch = rows(&d, 4, 0.0, 1.0);
+    for _ in 0..4 {
+        bc.update(&batch);
+    }
+    let dir = std::env::temp_dir().join(format!("wgrl-bc-schedule-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    bc.save(&dir).unwrap();
+    let mut back = Bc::new(cfg.clone(), 3, 1, &d.clone().autodiff());
+    back.load(&dir).unwrap();
+    let lr = |stats: Vec<(&str, Tensor<1>)>| scalar(stats.into_iter().find(|(k, _)| *k == "lr").unwrap().1);
+    let (a, b) = (lr(bc.update(&batch)), lr(back.update(&batch)));
+    assert!((a - cfg.lr_at(4)).abs() < 1e-9 && a == b, "{a} {b}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
