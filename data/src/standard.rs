@@ -106,7 +106,7 @@ pub const RECIPES: [Recipe; 9] = [
         env: "handover",
         episodes: 300,
         expert_noise: 0.05,
-        medium_noise: 0.175,
+        medium_noise: 0.165,
         expert_score: 1.0,
         random_score: 0.0,
         by_return: false,

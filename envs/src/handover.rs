@@ -6,8 +6,10 @@
 //!
 //! - Arms: two [`crate::arm`] grippers, top-down (no pitch), at 30 Hz with 2 substeps.
 //! - Actions (10): for A then B: TCP velocity x, y, z, yaw rate, gripper; all in [-1, 1].
-//! - obs (24): per arm (A then B): TCP position, yaw, TCP velocity, finger width, held flag; the
-//!   bar's position and yaw; the target zone's centre.
+//! - obs (35): per arm (A then B): TCP position, yaw, TCP velocity, finger width, held flag; the
+//!   bar's position and yaw; the target zone's centre; then the task's relative quantities (as in
+//!   `insert`): each arm's grasp site on the bar from its TCP, the target from the bar, and the
+//!   bar's half extents (where its ends are).
 //! - privileged obs (16): the leading holder (0 none, 1 A, 2 B), handed flag, the follower's
 //!   offset from its grasp point, the bar's half extents (3), stage, the stage's end-effector
 //!   sub-goals of A and B (position, yaw each), max stage, table contact.
@@ -28,6 +30,7 @@
 
 use crate::arm::{self, nearest_half, rot, Arm, Command};
 use crate::vec3::{add, mul, mul_t, norm, scale, sub, V3};
+use wgrl_engine::math::clip;
 use wgrl_engine::rng::Draws;
 use wgrl_engine::scene::{self, colors, IDENTITY};
 use wgrl_engine::{
@@ -158,6 +161,17 @@ pub const SPEC: EnvSpec = EnvSpec {
         "bar_yaw",
         "target_x",
         "target_y",
+        "a_site_from_tcp_x",
+        "a_site_from_tcp_y",
+        "a_site_from_tcp_z",
+        "b_site_from_tcp_x",
+        "b_site_from_tcp_y",
+        "b_site_from_tcp_z",
+        "target_from_bar_x",
+        "target_from_bar_y",
+        "bar_half_x",
+        "bar_half_y",
+        "bar_half_z",
     ],
     priv_obs: &[
         "leader",
@@ -462,6 +476,11 @@ impl Handover {
             obs[9 * k..9 * k + 9].copy_from_slice(&arm.observation());
         }
         obs[18..24].copy_from_slice(&[s.bar[0], s.bar[1], s.bar[2], s.bar_yaw, s.zone[0], s.zone[1]]);
+        for (k, arm) in [&s.a, &s.b].into_iter().enumerate() {
+            let site = sub(&Self::hand_for(&s.bar, s.bar_yaw, &grasp_site(s, k as u32)), &arm.pos);
+            obs[24 + 3 * k..27 + 3 * k].copy_from_slice(&site);
+        }
+        obs[30..35].copy_from_slice(&[s.zone[0] - s.bar[0], s.zone[1] - s.bar[1], s.half[0], s.half[1], s.half[2]]);
         let [(ga, ya), (gb, yb)] = goals;
         priv_obs.copy_from_slice(&[
             s.leader as f32,
@@ -554,9 +573,14 @@ impl Env for Handover {
             STAGE_CARRY => {
                 let goals = self.subgoals(s, STAGE_CARRY);
                 let (dx, dy, dz) = (s.bar[0] - HANDOVER[0], s.bar[1] - HANDOVER[1], s.bar[2] - HANDOVER[2]);
-                let there = (dx * dx + dy * dy + dz * dz).sqrt() < 0.01 && (s.bar_yaw.abs() < 0.05);
+                // B waits at its end in proportion to how far the bar is from the handover pose
+                // (1: 1 cm or 0.05 rad), and reaches as it arrives: continuous in the state, as
+                // arm::approach, so that the average of noisy demonstrations still reaches.
+                let miss = ((dx * dx + dy * dy + dz * dz).sqrt() / 0.01).max(s.bar_yaw.abs() / 0.05);
+                let wait = clip(miss - 0.5, 0.0, 1.0);
                 ga = (goals[0].0, goals[0].1, true);
-                gb = if there { Self::reach(s, 1) } else { (goals[1].0, goals[1].1, false) };
+                let (goal, yaw, close) = Self::reach(s, 1);
+                gb = (add(&goal, &scale(&sub(&goals[1].0, &goal), wait)), yaw + wait * (goals[1].1 - yaw), close && miss < 1.0);
             }
             STAGE_BOTH => {
                 // A lets go first and backs up; B holds still.
@@ -567,10 +591,13 @@ impl Env for Handover {
                 if s.b.held == 1 {
                     let (bar, _) = Self::bar_goal(s, STAGE_PLACE);
                     let (dx, dy) = (s.bar[0] - bar[0], s.bar[1] - bar[1]);
-                    let over = (dx * dx + dy * dy).sqrt() < 0.01;
-                    let lift = if over { 0.0 } else { 0.06 };
+                    // Carried 6 cm high, lowered as it comes within 4 cm of the target's centre
+                    // (continuously; the zone's radius is 5 cm), pressed onto the table within
+                    // 2 cm, and let go there once it is down (a drop is a release above 1.5 cm).
+                    let off = (dx * dx + dy * dy).sqrt();
+                    let lift = 0.06 * clip((off - 0.02) / 0.02, 0.0, 1.0) - 0.005;
                     let hand = Self::hand_for(&[bar[0], bar[1], bar[2] + lift], 0.0, &s.grip_b);
-                    let down = over && s.bar[2] - s.half[2] < 0.003;
+                    let down = off < 0.02 && s.bar[2] - s.half[2] < 0.005;
                     gb = (hand, nearest_half(0.0 - s.rel_b, s.b.yaw), !down);
                 } else {
                     gb = Self::reach(s, 1);

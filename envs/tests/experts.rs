@@ -211,35 +211,62 @@ fn wgsl_experts_act_as_the_cpu_experts_step_by_step() {
     }
 }
 
-/// The insert experts' TCP command is continuous in the state: moving the TCP 0.1 mm changes it
-/// by a few hundredths at most, at every state noisy expert episodes visit (near every threshold
-/// of the state machine). A switch there (hover 4 cm up until lined up within 4 mm; hold at the
-/// mouth until on the axis) makes the average of noisy demonstrations, which is what a
-/// regression learner fits, stop short of the switch: BC then hovers over the cube forever.
-#[test]
-fn insert_experts_steer_continuously() {
-    for env in [wgrl_envs::Insert::top(), wgrl_envs::Insert::side()] {
-        let name = env.spec().name;
-        let (n, ad) = (64, env.spec().action_dim());
-        let mut v = VecEnv::new(env.clone(), n, 29, Backend::Cpu).unwrap();
-        let (mut here, mut there) = (vec![0.0f32; ad], vec![0.0f32; ad]);
-        let mut worst = 0.0f32;
-        for _ in 0..250 {
-            for s in v.get_state().unwrap() {
-                for axis in 0..3 {
-                    let mut moved = s;
-                    moved.arm.pos[axis] += 1e-4;
-                    // Noise 0: the draws are not used.
-                    let mut draws = wgrl_engine::rng::Draws::new(29, wgrl_engine::rng::STREAM_EXPERT, 0, 0);
-                    env.expert(&s, 0.0, &mut draws, &mut here);
-                    env.expert(&moved, 0.0, &mut draws, &mut there);
-                    let d = wgrl_engine::testing::max_abs_diff(&here[..3], &there[..3]);
-                    worst = worst.max(d);
+/// Along noisy expert episodes (near every threshold of the state machine), the largest change
+/// of the TCP commands (the action entries in `tcp`) when `nudge` moves one coordinate of the
+/// state by 0.1 mm (coordinates `0..moves`).
+fn largest_command_jump<E: Env + Clone>(
+    env: E,
+    noise: f32,
+    moves: usize,
+    nudge: impl Fn(&mut E::State, usize),
+    tcp: &[std::ops::Range<usize>],
+) -> f32 {
+    let (n, ad) = (64, env.spec().action_dim());
+    let mut v = VecEnv::new(env.clone(), n, 29, Backend::Cpu).unwrap();
+    let (mut here, mut there) = (vec![0.0f32; ad], vec![0.0f32; ad]);
+    let mut worst = 0.0f32;
+    for _ in 0..env.spec().max_episode_steps {
+        for s in v.get_state().unwrap() {
+            for k in 0..moves {
+                let mut moved = s.clone();
+                nudge(&mut moved, k);
+                // Noise 0: the draws are not used.
+                let mut draws = wgrl_engine::rng::Draws::new(29, wgrl_engine::rng::STREAM_EXPERT, 0, 0);
+                env.expert(&s, 0.0, &mut draws, &mut here);
+                env.expert(&moved, 0.0, &mut draws, &mut there);
+                for r in tcp {
+                    worst = worst.max(wgrl_engine::testing::max_abs_diff(&here[r.clone()], &there[r.clone()]));
                 }
             }
-            v.step_policy(Policy::Expert { noise: 0.12 }, 1).unwrap();
         }
-        println!("{name}: largest change of the TCP command for a 0.1 mm move: {worst:.4}");
-        assert!(worst < 0.05, "{name}: the expert's TCP command jumps by {worst} for a 0.1 mm move");
+        v.step_policy(Policy::Expert { noise }, 1).unwrap();
     }
+    worst
+}
+
+/// The manipulation experts' TCP commands are continuous in the state: moving the TCP or the
+/// object 0.1 mm changes them by a few hundredths at most. A switch there (hover 4 cm up until
+/// lined up within 4 mm; hold at the hole's mouth until on its axis; wait until the bar is at
+/// the handover pose; carry high until over the target) makes the average of noisy
+/// demonstrations, which is what a regression learner fits, stop short of the switch: BC then
+/// hovers over the cube forever (insert-side's BC on medium data: 66 % of its episodes).
+#[test]
+fn manipulation_experts_steer_continuously() {
+    const STEP: f32 = 1e-4;
+    const BOUND: f32 = 0.05;
+    for env in [wgrl_envs::Insert::top(), wgrl_envs::Insert::side()] {
+        let name = env.spec().name;
+        let nudge = |s: &mut wgrl_envs::insert::State, k: usize| s.arm.pos[k] += STEP;
+        let worst = largest_command_jump(env, 0.12, 3, nudge, &[0..3]);
+        println!("{name}: largest change of the TCP command for a 0.1 mm move: {worst:.4}");
+        assert!(worst < BOUND, "{name}: the expert's TCP command jumps by {worst} for a 0.1 mm move");
+    }
+    let nudge = |s: &mut wgrl_envs::handover::State, k: usize| match k {
+        0..3 => s.a.pos[k] += STEP,
+        3..6 => s.b.pos[k - 3] += STEP,
+        _ => s.bar[k - 6] += STEP,
+    };
+    let worst = largest_command_jump(wgrl_envs::Handover::default(), 0.165, 9, nudge, &[0..3, 5..8]);
+    println!("handover: largest change of a TCP command for a 0.1 mm move: {worst:.4}");
+    assert!(worst < BOUND, "handover: the expert's TCP command jumps by {worst} for a 0.1 mm move");
 }

@@ -309,6 +309,19 @@ fn env_observe(i: u32, s: State) {
     obs[b + 21u] = s.bar_yaw;
     obs[b + 22u] = s.zone[0];
     obs[b + 23u] = s.zone[1];
+    let site_a = hand_for(v3(s.bar), s.bar_yaw, grasp_site(s, 0u)) - v3(s.a.pos);
+    let site_b = hand_for(v3(s.bar), s.bar_yaw, grasp_site(s, 1u)) - v3(s.b.pos);
+    obs[b + 24u] = site_a.x;
+    obs[b + 25u] = site_a.y;
+    obs[b + 26u] = site_a.z;
+    obs[b + 27u] = site_b.x;
+    obs[b + 28u] = site_b.y;
+    obs[b + 29u] = site_b.z;
+    obs[b + 30u] = s.zone[0] - s.bar[0];
+    obs[b + 31u] = s.zone[1] - s.bar[1];
+    obs[b + 32u] = s.half[0];
+    obs[b + 33u] = s.half[1];
+    obs[b + 34u] = s.half[2];
     let stage = stage_of(s);
     let goals = subgoals(s, stage);
     let p = i * PRIV_DIM;
@@ -362,12 +375,11 @@ fn env_expert(s: State, noise: f32, r: ptr<function, Rng>) -> array<f32, ACT_DIM
     } else if stage == STAGE_CARRY {
         let goals = subgoals(s, STAGE_CARRY);
         let d = v3(s.bar) - HANDOVER;
-        let there = length(d) < 0.01 && abs(s.bar_yaw) < 0.05;
+        let miss = max(length(d) / 0.01, abs(s.bar_yaw) / 0.05);
+        let wait = clip(miss - 0.5, 0.0, 1.0);
         ga = Reach(goals[0].pos, goals[0].yaw, true);
-        gb = Reach(goals[1].pos, goals[1].yaw, false);
-        if there {
-            gb = reach(s, 1u);
-        }
+        let rb = reach(s, 1u);
+        gb = Reach(rb.goal + (goals[1].pos - rb.goal) * wait, rb.yaw + wait * (goals[1].yaw - rb.yaw), rb.close && miss < 1.0);
     } else if stage == STAGE_BOTH {
         ga = Reach(v3(s.a.pos) + vec3<f32>(0.0, 0.0, 0.01), s.a.yaw, false);
         gb = Reach(v3(s.b.pos), s.b.yaw, true);
@@ -376,10 +388,10 @@ fn env_expert(s: State, noise: f32, r: ptr<function, Rng>) -> array<f32, ACT_DIM
             let bar = bar_goal(s, STAGE_PLACE).pos;
             let dx = s.bar[0] - bar.x;
             let dy = s.bar[1] - bar.y;
-            let over = sqrt(dx * dx + dy * dy) < 0.01;
-            let lift = select(0.06, 0.0, over);
+            let off = sqrt(dx * dx + dy * dy);
+            let lift = 0.06 * clip((off - 0.02) / 0.02, 0.0, 1.0) - 0.005;
             let hand = hand_for(vec3<f32>(bar.x, bar.y, bar.z + lift), 0.0, v3(s.grip_b));
-            let down = over && s.bar[2] - s.half[2] < 0.003;
+            let down = off < 0.02 && s.bar[2] - s.half[2] < 0.005;
             gb = Reach(hand, nearest_half(0.0 - s.rel_b, s.b.yaw), !down);
         } else {
             gb = reach(s, 1u);
