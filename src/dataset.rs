@@ -42,7 +42,8 @@ pub enum Command {
         out: std::path::PathBuf,
     },
     /// Rewrites the rewards as [CopRL]'s stage-based dense reward (Eqs. 8-10):
-    /// per stage, r = r_p + r_p r_o toward the end-effector pose where the stage ends.
+    /// per stage, r = r_p + r_p r_o toward the end-effector pose where the stage ends (for the
+    /// stage a failed episode ends in, the env's own sub-goal).
     Annotate {
         path: std::path::PathBuf,
         /// The stage-based dense reward (the one annotation there is; required, to be explicit).
@@ -149,7 +150,7 @@ pub fn run(command: Command) -> Result<()> {
             let spec = wgrl_envs::spec(&d.info.env)?;
             let mut episodes = d.episodes.clone();
             for ep in &mut episodes {
-                let dense = dense_stage_rewards(spec, &ep.obs, &ep.priv_obs, sigma, &ee).map_err(anyhow::Error::msg)?;
+                let dense = dense_stage_rewards(spec, &ep.obs, &ep.priv_obs, sigma, &ee, ep.succeeded()).map_err(anyhow::Error::msg)?;
                 for (r, x) in ep.rewards.iter_mut().zip(dense) {
                     *r = if add { *r + x } else { x };
                 }

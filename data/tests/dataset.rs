@@ -495,18 +495,29 @@ fn dense_stage_rewards_follow_the_papers_equations() {
     let mut priv_obs = vec![0.0; 4 * pd];
     priv_obs[2 * pd + stage] = 1.0;
     priv_obs[3 * pd + stage] = 1.0;
-    let ep = wgrl_data::Episode { obs, priv_obs, ..synthetic(&[0.0, 0.0, 1.0], false) };
-    let r = dense_stage_rewards(spec, &ep.obs, &ep.priv_obs, 0.25, "").unwrap();
+    let mut ep = wgrl_data::Episode { obs, priv_obs, ..synthetic(&[0.0, 0.0, 1.0], false) };
+    // The env's own sub-goal in the terminal observation: (0.2, 0.3, 0) at yaw 0.5.
+    let goal = |k: &str| spec.priv_obs.iter().position(|n| *n == k).unwrap();
+    ep.priv_obs[3 * pd + goal("subgoal_y")] = 0.3;
+    ep.priv_obs[3 * pd + goal("subgoal_x")] = 0.2;
+    ep.priv_obs[3 * pd + goal("subgoal_yaw")] = 0.5;
+    let r = dense_stage_rewards(spec, &ep.obs, &ep.priv_obs, 0.25, "", true).unwrap();
     // Step 0 reaches (0.1, 0, 0) at yaw 0; stage 0's sub-goal is where it ends, (0.2, 0, 0) at
     // yaw 0.5: d_p = 0.1, d_theta = 0.5, r = e^-0.4 (1 + e^-2). Steps 1 and 2 reach their
     // sub-goals: r = 2.
     let want = (-0.4f32).exp() * (1.0 + (-2.0f32).exp());
     assert!((r[0] - want).abs() < 2e-4, "{} vs {want}", r[0]);
     assert!(r[1..].iter().all(|x| (x - 2.0).abs() < 1e-5), "{r:?}");
+    // Failed, the episode never finished stage 1: its sub-goal is the env's, not where the
+    // episode stopped. Step 2 ends at (0.2, 0.1, 0), 0.2 from it, at its yaw: r = 2 e^-0.8.
+    // Stage 0 ended, so it keeps its recorded end.
+    let failed = dense_stage_rewards(spec, &ep.obs, &ep.priv_obs, 0.25, "", false).unwrap();
+    assert_eq!(failed[..2], r[..2]);
+    assert!((failed[2] - 2.0 * (-0.8f32).exp()).abs() < 1e-5, "{failed:?}");
     let nav = wgrl_envs::spec("nav").unwrap();
-    let err = dense_stage_rewards(nav, &ep.obs, &ep.priv_obs, 0.25, "").unwrap_err();
+    let err = dense_stage_rewards(nav, &ep.obs, &ep.priv_obs, 0.25, "", true).unwrap_err();
     assert!(err.contains("no observation 'tcp_x'"), "{err}");
-    assert!(dense_stage_rewards(spec, &ep.obs, &ep.priv_obs, 0.0, "").unwrap_err().contains("sigma"));
+    assert!(dense_stage_rewards(spec, &ep.obs, &ep.priv_obs, 0.0, "", true).unwrap_err().contains("sigma"));
 }
 
 /// Nav episodes of the expert with noise, collected on the CPU.

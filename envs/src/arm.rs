@@ -327,7 +327,10 @@ pub fn wrist_camera(arm: &Arm) -> wgrl_engine::Camera {
 /// [CopRL]'s stage-based dense reward (its Eqs. 8–10), for one episode: the
 /// episode is split into runs of equal stage index (the privileged observation `stage`); each
 /// run's sub-goal is the end-effector pose where the run ends (the observation after its last
-/// step); the reward of step t is r = r_p + r_p·r_o with r_p = exp(−d_p/σ), r_o = exp(−d_θ/σ),
+/// step), except for the stage a failed episode (`succeeded` false) ends in: that run never
+/// reached its sub-goal, so the env's own (the privileged `<prefix>subgoal_x`, `_y`, `_z`,
+/// `_yaw` and, where present, `_pitch` of its terminal observation) is taken instead of the
+/// failure pose. The reward of step t is r = r_p + r_p·r_o with r_p = exp(−d_p/σ), r_o = exp(−d_θ/σ),
 /// d_p the distance from the end-effector position after the step to the sub-goal's and d_θ
 /// = ‖log(R* Rᵀ)‖ the angle between their orientations. The end effector is read from the
 /// observations `<prefix>tcp_x`, `_y`, `_z`, `_yaw` and, where present, `_pitch` (prefix `""`,
@@ -341,6 +344,7 @@ pub fn dense_stage_rewards(
     priv_obs: &[f32],
     sigma: f32,
     prefix: &str,
+    succeeded: bool,
 ) -> Result<Vec<f32>, String> {
     let find = |names: &[&str], name: &str| names.iter().position(|n| *n == name);
     let need = |name: String| {
@@ -363,12 +367,24 @@ pub fn dense_stage_rewards(
         let o = &obs[t * od..(t + 1) * od];
         ([o[x], o[y], o[z]], rot(o[yaw], pitch.map_or(0.0, |k| o[k])))
     };
+    // The env's sub-goal in the terminal observation, for a failed episode's last stage.
+    let env_goal = || -> Result<(V3, M3), String> {
+        let priv_need = |k: &str| {
+            let name = format!("{prefix}subgoal_{k}");
+            find(spec.priv_obs, &name)
+                .ok_or_else(|| format!("{} has no privileged observation '{name}' (a stage's sub-goal)", spec.name))
+        };
+        let [gx, gy, gz, gyaw] = ["x", "y", "z", "yaw"].map(priv_need);
+        let p = &priv_obs[n * pd..(n + 1) * pd];
+        let gpitch = find(spec.priv_obs, &format!("{prefix}subgoal_pitch")).map_or(0.0, |k| p[k]);
+        Ok(([p[gx?], p[gy?], p[gz?]], rot(p[gyaw?], gpitch)))
+    };
     let mut rewards = Vec::with_capacity(n);
     let mut start = 0;
     while start < n {
         let s = priv_obs[start * pd + stage];
         let end = (start..n).find(|&t| priv_obs[t * pd + stage] != s).unwrap_or(n);
-        let (goal, goal_rot) = pose(end);
+        let (goal, goal_rot) = if end == n && !succeeded { env_goal()? } else { pose(end) };
         for t in start..end {
             let (p, r) = pose(t + 1);
             rewards.push(pose_reward(&p, &r, &goal, &goal_rot, sigma, sigma));
