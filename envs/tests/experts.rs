@@ -228,7 +228,7 @@ fn largest_command_jump<E: Env + Clone>(
     for _ in 0..env.spec().max_episode_steps {
         for s in v.get_state().unwrap() {
             for k in 0..moves {
-                let mut moved = s.clone();
+                let mut moved = s;
                 nudge(&mut moved, k);
                 // Noise 0: the draws are not used.
                 let mut draws = wgrl_engine::rng::Draws::new(29, wgrl_engine::rng::STREAM_EXPERT, 0, 0);
