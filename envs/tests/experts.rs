@@ -212,14 +212,14 @@ fn wgsl_experts_act_as_the_cpu_experts_step_by_step() {
 }
 
 /// Along noisy expert episodes (near every threshold of the state machine), the largest change
-/// of the TCP commands (the action entries in `tcp`) when `nudge` moves one coordinate of the
+/// of the TCP commands (the action entries `from..to` in `tcp`) when `nudge` moves one coordinate of the
 /// state by 0.1 mm (coordinates `0..moves`).
 fn largest_command_jump<E: Env + Clone>(
     env: E,
     noise: f32,
     moves: usize,
     nudge: impl Fn(&mut E::State, usize),
-    tcp: &[std::ops::Range<usize>],
+    tcp: &[(usize, usize)],
 ) -> f32 {
     let (n, ad) = (64, env.spec().action_dim());
     let mut v = VecEnv::new(env.clone(), n, 29, Backend::Cpu).unwrap();
@@ -234,8 +234,8 @@ fn largest_command_jump<E: Env + Clone>(
                 let mut draws = wgrl_engine::rng::Draws::new(29, wgrl_engine::rng::STREAM_EXPERT, 0, 0);
                 env.expert(&s, 0.0, &mut draws, &mut here);
                 env.expert(&moved, 0.0, &mut draws, &mut there);
-                for r in tcp {
-                    worst = worst.max(wgrl_engine::testing::max_abs_diff(&here[r.clone()], &there[r.clone()]));
+                for &(from, to) in tcp {
+                    worst = worst.max(wgrl_engine::testing::max_abs_diff(&here[from..to], &there[from..to]));
                 }
             }
         }
@@ -257,7 +257,7 @@ fn manipulation_experts_steer_continuously() {
     for env in [wgrl_envs::Insert::top(), wgrl_envs::Insert::side()] {
         let name = env.spec().name;
         let nudge = |s: &mut wgrl_envs::insert::State, k: usize| s.arm.pos[k] += STEP;
-        let worst = largest_command_jump(env, 0.12, 3, nudge, &[0..3]);
+        let worst = largest_command_jump(env, 0.12, 3, nudge, &[(0, 3)]);
         println!("{name}: largest change of the TCP command for a 0.1 mm move: {worst:.4}");
         assert!(worst < BOUND, "{name}: the expert's TCP command jumps by {worst} for a 0.1 mm move");
     }
@@ -266,7 +266,7 @@ fn manipulation_experts_steer_continuously() {
         3..6 => s.b.pos[k - 3] += STEP,
         _ => s.bar[k - 6] += STEP,
     };
-    let worst = largest_command_jump(wgrl_envs::Handover::default(), 0.165, 9, nudge, &[0..3, 5..8]);
+    let worst = largest_command_jump(wgrl_envs::Handover::default(), 0.165, 9, nudge, &[(0, 3), (5, 8)]);
     println!("handover: largest change of a TCP command for a 0.1 mm move: {worst:.4}");
     assert!(worst < BOUND, "handover: the expert's TCP command jumps by {worst} for a 0.1 mm move");
 }
