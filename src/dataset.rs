@@ -150,7 +150,8 @@ pub fn run(command: Command) -> Result<()> {
             let spec = wgrl_envs::spec(&d.info.env)?;
             let mut episodes = d.episodes.clone();
             for ep in &mut episodes {
-                let dense = dense_stage_rewards(spec, &ep.obs, &ep.priv_obs, sigma, &ee, ep.succeeded()).map_err(anyhow::Error::msg)?;
+                let dense = dense_stage_rewards(spec, &ep.obs, &ep.priv_obs, sigma, &ee, ep.succeeded())
+                    .map_err(anyhow::Error::msg)?;
                 for (r, x) in ep.rewards.iter_mut().zip(dense) {
                     *r = if add { *r + x } else { x };
                 }

@@ -580,7 +580,11 @@ impl Env for Handover {
                 let wait = clip(miss - 0.5, 0.0, 1.0);
                 ga = (goals[0].0, goals[0].1, true);
                 let (goal, yaw, close) = Self::reach(s, 1);
-                gb = (add(&goal, &scale(&sub(&goals[1].0, &goal), wait)), yaw + wait * (goals[1].1 - yaw), close && miss < 1.0);
+                gb = (
+                    add(&goal, &scale(&sub(&goals[1].0, &goal), wait)),
+                    yaw + wait * (goals[1].1 - yaw),
+                    close && miss < 1.0,
+                );
             }
             STAGE_BOTH => {
                 // A lets go first and backs up; B holds still.

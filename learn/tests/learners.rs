@@ -788,7 +788,14 @@ fn bc_schedule_resumes_where_it_stopped() {
     use wgrl_learn::agent::Agent;
     use wgrl_learn::bc::{Bc, BcConfig};
     let (_turn, d) = device();
-    let cfg = BcConfig { hidden: vec![8], batch_size: 4, warmup_updates: 3, cosine_updates: 5, grad_clip_norm: 1.0, ..BcConfig::default() };
+    let cfg = BcConfig {
+        hidden: vec![8],
+        batch_size: 4,
+        warmup_updates: 3,
+        cosine_updates: 5,
+        grad_clip_norm: 1.0,
+        ..BcConfig::default()
+    };
     let mut bc = Bc::new(cfg.clone(), 3, 1, &d.clone().autodiff());
     let batch = rows(&d, 4, 0.0, 1.0);
     for _ in 0..4 {
