@@ -1,8 +1,10 @@
 //! `wgrl soak`: every env run for a long time under random actions, actions pinned at the bounds
 //! (bang-bang), zero actions and the scripted expert, with every step's observations, privileged
-//! observations and rewards, and the state every `--check-every` steps, checked to be finite.
-//! Nothing else is asserted here; a non-finite value is a physics bug, named with its env,
-//! policy, step and field. Exits non-zero when any is found.
+//! observations and rewards, and the state every `--check-every` steps, checked to be finite;
+//! every `--check-every` steps each env's state is also held to the env's invariant
+//! (`Env::invariant`: workspace, speed, joint and length limits). A non-finite value or a broken
+//! invariant is a physics bug, named with its env, policy, step and field. Exits non-zero when
+//! any is found.
 
 use anyhow::{bail, Result};
 use std::time::Instant;
@@ -106,6 +108,10 @@ pub fn run(args: Args) -> Result<()> {
                     if let Some(k) = words.iter().enumerate().position(bad) {
                         let field = words_of[k % w].0;
                         failure = Some(format!("{name} {policy}: step {t}: non-finite state {field} in env {}", k / w));
+                        break;
+                    }
+                    if let Some((i, why)) = env.broken_invariant()? {
+                        failure = Some(format!("{name} {policy}: step {t}: env {i} broke its invariant: {why}"));
                         break;
                     }
                 }

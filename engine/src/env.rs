@@ -85,6 +85,12 @@ pub trait Env: Send + Sync + 'static {
     fn scene(&self, state: &Self::State, out: &mut Vec<crate::scene::Primitive>);
     /// The camera of `view` for a state; `None` where the env has no such camera.
     fn camera(&self, state: &Self::State, view: crate::scene::View) -> Option<crate::scene::Camera>;
+    /// What every reachable state keeps (positions inside the workspace, speeds and joint angles
+    /// within their limits), as an error naming what broke: `wgrl soak` checks it on every
+    /// state it visits. The default asserts nothing.
+    fn invariant(&self, _state: &Self::State) -> Result<(), String> {
+        Ok(())
+    }
 }
 
 /// Lane `l` of a block's field-major state words, as a state value.

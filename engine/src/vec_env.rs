@@ -260,6 +260,9 @@ pub trait BatchEnv: Send + Sync {
     fn views(&mut self, view: View) -> Result<Views, Error>;
     /// The scene of one state given as its words (a recorded or hand-made state).
     fn scene_of(&self, words: &[u32]) -> Result<Vec<Primitive>, Error>;
+    /// The first env whose state breaks the env's [`Env::invariant`], with what broke (one
+    /// readback of the states on the GPU); `None` when every state keeps it.
+    fn broken_invariant(&mut self) -> Result<Option<(usize, String)>, Error>;
 }
 
 impl<E: Env> BatchEnv for VecEnv<E> {
@@ -353,6 +356,10 @@ impl<E: Env> BatchEnv for VecEnv<E> {
     }
     fn state_words(&mut self) -> Result<Vec<u32>, Error> {
         Ok(bytemuck::cast_slice(&self.get_state()?).to_vec())
+    }
+    fn broken_invariant(&mut self) -> Result<Option<(usize, String)>, Error> {
+        let states = self.get_state()?;
+        Ok(states.iter().enumerate().find_map(|(i, s)| self.env.invariant(s).err().map(|e| (i, e))))
     }
     fn set_state_words(&mut self, words: &[u32]) -> Result<(), Error> {
         let w = self.env.spec().state_words();

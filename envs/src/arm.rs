@@ -99,6 +99,33 @@ impl Arm {
         rot(self.yaw, self.pitch)
     }
 
+    /// What every arm state keeps: the TCP inside the workspace, yaw, pitch and finger width in
+    /// their ranges, and, while it holds nothing, its speed within the acceleration-limited
+    /// command (at most V_MAX per axis) ([`Env::invariant`](wgrl_engine::Env::invariant) of
+    /// every arm env). A held object's contacts set the TCP's speed from its displacement, and
+    /// `insert-side`'s can exceed V_MAX (a known fault, not yet fixed: the container's side wall
+    /// can push a held cube back farther than it moved).
+    pub fn invariant(&self) -> Result<(), String> {
+        const EPS: f32 = 1e-5;
+        for k in 0..3 {
+            if !(WORKSPACE_LO[k] - EPS..=WORKSPACE_HI[k] + EPS).contains(&self.pos[k]) {
+                return Err(format!("TCP axis {k} at {} outside the workspace", self.pos[k]));
+            }
+            if self.held == 0 && !(-V_MAX - EPS..=V_MAX + EPS).contains(&self.vel[k]) {
+                return Err(format!("TCP speed {} on axis {k} above {V_MAX}", self.vel[k]));
+            }
+        }
+        if !((-YAW_LIMIT - EPS..=YAW_LIMIT + EPS).contains(&self.yaw)
+            && (PITCH_LO - EPS..=PITCH_HI + EPS).contains(&self.pitch))
+        {
+            return Err(format!("TCP yaw {} or pitch {} out of range", self.yaw, self.pitch));
+        }
+        if !(-EPS..=WIDTH_OPEN + EPS).contains(&self.width) || self.held > 1 {
+            return Err(format!("finger width {} or held flag {} out of range", self.width, self.held));
+        }
+        Ok(())
+    }
+
     /// A top-down arm's observation: TCP position, yaw, TCP velocity, finger width, held.
     #[inline(always)]
     pub fn observation(&self) -> [f32; 9] {

@@ -328,6 +328,10 @@ pub fn around_both(s: &State) -> bool {
     encloses(s, s.pulley_a) && encloses(s, s.pulley_b)
 }
 
+/// The longest chain the soak accepts, as a share of the rest length: the arm stretches the
+/// belt by its pinch, never without bound.
+pub const MAX_STRETCH_SOAK: f32 = 3.0;
+
 /// The chain's length over its rest length.
 #[inline(always)]
 pub fn stretch_ratio(s: &State) -> f32 {
@@ -649,6 +653,20 @@ impl Env for Belt {
             color: colors::OBJECT,
         });
         arm::scene(&s.arm, colors::ROBOT, out);
+    }
+
+    /// The arm's ranges, every particle on or above the table, and the chain's length within
+    /// [0.5, MAX_STRETCH_SOAK] of its rest length (stretched by the arm's pull, never torn).
+    fn invariant(&self, s: &State) -> Result<(), String> {
+        s.arm.invariant()?;
+        if let Some(k) = (0..PARTICLES).find(|&k| !(-1e-4..=f32::MAX).contains(&s.x[3 * k + 2])) {
+            return Err(format!("particle {k} below the table at z {}", s.x[3 * k + 2]));
+        }
+        let ratio = stretch_ratio(s);
+        if !(0.5..=MAX_STRETCH_SOAK).contains(&ratio) {
+            return Err(format!("chain at {ratio} of its rest length"));
+        }
+        Ok(())
     }
 
     fn camera(&self, s: &State, view: View) -> Option<Camera> {

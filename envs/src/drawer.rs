@@ -514,6 +514,15 @@ impl Env for Drawer {
         arm::scene(&s.arm, colors::ROBOT, out);
     }
 
+    /// The arm's ranges, and the drawer between shut and its travel.
+    fn invariant(&self, s: &State) -> Result<(), String> {
+        s.arm.invariant()?;
+        if !(0.0..=s.travel).contains(&s.opening) {
+            return Err(format!("opening {} outside [0, travel {}]", s.opening, s.travel));
+        }
+        Ok(())
+    }
+
     fn camera(&self, s: &State, view: View) -> Option<Camera> {
         Some(match view {
             View::Third => Camera::looking([-0.3, -0.5, 0.45], [0.15, 0.0, 0.08]),

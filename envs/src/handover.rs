@@ -622,6 +622,17 @@ impl Env for Handover {
         arm::scene(&s.b, colors::ROBOT_B, out);
     }
 
+    /// Both arms' ranges, and the bar on or above the table, inside the workspace's footprint.
+    fn invariant(&self, s: &State) -> Result<(), String> {
+        s.a.invariant().map_err(|e| format!("arm A: {e}"))?;
+        s.b.invariant().map_err(|e| format!("arm B: {e}"))?;
+        let c = s.bar;
+        if !((0.0..=f32::MAX).contains(&c[2]) && (-0.4..=0.4).contains(&c[0]) && (-0.4..=0.4).contains(&c[1])) {
+            return Err(format!("bar at {c:?}: below the table or off it"));
+        }
+        Ok(())
+    }
+
     fn camera(&self, s: &State, view: View) -> Option<Camera> {
         Some(match view {
             View::Third => Camera::looking([0.7, 0.0, 0.45], [0.0, 0.0, 0.08]),

@@ -704,6 +704,16 @@ impl Env for Insert {
         arm::scene(&s.arm, colors::ROBOT, out);
     }
 
+    /// The arm's ranges, and the cube on or above the table, inside the workspace's footprint.
+    fn invariant(&self, s: &State) -> Result<(), String> {
+        s.arm.invariant()?;
+        let c = s.cube;
+        if !((0.0..=f32::MAX).contains(&c[2]) && (-0.4..=0.4).contains(&c[0]) && (-0.4..=0.4).contains(&c[1])) {
+            return Err(format!("cube at {c:?}: below the table or off it"));
+        }
+        Ok(())
+    }
+
     fn camera(&self, s: &State, view: View) -> Option<Camera> {
         Some(match view {
             View::Third => Camera::looking([0.45, -0.45, 0.38], [0.03, 0.0, 0.05]),

@@ -634,6 +634,18 @@ impl Env for Nav {
     }
 
     /// From behind and above the arena (no wrist camera: the robot has no arm).
+    /// The robot inside the arena's walls, its speeds within the action bounds.
+    fn invariant(&self, s: &State) -> Result<(), String> {
+        let a = self.params.arena_half;
+        if !((-a..=a).contains(&s.x) && (-a..=a).contains(&s.y)) {
+            return Err(format!("robot at ({}, {}) outside the {a} m half-arena", s.x, s.y));
+        }
+        if !((V_MIN - 1e-5..=V_MAX + 1e-5).contains(&s.v) && (-W_MAX - 1e-5..=W_MAX + 1e-5).contains(&s.w)) {
+            return Err(format!("speeds v {} w {} outside the bounds", s.v, s.w));
+        }
+        Ok(())
+    }
+
     fn camera(&self, _: &State, view: View) -> Option<Camera> {
         (view == View::Third).then(|| Camera::looking([0.0, -8.5, 9.0], [0.0, -0.5, 0.0]))
     }

@@ -149,6 +149,15 @@ impl Env for Pendulum {
         out.push(Primitive::sphere(at(l), 0.08, colors::OBJECT));
     }
 
+    /// The angular speed within `max_speed`.
+    fn invariant(&self, s: &State) -> Result<(), String> {
+        let m = self.params.max_speed;
+        if !(s.theta.is_finite() && (-m..=m).contains(&s.theta_dot)) {
+            return Err(format!("theta {} turning at {}", s.theta, s.theta_dot));
+        }
+        Ok(())
+    }
+
     fn camera(&self, _: &State, view: View) -> Option<Camera> {
         (view == View::Third).then(|| Camera::looking([0.0, -2.8, 1.1], [0.0, 0.0, 1.0]))
     }

@@ -907,6 +907,24 @@ impl Env for Quadruped {
         }
     }
 
+    /// Joint angles within their limits, joint rates within the motors', a unit orientation.
+    fn invariant(&self, s: &State) -> Result<(), String> {
+        for j in 0..JOINTS {
+            let (lo, hi) = (JOINT_LOW[j % 3], JOINT_HIGH[j % 3]);
+            if !(lo - 1e-5..=hi + 1e-5).contains(&s.q[j]) {
+                return Err(format!("joint {j} at {} outside [{lo}, {hi}]", s.q[j]));
+            }
+            if !(-JOINT_SPEED_MAX - 1e-3..=JOINT_SPEED_MAX + 1e-3).contains(&s.qd[j]) {
+                return Err(format!("joint {j} turning at {} rad/s", s.qd[j]));
+            }
+        }
+        let n: f32 = s.quat.iter().map(|x| x * x).sum();
+        if !(1.0 - 1e-3..=1.0 + 1e-3).contains(&n) {
+            return Err(format!("orientation quaternion of squared norm {n}"));
+        }
+        Ok(())
+    }
+
     fn camera(&self, s: &State, view: View) -> Option<Camera> {
         match view {
             View::Third => {

@@ -656,6 +656,43 @@ fn every_named_env_has_a_spec_and_makes_a_batch() {
     assert!(wgrl_envs::spec("cartpole").unwrap_err().to_string().contains("unknown env 'cartpole'"));
 }
 
+/// Every env keeps its invariant (`Env::invariant`) along random and expert play, and a state
+/// that breaks one is named: a TCP (or a pendulum, a robot, a joint) moved out of its range.
+#[test]
+fn every_env_keeps_its_invariant_and_a_broken_state_is_named() {
+    for name in wgrl_envs::NAMES {
+        for policy in [Policy::Random, Policy::Expert { noise: 0.1 }] {
+            let mut env = wgrl_envs::make(name, 32, 3, Backend::Cpu).unwrap();
+            for _ in 0..40 {
+                env.step_policy(policy, 5).unwrap();
+                assert_eq!(env.broken_invariant().unwrap(), None, "{name} {policy:?}");
+            }
+        }
+        // The first state word is the first field: the TCP's (or arm A's) x, the pendulum's
+        // angle, nav's x, the quadruped's base x; state 1 gets a value no range allows.
+        let mut env = wgrl_envs::make(name, 2, 3, Backend::Cpu).unwrap();
+        let mut words = env.state_words().unwrap();
+        let w = words.len() / 2;
+        let bad = match *name {
+            "pendulum" => Some(f32::INFINITY),
+            "quadruped" | "quadruped-nav" => None,
+            _ => Some(50.0),
+        };
+        if let Some(bad) = bad {
+            words[w] = bad.to_bits();
+            env.set_state_words(&words).unwrap();
+            let (i, why) = env.broken_invariant().unwrap().unwrap_or_else(|| panic!("{name}: not caught"));
+            assert_eq!(i, 1, "{name}: {why}");
+        }
+    }
+    // The quadruped's knee (joint 2) bent past its limit.
+    let q = wgrl_envs::Quadruped::default();
+    let mut s = q.reset(&mut Draws::new(3, wgrl_engine::rng::STREAM_RESET, 0, 0));
+    assert_eq!(q.invariant(&s), Ok(()));
+    s.q[2] = 0.5;
+    assert!(q.invariant(&s).unwrap_err().contains("joint 2"), "{:?}", q.invariant(&s));
+}
+
 #[test]
 fn every_env_describes_its_scene() {
     use wgrl_engine::Shape;
