@@ -253,6 +253,28 @@ pub fn clip_global_norm<M: Module>(net: &M, mut grads: GradientsParams, max: f64
     grads
 }
 
+/// Writes a learner's update count (`{"updates": N}`) into checkpoint file `name`: the position
+/// of a schedule (a learning-rate schedule, a critic warm-up) that `--resume` continues.
+pub fn save_count(dir: &Path, name: &str, updates: u64) -> Result<(), LearnError> {
+    let path = dir.join(name);
+    let text = serde_json::json!({ "updates": updates }).to_string();
+    wgrl_engine::write_atomic(&path, text.as_bytes()).map_err(|e| LearnError::file(&path, e))
+}
+
+/// Reads [`save_count`]'s file. A checkpoint from before the file existed reads as 0 where
+/// `needed` is false (nothing depends on the count), else it is an error naming the file.
+pub fn load_count(dir: &Path, name: &str, needed: bool) -> Result<u64, LearnError> {
+    let path = dir.join(name);
+    match std::fs::read_to_string(&path) {
+        Ok(text) => serde_json::from_str::<serde_json::Value>(&text)
+            .ok()
+            .and_then(|v| v["updates"].as_u64())
+            .ok_or_else(|| LearnError::file(&path, "expected {\"updates\": N}")),
+        Err(_) if !needed => Ok(0),
+        Err(e) => Err(LearnError::file(&path, e)),
+    }
+}
+
 pub fn save_module<M: Module>(net: &M, path: &Path) -> Result<(), LearnError> {
     let bytes = net.clone().into_record().into_bytes().map_err(|e| LearnError::file(path, e))?;
     wgrl_engine::write_atomic(path, &bytes).map_err(|e| LearnError::file(path, e))

@@ -158,23 +158,13 @@ impl Agent for Bc {
 
     fn save(&self, dir: &Path) -> Result<(), LearnError> {
         self.actor.save(dir, "actor")?;
-        let path = dir.join(SCHEDULE);
-        let text = serde_json::json!({ "updates": self.updates }).to_string();
-        wgrl_engine::write_atomic(&path, text.as_bytes()).map_err(|e| LearnError::file(&path, e))
+        crate::agent::save_count(dir, SCHEDULE, self.updates)
     }
 
     fn load(&mut self, dir: &Path) -> Result<(), LearnError> {
         self.actor.load(dir, "actor")?;
-        let path = dir.join(SCHEDULE);
-        self.updates = match std::fs::read_to_string(&path) {
-            Ok(text) => serde_json::from_str::<serde_json::Value>(&text)
-                .ok()
-                .and_then(|v| v["updates"].as_u64())
-                .ok_or_else(|| LearnError::file(&path, "expected {\"updates\": N}"))?,
-            // A checkpoint from before the schedule existed: only a constant rate can go on.
-            Err(_) if !self.cfg.scheduled() => 0,
-            Err(e) => return Err(LearnError::file(&path, e)),
-        };
+        // A checkpoint from before the schedule existed: only a constant rate can go on.
+        self.updates = crate::agent::load_count(dir, SCHEDULE, self.cfg.scheduled())?;
         Ok(())
     }
 

@@ -217,10 +217,13 @@ impl Agent for Cql {
         let mut stats = UpdateStats::new();
         let utd = self.cfg.sac.utd;
         let actor = self.sac.actor.net().valid();
+        let actor_trains = self.sac.actor_trains();
         for k in 0..utd {
             self.critic_update(&actor, &batch.rows(k * bs, bs), &mut stats, k + 1 == utd);
         }
-        self.sac.actor_step(&batch.rows((utd - 1) * bs, bs), &mut stats);
+        if actor_trains {
+            self.sac.actor_step(&batch.rows((utd - 1) * bs, bs), &mut stats);
+        }
         stats
     }
     fn batch_size(&self) -> usize {

@@ -60,6 +60,9 @@ pub struct SacConfig {
     /// Decoupled weight decay of the actor and critic networks (AdamW, as PyTorch's `AdamW`:
     /// θ ← θ − lr·wd·θ each step); 0 is plain Adam.
     pub weight_decay: f64,
+    /// Updates of the critic alone before the actor and the temperature train (RaoRFT's N1:
+    /// a critic fitted to a policy it did not see train first); 0: none.
+    pub critic_warmup_updates: u64,
 }
 
 /// How the actor reads the critic ensemble.
@@ -97,6 +100,7 @@ impl Default for SacConfig {
             actor_bc_weight: 0.0,
             privileged_critic: false,
             weight_decay: 0.0,
+            critic_warmup_updates: 0,
         }
     }
 }
@@ -289,7 +293,12 @@ pub struct Sac {
     /// Run an update's last critic step and its actor step on two threads (set on the CPU
     /// backend; a GPU queues both on one stream anyway).
     pub split: bool,
+    /// Updates so far (the critic warm-up's position; checkpointed).
+    pub updates: u64,
 }
+
+/// The checkpoint file of the update count.
+const PROGRESS: &str = "sac_updates.json";
 
 impl Sac {
     /// `device` must be an autodiff device.
@@ -307,6 +316,7 @@ impl Sac {
             temperature: Trained::new(Temperature::new(cfg.init_alpha, device), cfg.alpha_lr),
             target_entropy,
             split: crate::agent::split_halves(device),
+            updates: 0,
             cfg,
         }
     }
@@ -342,7 +352,14 @@ impl Sac {
         self.actor.save(dir, "actor")?;
         self.critic.save(dir, "critic")?;
         self.temperature.save(dir, "temperature")?;
+        crate::agent::save_count(dir, PROGRESS, self.updates)?;
         crate::agent::save_module(&self.target, &dir.join("target.bpk"))
+    }
+
+    /// Counts an update; whether the actor trains in it (the critic warm-up is over).
+    pub fn actor_trains(&mut self) -> bool {
+        self.updates += 1;
+        self.updates > self.cfg.critic_warmup_updates
     }
 
     pub fn load(&mut self, dir: &Path) -> Result<(), LearnError> {
@@ -350,6 +367,7 @@ impl Sac {
         self.critic.load(dir, "critic")?;
         self.temperature.load(dir, "temperature")?;
         self.target = crate::agent::load_module(self.target.clone(), &dir.join("target.bpk"))?;
+        self.updates = crate::agent::load_count(dir, PROGRESS, self.cfg.critic_warmup_updates > 0)?;
         Ok(())
     }
 
@@ -361,17 +379,24 @@ impl Sac {
     pub fn update_sac(&mut self, batch: &Batch) -> UpdateStats {
         let (bs, utd) = (self.cfg.batch_size, self.cfg.utd);
         let actor = self.actor.net().valid();
-        for k in 0..utd - 1 {
+        let actor_trains = self.actor_trains();
+        let mut warmup_stats = UpdateStats::new();
+        // In the critic warm-up every minibatch is a critic step of its own (the last logged).
+        for k in 0..if actor_trains { utd - 1 } else { utd } {
             let b = batch.rows(k * bs, bs);
             let backup = self.backup(&actor, &b);
             let next = || backup.next_action(&b);
-            self.cfg.critic_update(&mut self.critic, &mut self.target, (&backup, next), &b, None, self.split);
+            let stats = (!actor_trains && k + 1 == utd).then_some(&mut warmup_stats);
+            self.cfg.critic_update(&mut self.critic, &mut self.target, (&backup, next), &b, stats, self.split);
+        }
+        if !actor_trains {
+            return warmup_stats;
         }
         let b = batch.rows((utd - 1) * bs, bs);
         let backup = self.backup(&actor, &b);
         let noise = self.actor.net().noise(bs);
         let scorer = self.critic.net().clone().no_grad();
-        let Sac { cfg, actor, critic, target, temperature, target_entropy, split } = self;
+        let Sac { cfg, actor, critic, target, temperature, target_entropy, split, .. } = self;
         let (mut critic_stats, mut actor_stats) = (UpdateStats::new(), UpdateStats::new());
         // The actor half computes a' first and hands it over while the critic half runs its own
         // forward pass: the critic half is the longer one.

@@ -811,3 +811,36 @@ fn bc_schedule_resumes_where_it_stopped() {
     assert!((a - cfg.lr_at(4)).abs() < 1e-9 && a == b, "{a} {b}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The critic warm-up (RaoRFT's N1): the first `critic_warmup_updates` updates train the critic
+/// alone, the actor stays as it was; then both train. The count survives a checkpoint.
+#[test]
+fn critic_warmup_leaves_the_actor_untouched_and_resumes() {
+    use wgrl_learn::agent::Agent;
+    use wgrl_learn::sac::{Sac, SacConfig};
+    let (_turn, d) = device();
+    let cfg = SacConfig { hidden: vec![8], batch_size: 4, critic_warmup_updates: 2, ..SacConfig::default() };
+    let mut sac = Sac::new(cfg.clone(), 3, 2, 1, &d.clone().autodiff());
+    let batch = rows(&d, 4, 0.0, 1.0);
+    let obs = batch.obs.clone();
+    let acts = |s: &Sac| vec_any(s.act(obs.clone(), true));
+    // The target critics, which every critic step moves toward the critic.
+    let q = |s: &Sac| vec_any(s.target.q(s.cfg.critic_input(&obs, &batch.priv_obs, batch.action.clone())));
+    let (before, q_before) = (acts(&sac), q(&sac));
+    for _ in 0..2 {
+        let stats = sac.update(&batch);
+        assert!(stats.iter().any(|(k, _)| *k == "critic_loss") && !stats.iter().any(|(k, _)| *k == "actor_loss"));
+    }
+    assert_eq!(acts(&sac), before, "the actor trained in the warm-up");
+    assert_ne!(q(&sac), q_before, "the critic did not train in the warm-up");
+    let dir = std::env::temp_dir().join(format!("wgrl-critic-warmup-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    sac.save(&dir).unwrap();
+    let mut back = Sac::new(cfg, 3, 2, 1, &d.clone().autodiff());
+    back.load(&dir).unwrap();
+    assert_eq!(back.updates, 2);
+    let stats = back.update(&batch);
+    assert!(stats.iter().any(|(k, _)| *k == "actor_loss"));
+    assert_ne!(acts(&back), before, "the actor did not train after the warm-up");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
