@@ -110,7 +110,7 @@ pub fn run(args: Args) -> Result<()> {
                         failure = Some(format!("{name} {policy}: step {t}: non-finite state {field} in env {}", k / w));
                         break;
                     }
-                    if let Some((i, why)) = env.broken_invariant()? {
+                    if let Some((i, why)) = env.broken_invariant(&words)? {
                         failure = Some(format!("{name} {policy}: step {t}: env {i} broke its invariant: {why}"));
                         break;
                     }

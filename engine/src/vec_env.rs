@@ -260,9 +260,9 @@ pub trait BatchEnv: Send + Sync {
     fn views(&mut self, view: View) -> Result<Views, Error>;
     /// The scene of one state given as its words (a recorded or hand-made state).
     fn scene_of(&self, words: &[u32]) -> Result<Vec<Primitive>, Error>;
-    /// The first env whose state breaks the env's [`Env::invariant`], with what broke (one
-    /// readback of the states on the GPU); `None` when every state keeps it.
-    fn broken_invariant(&mut self) -> Result<Option<(usize, String)>, Error>;
+    /// Of every env's state given as words (`state_words`' layout), the first that breaks the
+    /// env's [`Env::invariant`], with what broke; `None` when every state keeps it.
+    fn broken_invariant(&self, words: &[u32]) -> Result<Option<(usize, String)>, Error>;
 }
 
 impl<E: Env> BatchEnv for VecEnv<E> {
@@ -357,8 +357,12 @@ impl<E: Env> BatchEnv for VecEnv<E> {
     fn state_words(&mut self) -> Result<Vec<u32>, Error> {
         Ok(bytemuck::cast_slice(&self.get_state()?).to_vec())
     }
-    fn broken_invariant(&mut self) -> Result<Option<(usize, String)>, Error> {
-        let states = self.get_state()?;
+    fn broken_invariant(&self, words: &[u32]) -> Result<Option<(usize, String)>, Error> {
+        let w = self.env.spec().state_words();
+        if words.len() != self.num_envs * w {
+            return Err(Error::StateLength { got: words.len() / w.max(1), expected: self.num_envs });
+        }
+        let states: Vec<E::State> = bytemuck::pod_collect_to_vec(words);
         Ok(states.iter().enumerate().find_map(|(i, s)| self.env.invariant(s).err().map(|e| (i, e))))
     }
     fn set_state_words(&mut self, words: &[u32]) -> Result<(), Error> {

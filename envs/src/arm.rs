@@ -310,6 +310,23 @@ pub fn steer(
     out[k + 1] = if close { 1.0 } else { -1.0 } + noise * d.normal();
 }
 
+/// How far a scripted expert holds back from its next move (0: not at all, 1: wholly) when its
+/// misalignment is `miss` tolerances: none within half a tolerance, wholly from 1.5, linear
+/// between. A switch at one tolerance instead makes the average of noisy demonstrations, which
+/// is what a regression learner fits, stop short of it (docs/envs.md).
+#[inline(always)]
+pub fn held_back(miss: f32) -> f32 {
+    clip(miss - 0.5, 0.0, 1.0)
+}
+
+/// An object's invariant in the arm envs: its centre on or above the table and over it.
+pub fn object_invariant(what: &str, c: &V3) -> Result<(), String> {
+    if !((0.0..).contains(&c[2]) && (-0.4..=0.4).contains(&c[0]) && (-0.4..=0.4).contains(&c[1])) {
+        return Err(format!("{what} at {c:?}: below the table or off it"));
+    }
+    Ok(())
+}
+
 /// The scripted experts' grasp: over `site` with the fingers at `yaw` until lined up, then down
 /// to it, then close; open again if the fingers closed past an object `narrow` wide (a failed
 /// grasp). Tighter to start closing than to go on closing, so jitter does not restart it.
@@ -322,7 +339,7 @@ pub fn approach(arm: &Arm, site: &V3, yaw: f32, narrow: f32) -> (V3, bool) {
     let miss = ((dx * dx + dy * dy).sqrt() / tol).max((yaw - arm.yaw).abs() / yaw_tol);
     let low = (arm.pos[2] - site[2]).abs() < height;
     let mut goal = *site;
-    goal[2] += 0.04 * clip(miss - 0.5, 0.0, 1.0);
+    goal[2] += 0.04 * held_back(miss);
     (goal, miss < 1.0 && low && arm.width >= narrow)
 }
 

@@ -659,7 +659,7 @@ impl Env for Belt {
     /// [0.5, MAX_STRETCH_SOAK] of its rest length (stretched by the arm's pull, never torn).
     fn invariant(&self, s: &State) -> Result<(), String> {
         s.arm.invariant()?;
-        if let Some(k) = (0..PARTICLES).find(|&k| !(-1e-4..=f32::MAX).contains(&s.x[3 * k + 2])) {
+        if let Some(k) = (0..PARTICLES).find(|&k| !(-1e-4..).contains(&s.x[3 * k + 2])) {
             return Err(format!("particle {k} below the table at z {}", s.x[3 * k + 2]));
         }
         let ratio = stretch_ratio(s);

@@ -573,11 +573,10 @@ impl Env for Handover {
             STAGE_CARRY => {
                 let goals = self.subgoals(s, STAGE_CARRY);
                 let (dx, dy, dz) = (s.bar[0] - HANDOVER[0], s.bar[1] - HANDOVER[1], s.bar[2] - HANDOVER[2]);
-                // B waits at its end in proportion to how far the bar is from the handover pose
-                // (1: 1 cm or 0.05 rad), and reaches as it arrives: continuous in the state, as
-                // arm::approach, so that the average of noisy demonstrations still reaches.
+                // B waits at its end as far as the bar is from the handover pose (tolerances
+                // 1 cm and 0.05 rad), and reaches as it arrives.
                 let miss = ((dx * dx + dy * dy + dz * dz).sqrt() / 0.01).max(s.bar_yaw.abs() / 0.05);
-                let wait = clip(miss - 0.5, 0.0, 1.0);
+                let wait = arm::held_back(miss);
                 ga = (goals[0].0, goals[0].1, true);
                 let (goal, yaw, close) = Self::reach(s, 1);
                 gb = (
@@ -626,11 +625,7 @@ impl Env for Handover {
     fn invariant(&self, s: &State) -> Result<(), String> {
         s.a.invariant().map_err(|e| format!("arm A: {e}"))?;
         s.b.invariant().map_err(|e| format!("arm B: {e}"))?;
-        let c = s.bar;
-        if !((0.0..=f32::MAX).contains(&c[2]) && (-0.4..=0.4).contains(&c[0]) && (-0.4..=0.4).contains(&c[1])) {
-            return Err(format!("bar at {c:?}: below the table or off it"));
-        }
-        Ok(())
+        arm::object_invariant("bar", &s.bar)
     }
 
     fn camera(&self, s: &State, view: View) -> Option<Camera> {

@@ -656,11 +656,9 @@ impl Env for Insert {
             let v = Self::view(s, &s.cube, &Self::cube_rot(s));
             // The cube's target along the hole's axis: a centimetre deeper than now, no deeper
             // than seated, never farther out than the mouth's standoff; held back to the
-            // standoff in proportion to how far off the axis the cube is (1: 4 mm or 0.05 rad).
-            // The blend keeps the expert's action continuous in the state, so that what a
-            // regression learner fits from noisy demonstrations (their average) still goes in.
+            // standoff as far off the axis as the cube is (tolerances 4 mm and 0.05 rad).
             let miss = ((v.q[0] * v.q[0] + v.q[1] * v.q[1]).sqrt() / 0.004).max(v.angle / 0.05);
-            let off_axis = if v.in_hole { 0.0 } else { clip(miss - 0.5, 0.0, 1.0) };
+            let off_axis = if v.in_hole { 0.0 } else { arm::held_back(miss) };
             let standoff = s.cube_half + 0.03;
             let deeper = (v.q[2] - 0.01).max(s.cube_half - s.hole_depth).min(standoff);
             let along = deeper + off_axis * (standoff - deeper);
@@ -707,11 +705,7 @@ impl Env for Insert {
     /// The arm's ranges, and the cube on or above the table, inside the workspace's footprint.
     fn invariant(&self, s: &State) -> Result<(), String> {
         s.arm.invariant()?;
-        let c = s.cube;
-        if !((0.0..=f32::MAX).contains(&c[2]) && (-0.4..=0.4).contains(&c[0]) && (-0.4..=0.4).contains(&c[1])) {
-            return Err(format!("cube at {c:?}: below the table or off it"));
-        }
-        Ok(())
+        arm::object_invariant("cube", &s.cube)
     }
 
     fn camera(&self, s: &State, view: View) -> Option<Camera> {

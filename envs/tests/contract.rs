@@ -665,7 +665,8 @@ fn every_env_keeps_its_invariant_and_a_broken_state_is_named() {
             let mut env = wgrl_envs::make(name, 32, 3, Backend::Cpu).unwrap();
             for _ in 0..40 {
                 env.step_policy(policy, 5).unwrap();
-                assert_eq!(env.broken_invariant().unwrap(), None, "{name} {policy:?}");
+                let words = env.state_words().unwrap();
+                assert_eq!(env.broken_invariant(&words).unwrap(), None, "{name} {policy:?}");
             }
         }
         // The first state word is the first field: the TCP's (or arm A's) x, the pendulum's
@@ -680,10 +681,10 @@ fn every_env_keeps_its_invariant_and_a_broken_state_is_named() {
         };
         if let Some(bad) = bad {
             words[w] = bad.to_bits();
-            env.set_state_words(&words).unwrap();
-            let (i, why) = env.broken_invariant().unwrap().unwrap_or_else(|| panic!("{name}: not caught"));
+            let (i, why) = env.broken_invariant(&words).unwrap().unwrap_or_else(|| panic!("{name}: not caught"));
             assert_eq!(i, 1, "{name}: {why}");
         }
+        assert!(env.broken_invariant(&words[..w]).is_err(), "{name}: one state's words for a batch of two");
     }
     // The quadruped's knee (joint 2) bent past its limit.
     let q = wgrl_envs::Quadruped::default();

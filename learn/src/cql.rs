@@ -217,7 +217,7 @@ impl Agent for Cql {
         let mut stats = UpdateStats::new();
         let utd = self.cfg.sac.utd;
         let actor = self.sac.actor.net().valid();
-        let actor_trains = self.sac.actor_trains();
+        let actor_trains = self.sac.begin_update();
         for k in 0..utd {
             self.critic_update(&actor, &batch.rows(k * bs, bs), &mut stats, k + 1 == utd);
         }

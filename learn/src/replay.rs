@@ -237,19 +237,20 @@ impl Replay {
     /// Overwrites the Monte-Carlo returns of the most recently pushed rows, `values` in push
     /// order (the last value is the newest row's); rows that no longer exist are skipped.
     pub fn set_recent_mc_returns(&mut self, values: Tensor<1>) {
-        let n = values.dims()[0].min(self.len);
-        let values = values.clone().narrow(0, values.dims()[0] - n, n);
+        let given = values.dims()[0];
+        let n = given.min(self.len);
+        let values = values.narrow(0, given - n, n);
         // The newest `n` rows end at `next`: one run, or two where they wrap round the ring.
         let start = (self.next + self.capacity - n) % self.capacity;
         let first = n.min(self.capacity - start);
-        let d = self.data.as_mut().expect("replay data");
-        let mc = std::mem::replace(&mut d.mc_return, Tensor::<1>::zeros([0], &values.device()));
+        // Moved out, as in `push`, so that burn writes in place.
+        let mut d = self.data.take().expect("replay data");
         let (head, tail) = (start..start + first, 0..n - first);
-        let mut mc = mc.slice_assign([head], values.clone().narrow(0, 0, first));
+        d.mc_return = d.mc_return.slice_assign([head], values.clone().narrow(0, 0, first));
         if first < n {
-            mc = mc.slice_assign([tail], values.narrow(0, first, n - first));
+            d.mc_return = d.mc_return.slice_assign([tail], values.narrow(0, first, n - first));
         }
-        d.mc_return = mc;
+        self.data = Some(d);
     }
 
     /// `count` transitions drawn uniformly with replacement (indices drawn on the device).

@@ -356,8 +356,9 @@ impl Sac {
         crate::agent::save_module(&self.target, &dir.join("target.bpk"))
     }
 
-    /// Counts an update; whether the actor trains in it (the critic warm-up is over).
-    pub fn actor_trains(&mut self) -> bool {
+    /// Counts the update that starts; returns whether the actor trains in it (the critic
+    /// warm-up is over).
+    pub fn begin_update(&mut self) -> bool {
         self.updates += 1;
         self.updates > self.cfg.critic_warmup_updates
     }
@@ -379,10 +380,11 @@ impl Sac {
     pub fn update_sac(&mut self, batch: &Batch) -> UpdateStats {
         let (bs, utd) = (self.cfg.batch_size, self.cfg.utd);
         let actor = self.actor.net().valid();
-        let actor_trains = self.actor_trains();
+        let actor_trains = self.begin_update();
         let mut warmup_stats = UpdateStats::new();
-        // In the critic warm-up every minibatch is a critic step of its own (the last logged).
-        for k in 0..if actor_trains { utd - 1 } else { utd } {
+        // In the critic warm-up the last minibatch is a critic step of its own too (logged).
+        let critic_alone = if actor_trains { utd - 1 } else { utd };
+        for k in 0..critic_alone {
             let b = batch.rows(k * bs, bs);
             let backup = self.backup(&actor, &b);
             let next = || backup.next_action(&b);

@@ -13,6 +13,17 @@ fn run_dir(name: &str) -> std::path::PathBuf {
     d
 }
 
+/// The online replay buffer a run in `dir` checkpointed, read back with transitions `dims`
+/// (observation, privileged observation and action widths) wide.
+fn checkpointed_replay(
+    dir: &std::path::Path,
+    capacity: usize,
+    dims: (usize, usize, usize),
+) -> wgrl_learn::replay::Replay {
+    let bytes = std::fs::read(dir.join("checkpoint/replay.bin")).unwrap();
+    wgrl_learn::replay::Replay::from_bytes(&bytes, capacity, dims, &burn::tensor::Device::flex()).unwrap()
+}
+
 /// A uniform random policy on pendulum scores about −1200 ([SAC]'s pendulum anchors).
 const RANDOM_RETURN: f64 = -1200.0;
 
@@ -97,8 +108,7 @@ fn resume_continues_from_the_checkpoint() {
     let second = Trainer::new(more.clone(), &dir, Backend::Cpu, true).unwrap().run(&mut Quiet).unwrap();
     // 200 more env steps, no second random phase, and the restored buffer: one update per step.
     assert_eq!((second.env_steps, second.updates), (600, 301 + 200));
-    let bytes = std::fs::read(dir.join("checkpoint/replay.bin")).unwrap();
-    let grown = wgrl_learn::replay::Replay::from_bytes(&bytes, cfg.train.buffer_size, dims, &d).unwrap();
+    let grown = checkpointed_replay(&dir, cfg.train.buffer_size, dims);
     assert_eq!(grown.len(), 600);
     // Its first 400 rows are the ones the first run stored.
     let (a, b) = (stored.contents(), grown.contents().rows(0, 400));
@@ -256,9 +266,7 @@ fn online_chunks_are_stored_per_window_and_dropped_across_episode_ends() {
     let s = Trainer::new(cfg.clone(), &dir, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
     // Updates start at learning_starts: one, at the last step.
     assert_eq!((s.env_steps, s.updates), (210, 1));
-    let bytes = std::fs::read(dir.join("checkpoint/replay.bin")).unwrap();
-    let d = burn::tensor::Device::flex();
-    let stored = wgrl_learn::replay::Replay::from_bytes(&bytes, cfg.train.buffer_size, (3, 2, 3), &d).unwrap();
+    let stored = checkpointed_replay(&dir, cfg.train.buffer_size, (3, 2, 3));
     assert_eq!(stored.len(), 69);
     // Pendulum never terminates: every stored chunk bootstraps; rewards are 3-step sums (each
     // step's reward is in [-16.3, 0]).
@@ -300,9 +308,7 @@ fn online_calql_stores_returns_to_go_as_episodes_end() {
     let cfg = RunConfig::from_toml("pendulum", Algo::Calql, RunBackend::Cpu, Some(toml)).unwrap();
     let dir = run_dir("online-calql-returns");
     Trainer::new(cfg.clone(), &dir, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
-    let bytes = std::fs::read(dir.join("checkpoint/replay.bin")).unwrap();
-    let d = burn::tensor::Device::flex();
-    let stored = wgrl_learn::replay::Replay::from_bytes(&bytes, cfg.train.buffer_size, (3, 2, 1), &d).unwrap();
+    let stored = checkpointed_replay(&dir, cfg.train.buffer_size, (3, 2, 1));
     assert_eq!(stored.len(), 450);
     let c = stored.contents();
     let r = c.reward.into_data().try_into_vec::<f32>().unwrap();

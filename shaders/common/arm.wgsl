@@ -176,6 +176,11 @@ struct Approach {
     close: bool,
 }
 
+// arm::held_back: how far an expert holds back from its next move at `miss` tolerances.
+fn held_back(miss: f32) -> f32 {
+    return clip(miss - 0.5, 0.0, 1.0);
+}
+
 fn approach(arm: Arm, site: vec3<f32>, yaw: f32, narrow: f32) -> Approach {
     let dx = site.x - arm.pos[0];
     let dy = site.y - arm.pos[1];
@@ -185,7 +190,7 @@ fn approach(arm: Arm, site: vec3<f32>, yaw: f32, narrow: f32) -> Approach {
     let miss = max(sqrt(dx * dx + dy * dy) / tol, abs(yaw - arm.yaw) / yaw_tol);
     let low = abs(arm.pos[2] - site.z) < select(0.005, 0.01, closing);
     var goal = site;
-    goal.z = goal.z + 0.04 * clip(miss - 0.5, 0.0, 1.0);
+    goal.z = goal.z + 0.04 * held_back(miss);
     return Approach(goal, miss < 1.0 && low && arm.width >= narrow);
 }
 

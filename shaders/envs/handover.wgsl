@@ -376,7 +376,7 @@ fn env_expert(s: State, noise: f32, r: ptr<function, Rng>) -> array<f32, ACT_DIM
         let goals = subgoals(s, STAGE_CARRY);
         let d = v3(s.bar) - HANDOVER;
         let miss = max(length(d) / 0.01, abs(s.bar_yaw) / 0.05);
-        let wait = clip(miss - 0.5, 0.0, 1.0);
+        let wait = held_back(miss);
         ga = Reach(goals[0].pos, goals[0].yaw, true);
         let rb = reach(s, 1u);
         gb = Reach(rb.goal + (goals[1].pos - rb.goal) * wait, rb.yaw + wait * (goals[1].yaw - rb.yaw), rb.close && miss < 1.0);

@@ -321,7 +321,7 @@ fn env_expert(s: State, noise: f32, r: ptr<function, Rng>) -> array<f32, ACT_DIM
         pitch = s.tilt;
         let v = view(s, v3(s.cube), cube_rot(s));
         let miss = max(sqrt(v.q.x * v.q.x + v.q.y * v.q.y) / 0.004, v.angle / 0.05);
-        let off_axis = select(clip(miss - 0.5, 0.0, 1.0), 0.0, v.in_hole);
+        let off_axis = select(held_back(miss), 0.0, v.in_hole);
         let standoff = s.cube_half + 0.03;
         let deeper = min(max(v.q.z - 0.01, s.cube_half - s.hole_depth), standoff);
         let along = deeper + off_axis * (standoff - deeper);

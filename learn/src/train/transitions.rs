@@ -101,6 +101,10 @@ pub(crate) struct OnlineReturns {
     weight: Tensor<2>,
     /// Steps recorded so far, up to `horizon`.
     steps: usize,
+    /// A joining step's row of `sum` and of `weight`, and what a running episode's steps read.
+    empty_row: Tensor<2>,
+    full_row: Tensor<2>,
+    unknown: Tensor<2>,
 }
 
 impl OnlineReturns {
@@ -108,29 +112,33 @@ impl OnlineReturns {
         // At least two, so that a step's shift keeps one.
         let horizon = horizon.max(2);
         let zeros = Tensor::<2>::zeros([horizon, n], device);
-        Self { gamma, horizon, sum: zeros.clone(), weight: zeros, steps: 0 }
+        Self {
+            gamma,
+            horizon,
+            sum: zeros.clone(),
+            weight: zeros,
+            steps: 0,
+            empty_row: Tensor::zeros([1, n], device),
+            full_row: Tensor::ones([1, n], device),
+            unknown: Tensor::full([horizon, n], crate::losses::NO_MC_RETURN as f64, device),
+        }
     }
 
     /// Accounts for a step of every env (`reward`, `done`: `[n]`) and returns the Monte-Carlo
     /// returns of the tracked steps' transitions, `[steps · n]` in the order they were pushed.
     pub(crate) fn record(&mut self, reward: &Tensor<1>, done: &Tensor<1>) -> Tensor<1> {
         let (h, n) = (self.horizon, reward.dims()[0]);
-        let device = reward.device();
         // The oldest tracked step leaves; the new one joins, its return still empty.
-        let shift = |t: &Tensor<2>, fill: f64| {
-            let kept = t.clone().narrow(0, 1, h - 1);
-            Tensor::cat(vec![kept, Tensor::<2>::full([1, n], fill, &device)], 0)
-        };
-        self.sum = shift(&self.sum, 0.0);
-        self.weight = shift(&self.weight, 1.0);
+        let shift = |t: &Tensor<2>, row: &Tensor<2>| Tensor::cat(vec![t.clone().narrow(0, 1, h - 1), row.clone()], 0);
+        self.sum = shift(&self.sum, &self.empty_row);
+        self.weight = shift(&self.weight, &self.full_row);
         self.sum = self.sum.clone() + self.weight.clone() * reward.clone().unsqueeze_dim::<2>(0);
         let running = done.clone().neg().add_scalar(1.0).unsqueeze_dim::<2>(0);
         self.weight = self.weight.clone() * running * self.gamma;
         self.steps = (self.steps + 1).min(h);
         let rows = self.steps * n;
         let ended = self.weight.clone().equal_elem(0.0);
-        let pending = Tensor::<2>::full([h, n], crate::losses::NO_MC_RETURN as f64, &device);
-        pending.mask_where(ended, self.sum.clone()).reshape([h * n]).narrow(0, (h - self.steps) * n, rows)
+        self.unknown.clone().mask_where(ended, self.sum.clone()).reshape([h * n]).narrow(0, (h - self.steps) * n, rows)
     }
 }
 
