@@ -100,11 +100,11 @@ impl Arm {
     }
 
     /// What every arm state keeps: the TCP inside the workspace, yaw, pitch and finger width in
-    /// their ranges, and, while it holds nothing, its speed within the acceleration-limited
-    /// command (at most V_MAX per axis) ([`Env::invariant`](wgrl_engine::Env::invariant) of
-    /// every arm env). A held object's contacts set the TCP's speed from its displacement, and
-    /// `insert-side`'s can exceed V_MAX (a known fault, not yet fixed: the container's side wall
-    /// can push a held cube back farther than it moved).
+    /// their ranges, and its speed within the acceleration-limited command: at most V_MAX per
+    /// axis while it holds nothing, and at most the command's largest speed, √3·V_MAX, while a
+    /// held object's contacts set it from the displacement (sliding along a tilted wall turns
+    /// motion from one axis into another, and a contact only ever takes motion away)
+    /// ([`Env::invariant`](wgrl_engine::Env::invariant) of every arm env).
     pub fn invariant(&self) -> Result<(), String> {
         const EPS: f32 = 1e-5;
         for k in 0..3 {
@@ -114,6 +114,10 @@ impl Arm {
             if self.held == 0 && !(-V_MAX - EPS..=V_MAX + EPS).contains(&self.vel[k]) {
                 return Err(format!("TCP speed {} on axis {k} above {V_MAX}", self.vel[k]));
             }
+        }
+        let speed = norm(&self.vel);
+        if !(speed <= 3f32.sqrt() * V_MAX + EPS) {
+            return Err(format!("TCP speed {speed} above the command's largest, √3·{V_MAX}"));
         }
         if !((-YAW_LIMIT - EPS..=YAW_LIMIT + EPS).contains(&self.yaw)
             && (PITCH_LO - EPS..=PITCH_HI + EPS).contains(&self.pitch))

@@ -34,7 +34,7 @@
 //! `shaders/envs/insert.wgsl` is the same model, line by line.
 
 use crate::arm::{self, cube_angle, cube_extents, nearest_quarter, rot, Arm, Command};
-use crate::vec3::{add, mul, mul_t, mul_tm, scale, sub, M3, V3};
+use crate::vec3::{add, mul, mul_t, mul_tm, norm, scale, sub, M3, V3};
 use wgrl_engine::math::clip;
 use wgrl_engine::rng::Draws;
 use wgrl_engine::scene::{self, colors, IDENTITY};
@@ -315,7 +315,11 @@ impl Insert {
         let e = cube_extents(&rel, s.cube_half);
         let w = s.cube_half + s.clearance;
         let deep = e[2] - q[2];
-        let in_hole = deep > EPS && q[0].abs() + e[0] <= w + EPS && q[1].abs() + e[1] <= w + EPS;
+        // Lined up with the hole beneath the container's body is not in it.
+        let in_hole = deep > EPS
+            && deep < s.hole_depth + BODY_EXTRA
+            && q[0].abs() + e[0] <= w + EPS
+            && q[1].abs() + e[1] <= w + EPS;
         HoleView { q, e, deep, in_hole, angle: cube_angle(&rel) }
     }
 
@@ -361,14 +365,20 @@ impl Insert {
             let over = q[0].abs() - e[0] < BLOCK_HALF - EPS && q[1].abs() - e[1] < BLOCK_HALF - EPS;
             if over && prev_beside {
                 // Beside the container: its side wall pushes back along the axis it was clear on.
+                // Below it (a tilted container's underside faces the table), it stops.
                 if prev.q[0].abs() - prev.e[0] >= BLOCK_HALF - EPS {
                     let u = (BLOCK_HALF + e[0]).copysign(prev.q[0]);
                     cut += (u - q[0]).abs();
                     q[0] = u;
-                } else {
+                } else if prev.q[1].abs() - prev.e[1] >= BLOCK_HALF - EPS {
                     let v = (BLOCK_HALF + e[1]).copysign(prev.q[1]);
                     cut += (v - q[1]).abs();
                     q[1] = v;
+                } else {
+                    // From below, wedged between the underside and the table: it stops where it was.
+                    let stop = [prev.q[0], prev.q[1], prev.q[2].min(-(s.hole_depth + BODY_EXTRA) - e[2])];
+                    cut += norm(&sub(&stop, &q));
+                    q = stop;
                 }
             } else if over {
                 // On the top face.
@@ -666,10 +676,16 @@ impl Env for Insert {
             let out = [r[0][2], r[1][2], r[2][2]];
             let mut goal = sub(&add(&s.hole, &scale(&out, along)), &mul(&r, &s.grasp));
             // Carry high until over the mouth, so the cube clears the container (rising from
-            // 1.5 cm away to 2.5 cm, continuously).
+            // 1.5 cm away to 2.5 cm, continuously), and lift before crossing: the horizontal
+            // motion waits until within 5 cm of that height (fully from 1 cm), since a tilted
+            // container's underside, facing the table, would stop a cube carried under it.
             let (dx, dy) = (goal[0] - a.pos[0], goal[1] - a.pos[1]);
             let rise = clip(((dx * dx + dy * dy).sqrt() - 0.015) / 0.01, 0.0, 1.0);
-            goal[2] += rise * (s.hole[2] + 0.08 - goal[2]).max(0.0);
+            let high = s.hole[2] + 0.08;
+            goal[2] += rise * (high - goal[2]).max(0.0);
+            let cross = 1.0 - rise * (1.0 - clip((a.pos[2] - high + 0.05) / 0.04, 0.0, 1.0));
+            goal[0] = a.pos[0] + cross * dx;
+            goal[1] = a.pos[1] + cross * dy;
             (goal, yaw, pitch, true)
         } else {
             let yaw = nearest_quarter(s.cube_yaw, a.yaw);

@@ -124,7 +124,7 @@ fn noise_curve<E: Env + Clone>(name: &str, env: E, n: usize, noises: &[f32]) -> 
 
 #[test]
 fn insert_experts_seat_the_cube() {
-    let noises = [0.0, 0.05, 0.1, 0.15, 0.2];
+    let noises = [0.0, 0.05, 0.1, 0.112, 0.115, 0.15, 0.2];
     noise_curve("insert-top", wgrl_envs::Insert::top(), 256, &noises);
     noise_curve("insert-side", wgrl_envs::Insert::side(), 256, &noises);
     for env in [wgrl_envs::Insert::top(), wgrl_envs::Insert::side()] {

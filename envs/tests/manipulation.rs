@@ -410,3 +410,67 @@ mod handover_rules {
         assert!(!env.success(&lifted), "not resting");
     }
 }
+
+/// A tilted container's underside faces the table, so the side task can carry the cube beneath
+/// it. Found by `wgrl soak`'s invariants (2026-12-18): a cube there lined up with the hole was
+/// classified as in the hole, and the hole's bottom then lifted it through the body (the TCP
+/// moved at 2.5 m/s); and one off the hole's line was pushed out sideways by a full block. Wedged
+/// between the underside and the table, it now stops where it was.
+#[test]
+fn the_containers_underside_stops_a_cube_from_below() {
+    let env = Insert::side();
+    for u in [0.0, 0.03] {
+        let s = with_cube_below(u);
+        let (r, rh) = (Insert::cube_rot(&s), Insert::hole_rot(&s));
+        let bottom = -(s.hole_depth + BODY_EXTRA) - s.cube_half;
+        let up = [u, 0.0, bottom + 0.01];
+        let c = env.resolve(&s, &rh, &r, &add(&s.hole, &mul(&rh, &up)), &r);
+        let q = vec3::mul_t(&rh, &vec3::sub(&c.pos, &s.hole));
+        assert!((q[2] - (bottom - 0.005)).abs() < 1e-6, "u = {u}: stopped where it was, at {q:?}");
+        assert!((q[0] - u).abs() < 1e-6 && q[1].abs() < 1e-6, "u = {u}: not pushed sideways: {q:?}");
+        assert!((c.cut - 0.015).abs() < 1e-5, "u = {u}: the stopped motion, {}", c.cut);
+        assert!(!Insert::view(&s, &s.cube, &r).in_hole, "beneath the body is not in the hole");
+    }
+}
+
+/// The cube's centre 5 mm below the container's bottom face, at `u` across the hole's axis, held
+/// square to the tilted hole.
+fn with_cube_below(u: f32) -> State {
+    let mut s = State {
+        hole: [0.1, 0.0, 0.2],
+        hole_yaw: 0.2,
+        tilt: 0.7,
+        cube_half: 0.02,
+        clearance: 0.003,
+        friction: 0.5,
+        hole_depth: 0.035,
+        ..Default::default()
+    };
+    let q = [u, 0.0, -(s.hole_depth + BODY_EXTRA) - s.cube_half - 0.005];
+    s.cube = add(&s.hole, &mul(&Insert::hole_rot(&s), &q));
+    s.cube_yaw = s.hole_yaw;
+    s.cube_pitch = s.tilt;
+    s
+}
+
+/// Held-cube contacts only take motion away: over whole episodes of the expert (at two noise
+/// levels) and of random actions, the TCP never moves faster than the command allows
+/// ([`arm::Arm::invariant`]).
+#[test]
+fn a_held_cube_never_moves_the_arm_faster_than_commanded() {
+    for env in [Insert::top(), Insert::side()] {
+        for policy in [Policy::Expert { noise: 0.1 }, Policy::Expert { noise: 0.4 }, Policy::Random] {
+            let mut v = VecEnv::new(env.clone(), 512, 3, Backend::Cpu).unwrap();
+            let mut held = 0;
+            for step in 0..150 {
+                v.step_policy(policy, 1).unwrap();
+                for (i, s) in v.get_state().unwrap().iter().enumerate() {
+                    held += s.arm.held as usize;
+                    let ok = s.arm.invariant();
+                    assert_eq!(ok, Ok(()), "{} {policy:?} step {step} env {i}", env.spec().name);
+                }
+            }
+            assert!(held > 0 || policy == Policy::Random, "{}: the expert grasped", env.spec().name);
+        }
+    }
+}

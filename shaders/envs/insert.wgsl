@@ -45,7 +45,9 @@ fn view(s: State, pos: vec3<f32>, r: mat3x3<f32>) -> HoleView {
     let e = cube_extents(rel, s.cube_half);
     let w = s.cube_half + s.clearance;
     let deep = e.z - q.z;
-    let in_hole = deep > EPS && abs(q.x) + e.x <= w + EPS && abs(q.y) + e.y <= w + EPS;
+    // Lined up with the hole beneath the container's body is not in it.
+    let in_hole = deep > EPS && deep < s.hole_depth + BODY_EXTRA && abs(q.x) + e.x <= w + EPS
+        && abs(q.y) + e.y <= w + EPS;
     return HoleView(q, e, deep, in_hole, cube_angle(rel));
 }
 
@@ -91,10 +93,14 @@ fn resolve(s: State, pos: vec3<f32>, r: mat3x3<f32>) -> Resolved {
                 let u = copysign(BLOCK_HALF + e.x, prev.q.x);
                 cut = cut + abs(u - q.x);
                 q.x = u;
-            } else {
+            } else if abs(prev.q.y) - prev.e.y >= BLOCK_HALF - EPS {
                 let v = copysign(BLOCK_HALF + e.y, prev.q.y);
                 cut = cut + abs(v - q.y);
                 q.y = v;
+            } else {
+                let stop = vec3<f32>(prev.q.x, prev.q.y, min(prev.q.z, -(s.hole_depth + BODY_EXTRA) - e.z));
+                cut = cut + length(stop - q);
+                q = stop;
             }
         } else if over {
             cut = cut + deep;
@@ -330,7 +336,11 @@ fn env_expert(s: State, noise: f32, r: ptr<function, Rng>) -> array<f32, ACT_DIM
         let dx = goal.x - a.pos[0];
         let dy = goal.y - a.pos[1];
         let rise = clip((sqrt(dx * dx + dy * dy) - 0.015) / 0.01, 0.0, 1.0);
-        goal.z = goal.z + rise * max(s.hole[2] + 0.08 - goal.z, 0.0);
+        let high = s.hole[2] + 0.08;
+        goal.z = goal.z + rise * max(high - goal.z, 0.0);
+        let cross = 1.0 - rise * (1.0 - clip((a.pos[2] - high + 0.05) / 0.04, 0.0, 1.0));
+        goal.x = a.pos[0] + cross * dx;
+        goal.y = a.pos[1] + cross * dy;
         close = true;
     } else {
         yaw = nearest_quarter(s.cube_yaw, a.yaw);
