@@ -116,7 +116,7 @@ impl Arm {
             }
         }
         let speed = norm(&self.vel);
-        if !(speed <= 3f32.sqrt() * V_MAX + EPS) {
+        if speed.is_nan() || speed > 3f32.sqrt() * V_MAX + EPS {
             return Err(format!("TCP speed {speed} above the command's largest, √3·{V_MAX}"));
         }
         if !((-YAW_LIMIT - EPS..=YAW_LIMIT + EPS).contains(&self.yaw)

@@ -182,6 +182,21 @@ impl Critic {
         self.net.forward_shared(input).squeeze_dim(2)
     }
 
+    /// For `seeds` independent agents whose `E = members / seeds` critics each are stored
+    /// agent-major (agent `k`'s are members `k·E .. (k+1)·E`): `input` `[seeds·B, in]`, agent `k`'s
+    /// rows `k·B .. (k+1)·B`, each through its own agent's critics only → `[E, seeds·B]`, laid out
+    /// as [`Critic::q`]'s output is, so the losses read it the same way.
+    pub fn q_seeds(&self, input: Tensor<2>, seeds: usize) -> Tensor<2> {
+        if seeds == 1 {
+            return self.q(input);
+        }
+        let ([rows, d], e) = (input.dims(), self.members() / seeds);
+        let b = rows / seeds;
+        let x = input.reshape([seeds, 1, b, d]).expand([seeds, e, b, d]).reshape([seeds * e, b, d]);
+        let q: Tensor<3> = self.net.forward(x).reshape([seeds, e, b]);
+        q.swap_dims(0, 1).reshape([e, rows])
+    }
+
     /// Inputs that differ per member, `[E, B, in]` → `[E, B]`.
     pub fn q_per_member(&self, input: Tensor<3>) -> Tensor<2> {
         self.net.forward(input).squeeze_dim(2)
@@ -216,14 +231,27 @@ pub struct ActionSample {
 
 impl GaussianActor {
     pub fn new(obs_dim: usize, action_dim: usize, hidden: &[usize], device: &Device) -> Self {
-        let shape =
-            MlpShape { members: 1, d_in: obs_dim, hidden: hidden.to_vec(), d_out: 2 * action_dim, layer_norm: false };
+        Self::seeds(1, obs_dim, action_dim, hidden, device)
+    }
+
+    /// `seeds` independent policies evaluated together: the rows of every batch they see are
+    /// agent-major (with `B` rows per agent, agent `k`'s are `k·B .. (k+1)·B`).
+    pub fn seeds(seeds: usize, obs_dim: usize, action_dim: usize, hidden: &[usize], device: &Device) -> Self {
+        let shape = MlpShape {
+            members: seeds,
+            d_in: obs_dim,
+            hidden: hidden.to_vec(),
+            d_out: 2 * action_dim,
+            layer_norm: false,
+        };
         Self { net: Mlp::new(&shape, device) }
     }
 
-    /// Pre-squash mean and log-std, `[B, d]` each.
+    /// Pre-squash mean and log-std, `[B, d]` each (each agent's rows through its own policy).
     pub fn dist(&self, obs: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
-        let out: Tensor<2> = self.net.forward(obs.unsqueeze_dim(0)).squeeze_dim(0);
+        let ([rows, d_in], k) = (obs.dims(), self.net.members());
+        let out: Tensor<3> = self.net.forward(obs.reshape([k, rows / k, d_in]));
+        let out: Tensor<2> = out.reshape([rows, self.action_dim() * 2]);
         let d = out.dims()[1] / 2;
         let mean = out.clone().narrow(1, 0, d);
         let log_std = out.narrow(1, d, d).clamp(LOG_STD_MIN, LOG_STD_MAX);

@@ -264,6 +264,24 @@ impl Replay {
         self.data().select(idx)
     }
 
+    /// For `agents` trained together whose transitions were pushed `env_rows` per agent at a
+    /// time, agent-major (every push `agents · env_rows` rows; the capacity a multiple of that):
+    /// `slices` minibatches of `rows` transitions per agent, each agent's drawn uniformly from
+    /// its own, laid out slice-major, then agent-major (what [`crate::sac::Sac`] reads).
+    pub fn sample_agents(&self, agents: usize, env_rows: usize, rows: usize, slices: usize) -> Batch {
+        assert!(self.len >= agents && self.len.is_multiple_of(agents * env_rows), "replay rows not agent-striped");
+        let (device, count, own) = (self.data().reward.device(), agents * rows * slices, self.len / agents);
+        let local = Tensor::<1>::random([count], Distribution::Uniform(0.0, own as f64), &device)
+            .floor()
+            .int()
+            .clamp(0, own as i64 - 1);
+        let agent =
+            Tensor::<1, Int>::arange(0..count as i64, &device).div_scalar(rows as i64).remainder_scalar(agents as i64);
+        let push = local.clone().div_scalar(env_rows as i64).mul_scalar((agents * env_rows) as i64);
+        let idx = push + agent.mul_scalar(env_rows as i64) + local.remainder_scalar(env_rows as i64);
+        self.data().select(idx)
+    }
+
     fn data(&self) -> &Batch {
         self.data.as_ref().expect("replay data")
     }

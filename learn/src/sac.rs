@@ -63,6 +63,13 @@ pub struct SacConfig {
     /// Updates of the critic alone before the actor and the temperature train (RaoRFT's N1:
     /// a critic fitted to a policy it did not see train first); 0: none.
     pub critic_warmup_updates: u64,
+    /// Independent agents trained together as one batched computation (`train.seeds`, set by
+    /// the training loop; not a `[sac]` key): each has its own actor, critics, targets and α,
+    /// stored along the networks' member axis, and its own `batch_size` rows of every batch
+    /// (agent-major). Every loss is the sum of the agents' own, so each agent's gradients are
+    /// those of its run alone.
+    #[serde(skip)]
+    pub seeds: usize,
 }
 
 /// How the actor reads the critic ensemble.
@@ -101,6 +108,7 @@ impl Default for SacConfig {
             privileged_critic: false,
             weight_decay: 0.0,
             critic_warmup_updates: 0,
+            seeds: 1,
         }
     }
 }
@@ -114,6 +122,21 @@ impl SacConfig {
         }
     }
 
+    /// Q of every critic `[E, rows]`, each agent's rows through its own critics.
+    fn q(&self, critic: &Critic, input: Tensor<2>) -> Tensor<2> {
+        critic.q_seeds(input, self.seeds)
+    }
+
+    /// The sum over agents of each agent's own mean loss, from `loss`, their mean (every agent
+    /// has the same number of rows): agent `k`'s gradients are exactly those of its run alone.
+    fn summed(&self, loss: Tensor<1>) -> Tensor<1> {
+        if self.seeds == 1 {
+            loss
+        } else {
+            loss.mul_scalar(self.seeds as f64)
+        }
+    }
+
     /// The TD target `r + γ·m·(min_{j∈S} Q̄_j(s', a') − α·log π(a'|s'))`, `[B]`, a constant on the
     /// plain device, for `next` = a' ~ π(·|s') ([`Backup::next_action`]).
     fn td_target(&self, target: &Critic, next: ActionSample, backup: &Backup, b: &Batch) -> Tensor<1> {
@@ -121,11 +144,11 @@ impl SacConfig {
         // Only the chosen target critics are evaluated (RLPD: 2 of 10).
         let q = match &backup.subset {
             Some(subset) => target.select(subset.clone()).q(input),
-            None => target.q(input),
+            None => self.q(target, input),
         };
         let mut v: Tensor<1> = q.min_dim(0).squeeze_dim(0);
         if self.backup_entropy {
-            v = v - next.log_prob * backup.alpha.clone();
+            v = v - next.log_prob * per_row(backup.alpha.clone(), b.len());
         }
         b.reward.clone().inner() + b.mask.clone().inner() * v * self.gamma
     }
@@ -148,9 +171,9 @@ impl SacConfig {
         let target_now = &*target;
         let part = |net: &Critic, rows: std::ops::Range<usize>| {
             let part = b.rows(rows.start, rows.len());
-            let q = net.q(self.critic_input(&part.obs, &part.priv_obs, part.action.clone()));
+            let q = self.q(net, self.critic_input(&part.obs, &part.priv_obs, part.action.clone()));
             let y: &Tensor<1> = y.get_or_init(|| self.td_target(target_now, next(), backup, b));
-            let loss = ensemble_mse(q.clone(), y.clone().narrow(0, rows.start, rows.len()).autodiff());
+            let loss = self.summed(ensemble_mse(q.clone(), y.clone().narrow(0, rows.start, rows.len()).autodiff()));
             (loss.clone(), [loss.inner(), q.inner().mean()])
         };
         let [loss, q_mean] = critic.step_rows(split_rows, bs, part);
@@ -175,12 +198,12 @@ impl SacConfig {
         let mut stats = UpdateStats::new();
         let obs = b.obs.clone().autodiff();
         let sample = actor.net().sample_with(obs.clone(), noise.autodiff());
-        let q = critic.q(self.critic_input(&obs, &b.priv_obs.clone().autodiff(), sample.action.clone()));
+        let q = self.q(critic, self.critic_input(&obs, &b.priv_obs.clone().autodiff(), sample.action.clone()));
         let q: Tensor<1> = match self.actor_q {
             ActorQ::Mean => q.mean_dim(0).squeeze_dim(0),
             ActorQ::Min => q.min_dim(0).squeeze_dim(0),
         };
-        let alpha = temperature.net().alpha().autodiff();
+        let alpha = per_row(temperature.net().alpha(), b.len()).autodiff();
         let q_term = if self.actor_q_normalize { q_normalized_mean(q) } else { q.mean() };
         let entropy_term = (sample.log_prob.clone() * alpha).mean();
         let mut loss = entropy_term - q_term;
@@ -192,15 +215,15 @@ impl SacConfig {
             loss = loss + ((dist.squeeze_dim::<1>(1) * demo.autodiff()).sum() / rows.autodiff()) * self.actor_bc_weight;
         }
         stats.push(("actor_loss", loss.clone().inner()));
-        actor.step(loss);
+        actor.step(self.summed(loss));
         let log_prob = sample.log_prob.inner().detach();
         stats.push(("entropy", log_prob.clone().mean().neg()));
         if self.learn_alpha {
-            let log_alpha = temperature.net().log_alpha.val();
+            let log_alpha = per_row(temperature.net().log_alpha.val(), b.len());
             let alpha_loss = (log_alpha * (log_prob.add_scalar(target_entropy)).autodiff()).mean().neg();
-            temperature.step(alpha_loss);
+            temperature.step(self.summed(alpha_loss));
         }
-        stats.push(("alpha", temperature.net().alpha()));
+        stats.push(("alpha", temperature.net().alpha().mean()));
         stats
     }
 }
@@ -261,6 +284,17 @@ impl AlgoConfig for SacConfig {
         if self.init_alpha <= 0.0 {
             return bad("init_alpha", "must be positive");
         }
+        if self.seeds > 1 {
+            // Each of these reads the batch as one agent's (one subset, one λ, one demo mean).
+            let one_agent = [
+                ("num_min_qs < num_qs", self.num_min_qs < self.num_qs),
+                ("actor_q_normalize", self.actor_q_normalize),
+                ("actor_bc_weight > 0", self.actor_bc_weight > 0.0),
+            ];
+            if let Some((what, _)) = one_agent.iter().find(|(_, on)| *on) {
+                return Err(format!("{what}: not supported with train.seeds > 1"));
+            }
+        }
         Ok(())
     }
 }
@@ -272,13 +306,24 @@ pub struct Temperature {
 }
 
 impl Temperature {
-    pub fn new(init: f64, device: &Device) -> Self {
-        Self { log_alpha: Param::from_tensor(Tensor::from_floats([init.ln() as f32], device)) }
+    /// One α per agent (`seeds` of them), each starting at `init`.
+    pub fn new(init: f64, seeds: usize, device: &Device) -> Self {
+        Self { log_alpha: Param::from_tensor(Tensor::full([seeds], init.ln(), device)) }
     }
     /// α as a constant on the plain device.
     pub fn alpha(&self) -> Tensor<1> {
         self.log_alpha.val().inner().exp()
     }
+}
+
+/// Each agent's value of `per_agent` `[K]` on each of its rows of a batch of `rows` (agent-major);
+/// one agent's broadcasts as it is.
+fn per_row(per_agent: Tensor<1>, rows: usize) -> Tensor<1> {
+    let k = per_agent.dims()[0];
+    if k == 1 {
+        return per_agent;
+    }
+    per_agent.reshape([k, 1]).expand([k, rows / k]).reshape([rows])
 }
 
 /// The networks of a SAC-family learner and the steps they share (CQL and Cal-QL build on it).
@@ -302,18 +347,21 @@ const PROGRESS: &str = "sac_updates.json";
 
 impl Sac {
     /// `device` must be an autodiff device.
-    pub fn new(cfg: SacConfig, obs_dim: usize, priv_dim: usize, action_dim: usize, device: &Device) -> Self {
+    pub fn new(mut cfg: SacConfig, obs_dim: usize, priv_dim: usize, action_dim: usize, device: &Device) -> Self {
+        cfg.seeds = cfg.seeds.max(1);
         let critic_in = obs_dim + if cfg.privileged_critic { priv_dim } else { 0 } + action_dim;
         let critic_hidden = cfg.critic_hidden.as_ref().unwrap_or(&cfg.hidden);
-        let critic = Critic::new(cfg.num_qs, critic_in, critic_hidden, cfg.critic_layer_norm, device);
+        let k = cfg.seeds;
+        let critic = Critic::new(k * cfg.num_qs, critic_in, critic_hidden, cfg.critic_layer_norm, device);
         let target = critic.valid();
-        let actor = GaussianActor::new(obs_dim, action_dim, cfg.actor_hidden.as_ref().unwrap_or(&cfg.hidden), device);
+        let actor_hidden = cfg.actor_hidden.as_ref().unwrap_or(&cfg.hidden);
+        let actor = GaussianActor::seeds(k, obs_dim, action_dim, actor_hidden, device);
         let target_entropy = cfg.target_entropy.unwrap_or(-(action_dim as f64));
         Self {
             actor: Trained::with_decay(actor, cfg.actor_lr, cfg.weight_decay),
             critic: Trained::with_decay(critic, cfg.critic_lr, cfg.weight_decay),
             target,
-            temperature: Trained::new(Temperature::new(cfg.init_alpha, device), cfg.alpha_lr),
+            temperature: Trained::new(Temperature::new(cfg.init_alpha, k, device), cfg.alpha_lr),
             target_entropy,
             split: crate::agent::split_halves(device),
             updates: 0,
@@ -324,7 +372,12 @@ impl Sac {
     /// The draws of a TD target on minibatch `b`; `actor` is the current actor without autodiff
     /// (`valid()`), made once per update: critic steps do not change it.
     pub fn backup(&self, actor: &GaussianActor, b: &Batch) -> Backup {
-        let noise = actor.noise(b.len());
+        self.backup_with(actor, b, None)
+    }
+
+    /// [`Sac::backup`] with a' ~ π(·|s')'s noise given (drawn here when `None`).
+    fn backup_with(&self, actor: &GaussianActor, b: &Batch, noise: Option<Tensor<2>>) -> Backup {
+        let noise = noise.unwrap_or_else(|| actor.noise(b.len()));
         let (e, k) = (self.cfg.num_qs, self.cfg.num_min_qs);
         let subset = (k < e).then(|| {
             let device = noise.device();
@@ -356,6 +409,36 @@ impl Sac {
         crate::agent::save_module(&self.target, &dir.join("target.bpk"))
     }
 
+    /// With several agents: every number an update draws, drawn agent by agent, each agent's in
+    /// the order its run alone draws them (a' noise for each minibatch, then the actor's), and
+    /// laid out agent-major per minibatch; `None` for one agent, whose update draws in place.
+    /// Agent k of a batched learner given agent k's stretch of the stream draws what its run
+    /// alone would (the test of the batched update relies on it).
+    fn agent_major_noise(&self, actor_trains: bool) -> Option<(Vec<Tensor<2>>, Option<Tensor<2>>)> {
+        let (k, b, utd) = (self.cfg.seeds, self.cfg.batch_size, self.cfg.utd);
+        if k == 1 {
+            return None;
+        }
+        let actor = self.actor.net();
+        let mut backups = vec![Vec::with_capacity(k); utd];
+        let mut actors = Vec::with_capacity(k);
+        for _ in 0..k {
+            for slice in backups.iter_mut() {
+                slice.push(actor.noise(b));
+            }
+            if actor_trains {
+                actors.push(actor.noise(b));
+            }
+        }
+        let actor_noise = actor_trains.then(|| Tensor::cat(actors, 0));
+        Some((backups.into_iter().map(|s| Tensor::cat(s, 0)).collect(), actor_noise))
+    }
+
+    /// Rows of one minibatch: `batch_size` for each agent.
+    pub fn rows(&self) -> usize {
+        self.cfg.batch_size * self.cfg.seeds
+    }
+
     /// Counts the update that starts; returns whether the actor trains in it (the critic
     /// warm-up is over).
     pub fn begin_update(&mut self) -> bool {
@@ -378,25 +461,32 @@ impl Sac {
     /// actions with the critic as it was before that step (one critic step older than in SB3's
     /// sequential order; SAC on pendulum scores the same, and the update takes 0.6x the time).
     pub fn update_sac(&mut self, batch: &Batch) -> UpdateStats {
-        let (bs, utd) = (self.cfg.batch_size, self.cfg.utd);
+        let (bs, utd) = (self.rows(), self.cfg.utd);
         let actor = self.actor.net().valid();
         let actor_trains = self.begin_update();
+        let (backup_noise, actor_noise) = match self.agent_major_noise(actor_trains) {
+            Some((backups, actor)) => (backups.into_iter().map(Some).collect(), actor),
+            None => (vec![None; utd], None),
+        };
+        let mut backup_noise = backup_noise.into_iter();
         let mut warmup_stats = UpdateStats::new();
         // In the critic warm-up the last minibatch is a critic step of its own too (logged).
         let critic_alone = if actor_trains { utd - 1 } else { utd };
         for k in 0..critic_alone {
             let b = batch.rows(k * bs, bs);
-            let backup = self.backup(&actor, &b);
+            let backup = self.backup_with(&actor, &b, backup_noise.next().flatten());
             let next = || backup.next_action(&b);
             let stats = (!actor_trains && k + 1 == utd).then_some(&mut warmup_stats);
-            self.cfg.critic_update(&mut self.critic, &mut self.target, (&backup, next), &b, stats, self.split);
+            // Halves of the rows would cut an agent's rows apart.
+            let split_rows = self.split && self.cfg.seeds == 1;
+            self.cfg.critic_update(&mut self.critic, &mut self.target, (&backup, next), &b, stats, split_rows);
         }
         if !actor_trains {
             return warmup_stats;
         }
         let b = batch.rows((utd - 1) * bs, bs);
-        let backup = self.backup(&actor, &b);
-        let noise = self.actor.net().noise(bs);
+        let backup = self.backup_with(&actor, &b, backup_noise.next().flatten());
+        let noise = actor_noise.unwrap_or_else(|| self.actor.net().noise(bs));
         let scorer = self.critic.net().clone().no_grad();
         let Sac { cfg, actor, critic, target, temperature, target_entropy, split, .. } = self;
         let (mut critic_stats, mut actor_stats) = (UpdateStats::new(), UpdateStats::new());
@@ -428,7 +518,7 @@ impl Agent for Sac {
         self.update_sac(batch)
     }
     fn batch_size(&self) -> usize {
-        self.cfg.batch_size
+        self.rows()
     }
     fn minibatches(&self) -> usize {
         self.cfg.utd

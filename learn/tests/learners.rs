@@ -844,3 +844,93 @@ fn critic_warmup_leaves_the_actor_untouched_and_resumes() {
     assert_ne!(acts(&back), before, "the actor did not train after the warm-up");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `train.seeds`: K agents as one batched computation. Two agents of one K = 2 learner, started
+/// from the networks of two separate learners and given their minibatches as one agent-major
+/// batch, end three updates (critics, targets, actor, α) where the two separate learners end:
+/// each agent's update is its run's alone, bit for bit where the float sums allow.
+#[test]
+fn k_agents_batched_update_as_each_alone() {
+    use burn::module::Param;
+    use wgrl_learn::agent::{Agent, Trained};
+    use wgrl_learn::nets::EnsembleLinear;
+    use wgrl_learn::sac::{Sac, SacConfig, Temperature};
+    let (_turn, d) = device();
+    let d = d.autodiff();
+    let cfg = SacConfig { hidden: vec![16, 16], batch_size: 8, ..SacConfig::default() };
+    let alone = [Sac::new(cfg.clone(), 3, 2, 1, &d), Sac::new(cfg.clone(), 3, 2, 1, &d)];
+    // Every parameter of the two, stacked along the member axis (agent-major).
+    let stack = |a: &Mlp, b: &Mlp, grad: bool| {
+        let cat = |x: &Param<Tensor<3>>, y: &Param<Tensor<3>>| {
+            let t = Tensor::cat(vec![x.val().inner(), y.val().inner()], 0);
+            Param::from_tensor(if grad { t.autodiff() } else { t })
+        };
+        let layers = a.layers.iter().zip(&b.layers);
+        Mlp {
+            layers: layers
+                .map(|(x, y)| EnsembleLinear { weight: cat(&x.weight, &y.weight), bias: cat(&x.bias, &y.bias) })
+                .collect(),
+            norms: vec![],
+        }
+    };
+    let mut both = Sac::new(SacConfig { seeds: 2, ..cfg.clone() }, 3, 2, 1, &d);
+    let actor = GaussianActor { net: stack(&alone[0].actor.net().net, &alone[1].actor.net().net, true) };
+    both.actor = Trained::new(actor, cfg.actor_lr);
+    both.critic = Trained::new(
+        Critic { net: stack(&alone[0].critic.net().net, &alone[1].critic.net().net, true) },
+        cfg.critic_lr,
+    );
+    both.target = Critic { net: stack(&alone[0].target.net, &alone[1].target.net, false) };
+    let log_alpha = Tensor::cat(alone.iter().map(|s| s.temperature.net().log_alpha.val().inner()).collect(), 0);
+    both.temperature = Trained::new(Temperature { log_alpha: Param::from_tensor(log_alpha.autodiff()) }, cfg.alpha_lr);
+    let plain = d.clone().inner();
+    let batches = [rows(&plain, 8, 0.5, -1.0), rows(&plain, 8, -0.3, 0.0)];
+    let joined = |a: Tensor<2>, b: Tensor<2>| Tensor::cat(vec![a, b], 0);
+    let joined1 = |a: Tensor<1>, b: Tensor<1>| Tensor::cat(vec![a, b], 0);
+    let [b0, b1] = batches.clone();
+    let batch = Batch {
+        obs: joined(b0.obs, b1.obs),
+        priv_obs: joined(b0.priv_obs, b1.priv_obs),
+        action: joined(b0.action, b1.action),
+        reward: joined1(b0.reward, b1.reward),
+        mask: joined1(b0.mask, b1.mask),
+        next_obs: joined(b0.next_obs, b1.next_obs),
+        next_priv_obs: joined(b0.next_priv_obs, b1.next_priv_obs),
+        mc_return: joined1(b0.mc_return, b1.mc_return),
+        demo: joined1(b0.demo, b1.demo),
+    };
+    // Each update from one seed: the batched learner draws agent 0's numbers, then agent 1's;
+    // agent 1 alone skips agent 0's 16 (8 rows of a' noise, 8 of the actor's).
+    let mut alone = alone;
+    for step in 0..3 {
+        d.seed(100 + step);
+        both.update(&batch);
+        for (k, (agent, b)) in alone.iter_mut().zip(&batches).enumerate() {
+            d.seed(100 + step);
+            let _skipped = Tensor::<1>::random([16 * k], burn::tensor::Distribution::Normal(0.0, 1.0), &plain);
+            agent.update(b);
+        }
+    }
+    let params = |m: &Mlp, members: std::ops::Range<usize>| -> Vec<f32> {
+        m.layers
+            .iter()
+            .flat_map(|l| {
+                let pick = |p: &Param<Tensor<3>>| vec_any(p.val().inner().narrow(0, members.start, members.len()));
+                [pick(&l.weight), pick(&l.bias)].concat()
+            })
+            .collect()
+    };
+    for (k, agent) in alone.iter().enumerate() {
+        let pairs = [
+            ("actor", params(&both.actor.net().net, k..k + 1), params(&agent.actor.net().net, 0..1)),
+            ("critics", params(&both.critic.net().net, 2 * k..2 * k + 2), params(&agent.critic.net().net, 0..2)),
+            ("targets", params(&both.target.net, 2 * k..2 * k + 2), params(&agent.target.net, 0..2)),
+            ("alpha", vec![vec1(both.temperature.net().alpha())[k]], vec1(agent.temperature.net().alpha())),
+        ];
+        for (what, batched, own) in pairs {
+            assert_eq!(batched, own, "agent {k}'s {what} moved apart from its run alone");
+        }
+    }
+    // The two agents did learn different things (their data differ).
+    assert!(max_rel_diff(&params(&both.actor.net().net, 0..1), &params(&both.actor.net().net, 1..2)) > 1e-2);
+}

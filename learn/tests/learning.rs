@@ -75,6 +75,69 @@ fn sac_learns_pendulum() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// `train.seeds = 3`: three SAC agents in one process, as one batched computation, each with
+/// its own envs, replay rows and evaluation: each learns, they differ, each has its results in
+/// `seed-<k>/` and the run's summary is their mean; the checkpoint (three agents, one replay)
+/// resumes; a one-agent reader of it says why it cannot.
+#[test]
+fn three_seeds_in_one_process_each_learn() {
+    let _turn = turn();
+    let toml = r#"
+        [train]
+        env_steps = 6000
+        learning_starts = 500
+        eval_every = 3000
+        eval_episodes = 10
+        log_every = 1000
+        checkpoint_every = 3000
+        seed = 1
+        seeds = 3
+        [sac]
+        hidden = [64, 64]
+        batch_size = 128
+        actor_lr = 1e-3
+        critic_lr = 1e-3
+        alpha_lr = 1e-3
+    "#;
+    let cfg = RunConfig::from_toml("pendulum", Algo::Sac, RunBackend::Cpu, Some(toml)).unwrap();
+    let dir = run_dir("seeds");
+    let s = Trainer::new(cfg.clone(), &dir, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
+    assert_eq!(s.env_steps, 6000, "env steps count per agent");
+    let mut returns = Vec::new();
+    for k in 0..3 {
+        let own: wgrl_learn::train::Summary =
+            serde_json::from_str(&std::fs::read_to_string(dir.join(format!("seed-{k}/summary.json"))).unwrap())
+                .unwrap();
+        eprintln!("agent {k}: {own:?}");
+        assert_eq!(own.seed, 1 + k as u64);
+        assert!(own.eval_return_mean > RANDOM_RETURN + 400.0, "agent {k} did not learn: {}", own.eval_return_mean);
+        let curve = std::fs::read_to_string(dir.join(format!("seed-{k}/metrics.jsonl"))).unwrap();
+        assert_eq!(curve.lines().count(), 2, "an evaluation line every 3000 steps");
+        returns.push(own.eval_return_mean);
+    }
+    assert!(returns[0] != returns[1] && returns[1] != returns[2], "the agents are not independent: {returns:?}");
+    let mean = returns.iter().sum::<f64>() / 3.0;
+    assert!((s.eval_return_mean - mean).abs() < 1e-9, "the run's summary is the agents' mean");
+    // Resumed at its end, it loads three agents and their replay, and has nothing left to do.
+    let again = Trainer::new(cfg, &dir, Backend::Cpu, true).unwrap().run(&mut Quiet).unwrap();
+    assert_eq!(again.updates, s.updates);
+    let err = evaluate_checkpoint(&dir, 10, 99, Backend::Cpu).expect_err("refused").to_string();
+    assert!(err.contains("3 agents"), "{err}");
+    for (bad, why) in [("normalize_obs = true", "normalize_obs"), ("offline_updates = 10", "offline_updates")] {
+        let text = toml.replace("seeds = 3", &format!("seeds = 3\n{bad}"));
+        let e = RunConfig::from_toml("pendulum", Algo::Sac, RunBackend::Cpu, Some(&text)).err().unwrap().to_string();
+        assert!(e.contains("train.seeds") && e.contains(why), "{e}");
+    }
+    let e = RunConfig::from_toml(
+        "pendulum",
+        Algo::Td3bc,
+        RunBackend::Cpu,
+        Some("[train]\nseeds = 2\ndataset_policy = \"expert\""),
+    );
+    assert!(e.err().unwrap().to_string().contains("train.seeds"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 #[test]
 fn resume_continues_from_the_checkpoint() {
     let _turn = turn();

@@ -61,6 +61,11 @@ pub struct LoopConfig {
     /// Σ_{k<h} γ^k r_{t+k} + γ^h Q̄(s_{t+h}, ·), and chunks crossing an episode end are dropped
     /// (offline data, online collection, evaluation); 1 is off.
     pub chunk: usize,
+    /// Independent agents (seeds `seed`, `seed + 1`, …) trained in this one process as one
+    /// batched computation: their own networks, optimizer states, replay rows, `num_envs` envs
+    /// each of one batched env, and evaluation, with each agent's results in `seed-<k>/` (SAC
+    /// online from scratch; 1: one agent).
+    pub seeds: usize,
 }
 
 impl Default for LoopConfig {
@@ -88,6 +93,7 @@ impl Default for LoopConfig {
             mix_offline: None,
             init_from: None,
             chunk: 1,
+            seeds: 1,
         }
     }
 }
@@ -100,6 +106,9 @@ impl LoopConfig {
         }
         if self.chunk == 0 {
             return bad("chunk", "must be at least 1");
+        }
+        if self.seeds == 0 {
+            return bad("seeds", "must be at least 1");
         }
         if self.buffer_size == 0 {
             return bad("buffer_size", "must be at least 1");
@@ -117,6 +126,17 @@ impl LoopConfig {
             return bad("dataset_policy", "give either a dataset file or a policy to collect one, not both");
         }
         Ok(())
+    }
+
+    /// The online replay's capacity in transitions: `buffer_size` (at least one step of every
+    /// env); with `seeds` > 1 that for each agent, rounded up to whole steps of its envs, so
+    /// that every agent's rows keep their place in each step's block ([`crate::replay::Replay::sample_agents`]).
+    pub fn replay_capacity(&self) -> usize {
+        let own = self.buffer_size.max(self.num_envs);
+        match self.seeds {
+            1 => own,
+            k => k * own.div_ceil(self.num_envs) * self.num_envs,
+        }
     }
 
     fn has_dataset(&self) -> bool {
@@ -258,6 +278,34 @@ impl<'de> Deserialize<'de> for RunConfig {
 }
 
 impl RunConfig {
+    /// `train.seeds > 1` batches SAC agents learning online from scratch, each with its own
+    /// envs: a dataset, normalization statistics or a starting run would be shared between them.
+    fn validate_seeds(&self) -> Result<(), LearnError> {
+        let t = &self.train;
+        if t.seeds == 1 {
+            return Ok(());
+        }
+        let shared = [
+            ("algo other than sac", self.algo != Algo::Sac),
+            ("a dataset", t.has_dataset()),
+            ("offline_updates", t.offline_updates > 0),
+            ("normalize_obs", t.normalize_obs),
+            ("init_from", t.init_from.is_some()),
+            ("chunk > 1", t.chunk > 1),
+        ];
+        if let Some((what, _)) = shared.iter().find(|(_, on)| *on) {
+            return Err(LearnError::Config(format!(
+                "train.seeds = {}: trains SAC online from scratch; {what} is not supported with it",
+                t.seeds
+            )));
+        }
+        if let LearnerConfig::Sac(c) = &self.algo_config {
+            let c = crate::sac::SacConfig { seeds: t.seeds, ..c.clone() };
+            algo::AlgoConfig::validate(&c).map_err(|e| LearnError::Config(format!("sac.{e}")))?;
+        }
+        Ok(())
+    }
+
     /// The learner's discount γ; `None` for the learners without one (BC, filtered BC).
     pub fn gamma(&self) -> Option<f32> {
         self.algo_config.gamma().map(|g| g as f32)
@@ -288,6 +336,7 @@ impl RunConfig {
         let algo_config = algo::resolve_config(algo, spec, json(algo_v))?;
         let cfg = RunConfig { env: env.into(), algo, backend, train, algo_config };
         cfg.train.validate()?;
+        cfg.validate_seeds()?;
         if cfg.algo.needs_dataset() && !cfg.train.has_dataset() {
             return Err(LearnError::Config(format!(
                 "algo {} learns from data: set train.dataset or train.dataset_policy",

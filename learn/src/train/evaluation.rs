@@ -60,6 +60,24 @@ pub fn evaluate(
     devices: &Devices,
     chunk: usize,
 ) -> Result<EvalResult, LearnError> {
+    let mut each = evaluate_agents(agent, norm, env_name, (episodes, 1), seed, backend, devices, chunk)?;
+    Ok(each.remove(0))
+}
+
+/// [`evaluate`] for `agents` agents trained together (`train.seeds`): `episodes` envs each, of
+/// one batched env, agent-major; one result per agent, each holding its share of the bytes read.
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate_agents(
+    agent: &dyn Agent,
+    norm: &Normalizer,
+    env_name: &str,
+    (per_agent, agents): (usize, usize),
+    seed: u32,
+    backend: Backend,
+    devices: &Devices,
+    chunk: usize,
+) -> Result<Vec<EvalResult>, LearnError> {
+    let episodes = per_agent * agents;
     let mut env = wgrl_envs::make(env_name, episodes, seed, backend)?;
     let spec = env.spec().clone();
     let mut link = Link::new(env.as_mut(), &devices.plain)?;
@@ -95,18 +113,21 @@ pub fn evaluate(
     readback_bytes += 3 * 4 * episodes as u64;
     let host = |t: Tensor<1>| t.into_data().try_into_vec::<f32>().expect("f32");
     let (finished, returns, successes) = (host(finished), host(returns), host(successes));
-    let done: Vec<(f64, bool)> =
-        (0..episodes).filter(|&i| finished[i] > 0.5).map(|i| (returns[i] as f64, successes[i] > 0.5)).collect();
-    let n = done.len().max(1) as f64;
-    let mean = done.iter().map(|r| r.0).sum::<f64>() / n;
-    let var = done.iter().map(|r| (r.0 - mean).powi(2)).sum::<f64>() / n;
-    Ok(EvalResult {
-        episodes: done.len(),
-        return_mean: mean,
-        return_std: var.sqrt(),
-        success_rate: done.iter().filter(|r| r.1).count() as f64 / n,
-        readback_bytes,
-    })
+    let result = |rows: std::ops::Range<usize>| {
+        let done: Vec<(f64, bool)> =
+            rows.filter(|&i| finished[i] > 0.5).map(|i| (returns[i] as f64, successes[i] > 0.5)).collect();
+        let n = done.len().max(1) as f64;
+        let mean = done.iter().map(|r| r.0).sum::<f64>() / n;
+        let var = done.iter().map(|r| (r.0 - mean).powi(2)).sum::<f64>() / n;
+        EvalResult {
+            episodes: done.len(),
+            return_mean: mean,
+            return_std: var.sqrt(),
+            success_rate: done.iter().filter(|r| r.1).count() as f64 / n,
+            readback_bytes: readback_bytes / agents as u64,
+        }
+    };
+    Ok((0..agents).map(|k| result(k * per_agent..(k + 1) * per_agent)).collect())
 }
 
 /// A run's trained policy, loaded from its checkpoint, acting deterministically on host
@@ -128,6 +149,14 @@ pub struct CheckpointPolicy {
 impl CheckpointPolicy {
     pub fn load(dir: &Path, backend: Backend, seed: u32) -> Result<Self, LearnError> {
         let cfg = read_run_config(dir)?;
+        if cfg.train.seeds > 1 {
+            return Err(LearnError::Config(format!(
+                "{}: its checkpoint holds the {} agents of a train.seeds run together; a policy is read \
+                 from a run of one agent (each agent's results are in seed-<k>/)",
+                dir.display(),
+                cfg.train.seeds
+            )));
+        }
         let spec = wgrl_envs::spec(&cfg.env)?;
         let devices = Devices::for_backend(backend, seed as u64)?;
         let mut agent = make_agent(&cfg, spec, &devices.train)?;

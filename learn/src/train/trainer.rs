@@ -3,7 +3,7 @@
 
 use super::config::{DatasetFilter, RunConfig};
 use super::devices::Devices;
-use super::evaluation::{evaluate, ActionScale, EvalResult};
+use super::evaluation::{evaluate_agents, ActionScale, EvalResult};
 use super::run_dir::{checkpoint_dir, install_checkpoint, read_run_config, Progress, Summary};
 use super::transitions::{episodes_to_batch, episodes_to_chunks, ChunkWindow, OnlineReturns};
 use crate::agent::{Agent, LearnError};
@@ -45,6 +45,8 @@ pub struct Trainer {
     metrics: std::fs::File,
     started: Instant,
     last_eval: Option<EvalResult>,
+    /// With `train.seeds` > 1: each agent's latest evaluation (`last_eval` is their mean).
+    agent_evals: Vec<EvalResult>,
     readback_bytes: u64,
     online_env_steps: u64,
     /// Training episodes finished since the last log line, summed on the device.
@@ -122,7 +124,7 @@ impl Trainer {
             let path = ck.join("replay.bin");
             if path.exists() {
                 let bytes = std::fs::read(&path).map_err(|e| LearnError::file(&path, e))?;
-                let capacity = cfg.train.buffer_size.max(cfg.train.num_envs);
+                let capacity = cfg.train.replay_capacity();
                 let dims = (spec.obs_dim(), spec.priv_dim(), cfg.train.chunk * spec.action_dim());
                 let r = Replay::from_bytes(&bytes, capacity, dims, &devices.plain)
                     .map_err(|e| LearnError::file(&path, e))?;
@@ -138,6 +140,9 @@ impl Trainer {
         let metrics_path = dir.join("metrics.jsonl");
         if resume {
             keep_metrics_up_to(&metrics_path, &progress)?;
+            for k in agent_dirs(dir, cfg.train.seeds) {
+                keep_metrics_up_to(&k.join("metrics.jsonl"), &progress)?;
+            }
         }
         let metrics = std::fs::OpenOptions::new()
             .create(true)
@@ -156,6 +161,7 @@ impl Trainer {
             metrics,
             started: Instant::now(),
             last_eval: None,
+            agent_evals: Vec::new(),
             readback_bytes: 0,
             online_env_steps: 0,
             train_episodes: EpisodeSums::default(),
@@ -185,18 +191,35 @@ impl Trainer {
     }
 
     fn eval(&mut self) -> Result<EvalResult, LearnError> {
-        let seed = (self.cfg.train.seed as u32) ^ 0x5eed_e7a1;
-        let r = evaluate(
+        let t = &self.cfg.train;
+        let seed = (t.seed as u32) ^ 0x5eed_e7a1;
+        let agents = evaluate_agents(
             self.agent.as_ref(),
             &self.norm,
             &self.cfg.env,
-            self.cfg.train.eval_episodes,
+            (t.eval_episodes, t.seeds),
             seed,
             self.backend,
             &self.devices,
-            self.cfg.train.chunk,
+            t.chunk,
         )?;
-        self.readback_bytes += r.readback_bytes;
+        self.readback_bytes += agents.iter().map(|r| r.readback_bytes).sum::<u64>();
+        let r = mean_of(&agents);
+        if t.seeds > 1 {
+            for (dir, e) in agent_dirs(&self.dir, t.seeds).zip(&agents) {
+                let line = json!({
+                    "phase": "online",
+                    "env_steps": self.progress.env_steps,
+                    "updates": self.progress.updates,
+                    "wall_seconds": self.wall(),
+                    "eval_return": e.return_mean,
+                    "eval_return_std": e.return_std,
+                    "eval_success": e.success_rate,
+                });
+                append_line(&dir.join("metrics.jsonl"), &line.to_string())?;
+            }
+            self.agent_evals = agents;
+        }
         self.last_eval = Some(r.clone());
         Ok(r)
     }
@@ -394,9 +417,18 @@ impl Trainer {
                 || self.progress.env_steps < t.env_steps,
             adapter: self.backend.adapter_name(),
         };
-        let path = self.dir.join("summary.json");
-        let text = serde_json::to_string_pretty(&summary).expect("JSON");
-        wgrl_engine::write_atomic(&path, text.as_bytes()).map_err(|e| LearnError::file(&path, e))?;
+        write_summary(&self.dir, &summary)?;
+        // Each agent's own summary, as its run alone would have written it (seed `seed + k`).
+        for (k, (dir, e)) in agent_dirs(&self.dir, t.seeds).zip(&self.agent_evals).enumerate() {
+            let own = Summary {
+                seed: t.seed + k as u64,
+                eval_return_mean: e.return_mean,
+                eval_return_std: e.return_std,
+                eval_success_rate: e.success_rate,
+                ..summary.clone()
+            };
+            write_summary(&dir, &own)?;
+        }
         Ok(summary)
     }
 
@@ -409,20 +441,22 @@ impl Trainer {
 
     fn online(&mut self, offline: Option<&Replay>, observer: &mut dyn Observer) -> Result<(), LearnError> {
         let t = self.cfg.train.clone();
+        // With `train.seeds` = K, K agents' envs in one batched env, agent-major: `rows` of them.
         let (n, spec) = (t.num_envs, self.spec.clone());
+        let rows = n * t.seeds;
         let (od, pd, ad) = (spec.obs_dim(), spec.priv_dim(), spec.action_dim());
         let plain = self.devices.plain.clone();
         let seed = (t.seed as u32).wrapping_add(self.progress.env_steps as u32);
-        let mut env = wgrl_envs::make(&self.cfg.env, n, seed, self.backend)?;
+        let mut env = wgrl_envs::make(&self.cfg.env, rows, seed, self.backend)?;
         let mut link = Link::new(env.as_mut(), &plain)?;
         let scale = ActionScale::new(&spec, &plain);
         let mut replay = match self.replay.take() {
             Some(r) => r,
             // Transitions hold whole chunks of actions.
-            None => Replay::new(t.buffer_size.max(n), od, pd, t.chunk * ad, &plain),
+            None => Replay::new(t.replay_capacity(), od, pd, t.chunk * ad, &plain),
         };
         let (bs, mb) = (self.agent.batch_size(), self.agent.minibatches());
-        let no_mc_return = Tensor::<1>::full([n], crate::losses::NO_MC_RETURN as f64, &plain);
+        let no_mc_return = Tensor::<1>::full([rows], crate::losses::NO_MC_RETURN as f64, &plain);
         let mut owed_updates = 0.0f64;
         let mut stats = Vec::new();
         // Uniform random actions first, unless the agent was pretrained (offline, or resumed).
@@ -432,7 +466,7 @@ impl Trainer {
         let (mut obs, mut priv_obs) = link.observe(env.as_mut())?;
         let h = t.chunk;
         let gamma = undiscounted_without_gamma(self.cfg.gamma());
-        let mut window = ChunkWindow::new(h, gamma, n, &plain);
+        let mut window = ChunkWindow::new(h, gamma, rows, &plain);
         // Cal-QL's bound needs each transition's return-to-go (one-step transitions; chunked
         // ones keep NO_MC_RETURN: their rows are not pushed in step order).
         let mut returns = (h == 1 && agent_config(&self.cfg).reads_mc_returns())
@@ -445,7 +479,7 @@ impl Trainer {
             // A chunk of h actions is planned every h steps (h = 1: every step).
             if window.k == 0 {
                 let plan = if self.progress.env_steps < random_phase {
-                    Tensor::<2>::random([n, h * ad], Distribution::Uniform(-1.0, 1.0), &plain)
+                    Tensor::<2>::random([rows, h * ad], Distribution::Uniform(-1.0, 1.0), &plain)
                 } else {
                     self.agent.act(self.norm.apply(obs.clone()), false)
                 };
@@ -475,6 +509,7 @@ impl Trainer {
                             let half = bs / 2;
                             Batch::interleave(&off.sample(half * mb), &replay.sample(half * mb), mb)
                         }
+                        None if t.seeds > 1 => replay.sample_agents(t.seeds, n, bs / t.seeds, mb),
                         None => replay.sample(bs * mb),
                     };
                     stats = self.agent.update(&self.normalized(sample));
@@ -508,10 +543,14 @@ pub(crate) fn make_agent(cfg: &RunConfig, spec: &EnvSpec, device: &Device) -> Re
 /// The learner's config of a run: the algorithm's table, with γ^h for action chunks of length h.
 pub fn agent_config(cfg: &RunConfig) -> LearnerConfig {
     let h = cfg.train.chunk;
-    match cfg.algo_config.gamma() {
+    let mut out = match cfg.algo_config.gamma() {
         Some(g) if h > 1 => cfg.algo_config.clone().with_gamma(g.powi(h as i32)),
         _ => cfg.algo_config.clone(),
+    };
+    if let LearnerConfig::Sac(c) = &mut out {
+        c.seeds = cfg.train.seeds;
     }
+    out
 }
 
 /// The discount of the reward sums and returns-to-go stored with transitions. A learner
@@ -546,6 +585,39 @@ fn start_from(
     let mut norm = Normalizer::from_state(&Progress::read(&ck).map_err(named)?.normalizer, &devices.plain);
     norm.frozen = true;
     Ok(norm)
+}
+
+/// The run directories of the agents of a `train.seeds` > 1 run (`seed-<k>/`); none for one agent.
+fn agent_dirs(dir: &Path, seeds: usize) -> impl Iterator<Item = PathBuf> + '_ {
+    (0..seeds).filter(move |_| seeds > 1).map(move |k| dir.join(format!("seed-{k}")))
+}
+
+/// The mean over agents of their evaluations (one agent's as it is).
+fn mean_of(agents: &[EvalResult]) -> EvalResult {
+    let n = agents.len() as f64;
+    let mean = |f: fn(&EvalResult) -> f64| agents.iter().map(f).sum::<f64>() / n;
+    EvalResult {
+        episodes: agents.iter().map(|r| r.episodes).sum(),
+        return_mean: mean(|r| r.return_mean),
+        return_std: mean(|r| r.return_std),
+        success_rate: mean(|r| r.success_rate),
+        readback_bytes: agents.iter().map(|r| r.readback_bytes).sum(),
+    }
+}
+
+fn write_summary(dir: &Path, summary: &Summary) -> Result<(), LearnError> {
+    let path = dir.join("summary.json");
+    let text = serde_json::to_string_pretty(summary).expect("JSON");
+    wgrl_engine::write_atomic(&path, text.as_bytes()).map_err(|e| LearnError::file(&path, e))
+}
+
+/// Appends one line to `path` (its directory made first).
+fn append_line(path: &Path, line: &str) -> Result<(), LearnError> {
+    let dir = path.parent().expect("a file in a directory");
+    std::fs::create_dir_all(dir).map_err(|e| LearnError::file(dir, e))?;
+    let mut f =
+        std::fs::OpenOptions::new().create(true).append(true).open(path).map_err(|e| LearnError::file(path, e))?;
+    writeln!(f, "{line}").map_err(|e| LearnError::file(path, e))
 }
 
 /// Drops the lines of `metrics.jsonl` written after the checkpoint a run resumes from (a run
