@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The GPU figures of docs/benchmarks.md in one run of a few minutes, on a machine with a hardware
 # GPU: simulation throughput of every env from 1024 to 1 048 576 envs, the update rates of SAC, CQL
-# and RLPD on burn's wgpu backend, and the online training loop's env steps/s with the bytes it
-# reads back per step. Prints one table headed by the GPU's name; the JSON records go to OUT_DIR.
+# and RLPD on burn's wgpu backend, the online training loop's env steps/s with the bytes it
+# reads back per step, and K = 1, 4, 16 SAC agents in one process (train.seeds). Prints one table headed by the GPU's name; the JSON records go to OUT_DIR.
 #
 #   scripts/gpu-figures.sh [path/to/wgrl] [OUT_DIR]
 #
@@ -26,7 +26,7 @@ hard = [a for a in adapters if a['type'] != 'Cpu']
 print((hard or adapters)[0]['name'] + ('' if hard else ' (software: not a GPU figure)'))" "$OUT_DIR/info.json")
 echo "== $gpu"
 # A dry run on a software adapter:
-#   ENVS=pendulum SIZES=64 LEARNERS=sac TRAIN_STEPS=300 scripts/gpu-figures.sh
+#   ENVS=pendulum SIZES=64 LEARNERS=sac TRAIN_STEPS=300 SEEDS="1 2" scripts/gpu-figures.sh
 SIZES="${SIZES:-1024,16384,262144,1048576}"
 ENVS="${ENVS:-all}"
 TRAIN_STEPS="${TRAIN_STEPS:-5000}"
@@ -45,7 +45,13 @@ LEARNERS="${LEARNERS:-sac,cql,rlpd}"
     --out "$OUT_DIR/sac-run" > "$OUT_DIR/train.txt" 2>&1
 cp "$OUT_DIR/sac-run/summary.json" "$OUT_DIR/train-summary.json"
 
-python3 - "$OUT_DIR" "$gpu" "$SIZES" <<'PY'
+# 4. K agents in one process (train.seeds) against one: SAC on pendulum, TRAIN_STEPS each.
+for k in ${SEEDS:-1 4 16}; do
+    "$WGRL" train --env pendulum --algo sac --backend gpu --config configs/sac-pendulum.toml --steps "$TRAIN_STEPS" \
+        --seeds "$k" --out "$OUT_DIR/seeds-$k" > "$OUT_DIR/seeds-$k.txt" 2>&1
+done
+
+python3 - "$OUT_DIR" "$gpu" "$SIZES" "${SEEDS:-1 4 16}" <<'PY'
 import json, sys
 out, gpu, sizes = sys.argv[1], sys.argv[2], [int(n) for n in sys.argv[3].split(",")]
 print(f"\n## GPU figures on {gpu}\n")
@@ -64,4 +70,10 @@ s = json.load(open(f"{out}/train-summary.json"))
 rb = s["readback_bytes_per_env_step"]
 print(f"\nSAC online loop, pendulum: {s['env_steps']} env steps, {s['updates']} updates in {s['wall_seconds']:.1f} s "
       f"= {s['env_steps'] / s['wall_seconds']:.1f} env steps/s, {rb if rb is None else round(rb, 2)} bytes read back per env step")
+print("\n| SAC agents in one process (train.seeds) | wall s | × one agent's |")
+print("|---|---|---|")
+walls = {k: json.load(open(f"{out}/seeds-{k}/summary.json"))["wall_seconds"] for k in sys.argv[4].split()}
+one = walls.get("1")
+for k, w in walls.items():
+    print(f"| {k} | {w:.1f} | {w / one:.2f} |" if one else f"| {k} | {w:.1f} | |")
 PY

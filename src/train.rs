@@ -27,6 +27,10 @@ pub struct TrainArgs {
     seed: Option<u64>,
     #[arg(long)]
     num_envs: Option<usize>,
+    /// Independent agents trained in this one process as one batched computation (SAC online
+    /// from scratch; overrides train.seeds; their results in <out>/seed-<k>/).
+    #[arg(long)]
+    seeds: Option<usize>,
     /// cpu, gpu or auto (default: WGRL_BACKEND, else auto).
     #[arg(long)]
     backend: Option<String>,
@@ -114,6 +118,13 @@ pub fn train(args: TrainArgs) -> Result<()> {
         }
         cfg.train.num_envs = n;
     }
+    if let Some(k) = args.seeds {
+        if resume && k != cfg.train.seeds {
+            bail!("--resume {}: that run trains {} agents; --seeds cannot change it", dir.display(), cfg.train.seeds);
+        }
+        cfg.train.seeds = k;
+    }
+    cfg.validate()?;
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
     ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed)).context("installing the Ctrl-C handler")?;

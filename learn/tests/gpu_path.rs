@@ -118,3 +118,37 @@ fn sac_trains_on_the_gpu_path_and_reads_back_a_constant() {
     assert_eq!(by_n[0], by_n[1], "{by_n:?}");
     assert!(by_n[0] < 2.0, "{by_n:?} bytes per env step");
 }
+
+/// `train.seeds` on burn's wgpu backend: two agents' envs, replay rows (the agent-striped
+/// sampling's integer arithmetic on the device) and evaluations, each agent with its results.
+#[test]
+fn two_seeds_train_together_on_the_gpu_path() {
+    let Some(_) = gpu_or_skip("two_seeds_train_together_on_the_gpu_path") else { return };
+    let toml = r#"
+        [train]
+        env_steps = 128
+        num_envs = 8
+        seeds = 2
+        learning_starts = 64
+        updates_per_step = 0.125
+        eval_every = 128
+        eval_episodes = 2
+        log_every = 128
+        [sac]
+        hidden = [8]
+        batch_size = 16
+    "#;
+    let cfg =
+        RunConfig::from_toml("pendulum", Algo::Sac, wgrl_learn::train::config::RunBackend::Gpu, Some(toml)).unwrap();
+    let dir = std::env::temp_dir().join(format!("wgrl-gpu-seeds-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let ctx = wgrl_engine::GpuContext::get().unwrap();
+    let s = Trainer::new(cfg, &dir, Backend::Gpu(ctx), false).unwrap().run(&mut Quiet).unwrap();
+    assert_eq!(s.env_steps, 128);
+    for k in 0..2 {
+        let text = std::fs::read_to_string(dir.join(format!("seed-{k}/summary.json"))).unwrap();
+        let own: wgrl_learn::train::Summary = serde_json::from_str(&text).unwrap();
+        assert!(own.eval_return_mean.is_finite() && own.eval_return_mean < 0.0, "agent {k}: {own:?}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

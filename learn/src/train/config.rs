@@ -278,6 +278,13 @@ impl<'de> Deserialize<'de> for RunConfig {
 }
 
 impl RunConfig {
+    /// Checks what the loop's settings and the learner's say together (again after a command
+    /// line changes the loop's).
+    pub fn validate(&self) -> Result<(), LearnError> {
+        self.train.validate()?;
+        self.validate_seeds()
+    }
+
     /// `train.seeds > 1` batches SAC agents learning online from scratch, each with its own
     /// envs: a dataset, normalization statistics or a starting run would be shared between them.
     fn validate_seeds(&self) -> Result<(), LearnError> {
@@ -335,8 +342,7 @@ impl RunConfig {
         let spec = wgrl_envs::spec(env)?;
         let algo_config = algo::resolve_config(algo, spec, json(algo_v))?;
         let cfg = RunConfig { env: env.into(), algo, backend, train, algo_config };
-        cfg.train.validate()?;
-        cfg.validate_seeds()?;
+        cfg.validate()?;
         if cfg.algo.needs_dataset() && !cfg.train.has_dataset() {
             return Err(LearnError::Config(format!(
                 "algo {} learns from data: set train.dataset or train.dataset_policy",
