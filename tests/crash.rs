@@ -463,3 +463,48 @@ fn a_killed_render_leaves_whole_output_or_none() {
     }
     assert_eq!((whole_gif(&gif), frames_in(&pngs)), (gif_frames, png_frames));
 }
+
+/// A GPU device lost mid-run (`WGRL_INJECT_DEVICE_LOSS`: wgpu's `Device::destroy`, a real loss
+/// as a driver reset makes one, at the 100th batched env step): `wgrl train` stops with an error
+/// saying so and exit code 1, not a panic; the last checkpoint (env step 200 of 4 envs) is intact
+/// and `--resume` on a fresh device finishes the run.
+#[test]
+fn a_lost_gpu_device_is_an_error_and_the_checkpoint_survives() {
+    if wgrl_engine::testing::gpu_or_skip("a_lost_gpu_device_is_an_error_and_the_checkpoint_survives").is_none() {
+        return;
+    }
+    let base = std::env::temp_dir().join(format!("wgrl-device-lost-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    std::fs::create_dir_all(&base).unwrap();
+    let config = base.join("sac.toml");
+    std::fs::write(
+        &config,
+        "[train]\nenv_steps = 600\nnum_envs = 4\nlearning_starts = 100\nupdates_per_step = 0.25\n\
+         eval_every = 600\neval_episodes = 2\nlog_every = 100\ncheckpoint_every = 200\n\
+         [sac]\nhidden = [8]\nbatch_size = 16\n",
+    )
+    .unwrap();
+    let run = base.join("run");
+    let train = || {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_wgrl"));
+        c.args(["train", "--env", "pendulum", "--algo", "sac", "--backend", "gpu"]);
+        c
+    };
+    let lost = train()
+        .arg("--config")
+        .arg(&config)
+        .arg("--out")
+        .arg(&run)
+        .env("WGRL_INJECT_DEVICE_LOSS", "100")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&lost.stderr);
+    assert_eq!(lost.status.code(), Some(1), "{err}");
+    assert!(err.contains("GPU device lost") && !err.contains("panicked"), "{err}");
+    assert_eq!(progress(&run)["env_steps"], 200, "the last checkpoint");
+    let resumed = train().arg("--resume").arg(&run).output().unwrap();
+    assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
+    let summary: Value = serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["env_steps"], 600);
+    std::fs::remove_dir_all(&base).unwrap();
+}

@@ -230,8 +230,43 @@ impl GpuContext {
             trace: wgpu::Trace::Off,
         }))
         .map_err(|e| Error::NoAdapter(format!("{}: request_device failed: {e}", info.name)))?;
+        device.set_device_lost_callback(|reason, message| {
+            let _ = DEVICE_LOST.set(format!("{reason:?}: {message}"));
+        });
         Ok(GpuContext { instance: instance().clone(), adapter, device, queue, info })
     }
+
+    /// Why the device was lost (a driver reset, a removed GPU, [`GpuContext::inject_loss`]),
+    /// once it has been: every later readback or sync fails with [`Error::DeviceLost`].
+    pub fn lost(&self) -> Option<&'static str> {
+        DEVICE_LOST.get().map(String::as_str)
+    }
+
+    /// `Err(DeviceLost)` once the device is lost.
+    pub fn check(&self) -> Result<(), Error> {
+        match self.lost() {
+            Some(why) => Err(Error::DeviceLost(format!("{}: {why}", self.info.name))),
+            None => Ok(()),
+        }
+    }
+
+    /// Loses the device for real, as a driver reset would (wgpu's `Device::destroy`): how the
+    /// tests provoke device loss, which no software adapter does by itself. `WGRL_INJECT_DEVICE_LOSS
+    /// = N` calls it from the N-th batched env step on the device.
+    pub fn inject_loss(&self) {
+        let _ = DEVICE_LOST.set("destroyed (WGRL_INJECT_DEVICE_LOSS)".into());
+        self.device.destroy();
+    }
+}
+
+/// Set by the device's lost callback (one device per process).
+static DEVICE_LOST: OnceLock<String> = OnceLock::new();
+
+/// `WGRL_INJECT_DEVICE_LOSS`: the batched env step on the device that loses it (see
+/// [`GpuContext::inject_loss`]); `None` when unset.
+pub(crate) fn injected_loss_step() -> Option<u64> {
+    static AT: OnceLock<Option<u64>> = OnceLock::new();
+    *AT.get_or_init(|| std::env::var("WGRL_INJECT_DEVICE_LOSS").ok().and_then(|v| v.trim().parse().ok()))
 }
 
 #[cfg(test)]

@@ -15,6 +15,8 @@ pub enum Error {
     NoAdapter(String),
     #[error("GPU error: {0}")]
     Gpu(String),
+    #[error("GPU device lost ({0}): its buffers are gone; a run continues from its last checkpoint with --resume")]
+    DeviceLost(String),
     #[error("shader {name}: {message}")]
     Shader { name: String, message: String },
     #[error("unknown backend '{0}' (expected cpu, gpu or auto)")]

@@ -331,6 +331,17 @@ impl<E: Env> GpuRuntime<E> {
     pub(crate) fn step_device_actions(&mut self) {
         self.set_policy(POLICY_BUFFER, 0.0);
         self.dispatch(&self.step_pipe, 1);
+        self.count_step();
+    }
+
+    /// Counts the process's batched steps on the device, for `WGRL_INJECT_DEVICE_LOSS`.
+    fn count_step(&self) {
+        if let Some(at) = crate::backend::injected_loss_step() {
+            static STEPS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+            if STEPS.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1 == at {
+                self.ctx.inject_loss();
+            }
+        }
     }
 
     pub(crate) fn buffers(&self) -> GpuBuffers<'_> {
@@ -426,7 +437,10 @@ impl<E: Env> GpuRuntime<E> {
     }
 
     pub(crate) fn sync(&self) -> Result<(), Error> {
-        self.ctx.device.poll(wgpu::PollType::wait_indefinitely()).map(|_| ()).map_err(|e| Error::Gpu(e.to_string()))
+        self.ctx.check()?;
+        let polled = self.ctx.device.poll(wgpu::PollType::wait_indefinitely());
+        self.ctx.check()?;
+        polled.map(|_| ()).map_err(|e| Error::Gpu(e.to_string()))
     }
 
     /// The buffers of one step's outputs in the order of [`Outputs::fill_from`]: the outputs,

@@ -248,6 +248,8 @@ impl DeviceLink {
     fn step(&mut self, env: &mut dyn BatchEnv, action: Tensor<2>) -> Result<Step, LearnError> {
         let [rows, cols] = action.dims();
         assert_eq!((rows, cols), (self.n, env.spec().action_dim()), "action shape");
+        // A lost device is reported before burn is asked for anything (its flush would panic).
+        self.ctx.check()?;
         let a = resource(&action);
         {
             let b = env.gpu_buffers().expect("gpu backend");
@@ -258,6 +260,7 @@ impl DeviceLink {
         }
         env.step_device_actions()?;
         drop(a);
+        self.ctx.check()?;
         self.pull(env);
         let flags = self.flags.0.clone();
         let bit = |b: u32| flags.clone().bitwise_and_scalar(b as i64).greater_elem(0).float();

@@ -190,7 +190,17 @@ impl Trainer {
         self.progress.wall_seconds + self.started.elapsed().as_secs_f64()
     }
 
+    /// A lost GPU device, reported before burn reads anything back (its reads would panic):
+    /// the last checkpoint stays as it was.
+    fn device_ok(&self) -> Result<(), LearnError> {
+        if let Backend::Gpu(ctx) = self.backend {
+            ctx.check()?;
+        }
+        Ok(())
+    }
+
     fn eval(&mut self) -> Result<EvalResult, LearnError> {
+        self.device_ok()?;
         let t = &self.cfg.train;
         let seed = (t.seed as u32) ^ 0x5eed_e7a1;
         let agents = evaluate_agents(
@@ -230,6 +240,7 @@ impl Trainer {
         stats: &crate::agent::UpdateStats,
         eval: Option<&EvalResult>,
     ) -> Result<(), LearnError> {
+        self.device_ok()?;
         let mut line = json!({
             "phase": phase,
             "env_steps": self.progress.env_steps,
@@ -237,7 +248,10 @@ impl Trainer {
             "wall_seconds": self.wall(),
         });
         for (name, t) in stats.iter().cloned().chain(self.train_episodes.take()) {
-            line[name] = json!(t.into_scalar::<f32>() as f64);
+            // A device lost since the check reads back as an error, not a panic.
+            let value =
+                t.try_into_scalar::<f32>().map_err(|e| wgrl_engine::Error::Gpu(format!("reading {name}: {e:?}")))?;
+            line[name] = json!(value as f64);
             self.readback_bytes += 4;
         }
         if let Some(e) = eval {
@@ -259,6 +273,7 @@ impl Trainer {
 
     /// [`Trainer::checkpoint`], with the online replay buffer the running phase holds.
     fn checkpoint_with(&mut self, replay: Option<&Replay>) -> Result<(), LearnError> {
+        self.device_ok()?;
         let tmp = self.dir.join("checkpoint.tmp");
         let _ = std::fs::remove_dir_all(&tmp);
         std::fs::create_dir_all(&tmp).map_err(|e| LearnError::file(&tmp, e))?;
