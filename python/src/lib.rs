@@ -51,7 +51,9 @@ fn py_err(e: Error) -> PyErr {
         | Error::Invalid { .. }
         | Error::UnknownBackend(_) => PyValueError::new_err(text),
         Error::Busy { .. } => PyOSError::new_err(text),
-        Error::NoAdapter(_) | Error::Gpu(_) | Error::Shader { .. } => PyRuntimeError::new_err(text),
+        Error::NoAdapter(_) | Error::Gpu(_) | Error::DeviceLost(_) | Error::Shader { .. } => {
+            PyRuntimeError::new_err(text)
+        }
     }
 }
 
