@@ -4,7 +4,7 @@
 
 use anyhow::{bail, Result};
 use serde_json::json;
-use wgrl_data::{export_minari, export_npz, filter_file, merge, read, summarize, write, Keep};
+use wgrl_data::{export_minari, export_npz, filter_file, map_file, merge, read, summarize, DatasetError, Keep};
 use wgrl_envs::arm::dense_stage_rewards;
 
 #[derive(clap::Subcommand)]
@@ -145,48 +145,57 @@ pub fn run(command: Command) -> Result<()> {
             Ok(())
         }
         Command::Annotate { path, dense_stage: _, sigma, add, ee, out } => {
-            let d = read(&path)?;
-            warn_damage(&path, &d.damage);
-            let spec = wgrl_envs::spec(&d.info.env)?;
-            let mut episodes = d.episodes.clone();
-            for ep in &mut episodes {
+            let config =
+                json!({"annotated_from": path, "annotation": "dense-stage", "sigma": sigma, "added": add, "ee": ee});
+            // An episode at a time: memory stays that of one episode, whatever the file's size.
+            let (n, damage) = map_file(&path, &out, &config, |run, _, mut ep| {
+                let spec = wgrl_envs::spec(&run.env).map_err(|e| format_error(&path, e))?;
                 let dense = dense_stage_rewards(spec, &ep.obs, &ep.priv_obs, sigma, &ee, ep.succeeded())
-                    .map_err(anyhow::Error::msg)?;
+                    .map_err(|e| format_error(&path, e))?;
                 for (r, x) in ep.rewards.iter_mut().zip(dense) {
                     *r = if add { *r + x } else { x };
                 }
-            }
-            let config =
-                json!({"annotated_from": path, "annotation": "dense-stage", "sigma": sigma, "added": add, "ee": ee});
-            write(&out, &d.info, episodes, &config)?;
+                Ok(vec![ep])
+            })?;
+            warn_damage(&path, &damage);
             println!(
-                "{}: {} episodes annotated (dense stage reward, sigma {sigma}) -> {}",
+                "{}: {n} episodes annotated (dense stage reward, sigma {sigma}) -> {}",
                 path.display(),
-                d.episodes.len(),
                 out.display()
             );
             Ok(())
         }
         Command::Relabel { path, per_step, mean_offset, negatives, seed, out } => {
-            let d = read(&path)?;
-            warn_damage(&path, &d.damage);
-            if d.info.env != "nav" {
+            use wgrl_data::nav::{poses, relabel_episode, RelabelConfig};
+            let cfg = RelabelConfig { per_step, mean_offset, negatives, seed };
+            cfg.check().map_err(anyhow::Error::msg)?;
+            // Two streaming passes: every episode's poses (12 bytes a step), then each episode
+            // relabeled against them.
+            let mut all = Vec::new();
+            let (info, _) = wgrl_data::stream(&path, |_, ep| {
+                all.push(poses(&ep));
+                Ok(())
+            })?;
+            if info.env != "nav" {
                 bail!(
                     "dataset relabel: {} holds {} episodes; relabeling is for goal-conditioned nav data",
                     path.display(),
-                    d.info.env
+                    info.env
                 );
             }
-            let cfg = wgrl_data::nav::RelabelConfig { per_step, mean_offset, negatives, seed };
-            let relabeled = wgrl_data::nav::relabel(&d.episodes, &cfg).map_err(anyhow::Error::msg)?;
-            let reached = relabeled.iter().filter(|e| e.terminated).count();
-            let n = relabeled.len();
             let config = json!({"relabeled_from": path, "per_step": per_step, "mean_offset": mean_offset, "negatives": negatives, "seed": seed});
-            write(&out, &d.info, relabeled, &config)?;
+            let (mut made, mut reached) = (0, 0);
+            let (_, damage) = map_file(&path, &out, &config, |_, e, ep| {
+                let relabeled = relabel_episode(e, &ep, &all, &cfg);
+                made += relabeled.len();
+                reached += relabeled.iter().filter(|t| t.terminated).count();
+                Ok(relabeled)
+            })?;
+            warn_damage(&path, &damage);
+            let steps: usize = all.iter().map(|p| p.len() - 1).sum();
             println!(
-                "{}: {} steps -> {n} relabeled transitions ({reached} reach their goal) -> {}",
+                "{}: {steps} steps -> {made} relabeled transitions ({reached} reach their goal) -> {}",
                 path.display(),
-                d.steps(),
                 out.display()
             );
             Ok(())
@@ -283,6 +292,11 @@ fn export(path: &std::path::Path, format: &str, out: &std::path::Path) -> Result
     }
     println!("{}: {} episodes, {} steps -> {}", path.display(), d.episodes.len(), d.steps(), out.display());
     Ok(())
+}
+
+/// An error of the dataset at `path` (what a per-episode transform refused).
+fn format_error(path: &std::path::Path, e: impl std::fmt::Display) -> DatasetError {
+    DatasetError::Format { path: path.into(), message: e.to_string() }
 }
 
 fn warn_damage(path: &std::path::Path, damage: &Option<String>) {

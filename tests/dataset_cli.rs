@@ -242,3 +242,49 @@ fn reference_scores_are_those_of_the_standard_datasets() {
         }
     }
 }
+
+/// `annotate` and `relabel` stream their input an episode at a time. Their output equals what
+/// the in-memory transforms make of the whole file, and every episode keeps its run (a `mixed`
+/// dataset's parts keep their policies and noise).
+#[test]
+fn annotate_and_relabel_stream_to_what_the_whole_file_gives() {
+    let dir = std::env::temp_dir().join(format!("wgrl-stream-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let run = |args: &[&str]| {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_wgrl")).args(args).output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    let p = |x: &std::path::Path| x.to_str().unwrap().to_string();
+    let runs_of = |path: &std::path::Path| {
+        let mut v = Vec::new();
+        wgrl_data::stream(path, |r, e| {
+            v.push((r.policy.clone(), r.noise, e.index, e.env_index));
+            Ok(())
+        })
+        .unwrap();
+        v
+    };
+    let (mixed, dense) = (dir.join("mixed.mcap"), dir.join("mixed-dense.mcap"));
+    run(&["dataset", "make", "--env", "drawer", "--kind", "mixed", "--out", &p(&mixed)]);
+    run(&["dataset", "annotate", &p(&mixed), "--dense-stage", "--out", &p(&dense)]);
+    let before = runs_of(&mixed);
+    assert!(before.iter().any(|r| r.0 == "random") && before.iter().any(|r| r.0 == "expert"), "a mixed dataset");
+    assert_eq!(runs_of(&dense), before, "each episode keeps its run");
+    let (a, b) = (read(&mixed).unwrap(), read(&dense).unwrap());
+    let spec = wgrl_envs::spec("drawer").unwrap();
+    for (x, y) in a.episodes.iter().zip(&b.episodes) {
+        let want = wgrl_envs::arm::dense_stage_rewards(spec, &x.obs, &x.priv_obs, 0.25, "", x.succeeded()).unwrap();
+        assert_eq!((&x.obs, &y.rewards), (&y.obs, &want));
+    }
+    let (nav, relabeled) = (dir.join("nav.mcap"), dir.join("nav-relabeled.mcap"));
+    run(&["collect", "--env", "nav", "--episodes", "6", "--num-envs", "3", "--backend", "cpu", "--out", &p(&nav)]);
+    run(&["dataset", "relabel", &p(&nav), "--per-step", "2", "--seed", "5", "--out", &p(&relabeled)]);
+    let cfg = wgrl_data::nav::RelabelConfig { per_step: 2, seed: 5, ..Default::default() };
+    let whole = wgrl_data::nav::relabel(&read(&nav).unwrap().episodes, &cfg).unwrap();
+    let streamed = read(&relabeled).unwrap().episodes;
+    assert_eq!(streamed.len(), whole.len());
+    for (s, w) in streamed.iter().zip(&whole) {
+        assert_eq!((&s.obs, &s.rewards, s.terminated), (&w.obs, &w.rewards, w.terminated));
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

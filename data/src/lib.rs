@@ -55,5 +55,5 @@ pub use format::{
 pub use read::{read, stream, Dataset};
 pub use record::Recorder;
 pub use transform::{
-    filter_file, merge, returns_to_go, successful, summarize, summary, top_fraction, write, Filtered, Keep,
+    filter_file, map_file, merge, returns_to_go, successful, summarize, summary, top_fraction, write, Filtered, Keep,
 };

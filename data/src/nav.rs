@@ -40,9 +40,12 @@ impl Default for RelabelConfig {
     }
 }
 
+/// A robot pose: position and heading.
+pub type Pose = ([f32; 2], f32);
+
 /// An episode's robot poses relative to its goal: position p_t (goal at the origin, world axes)
 /// and heading h_t, for t = 0..=len.
-pub fn poses(ep: &Episode) -> Vec<([f32; 2], f32)> {
+pub fn poses(ep: &Episode) -> Vec<Pose> {
     let (od, pd, n) = (nav::SPEC.obs_dim(), nav::SPEC.priv_dim(), ep.len());
     let heading = |t: usize, world: [f32; 2]| {
         let o = &ep.obs[t * od..(t + 1) * od];
@@ -87,7 +90,7 @@ fn dist(a: [f32; 2], b: [f32; 2]) -> f32 {
 }
 
 /// Transition t of `ep` (with its poses) relabeled toward goal (g, gh), as a one-step episode.
-pub fn relabel_step(ep: &Episode, poses: &[([f32; 2], f32)], t: usize, g: [f32; 2], gh: f32) -> Episode {
+pub fn relabel_step(ep: &Episode, poses: &[Pose], t: usize, g: [f32; 2], gh: f32) -> Episode {
     let p = nav::Params::default();
     let (od, pd, ad) = (nav::SPEC.obs_dim(), nav::SPEC.priv_dim(), nav::SPEC.action_dim());
     let (now, next) = (poses[t], poses[t + 1]);
@@ -116,40 +119,51 @@ pub fn relabel_step(ep: &Episode, poses: &[([f32; 2], f32)], t: usize, g: [f32; 
 /// Every transition of every episode relabeled `per_step` times (module docs). Only for `nav`
 /// episodes.
 pub fn relabel(episodes: &[Episode], cfg: &RelabelConfig) -> Result<Vec<Episode>, String> {
-    if cfg.mean_offset < 1.0 || !(0.0..=1.0).contains(&cfg.negatives) || cfg.per_step == 0 {
-        return Err(format!(
-            "mean offset must be >= 1 step, negatives in [0, 1], per step >= 1 (got {}, {}, {})",
-            cfg.mean_offset, cfg.negatives, cfg.per_step
-        ));
+    cfg.check()?;
+    let all: Vec<Vec<Pose>> = episodes.iter().map(poses).collect();
+    Ok(episodes.iter().enumerate().flat_map(|(e, ep)| relabel_episode(e, ep, &all, cfg)).collect())
+}
+
+impl RelabelConfig {
+    pub fn check(&self) -> Result<(), String> {
+        if self.mean_offset < 1.0 || !(0.0..=1.0).contains(&self.negatives) || self.per_step == 0 {
+            return Err(format!(
+                "mean offset must be >= 1 step, negatives in [0, 1], per step >= 1 (got {}, {}, {})",
+                self.mean_offset, self.negatives, self.per_step
+            ));
+        }
+        Ok(())
     }
-    let all: Vec<Vec<([f32; 2], f32)>> = episodes.iter().map(poses).collect();
+}
+
+/// The relabeled transitions of episode `e` of a dataset, `ep`, given every episode's poses
+/// (`all`, in the dataset's order): what [`relabel`] makes of it, so that a file can be relabeled
+/// an episode at a time, with only the poses of the others in memory.
+pub fn relabel_episode(e: usize, ep: &Episode, all: &[Vec<Pose>], cfg: &RelabelConfig) -> Vec<Episode> {
     let below = |d: &mut Draws, n: usize| d.u32() as usize % n;
-    let mut out = Vec::new();
-    for (e, ep) in episodes.iter().enumerate() {
-        let p = &all[e];
-        let n = ep.len();
-        // The engine's counter RNG: a key per dataset episode.
-        let mut d = Draws::new(cfg.seed, STREAM_DATA, e as u32, 0);
-        for t in 0..n {
-            for _ in 0..cfg.per_step {
-                let other = below(&mut d, episodes.len());
-                let (g, gh) = if (d.uniform(0.0, 1.0) as f64) < cfg.negatives && episodes.len() > 1 && other != e {
-                    // A displacement another trajectory made, applied from here.
-                    let q = &all[other];
-                    let (j, k) = (below(&mut d, q.len()), below(&mut d, q.len()));
-                    let (dx, dy) = (q[k].0[0] - q[j].0[0], q[k].0[1] - q[j].0[1]);
-                    ([p[t].0[0] + dx, p[t].0[1] + dy], p[t].1 + (q[k].1 - q[j].1))
-                } else {
-                    // A future state of this trajectory, offset 1 + Geometric.
-                    let stop = 1.0 / cfg.mean_offset;
-                    let u = 1.0 - d.uniform(0.0, 1.0) as f64; // (0, 1]
-                    let offset = 1 + (u.ln() / (1.0 - stop).ln().min(-1e-12)).floor() as usize;
-                    let k = (t + offset).min(n);
-                    (p[k].0, p[k].1)
-                };
-                out.push(relabel_step(ep, p, t, g, gh));
-            }
+    let (p, n) = (&all[e], ep.len());
+    let mut out = Vec::with_capacity(n * cfg.per_step);
+    // The engine's counter RNG: a key per dataset episode.
+    let mut d = Draws::new(cfg.seed, STREAM_DATA, e as u32, 0);
+    for t in 0..n {
+        for _ in 0..cfg.per_step {
+            let other = below(&mut d, all.len());
+            let (g, gh) = if (d.uniform(0.0, 1.0) as f64) < cfg.negatives && all.len() > 1 && other != e {
+                // A displacement another trajectory made, applied from here.
+                let q = &all[other];
+                let (j, k) = (below(&mut d, q.len()), below(&mut d, q.len()));
+                let (dx, dy) = (q[k].0[0] - q[j].0[0], q[k].0[1] - q[j].0[1]);
+                ([p[t].0[0] + dx, p[t].0[1] + dy], p[t].1 + (q[k].1 - q[j].1))
+            } else {
+                // A future state of this trajectory, offset 1 + Geometric.
+                let stop = 1.0 / cfg.mean_offset;
+                let u = 1.0 - d.uniform(0.0, 1.0) as f64; // (0, 1]
+                let offset = 1 + (u.ln() / (1.0 - stop).ln().min(-1e-12)).floor() as usize;
+                let k = (t + offset).min(n);
+                (p[k].0, p[k].1)
+            };
+            out.push(relabel_step(ep, p, t, g, gh));
         }
     }
-    Ok(out)
+    out
 }

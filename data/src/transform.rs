@@ -1,5 +1,6 @@
 //! Transforms of whole datasets: summaries, returns-to-go, filters (successful episodes, the
-//! top fraction by return), writing a filtered set and merging files.
+//! top fraction by return), writing a filtered set, merging files, and mapping every episode of
+//! a file into another (annotation, relabeling), streaming.
 
 use crate::format::*;
 use crate::read::*;
@@ -196,6 +197,78 @@ pub fn write(path: &Path, info: &RunInfo, episodes: Vec<Episode>, config: &Value
     recorder.finish()
 }
 
+/// Episodes into a new file, each under its own run (a merged or mixed dataset keeps its parts):
+/// the file is opened under the first episode's run, and later runs get channels of their own.
+/// Dropped before [`Sink::finish`] (an error part-way), it leaves nothing under `out`.
+struct Sink<'a> {
+    out: &'a Path,
+    config: &'a Value,
+    open: Option<(Recorder, RunInfo)>,
+}
+
+impl<'a> Sink<'a> {
+    fn new(out: &'a Path, config: &'a Value) -> Self {
+        Self { out, config, open: None }
+    }
+
+    /// The run the file was opened under, once it is.
+    fn head(&self) -> Option<&RunInfo> {
+        self.open.as_ref().map(|(_, run)| run)
+    }
+
+    fn put(&mut self, run: &RunInfo, episodes: Vec<Episode>) -> Result<(), DatasetError> {
+        let (r, head) = match &mut self.open {
+            Some(open) => open,
+            None => self.open.insert((Recorder::create(self.out, run.clone(), self.config)?, run.clone())),
+        };
+        if run == head {
+            r.write(episodes)
+        } else {
+            r.write_from(run, episodes)
+        }
+    }
+
+    /// Writes what it was given and renames the file into place; an error if it got nothing.
+    fn finish(mut self) -> Result<u64, DatasetError> {
+        let (r, _) = self.open.take().ok_or_else(|| DatasetError::Format {
+            path: self.out.into(),
+            message: "no complete episode in the input: nothing to write".into(),
+        })?;
+        r.finish()
+    }
+}
+
+impl Drop for Sink<'_> {
+    fn drop(&mut self) {
+        // Unfinished: the recorder would finish what it has, so remove it.
+        if let Some((r, _)) = self.open.take() {
+            drop(r);
+            let _ = std::fs::remove_file(self.out);
+        }
+    }
+}
+
+/// Every episode of `path` through `f` (its run, its index in the file, the episode) into `out`,
+/// streaming, each output episode under its input's run; `config` is the output's metadata.
+/// Memory stays a few chunks and the episode at hand. Returns the episodes read and the input's
+/// damage, where it is damaged (its complete episodes were mapped).
+pub fn map_file(
+    path: &Path,
+    out: &Path,
+    config: &Value,
+    mut f: impl FnMut(&RunInfo, usize, Episode) -> Result<Vec<Episode>, DatasetError>,
+) -> Result<(usize, Option<String>), DatasetError> {
+    let mut sink = Sink::new(out, config);
+    let mut n = 0;
+    let (_, damage) = stream(path, |run, ep| {
+        let mapped = f(run, n, ep)?;
+        n += 1;
+        sink.put(run, mapped)
+    })?;
+    sink.finish()?;
+    Ok((n, damage))
+}
+
 /// Merges datasets of one env into `out` (e.g. expert demonstrations and policy rollouts, as
 /// CopRL's offline buffers are built), streaming: each input's episodes keep their run's policy,
 /// noise and seed (a step channel per run) and their env and episode indices; later inputs'
@@ -204,16 +277,15 @@ pub fn write(path: &Path, info: &RunInfo, episodes: Vec<Episode>, config: &Value
 /// episodes taken from each input and the notes.
 pub fn merge(inputs: &[PathBuf], out: &Path, config: &Value) -> Result<(Vec<usize>, Vec<String>), DatasetError> {
     // Opened at the first episode, under its run (the file-level run of the merged file).
-    let mut rec: Option<(Recorder, RunInfo, PathBuf)> = None;
+    let mut sink = Sink::new(out, config);
+    let mut first: Option<PathBuf> = None;
     let (mut counts, mut notes) = (Vec::new(), Vec::new());
     let mut offset = 0u64;
-    let mut each_input = |path: &PathBuf, rec: &mut Option<(Recorder, RunInfo, PathBuf)>| -> Result<(), DatasetError> {
+    for path in inputs {
         let (mut n, mut end) = (0usize, offset);
         let (_, damage) = stream(path, |run, mut ep| {
-            let (r, head, first) = match rec {
-                Some(open) => open,
-                None => rec.insert((Recorder::create(out, run.clone(), config)?, run.clone(), path.clone())),
-            };
+            let first = first.get_or_insert_with(|| path.clone());
+            let head = sink.head().unwrap_or(run);
             let dims = |r: &RunInfo| (r.env.clone(), r.obs_dim, r.priv_dim, r.action_dim);
             if dims(run) != dims(head) {
                 return Err(DatasetError::Format {
@@ -235,33 +307,14 @@ pub fn merge(inputs: &[PathBuf], out: &Path, config: &Value) -> Result<(Vec<usiz
             ep.start_step += offset;
             end = end.max(ep.start_step + ep.len() as u64);
             n += 1;
-            if run == head {
-                r.write(vec![ep])
-            } else {
-                r.write_from(run, vec![ep])
-            }
+            sink.put(run, vec![ep])
         })?;
         if let Some(d) = damage {
             notes.push(format!("{}: {d}", path.display()));
         }
         counts.push(n);
         offset = end;
-        Ok(())
-    };
-    for path in inputs {
-        if let Err(e) = each_input(path, &mut rec) {
-            // No half-merged file: the recorder would finish what it has, so remove it.
-            if let Some((r, _, _)) = rec.take() {
-                drop(r);
-                let _ = std::fs::remove_file(out);
-            }
-            return Err(e);
-        }
     }
-    let (rec, _, _) = rec.ok_or_else(|| DatasetError::Format {
-        path: out.into(),
-        message: "no complete episode in the inputs: nothing to merge".into(),
-    })?;
-    rec.finish()?;
+    sink.finish()?;
     Ok((counts, notes))
 }
