@@ -94,10 +94,12 @@ pub trait Agent {
     fn save(&self, dir: &Path) -> Result<(), LearnError>;
     /// Restores what [`Agent::save`] wrote.
     fn load(&mut self, dir: &Path) -> Result<(), LearnError>;
-    /// Continues from the policy in `checkpoint`, trained by a run whose learner config was
-    /// `from` (`train.init_from`); only behaviour cloning fine-tunes a trained run's policy.
+    /// Starts from the networks in `checkpoint`, trained by a run whose learner config was
+    /// `from` (`train.init_from`), with fresh optimizer states; an error names what does not fit.
     fn start_from(&mut self, _from: &crate::algo::LearnerConfig, _checkpoint: &Path) -> Result<(), LearnError> {
-        Err(LearnError::Config("train.init_from: only bc and fbc start from a trained run".into()))
+        Err(LearnError::Config(
+            "train.init_from: bc, fbc, iql and the SAC family (sac, rlpd, cql, calql) start from a trained run; this learner does not".into(),
+        ))
     }
 }
 
@@ -195,6 +197,16 @@ impl<M: Module> Trained<M> {
         self.apply(net, sum.grads());
         let mut stats_b = stats_b.into_iter();
         stats_a.map(|a| a + stats_b.next().expect("N statistics"))
+    }
+
+    /// The network `dir/<name>.bpk` holds, with the optimizer's state started afresh (a new run
+    /// from an earlier one's networks).
+    pub fn load_net(&mut self, dir: &Path, name: &str) -> Result<(), LearnError> {
+        let net = self.net.take().expect("network present between steps");
+        let loaded = load_module(net.clone(), &dir.join(format!("{name}.bpk")));
+        self.net = Some(loaded.as_ref().map_or(net, |n| n.clone()));
+        self.optim = adam(self.weight_decay);
+        loaded.map(|_| ())
     }
 
     pub fn save(&self, dir: &Path, name: &str) -> Result<(), LearnError> {

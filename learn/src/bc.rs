@@ -178,13 +178,22 @@ impl Agent for Bc {
                 self.cfg.hidden, from.hidden
             )));
         }
-        // The policy as that run built it (with its own adapters, if any), then merged dense.
-        let mut policy = self.actor.net().untrained_copy();
-        if from.lora_rank > 0 {
-            policy = policy.with_lora(from.lora_rank, from.lora_alpha);
-        }
-        let policy = crate::agent::load_module(policy, &checkpoint.join("actor.bpk"))?;
-        self.actor = trained(&self.cfg, policy.merged());
+        let policy = load_policy(from, self.actor.net().untrained_copy(), checkpoint)?;
+        self.actor = trained(&self.cfg, policy);
         Ok(())
     }
+}
+
+/// The policy a BC run with config `from` checkpointed in `checkpoint`, into a policy shaped like
+/// `like` (untrained): as that run built it (with its own adapters, if any), then merged dense.
+pub fn load_policy(
+    from: &BcConfig,
+    like: DeterministicActor,
+    checkpoint: &Path,
+) -> Result<DeterministicActor, LearnError> {
+    let policy = match from.lora_rank {
+        0 => like,
+        rank => like.with_lora(rank, from.lora_alpha),
+    };
+    Ok(crate::agent::load_module(policy, &checkpoint.join("actor.bpk"))?.merged())
 }

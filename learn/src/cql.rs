@@ -240,4 +240,8 @@ impl Agent for Cql {
         self.sac.load(dir)?;
         self.multiplier.load(dir, "cql_multiplier")
     }
+    fn start_from(&mut self, from: &crate::algo::LearnerConfig, checkpoint: &Path) -> Result<(), LearnError> {
+        // CQL's multiplier α′ starts afresh.
+        self.sac.start_from_run(from, checkpoint)
+    }
 }

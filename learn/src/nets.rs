@@ -40,6 +40,11 @@ impl EnsembleLinear {
     }
 }
 
+/// A trainable copy of a parameter's value.
+fn fresh(p: &Param<Tensor<3>>) -> Param<Tensor<3>> {
+    Param::from_tensor(p.val().inner().autodiff())
+}
+
 /// The chosen members of an ensemble parameter, as a new parameter.
 fn select_param(p: &Param<Tensor<3>>, members: &Tensor<1, Int>) -> Param<Tensor<3>> {
     Param::from_tensor(p.val().select(0, members.clone()))
@@ -256,6 +261,32 @@ impl GaussianActor {
         let mean = out.clone().narrow(1, 0, d);
         let log_std = out.narrow(1, d, d).clamp(LOG_STD_MIN, LOG_STD_MAX);
         (mean, log_std)
+    }
+
+    /// This actor with `policy`'s layers as its mean (same hidden widths; its log-std head keeps
+    /// its own weights): its mode is then `policy`'s action exactly (a BC policy becoming a
+    /// Gaussian actor's mean, `train.init_from`).
+    pub fn with_mean_of(&self, policy: &DeterministicActor) -> Self {
+        let (mine, theirs) = (&self.net.layers, &policy.net.layers);
+        let last = mine.len() - 1;
+        let layers = mine
+            .iter()
+            .zip(theirs)
+            .enumerate()
+            .map(|(i, (m, t))| {
+                if i < last {
+                    return EnsembleLinear { weight: fresh(&t.weight), bias: fresh(&t.bias) };
+                }
+                let a = t.weight.dims()[2];
+                let put = |m: &Param<Tensor<3>>, t: &Param<Tensor<3>>| {
+                    let [k, rows, _] = t.dims();
+                    let v = m.val().inner().slice_assign([0..k, 0..rows, 0..a], t.val().inner());
+                    Param::from_tensor(v.autodiff())
+                };
+                EnsembleLinear { weight: put(&m.weight, &t.weight), bias: put(&m.bias, &t.bias) }
+            })
+            .collect();
+        Self { net: Mlp { layers, norms: Vec::new() } }
     }
 
     /// Deterministic action: tanh of the mean (the distribution's mode before squashing).

@@ -434,6 +434,63 @@ impl Sac {
         Some((backups.into_iter().map(|s| Tensor::cat(s, 0)).collect(), actor_noise))
     }
 
+    /// Starts from an earlier run's networks (`train.init_from`), with fresh optimizer states: a
+    /// SAC-family run's (sac, rlpd, cql, calql) actor, critics, targets and α; or a BC run's
+    /// policy as the actor's mean (its mode is then that policy's action; the critics start
+    /// untrained, for `critic_warmup_updates` to fit first, as RaoRFT's rounds after SFT do).
+    pub fn start_from_run(&mut self, from: &crate::algo::LearnerConfig, ck: &Path) -> Result<(), LearnError> {
+        use crate::algo::LearnerConfig as L;
+        let bad = |what: &str, theirs: String, ours: String| {
+            Err(LearnError::Config(format!("train.init_from: its {what} is {theirs}, this run's {ours}")))
+        };
+        let actor_hidden = |c: &SacConfig| c.actor_hidden.clone().unwrap_or_else(|| c.hidden.clone());
+        let critic_hidden = |c: &SacConfig| c.critic_hidden.clone().unwrap_or_else(|| c.hidden.clone());
+        let from_sac = match from {
+            L::Sac(c) => c,
+            L::Cql(c) => &c.sac,
+            L::Bc(b) => {
+                if b.hidden != actor_hidden(&self.cfg) {
+                    return bad(
+                        "policy's hidden layers",
+                        format!("{:?}", b.hidden),
+                        format!("{:?}", actor_hidden(&self.cfg)),
+                    );
+                }
+                let like = crate::nets::DeterministicActor::new(
+                    self.actor.net().net.layers[0].weight.dims()[1],
+                    self.actor.net().action_dim(),
+                    &b.hidden,
+                    &self.actor.net().net.layers[0].weight.device(),
+                );
+                let policy = crate::bc::load_policy(b, like, ck)?;
+                let actor = self.actor.net().with_mean_of(&policy);
+                self.actor = Trained::with_decay(actor, self.cfg.actor_lr, self.cfg.weight_decay);
+                return Ok(());
+            }
+            _ => {
+                return Err(LearnError::Config(
+                    "train.init_from: the SAC family starts from a sac, rlpd, cql, calql, bc or fbc run".into(),
+                ))
+            }
+        };
+        let c = &self.cfg;
+        let shapes = [
+            ("actor's hidden layers", format!("{:?}", actor_hidden(from_sac)), format!("{:?}", actor_hidden(c))),
+            ("critics' hidden layers", format!("{:?}", critic_hidden(from_sac)), format!("{:?}", critic_hidden(c))),
+            ("num_qs", from_sac.num_qs.to_string(), c.num_qs.to_string()),
+            ("critic_layer_norm", from_sac.critic_layer_norm.to_string(), c.critic_layer_norm.to_string()),
+            ("privileged_critic", from_sac.privileged_critic.to_string(), c.privileged_critic.to_string()),
+        ];
+        if let Some((what, theirs, ours)) = shapes.into_iter().find(|(_, a, b)| a != b) {
+            return bad(what, theirs, ours);
+        }
+        self.actor.load_net(ck, "actor")?;
+        self.critic.load_net(ck, "critic")?;
+        self.temperature.load_net(ck, "temperature")?;
+        self.target = crate::agent::load_module(self.target.clone(), &ck.join("target.bpk"))?;
+        Ok(())
+    }
+
     /// Rows of one minibatch: `batch_size` for each agent.
     pub fn rows(&self) -> usize {
         self.cfg.batch_size * self.cfg.seeds
@@ -528,5 +585,8 @@ impl Agent for Sac {
     }
     fn load(&mut self, dir: &Path) -> Result<(), LearnError> {
         Sac::load(self, dir)
+    }
+    fn start_from(&mut self, from: &crate::algo::LearnerConfig, checkpoint: &Path) -> Result<(), LearnError> {
+        self.start_from_run(from, checkpoint)
     }
 }

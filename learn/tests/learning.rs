@@ -485,7 +485,8 @@ fn filtered_bc_fine_tunes_a_trained_policy_with_lora() {
     )
     .unwrap();
     let err = Trainer::new(sac, &bad, Backend::Cpu, false).err().unwrap().to_string();
-    assert!(err.contains("train.init_from: only bc and fbc"), "{err}");
+    // SAC starts from a BC run's policy only where the hidden layers match.
+    assert!(err.contains("train.init_from") && err.contains("hidden layers"), "{err}");
     for dir in [pre, tuned, bad] {
         std::fs::remove_dir_all(&dir).unwrap();
     }
@@ -536,4 +537,59 @@ fn normalized_rewards_reach_the_learner_scaled() {
     let ratio = scaled / plain;
     assert!(scale > 1.5, "the test needs a scale away from 1: {scale}");
     assert!(ratio > 0.5 * scale * scale && ratio < 2.0 * scale * scale, "loss ratio {ratio}, scale {scale}");
+}
+
+/// `train.init_from` for the SAC family and IQL: a SAC run started from a BC run acts as the BC
+/// policy does (its mean is that policy), so do IQL and CQL; one started from a SAC run acts as
+/// that run; shapes that do not fit are refused by name.
+#[test]
+fn sac_family_and_iql_start_from_earlier_runs() {
+    let _turn = turn();
+    let base = run_dir("init-from");
+    let train = |algo: Algo, name: &str, toml: &str| {
+        let cfg = RunConfig::from_toml("pendulum", algo, RunBackend::Cpu, Some(toml)).unwrap();
+        let dir = base.join(name);
+        Trainer::new(cfg, &dir, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
+        dir
+    };
+    let bc = train(
+        Algo::Bc,
+        "bc",
+        "[train]\nenv_steps = 0\noffline_updates = 300\ndataset_policy = \"expert\"\ndataset_episodes = 4\neval_episodes = 4\n[bc]\nhidden = [32, 32]\n",
+    );
+    let sac = train(
+        Algo::Sac,
+        "sac",
+        "[train]\nenv_steps = 600\nlearning_starts = 200\neval_every = 600\neval_episodes = 4\n[sac]\nhidden = [32, 32]\nbatch_size = 64\n",
+    );
+    // Started from a run, with no step of its own: its policy's evaluation is the earlier run's.
+    let eval = |dir: &std::path::Path| evaluate_checkpoint(dir, 6, 17, Backend::Cpu).unwrap().return_mean;
+    // The same actions up to float rounding: the mean comes out of a wider last layer (the
+    // log-std head beside it), whose matmul rounds differently.
+    let same = |a: f64, b: f64| (a - b).abs() <= 1e-6 * b.abs();
+    let from = |algo: Algo, name: &str, run: &std::path::Path, extra: &str| {
+        let toml = format!(
+            "[train]\nenv_steps = 0\neval_episodes = 4\ninit_from = \"{}\"\n{extra}\n[{}]\nhidden = [32, 32]\n",
+            run.display(),
+            algo.name()
+        );
+        train(algo, name, &toml)
+    };
+    let offline = "offline_updates = 0\ndataset_policy = \"expert\"\ndataset_episodes = 2";
+    let (x, y) = (eval(&from(Algo::Sac, "sac-from-bc", &bc, "")), eval(&bc));
+    assert!(same(x, y), "SAC's mode is the BC policy: {x} vs {y}");
+    let (x, y) = (eval(&from(Algo::Iql, "iql-from-bc", &bc, offline)), eval(&bc));
+    assert!(same(x, y), "IQL's mode is the BC policy: {x} vs {y}");
+    let (x, y) = (eval(&from(Algo::Cql, "cql-from-bc", &bc, offline)), eval(&bc));
+    assert!(same(x, y), "CQL's mode is the BC policy: {x} vs {y}");
+    assert_eq!(eval(&from(Algo::Sac, "sac-from-sac", &sac, "")), eval(&sac), "SAC from SAC");
+    let wide = format!("[train]\nenv_steps = 0\ninit_from = \"{}\"\n[sac]\nhidden = [64, 64]\n", sac.display());
+    let cfg = RunConfig::from_toml("pendulum", Algo::Sac, RunBackend::Cpu, Some(&wide)).unwrap();
+    let err = Trainer::new(cfg, &base.join("wide"), Backend::Cpu, false).err().expect("refused").to_string();
+    assert!(err.contains("hidden layers") && err.contains("[64, 64]"), "{err}");
+    let td3bc = format!("[train]\nenv_steps = 0\ninit_from = \"{}\"\ndataset_policy = \"expert\"\n", bc.display());
+    let cfg = RunConfig::from_toml("pendulum", Algo::Td3bc, RunBackend::Cpu, Some(&td3bc)).unwrap();
+    let err = Trainer::new(cfg, &base.join("td3bc"), Backend::Cpu, false).err().expect("refused").to_string();
+    assert!(err.contains("init_from"), "{err}");
+    std::fs::remove_dir_all(&base).unwrap();
 }

@@ -53,8 +53,9 @@ pub struct LoopConfig {
     /// Online minibatches are half offline, half online (RLPD, CopRL, LiReN). Unset: on for
     /// every algorithm given a dataset except plain SAC.
     pub mix_offline: Option<bool>,
-    /// Fine-tune the policy of this `wgrl train` run directory (bc or fbc runs, for bc and fbc):
-    /// its latest checkpoint, and its observation-normalization statistics, kept frozen.
+    /// Start from the networks of this `wgrl train` run directory (its latest checkpoint; bc and
+    /// fbc from a bc or fbc run, iql from one, the SAC family from a SAC-family or bc run: see
+    /// each learner's `start_from`), and its observation-normalization statistics, kept frozen.
     pub init_from: Option<PathBuf>,
     /// Action chunk length h (Q-chunking, [CopRL]'s Eq. 12): the actor emits h
     /// actions executed open-loop, the critic scores the whole chunk, targets are

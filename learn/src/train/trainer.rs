@@ -475,7 +475,7 @@ impl Trainer {
         let mut owed_updates = 0.0f64;
         let mut stats = Vec::new();
         // Uniform random actions first, unless the agent was pretrained (offline, or resumed).
-        let pretrained = t.offline_updates > 0 || self.progress.updates > 0;
+        let pretrained = t.offline_updates > 0 || self.progress.updates > 0 || t.init_from.is_some();
         let random_phase = if pretrained { 0 } else { t.learning_starts };
         let start_steps = self.progress.env_steps;
         let (mut obs, mut priv_obs) = link.observe(env.as_mut())?;
@@ -588,9 +588,6 @@ fn start_from(
     let run = read_run_config(from).map_err(named)?;
     if run.env != cfg.env {
         return Err(bad(format!("a run on {}, not {}", run.env, cfg.env)));
-    }
-    if !matches!(run.algo, Algo::Bc | Algo::Fbc) {
-        return Err(bad(format!("a {} run; bc and fbc start from bc or fbc runs", run.algo.name())));
     }
     if run.train.chunk != cfg.train.chunk {
         return Err(bad(format!("its train.chunk is {}, this run's {}", run.train.chunk, cfg.train.chunk)));
