@@ -9,6 +9,7 @@ mod learner_bench;
 mod policy;
 mod render;
 mod replay;
+mod rounds;
 mod soak;
 mod sweep;
 mod train;
@@ -61,6 +62,9 @@ enum Command {
     /// The baseline suite: a sweep file expanded, every trial run, the scores aggregated.
     #[command(subcommand)]
     Baselines(sweep::Baselines),
+    /// Training in rounds (a recipe): each round's data built, a learner trained on it from the
+    /// previous round's networks, its policy rolled out for the next; resumable.
+    Rounds(rounds::Args),
 }
 
 fn main() -> ExitCode {
@@ -92,6 +96,7 @@ fn main() -> ExitCode {
         Command::Aggregate(a) => aggregate::run(a),
         Command::Sweep(c) => sweep::run(c),
         Command::Baselines(c) => sweep::baselines(c),
+        Command::Rounds(a) => rounds::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -571,7 +571,7 @@ fn unix_seconds() -> f64 {
 }
 
 /// `ROOT/datasets/<env>-<kind>.mcap`, made (seed 0) if it is not there yet.
-fn standard_dataset(root: &Path, env: &str, kind: &str) -> Result<PathBuf> {
+pub(crate) fn standard_dataset(root: &Path, env: &str, kind: &str) -> Result<PathBuf> {
     let path = root.join("datasets").join(format!("{env}-{kind}.mcap"));
     if !path.exists() {
         std::fs::create_dir_all(root.join("datasets"))?;

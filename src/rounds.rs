@@ -1,0 +1,311 @@
+//! `wgrl rounds RECIPE.toml --out ROOT`: training in rounds, as RaoRFT (supervised fine-tuning
+//! on the successes, then rounds of offline RL on the data gathered so far, each critic fitted
+//! alone first) and CopRL (offline updates between collections) do it. Each round builds its
+//! dataset (standard datasets, files, earlier rounds' rollouts; merged, filtered, annotated),
+//! trains a learner on it (from the previous round's networks unless told otherwise), and may
+//! then roll its policy out into an MCAP file for the rounds after it. Every step is skipped when
+//! its output is already there and a killed training run resumes, so rerunning the command
+//! continues where it stopped; `ROOT/rounds.md` tabulates the rounds that finished.
+
+use anyhow::{bail, Context, Result};
+use serde::Deserialize;
+use serde_json::{json, Value};
+use std::path::{Path, PathBuf};
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// The recipe: `env`, then `[[round]]` tables (see recipes/).
+    recipe: PathBuf,
+    /// The run root: one directory per round, and rounds.md.
+    #[arg(long)]
+    out: PathBuf,
+    /// cpu, gpu or auto (default: WGRL_BACKEND, else auto).
+    #[arg(long)]
+    backend: Option<String>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Recipe {
+    env: String,
+    #[serde(default)]
+    seed: u64,
+    round: Vec<Round>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Round {
+    name: String,
+    algo: String,
+    /// Standard dataset kinds (made on demand, seed 0), `rollouts:<round>`, or `.mcap` paths
+    /// (relative to the recipe); merged in this order.
+    #[serde(default)]
+    data: Vec<String>,
+    /// "" (all), "success", or "top:F".
+    #[serde(default)]
+    filter: String,
+    /// The stage dense reward (`dataset annotate --dense-stage`) with this σ, added to the
+    /// recorded reward; unset: none.
+    dense_stage: Option<f32>,
+    /// The round whose networks this one starts from; unset: the previous round; "": none.
+    init_from: Option<String>,
+    /// `[train]` and `[<algo>]` tables, as a `wgrl train` config file holds them.
+    #[serde(default)]
+    config: toml::Table,
+    /// Roll the trained policy out afterwards, for later rounds' `rollouts:<name>`.
+    collect: Option<Collect>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Collect {
+    episodes: usize,
+    #[serde(default)]
+    noise: f32,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let text = std::fs::read_to_string(&args.recipe).with_context(|| format!("reading {}", args.recipe.display()))?;
+    let recipe: Recipe = toml::from_str(&text).with_context(|| format!("{}", args.recipe.display()))?;
+    check(&recipe).with_context(|| format!("{}", args.recipe.display()))?;
+    let here = args.recipe.parent().unwrap_or(Path::new("."));
+    let backend = args.backend.clone().unwrap_or_else(|| std::env::var("WGRL_BACKEND").unwrap_or("auto".into()));
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let _lock = wgrl_engine::WriteLock::take(&args.out.join("rounds.lock"), &args.out)?;
+    let mut rows = Vec::new();
+    for (k, round) in recipe.round.iter().enumerate() {
+        let previous = k.checked_sub(1).map(|p| recipe.round[p].name.as_str());
+        rows.push(run_round(&recipe, round, previous, here, &args.out, &backend)?);
+        write_table(&args.out, &rows)?;
+    }
+    println!("{}", std::fs::read_to_string(args.out.join("rounds.md"))?);
+    Ok(())
+}
+
+/// Round names are unique path components, and every round refers only to earlier rounds.
+fn check(recipe: &Recipe) -> Result<()> {
+    wgrl_envs::spec(&recipe.env)?;
+    let mut seen: Vec<&str> = Vec::new();
+    for r in &recipe.round {
+        let name = r.name.as_str();
+        if name.is_empty() || name.contains(['/', '\\']) || name == "." || name == ".." || name == "datasets" {
+            bail!("round '{name}': a name must be a plain directory name (and not 'datasets')");
+        }
+        if seen.contains(&name) {
+            bail!("round '{name}' appears twice");
+        }
+        r.algo.parse::<wgrl_learn::algo::Algo>().with_context(|| format!("round '{name}'"))?;
+        for source in &r.data {
+            if let Some(from) = source.strip_prefix("rollouts:") {
+                let earlier = recipe.round.iter().take(seen.len()).find(|e| e.name == from);
+                if earlier.is_none_or(|e| e.collect.is_none()) {
+                    bail!("round '{name}': data '{source}' needs an earlier round '{from}' with a [collect] table");
+                }
+            }
+        }
+        if let Some(from) = r.init_from.as_deref().filter(|f| !f.is_empty()) {
+            if !seen.contains(&from) {
+                bail!("round '{name}': init_from '{from}' is not an earlier round");
+            }
+        }
+        if r.config.keys().any(|k| k != "train" && k != &r.algo) {
+            bail!("round '{name}': config holds only [train] and [{}] tables", r.algo);
+        }
+        seen.push(name);
+    }
+    if seen.is_empty() {
+        bail!("a recipe needs at least one [[round]]");
+    }
+    Ok(())
+}
+
+/// Builds the round's data, trains (or resumes), collects; returns its row of the table.
+fn run_round(
+    recipe: &Recipe,
+    round: &Round,
+    previous: Option<&str>,
+    here: &Path,
+    root: &Path,
+    backend: &str,
+) -> Result<Value> {
+    let dir = root.join(&round.name);
+    std::fs::create_dir_all(&dir)?;
+    let data = round_data(recipe, round, here, root, &dir)?;
+    let run = dir.join("run");
+    let init = match &round.init_from {
+        Some(f) if f.is_empty() => None,
+        Some(f) => Some(root.join(f).join("run")),
+        None => previous.map(|p| root.join(p).join("run")),
+    };
+    let done = |run: &Path| {
+        std::fs::read_to_string(run.join("summary.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str::<wgrl_learn::train::Summary>(&t).ok())
+            .filter(|s| !s.interrupted)
+    };
+    if done(&run).is_none() {
+        let mut cmd = wgrl_command();
+        cmd.args(["train", "--env", &recipe.env, "--algo", &round.algo, "--backend", backend]);
+        if wgrl_learn::train::checkpoint_dir(&run).is_ok() {
+            eprintln!("round {}: resuming {}", round.name, run.display());
+            cmd.arg("--resume").arg(&run);
+        } else {
+            let _ = std::fs::remove_dir_all(&run);
+            let config = dir.join("round.toml");
+            wgrl::write_atomic(&config, round_config(round, data.as_deref(), init.as_deref())?.as_bytes())?;
+            eprintln!(
+                "round {}: {} on {}",
+                round.name,
+                round.algo,
+                data.as_ref().map_or("no data".into(), |d| d.display().to_string())
+            );
+            cmd.args(["--seed", &recipe.seed.to_string(), "--config"]).arg(&config).arg("--out").arg(&run);
+        }
+        run_logged(cmd, &dir, "train")?;
+    }
+    let summary =
+        done(&run).with_context(|| format!("round {}: {} has no finished summary", round.name, run.display()))?;
+    let rollouts = dir.join("rollouts.mcap");
+    if let Some(c) = &round.collect {
+        if !rollouts.exists() {
+            let mut cmd = wgrl_command();
+            let policy = format!("checkpoint:{}", run.display());
+            cmd.args(["collect", "--env", &recipe.env, "--policy", &policy, "--encoding", "cdr", "--backend", backend]);
+            cmd.args(["--noise", &c.noise.to_string(), "--episodes", &c.episodes.to_string()]);
+            cmd.args(["--seed", &(recipe.seed as u32).wrapping_add(0x5eed).to_string(), "--out"]).arg(&rollouts);
+            run_logged(cmd, &dir, "collect")?;
+        }
+    }
+    let info = |p: &Path| wgrl_data::summarize(p).ok();
+    let (data_info, rollout_info) =
+        (data.as_deref().and_then(info), round.collect.as_ref().and_then(|_| info(&rollouts)));
+    Ok(json!({
+        "round": round.name,
+        "algo": round.algo,
+        "init_from": init.as_ref().map(|p| p.display().to_string()),
+        "data_episodes": data_info.as_ref().map(|d| d["episodes"].clone()),
+        "data_success": data_info.as_ref().map(|d| d["success_rate"].clone()),
+        "updates": summary.updates,
+        "env_steps": summary.env_steps,
+        "eval_success": summary.eval_success_rate,
+        "eval_return": summary.eval_return_mean,
+        "wall_seconds": summary.wall_seconds,
+        "rollout_episodes": rollout_info.as_ref().map(|d| d["episodes"].clone()),
+        "rollout_success": rollout_info.as_ref().map(|d| d["success_rate"].clone()),
+    }))
+}
+
+/// The round's dataset: its sources merged (`data.mcap`), filtered (`data-kept.mcap`) and
+/// annotated (`data-dense.mcap`), each step only where its file is missing; a lone source with
+/// nothing to do is used as it is. `None` without data.
+fn round_data(recipe: &Recipe, round: &Round, here: &Path, root: &Path, dir: &Path) -> Result<Option<PathBuf>> {
+    let mut sources = Vec::new();
+    for s in &round.data {
+        sources.push(match s.strip_prefix("rollouts:") {
+            Some(from) => root.join(from).join("rollouts.mcap"),
+            None if s.ends_with(".mcap") => here.join(s),
+            None => crate::sweep::standard_dataset(root, &recipe.env, s)?,
+        });
+    }
+    let Some(first) = sources.first().cloned() else { return Ok(None) };
+    let mut path = first;
+    if sources.len() > 1 {
+        let merged = dir.join("data.mcap");
+        if !merged.exists() {
+            wgrl_data::merge(&sources, &merged, &json!({"round": round.name, "merged_from": sources}))?;
+        }
+        path = merged;
+    }
+    if !round.filter.is_empty() {
+        let kept = dir.join("data-kept.mcap");
+        if !kept.exists() {
+            let keep = match round.filter.as_str() {
+                "success" => wgrl_data::Keep::Success,
+                f => match f.strip_prefix("top:").and_then(|x| x.parse().ok()) {
+                    Some(fraction) => wgrl_data::Keep::TopFraction { fraction, gamma: 0.99 },
+                    None => bail!("round '{}': filter '{f}' is not \"success\" or \"top:F\"", round.name),
+                },
+            };
+            let config = |k: usize, of: usize| json!({"round": round.name, "filtered_from": path, "rule": round.filter, "episodes_in": of, "episodes_out": k});
+            wgrl_data::filter_file(&path, &kept, keep, config)?;
+        }
+        path = kept;
+    }
+    if let Some(sigma) = round.dense_stage {
+        let dense = dir.join("data-dense.mcap");
+        if !dense.exists() {
+            let spec = wgrl_envs::spec(&recipe.env)?;
+            let config = json!({"round": round.name, "annotated_from": path, "annotation": "dense-stage", "sigma": sigma, "added": true});
+            wgrl_data::map_file(&path, &dense, &config, |_, _, mut ep| {
+                let dense = wgrl_envs::arm::dense_stage_rewards(spec, &ep.obs, &ep.priv_obs, sigma, "", ep.succeeded())
+                    .map_err(|e| wgrl_data::DatasetError::Format { path: path.clone(), message: e })?;
+                ep.rewards.iter_mut().zip(dense).for_each(|(r, x)| *r += x);
+                Ok(vec![ep])
+            })?;
+        }
+        path = dense;
+    }
+    Ok(Some(path))
+}
+
+/// The round's `wgrl train` config: its tables, with the dataset and the run to start from.
+fn round_config(round: &Round, data: Option<&Path>, init: Option<&Path>) -> Result<String> {
+    let mut table = round.config.clone();
+    let train = table.entry("train").or_insert_with(|| toml::Value::Table(toml::Table::new()));
+    let toml::Value::Table(t) = train else { bail!("round '{}': config.train must be a table", round.name) };
+    if let Some(d) = data {
+        t.insert("dataset".into(), toml::Value::String(d.display().to_string()));
+    }
+    if let Some(i) = init {
+        t.insert("init_from".into(), toml::Value::String(i.display().to_string()));
+    }
+    Ok(toml::to_string(&table)?)
+}
+
+fn wgrl_command() -> std::process::Command {
+    let exe = std::env::current_exe().unwrap_or_else(|_| PathBuf::from("wgrl"));
+    std::process::Command::new(exe)
+}
+
+/// Runs `cmd` with its output appended to `dir/<what>.log`; an error names the log.
+fn run_logged(mut cmd: std::process::Command, dir: &Path, what: &str) -> Result<()> {
+    let path = dir.join(format!("{what}.log"));
+    let log = std::fs::OpenOptions::new().create(true).append(true).open(&path)?;
+    let status = cmd.stdout(log.try_clone()?).stderr(log).status().with_context(|| format!("starting wgrl {what}"))?;
+    if !status.success() {
+        let tail = std::fs::read_to_string(&path).unwrap_or_default();
+        let last = tail.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("");
+        bail!("wgrl {what} failed ({status}): {last} (log: {})", path.display());
+    }
+    Ok(())
+}
+
+/// `ROOT/rounds.md` and `ROOT/rounds.json`: one row per finished round.
+fn write_table(root: &Path, rows: &[Value]) -> Result<()> {
+    let num = |v: &Value, k: &str| v[k].as_f64().map_or("–".to_string(), |x| format!("{x:.3}"));
+    let int = |v: &Value, k: &str| v[k].as_u64().map_or("–".to_string(), |x| x.to_string());
+    let mut md = String::from(
+        "| round | learner | from | data episodes | data success | updates | env steps | eval success | eval return | rollouts | rollout success | wall s |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for r in rows {
+        let from = r["init_from"].as_str().and_then(|p| Path::new(p).parent()?.file_name()?.to_str()).unwrap_or("–");
+        md.push_str(&format!(
+            "| {} | {} | {from} | {} | {} | {} | {} | {} | {} | {} | {} | {:.0} |\n",
+            r["round"].as_str().unwrap_or(""),
+            r["algo"].as_str().unwrap_or(""),
+            int(r, "data_episodes"),
+            num(r, "data_success"),
+            int(r, "updates"),
+            int(r, "env_steps"),
+            num(r, "eval_success"),
+            num(r, "eval_return"),
+            int(r, "rollout_episodes"),
+            num(r, "rollout_success"),
+            r["wall_seconds"].as_f64().unwrap_or(0.0),
+        ));
+    }
+    wgrl::write_atomic(&root.join("rounds.md"), md.as_bytes())?;
+    wgrl::write_atomic(&root.join("rounds.json"), serde_json::to_string_pretty(rows)?.as_bytes())?;
+    Ok(())
+}

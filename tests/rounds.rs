@@ -1,0 +1,89 @@
+//! `wgrl rounds`: a recipe's rounds run in order into one root, each on the data it names (a
+//! standard dataset, an earlier round's rollouts) and from the previous round's networks; a
+//! second run finds everything done and runs nothing; recipes that refer to what is not there
+//! are refused by name.
+
+use std::process::Command;
+
+const RECIPE: &str = r#"
+env = "pendulum"
+seed = 1
+
+[[round]]
+name = "sft"
+algo = "bc"
+data = ["expert"]
+[round.config.train]
+env_steps = 0
+offline_updates = 300
+eval_episodes = 4
+[round.config.bc]
+hidden = [32, 32]
+[round.collect]
+episodes = 8
+noise = 0.1
+
+[[round]]
+name = "rl"
+algo = "calql"
+data = ["expert", "rollouts:sft"]
+[round.config.train]
+env_steps = 0
+offline_updates = 200
+eval_episodes = 4
+[round.config.calql]
+hidden = [32, 32]
+batch_size = 64
+n_actions = 2
+critic_warmup_updates = 100
+"#;
+
+fn rounds(recipe: &std::path::Path, out: &std::path::Path) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_wgrl"))
+        .args(["rounds"])
+        .arg(recipe)
+        .arg("--out")
+        .arg(out)
+        .args(["--backend", "cpu"])
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn rounds_run_in_order_from_each_other_and_resume_as_done() {
+    let base = std::env::temp_dir().join(format!("wgrl-rounds-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    std::fs::create_dir_all(&base).unwrap();
+    let (recipe, out) = (base.join("recipe.toml"), base.join("out"));
+    std::fs::write(&recipe, RECIPE).unwrap();
+    let first = rounds(&recipe, &out);
+    assert!(first.status.success(), "{}", String::from_utf8_lossy(&first.stderr));
+    let rows: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(out.join("rounds.json")).unwrap()).unwrap();
+    assert_eq!(rows.len(), 2);
+    assert_eq!((rows[0]["round"].as_str(), rows[0]["rollout_episodes"].as_u64()), (Some("sft"), Some(8)));
+    // Round 2 trained on the expert data and round 1's rollouts, from round 1's policy.
+    assert_eq!(rows[1]["data_episodes"].as_u64(), Some(208));
+    assert_eq!(rows[1]["updates"].as_u64(), Some(200));
+    let round2 = std::fs::read_to_string(out.join("rl/round.toml")).unwrap();
+    assert!(round2.contains("init_from") && round2.contains("sft/run"), "{round2}");
+    let config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("rl/run/config.json")).unwrap()).unwrap();
+    assert_eq!(config["algo_config"]["critic_warmup_updates"], 100);
+    let log = |r: &str| std::fs::read_to_string(out.join(r).join("train.log")).unwrap();
+    let (log1, log2) = (log("sft"), log("rl"));
+    let second = rounds(&recipe, &out);
+    assert!(second.status.success(), "{}", String::from_utf8_lossy(&second.stderr));
+    assert_eq!((log("sft"), log("rl")), (log1, log2), "a finished round runs again");
+    // Refused: a round's rollouts that no earlier round collects, and an unknown key.
+    for (bad, why) in [
+        (RECIPE.replace("rollouts:sft", "rollouts:later"), "rollouts:later"),
+        (RECIPE.replace("noise = 0.1", "noise = 0.1\nepsiodes = 3"), "epsiodes"),
+    ] {
+        std::fs::write(&recipe, bad).unwrap();
+        let o = rounds(&recipe, &base.join("bad"));
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && err.contains(why), "{err}");
+    }
+    std::fs::remove_dir_all(&base).unwrap();
+}
