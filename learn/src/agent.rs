@@ -97,9 +97,7 @@ pub trait Agent {
     /// Starts from the networks in `checkpoint`, trained by a run whose learner config was
     /// `from` (`train.init_from`), with fresh optimizer states; an error names what does not fit.
     fn start_from(&mut self, _from: &crate::algo::LearnerConfig, _checkpoint: &Path) -> Result<(), LearnError> {
-        Err(LearnError::Config(
-            "train.init_from: bc, fbc, iql and the SAC family (sac, rlpd, cql, calql) start from a trained run; this learner does not".into(),
-        ))
+        Err(LearnError::Config("train.init_from: this learner does not start from a trained run".into()))
     }
 }
 

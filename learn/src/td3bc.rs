@@ -172,4 +172,22 @@ impl Agent for Td3Bc {
         self.target = load_module(self.target.clone(), &dir.join("target.bpk"))?;
         Ok(())
     }
+
+    /// From a BC run's policy (`train.init_from`): the actor and its target become that policy
+    /// (the same deterministic tanh actor); the critics start untrained.
+    fn start_from(&mut self, from: &crate::algo::LearnerConfig, checkpoint: &Path) -> Result<(), LearnError> {
+        let crate::algo::LearnerConfig::Bc(b) = from else {
+            return Err(LearnError::Config("train.init_from: td3bc starts from a bc or fbc run".into()));
+        };
+        if b.hidden != self.cfg.hidden {
+            return Err(LearnError::Config(format!(
+                "train.init_from: its policy's hidden layers are {:?}, this run's {:?}",
+                b.hidden, self.cfg.hidden
+            )));
+        }
+        let policy = crate::bc::load_policy(b, self.actor.net().untrained_copy(), checkpoint)?;
+        self.actor_target = policy.valid();
+        self.actor = Trained::with_decay(policy, self.cfg.actor_lr, self.cfg.weight_decay);
+        Ok(())
+    }
 }

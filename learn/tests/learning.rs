@@ -539,9 +539,9 @@ fn normalized_rewards_reach_the_learner_scaled() {
     assert!(ratio > 0.5 * scale * scale && ratio < 2.0 * scale * scale, "loss ratio {ratio}, scale {scale}");
 }
 
-/// `train.init_from` for the SAC family and IQL: a SAC run started from a BC run acts as the BC
-/// policy does (its mean is that policy), so do IQL and CQL; one started from a SAC run acts as
-/// that run; shapes that do not fit are refused by name.
+/// `train.init_from` for the SAC family, IQL and TD3+BC: a SAC run started from a BC run acts as
+/// the BC policy does (its mean is that policy), so do IQL, CQL and TD3+BC; one started from a SAC
+/// run acts as that run; shapes and runs that do not fit are refused by name.
 #[test]
 fn sac_family_and_iql_start_from_earlier_runs() {
     let _turn = turn();
@@ -587,9 +587,11 @@ fn sac_family_and_iql_start_from_earlier_runs() {
     let cfg = RunConfig::from_toml("pendulum", Algo::Sac, RunBackend::Cpu, Some(&wide)).unwrap();
     let err = Trainer::new(cfg, &base.join("wide"), Backend::Cpu, false).err().expect("refused").to_string();
     assert!(err.contains("hidden layers") && err.contains("[64, 64]"), "{err}");
-    let td3bc = format!("[train]\nenv_steps = 0\ninit_from = \"{}\"\ndataset_policy = \"expert\"\n", bc.display());
+    // TD3+BC's actor is BC's kind of policy: it acts as the BC run did, exactly.
+    assert_eq!(eval(&from(Algo::Td3bc, "td3bc-from-bc", &bc, offline)), eval(&bc), "TD3+BC from BC");
+    let td3bc = format!("[train]\nenv_steps = 0\ninit_from = \"{}\"\ndataset_policy = \"expert\"\n", sac.display());
     let cfg = RunConfig::from_toml("pendulum", Algo::Td3bc, RunBackend::Cpu, Some(&td3bc)).unwrap();
     let err = Trainer::new(cfg, &base.join("td3bc"), Backend::Cpu, false).err().expect("refused").to_string();
-    assert!(err.contains("init_from"), "{err}");
+    assert!(err.contains("td3bc starts from a bc or fbc run"), "{err}");
     std::fs::remove_dir_all(&base).unwrap();
 }

@@ -54,7 +54,7 @@ pub struct LoopConfig {
     /// every algorithm given a dataset except plain SAC.
     pub mix_offline: Option<bool>,
     /// Start from the networks of this `wgrl train` run directory (its latest checkpoint; bc and
-    /// fbc from a bc or fbc run, iql from one, the SAC family from a SAC-family or bc run: see
+    /// fbc, iql and td3bc from a bc or fbc run, the SAC family from a SAC-family or bc run: see
     /// each learner's `start_from`), and its observation-normalization statistics, kept frozen.
     pub init_from: Option<PathBuf>,
     /// Action chunk length h (Q-chunking, [CopRL]'s Eq. 12): the actor emits h
