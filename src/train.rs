@@ -159,6 +159,10 @@ pub struct EvalArgs {
     seed: u32,
     #[arg(long)]
     backend: Option<String>,
+    /// Gaussian action noise, times half of each action's range (0: the deterministic policy, as
+    /// training evaluates; as `collect --noise` perturbs a checkpoint's policy).
+    #[arg(long, default_value_t = 0.0)]
+    noise: f32,
 }
 
 pub fn eval(args: EvalArgs) -> Result<()> {
@@ -170,11 +174,14 @@ pub fn eval(args: EvalArgs) -> Result<()> {
         bail!("--checkpoint {}: that run trained on '{}', not '{}'", args.checkpoint.display(), cfg.env, args.env);
     }
     let backend = backend(args.backend.as_deref())?;
-    let r = evaluate_checkpoint(&args.checkpoint, args.episodes, args.seed, backend)?;
+    if !(args.noise >= 0.0 && args.noise.is_finite()) {
+        bail!("--noise must be a non-negative number");
+    }
+    let r = evaluate_checkpoint(&args.checkpoint, args.episodes, args.seed, backend, args.noise)?;
     let out = serde_json::json!({
         "env": cfg.env, "algo": cfg.algo.name(), "checkpoint": args.checkpoint,
         "eval_episodes": r.episodes, "eval_return_mean": r.return_mean, "eval_return_std": r.return_std,
-        "eval_success_rate": r.success_rate,
+        "eval_success_rate": r.success_rate, "noise": args.noise,
     });
     println!("{}", serde_json::to_string_pretty(&out)?);
     Ok(())

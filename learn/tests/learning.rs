@@ -70,7 +70,7 @@ fn sac_learns_pendulum() {
         assert!(last.get(k).is_some(), "metrics line lacks {k}: {last}");
     }
     assert_eq!(read_run_config(&dir).unwrap().env, "pendulum");
-    let e = evaluate_checkpoint(&dir, 10, 99, Backend::Cpu).unwrap();
+    let e = evaluate_checkpoint(&dir, 10, 99, Backend::Cpu, 0.0).unwrap();
     assert!(e.return_mean > RANDOM_RETURN + 600.0, "{e:?}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -121,7 +121,7 @@ fn three_seeds_in_one_process_each_learn() {
     // Resumed at its end, it loads three agents and their replay, and has nothing left to do.
     let again = Trainer::new(cfg, &dir, Backend::Cpu, true).unwrap().run(&mut Quiet).unwrap();
     assert_eq!(again.updates, s.updates);
-    let err = evaluate_checkpoint(&dir, 10, 99, Backend::Cpu).expect_err("refused").to_string();
+    let err = evaluate_checkpoint(&dir, 10, 99, Backend::Cpu, 0.0).expect_err("refused").to_string();
     assert!(err.contains("3 agents"), "{err}");
     for (bad, why) in [("normalize_obs = true", "normalize_obs"), ("offline_updates = 10", "offline_updates")] {
         let text = toml.replace("seeds = 3", &format!("seeds = 3\n{bad}"));
@@ -298,7 +298,7 @@ fn bc_on_action_chunks_imitates_the_expert_open_loop() {
     let dir2 = run_dir("calql-chunk");
     let s = Trainer::new(cfg, &dir2, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
     assert_eq!(s.updates, 20);
-    assert!(evaluate_checkpoint(&dir2, 2, 5, Backend::Cpu).unwrap().return_mean.is_finite());
+    assert!(evaluate_checkpoint(&dir2, 2, 5, Backend::Cpu, 0.0).unwrap().return_mean.is_finite());
     // One chunk is one decision: the learner discounts by γ^h.
     let cfg = RunConfig::from_toml("pendulum", Algo::Calql, RunBackend::Cpu, Some(calql)).unwrap();
     let g = wgrl_learn::train::agent_config(&cfg).gamma().unwrap();
@@ -563,7 +563,7 @@ fn sac_family_and_iql_start_from_earlier_runs() {
         "[train]\nenv_steps = 600\nlearning_starts = 200\neval_every = 600\neval_episodes = 4\n[sac]\nhidden = [32, 32]\nbatch_size = 64\n",
     );
     // Started from a run, with no step of its own: its policy's evaluation is the earlier run's.
-    let eval = |dir: &std::path::Path| evaluate_checkpoint(dir, 6, 17, Backend::Cpu).unwrap().return_mean;
+    let eval = |dir: &std::path::Path| evaluate_checkpoint(dir, 6, 17, Backend::Cpu, 0.0).unwrap().return_mean;
     // The same actions up to float rounding: the mean comes out of a wider last layer (the
     // log-std head beside it), whose matmul rounds differently.
     let same = |a: f64, b: f64| (a - b).abs() <= 1e-6 * b.abs();
@@ -587,6 +587,9 @@ fn sac_family_and_iql_start_from_earlier_runs() {
     let cfg = RunConfig::from_toml("pendulum", Algo::Sac, RunBackend::Cpu, Some(&wide)).unwrap();
     let err = Trainer::new(cfg, &base.join("wide"), Backend::Cpu, false).err().expect("refused").to_string();
     assert!(err.contains("hidden layers") && err.contains("[64, 64]"), "{err}");
+    // Evaluation with action noise (`wgrl eval --noise`) perturbs the policy; 0 is its mode.
+    let noisy = evaluate_checkpoint(&bc, 6, 17, Backend::Cpu, 0.3).unwrap().return_mean;
+    assert!(noisy.is_finite() && noisy != eval(&bc), "{noisy}");
     // TD3+BC's actor is BC's kind of policy: it acts as the BC run did, exactly.
     assert_eq!(eval(&from(Algo::Td3bc, "td3bc-from-bc", &bc, offline)), eval(&bc), "TD3+BC from BC");
     let td3bc = format!("[train]\nenv_steps = 0\ninit_from = \"{}\"\ndataset_policy = \"expert\"\n", sac.display());

@@ -7,7 +7,7 @@ use super::trainer::make_agent;
 use crate::agent::{Agent, LearnError};
 use crate::link::Link;
 use crate::normalize::Normalizer;
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Device, Distribution, Tensor, TensorData};
 use serde::Serialize;
 use std::path::Path;
 use wgrl_engine::{Backend, EnvSpec};
@@ -44,39 +44,32 @@ impl ActionScale {
     }
 }
 
-/// Runs every one of `episodes` envs (seeded apart from training) for one episode with the
-/// deterministic policy and reports their returns and success. Episode results are accumulated
-/// on the device and read back once at the end.
-/// Deterministic evaluation: the first episode of each of `episodes` envs. With `chunk` > 1 the
-/// agent emits `chunk` actions at a time, executed open-loop.
-#[allow(clippy::too_many_arguments)]
-pub fn evaluate(
-    agent: &dyn Agent,
-    norm: &Normalizer,
-    env_name: &str,
-    episodes: usize,
-    seed: u32,
-    backend: Backend,
-    devices: &Devices,
-    chunk: usize,
-) -> Result<EvalResult, LearnError> {
-    let mut each = evaluate_agents(agent, norm, env_name, (episodes, 1), seed, backend, devices, chunk)?;
-    Ok(each.remove(0))
+/// What an evaluation runs: `episodes` envs per agent (seeded apart from training), `agents`
+/// agents trained together (`train.seeds`; their envs agent-major in one batched env), the
+/// agent's `chunk` length (its chunks executed open-loop), and Gaussian action noise of `noise`
+/// times half of each action's range (0: the policy's deterministic mode, as training evaluates;
+/// `wgrl eval --noise`, as `collect --noise` perturbs a checkpoint's policy).
+#[derive(Clone, Copy, Debug)]
+pub struct EvalPlan {
+    pub episodes: usize,
+    pub agents: usize,
+    pub seed: u32,
+    pub chunk: usize,
+    pub noise: f32,
 }
 
-/// [`evaluate`] for `agents` agents trained together (`train.seeds`): `episodes` envs each, of
-/// one batched env, agent-major; one result per agent, each holding its share of the bytes read.
-#[allow(clippy::too_many_arguments)]
+/// Runs every env of `plan` for one episode with the policy and reports each agent's returns and
+/// success. Episode results are accumulated on the device and read back once at the end; each
+/// agent's result holds its share of the bytes read.
 pub fn evaluate_agents(
     agent: &dyn Agent,
     norm: &Normalizer,
     env_name: &str,
-    (per_agent, agents): (usize, usize),
-    seed: u32,
+    plan: &EvalPlan,
     backend: Backend,
     devices: &Devices,
-    chunk: usize,
 ) -> Result<Vec<EvalResult>, LearnError> {
+    let EvalPlan { episodes: per_agent, agents, seed, chunk, noise } = *plan;
     let episodes = per_agent * agents;
     let mut env = wgrl_envs::make(env_name, episodes, seed, backend)?;
     let spec = env.spec().clone();
@@ -95,7 +88,11 @@ pub fn evaluate_agents(
         if k == 0 {
             plan = Some(agent.act(norm.apply(obs.clone()), true));
         }
-        let chosen = plan.as_ref().expect("planned").clone().narrow(1, k * ad, ad);
+        let mut chosen = plan.as_ref().expect("planned").clone().narrow(1, k * ad, ad);
+        if noise > 0.0 {
+            chosen = chosen.clone()
+                + Tensor::random(chosen.shape(), Distribution::Normal(0.0, noise as f64), &devices.plain);
+        }
         let action = scale.apply(chosen);
         let s = link.step(env.as_mut(), action)?;
         let first = s.done * (finished.clone().neg() + 1.0);
@@ -197,8 +194,16 @@ impl CheckpointPolicy {
     }
 }
 
-/// Evaluates a run directory's checkpoint (`wgrl eval`).
-pub fn evaluate_checkpoint(dir: &Path, episodes: usize, seed: u32, backend: Backend) -> Result<EvalResult, LearnError> {
+/// Evaluates a run directory's checkpoint (`wgrl eval`): `episodes` episodes, with action noise
+/// `noise` (0: the deterministic policy).
+pub fn evaluate_checkpoint(
+    dir: &Path,
+    episodes: usize,
+    seed: u32,
+    backend: Backend,
+    noise: f32,
+) -> Result<EvalResult, LearnError> {
     let p = CheckpointPolicy::load(dir, backend, seed)?;
-    evaluate(p.agent.as_ref(), &p.norm, &p.env, episodes, seed, backend, &p.devices, p.chunk)
+    let plan = EvalPlan { episodes, agents: 1, seed, chunk: p.chunk, noise };
+    Ok(evaluate_agents(p.agent.as_ref(), &p.norm, &p.env, &plan, backend, &p.devices)?.remove(0))
 }

@@ -3,7 +3,7 @@
 
 use super::config::{DatasetFilter, RunConfig};
 use super::devices::Devices;
-use super::evaluation::{evaluate_agents, ActionScale, EvalResult};
+use super::evaluation::{evaluate_agents, ActionScale, EvalPlan, EvalResult};
 use super::run_dir::{checkpoint_dir, install_checkpoint, read_run_config, Progress, Summary};
 use super::transitions::{episodes_to_batch, episodes_to_chunks, ChunkWindow, OnlineReturns};
 use crate::agent::{Agent, LearnError};
@@ -203,16 +203,9 @@ impl Trainer {
         self.device_ok()?;
         let t = &self.cfg.train;
         let seed = (t.seed as u32) ^ 0x5eed_e7a1;
-        let agents = evaluate_agents(
-            self.agent.as_ref(),
-            &self.norm,
-            &self.cfg.env,
-            (t.eval_episodes, t.seeds),
-            seed,
-            self.backend,
-            &self.devices,
-            t.chunk,
-        )?;
+        let plan = EvalPlan { episodes: t.eval_episodes, agents: t.seeds, seed, chunk: t.chunk, noise: 0.0 };
+        let agents =
+            evaluate_agents(self.agent.as_ref(), &self.norm, &self.cfg.env, &plan, self.backend, &self.devices)?;
         self.readback_bytes += agents.iter().map(|r| r.readback_bytes).sum::<u64>();
         let r = mean_of(&agents);
         if t.seeds > 1 {
