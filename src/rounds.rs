@@ -8,7 +8,7 @@
 //! continues where it stopped; `ROOT/rounds.md` tabulates the rounds that finished.
 
 use anyhow::{bail, Context, Result};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
 
@@ -33,7 +33,7 @@ struct Recipe {
     round: Vec<Round>,
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 struct Round {
     name: String,
@@ -57,7 +57,7 @@ struct Round {
     collect: Option<Collect>,
 }
 
-#[derive(Deserialize)]
+#[derive(Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 struct Collect {
     episodes: usize,
@@ -131,6 +131,18 @@ fn run_round(
 ) -> Result<Value> {
     let dir = root.join(&round.name);
     std::fs::create_dir_all(&dir)?;
+    // What the round's outputs were made from: a round edited since cannot reuse them.
+    let made_from = serde_json::to_string_pretty(&json!({"env": recipe.env, "seed": recipe.seed, "round": round}))?;
+    let record = dir.join("round.json");
+    match std::fs::read_to_string(&record) {
+        Ok(old) if old != made_from => bail!(
+            "round '{}' changed since {} was made from it: remove that directory to run the round again",
+            round.name,
+            dir.display()
+        ),
+        Ok(_) => {}
+        Err(_) => wgrl::write_atomic(&record, made_from.as_bytes())?,
+    }
     let data = round_data(recipe, round, here, root, &dir)?;
     let run = dir.join("run");
     let init = match &round.init_from {

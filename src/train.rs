@@ -79,7 +79,14 @@ pub fn train(args: TrainArgs) -> Result<()> {
             if args.config.is_some() {
                 bail!("--resume continues a run with its own config.json; drop --config");
             }
-            (wgrl_learn::train::read_run_config(dir)?, dir.clone(), true)
+            // A run another process is starting has its lock before its config.json: say so.
+            let cfg = wgrl_learn::train::read_run_config(dir).map_err(|e| {
+                match wgrl_engine::WriteLock::take(&dir.join("train.lock"), dir) {
+                    Err(busy @ wgrl_engine::Error::Busy { .. }) => anyhow::Error::from(busy),
+                    _ => anyhow::Error::from(e),
+                }
+            })?;
+            (cfg, dir.clone(), true)
         }
         None => {
             let text = match &args.config {

@@ -75,6 +75,11 @@ fn rounds_run_in_order_from_each_other_and_resume_as_done() {
     let second = rounds(&recipe, &out);
     assert!(second.status.success(), "{}", String::from_utf8_lossy(&second.stderr));
     assert_eq!((log("sft"), log("rl")), (log1, log2), "a finished round runs again");
+    // A round edited after it ran is refused, naming it, rather than reusing its outputs.
+    std::fs::write(&recipe, RECIPE.replace("offline_updates = 200", "offline_updates = 300")).unwrap();
+    let edited = rounds(&recipe, &out);
+    let err = String::from_utf8_lossy(&edited.stderr);
+    assert!(!edited.status.success() && err.contains("round 'rl' changed"), "{err}");
     // Refused: a round's rollouts that no earlier round collects, and an unknown key.
     for (bad, why) in [
         (RECIPE.replace("rollouts:sft", "rollouts:later"), "rollouts:later"),
