@@ -172,12 +172,6 @@ impl Agent for Bc {
         let crate::algo::LearnerConfig::Bc(from) = from else {
             return Err(LearnError::Config("train.init_from: a bc or fbc run's policy is needed".into()));
         };
-        if from.hidden != self.cfg.hidden {
-            return Err(LearnError::Config(format!(
-                "bc.hidden: {:?} differs from the hidden layers {:?} of the run in train.init_from",
-                self.cfg.hidden, from.hidden
-            )));
-        }
         let policy = load_policy(from, self.actor.net().untrained_copy(), checkpoint)?;
         self.actor = trained(&self.cfg, policy);
         Ok(())
@@ -185,12 +179,20 @@ impl Agent for Bc {
 }
 
 /// The policy a BC run with config `from` checkpointed in `checkpoint`, into a policy shaped like
-/// `like` (untrained): as that run built it (with its own adapters, if any), then merged dense.
+/// `like` (untrained; an error where their hidden layers differ): as that run built it (with its
+/// own adapters, if any), then merged dense. Every learner's `train.init_from` of a BC run.
 pub fn load_policy(
     from: &BcConfig,
     like: DeterministicActor,
     checkpoint: &Path,
 ) -> Result<DeterministicActor, LearnError> {
+    let hidden = like.net.hidden();
+    if from.hidden != hidden {
+        return Err(LearnError::Config(format!(
+            "train.init_from: its policy's hidden layers are {:?}, this run's {hidden:?}",
+            from.hidden
+        )));
+    }
     let policy = match from.lora_rank {
         0 => like,
         rank => like.with_lora(rank, from.lora_alpha),

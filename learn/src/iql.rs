@@ -178,15 +178,7 @@ impl Agent for Iql {
         let crate::algo::LearnerConfig::Bc(b) = from else {
             return Err(LearnError::Config("train.init_from: iql starts from a bc or fbc run".into()));
         };
-        if b.hidden != self.cfg.hidden {
-            return Err(LearnError::Config(format!(
-                "train.init_from: its policy's hidden layers are {:?}, this run's {:?}",
-                b.hidden, self.cfg.hidden
-            )));
-        }
-        let layers = &self.actor.net().net.layers;
-        let (obs_dim, device) = (layers[0].weight.dims()[1], layers[0].weight.device());
-        let like = crate::nets::DeterministicActor::new(obs_dim, self.actor.net().action_dim(), &b.hidden, &device);
+        let like = self.actor.net().mean_shaped();
         let actor = self.actor.net().with_mean_of(&crate::bc::load_policy(b, like, checkpoint)?);
         self.actor = Trained::with_decay(actor, self.cfg.actor_lr, self.cfg.weight_decay);
         Ok(())

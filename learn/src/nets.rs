@@ -126,6 +126,11 @@ impl Mlp {
         self.layers[0].weight.dims()[0]
     }
 
+    /// The hidden layers' widths.
+    pub fn hidden(&self) -> Vec<usize> {
+        self.layers[..self.layers.len() - 1].iter().map(|l| l.weight.dims()[2]).collect()
+    }
+
     /// `[E, B, in] → [E, B, out]`.
     pub fn forward(&self, mut x: Tensor<3>) -> Tensor<3> {
         let last = self.layers.len() - 1;
@@ -263,6 +268,13 @@ impl GaussianActor {
         (mean, log_std)
     }
 
+    /// An untrained deterministic policy of this actor's hidden layers, for its mean
+    /// ([`GaussianActor::with_mean_of`]).
+    pub fn mean_shaped(&self) -> DeterministicActor {
+        let first = &self.net.layers[0].weight;
+        DeterministicActor::new(first.dims()[1], self.action_dim(), &self.net.hidden(), &first.device())
+    }
+
     /// This actor with `policy`'s layers as its mean (same hidden widths; its log-std head keeps
     /// its own weights): its mode is then `policy`'s action exactly (a BC policy becoming a
     /// Gaussian actor's mean, `train.init_from`).
@@ -395,11 +407,9 @@ impl DeterministicActor {
 
     /// A freshly initialised actor of the same shape on the same device, without adapters.
     pub fn untrained_copy(&self) -> Self {
-        let dims = |l: &EnsembleLinear| l.weight.dims();
         let layers = &self.net.layers;
-        let (obs_dim, action_dim) = (dims(&layers[0])[1], dims(&layers[layers.len() - 1])[2]);
-        let hidden: Vec<usize> = layers[..layers.len() - 1].iter().map(|l| dims(l)[2]).collect();
-        DeterministicActor::new(obs_dim, action_dim, &hidden, &layers[0].weight.device())
+        let (obs_dim, action_dim) = (layers[0].weight.dims()[1], layers[layers.len() - 1].weight.dims()[2]);
+        DeterministicActor::new(obs_dim, action_dim, &self.net.hidden(), &layers[0].weight.device())
     }
 
     /// A dense copy with any adapters merged into their weights (`W + (alpha / rank)·A·B`),

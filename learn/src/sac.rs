@@ -449,20 +449,7 @@ impl Sac {
             L::Sac(c) => c,
             L::Cql(c) => &c.sac,
             L::Bc(b) => {
-                if b.hidden != actor_hidden(&self.cfg) {
-                    return bad(
-                        "policy's hidden layers",
-                        format!("{:?}", b.hidden),
-                        format!("{:?}", actor_hidden(&self.cfg)),
-                    );
-                }
-                let like = crate::nets::DeterministicActor::new(
-                    self.actor.net().net.layers[0].weight.dims()[1],
-                    self.actor.net().action_dim(),
-                    &b.hidden,
-                    &self.actor.net().net.layers[0].weight.device(),
-                );
-                let policy = crate::bc::load_policy(b, like, ck)?;
+                let policy = crate::bc::load_policy(b, self.actor.net().mean_shaped(), ck)?;
                 let actor = self.actor.net().with_mean_of(&policy);
                 self.actor = Trained::with_decay(actor, self.cfg.actor_lr, self.cfg.weight_decay);
                 return Ok(());

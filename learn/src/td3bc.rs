@@ -179,12 +179,6 @@ impl Agent for Td3Bc {
         let crate::algo::LearnerConfig::Bc(b) = from else {
             return Err(LearnError::Config("train.init_from: td3bc starts from a bc or fbc run".into()));
         };
-        if b.hidden != self.cfg.hidden {
-            return Err(LearnError::Config(format!(
-                "train.init_from: its policy's hidden layers are {:?}, this run's {:?}",
-                b.hidden, self.cfg.hidden
-            )));
-        }
         let policy = crate::bc::load_policy(b, self.actor.net().untrained_copy(), checkpoint)?;
         self.actor_target = policy.valid();
         self.actor = Trained::with_decay(policy, self.cfg.actor_lr, self.cfg.weight_decay);
