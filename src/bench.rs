@@ -270,7 +270,8 @@ fn bench_recording(
     use wgrl_data::{collect, ActionSource, Recorder, RunInfo, StepEncoding};
     let mut env = wgrl_envs::make(name, n, args.seed, backend)?;
     let path = std::env::temp_dir().join(format!("wgrl-bench-{}-{name}-{n}.mcap", std::process::id()));
-    let info = RunInfo { encoding: StepEncoding::Cdr, ..RunInfo::new(env.spec(), args.seed, &args.policy, args.noise) };
+    let info =
+        RunInfo { encoding: StepEncoding::Cdr, ..RunInfo::new(env.as_ref(), args.seed, &args.policy, args.noise) };
     let mut recorder = Recorder::create(&path, info, &serde_json::json!({"wgrl bench": name, "num_envs": n}))?;
     let stop = &std::sync::atomic::AtomicBool::new(false);
     let duration = Duration::from_secs_f64(alone.seconds).max(Duration::from_secs(1));

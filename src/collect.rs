@@ -62,7 +62,7 @@ pub fn run(args: Args) -> Result<()> {
     let policy = PolicyArg::parse(&args.policy, args.noise, &args.env, backend, args.seed)?;
     let mut env = wgrl_envs::make(&args.env, args.num_envs, args.seed, backend)?;
     let encoding = args.encoding.parse().map_err(|e: String| anyhow::anyhow!("--encoding: {e}"))?;
-    let info = RunInfo { encoding, ..RunInfo::new(env.spec(), args.seed, &args.policy, args.noise) };
+    let info = RunInfo { encoding, ..RunInfo::new(env.as_ref(), args.seed, &args.policy, args.noise) };
     let config = json!({
         "env": args.env, "policy": args.policy, "noise": args.noise, "episodes": args.episodes,
         "num_envs": args.num_envs, "seed": args.seed, "backend": backend.name(), "adapter": backend.adapter_name(),

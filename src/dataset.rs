@@ -167,7 +167,7 @@ pub fn run(command: Command) -> Result<()> {
         }
         Command::Relabel { path, per_step, mean_offset, negatives, seed, out } => {
             use wgrl_data::nav::{poses, relabel_episode, RelabelConfig};
-            let cfg = RelabelConfig { per_step, mean_offset, negatives, seed };
+            let mut cfg = RelabelConfig { per_step, mean_offset, negatives, seed, ..Default::default() };
             cfg.check().map_err(anyhow::Error::msg)?;
             // Two streaming passes: every episode's poses (12 bytes a step), then each episode
             // relabeled against them.
@@ -176,13 +176,15 @@ pub fn run(command: Command) -> Result<()> {
                 all.push(poses(&ep));
                 Ok(())
             })?;
-            if info.env != "nav" {
+            if wgrl_envs::parse_name(&info.env)?.0 != "nav" {
                 bail!(
                     "dataset relabel: {} holds {} episodes; relabeling is for goal-conditioned nav data",
                     path.display(),
                     info.env
                 );
             }
+            // Rewards and success are recomputed under the parameters the data was made with.
+            cfg.params = wgrl_envs::configure(wgrl_envs::Nav::default(), &info.env)?.params;
             let config = json!({"relabeled_from": path, "per_step": per_step, "mean_offset": mean_offset, "negatives": negatives, "seed": seed});
             let (mut made, mut reached) = (0, 0);
             let (_, damage) = map_file(&path, &out, &config, |_, e, ep| {
@@ -247,7 +249,7 @@ pub(crate) fn make(env: &str, kind: &str, seed: u32, out: &std::path::Path) -> R
         let policy = crate::policy::PolicyArg::parse(part.policy, part.noise, env, backend, part_seed)?;
         let mut batch = wgrl_envs::make(env, MAKE_NUM_ENVS, part_seed, backend)?;
         let info =
-            RunInfo { encoding: StepEncoding::Cdr, ..RunInfo::new(batch.spec(), part_seed, part.policy, part.noise) };
+            RunInfo { encoding: StepEncoding::Cdr, ..RunInfo::new(batch.as_ref(), part_seed, part.policy, part.noise) };
         let mut recorder = Recorder::create(&path, info, &made_by(Some(i)))?;
         policy.with(MAKE_NUM_ENVS, |actor| {
             collect(batch.as_mut(), actor, None, false, part.episodes, &mut recorder, &never)

@@ -4,7 +4,7 @@
 use crate::cdr::*;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
-use wgrl_engine::EnvSpec;
+use wgrl_engine::BatchEnv;
 
 pub const STEP_TOPIC: &str = "/rl/step";
 
@@ -135,9 +135,12 @@ pub struct RunInfo {
 }
 
 impl RunInfo {
-    pub fn new(spec: &EnvSpec, seed: u32, policy: &str, noise: f32) -> Self {
+    /// What a recording of `env` says of it: its name with the parameters it was made with
+    /// (`nav:site_seed=7`, which rebuilds it) and its widths.
+    pub fn new(env: &dyn BatchEnv, seed: u32, policy: &str, noise: f32) -> Self {
+        let spec = env.spec();
         Self {
-            env: spec.name.to_string(),
+            env: env.name().to_string(),
             obs_dim: spec.obs_dim(),
             priv_dim: spec.priv_dim(),
             action_dim: spec.action_dim(),

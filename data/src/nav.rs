@@ -32,11 +32,14 @@ pub struct RelabelConfig {
     /// Share of samples that are negatives.
     pub negatives: f64,
     pub seed: u32,
+    /// The env's parameters the data was made under (its reward weights and success rule),
+    /// from the dataset's env name.
+    pub params: nav::Params,
 }
 
 impl Default for RelabelConfig {
     fn default() -> Self {
-        Self { per_step: 2, mean_offset: 20.0, negatives: 0.3, seed: 0 }
+        Self { per_step: 2, mean_offset: 20.0, negatives: 0.3, seed: 0, params: nav::Params::default() }
     }
 }
 
@@ -90,8 +93,7 @@ fn dist(a: [f32; 2], b: [f32; 2]) -> f32 {
 }
 
 /// Transition t of `ep` (with its poses) relabeled toward goal (g, gh), as a one-step episode.
-pub fn relabel_step(ep: &Episode, poses: &[Pose], t: usize, g: [f32; 2], gh: f32) -> Episode {
-    let p = nav::Params::default();
+pub fn relabel_step(ep: &Episode, poses: &[Pose], t: usize, g: [f32; 2], gh: f32, p: &nav::Params) -> Episode {
     let (od, pd, ad) = (nav::SPEC.obs_dim(), nav::SPEC.priv_dim(), nav::SPEC.action_dim());
     let (now, next) = (poses[t], poses[t + 1]);
     let (o0, q0) = toward(&ep.obs[t * od..(t + 1) * od], &ep.priv_obs[t * pd..(t + 1) * pd], now, g, gh);
@@ -162,7 +164,7 @@ pub fn relabel_episode(e: usize, ep: &Episode, all: &[Vec<Pose>], cfg: &RelabelC
                 let k = (t + offset).min(n);
                 (p[k].0, p[k].1)
             };
-            out.push(relabel_step(ep, p, t, g, gh));
+            out.push(relabel_step(ep, p, t, g, gh, &cfg.params));
         }
     }
     out

@@ -30,7 +30,7 @@ fn record_as(
 ) -> std::path::PathBuf {
     let path = tmp(file);
     let mut env = wgrl_envs::make(name, n, 3, Backend::Cpu).unwrap();
-    let info = RunInfo { encoding, ..RunInfo::new(env.spec(), 3, "test", 0.0) };
+    let info = RunInfo { encoding, ..RunInfo::new(env.as_ref(), 3, "test", 0.0) };
     let mut rec = Recorder::create(&path, info, &serde_json::json!({"test": true})).unwrap();
     let stats =
         collect(env.as_mut(), ActionSource::Runtime(policy), None, false, episodes, &mut rec, &AtomicBool::new(false))
@@ -245,7 +245,7 @@ fn gpu_collection_in_blocks_records_what_stepping_one_at_a_time_does() {
         let path = tmp(&format!("gpu-blocks-{scenes}.mcap"));
         let mut env = wgrl_envs::make("nav", 16, 5, backend).unwrap();
         let mut rec =
-            Recorder::create(&path, RunInfo::new(env.spec(), 5, "test", 0.3), &serde_json::json!({})).unwrap();
+            Recorder::create(&path, RunInfo::new(env.as_ref(), 5, "test", 0.3), &serde_json::json!({})).unwrap();
         let policy = ActionSource::Runtime(Policy::Expert { noise: 0.3 });
         let stats = collect(env.as_mut(), policy, None, scenes, 40, &mut rec, &AtomicBool::new(false)).unwrap();
         assert_eq!(stats.episodes, 40);
@@ -422,7 +422,8 @@ fn npz_export_holds_the_episodes() {
 fn scenes_are_recorded_as_foxglove_scene_updates_beside_the_steps() {
     let path = tmp("scene.mcap");
     let mut env = wgrl_envs::make("insert-top", 4, 0, Backend::Cpu).unwrap();
-    let mut rec = Recorder::create(&path, RunInfo::new(env.spec(), 0, "expert", 0.0), &serde_json::json!({})).unwrap();
+    let mut rec =
+        Recorder::create(&path, RunInfo::new(env.as_ref(), 0, "expert", 0.0), &serde_json::json!({})).unwrap();
     let expert = ActionSource::Runtime(Policy::Expert { noise: 0.0 });
     collect(env.as_mut(), expert, None, true, 3, &mut rec, &AtomicBool::new(false)).unwrap();
     rec.finish().unwrap();
@@ -537,7 +538,7 @@ fn relabeling_toward_the_recorded_goal_gives_back_the_recording() {
         let rel = |t: usize| ep.obs[t * od + 19].atan2(ep.obs[t * od + 18]);
         let gh = p[0].1 + rel(0);
         for t in 0..ep.len() {
-            let r = relabel_step(&ep, &p, t, [0.0, 0.0], gh);
+            let r = relabel_step(&ep, &p, t, [0.0, 0.0], gh, &Default::default());
             let diff = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
             worst[0] = worst[0].max(diff(&r.obs, &ep.obs[t * od..(t + 2) * od]));
             worst[1] = worst[1].max(diff(&r.priv_obs, &ep.priv_obs[t * pd..(t + 2) * pd]));
@@ -555,12 +556,12 @@ fn relabeled_goals_are_reached_where_they_were_taken() {
     let episodes = nav_episodes(4);
     let steps: usize = episodes.iter().map(|e| e.len()).sum();
     // Goals one step ahead: every relabeled transition reaches its goal.
-    let next = RelabelConfig { per_step: 1, mean_offset: 1.0, negatives: 0.0, seed: 3 };
+    let next = RelabelConfig { per_step: 1, mean_offset: 1.0, negatives: 0.0, seed: 3, ..Default::default() };
     let r = relabel(&episodes, &next).unwrap();
     assert_eq!(r.len(), steps);
     assert!(r.iter().all(|e| e.len() == 1 && e.terminated && e.success[0]));
     // Far goals and negatives: fewer reached, and the same draws under the same seed.
-    let mixed = RelabelConfig { per_step: 2, mean_offset: 30.0, negatives: 0.5, seed: 3 };
+    let mixed = RelabelConfig { per_step: 2, mean_offset: 30.0, negatives: 0.5, seed: 3, ..Default::default() };
     let a = relabel(&episodes, &mixed).unwrap();
     assert_eq!(a.len(), 2 * steps);
     let reached = a.iter().filter(|e| e.terminated).count();

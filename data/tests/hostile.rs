@@ -21,7 +21,7 @@ fn tmp(name: &str) -> std::path::PathBuf {
 fn record(file: &str, encoding: StepEncoding) -> Vec<u8> {
     let path = tmp(file);
     let mut env = wgrl_envs::make("pendulum", 8, 3, Backend::Cpu).unwrap();
-    let info = RunInfo { encoding, ..RunInfo::new(env.spec(), 3, "test", 0.0) };
+    let info = RunInfo { encoding, ..RunInfo::new(env.as_ref(), 3, "test", 0.0) };
     let mut rec = Recorder::create(&path, info, &serde_json::json!({"test": true})).unwrap();
     collect(env.as_mut(), ActionSource::Runtime(Policy::Random), None, false, 24, &mut rec, &AtomicBool::new(false))
         .unwrap();

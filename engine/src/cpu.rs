@@ -91,7 +91,7 @@ impl<E: Env> CpuRuntime<E> {
             let block = self.block_of(i);
             let e = &mut self.out.episodes[i];
             let s = if e.length > 0 {
-                next_episode(env, self.seed, i, e, &mut self.state[block], i % LANES)
+                next_episode(env, self.seed, i, e, &mut self.state[block], i % LANES, false)
             } else {
                 load_lane(&self.state[block], i % LANES)
             };
@@ -300,7 +300,7 @@ fn block_pass<E: Env>(job: BlockJob<'_, E>) {
         e.final_length = e.length;
         e.final_return = e.ret;
         e.successes += (flags[l] & FLAG_SUCCESS != 0) as u32;
-        let s = next_episode(env, seed, first + l, e, state, l);
+        let s = next_episode(env, seed, first + l, e, state, l, true);
         // Under NextStep `obs` keeps the terminal observation until the held step.
         if !next_step {
             env.observe(&s, &mut obs[l * od..(l + 1) * od], &mut priv_obs[l * pd..(l + 1) * pd]);
@@ -308,8 +308,9 @@ fn block_pass<E: Env>(job: BlockJob<'_, E>) {
     }
 }
 
-/// Moves env `i` (lane `l` of its block's `state`) on to its next episode: counters advanced, a
-/// fresh initial state drawn and stored. Returns that state.
+/// Moves env `i` (lane `l` of its block's `state`) on to its next episode: counters advanced, an
+/// initial state drawn (on autoreset, `carry`, from where the last one ended: [`Env::reset_from`])
+/// and stored. Returns that state.
 #[inline(always)]
 fn next_episode<E: Env>(
     env: &E,
@@ -318,11 +319,13 @@ fn next_episode<E: Env>(
     e: &mut EpisodeCounters,
     state: &mut [u32],
     l: usize,
+    carry: bool,
 ) -> E::State {
     e.index += 1;
     e.length = 0;
     e.ret = 0.0;
-    let s = env.reset(&mut Draws::reset(seed, i as u32, e.index));
+    let mut draws = Draws::reset(seed, i as u32, e.index);
+    let s = if carry { env.reset_from(&load_lane(state, l), &mut draws) } else { env.reset(&mut draws) };
     store_lane(state, l, &s);
     s
 }

@@ -25,6 +25,9 @@ crate::wgsl_consts! {
 pub struct StepResult {
     pub reward: f32,
     pub terminated: bool,
+    /// The env ended the episode without a terminal state (nav's supervisor declaring the
+    /// robot stuck); the runtime also truncates at the spec's time limit.
+    pub truncated: bool,
     pub success: bool,
 }
 
@@ -41,7 +44,8 @@ pub struct Block<'a> {
     /// `lanes x priv_dim`, written by the step.
     pub priv_obs: &'a mut [f32],
     pub reward: &'a mut [f32],
-    /// Written by the step: FLAG_TERMINATED and FLAG_SUCCESS bits (the runtime adds the rest).
+    /// Written by the step: FLAG_TERMINATED, FLAG_SUCCESS and (an env's own) FLAG_TRUNCATED
+    /// bits; the runtime adds the time limit's truncation.
     pub flags: &'a mut [u32],
 }
 
@@ -55,6 +59,13 @@ pub trait Env: Send + Sync + 'static {
 
     fn spec(&self) -> &'static EnvSpec;
     fn params(&self) -> Self::Params;
+    /// Where a config's parameter overrides go (`nav:site_seed=7`, in wgrl-envs' registry).
+    fn params_mut(&mut self) -> &mut Self::Params;
+    /// Whether the params make a valid env (counts within the state's arrays, ranges ordered),
+    /// as an error naming what is wrong; checked when a batch is made.
+    fn check_params(&self) -> Result<(), String> {
+        Ok(())
+    }
     /// The env's WGSL source (with `#import` lines): `action_bounds`, `env_reset`, `env_step`,
     /// `env_observe` and `env_expert`. The runtime ([`Env::gpu_threads`]) does the rest; `State`,
     /// `Params`, the widths and [`Env::wgsl_consts`] are generated ahead of it.
@@ -75,6 +86,14 @@ pub trait Env: Send + Sync + 'static {
 
     /// A fresh randomized initial state.
     fn reset(&self, draws: &mut Draws) -> Self::State;
+    /// The initial state of the episode that follows one ending in `last`, on autoreset. The
+    /// default starts afresh; a reset-free env (nav deployed at a site) carries the robot's pose
+    /// on. The WGSL twin is `env_reset_from(i, episode, last)`, generated as `env_reset` where
+    /// the env's source has none. Explicit resets (`reset`, `reset_envs`) always start afresh,
+    /// and the grouped runtime (`gpu_threads` > 1) has no carry-over.
+    fn reset_from(&self, _last: &Self::State, draws: &mut Draws) -> Self::State {
+        self.reset(draws)
+    }
     /// Observation and privileged observation of a state.
     fn observe(&self, state: &Self::State, obs: &mut [f32], priv_obs: &mut [f32]);
     /// Advances every lane of the block once and writes obs, priv_obs, reward and flags.
@@ -90,6 +109,11 @@ pub trait Env: Send + Sync + 'static {
     /// state it visits. The default asserts nothing.
     fn invariant(&self, _state: &Self::State) -> Result<(), String> {
         Ok(())
+    }
+    /// Statistics of a batch's states that a run logs beside its returns (nav at a site: the
+    /// supervisor's events and the site's coverage), by name; none by default.
+    fn summary(&self, _states: &[Self::State]) -> Vec<(&'static str, f64)> {
+        Vec::new()
     }
 }
 
@@ -136,7 +160,9 @@ pub fn step_lanes<E: Env>(
     for (((state, a), (obs, priv_obs)), (reward, flags)) in lanes.zip(outs).zip(results) {
         let r = step(state, a, obs, priv_obs);
         *reward = r.reward;
-        *flags = ((r.terminated as u32) * FLAG_TERMINATED) | ((r.success as u32) * FLAG_SUCCESS);
+        *flags = ((r.terminated as u32) * FLAG_TERMINATED)
+            | ((r.truncated as u32) * FLAG_TRUNCATED)
+            | ((r.success as u32) * FLAG_SUCCESS);
     }
     // Most words (an episode's layout) do not change in a step: writing only those that did
     // keeps their cache lines clean, which at large N saves memory bandwidth.

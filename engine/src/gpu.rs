@@ -502,7 +502,7 @@ fn action_bounds(k: u32) -> vec2<f32> { return vec2<f32>(-1.0, 1.0); }
 fn env_reset(i: u32, episode: u32) -> State { return State(0.0); }
 fn env_step(i: u32, s: ptr<function, State>) -> StepResult {
     (*s).x = (*s).x + action(i, 0u);
-    return StepResult(0.0, false, false);
+    return StepResult(0.0, false, false, false);
 }
 fn env_observe(i: u32, s: State) { obs[i] = s.x; priv_obs[i] = s.x; }
 fn env_expert(s: State, noise: f32, r: ptr<function, Rng>) -> array<f32, ACT_DIM> { return array<f32, 1>(0.0); }
@@ -510,7 +510,7 @@ fn env_expert(s: State, noise: f32, r: ptr<function, Rng>) -> array<f32, ACT_DIM
 
     #[test]
     fn generated_structs_have_rust_layouts() {
-        crate::shader::check_layouts(&env_preamble(&Tiny), &env_kernel(&Tiny).unwrap()).unwrap();
+        crate::shader::check_layouts(&env_preamble(&Tiny::default()), &env_kernel(&Tiny::default()).unwrap()).unwrap();
     }
 
     /// Tiny's `State` and `Params` (the names every kernel uses).
@@ -536,7 +536,10 @@ fn env_expert(s: State, noise: f32, r: ptr<function, Rng>) -> array<f32, ACT_DIM
     }
     use tiny::{Params as TinyParams, State as TinyState};
 
-    struct Tiny;
+    #[derive(Default)]
+    struct Tiny {
+        params: TinyParams,
+    }
 
     const TINY_SPEC: crate::EnvSpec = crate::EnvSpec {
         name: "tiny",
@@ -555,7 +558,10 @@ fn env_expert(s: State, noise: f32, r: ptr<function, Rng>) -> array<f32, ACT_DIM
             &TINY_SPEC
         }
         fn params(&self) -> TinyParams {
-            TinyParams::default()
+            self.params
+        }
+        fn params_mut(&mut self) -> &mut TinyParams {
+            &mut self.params
         }
         fn wgsl(&self) -> &'static str {
             TINY
@@ -584,7 +590,7 @@ fn env_expert(s: State, noise: f32, r: ptr<function, Rng>) -> array<f32, ACT_DIM
     #[test]
     fn device_nonfinite_actions_are_zeroed_and_flagged() {
         let Some(ctx) = crate::testing::gpu_or_skip("device non-finite actions") else { return };
-        let mut rt = GpuRuntime::new(&Tiny, ctx, 3, 0).unwrap();
+        let mut rt = GpuRuntime::new(&Tiny::default(), ctx, 3, 0).unwrap();
         rt.reset(0);
         // Written straight into the device buffer, as a learner's actions would be.
         ctx.queue.write_buffer(rt.buffers().actions, 0, bytemuck::cast_slice(&[0.5f32, f32::NAN, f32::NEG_INFINITY]));

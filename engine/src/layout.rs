@@ -110,7 +110,52 @@ pub struct StructLayout {
 /// A struct declared by [`wgsl_struct!`](crate::wgsl_struct).
 pub trait WgslStruct: WgslType {
     fn rust_layout() -> StructLayout;
+    /// Its numeric (f32 and u32) fields by name, padding (names starting `_`) left out: what a
+    /// config can set of an env's `Params` and what a dataset records of them.
+    fn scalars(&self) -> Vec<(&'static str, f64)>;
+    /// Sets the numeric field `name`; an error names an unknown field (and the known ones) or a
+    /// value the field cannot hold.
+    fn set_scalar(&mut self, name: &str, value: f64) -> Result<(), String>;
 }
+
+/// A struct field as a number a config can name: f32 and u32 fields are; arrays and nested
+/// structs are not.
+pub trait Scalar {
+    fn get(&self) -> Option<f64> {
+        None
+    }
+    fn set(&mut self, _value: f64) -> Result<(), String> {
+        Err("is not a number (an array or a struct)".into())
+    }
+}
+
+impl Scalar for f32 {
+    fn get(&self) -> Option<f64> {
+        Some(*self as f64)
+    }
+    fn set(&mut self, value: f64) -> Result<(), String> {
+        if !value.is_finite() || value.abs() > f32::MAX as f64 {
+            return Err(format!("{value} is not a finite f32"));
+        }
+        *self = value as f32;
+        Ok(())
+    }
+}
+
+impl Scalar for u32 {
+    fn get(&self) -> Option<f64> {
+        Some(*self as f64)
+    }
+    fn set(&mut self, value: f64) -> Result<(), String> {
+        if value.fract() != 0.0 || !(0.0..=u32::MAX as f64).contains(&value) {
+            return Err(format!("{value} is not a whole number in 0..=4294967295"));
+        }
+        *self = value as u32;
+        Ok(())
+    }
+}
+
+impl<T, const N: usize> Scalar for [T; N] {}
 
 /// WGSL declarations generated from Rust, put ahead of an env's own source: each struct once,
 /// dependencies first, and constants in the order they were declared.
@@ -186,6 +231,8 @@ macro_rules! wgsl_struct {
             }
         }
 
+        impl $crate::layout::Scalar for $name {}
+
         impl $crate::layout::WgslStruct for $name {
             fn rust_layout() -> $crate::layout::StructLayout {
                 $crate::layout::StructLayout {
@@ -193,6 +240,25 @@ macro_rules! wgsl_struct {
                     size: ::std::mem::size_of::<$name>(),
                     fields: vec![$((stringify!($field), ::std::mem::offset_of!($name, $field))),*],
                 }
+            }
+            fn scalars(&self) -> Vec<(&'static str, f64)> {
+                let mut out = Vec::new();
+                $(
+                    let value = $crate::layout::Scalar::get(&self.$field);
+                    if let (false, Some(v)) = (stringify!($field).starts_with('_'), value) {
+                        out.push((stringify!($field), v));
+                    }
+                )*
+                out
+            }
+            fn set_scalar(&mut self, name: &str, value: f64) -> Result<(), String> {
+                $(
+                    if name == stringify!($field) && !name.starts_with('_') {
+                        return $crate::layout::Scalar::set(&mut self.$field, value).map_err(|e| format!("{name}: {e}"));
+                    }
+                )*
+                let known: Vec<&str> = self.scalars().into_iter().map(|(n, _)| n).collect();
+                Err(format!("unknown parameter '{name}' (known: {})", known.join(", ")))
             }
         }
     };
@@ -257,6 +323,32 @@ mod tests {
         assert_eq!(p.text(), want);
         let outer = &p.structs()[1];
         assert_eq!((outer.size, outer.fields.clone()), (52, vec![("inner", 0), ("more", 16), ("x", 48)]));
+    }
+
+    #[test]
+    fn scalar_fields_are_named_and_set_and_the_rest_refused() {
+        crate::wgsl_struct! {
+            #[repr(C)]
+            #[derive(Clone, Copy)]
+            struct P {
+                gain: f32,
+                count: u32,
+                _pad: u32,
+                inner: Inner,
+            }
+        }
+        let mut p = P { gain: 0.5, count: 3, _pad: 0, inner: Inner { a: [0.0; 3], n: 0 } };
+        assert_eq!(p.scalars(), vec![("gain", 0.5), ("count", 3.0)]);
+        p.set_scalar("gain", 2.25).unwrap();
+        p.set_scalar("count", 7.0).unwrap();
+        assert_eq!((p.gain, p.count), (2.25, 7));
+        let e = p.set_scalar("gian", 1.0).unwrap_err();
+        assert!(e.contains("'gian'") && e.contains("known: gain, count"), "{e}");
+        assert!(p.set_scalar("count", 1.5).unwrap_err().contains("count: 1.5 is not a whole number"));
+        assert!(p.set_scalar("count", -1.0).is_err());
+        assert!(p.set_scalar("gain", f64::NAN).is_err());
+        assert!(p.set_scalar("_pad", 1.0).unwrap_err().contains("unknown parameter '_pad'"));
+        assert!(p.set_scalar("inner", 1.0).unwrap_err().contains("inner: is not a number"));
     }
 
     #[test]

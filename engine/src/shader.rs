@@ -32,7 +32,16 @@ pub fn compose(name: &str, source: &str) -> Result<String, Error> {
 /// `grouped`, `common/runtime_group` (one workgroup per env).
 pub fn compose_env(name: &str, preamble: &str, env_source: &str, grouped: bool) -> Result<String, Error> {
     let runtime = if grouped { "common/runtime_group" } else { "common/runtime" };
-    compose(name, &format!("// generated from Rust\n{preamble}// {name}'s source\n{env_source}\n#import {runtime}\n"))
+    // The default of `Env::reset_from`: the next episode starts afresh.
+    let reset_from = if grouped || env_source.contains("fn env_reset_from(") {
+        ""
+    } else {
+        "fn env_reset_from(i: u32, episode: u32, last: State) -> State {\n    return env_reset(i, episode);\n}\n"
+    };
+    compose(
+        name,
+        &format!("// generated from Rust\n{preamble}// {name}'s source\n{env_source}\n{reset_from}#import {runtime}\n"),
+    )
 }
 
 fn splice(name: &str, source: &str, done: &mut Vec<String>, out: &mut String) -> Result<(), Error> {

@@ -12,6 +12,7 @@ use crate::backend::Backend;
 use crate::cpu::CpuRuntime;
 use crate::env::Env;
 use crate::gpu::{GpuBuffers, GpuRuntime};
+use crate::layout::WgslStruct;
 use crate::outputs::{Autoreset, Outputs, Policy};
 use crate::scene::{Camera, Primitive, View};
 use crate::spec::EnvSpec;
@@ -27,6 +28,7 @@ enum Inner<E: Env> {
 /// N envs of type `E` on one backend.
 pub struct VecEnv<E: Env> {
     env: E,
+    name: String,
     backend: Backend,
     num_envs: usize,
     seed: u32,
@@ -94,18 +96,27 @@ impl<E: Env> VecEnv<E> {
             spec.name
         );
         assert!(spec.priv_dim() > 0 && spec.obs_dim() > 0 && spec.action_dim() > 0);
+        env.check_params().map_err(|reason| Error::Invalid { field: format!("{} params", spec.name), reason })?;
         check_fits(spec, num_envs, backend)?;
         let inner = match backend {
             Backend::Cpu => Inner::Cpu(CpuRuntime::new(&env, num_envs, seed)),
             Backend::Gpu(ctx) => Inner::Gpu(GpuRuntime::new(&env, ctx, num_envs, seed)?),
         };
-        let mut v = Self { env, backend, num_envs, seed, autoreset: Autoreset::SameStep, inner };
+        let name = spec.name.to_string();
+        let mut v = Self { env, name, backend, num_envs, seed, autoreset: Autoreset::SameStep, inner };
         v.reset();
         Ok(v)
     }
 
     pub fn env(&self) -> &E {
         &self.env
+    }
+
+    /// Names the batch as the registry made it (`nav:site_seed=7`: the env and the parameters
+    /// it was given), what datasets and runs record; the spec's name by default.
+    pub fn named(mut self, name: String) -> Self {
+        self.name = name;
+        self
     }
 
     /// Restarts every env at episode 0 (the same initial states as a new `VecEnv`).
@@ -216,6 +227,12 @@ pub type Views = (Vec<Vec<Primitive>>, Vec<Option<Camera>>);
 /// Python package, which hands it between threads).
 pub trait BatchEnv: Send + Sync {
     fn spec(&self) -> &'static EnvSpec;
+    /// See [`VecEnv::named`].
+    fn name(&self) -> &str;
+    /// Every numeric parameter of the env and its value (what a dataset records).
+    fn params(&self) -> Vec<(&'static str, f64)>;
+    /// [`Env::summary`] of every env's current state (on the GPU, one readback of the states).
+    fn summary(&mut self) -> Result<Vec<(&'static str, f64)>, Error>;
     fn num_envs(&self) -> usize;
     fn seed(&self) -> u32;
     fn backend(&self) -> Backend;
@@ -268,6 +285,16 @@ pub trait BatchEnv: Send + Sync {
 impl<E: Env> BatchEnv for VecEnv<E> {
     fn spec(&self) -> &'static EnvSpec {
         self.env.spec()
+    }
+    fn name(&self) -> &str {
+        &self.name
+    }
+    fn params(&self) -> Vec<(&'static str, f64)> {
+        self.env.params().scalars()
+    }
+    fn summary(&mut self) -> Result<Vec<(&'static str, f64)>, Error> {
+        let states = self.get_state()?;
+        Ok(self.env.summary(&states))
     }
     fn num_envs(&self) -> usize {
         self.num_envs

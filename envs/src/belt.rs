@@ -509,7 +509,7 @@ impl Belt {
         let goal = self.subgoal(s, stage);
         let dense = arm::pose_reward(&s.arm.pos, &s.arm.rot(), &goal, &rot(s.arm.yaw, 0.0), p.sigma_pos, p.sigma_rot);
         let reward = p.w_stage * new_stages as f32 + if success { p.w_success } else { 0.0 } + p.w_dense * dense;
-        (StepResult { reward, terminated: success, success }, stage, stretch, goal)
+        (StepResult { reward, terminated: success, truncated: false, success }, stage, stretch, goal)
     }
 
     #[inline(always)]
@@ -547,6 +547,9 @@ impl Env for Belt {
     }
     fn params(&self) -> Params {
         self.params
+    }
+    fn params_mut(&mut self) -> &mut Params {
+        &mut self.params
     }
     fn wgsl(&self) -> &'static str {
         include_str!("../../shaders/envs/belt.wgsl")

@@ -385,7 +385,7 @@ impl Drawer {
         let dense = arm::pose_reward(&s.arm.pos, &s.arm.rot(), &goal, &rot(gyaw, 0.0), p.sigma_pos, p.sigma_rot);
         let reward = p.w_stage * new_stages as f32 + if success { p.w_success } else { 0.0 } + p.w_dense * dense
             - if bound { p.w_bind } else { 0.0 };
-        (StepResult { reward, terminated: success, success }, stage, (goal, gyaw))
+        (StepResult { reward, terminated: success, truncated: false, success }, stage, (goal, gyaw))
     }
 
     #[inline(always)]
@@ -421,6 +421,9 @@ impl Env for Drawer {
     }
     fn params(&self) -> Params {
         self.params
+    }
+    fn params_mut(&mut self) -> &mut Params {
+        &mut self.params
     }
     fn wgsl(&self) -> &'static str {
         include_str!("../../shaders/envs/drawer.wgsl")

@@ -457,7 +457,7 @@ impl Handover {
         }
         let reward = p.w_stage * new_stages as f32 + if success { p.w_success } else { 0.0 } + p.w_dense * dense
             - if dropped { p.w_drop } else { 0.0 };
-        (StepResult { reward, terminated: success || dropped, success }, stage, goals)
+        (StepResult { reward, terminated: success || dropped, truncated: false, success }, stage, goals)
     }
 
     /// The follower's offset from its grasp point (0 without one).
@@ -522,6 +522,9 @@ impl Env for Handover {
     }
     fn params(&self) -> Params {
         self.params
+    }
+    fn params_mut(&mut self) -> &mut Params {
+        &mut self.params
     }
     fn wgsl(&self) -> &'static str {
         include_str!("../../shaders/envs/handover.wgsl")

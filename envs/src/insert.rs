@@ -525,7 +525,7 @@ impl Insert {
         let dense = arm::pose_reward(&s.arm.pos, &s.arm.rot(), &goal, &rot(gyaw, gpitch), p.sigma_pos, p.sigma_rot);
         let reward = p.w_stage * new_stages as f32 + if success { p.w_success } else { 0.0 } + p.w_dense * dense
             - p.w_contact * cut;
-        (StepResult { reward, terminated: success, success }, now)
+        (StepResult { reward, terminated: success, truncated: false, success }, now)
     }
 
     #[inline(always)]
@@ -602,6 +602,9 @@ impl Env for Insert {
     }
     fn params(&self) -> Params {
         self.params
+    }
+    fn params_mut(&mut self) -> &mut Params {
+        &mut self.params
     }
     fn wgsl(&self) -> &'static str {
         include_str!("../../shaders/envs/insert.wgsl")

@@ -36,11 +36,12 @@ macro_rules! registry {
         /// Names of every environment, as the CLI takes them.
         pub const NAMES: &[&str] = &[$($name),*];
 
-        /// Runs `visitor` on the named env.
+        /// Runs `visitor` on the named env, its parameter overrides applied (see [`parse_name`]).
         pub fn visit<V: EnvVisitor>(name: &str, visitor: V) -> Result<V::Output, Error> {
-            match name {
-                $($name => Ok(visitor.visit($env)),)*
-                _ => Err(unknown(name)),
+            let base = parse_name(name)?.0;
+            match base {
+                $($name => Ok(visitor.visit(configure($env, name)?)),)*
+                _ => Err(unknown(base)),
             }
         }
     };
@@ -56,6 +57,68 @@ registry! {
     "belt" => Belt::default(),
     "quadruped" => Quadruped::default(),
     "quadruped-nav" => Quadruped::nav(),
+}
+
+/// An env name and its parameter overrides: `nav`, or `nav:site_seed=7,deploy=1` (any numeric
+/// field of the env's `Params`, docs/envs.md). The name is what runs and datasets record, so a
+/// dataset's env is rebuilt with the parameters that made it.
+pub fn parse_name(name: &str) -> Result<(&str, Vec<(&str, f64)>), Error> {
+    let Some((base, list)) = name.split_once(':') else { return Ok((name, Vec::new())) };
+    let bad = |reason: String| Error::Invalid { field: format!("env '{name}'"), reason };
+    let mut overrides = Vec::new();
+    for item in list.split(',') {
+        let (key, value) =
+            item.split_once('=').ok_or_else(|| bad(format!("'{item}' is not key=value (nav:site_seed=7,deploy=1)")))?;
+        let value: f64 = value.trim().parse().map_err(|_| bad(format!("{key}: '{value}' is not a number")))?;
+        if overrides.iter().any(|(k, _)| *k == key.trim()) {
+            return Err(bad(format!("{key} is given twice")));
+        }
+        overrides.push((key.trim(), value));
+    }
+    Ok((base, overrides))
+}
+
+/// The name that [`make`] records for `name`: the base name and, sorted, the parameters that
+/// differ from its defaults, so two spellings of one env name it the same.
+pub fn canonical_name(name: &str) -> Result<String, Error> {
+    struct Params;
+    impl EnvVisitor for Params {
+        type Output = Vec<(&'static str, f64)>;
+        fn visit<E: Env + Clone>(self, env: E) -> Self::Output {
+            use wgrl_engine::layout::WgslStruct;
+            env.params().scalars()
+        }
+    }
+    let (base, _) = parse_name(name)?;
+    let defaults = visit(base, Params)?;
+    let changed: std::collections::BTreeMap<&str, String> = visit(name, Params)?
+        .into_iter()
+        .filter(|field| !defaults.contains(field))
+        // An f32 field by its shortest digits; a u32 one beyond f32's precision exactly.
+        .map(|(k, v)| (k, if (v as f32) as f64 == v { (v as f32).to_string() } else { v.to_string() }))
+        .collect();
+    if changed.is_empty() {
+        return Ok(base.to_string());
+    }
+    let list: Vec<String> = changed.iter().map(|(k, v)| format!("{k}={v}")).collect();
+    Ok(format!("{base}:{}", list.join(",")))
+}
+
+/// `env` with the parameter overrides of `name` (its registry name, [`parse_name`]) set and
+/// checked ([`Env::check_params`]): how the registry builds an env, and how a dataset's env
+/// name gives back the parameters its data was made under. Errors name `name`.
+pub fn configure<E: Env>(mut env: E, name: &str) -> Result<E, Error> {
+    use wgrl_engine::layout::WgslStruct;
+    let (base, overrides) = parse_name(name)?;
+    let bad = |reason: String| Error::Invalid { field: format!("env '{name}'"), reason };
+    if base != env.spec().name {
+        return Err(bad(format!("names {base}, not {}", env.spec().name)));
+    }
+    for (key, value) in overrides {
+        env.params_mut().set_scalar(key, value).map_err(bad)?;
+    }
+    env.check_params().map_err(bad)?;
+    Ok(env)
 }
 
 fn unknown(name: &str) -> Error {
@@ -89,12 +152,12 @@ pub fn kernel(name: &str) -> Result<String, Error> {
 
 /// A batch of `num_envs` envs of the named kind, reset to episode 0 under `seed`.
 pub fn make(name: &str, num_envs: usize, seed: u32, backend: Backend) -> Result<Box<dyn BatchEnv>, Error> {
-    struct Make(usize, u32, Backend);
+    struct Make(usize, u32, Backend, String);
     impl EnvVisitor for Make {
         type Output = Result<Box<dyn BatchEnv>, Error>;
         fn visit<E: Env + Clone>(self, env: E) -> Self::Output {
-            Ok(Box::new(VecEnv::new(env, self.0, self.1, self.2)?))
+            Ok(Box::new(VecEnv::new(env, self.0, self.1, self.2)?.named(self.3)))
         }
     }
-    visit(name, Make(num_envs, seed, backend))?
+    visit(name, Make(num_envs, seed, backend, canonical_name(name)?))?
 }

@@ -42,6 +42,13 @@ wgrl_engine::wgsl_consts! {
         const V_MIN: f32 = -0.3;
         const V_MAX: f32 = 1.0;
         const W_MAX: f32 = 1.5;
+        /// Draws of a site's layout: keyed by the site seed alone, so every env and episode
+        /// shares it.
+        pub const STREAM_SITE: u32 = 0x5349_5445; // "SITE"
+        /// Nodes per side of a site's goal graph, at most (its walk's visited set is 8 words).
+        pub const GRID_MAX: u32 = 16;
+        /// Coverage cells per side of the arena (one bit each, a word per row).
+        pub const COVER: u32 = 32;
     }
 }
 
@@ -73,6 +80,29 @@ pub struct State {
     pub keep_x: [f32; KEEPOUTS],
     pub keep_y: [f32; KEEPOUTS],
     pub keep_r: [f32; KEEPOUTS],
+    // The deployment's supervisor (zero unless `Params::deploy`), carried across episodes.
+    pub dock_x: f32,
+    pub dock_y: f32,
+    pub dock_heading: f32,
+    /// Charge left, 1 full; drains with distance driven.
+    pub battery: f32,
+    /// Nearest the robot has come to this goal, and the steps since it last came nearer.
+    pub best_dist: f32,
+    pub since_progress: u32,
+    /// Goals failed in a row (stuck or timed out); at `help_after` the robot calls for help.
+    pub fail_streak: u32,
+    /// 1 while the goal is the dock.
+    pub docking: u32,
+    /// Event counts since the deployment began.
+    pub goals_reached: u32,
+    pub stuck: u32,
+    pub help_calls: u32,
+    pub dock_visits: u32,
+    pub keepout_resets: u32,
+    pub crashes: u32,
+    /// Coverage: bit x of word y is cell (x, y) of a COVER x COVER grid over the arena, set
+    /// once the robot's centre has been in it.
+    pub visited: [u32; COVER as usize],
 }
 }
 
@@ -104,6 +134,29 @@ pub struct Params {
     pub w_progress: f32,
     pub w_collision: f32,
     pub w_keepout: f32,
+    /// 0: a new random arena every episode. Otherwise a site: the layout (obstacles, keepouts,
+    /// a charging dock) drawn from this seed, the same in every env and episode; starts and
+    /// goals are nodes of its goal graph.
+    pub site_seed: u32,
+    /// 1: deployed at the site, reset-free under the autonomy supervisor ([LiReN] §4.2).
+    pub deploy: u32,
+    /// 1: obstacle 0 is not seen by the rays (collisions still stop the robot).
+    pub unseen_obstacle: u32,
+    /// Spacing of the goal graph's nodes, a square grid over the free space.
+    pub graph_spacing: f32,
+    /// A proposed goal lies this far along the graph, and on average `goal_ahead_mean` more
+    /// (an exponential offset, in whole hops), at most `goal_ahead_max`.
+    pub goal_ahead_min: f32,
+    pub goal_ahead_mean: f32,
+    pub goal_ahead_max: f32,
+    /// Steps without coming `progress_eps` nearer the goal after which the robot is stuck.
+    pub stuck_steps: u32,
+    pub progress_eps: f32,
+    /// Failed goals in a row that make a call for help.
+    pub help_after: u32,
+    /// Charge used per metre driven, and the charge below which the next goal is the dock.
+    pub battery_per_m: f32,
+    pub battery_low: f32,
     pub _pad0: f32,
     pub _pad1: f32,
     pub _pad2: f32,
@@ -134,6 +187,18 @@ impl Default for Params {
             w_progress: 1.0,
             w_collision: 1.0,
             w_keepout: 0.2,
+            site_seed: 0,
+            deploy: 0,
+            unseen_obstacle: 0,
+            graph_spacing: 1.0,
+            goal_ahead_min: 10.0,
+            goal_ahead_mean: 5.0,
+            goal_ahead_max: 20.0,
+            stuck_steps: 100,
+            progress_eps: 0.05,
+            help_after: 10,
+            battery_per_m: 0.002,
+            battery_low: 0.25,
             _pad0: 0.0,
             _pad1: 0.0,
             _pad2: 0.0,
@@ -192,6 +257,21 @@ pub const SPEC: EnvSpec = EnvSpec {
         StateField::f32s("keep_x", KEEPOUTS),
         StateField::f32s("keep_y", KEEPOUTS),
         StateField::f32s("keep_r", KEEPOUTS),
+        StateField::f32("dock_x"),
+        StateField::f32("dock_y"),
+        StateField::f32("dock_heading"),
+        StateField::f32("battery"),
+        StateField::f32("best_dist"),
+        StateField::u32("since_progress"),
+        StateField::u32("fail_streak"),
+        StateField::u32("docking"),
+        StateField::u32("goals_reached"),
+        StateField::u32("stuck"),
+        StateField::u32("help_calls"),
+        StateField::u32("dock_visits"),
+        StateField::u32("keepout_resets"),
+        StateField::u32("crashes"),
+        StateField::u32s("visited", COVER as usize),
     ],
 };
 
@@ -315,7 +395,7 @@ impl Nav {
             t[k] = p.max_range.min(tx).min(ty).max(0.0);
         }
         for k in 0..MAX_OBSTACLES {
-            if s.ob_kind[k] == KIND_NONE {
+            if s.ob_kind[k] == KIND_NONE || (k == 0 && p.unseen_obstacle != 0) {
                 continue;
             }
             let (rx, ry) = (s.ob_x[k] - ox, s.ob_y[k] - oy);
@@ -357,96 +437,9 @@ impl Nav {
         t
     }
 
-    /// Whether (x, y) is a valid spawn point: free with a margin and outside keepouts.
-    fn free_spawn(&self, s: &State, x: f32, y: f32) -> bool {
+    /// Obstacles and keepout zones, from `d` (an episode's draws, or a site's).
+    fn draw_layout(&self, s: &mut State, d: &mut Draws) {
         let p = &self.params;
-        self.clearance(s, x, y) >= p.robot_radius + p.spawn_margin && self.keepout_depth(s, x, y) <= -p.robot_radius
-    }
-
-    /// The full step of one env (the WGSL `env_step` is the same, line by line). Returns the
-    /// step's result and the clearance at the pose it ends in (for `observe_at`).
-    #[inline(always)]
-    fn step_one(&self, s: &mut State, a: &[f32]) -> (StepResult, f32) {
-        let p = &self.params;
-        let v_cmd = clip(a[0], V_MIN, V_MAX);
-        let w_cmd = clip(a[1], -W_MAX, W_MAX);
-        let v = s.v + clip(v_cmd - s.v, -p.acc_v * p.dt, p.acc_v * p.dt);
-        let w = s.w + clip(w_cmd - s.w, -p.acc_w * p.dt, p.acc_w * p.dt);
-        let (sm, cm) = sincos(s.heading + 0.5 * w * p.dt);
-        let nx = s.x + v * cm * p.dt;
-        let ny = s.y + v * sm * p.dt;
-        let d0 = ((s.x - s.goal_x).powi(2) + (s.y - s.goal_y).powi(2)).sqrt();
-        let moved_clearance = self.clearance(s, nx, ny);
-        let collided = moved_clearance < p.robot_radius;
-        if collided {
-            // Pseudo-reset: back to the last free pose, at rest.
-            s.v = 0.0;
-            s.w = 0.0;
-            s.collisions += 1;
-        } else {
-            s.x = nx;
-            s.y = ny;
-            s.heading = angle_normalize(s.heading + w * p.dt);
-            s.v = v;
-            s.w = w;
-        }
-        let (gdx, gdy) = (s.goal_x - s.x, s.goal_y - s.y);
-        let d1 = (gdx * gdx + gdy * gdy).sqrt();
-        let in_keepout = self.keepout_depth(s, s.x, s.y) > -p.robot_radius;
-        let reward = p.w_progress * (d0 - d1)
-            - if collided { p.w_collision } else { 0.0 }
-            - if in_keepout { p.w_keepout } else { 0.0 };
-        let (sh, ch) = sincos(s.heading);
-        let (sg, cg) = sincos(s.goal_heading);
-        let success = d1 < p.goal_radius && ch * cg + sh * sg >= p.goal_cos_tol;
-        let clearance = if collided { self.clearance(s, s.x, s.y) } else { moved_clearance };
-        (StepResult { reward, terminated: success, success }, clearance)
-    }
-
-    /// Observations of a state whose clearance is known.
-    #[inline(always)]
-    fn observe_at(&self, s: &State, clearance: f32, obs: &mut [f32], priv_obs: &mut [f32]) {
-        let p = &self.params;
-        let (sh, ch) = sincos(s.heading);
-        let (dx, dy) = self.ray_fan(sh, ch);
-        for (o, t) in obs[..RAYS].iter_mut().zip(self.cast_rays(s, &dx, &dy)) {
-            *o = t / p.max_range;
-        }
-        let (gdx, gdy) = (s.goal_x - s.x, s.goal_y - s.y);
-        let (sg, cg) = sincos(s.goal_heading);
-        obs[RAYS] = ch * gdx + sh * gdy;
-        obs[RAYS + 1] = -sh * gdx + ch * gdy;
-        obs[RAYS + 2] = cg * ch + sg * sh;
-        obs[RAYS + 3] = sg * ch - cg * sh;
-        obs[RAYS + 4] = s.v;
-        obs[RAYS + 5] = s.w;
-        priv_obs[0] = gdx;
-        priv_obs[1] = gdy;
-        priv_obs[2] = clearance - p.robot_radius;
-        priv_obs[3] = (self.keepout_depth(s, s.x, s.y) + p.robot_radius).max(0.0);
-    }
-}
-
-impl Env for Nav {
-    type State = State;
-    type Params = Params;
-
-    fn spec(&self) -> &'static EnvSpec {
-        &SPEC
-    }
-    fn params(&self) -> Params {
-        self.params
-    }
-    fn wgsl(&self) -> &'static str {
-        include_str!("../../shaders/envs/nav.wgsl")
-    }
-    fn wgsl_consts(&self, out: &mut Preamble) {
-        declare_consts(out);
-    }
-
-    fn reset(&self, d: &mut Draws) -> State {
-        let p = &self.params;
-        let mut s = State::default();
         let inner = p.arena_half - 0.5;
         let span = p.max_obstacles - p.min_obstacles + 1;
         let count = p.min_obstacles + d.u32() % span;
@@ -484,6 +477,305 @@ impl Env for Nav {
             s.keep_y[z] = d.uniform(-inner, inner);
             s.keep_r[z] = d.uniform(p.keep_r_min, p.keep_r_max);
         }
+    }
+
+    /// Whether (x, y) is a valid spawn point: free with a margin and outside keepouts.
+    fn free_spawn(&self, s: &State, x: f32, y: f32) -> bool {
+        let p = &self.params;
+        self.clearance(s, x, y) >= p.robot_radius + p.spawn_margin && self.keepout_depth(s, x, y) <= -p.robot_radius
+    }
+
+    /// The full step of one env (the WGSL `env_step` is the same, line by line). Returns the
+    /// step's result and the clearance at the pose it ends in (for `observe_at`).
+    #[inline(always)]
+    fn step_one(&self, s: &mut State, a: &[f32]) -> (StepResult, f32) {
+        let p = &self.params;
+        let v_cmd = clip(a[0], V_MIN, V_MAX);
+        let w_cmd = clip(a[1], -W_MAX, W_MAX);
+        let v = s.v + clip(v_cmd - s.v, -p.acc_v * p.dt, p.acc_v * p.dt);
+        let w = s.w + clip(w_cmd - s.w, -p.acc_w * p.dt, p.acc_w * p.dt);
+        let (sm, cm) = sincos(s.heading + 0.5 * w * p.dt);
+        let nx = s.x + v * cm * p.dt;
+        let ny = s.y + v * sm * p.dt;
+        let d0 = ((s.x - s.goal_x).powi(2) + (s.y - s.goal_y).powi(2)).sqrt();
+        let moved_clearance = self.clearance(s, nx, ny);
+        let collided = moved_clearance < p.robot_radius;
+        // Deployed, the supervisor keeps the robot out of keepouts: entering one is a
+        // pseudo-reset as a collision is.
+        let fenced = p.deploy != 0 && !collided && self.keepout_depth(s, nx, ny) > -p.robot_radius;
+        if collided || fenced {
+            // Pseudo-reset: back to the last free pose, at rest.
+            s.v = 0.0;
+            s.w = 0.0;
+            s.collisions += collided as u32;
+        } else {
+            s.x = nx;
+            s.y = ny;
+            s.heading = angle_normalize(s.heading + w * p.dt);
+            s.v = v;
+            s.w = w;
+        }
+        let (gdx, gdy) = (s.goal_x - s.x, s.goal_y - s.y);
+        let d1 = (gdx * gdx + gdy * gdy).sqrt();
+        let in_keepout = self.keepout_depth(s, s.x, s.y) > -p.robot_radius;
+        let reward = p.w_progress * (d0 - d1)
+            - if collided { p.w_collision } else { 0.0 }
+            - if in_keepout || fenced { p.w_keepout } else { 0.0 };
+        let success = self.at_goal(s);
+        let mut truncated = false;
+        if p.deploy != 0 {
+            let driven = if collided || fenced { 0.0 } else { s.v.abs() * p.dt };
+            s.battery = (s.battery - p.battery_per_m * driven).max(0.0);
+            self.mark_visited(s);
+            if d1 < s.best_dist - p.progress_eps {
+                s.best_dist = d1;
+                s.since_progress = 0;
+            } else {
+                s.since_progress += 1;
+            }
+            truncated = !success && s.since_progress >= p.stuck_steps;
+            s.goals_reached += success as u32;
+            s.stuck += truncated as u32;
+            s.crashes += collided as u32;
+            s.keepout_resets += fenced as u32;
+        }
+        let clearance = if collided || fenced { self.clearance(s, s.x, s.y) } else { moved_clearance };
+        (StepResult { reward, terminated: success, truncated, success }, clearance)
+    }
+
+    /// The success rule: within `goal_radius` of the goal and facing its heading.
+    #[inline(always)]
+    fn at_goal(&self, s: &State) -> bool {
+        let p = &self.params;
+        let (gdx, gdy) = (s.goal_x - s.x, s.goal_y - s.y);
+        let (sh, ch) = sincos(s.heading);
+        let (sg, cg) = sincos(s.goal_heading);
+        (gdx * gdx + gdy * gdy).sqrt() < p.goal_radius && ch * cg + sh * sg >= p.goal_cos_tol
+    }
+
+    /// The coverage cell of (x, y), as (column, row) of the COVER x COVER grid.
+    #[inline(always)]
+    fn cover_cell(&self, x: f32, y: f32) -> (usize, usize) {
+        let a = self.params.arena_half;
+        let cell = |u: f32| ((u + a) / (2.0 * a) * COVER as f32).clamp(0.0, COVER as f32 - 1.0) as usize;
+        (cell(x), cell(y))
+    }
+
+    #[inline(always)]
+    fn mark_visited(&self, s: &mut State) {
+        let (cx, cy) = self.cover_cell(s.x, s.y);
+        s.visited[cy] |= 1 << cx;
+    }
+
+    /// The coverage cells whose centre the robot's centre can occupy (clear of obstacles and
+    /// walls by its radius, outside keepouts), as `visited` marks cells.
+    pub fn free_cells(&self, s: &State) -> [u32; COVER as usize] {
+        let p = &self.params;
+        let size = 2.0 * p.arena_half / COVER as f32;
+        let mut free = [0u32; COVER as usize];
+        for (cy, row) in free.iter_mut().enumerate() {
+            for cx in 0..COVER as usize {
+                let (x, y) = (-p.arena_half + (cx as f32 + 0.5) * size, -p.arena_half + (cy as f32 + 0.5) * size);
+                if self.clearance(s, x, y) >= p.robot_radius && self.keepout_depth(s, x, y) <= -p.robot_radius {
+                    *row |= 1 << cx;
+                }
+            }
+        }
+        free
+    }
+
+    /// The share of a site's free cells ([`Nav::free_cells`]) that `visited` holds.
+    pub fn coverage(free: &[u32; COVER as usize], visited: &[u32; COVER as usize]) -> f64 {
+        let count = |rows: &mut dyn Iterator<Item = u32>| rows.map(u32::count_ones).sum::<u32>() as f64;
+        let total = count(&mut free.iter().copied());
+        if total == 0.0 {
+            return 0.0;
+        }
+        count(&mut free.iter().zip(visited).map(|(f, v)| f & v)) / total
+    }
+
+    /// Nodes per side of the site's goal graph, and where the first lies (its x and y).
+    #[inline(always)]
+    fn grid(&self) -> (u32, f32) {
+        let p = &self.params;
+        let inner = p.arena_half - 0.5;
+        let side = (2.0 * inner / p.graph_spacing).floor() as u32 + 1;
+        (side.min(GRID_MAX), -inner)
+    }
+
+    #[inline(always)]
+    fn node_pos(&self, i: u32, j: u32) -> (f32, f32) {
+        let (_, first) = self.grid();
+        (first + i as f32 * self.params.graph_spacing, first + j as f32 * self.params.graph_spacing)
+    }
+
+    /// A node of the goal graph the robot may stand on, from draw `d`: scanning on from a
+    /// random node to the first free one (node 0 if the site has none).
+    fn random_free_node(&self, s: &State, d: &mut Draws) -> (u32, u32) {
+        let (side, _) = self.grid();
+        let count = side * side;
+        let first = d.u32() % count;
+        for k in 0..count {
+            let n = (first + k) % count;
+            let (x, y) = self.node_pos(n % side, n / side);
+            if self.free_spawn(s, x, y) {
+                return (n % side, n / side);
+            }
+        }
+        (0, 0)
+    }
+
+    /// Proposes the next goal as the supervisor does: a walk along the goal graph from the node
+    /// nearest the robot, `goal_ahead_min` plus a geometric (discrete exponential) number of
+    /// hops with mean `goal_ahead_mean`, at most `goal_ahead_max`, never visiting a node twice
+    /// nor the last goal's (which keeps goals off short cycles back to where they began). Edges join free 4-neighbours
+    /// whose segment is free at its quarter points. The goal faces the walk's last hop; a
+    /// robot with nowhere to walk gets a random free node.
+    fn propose_goal(&self, s: &mut State, d: &mut Draws) {
+        let p = &self.params;
+        let (side, first) = self.grid();
+        let sp = p.graph_spacing;
+        let nearest = |u: f32| ((u - first) / sp + 0.5).clamp(0.0, (side - 1) as f32) as u32;
+        let (mut i, mut j) = (nearest(s.x), nearest(s.y));
+        // The walk's visited nodes, a bit each; the last goal's counts as visited.
+        let mut seen = [0u32; (GRID_MAX * GRID_MAX / 32) as usize];
+        let bit = |i: u32, j: u32| ((j * side + i) / 32, 1u32 << ((j * side + i) % 32));
+        for (i, j) in [(nearest(s.goal_x), nearest(s.goal_y)), (i, j)] {
+            let (w, b) = bit(i, j);
+            seen[w as usize] |= b;
+        }
+        let mut hops = (p.goal_ahead_min / sp + 0.5) as u32;
+        let most = (p.goal_ahead_max / sp + 0.5) as u32;
+        let extra = p.goal_ahead_mean / sp;
+        let carry_on = extra / (1.0 + extra);
+        while hops < most && wgrl_engine::rng::unit_f32(d.u32()) < carry_on {
+            hops += 1;
+        }
+        let mut last = 4;
+        for _ in 0..hops {
+            let (mut options, mut count) = ([0u32; 4], 0);
+            for k in 0..4u32 {
+                let (ni, nj) = match k {
+                    0 => (i + 1, j),
+                    1 => (i, j + 1),
+                    2 => (i.wrapping_sub(1), j),
+                    _ => (i, j.wrapping_sub(1)),
+                };
+                if ni >= side || nj >= side || seen[bit(ni, nj).0 as usize] & bit(ni, nj).1 != 0 {
+                    continue;
+                }
+                let (x0, y0) = self.node_pos(i, j);
+                let (x1, y1) = self.node_pos(ni, nj);
+                let clear =
+                    [0.25, 0.5, 0.75, 1.0].iter().all(|&f| self.free_spawn(s, x0 + (x1 - x0) * f, y0 + (y1 - y0) * f));
+                if clear {
+                    options[count] = k;
+                    count += 1;
+                }
+            }
+            if count == 0 {
+                break;
+            }
+            last = options[(d.u32() % count as u32) as usize];
+            match last {
+                0 => i += 1,
+                1 => j += 1,
+                2 => i -= 1,
+                _ => j -= 1,
+            }
+            let (w, b) = bit(i, j);
+            seen[w as usize] |= b;
+        }
+        if last == 4 {
+            (i, j) = self.random_free_node(s, d);
+            s.goal_heading = d.uniform(-std::f32::consts::PI, std::f32::consts::PI);
+        } else {
+            s.goal_heading =
+                [0.0, std::f32::consts::FRAC_PI_2, std::f32::consts::PI, -std::f32::consts::FRAC_PI_2][last as usize];
+        }
+        (s.goal_x, s.goal_y) = self.node_pos(i, j);
+    }
+
+    /// The site's layout: obstacles and keepouts from the site seed's draws, and the dock on
+    /// a free node of its graph.
+    fn site_layout(&self) -> State {
+        let mut s = State::default();
+        let mut d = Draws::new(self.params.site_seed, STREAM_SITE, 0, 0);
+        self.draw_layout(&mut s, &mut d);
+        let (i, j) = self.random_free_node(&s, &mut d);
+        (s.dock_x, s.dock_y) = self.node_pos(i, j);
+        s.dock_heading = d.uniform(-std::f32::consts::PI, std::f32::consts::PI);
+        s
+    }
+
+    /// A fresh episode at the site: the robot on a random free node, full, its first goal
+    /// proposed from there.
+    fn site_reset(&self, d: &mut Draws) -> State {
+        let mut s = self.site_layout();
+        let (i, j) = self.random_free_node(&s, d);
+        (s.x, s.y) = self.node_pos(i, j);
+        s.heading = d.uniform(-std::f32::consts::PI, std::f32::consts::PI);
+        s.battery = 1.0;
+        self.propose_goal(&mut s, d);
+        s.best_dist = ((s.goal_x - s.x).powi(2) + (s.goal_y - s.y).powi(2)).sqrt();
+        if self.params.deploy != 0 {
+            self.mark_visited(&mut s);
+        }
+        s
+    }
+
+    /// Observations of a state whose clearance is known.
+    #[inline(always)]
+    fn observe_at(&self, s: &State, clearance: f32, obs: &mut [f32], priv_obs: &mut [f32]) {
+        let p = &self.params;
+        let (sh, ch) = sincos(s.heading);
+        let (dx, dy) = self.ray_fan(sh, ch);
+        for (o, t) in obs[..RAYS].iter_mut().zip(self.cast_rays(s, &dx, &dy)) {
+            *o = t / p.max_range;
+        }
+        let (gdx, gdy) = (s.goal_x - s.x, s.goal_y - s.y);
+        let (sg, cg) = sincos(s.goal_heading);
+        obs[RAYS] = ch * gdx + sh * gdy;
+        obs[RAYS + 1] = -sh * gdx + ch * gdy;
+        obs[RAYS + 2] = cg * ch + sg * sh;
+        obs[RAYS + 3] = sg * ch - cg * sh;
+        obs[RAYS + 4] = s.v;
+        obs[RAYS + 5] = s.w;
+        priv_obs[0] = gdx;
+        priv_obs[1] = gdy;
+        priv_obs[2] = clearance - p.robot_radius;
+        priv_obs[3] = (self.keepout_depth(s, s.x, s.y) + p.robot_radius).max(0.0);
+    }
+}
+
+impl Env for Nav {
+    type State = State;
+    type Params = Params;
+
+    fn spec(&self) -> &'static EnvSpec {
+        &SPEC
+    }
+    fn params(&self) -> Params {
+        self.params
+    }
+    fn params_mut(&mut self) -> &mut Params {
+        &mut self.params
+    }
+    fn wgsl(&self) -> &'static str {
+        include_str!("../../shaders/envs/nav.wgsl")
+    }
+    fn wgsl_consts(&self, out: &mut Preamble) {
+        declare_consts(out);
+    }
+
+    fn reset(&self, d: &mut Draws) -> State {
+        if self.params.site_seed != 0 {
+            return self.site_reset(d);
+        }
+        let p = &self.params;
+        let mut s = State::default();
+        let inner = p.arena_half - 0.5;
+        self.draw_layout(&mut s, d);
         for _ in 0..POSE_TRIES {
             s.x = d.uniform(-inner, inner);
             s.y = d.uniform(-inner, inner);
@@ -517,6 +809,120 @@ impl Env for Nav {
             }
         }
         s
+    }
+
+    /// Deployed, the robot stays where the last goal left it and the supervisor picks the
+    /// next: after a success the failure streak ends (and a reached dock charges); after a
+    /// failure it grows, and at `help_after` the robot calls for help and is put on a free
+    /// node, as a person would. A low battery sends it to the dock, else a goal is proposed.
+    fn reset_from(&self, last: &State, d: &mut Draws) -> State {
+        let p = &self.params;
+        if p.deploy == 0 {
+            return self.reset(d);
+        }
+        let mut s = *last;
+        s.collisions = 0;
+        if self.at_goal(last) {
+            s.fail_streak = 0;
+            if s.docking != 0 {
+                s.battery = 1.0;
+                s.dock_visits += 1;
+            }
+        } else {
+            s.fail_streak += 1;
+            if s.fail_streak >= p.help_after {
+                s.help_calls += 1;
+                s.fail_streak = 0;
+                let (i, j) = self.random_free_node(&s, d);
+                (s.x, s.y) = self.node_pos(i, j);
+                s.heading = d.uniform(-std::f32::consts::PI, std::f32::consts::PI);
+                s.v = 0.0;
+                s.w = 0.0;
+            }
+        }
+        s.docking = (s.battery < p.battery_low) as u32;
+        if s.docking != 0 {
+            (s.goal_x, s.goal_y, s.goal_heading) = (s.dock_x, s.dock_y, s.dock_heading);
+        } else {
+            self.propose_goal(&mut s, d);
+        }
+        s.best_dist = ((s.goal_x - s.x).powi(2) + (s.goal_y - s.y).powi(2)).sqrt();
+        s.since_progress = 0;
+        s
+    }
+
+    fn check_params(&self) -> Result<(), String> {
+        let p = &self.params;
+        if !(p.min_obstacles <= p.max_obstacles && p.max_obstacles as usize <= MAX_OBSTACLES) {
+            return Err(format!(
+                "min_obstacles {} and max_obstacles {} must satisfy min <= max <= {MAX_OBSTACLES}",
+                p.min_obstacles, p.max_obstacles
+            ));
+        }
+        if !(p.arena_half >= 1.0 && p.robot_radius > 0.0 && p.max_range > 0.0 && p.dt > 0.0) {
+            return Err("arena_half (at least 1 m), robot_radius, max_range and dt must be positive".into());
+        }
+        if p.deploy != 0 && p.site_seed == 0 {
+            return Err("deploy = 1 needs a site: set site_seed (nonzero)".into());
+        }
+        if p.site_seed != 0 {
+            let inner = p.arena_half - 0.5;
+            let side = (2.0 * inner / p.graph_spacing).floor() + 1.0;
+            if !(p.graph_spacing >= 0.5 && side <= GRID_MAX as f32) {
+                let least = (2.0 * inner / (GRID_MAX - 1) as f32).max(0.5);
+                return Err(format!(
+                    "graph_spacing {} gives {side} graph nodes per side of a {} m arena (at most {GRID_MAX}): use at least {least}",
+                    p.graph_spacing,
+                    2.0 * p.arena_half
+                ));
+            }
+            if !(0.0 <= p.goal_ahead_min && p.goal_ahead_min <= p.goal_ahead_max && p.goal_ahead_mean >= 0.0) {
+                return Err(
+                    "goal_ahead_min, goal_ahead_mean and goal_ahead_max must satisfy 0 <= min <= max, mean >= 0".into(),
+                );
+            }
+        }
+        if p.deploy != 0
+            && !(p.stuck_steps >= 1
+                && p.help_after >= 1
+                && (0.0..1.0).contains(&p.battery_low)
+                && p.battery_per_m >= 0.0)
+        {
+            return Err(
+                "stuck_steps and help_after must be at least 1, battery_low in [0, 1), battery_per_m >= 0".into()
+            );
+        }
+        Ok(())
+    }
+
+    /// Deployed: the supervisor's event counts summed over the envs (goals reached, stuck,
+    /// calls for help, dock visits, keepout pseudo-resets, collisions), the mean battery, and
+    /// coverage: the mean share of the site's free cells each robot has visited, and the share
+    /// all of them together have.
+    fn summary(&self, states: &[State]) -> Vec<(&'static str, f64)> {
+        if self.params.deploy == 0 || states.is_empty() {
+            return Vec::new();
+        }
+        let sum = |f: fn(&State) -> u32| states.iter().map(|s| f(s) as f64).sum::<f64>();
+        let n = states.len() as f64;
+        let free = self.free_cells(&states[0]);
+        let mut all = [0u32; COVER as usize];
+        for s in states {
+            for (a, v) in all.iter_mut().zip(&s.visited) {
+                *a |= v;
+            }
+        }
+        vec![
+            ("goals_reached", sum(|s| s.goals_reached)),
+            ("stuck", sum(|s| s.stuck)),
+            ("help_calls", sum(|s| s.help_calls)),
+            ("dock_visits", sum(|s| s.dock_visits)),
+            ("keepout_resets", sum(|s| s.keepout_resets)),
+            ("collisions", sum(|s| s.crashes)),
+            ("battery", states.iter().map(|s| s.battery as f64).sum::<f64>() / n),
+            ("coverage", states.iter().map(|s| Self::coverage(&free, &s.visited)).sum::<f64>() / n),
+            ("coverage_all", Self::coverage(&free, &all)),
+        ]
     }
 
     fn observe(&self, s: &State, obs: &mut [f32], priv_obs: &mut [f32]) {
@@ -623,6 +1029,10 @@ impl Env for Nav {
                 ));
             }
         }
+        if p.site_seed != 0 {
+            let pad = scene::yaw_pitch(s.dock_heading, 0.0);
+            out.push(Primitive::cuboid([s.dock_x, s.dock_y, 0.004], pad, [0.3, 0.25, 0.004], colors::ROBOT_B));
+        }
         let (gs, gc) = sincos(s.goal_heading);
         out.push(Primitive::cylinder([s.goal_x, s.goal_y, 0.003], IDENTITY, p.goal_radius, 0.003, colors::GOAL));
         let arrow = [s.goal_x + 0.3 * gc, s.goal_y + 0.3 * gs, 0.01];
@@ -642,6 +1052,9 @@ impl Env for Nav {
         }
         if !((V_MIN - 1e-5..=V_MAX + 1e-5).contains(&s.v) && (-W_MAX - 1e-5..=W_MAX + 1e-5).contains(&s.w)) {
             return Err(format!("speeds v {} w {} outside the bounds", s.v, s.w));
+        }
+        if self.params.deploy != 0 && !(0.0..=1.0).contains(&s.battery) {
+            return Err(format!("battery {} outside [0, 1]", s.battery));
         }
         Ok(())
     }

@@ -83,6 +83,9 @@ impl Env for Pendulum {
     fn params(&self) -> Params {
         self.params
     }
+    fn params_mut(&mut self) -> &mut Params {
+        &mut self.params
+    }
     fn wgsl(&self) -> &'static str {
         include_str!("../../shaders/envs/pendulum.wgsl")
     }

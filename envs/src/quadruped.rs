@@ -671,7 +671,7 @@ impl Quadruped {
             let reached = g[0] * g[0] + g[1] * g[1] < p.goal_radius * p.goal_radius;
             let effort = a[0].abs() + a[1].abs() + a[2].abs();
             let reward = p.w_step + p.w_effort * effort + if reached { p.w_goal } else { 0.0 };
-            StepResult { reward, terminated: reached || fallen, success: reached }
+            StepResult { reward, terminated: reached || fallen, truncated: false, success: reached }
         } else {
             let r = quat_rot(&s.quat);
             let v = mul_t(&r, &s.vel);
@@ -693,7 +693,7 @@ impl Quadruped {
                 + p.w_action_rate * rate
                 + if moving { p.w_air_time * air_bonus } else { 0.0 }
                 + if fallen { p.w_termination } else { 0.0 };
-            StepResult { reward: p.dt * terms, terminated: fallen, success: false }
+            StepResult { reward: p.dt * terms, terminated: fallen, truncated: false, success: false }
         };
         s.last_action = a;
         self.advance(s);
@@ -794,6 +794,9 @@ impl Env for Quadruped {
     }
     fn params(&self) -> Params {
         self.params
+    }
+    fn params_mut(&mut self) -> &mut Params {
+        &mut self.params
     }
     fn wgsl(&self) -> &'static str {
         include_str!("../../shaders/envs/quadruped.wgsl")

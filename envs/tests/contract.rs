@@ -508,6 +508,15 @@ mod nav {
     fn autoreset_conformance() {
         autoreset(Nav::default(), 16, 650);
     }
+
+    /// Deployed at a site: the supervisor's step (battery, coverage, progress, keepout
+    /// pseudo-resets) and its reset-free episodes (the goal graph's walks) agree too.
+    #[test]
+    fn deployed_at_a_site_both_backends_agree() {
+        let env = Nav::new(wgrl_envs::nav::Params { site_seed: 7, deploy: 1, ..Default::default() });
+        parity(env.clone(), visited_states(&env, 10_240, 57, 21), 1e-4);
+        same_episodes(env, 4096, 150, 1e-4, 0.002);
+    }
 }
 
 mod insert {

@@ -411,7 +411,7 @@ fn filtered_bc_fine_tunes_a_trained_policy_with_lora() {
     let rollouts = pre.join("rollouts.mcap");
     let policy = CheckpointPolicy::load(&pre, Backend::Cpu, 5).unwrap();
     let mut env = wgrl_envs::make("nav", 16, 5, Backend::Cpu).unwrap();
-    let info = RunInfo::new(env.spec(), 5, "checkpoint", 0.0);
+    let info = RunInfo::new(env.as_ref(), 5, "checkpoint", 0.0);
     let mut rec = Recorder::create(&rollouts, info, &serde_json::json!({})).unwrap();
     // With exploration noise, as `--noise 0.3`: a deterministic policy's own actions teach it nothing.
     let step = std::cell::Cell::new(0);

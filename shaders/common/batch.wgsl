@@ -4,13 +4,16 @@
 // on its runtime. The preamble generated from Rust
 // (engine/src/gpu.rs, env_preamble) declares the FLAG_, POLICY_, AUTORESET_ and STREAM_
 // constants, Runtime, EpisodeCounters, and the env's widths, State and Params; the env source
-// defines action_bounds, env_reset, env_step, env_observe and env_expert.
+// defines action_bounds, env_reset, env_step, env_observe and env_expert (and, reset-free,
+// env_reset_from).
 #import common/rng
 #import common/math
 
 struct StepResult {
     reward: f32,
     terminated: bool,
+    // The env's own truncation (the time limit's is added by finish_step).
+    truncated: bool,
     success: bool,
 }
 
@@ -104,7 +107,7 @@ fn finish_step(i: u32, r: StepResult) -> bool {
     e.ret = e.ret + r.reward;
     write_policy_actions(i);
     var f = select(0u, FLAG_TERMINATED, r.terminated) | select(0u, FLAG_SUCCESS, r.success);
-    f = f | select(0u, FLAG_NONFINITE_ACTION, nonfinite_action);
+    f = f | select(0u, FLAG_TRUNCATED, r.truncated) | select(0u, FLAG_NONFINITE_ACTION, nonfinite_action);
     if !r.terminated && e.length >= rt.max_steps {
         f = f | FLAG_TRUNCATED;
     }

@@ -27,7 +27,7 @@ fn step_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let r = env_step(i, &s);
     env_observe(i, s);
     if finish_step(i, r) {
-        s = env_reset(i, episodes[i].index);
+        s = env_reset_from(i, episodes[i].index, s);
         if rt.autoreset != AUTORESET_NEXT_STEP {
             env_observe(i, s);
         }

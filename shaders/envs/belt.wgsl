@@ -356,7 +356,7 @@ fn env_step(i: u32, lane: u32) -> StepResult {
     for (var k = 0u; k < SUBSTEPS; k = k + 1u) {
         substep(lane, cmd, h);
     }
-    var out = StepResult(0.0, false, false);
+    var out = StepResult(0.0, false, false, false);
     if lane == 0u {
         let stretch = stretch_ratio();
         let stage = stage_of(stretch);
@@ -367,7 +367,7 @@ fn env_step(i: u32, lane: u32) -> StepResult {
         let a = state.arm;
         let dense = pose_reward(v3(a.pos), arm_rot(a), goal, rot(a.yaw, 0.0), params.sigma_pos, params.sigma_rot);
         let reward = params.w_stage * f32(new_stages) + select(0.0, params.w_success, success) + params.w_dense * dense;
-        out = StepResult(reward, success, success);
+        out = StepResult(reward, success, false, success);
         observe_at(i, stretch, stage, goal);
     }
     return out;

@@ -289,7 +289,7 @@ fn env_step(i: u32, s: ptr<function, State>) -> StepResult {
     let dense = arm_dense((*s).a, goals[0]) + arm_dense((*s).b, goals[1]);
     let reward = params.w_stage * f32(new_stages) + select(0.0, params.w_success, success) + params.w_dense * dense
         - select(0.0, params.w_drop, dropped);
-    return StepResult(reward, success || dropped, success);
+    return StepResult(reward, success || dropped, false, success);
 }
 
 fn observe_arm(b: u32, a: Arm) {

@@ -260,7 +260,7 @@ fn env_step(i: u32, s: ptr<function, State>) -> StepResult {
     let dense = pose_reward(v3((*s).arm.pos), arm_rot((*s).arm), goal.pos, rot(goal.yaw, goal.pitch), params.sigma_pos, params.sigma_rot);
     let reward = params.w_stage * f32(new_stages) + select(0.0, params.w_success, success) + params.w_dense * dense
         - params.w_contact * cut;
-    return StepResult(reward, success, success);
+    return StepResult(reward, success, false, success);
 }
 
 fn env_observe(i: u32, s: State) {

@@ -53,7 +53,10 @@ fn keepout_depth(s: ptr<function, State>, p: vec2<f32>) -> f32 {
 fn cast_ray(s: ptr<function, State>, o: vec2<f32>, d: vec2<f32>) -> f32 {
     var t = max(min(params.max_range, ray_arena_exit(o, d, params.arena_half)), 0.0);
     for (var k = 0u; k < MAX_OBSTACLES; k = k + 1u) {
-        let kind = (*s).ob_kind[k];
+        var kind = (*s).ob_kind[k];
+        if k == 0u && params.unseen_obstacle != 0u {
+            kind = KIND_NONE;
+        }
         var hit = -1.0;
         if kind == KIND_CIRCLE {
             hit = ray_circle(o - vec2<f32>((*s).ob_x[k], (*s).ob_y[k]), d, (*s).ob_a[k]);
@@ -74,39 +77,255 @@ fn free_spawn(s: ptr<function, State>, p: vec2<f32>) -> bool {
     return clearance(s, p) >= params.robot_radius + params.spawn_margin && keepout_depth(s, p) <= -params.robot_radius;
 }
 
-fn env_reset(i: u32, episode: u32) -> State {
-    var r = rng_new(rt.seed, STREAM_RESET, i, episode);
-    var s: State;
+// Obstacles and keepout zones, from r (an episode's draws, or a site's).
+fn draw_layout(s: ptr<function, State>, r: ptr<function, Rng>) {
     let inner = params.arena_half - 0.5;
     let span = params.max_obstacles - params.min_obstacles + 1u;
-    let count = params.min_obstacles + rng_u32(&r) % span;
+    let count = params.min_obstacles + rng_u32(r) % span;
     for (var k = 0u; k < MAX_OBSTACLES; k = k + 1u) {
-        let is_box = rng_uniform(&r, 0.0, 1.0) < 0.5;
-        let x = rng_uniform(&r, -inner, inner);
-        let y = rng_uniform(&r, -inner, inner);
-        let ua = rng_uniform(&r, 0.0, 1.0);
-        let ub = rng_uniform(&r, 0.0, 1.0);
-        let sc = sincos(rng_uniform(&r, -PI, PI));
-        s.ob_kind[k] = select(select(KIND_CIRCLE, KIND_BOX, is_box), KIND_NONE, k >= count);
-        s.ob_x[k] = x;
-        s.ob_y[k] = y;
+        let is_box = rng_uniform(r, 0.0, 1.0) < 0.5;
+        let x = rng_uniform(r, -inner, inner);
+        let y = rng_uniform(r, -inner, inner);
+        let ua = rng_uniform(r, 0.0, 1.0);
+        let ub = rng_uniform(r, 0.0, 1.0);
+        let sc = sincos(rng_uniform(r, -PI, PI));
+        (*s).ob_kind[k] = select(select(KIND_CIRCLE, KIND_BOX, is_box), KIND_NONE, k >= count);
+        (*s).ob_x[k] = x;
+        (*s).ob_y[k] = y;
         if is_box {
-            s.ob_a[k] = params.box_half_min + (params.box_half_max - params.box_half_min) * ua;
-            s.ob_b[k] = params.box_half_min + (params.box_half_max - params.box_half_min) * ub;
-            s.ob_c[k] = sc.y;
-            s.ob_s[k] = sc.x;
+            (*s).ob_a[k] = params.box_half_min + (params.box_half_max - params.box_half_min) * ua;
+            (*s).ob_b[k] = params.box_half_min + (params.box_half_max - params.box_half_min) * ub;
+            (*s).ob_c[k] = sc.y;
+            (*s).ob_s[k] = sc.x;
         } else {
-            s.ob_a[k] = params.circle_r_min + (params.circle_r_max - params.circle_r_min) * ua;
-            s.ob_b[k] = 0.0;
-            s.ob_c[k] = 1.0;
-            s.ob_s[k] = 0.0;
+            (*s).ob_a[k] = params.circle_r_min + (params.circle_r_max - params.circle_r_min) * ua;
+            (*s).ob_b[k] = 0.0;
+            (*s).ob_c[k] = 1.0;
+            (*s).ob_s[k] = 0.0;
         }
     }
     for (var z = 0u; z < KEEPOUTS; z = z + 1u) {
-        s.keep_x[z] = rng_uniform(&r, -inner, inner);
-        s.keep_y[z] = rng_uniform(&r, -inner, inner);
-        s.keep_r[z] = rng_uniform(&r, params.keep_r_min, params.keep_r_max);
+        (*s).keep_x[z] = rng_uniform(r, -inner, inner);
+        (*s).keep_y[z] = rng_uniform(r, -inner, inner);
+        (*s).keep_r[z] = rng_uniform(r, params.keep_r_min, params.keep_r_max);
     }
+}
+
+fn at_goal(s: ptr<function, State>) -> bool {
+    let gdx = (*s).goal_x - (*s).x;
+    let gdy = (*s).goal_y - (*s).y;
+    let h = sincos((*s).heading);
+    let g = sincos((*s).goal_heading);
+    return sqrt(gdx * gdx + gdy * gdy) < params.goal_radius && h.y * g.y + h.x * g.x >= params.goal_cos_tol;
+}
+
+fn cover_cell(u: f32) -> u32 {
+    let a = params.arena_half;
+    return u32(clamp((u + a) / (2.0 * a) * f32(COVER), 0.0, f32(COVER) - 1.0));
+}
+
+fn mark_visited(s: ptr<function, State>) {
+    let cx = cover_cell((*s).x);
+    let cy = cover_cell((*s).y);
+    (*s).visited[cy] = (*s).visited[cy] | (1u << cx);
+}
+
+// Nodes per side of the site's goal graph.
+fn grid_side() -> u32 {
+    let inner = params.arena_half - 0.5;
+    return min(u32(floor(2.0 * inner / params.graph_spacing)) + 1u, GRID_MAX);
+}
+
+fn node_pos(i: u32, j: u32) -> vec2<f32> {
+    let first = -(params.arena_half - 0.5);
+    return vec2<f32>(first + f32(i) * params.graph_spacing, first + f32(j) * params.graph_spacing);
+}
+
+// A free node of the goal graph: scanning on from a random one (node 0 if none is free).
+fn random_free_node(s: ptr<function, State>, r: ptr<function, Rng>) -> vec2<u32> {
+    let side = grid_side();
+    let count = side * side;
+    let first = rng_u32(r) % count;
+    for (var k = 0u; k < count; k = k + 1u) {
+        let n = (first + k) % count;
+        if free_spawn(s, node_pos(n % side, n / side)) {
+            return vec2<u32>(n % side, n / side);
+        }
+    }
+    return vec2<u32>(0u, 0u);
+}
+
+// The supervisor's next goal: a self-avoiding walk along the goal graph (as Nav::propose_goal).
+fn propose_goal(s: ptr<function, State>, r: ptr<function, Rng>) {
+    let side = grid_side();
+    let first = -(params.arena_half - 0.5);
+    let sp = params.graph_spacing;
+    var i = u32(clamp(((*s).x - first) / sp + 0.5, 0.0, f32(side - 1u)));
+    var j = u32(clamp(((*s).y - first) / sp + 0.5, 0.0, f32(side - 1u)));
+    var seen: array<u32, 8>;
+    let gi = u32(clamp(((*s).goal_x - first) / sp + 0.5, 0.0, f32(side - 1u)));
+    let gj = u32(clamp(((*s).goal_y - first) / sp + 0.5, 0.0, f32(side - 1u)));
+    seen[(gj * side + gi) / 32u] = seen[(gj * side + gi) / 32u] | (1u << ((gj * side + gi) % 32u));
+    seen[(j * side + i) / 32u] = seen[(j * side + i) / 32u] | (1u << ((j * side + i) % 32u));
+    var hops = u32(params.goal_ahead_min / sp + 0.5);
+    let most = u32(params.goal_ahead_max / sp + 0.5);
+    let extra = params.goal_ahead_mean / sp;
+    let carry_on = extra / (1.0 + extra);
+    loop {
+        if hops >= most {
+            break;
+        }
+        if rng_unit(rng_u32(r)) >= carry_on {
+            break;
+        }
+        hops = hops + 1u;
+    }
+    var last = 4u;
+    for (var h = 0u; h < hops; h = h + 1u) {
+        var options: array<u32, 4>;
+        var count = 0u;
+        for (var k = 0u; k < 4u; k = k + 1u) {
+            var ni = i;
+            var nj = j;
+            if k == 0u {
+                ni = i + 1u;
+            } else if k == 1u {
+                nj = j + 1u;
+            } else if k == 2u {
+                ni = i - 1u;
+            } else {
+                nj = j - 1u;
+            }
+            if ni >= side || nj >= side {
+                continue;
+            }
+            let n = nj * side + ni;
+            if (seen[n / 32u] & (1u << (n % 32u))) != 0u {
+                continue;
+            }
+            let p0 = node_pos(i, j);
+            let p1 = node_pos(ni, nj);
+            var clear = true;
+            for (var q = 1u; q <= 4u; q = q + 1u) {
+                let f = f32(q) * 0.25;
+                if clear && !free_spawn(s, vec2<f32>(p0.x + (p1.x - p0.x) * f, p0.y + (p1.y - p0.y) * f)) {
+                    clear = false;
+                }
+            }
+            if clear {
+                options[count] = k;
+                count = count + 1u;
+            }
+        }
+        if count == 0u {
+            break;
+        }
+        last = options[rng_u32(r) % count];
+        if last == 0u {
+            i = i + 1u;
+        } else if last == 1u {
+            j = j + 1u;
+        } else if last == 2u {
+            i = i - 1u;
+        } else {
+            j = j - 1u;
+        }
+        seen[(j * side + i) / 32u] = seen[(j * side + i) / 32u] | (1u << ((j * side + i) % 32u));
+    }
+    if last == 4u {
+        let n = random_free_node(s, r);
+        i = n.x;
+        j = n.y;
+        (*s).goal_heading = rng_uniform(r, -PI, PI);
+    } else {
+        (*s).goal_heading = array<f32, 4>(0.0, 0.5 * PI, PI, -0.5 * PI)[last];
+    }
+    let g = node_pos(i, j);
+    (*s).goal_x = g.x;
+    (*s).goal_y = g.y;
+}
+
+fn goal_distance(s: ptr<function, State>) -> f32 {
+    let dx = (*s).goal_x - (*s).x;
+    let dy = (*s).goal_y - (*s).y;
+    return sqrt(dx * dx + dy * dy);
+}
+
+// A fresh episode at the site (as Nav::site_reset): the site's layout and dock, the robot on
+// a random free node, full, its first goal proposed from there.
+fn site_reset(i: u32, episode: u32) -> State {
+    var s: State;
+    var site = rng_new(params.site_seed, STREAM_SITE, 0u, 0u);
+    draw_layout(&s, &site);
+    let dock = random_free_node(&s, &site);
+    let dp = node_pos(dock.x, dock.y);
+    s.dock_x = dp.x;
+    s.dock_y = dp.y;
+    s.dock_heading = rng_uniform(&site, -PI, PI);
+    var r = rng_new(rt.seed, STREAM_RESET, i, episode);
+    let start = random_free_node(&s, &r);
+    let sp = node_pos(start.x, start.y);
+    s.x = sp.x;
+    s.y = sp.y;
+    s.heading = rng_uniform(&r, -PI, PI);
+    s.battery = 1.0;
+    propose_goal(&s, &r);
+    s.best_dist = goal_distance(&s);
+    if params.deploy != 0u {
+        mark_visited(&s);
+    }
+    return s;
+}
+
+// Deployed, the next episode starts where the last ended (as Nav::reset_from).
+fn env_reset_from(i: u32, episode: u32, last: State) -> State {
+    if params.deploy == 0u {
+        return env_reset(i, episode);
+    }
+    var s = last;
+    var r = rng_new(rt.seed, STREAM_RESET, i, episode);
+    s.collisions = 0u;
+    if at_goal(&s) {
+        s.fail_streak = 0u;
+        if s.docking != 0u {
+            s.battery = 1.0;
+            s.dock_visits = s.dock_visits + 1u;
+        }
+    } else {
+        s.fail_streak = s.fail_streak + 1u;
+        if s.fail_streak >= params.help_after {
+            s.help_calls = s.help_calls + 1u;
+            s.fail_streak = 0u;
+            let n = random_free_node(&s, &r);
+            let p = node_pos(n.x, n.y);
+            s.x = p.x;
+            s.y = p.y;
+            s.heading = rng_uniform(&r, -PI, PI);
+            s.v = 0.0;
+            s.w = 0.0;
+        }
+    }
+    s.docking = select(0u, 1u, s.battery < params.battery_low);
+    if s.docking != 0u {
+        s.goal_x = s.dock_x;
+        s.goal_y = s.dock_y;
+        s.goal_heading = s.dock_heading;
+    } else {
+        propose_goal(&s, &r);
+    }
+    s.best_dist = goal_distance(&s);
+    s.since_progress = 0u;
+    return s;
+}
+
+fn env_reset(i: u32, episode: u32) -> State {
+    if params.site_seed != 0u {
+        return site_reset(i, episode);
+    }
+    var r = rng_new(rt.seed, STREAM_RESET, i, episode);
+    var s: State;
+    let inner = params.arena_half - 0.5;
+    draw_layout(&s, &r);
     for (var t = 0u; t < POSE_TRIES; t = t + 1u) {
         s.x = rng_uniform(&r, -inner, inner);
         s.y = rng_uniform(&r, -inner, inner);
@@ -159,10 +378,11 @@ fn env_step(i: u32, s: ptr<function, State>) -> StepResult {
     let g0 = vec2<f32>((*s).x - (*s).goal_x, (*s).y - (*s).goal_y);
     let d0 = sqrt(g0.x * g0.x + g0.y * g0.y);
     let collided = clearance(s, vec2<f32>(nx, ny)) < params.robot_radius;
-    if collided {
+    let fenced = params.deploy != 0u && !collided && keepout_depth(s, vec2<f32>(nx, ny)) > -params.robot_radius;
+    if collided || fenced {
         (*s).v = 0.0;
         (*s).w = 0.0;
-        (*s).collisions = (*s).collisions + 1u;
+        (*s).collisions = (*s).collisions + select(0u, 1u, collided);
     } else {
         (*s).x = nx;
         (*s).y = ny;
@@ -174,11 +394,26 @@ fn env_step(i: u32, s: ptr<function, State>) -> StepResult {
     let gdy = (*s).goal_y - (*s).y;
     let d1 = sqrt(gdx * gdx + gdy * gdy);
     let in_keepout = keepout_depth(s, vec2<f32>((*s).x, (*s).y)) > -params.robot_radius;
-    let reward = params.w_progress * (d0 - d1) - select(0.0, params.w_collision, collided) - select(0.0, params.w_keepout, in_keepout);
-    let h = sincos((*s).heading);
-    let g = sincos((*s).goal_heading);
-    let success = d1 < params.goal_radius && h.y * g.y + h.x * g.x >= params.goal_cos_tol;
-    return StepResult(reward, success, success);
+    let reward = params.w_progress * (d0 - d1) - select(0.0, params.w_collision, collided) - select(0.0, params.w_keepout, in_keepout || fenced);
+    let success = at_goal(s);
+    var truncated = false;
+    if params.deploy != 0u {
+        let driven = select(abs((*s).v) * dt, 0.0, collided || fenced);
+        (*s).battery = max((*s).battery - params.battery_per_m * driven, 0.0);
+        mark_visited(s);
+        if d1 < (*s).best_dist - params.progress_eps {
+            (*s).best_dist = d1;
+            (*s).since_progress = 0u;
+        } else {
+            (*s).since_progress = (*s).since_progress + 1u;
+        }
+        truncated = !success && (*s).since_progress >= params.stuck_steps;
+        (*s).goals_reached = (*s).goals_reached + select(0u, 1u, success);
+        (*s).stuck = (*s).stuck + select(0u, 1u, truncated);
+        (*s).crashes = (*s).crashes + select(0u, 1u, collided);
+        (*s).keepout_resets = (*s).keepout_resets + select(0u, 1u, fenced);
+    }
+    return StepResult(reward, success, truncated, success);
 }
 
 fn env_observe(i: u32, state: State) {

@@ -26,7 +26,7 @@ fn env_step(i: u32, s: ptr<function, State>) -> StepResult {
     let nthd = clip(thd + (gain * sn + inv * u) * params.dt, -params.max_speed, params.max_speed);
     (*s).theta = th + nthd * params.dt;
     (*s).theta_dot = nthd;
-    return StepResult(-cost, false, false);
+    return StepResult(-cost, false, false, false);
 }
 
 fn env_observe(i: u32, s: State) {

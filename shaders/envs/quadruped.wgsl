@@ -404,7 +404,7 @@ fn env_step(i: u32, s: ptr<function, State>) -> StepResult {
         let reached = g.x * g.x + g.y * g.y < params.goal_radius * params.goal_radius;
         let effort = abs(a[0]) + abs(a[1]) + abs(a[2]);
         let reward = params.w_step + params.w_effort * effort + select(0.0, params.w_goal, reached);
-        result = StepResult(reward, reached || fell, reached);
+        result = StepResult(reward, reached || fell, false, reached);
     } else {
         let r = quat_rot((*s).quat);
         let v = mul_t(r, v3((*s).vel));
@@ -426,7 +426,7 @@ fn env_step(i: u32, s: ptr<function, State>) -> StepResult {
             + params.w_action_rate * rate
             + select(0.0, params.w_air_time * air_bonus, moving)
             + select(0.0, params.w_termination, fell);
-        result = StepResult(params.dt * terms, fell, false);
+        result = StepResult(params.dt * terms, fell, false, false);
     }
     (*s).last_action = a;
     advance(s);

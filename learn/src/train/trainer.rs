@@ -291,7 +291,7 @@ impl Trainer {
         let t = &self.cfg.train;
         let episodes = if let Some(path) = &t.dataset {
             let d = dataset::read(path)?;
-            if d.info.env != self.cfg.env {
+            if wgrl_envs::canonical_name(&d.info.env)? != wgrl_envs::canonical_name(&self.cfg.env)? {
                 return Err(LearnError::Config(format!(
                     "train.dataset: {} holds env '{}', not '{}'",
                     path.display(),
@@ -308,7 +308,7 @@ impl Trainer {
                 // CDR: the run's own copy of its data, written and read back at binary speed.
                 let info = dataset::RunInfo {
                     encoding: dataset::StepEncoding::Cdr,
-                    ..dataset::RunInfo::new(env.spec(), env.seed(), t.dataset_policy.name(), t.dataset_noise)
+                    ..dataset::RunInfo::new(env.as_ref(), env.seed(), t.dataset_policy.name(), t.dataset_noise)
                 };
                 let mut rec = dataset::Recorder::create(&path, info, &json!({"collected_by": "wgrl train"}))?;
                 let stop = std::sync::atomic::AtomicBool::new(false);
