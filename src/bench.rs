@@ -94,7 +94,7 @@ pub fn run(args: Args, process_start: Instant) -> Result<()> {
     let kind = BackendKind::resolve(args.backend.as_deref().map(str::parse).transpose()?)?;
     let backend = Backend::select(kind)?;
     let ready = process_start.elapsed();
-    let envs: Vec<&str> = if args.env == "all" { wgrl_envs::NAMES.to_vec() } else { args.env.split(',').collect() };
+    let envs = wgrl_envs::split_names(&args.env);
     if !args.learner.is_empty() {
         return bench_learners(&args, &envs, backend);
     }
@@ -113,7 +113,7 @@ pub fn run(args: Args, process_start: Instant) -> Result<()> {
         "env", "back", "adapter", "num_envs", "steps", "seconds", "env-steps/s", "startup", "episodes", "success"
     );
     let mut records = Vec::new();
-    for name in envs {
+    for name in &envs {
         for &n in &args.num_envs {
             let alone = bench_one(name, n, &args, backend, policy, ready)?;
             let recorded = match args.record {
@@ -146,7 +146,7 @@ pub fn run(args: Args, process_start: Instant) -> Result<()> {
     Ok(())
 }
 
-fn bench_learners(args: &Args, envs: &[&str], backend: Backend) -> Result<()> {
+fn bench_learners(args: &Args, envs: &[String], backend: Backend) -> Result<()> {
     use crate::learner_bench;
     let set = learner_bench::overrides(&args.set)?;
     let mut records = Vec::new();

@@ -107,5 +107,9 @@ pub fn run(args: Args) -> Result<()> {
         bytes as f64 / stats.steps.max(1) as f64,
         args.out.display()
     );
+    let summary: Vec<String> = env.summary()?.iter().map(|(k, v)| format!("{k} {v}")).collect();
+    if !summary.is_empty() {
+        println!("{}: {}", env.name(), summary.join(", "));
+    }
     Ok(())
 }

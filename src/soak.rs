@@ -50,13 +50,13 @@ pub fn run(args: Args) -> Result<()> {
     if args.num_envs == 0 || args.check_every == 0 {
         bail!("--num-envs and --check-every must be at least 1");
     }
-    let envs: Vec<&str> = if args.env == "all" { wgrl_envs::NAMES.to_vec() } else { args.env.split(',').collect() };
+    let envs = wgrl_envs::split_names(&args.env);
     println!(
         "{:<14} {:<7} {:>12} {:>10} {:>12} {:>10} {:>8}",
         "env", "policy", "env steps", "episodes", "max |obs|", "max |r|", "seconds"
     );
     let mut bad = Vec::new();
-    for name in envs {
+    for name in &envs {
         for policy in &args.policy {
             let mut env = wgrl_envs::make(name, args.num_envs, args.seed, backend)?;
             let spec = env.spec();

@@ -115,6 +115,11 @@ pub trait Env: Send + Sync + 'static {
     fn summary(&self, _states: &[Self::State]) -> Vec<(&'static str, f64)> {
         Vec::new()
     }
+    /// Whether [`Env::summary`] has anything to say, so that a batch reads its states back
+    /// only then.
+    fn summarizes(&self) -> bool {
+        false
+    }
 }
 
 /// Lane `l` of a block's field-major state words, as a state value.

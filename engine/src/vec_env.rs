@@ -231,7 +231,8 @@ pub trait BatchEnv: Send + Sync {
     fn name(&self) -> &str;
     /// Every numeric parameter of the env and its value (what a dataset records).
     fn params(&self) -> Vec<(&'static str, f64)>;
-    /// [`Env::summary`] of every env's current state (on the GPU, one readback of the states).
+    /// [`Env::summary`] of every env's current state (on the GPU, one readback of the states,
+    /// and none where the env has no summary).
     fn summary(&mut self) -> Result<Vec<(&'static str, f64)>, Error>;
     fn num_envs(&self) -> usize;
     fn seed(&self) -> u32;
@@ -293,6 +294,9 @@ impl<E: Env> BatchEnv for VecEnv<E> {
         self.env.params().scalars()
     }
     fn summary(&mut self) -> Result<Vec<(&'static str, f64)>, Error> {
+        if !self.env.summarizes() {
+            return Ok(Vec::new());
+        }
         let states = self.get_state()?;
         Ok(self.env.summary(&states))
     }

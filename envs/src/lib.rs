@@ -59,10 +59,13 @@ registry! {
     "quadruped-nav" => Quadruped::nav(),
 }
 
+/// Parameter overrides of an env name, in the order given: (name, value).
+pub type Overrides<'a> = Vec<(&'a str, f64)>;
+
 /// An env name and its parameter overrides: `nav`, or `nav:site_seed=7,deploy=1` (any numeric
 /// field of the env's `Params`, docs/envs.md). The name is what runs and datasets record, so a
 /// dataset's env is rebuilt with the parameters that made it.
-pub fn parse_name(name: &str) -> Result<(&str, Vec<(&str, f64)>), Error> {
+pub fn parse_name(name: &str) -> Result<(&str, Overrides<'_>), Error> {
     let Some((base, list)) = name.split_once(':') else { return Ok((name, Vec::new())) };
     let bad = |reason: String| Error::Invalid { field: format!("env '{name}'"), reason };
     let mut overrides = Vec::new();
@@ -76,6 +79,25 @@ pub fn parse_name(name: &str) -> Result<(&str, Vec<(&str, f64)>), Error> {
         overrides.push((key.trim(), value));
     }
     Ok((base, overrides))
+}
+
+/// The env names of a comma-separated list (`pendulum,nav:site_seed=7,deploy=1`): a piece
+/// that holds `=` but no `:` continues the name before it. `all` is every env.
+pub fn split_names(list: &str) -> Vec<String> {
+    if list == "all" {
+        return NAMES.iter().map(|n| n.to_string()).collect();
+    }
+    let mut names: Vec<String> = Vec::new();
+    for piece in list.split(',') {
+        match names.last_mut() {
+            Some(last) if piece.contains('=') && !piece.contains(':') => {
+                last.push(',');
+                last.push_str(piece);
+            }
+            _ => names.push(piece.to_string()),
+        }
+    }
+    names
 }
 
 /// The name that [`make`] records for `name`: the base name and, sorted, the parameters that

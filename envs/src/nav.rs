@@ -47,8 +47,10 @@ wgrl_engine::wgsl_consts! {
         pub const STREAM_SITE: u32 = 0x5349_5445; // "SITE"
         /// Nodes per side of a site's goal graph, at most (its walk's visited set is 8 words).
         pub const GRID_MAX: u32 = 16;
-        /// Coverage cells per side of the arena (one bit each, a word per row).
-        pub const COVER: u32 = 32;
+        /// Coverage cells per side of the arena (one bit each: 0.625 m cells in 10 m).
+        pub const COVER: u32 = 16;
+        /// Words of the coverage bitmap: bit c % 32 of word c / 32 is cell c = y * COVER + x.
+        pub const COVER_WORDS: usize = (COVER * COVER / 32) as usize;
     }
 }
 
@@ -100,9 +102,9 @@ pub struct State {
     pub dock_visits: u32,
     pub keepout_resets: u32,
     pub crashes: u32,
-    /// Coverage: bit x of word y is cell (x, y) of a COVER x COVER grid over the arena, set
-    /// once the robot's centre has been in it.
-    pub visited: [u32; COVER as usize],
+    /// Coverage: the cells of a COVER x COVER grid over the arena (a bit each, COVER_WORDS)
+    /// the robot's centre has been in.
+    pub visited: [u32; COVER_WORDS],
 }
 }
 
@@ -271,7 +273,7 @@ pub const SPEC: EnvSpec = EnvSpec {
         StateField::u32("dock_visits"),
         StateField::u32("keepout_resets"),
         StateField::u32("crashes"),
-        StateField::u32s("visited", COVER as usize),
+        StateField::u32s("visited", COVER_WORDS),
     ],
 };
 
@@ -553,39 +555,38 @@ impl Nav {
         (gdx * gdx + gdy * gdy).sqrt() < p.goal_radius && ch * cg + sh * sg >= p.goal_cos_tol
     }
 
-    /// The coverage cell of (x, y), as (column, row) of the COVER x COVER grid.
+    /// The coverage cell of (x, y): y * COVER + x of the COVER x COVER grid.
     #[inline(always)]
-    fn cover_cell(&self, x: f32, y: f32) -> (usize, usize) {
+    fn cover_cell(&self, x: f32, y: f32) -> usize {
         let a = self.params.arena_half;
         let cell = |u: f32| ((u + a) / (2.0 * a) * COVER as f32).clamp(0.0, COVER as f32 - 1.0) as usize;
-        (cell(x), cell(y))
+        cell(y) * COVER as usize + cell(x)
     }
 
     #[inline(always)]
     fn mark_visited(&self, s: &mut State) {
-        let (cx, cy) = self.cover_cell(s.x, s.y);
-        s.visited[cy] |= 1 << cx;
+        let c = self.cover_cell(s.x, s.y);
+        s.visited[c / 32] |= 1 << (c % 32);
     }
 
     /// The coverage cells whose centre the robot's centre can occupy (clear of obstacles and
     /// walls by its radius, outside keepouts), as `visited` marks cells.
-    pub fn free_cells(&self, s: &State) -> [u32; COVER as usize] {
+    pub fn free_cells(&self, s: &State) -> [u32; COVER_WORDS] {
         let p = &self.params;
         let size = 2.0 * p.arena_half / COVER as f32;
-        let mut free = [0u32; COVER as usize];
-        for (cy, row) in free.iter_mut().enumerate() {
-            for cx in 0..COVER as usize {
-                let (x, y) = (-p.arena_half + (cx as f32 + 0.5) * size, -p.arena_half + (cy as f32 + 0.5) * size);
-                if self.clearance(s, x, y) >= p.robot_radius && self.keepout_depth(s, x, y) <= -p.robot_radius {
-                    *row |= 1 << cx;
-                }
+        let mut free = [0u32; COVER_WORDS];
+        for c in 0..(COVER * COVER) as usize {
+            let centre = |k: usize| -p.arena_half + (k as f32 + 0.5) * size;
+            let (x, y) = (centre(c % COVER as usize), centre(c / COVER as usize));
+            if self.clearance(s, x, y) >= p.robot_radius && self.keepout_depth(s, x, y) <= -p.robot_radius {
+                free[c / 32] |= 1 << (c % 32);
             }
         }
         free
     }
 
     /// The share of a site's free cells ([`Nav::free_cells`]) that `visited` holds.
-    pub fn coverage(free: &[u32; COVER as usize], visited: &[u32; COVER as usize]) -> f64 {
+    pub fn coverage(free: &[u32; COVER_WORDS], visited: &[u32; COVER_WORDS]) -> f64 {
         let count = |rows: &mut dyn Iterator<Item = u32>| rows.map(u32::count_ones).sum::<u32>() as f64;
         let total = count(&mut free.iter().copied());
         if total == 0.0 {
@@ -899,6 +900,10 @@ impl Env for Nav {
     /// calls for help, dock visits, keepout pseudo-resets, collisions), the mean battery, and
     /// coverage: the mean share of the site's free cells each robot has visited, and the share
     /// all of them together have.
+    fn summarizes(&self) -> bool {
+        self.params.deploy != 0
+    }
+
     fn summary(&self, states: &[State]) -> Vec<(&'static str, f64)> {
         if self.params.deploy == 0 || states.is_empty() {
             return Vec::new();
@@ -906,7 +911,7 @@ impl Env for Nav {
         let sum = |f: fn(&State) -> u32| states.iter().map(|s| f(s) as f64).sum::<f64>();
         let n = states.len() as f64;
         let free = self.free_cells(&states[0]);
-        let mut all = [0u32; COVER as usize];
+        let mut all = [0u32; COVER_WORDS];
         for s in states {
             for (a, v) in all.iter_mut().zip(&s.visited) {
                 *a |= v;

@@ -3,7 +3,7 @@
 //! supervisor fires where it should; coverage against hand-counted cells; parameters by name.
 
 use wgrl_engine::{Backend, BatchEnv, Policy, VecEnv};
-use wgrl_envs::nav::{Nav, Params, State, COVER, KIND_CIRCLE, KIND_NONE, RAYS};
+use wgrl_envs::nav::{Nav, Params, State, COVER_WORDS, KIND_CIRCLE, KIND_NONE, RAYS};
 
 fn site(seed: u32, deploy: u32) -> Params {
     Params { site_seed: seed, deploy, ..Params::default() }
@@ -201,41 +201,49 @@ fn a_low_battery_sends_the_robot_to_the_dock_which_charges_it() {
 fn coverage_counts_the_free_cells_visited() {
     let nav = Nav::new(site(7, 1));
     let mut s = open_site(&nav, 0.1, 0.1, 0.0, (3.0, 3.0, 0.0));
-    s.visited = [0; COVER as usize];
-    // Cells of 10 m / 32 = 0.3125 m; the outermost ring's centres are 0.156 m from a wall,
-    // closer than the robot's radius (0.2 m): 30 x 30 free cells in an empty arena.
+    // Cells of 10 m / 16 = 0.625 m, numbered y * 16 + x; the outermost ring's centres are
+    // 0.3125 m from a wall, clear of the robot's radius (0.2 m): all 256 are free when empty.
     let free = nav.free_cells(&s);
-    assert_eq!(free.iter().map(|r| r.count_ones()).sum::<u32>(), 900);
-    assert_eq!((free[0], free[1] & 1, free[1] >> 1 & 1), (0, 0, 1));
-    s.visited[0] = 1; // a wall cell: not free, not counted
-    s.visited[5] = 0b11 << 5;
-    assert_eq!(Nav::coverage(&free, &s.visited), 2.0 / 900.0);
-    // A keepout of 0.5 m at the centre removes the cells whose centre is within 0.7 m of it:
-    // the 16 centred at (±0.156, ±0.156), (±0.469, ±0.156), (±0.156, ±0.469), (±0.469, ±0.469).
+    assert_eq!(free, [u32::MAX; COVER_WORDS]);
+    s.visited = [0; COVER_WORDS];
+    s.visited[0] = 0b101;
+    s.visited[7] = 1 << 31;
+    assert_eq!(Nav::coverage(&free, &s.visited), 3.0 / 256.0);
+    // A keepout of 0.5 m at the centre removes the cells whose centre is within 0.5 + 0.2 m of
+    // it: the four at (±0.3125, ±0.3125), cells 7 and 8 of rows 7 and 8.
     let mut zoned = s;
     (zoned.keep_x[0], zoned.keep_y[0], zoned.keep_r[0]) = (0.0, 0.0, 0.5);
-    let inside = (0..32)
-        .flat_map(|cy| (0..32).map(move |cx| (cx, cy)))
-        .filter(|&(cx, cy)| {
-            let c = |k: i32| -5.0 + (k as f32 + 0.5) * 0.3125;
-            (c(cx) * c(cx) + c(cy) * c(cy)).sqrt() < 0.7
-        })
-        .count();
-    assert_eq!(inside, 16);
     let zoned_free = nav.free_cells(&zoned);
-    assert_eq!(zoned_free.iter().map(|r| r.count_ones()).sum::<u32>(), 900 - 16);
-    // Stepping marks the robot's cell: (0.1 + 5) / 10 * 32 = 16.3, cell (16, 16).
+    assert_eq!(zoned_free.iter().map(|r| r.count_ones()).sum::<u32>(), 252);
+    for c in [7 * 16 + 7, 7 * 16 + 8, 8 * 16 + 7, 8 * 16 + 8] {
+        assert_eq!(zoned_free[c / 32] >> (c % 32) & 1, 0, "cell {c}");
+    }
+    // A box along the west wall (x from -5 to -3.2) takes the first three columns: their
+    // centres (x = -4.69, -4.06, -3.44) are inside it.
+    let mut walled = s;
+    (
+        walled.ob_kind[0],
+        walled.ob_x[0],
+        walled.ob_y[0],
+        walled.ob_a[0],
+        walled.ob_b[0],
+        walled.ob_c[0],
+        walled.ob_s[0],
+    ) = (wgrl_envs::nav::KIND_BOX, -4.1, 0.0, 0.9, 5.0, 1.0, 0.0);
+    assert_eq!(nav.free_cells(&walled).iter().map(|r| r.count_ones()).sum::<u32>(), 256 - 16 * 3);
+    // Stepping marks the robot's cell: (0.1 + 5) / 10 * 16 = 8.16, cell 8 * 16 + 8 = 136.
     for backend in wgrl_engine::testing::backends("nav coverage") {
         let mut v = VecEnv::new(nav.clone(), 1, 0, backend).unwrap();
         let mut fresh = s;
-        fresh.visited = [0; COVER as usize];
+        fresh.visited = [0; COVER_WORDS];
         v.set_state(&[fresh]).unwrap();
         drive(&mut v, [0.0, 0.0], 1);
         let visited = v.get_state().unwrap()[0].visited;
-        assert_eq!(visited.iter().map(|r| r.count_ones()).sum::<u32>(), 1);
-        assert_eq!(visited[16], 1 << 16, "{}", backend.name());
+        let mut want = [0; COVER_WORDS];
+        want[136 / 32] = 1 << (136 % 32);
+        assert_eq!(visited, want, "{}", backend.name());
         let summary: std::collections::HashMap<_, _> = v.summary().unwrap().into_iter().collect();
-        assert!((summary["coverage"] - 1.0 / 900.0).abs() < 1e-12, "{summary:?}");
+        assert!((summary["coverage"] - 1.0 / 256.0).abs() < 1e-12, "{summary:?}");
     }
 }
 

@@ -587,6 +587,15 @@ fn sac_family_and_iql_start_from_earlier_runs() {
     let cfg = RunConfig::from_toml("pendulum", Algo::Sac, RunBackend::Cpu, Some(&wide)).unwrap();
     let err = Trainer::new(cfg, &base.join("wide"), Backend::Cpu, false).err().expect("refused").to_string();
     assert!(err.contains("hidden layers") && err.contains("[64, 64]"), "{err}");
+    // Online from a trained policy, updates still wait for `learning_starts` steps (a warm-up
+    // of its own transitions, [LiReN]'s), then come one per step: 300 - 200 + 1.
+    let warm = format!(
+        "[train]\nenv_steps = 300\nlearning_starts = 200\neval_every = 300\neval_episodes = 2\ninit_from = \"{}\"\n[sac]\nhidden = [32, 32]\nbatch_size = 16\n",
+        bc.display()
+    );
+    let cfg = RunConfig::from_toml("pendulum", Algo::Sac, RunBackend::Cpu, Some(&warm)).unwrap();
+    let s = Trainer::new(cfg, &base.join("warm"), Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
+    assert_eq!((s.env_steps, s.updates), (300, 101));
     // Evaluation with action noise (`wgrl eval --noise`) perturbs the policy; 0 is its mode.
     let noisy = evaluate_checkpoint(&bc, 6, 17, Backend::Cpu, 0.3).unwrap().return_mean;
     assert!(noisy.is_finite() && noisy != eval(&bc), "{noisy}");
@@ -597,4 +606,29 @@ fn sac_family_and_iql_start_from_earlier_runs() {
     let err = Trainer::new(cfg, &base.join("td3bc"), Backend::Cpu, false).err().expect("refused").to_string();
     assert!(err.contains("td3bc starts from a bc or fbc run"), "{err}");
     std::fs::remove_dir_all(&base).unwrap();
+}
+
+#[test]
+fn a_deployed_nav_run_logs_the_supervisors_events_and_coverage() {
+    let _turn = turn();
+    let toml =
+        "[train]\nenv_steps = 400\nlearning_starts = 400\nlog_every = 200\neval_every = 400\neval_episodes = 1\n\
+                [sac]\nhidden = [16]\nbatch_size = 16\n";
+    let cfg = RunConfig::from_toml("nav:site_seed=7,deploy=1,stuck_steps=30", Algo::Sac, RunBackend::Cpu, Some(toml))
+        .unwrap();
+    let dir = run_dir("deployed-nav");
+    Trainer::new(cfg, &dir, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(dir.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let last = lines.last().unwrap();
+    // 400 random steps of one robot: stuck every 30 steps without progress, some coverage.
+    let (stuck, coverage) = (last["env_stuck"].as_f64().unwrap(), last["env_coverage"].as_f64().unwrap());
+    assert!(stuck >= 1.0 && coverage > 0.0 && coverage < 1.0, "{last}");
+    for key in ["env_goals_reached", "env_help_calls", "env_dock_visits", "env_battery", "env_coverage_all"] {
+        assert!(last[key].is_number(), "{key} missing: {last}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
 }

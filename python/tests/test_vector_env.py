@@ -139,3 +139,18 @@ def test_disabled_refuses_to_step_an_ended_env_until_it_is_reset():
         env.step(zeros)
     env.reset(options={"reset_mask": ~mask})
     env.step(zeros)
+
+
+def test_env_parameters_by_name_and_reset_free_episodes():
+    # nav deployed at a site (docs/envs.md): a robot held still is stuck after `stuck_steps`,
+    # and its next episode starts where it stands, with a new goal.
+    env = wgrl.make_vec("nav:site_seed=7,deploy=1,stuck_steps=20", 4, seed=0, copy=True)
+    obs, _ = env.reset()
+    for _ in range(20):
+        nxt, _, term, trunc, info = env.step(np.zeros((4, 2), np.float32))
+    assert trunc.all() and not term.any()
+    # The same rays: the robot did not move; the goal (in the robot frame) did.
+    np.testing.assert_array_equal(nxt[:, :16], info["final_obs"][:, :16])
+    assert (nxt[:, 16:18] != info["final_obs"][:, 16:18]).any()
+    with pytest.raises(ValueError, match="unknown parameter 'site_sed'"):
+        wgrl.make_vec("nav:site_sed=7", 1)

@@ -125,9 +125,8 @@ fn cover_cell(u: f32) -> u32 {
 }
 
 fn mark_visited(s: ptr<function, State>) {
-    let cx = cover_cell((*s).x);
-    let cy = cover_cell((*s).y);
-    (*s).visited[cy] = (*s).visited[cy] | (1u << cx);
+    let c = cover_cell((*s).y) * COVER + cover_cell((*s).x);
+    (*s).visited[c / 32u] = (*s).visited[c / 32u] | (1u << (c % 32u));
 }
 
 // Nodes per side of the site's goal graph.

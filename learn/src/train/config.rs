@@ -19,7 +19,8 @@ pub struct LoopConfig {
     pub offline_updates: u64,
     pub num_envs: usize,
     pub seed: u64,
-    /// Env steps with uniform random actions before the first update (online from scratch).
+    /// Env steps before the first online update: a warm-up of stored transitions, with uniform
+    /// random actions online from scratch, with the policy's own from a pretrained one.
     pub learning_starts: u64,
     /// Online replay capacity, in transitions.
     pub buffer_size: usize,

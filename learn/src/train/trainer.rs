@@ -43,6 +43,8 @@ pub struct Trainer {
     norm: Normalizer,
     progress: Progress,
     metrics: std::fs::File,
+    /// The online env's [`wgrl_engine::Env::summary`] at the last log, logged as `env_<name>`.
+    env_summary: Vec<(&'static str, f64)>,
     started: Instant,
     last_eval: Option<EvalResult>,
     /// With `train.seeds` > 1: each agent's latest evaluation (`last_eval` is their mean).
@@ -159,6 +161,7 @@ impl Trainer {
             norm,
             progress,
             metrics,
+            env_summary: Vec::new(),
             started: Instant::now(),
             last_eval: None,
             agent_evals: Vec::new(),
@@ -246,6 +249,9 @@ impl Trainer {
                 t.try_into_scalar::<f32>().map_err(|e| wgrl_engine::Error::Gpu(format!("reading {name}: {e:?}")))?;
             line[name] = json!(value as f64);
             self.readback_bytes += 4;
+        }
+        for (name, value) in &self.env_summary {
+            line[format!("env_{name}")] = json!(value);
         }
         if let Some(e) = eval {
             line["eval_return"] = json!(e.return_mean);
@@ -508,7 +514,8 @@ impl Trainer {
             (obs, priv_obs) = (step.obs, step.priv_obs);
             self.progress.env_steps += n as u64;
             self.online_env_steps += n as u64;
-            if self.progress.env_steps >= random_phase.min(t.env_steps) && replay.len() >= bs / 2 {
+            // Updates wait for `learning_starts` stored steps, pretrained or not.
+            if self.progress.env_steps >= t.learning_starts.min(t.env_steps) && replay.len() >= bs / 2 {
                 owed_updates += t.updates_per_step * n as f64;
                 while owed_updates >= 1.0 {
                     owed_updates -= 1.0;
@@ -528,6 +535,12 @@ impl Trainer {
             let crossed = |every: u64| s / every != prev / every || s >= t.env_steps;
             let eval = if crossed(t.eval_every) { Some(self.eval()?) } else { None };
             if crossed(t.log_every) || eval.is_some() {
+                // The env's own statistics (nav deployed: the supervisor's events, coverage).
+                let summary = env.summary()?;
+                if !summary.is_empty() {
+                    self.readback_bytes += (rows * spec.state_words() * 4) as u64;
+                }
+                self.env_summary = summary;
                 self.log("online", &stats, eval.as_ref())?;
                 let line = self.status_line();
                 observer.progress("online", s - start_steps, t.env_steps - start_steps, &line);
