@@ -166,35 +166,8 @@ pub fn run(command: Command) -> Result<()> {
             Ok(())
         }
         Command::Relabel { path, per_step, mean_offset, negatives, seed, out } => {
-            use wgrl_data::nav::{poses, relabel_episode, RelabelConfig};
-            let mut cfg = RelabelConfig { per_step, mean_offset, negatives, seed, ..Default::default() };
-            cfg.check().map_err(anyhow::Error::msg)?;
-            // Two streaming passes: every episode's poses (12 bytes a step), then each episode
-            // relabeled against them.
-            let mut all = Vec::new();
-            let (info, _) = wgrl_data::stream(&path, |_, ep| {
-                all.push(poses(&ep));
-                Ok(())
-            })?;
-            if wgrl_envs::parse_name(&info.env)?.0 != "nav" {
-                bail!(
-                    "dataset relabel: {} holds {} episodes; relabeling is for goal-conditioned nav data",
-                    path.display(),
-                    info.env
-                );
-            }
-            // Rewards and success are recomputed under the parameters the data was made with.
-            cfg.params = wgrl_envs::configure(wgrl_envs::Nav::default(), &info.env)?.params;
-            let config = json!({"relabeled_from": path, "per_step": per_step, "mean_offset": mean_offset, "negatives": negatives, "seed": seed});
-            let (mut made, mut reached) = (0, 0);
-            let (_, damage) = map_file(&path, &out, &config, |_, e, ep| {
-                let relabeled = relabel_episode(e, &ep, &all, &cfg);
-                made += relabeled.len();
-                reached += relabeled.iter().filter(|t| t.terminated).count();
-                Ok(relabeled)
-            })?;
-            warn_damage(&path, &damage);
-            let steps: usize = all.iter().map(|p| p.len() - 1).sum();
+            let cfg = wgrl_data::nav::RelabelConfig { per_step, mean_offset, negatives, seed, ..Default::default() };
+            let (steps, made, reached) = relabel_file(&path, &out, cfg)?;
             println!(
                 "{}: {steps} steps -> {made} relabeled transitions ({reached} reach their goal) -> {}",
                 path.display(),
@@ -299,6 +272,45 @@ fn export(path: &std::path::Path, format: &str, out: &std::path::Path) -> Result
 /// An error of the dataset at `path` (what a per-episode transform refused).
 fn format_error(path: &std::path::Path, e: impl std::fmt::Display) -> DatasetError {
     DatasetError::Format { path: path.into(), message: e.to_string() }
+}
+
+/// Hindsight relabeling of a `nav` dataset file into `out` (`wgrl dataset relabel`; rounds'
+/// `relabel`), under the parameters of the env that made it. Returns the steps read, the
+/// transitions written and how many of them reach their goal.
+pub fn relabel_file(
+    path: &std::path::Path,
+    out: &std::path::Path,
+    mut cfg: wgrl_data::nav::RelabelConfig,
+) -> Result<(usize, usize, usize)> {
+    use wgrl_data::nav::{poses, relabel_episode};
+    cfg.check().map_err(anyhow::Error::msg)?;
+    // Two streaming passes: every episode's poses (12 bytes a step), then each episode
+    // relabeled against them.
+    let mut all = Vec::new();
+    let (info, _) = wgrl_data::stream(path, |_, ep| {
+        all.push(poses(&ep));
+        Ok(())
+    })?;
+    if wgrl_envs::parse_name(&info.env)?.0 != "nav" {
+        bail!(
+            "dataset relabel: {} holds {} episodes; relabeling is for goal-conditioned nav data",
+            path.display(),
+            info.env
+        );
+    }
+    // Rewards and success are recomputed under the parameters the data was made with.
+    cfg.params = wgrl_envs::configure(wgrl_envs::Nav::default(), &info.env)?.params;
+    let config = json!({"relabeled_from": path, "per_step": cfg.per_step, "mean_offset": cfg.mean_offset, "negatives": cfg.negatives, "seed": cfg.seed});
+    let (mut made, mut reached) = (0, 0);
+    let (_, damage) = map_file(path, out, &config, |_, e, ep| {
+        let relabeled = relabel_episode(e, &ep, &all, &cfg);
+        made += relabeled.len();
+        reached += relabeled.iter().filter(|t| t.terminated).count();
+        Ok(relabeled)
+    })?;
+    warn_damage(path, &damage);
+    let steps: usize = all.iter().map(|p| p.len() - 1).sum();
+    Ok((steps, made, reached))
 }
 
 fn warn_damage(path: &std::path::Path, damage: &Option<String>) {

@@ -1,7 +1,8 @@
 //! `wgrl rounds RECIPE.toml --out ROOT`: training in rounds, as RaoRFT (supervised fine-tuning
 //! on the successes, then rounds of offline RL on the data gathered so far, each critic fitted
 //! alone first) and CopRL (offline updates between collections) do it. Each round builds its
-//! dataset (standard datasets, files, earlier rounds' rollouts; merged, filtered, annotated),
+//! dataset (standard datasets, files, earlier rounds' rollouts; merged, filtered, annotated,
+//! relabeled),
 //! trains a learner on it (from the previous round's networks unless told otherwise), and may
 //! then roll its policy out into an MCAP file for the rounds after it. Every step is skipped when
 //! its output is already there and a killed training run resumes, so rerunning the command
@@ -38,8 +39,9 @@ struct Recipe {
 struct Round {
     name: String,
     algo: String,
-    /// Standard dataset kinds (made on demand, seed 0), `rollouts:<round>`, or `.mcap` paths
-    /// (relative to the recipe); merged in this order.
+    /// Standard dataset kinds (made on demand, seed 0; `kind@env` for another env's, such as
+    /// `mixed@nav` for a deployment's pretraining on other sites), `rollouts:<round>`, or
+    /// `.mcap` paths (relative to the recipe); merged in this order.
     #[serde(default)]
     data: Vec<String>,
     /// "" (all), "success", or "top:F".
@@ -48,6 +50,8 @@ struct Round {
     /// The stage dense reward (`dataset annotate --dense-stage`) with this σ, added to the
     /// recorded reward; unset: none.
     dense_stage: Option<f32>,
+    /// Hindsight goal relabeling of nav data (`dataset relabel`), last; unset: none.
+    relabel: Option<Relabel>,
     /// The round whose networks this one starts from; unset: the previous round; "": none.
     init_from: Option<String>,
     /// `[train]` and `[<algo>]` tables, as a `wgrl train` config file holds them.
@@ -55,6 +59,26 @@ struct Round {
     config: toml::Table,
     /// Roll the trained policy out afterwards, for later rounds' `rollouts:<name>`.
     collect: Option<Collect>,
+}
+
+#[derive(Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+struct Relabel {
+    #[serde(default = "one")]
+    per_step: usize,
+    #[serde(default = "twenty")]
+    mean_offset: f64,
+    /// Share of negatives (other trajectories' displacements); GCBC's relabeling has none.
+    #[serde(default)]
+    negatives: f64,
+}
+
+fn one() -> usize {
+    1
+}
+
+fn twenty() -> f64 {
+    20.0
 }
 
 #[derive(Deserialize, Serialize)]
@@ -217,7 +241,10 @@ fn round_data(recipe: &Recipe, round: &Round, here: &Path, root: &Path, dir: &Pa
         sources.push(match s.strip_prefix("rollouts:") {
             Some(from) => root.join(from).join("rollouts.mcap"),
             None if s.ends_with(".mcap") => here.join(s),
-            None => crate::sweep::standard_dataset(root, &recipe.env, s)?,
+            None => match s.split_once('@') {
+                Some((kind, env)) => crate::sweep::standard_dataset(root, env, kind)?,
+                None => crate::sweep::standard_dataset(root, &recipe.env, s)?,
+            },
         });
     }
     let Some(first) = sources.first().cloned() else { return Ok(None) };
@@ -257,6 +284,21 @@ fn round_data(recipe: &Recipe, round: &Round, here: &Path, root: &Path, dir: &Pa
             })?;
         }
         path = dense;
+    }
+    if let Some(r) = &round.relabel {
+        let relabeled = dir.join("data-relabeled.mcap");
+        if !relabeled.exists() {
+            let seed = recipe.seed as u32;
+            let cfg = wgrl_data::nav::RelabelConfig {
+                per_step: r.per_step,
+                mean_offset: r.mean_offset,
+                negatives: r.negatives,
+                seed,
+                ..Default::default()
+            };
+            crate::dataset::relabel_file(&path, &relabeled, cfg).with_context(|| format!("round '{}'", round.name))?;
+        }
+        path = relabeled;
     }
     Ok(Some(path))
 }

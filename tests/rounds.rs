@@ -92,3 +92,60 @@ fn rounds_run_in_order_from_each_other_and_resume_as_done() {
     }
     std::fs::remove_dir_all(&base).unwrap();
 }
+
+/// Iterated GCBC at a site ([LiReN]'s Fig. 7 baseline): BC on another env's relabeled data
+/// (random arenas), rolled out reset-free at the site, then BC again on its own relabeled
+/// rollouts there, under the site's parameters.
+#[test]
+fn iterated_gcbc_relabels_each_rounds_data_under_its_envs_parameters() {
+    let recipe_text = r#"
+env = "nav:site_seed=7,deploy=1"
+seed = 2
+
+[[round]]
+name = "gcbc-0"
+algo = "bc"
+data = ["expert@nav"]
+relabel = { mean_offset = 10.0 }
+[round.config.train]
+env_steps = 0
+offline_updates = 200
+eval_episodes = 4
+[round.config.bc]
+hidden = [32, 32]
+[round.collect]
+episodes = 6
+noise = 0.2
+
+[[round]]
+name = "gcbc-1"
+algo = "bc"
+data = ["rollouts:gcbc-0"]
+relabel = {}
+[round.config.train]
+env_steps = 0
+offline_updates = 100
+eval_episodes = 4
+[round.config.bc]
+hidden = [32, 32]
+"#;
+    let base = std::env::temp_dir().join(format!("wgrl-rounds-gcbc-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    std::fs::create_dir_all(&base).unwrap();
+    let (recipe, out) = (base.join("recipe.toml"), base.join("out"));
+    std::fs::write(&recipe, recipe_text).unwrap();
+    let o = rounds(&recipe, &out);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rows: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(out.join("rounds.json")).unwrap()).unwrap();
+    let summary = |p: std::path::PathBuf| wgrl_data::summarize(&p).unwrap();
+    // Every step of the random-arena expert data, relabeled once: one-step episodes.
+    let expert = summary(out.join("datasets/nav-expert.mcap"));
+    assert_eq!(rows[0]["data_episodes"], expert["steps"]);
+    // The rollouts were made at the site and say so; the next round relabeled each of their steps.
+    let rollouts = out.join("gcbc-0/rollouts.mcap");
+    assert_eq!(wgrl_data::read(&rollouts).unwrap().info.env, "nav:deploy=1,site_seed=7");
+    assert_eq!(rows[1]["data_episodes"], summary(rollouts)["steps"]);
+    assert_eq!(rows[1]["updates"].as_u64(), Some(100));
+    std::fs::remove_dir_all(&base).unwrap();
+}

@@ -140,9 +140,11 @@ pub const RECIPES: [Recipe; 9] = [
     },
 ];
 
-/// The recipe of `env`, or an error naming the envs that have one.
+/// The recipe of `env` (of its base name: `nav:site_seed=7` is made as `nav` is, at its site),
+/// or an error naming the envs that have one.
 pub fn recipe(env: &str) -> Result<&'static Recipe, String> {
-    RECIPES.iter().find(|r| r.env == env).ok_or_else(|| {
+    let base = wgrl_envs::parse_name(env).map_or(env, |(base, _)| base);
+    RECIPES.iter().find(|r| r.env == base).ok_or_else(|| {
         let names: Vec<_> = RECIPES.iter().map(|r| r.env).collect();
         format!("no standard datasets for env '{env}' (there are for {})", names.join(", "))
     })

@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::agent::{Agent, LearnError, Trained, UpdateStats};
 use crate::algo::AlgoConfig;
-use crate::losses::{calql_bound, cql_logsumexp, ensemble_mse};
+use crate::losses::{calql_bound, cql_logsumexp, dr3, ensemble_mse};
 use crate::nets::{Critic, GaussianActor};
 use crate::replay::Batch;
 use crate::sac::{Sac, SacConfig};
@@ -34,6 +34,9 @@ pub struct CqlConfig {
     pub lagrange_lr: f64,
     /// Cal-QL's bound on the policy-action Q values (the data's MC return-to-go).
     pub calql: bool,
+    /// Weight of DR3's regularizer (the critics' feature dot product of (s, a) and (s′, a′),
+    /// [`crate::losses::dr3`]); [LiReN] uses 1e-3. 0 is off.
+    pub dr3: f64,
 }
 
 impl Default for CqlConfig {
@@ -46,6 +49,7 @@ impl Default for CqlConfig {
             target_gap: None,
             lagrange_lr: 3e-4,
             calql: false,
+            dr3: 0.0,
         }
     }
 }
@@ -110,6 +114,9 @@ impl AlgoConfig for CqlConfig {
         if self.cql_alpha.is_nan() || self.cql_alpha < 0.0 {
             return Err("cql_alpha: must be non-negative".into());
         }
+        if !(self.dr3 >= 0.0 && self.dr3.is_finite()) {
+            return Err("dr3: must be a non-negative number".into());
+        }
         if self.target_gap.is_some() && self.cql_alpha <= 0.0 {
             return Err("cql_alpha: must be positive when target_gap (Lagrange) is set".into());
         }
@@ -146,7 +153,9 @@ impl Cql {
     fn critic_update(&mut self, actor: &GaussianActor, b: &Batch, stats: &mut UpdateStats, log: bool) {
         let bs = b.len();
         // Every random draw happens here, before the batch's halves run side by side.
-        let y = self.sac.td_target(actor, b);
+        let backup = self.sac.backup(actor, b);
+        let next = backup.next_action(b);
+        let y = self.sac.cfg.td_target(&self.sac.target, next.clone(), &backup, b);
         let draws = Proposals::draw(bs * self.cfg.n_actions, b.action.dims()[1], actor);
         let weight = match self.cfg.target_gap {
             Some(_) => self.multiplier.net().log_value.val().inner().exp().clamp(0.0, 1e6),
@@ -160,9 +169,20 @@ impl Cql {
             let (gap, q_data, bound_rate) = cfg.conservative_gap(critic, actor, &b, &draws);
             let td = ensemble_mse(q_data.clone(), y.clone().narrow(0, rows.start, rows.len()).autodiff());
             let conservative = ((gap.clone() - shift) * weight.clone().autodiff()).sum();
-            (td.clone() + conservative, [td.inner(), gap.inner().mean(), q_data.inner().mean(), bound_rate])
+            // DR3 against the features' co-adaptation, at (s, a) and (s′, a′ of the backup).
+            let reg = match cfg.dr3 > 0.0 {
+                true => {
+                    let a_next = next.action.clone().narrow(0, rows.start, rows.len()).autodiff();
+                    let phi = critic.features(cfg.sac.critic_input(&b.obs, &b.priv_obs, b.action.clone()));
+                    let phi_next = critic.features(cfg.sac.critic_input(&b.next_obs, &b.next_priv_obs, a_next));
+                    dr3(phi, phi_next)
+                }
+                false => Tensor::zeros([1], &b.obs.device()),
+            };
+            let loss = td.clone() + conservative + reg.clone().mul_scalar(cfg.dr3);
+            (loss, [td.inner(), gap.inner().mean(), q_data.inner().mean(), bound_rate, reg.inner()])
         };
-        let [td, gap, q_mean, bound_rate] = self.sac.critic.step_rows(self.sac.split, bs, part);
+        let [td, gap, q_mean, bound_rate, reg] = self.sac.critic.step_rows(self.sac.split, bs, part);
         self.sac.target.polyak(self.sac.critic.net(), self.sac.cfg.tau);
         if log {
             stats.push(("critic_loss", td));
@@ -171,6 +191,9 @@ impl Cql {
             stats.push(("q_mean", q_mean));
             if self.cfg.calql {
                 stats.push(("calql_bound_rate", bound_rate));
+            }
+            if self.cfg.dr3 > 0.0 {
+                stats.push(("dr3", reg));
             }
         }
         if self.cfg.target_gap.is_some() {

@@ -43,6 +43,13 @@ pub fn ensemble_mse(q: Tensor<2>, y: Tensor<1>) -> Tensor<1> {
     (q - y.unsqueeze_dim::<2>(0)).square().mean().mul_scalar(e as f64)
 }
 
+/// DR3's implicit-regularization counter (Kumar et al. 2022): the dot product of each critic's
+/// features of (s, a) and of (s′, a′), averaged over the batch and summed over the critics
+/// (`[E, B, h]` each), which left alone grows as TD learning co-adapts them.
+pub fn dr3(phi: Tensor<3>, phi_next: Tensor<3>) -> Tensor<1> {
+    (phi * phi_next).sum_dim(2).mean_dim(1).sum()
+}
+
 /// `mean Q · λ` with λ = 1 / mean|Q| (detached): the normalized actor objective of TD3+BC and
 /// [CopRL], whose gradient keeps its direction at a scale free of the reward's. λ is 1/mean|Q|,
 /// not 1/|mean Q|: the two differ where Q changes sign, and the latter explodes near mean Q = 0.

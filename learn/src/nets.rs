@@ -132,16 +132,18 @@ impl Mlp {
     }
 
     /// `[E, B, in] → [E, B, out]`.
-    pub fn forward(&self, mut x: Tensor<3>) -> Tensor<3> {
-        let last = self.layers.len() - 1;
-        for (i, layer) in self.layers.iter().enumerate() {
+    pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        self.layers[self.layers.len() - 1].forward(self.features(x))
+    }
+
+    /// The last hidden layer's activations, what the output layer reads: `[E, B, in] → [E, B, h]`.
+    pub fn features(&self, mut x: Tensor<3>) -> Tensor<3> {
+        for (i, layer) in self.layers[..self.layers.len() - 1].iter().enumerate() {
             x = layer.forward(x);
-            if i < last {
-                if let Some(norm) = self.norms.get(i) {
-                    x = norm.forward(x);
-                }
-                x = relu(x);
+            if let Some(norm) = self.norms.get(i) {
+                x = norm.forward(x);
             }
+            x = relu(x);
         }
         x
     }
@@ -205,6 +207,12 @@ impl Critic {
         let x = input.reshape([seeds, 1, b, d]).expand([seeds, e, b, d]).reshape([seeds * e, b, d]);
         let q: Tensor<3> = self.net.forward(x).reshape([seeds, e, b]);
         q.swap_dims(0, 1).reshape([e, rows])
+    }
+
+    /// Every critic's last hidden features of `input` `[B, in]`: `[E, B, h]` (DR3's φ).
+    pub fn features(&self, input: Tensor<2>) -> Tensor<3> {
+        let [b, d] = input.dims();
+        self.net.features(input.unsqueeze_dim::<3>(0).expand([self.members(), b, d]))
     }
 
     /// Inputs that differ per member, `[E, B, in]` → `[E, B]`.

@@ -139,7 +139,7 @@ impl SacConfig {
 
     /// The TD target `r + γ·m·(min_{j∈S} Q̄_j(s', a') − α·log π(a'|s'))`, `[B]`, a constant on the
     /// plain device, for `next` = a' ~ π(·|s') ([`Backup::next_action`]).
-    fn td_target(&self, target: &Critic, next: ActionSample, backup: &Backup, b: &Batch) -> Tensor<1> {
+    pub fn td_target(&self, target: &Critic, next: ActionSample, backup: &Backup, b: &Batch) -> Tensor<1> {
         let input = self.critic_input(&b.next_obs.clone().inner(), &b.next_priv_obs.clone().inner(), next.action);
         // Only the chosen target critics are evaluated (RLPD: 2 of 10).
         let q = match &backup.subset {
@@ -244,7 +244,7 @@ pub struct Backup {
 
 impl Backup {
     /// a' ~ π(·|s') and log π(a'|s') on minibatch `b`, from the drawn noise.
-    fn next_action(&self, b: &Batch) -> ActionSample {
+    pub fn next_action(&self, b: &Batch) -> ActionSample {
         self.actor.sample_with(b.next_obs.clone().inner(), self.noise.clone())
     }
 }

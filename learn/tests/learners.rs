@@ -4,7 +4,7 @@
 
 use burn::tensor::{Device, Tensor, TensorData};
 use wgrl_learn::algo::{self, Algo};
-use wgrl_learn::losses::{calql_bound, cql_logsumexp, expectile_loss, q_normalized_mean};
+use wgrl_learn::losses::{calql_bound, cql_logsumexp, dr3, expectile_loss, q_normalized_mean};
 use wgrl_learn::nets::{tanh_gaussian_log_prob, Critic, EnsembleLayerNorm, GaussianActor, Mlp, MlpShape};
 use wgrl_learn::replay::{Batch, Replay};
 use wgrl_learn::train::config::RunBackend;
@@ -45,6 +45,26 @@ fn the_normalized_q_term_divides_by_the_mean_absolute_q() {
     // Same sign everywhere: ±1, whatever the scale.
     assert!((scalar(q_normalized_mean(t1(&[300.0, 500.0, 400.0], &d))) - 1.0).abs() < 1e-6);
     assert!((scalar(q_normalized_mean(t1(&[-0.02, -0.06], &d))) + 1.0).abs() < 1e-4);
+}
+
+#[test]
+fn dr3_is_the_feature_dot_product_averaged_over_the_batch_and_summed_over_critics() {
+    let (_turn, d) = device();
+    let t3 = |v: &[f32]| Tensor::<3>::from_data(TensorData::new(v.to_vec(), [2, 2, 2]), &d);
+    // Critic 0: rows (1, 2)·(1, 0) = 1 and (3, 4)·(0, 1) = 4, mean 2.5; critic 1: (−1, 0.5)·(2, 2)
+    // = −1 and (0, 0)·(5, 5) = 0, mean −0.5. Sum 2.
+    let phi = t3(&[1.0, 2.0, 3.0, 4.0, -1.0, 0.5, 0.0, 0.0]);
+    let next = t3(&[1.0, 0.0, 0.0, 1.0, 2.0, 2.0, 5.0, 5.0]);
+    assert!((scalar(dr3(phi, next)) - 2.0).abs() < 1e-6);
+    // The critic's features are what its output layer reads: Q = last layer(φ).
+    let critic = Critic::new(2, 3, &[8, 4], true, &d);
+    let x = Tensor::<2>::random([5, 3], burn::tensor::Distribution::Uniform(-1.0, 1.0), &d);
+    let phi = critic.features(x.clone());
+    assert_eq!(phi.dims(), [2, 5, 4]);
+    let last = &critic.net.layers[2];
+    let q: Tensor<2> = last.forward(phi).squeeze_dim(2);
+    let diff = vec_any(q - critic.q(x)).iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    assert!(diff < 1e-6, "{diff}");
 }
 
 #[test]
@@ -632,6 +652,34 @@ fn a_privileged_critic_reads_the_privileged_observation() {
             assert!(scalar(s).is_finite(), "{}: {name}", algo.name());
         }
     }
+}
+
+#[test]
+fn cql_with_dr3_logs_its_regularizer_and_it_moves_the_critic() {
+    let spec = wgrl_envs::spec("pendulum").unwrap();
+    // Two updates; the logged statistics of each (the TD loss is taken before the critic steps).
+    let run = |dr3: f64| {
+        let (_turn, d) = device();
+        let d = d.autodiff();
+        let mut offline = Replay::new(64, 3, 2, 1, &d.clone().inner());
+        offline.push(&rows(&d.clone().inner(), 64, 0.0, -1.0));
+        let overrides = serde_json::json!({"hidden": [16, 16], "batch_size": 8, "dr3": dr3});
+        let cfg = algo::resolve_config(Algo::Cql, spec, overrides).unwrap();
+        let mut agent = algo::make(&cfg, spec, &d);
+        let mut stat = |b: &Batch| -> std::collections::HashMap<&str, f64> {
+            agent.update(b).into_iter().map(|(k, v)| (k, scalar(v))).collect()
+        };
+        [stat(&offline.sample(8)), stat(&offline.sample(8))]
+    };
+    let [off1, off2] = run(0.0);
+    let [on1, on2] = run(1.0);
+    assert!(!off1.contains_key("dr3"), "dr3 logged while off");
+    // ReLU features are non-negative: their dot product is positive for a fresh critic.
+    assert!(on1["dr3"].is_finite() && on1["dr3"] > 0.0, "{on1:?}");
+    // The same draws either way, so the first TD loss is the same; the regularizer moved the
+    // critic's first step, so the second is not.
+    assert_eq!(on1["critic_loss"], off1["critic_loss"]);
+    assert_ne!(on2["critic_loss"], off2["critic_loss"]);
 }
 
 #[test]

@@ -297,7 +297,8 @@ impl Trainer {
         let t = &self.cfg.train;
         let episodes = if let Some(path) = &t.dataset {
             let d = dataset::read(path)?;
-            if wgrl_envs::canonical_name(&d.info.env)? != wgrl_envs::canonical_name(&self.cfg.env)? {
+            // The same env, its parameters free: data from other sites pretrains a deployment.
+            if wgrl_envs::parse_name(&d.info.env)?.0 != wgrl_envs::parse_name(&self.cfg.env)?.0 {
                 return Err(LearnError::Config(format!(
                     "train.dataset: {} holds env '{}', not '{}'",
                     path.display(),
