@@ -23,6 +23,9 @@ pub struct Args {
     /// cpu, gpu or auto (default: WGRL_BACKEND, else auto).
     #[arg(long)]
     backend: Option<String>,
+    /// The recipe's seed, overridden: one root per seed of the same recipe.
+    #[arg(long)]
+    seed: Option<u64>,
 }
 
 #[derive(Deserialize)]
@@ -91,7 +94,8 @@ struct Collect {
 
 pub fn run(args: Args) -> Result<()> {
     let text = std::fs::read_to_string(&args.recipe).with_context(|| format!("reading {}", args.recipe.display()))?;
-    let recipe: Recipe = toml::from_str(&text).with_context(|| format!("{}", args.recipe.display()))?;
+    let mut recipe: Recipe = toml::from_str(&text).with_context(|| format!("{}", args.recipe.display()))?;
+    recipe.seed = args.seed.unwrap_or(recipe.seed);
     check(&recipe).with_context(|| format!("{}", args.recipe.display()))?;
     let here = args.recipe.parent().unwrap_or(Path::new("."));
     let backend = args.backend.clone().unwrap_or_else(|| std::env::var("WGRL_BACKEND").unwrap_or("auto".into()));
@@ -213,6 +217,11 @@ fn run_round(
             run_logged(cmd, &dir, "collect")?;
         }
     }
+    // The env's own statistics at the run's last log line (nav deployed: coverage, events).
+    let last_log = std::fs::read_to_string(run.join("metrics.jsonl"))
+        .ok()
+        .and_then(|t| t.lines().rev().find_map(|l| serde_json::from_str::<Value>(l).ok()));
+    let env_stat = |k: &str| last_log.as_ref().and_then(|l| l.get(k).cloned());
     let info = |p: &Path| wgrl_data::summarize(p).ok();
     let (data_info, rollout_info) =
         (data.as_deref().and_then(info), round.collect.as_ref().and_then(|_| info(&rollouts)));
@@ -229,6 +238,8 @@ fn run_round(
         "wall_seconds": summary.wall_seconds,
         "rollout_episodes": rollout_info.as_ref().map(|d| d["episodes"].clone()),
         "rollout_success": rollout_info.as_ref().map(|d| d["success_rate"].clone()),
+        "coverage": env_stat("env_coverage"),
+        "help_calls": env_stat("env_help_calls"),
     }))
 }
 
@@ -340,12 +351,12 @@ fn write_table(root: &Path, rows: &[Value]) -> Result<()> {
     let num = |v: &Value, k: &str| v[k].as_f64().map_or("–".to_string(), |x| format!("{x:.3}"));
     let int = |v: &Value, k: &str| v[k].as_u64().map_or("–".to_string(), |x| x.to_string());
     let mut md = String::from(
-        "| round | learner | from | data episodes | data success | updates | env steps | eval success | eval return | rollouts | rollout success | wall s |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| round | learner | from | data episodes | data success | updates | env steps | eval success | eval return | rollouts | rollout success | coverage | wall s |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in rows {
         let from = r["init_from"].as_str().and_then(|p| Path::new(p).parent()?.file_name()?.to_str()).unwrap_or("–");
         md.push_str(&format!(
-            "| {} | {} | {from} | {} | {} | {} | {} | {} | {} | {} | {} | {:.0} |\n",
+            "| {} | {} | {from} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.0} |\n",
             r["round"].as_str().unwrap_or(""),
             r["algo"].as_str().unwrap_or(""),
             int(r, "data_episodes"),
@@ -356,6 +367,7 @@ fn write_table(root: &Path, rows: &[Value]) -> Result<()> {
             num(r, "eval_return"),
             int(r, "rollout_episodes"),
             num(r, "rollout_success"),
+            num(r, "coverage"),
             r["wall_seconds"].as_f64().unwrap_or(0.0),
         ));
     }

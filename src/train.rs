@@ -8,7 +8,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use wgrl_engine::{Backend, BackendKind};
 use wgrl_learn::algo::Algo;
-use wgrl_learn::train::{evaluate_checkpoint, Observer, RunConfig, Trainer};
+use wgrl_learn::train::{evaluate_checkpoint_on, Observer, RunConfig, Trainer};
 
 #[derive(clap::Args)]
 pub struct TrainArgs {
@@ -177,16 +177,24 @@ pub fn eval(args: EvalArgs) -> Result<()> {
         bail!("--episodes must be at least 1");
     }
     let cfg = wgrl_learn::train::read_run_config(&args.checkpoint)?;
-    if cfg.env != args.env {
+    // The same env, its parameters free: a policy fine-tuned at one site evaluated elsewhere.
+    if wgrl_envs::parse_name(&cfg.env)?.0 != wgrl_envs::parse_name(&args.env)?.0 {
         bail!("--checkpoint {}: that run trained on '{}', not '{}'", args.checkpoint.display(), cfg.env, args.env);
     }
     let backend = backend(args.backend.as_deref())?;
     if !(args.noise >= 0.0 && args.noise.is_finite()) {
         bail!("--noise must be a non-negative number");
     }
-    let r = evaluate_checkpoint(&args.checkpoint, args.episodes, args.seed, backend, args.noise)?;
+    let r = evaluate_checkpoint_on(
+        &args.checkpoint,
+        Some(&args.env),
+        args.episodes,
+        args.seed,
+        backend,
+        args.noise,
+    )?;
     let out = serde_json::json!({
-        "env": cfg.env, "algo": cfg.algo.name(), "checkpoint": args.checkpoint,
+        "env": args.env, "trained_on": cfg.env, "algo": cfg.algo.name(), "checkpoint": args.checkpoint,
         "eval_episodes": r.episodes, "eval_return_mean": r.return_mean, "eval_return_std": r.return_std,
         "eval_success_rate": r.success_rate, "noise": args.noise,
     });

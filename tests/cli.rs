@@ -274,6 +274,10 @@ fn replay_lists_and_takes_nav_state_fields() {
         "goal_x": 3.0, "goal_y": 0.0, "goal_heading": 0.0, "collisions": 0,
         "ob_kind": none, "ob_x": zeros, "ob_y": zeros, "ob_a": zeros, "ob_b": zeros,
         "ob_c": ones, "ob_s": zeros, "keep_x": two, "keep_y": two, "keep_r": two,
+        // The deployment's supervisor fields (unused outside `deploy = 1`).
+        "dock_x": 0.0, "dock_y": 0.0, "dock_heading": 0.0, "battery": 0.0, "best_dist": 0.0,
+        "since_progress": 0, "fail_streak": 0, "docking": 0, "goals_reached": 0, "stuck": 0,
+        "help_calls": 0, "dock_visits": 0, "keepout_resets": 0, "crashes": 0, "visited": vec![0u32; 8],
     });
     let input = tmp("nav.json");
     let actions = vec![[1.0f32, 0.0]; 5];

@@ -203,7 +203,24 @@ pub fn evaluate_checkpoint(
     backend: Backend,
     noise: f32,
 ) -> Result<EvalResult, LearnError> {
+    evaluate_checkpoint_on(dir, None, episodes, seed, backend, noise)
+}
+
+/// [`evaluate_checkpoint`] on `env` (the run's own where `None`): the same env with other
+/// parameters, such as a policy fine-tuned at one site evaluated in random arenas.
+pub fn evaluate_checkpoint_on(
+    dir: &Path,
+    env: Option<&str>,
+    episodes: usize,
+    seed: u32,
+    backend: Backend,
+    noise: f32,
+) -> Result<EvalResult, LearnError> {
     let p = CheckpointPolicy::load(dir, backend, seed)?;
+    let env = env.unwrap_or(&p.env);
+    if wgrl_envs::parse_name(env)?.0 != wgrl_envs::parse_name(&p.env)?.0 {
+        return Err(LearnError::Config(format!("{}: that run trained on '{}', not '{env}'", dir.display(), p.env)));
+    }
     let plan = EvalPlan { episodes, agents: 1, seed, chunk: p.chunk, noise };
-    Ok(evaluate_agents(p.agent.as_ref(), &p.norm, &p.env, &plan, backend, &p.devices)?.remove(0))
+    Ok(evaluate_agents(p.agent.as_ref(), &p.norm, env, &plan, backend, &p.devices)?.remove(0))
 }
