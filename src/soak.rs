@@ -121,6 +121,11 @@ pub fn run(args: Args) -> Result<()> {
                 batched * n as u64,
                 start.elapsed().as_secs_f64()
             );
+            // The env's own statistics over the run (nav deployed: the supervisor's events).
+            let summary: Vec<String> = env.summary()?.iter().map(|(k, v)| format!("{k} {v}")).collect();
+            if !summary.is_empty() {
+                println!("  {}: {}", env.name(), summary.join(", "));
+            }
             if let Some(f) = failure {
                 eprintln!("error: {f}");
                 bad.push(f);

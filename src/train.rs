@@ -185,14 +185,7 @@ pub fn eval(args: EvalArgs) -> Result<()> {
     if !(args.noise >= 0.0 && args.noise.is_finite()) {
         bail!("--noise must be a non-negative number");
     }
-    let r = evaluate_checkpoint_on(
-        &args.checkpoint,
-        Some(&args.env),
-        args.episodes,
-        args.seed,
-        backend,
-        args.noise,
-    )?;
+    let r = evaluate_checkpoint_on(&args.checkpoint, Some(&args.env), args.episodes, args.seed, backend, args.noise)?;
     let out = serde_json::json!({
         "env": args.env, "trained_on": cfg.env, "algo": cfg.algo.name(), "checkpoint": args.checkpoint,
         "eval_episodes": r.episodes, "eval_return_mean": r.return_mean, "eval_return_std": r.return_std,
