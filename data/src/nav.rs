@@ -17,11 +17,8 @@ use crate::Episode;
 use wgrl_engine::rng::{Draws, STREAM_DATA};
 use wgrl_envs::nav;
 
-/// Where the goal entries sit in `nav`'s observation and privileged observation.
-const GOAL_ROBOT: usize = nav::RAYS;
-const GOAL_COS: usize = nav::RAYS + 2;
-const GOAL_SIN: usize = nav::RAYS + 3;
-const PRIV_GOAL: usize = 0;
+use nav::{OBS_GOAL as GOAL_ROBOT, OBS_GOAL_HEADING as GOAL_COS, PRIV_GOAL};
+const GOAL_SIN: usize = GOAL_COS + 1;
 
 #[derive(Clone, Copy, Debug)]
 pub struct RelabelConfig {

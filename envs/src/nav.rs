@@ -208,6 +208,13 @@ impl Default for Params {
     }
 }
 
+/// Where the goal sits in the observation (its position in the robot frame, then cos and sin of
+/// its heading relative to the robot's) and in the privileged observation (its vector from the
+/// robot, world axes): what hindsight relabeling rewrites.
+pub const OBS_GOAL: usize = RAYS;
+pub const OBS_GOAL_HEADING: usize = RAYS + 2;
+pub const PRIV_GOAL: usize = 0;
+
 pub const SPEC: EnvSpec = EnvSpec {
     name: "nav",
     obs: &[

@@ -12,6 +12,7 @@ pub mod link;
 pub mod losses;
 pub mod nets;
 pub mod normalize;
+pub mod relabel;
 pub mod replay;
 pub mod rlpd;
 pub mod sac;

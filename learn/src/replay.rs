@@ -157,6 +157,10 @@ pub struct Replay {
     /// `None` only inside [`Replay::push`], which moves the tensors out so that burn can write
     /// into them in place (a second reference would make every push copy the whole buffer).
     data: Option<Batch>,
+    /// Each row's episode tag ([`Replay::push_tagged`]; NaN, equal to none, where untagged):
+    /// what online relabeling reads to keep a row's future within its own episode. Not in
+    /// `replay.bin`: a resumed buffer's old rows have no future to relabel with.
+    tags: Option<Tensor<1>>,
     capacity: usize,
     len: usize,
     next: usize,
@@ -178,13 +182,14 @@ impl Replay {
             mc_return: z1(),
             demo: z1(),
         };
-        Self { data: Some(data), capacity, len: 0, next: 0 }
+        Self { data: Some(data), tags: Some(Tensor::full([capacity], f32::NAN, device)), capacity, len: 0, next: 0 }
     }
 
     /// A buffer holding exactly `batch` (an offline dataset).
     pub fn from_batch(batch: Batch) -> Self {
         let n = batch.len();
-        Self { data: Some(batch), capacity: n, len: n, next: 0 }
+        let tags = Some(Tensor::full([n], f32::NAN, &batch.reward.device()));
+        Self { data: Some(batch), tags, capacity: n, len: n, next: 0 }
     }
 
     pub fn len(&self) -> usize {
@@ -204,6 +209,13 @@ impl Replay {
 
     /// Appends `batch` (oldest rows are overwritten once full); stays on the device.
     pub fn push(&mut self, batch: &Batch) {
+        let untagged = Tensor::full([batch.len()], f32::NAN, &batch.reward.device());
+        self.push_tagged(batch, untagged);
+    }
+
+    /// [`Replay::push`], with each row's episode tag `[n]` (rows of one episode share a tag
+    /// that no other episode of their env has).
+    pub fn push_tagged(&mut self, batch: &Batch, tags: Tensor<1>) {
         let mut n = batch.len();
         let mut src = 0;
         if n > self.capacity {
@@ -225,8 +237,10 @@ impl Replay {
                 next_obs: d.next_obs.slice_assign([at.clone()], rows.next_obs),
                 next_priv_obs: d.next_priv_obs.slice_assign([at.clone()], rows.next_priv_obs),
                 mc_return: d.mc_return.slice_assign([at.clone()], rows.mc_return),
-                demo: d.demo.slice_assign([at], rows.demo),
+                demo: d.demo.slice_assign([at.clone()], rows.demo),
             });
+            let t = self.tags.take().expect("replay tags");
+            self.tags = Some(t.slice_assign([at], tags.clone().narrow(0, src, run)));
             self.next = (self.next + run) % self.capacity;
             self.len = (self.len + run).min(self.capacity);
             src += run;
@@ -255,13 +269,44 @@ impl Replay {
 
     /// `count` transitions drawn uniformly with replacement (indices drawn on the device).
     pub fn sample(&self, count: usize) -> Batch {
+        self.select(self.sample_index(count))
+    }
+
+    /// `count` row indices drawn uniformly with replacement, on the device.
+    pub fn sample_index(&self, count: usize) -> Tensor<1, Int> {
         assert!(self.len > 0, "sampling from an empty replay buffer");
         let device = self.data().reward.device();
-        let idx = Tensor::<1>::random([count], Distribution::Uniform(0.0, self.len as f64), &device)
+        Tensor::<1>::random([count], Distribution::Uniform(0.0, self.len as f64), &device)
             .floor()
             .int()
-            .clamp(0, self.len as i64 - 1);
+            .clamp(0, self.len as i64 - 1)
+    }
+
+    /// The rows `idx`.
+    pub fn select(&self, idx: Tensor<1, Int>) -> Batch {
         self.data().select(idx)
+    }
+
+    /// For rows `idx` pushed `stride` at a time (one per env each step, the capacity a multiple
+    /// of `stride`), the row `steps` steps later of the same env and episode, where it has been
+    /// pushed: else the latest of `steps / 2`, `steps / 4`, `steps / 8` steps later that is, else
+    /// the row itself (whose next state is always of its episode).
+    pub fn future(&self, idx: Tensor<1, Int>, steps: Tensor<1, Int>, stride: usize) -> Tensor<1, Int> {
+        assert!(self.capacity.is_multiple_of(stride), "replay capacity not a multiple of the rows per step");
+        let cap = self.capacity as i64;
+        let tags = self.tags.as_ref().expect("replay tags");
+        let own = tags.clone().select(0, idx.clone());
+        // Rows pushed after row i: (next − 1 − i) mod capacity.
+        let ahead = idx.clone().neg().add_scalar(self.next as i64 - 1 + cap).remainder_scalar(cap);
+        let mut out = idx.clone();
+        for shift in [3, 2, 1, 0] {
+            let offset = steps.clone().div_scalar(1i64 << shift).mul_scalar(stride as i64);
+            let row = (idx.clone() + offset.clone()).remainder_scalar(cap);
+            let same = tags.clone().select(0, row.clone()).equal(own.clone());
+            let ok = offset.lower_equal(ahead.clone()).bool_and(same);
+            out = out.mask_where(ok, row);
+        }
+        out
     }
 
     /// For `agents` trained together whose transitions were pushed `env_rows` per agent at a

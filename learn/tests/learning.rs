@@ -632,3 +632,31 @@ fn a_deployed_nav_run_logs_the_supervisors_events_and_coverage() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn online_relabeling_trains_at_a_site_and_is_refused_where_it_cannot_apply() {
+    let _turn = turn();
+    let toml =
+        "[train]\nenv_steps = 300\nlearning_starts = 100\nlog_every = 300\neval_every = 300\neval_episodes = 1\n\
+                num_envs = 2\n[train.online_relabel]\n[sac]\nhidden = [16]\nbatch_size = 16\n";
+    let cfg = RunConfig::from_toml("nav:site_seed=7,deploy=1", Algo::Sac, RunBackend::Cpu, Some(toml)).unwrap();
+    assert_eq!(cfg.train.online_relabel, Some(wgrl_learn::relabel::OnlineRelabel::default()));
+    let dir = run_dir("online-relabel");
+    let s = Trainer::new(cfg, &dir, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
+    // Two envs: updates from step 100 on, two per batched step.
+    assert_eq!((s.env_steps, s.updates), (300, 202));
+    let last: serde_json::Value =
+        serde_json::from_str(std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap().lines().last().unwrap())
+            .unwrap();
+    assert!(last["critic_loss"].as_f64().unwrap().is_finite(), "{last}");
+    std::fs::remove_dir_all(&dir).unwrap();
+    let refused = |env: &str, extra: &str| {
+        let toml = format!("[train]\n{extra}\n[train.online_relabel]\npositive = 0.5\n");
+        RunConfig::from_toml(env, Algo::Sac, RunBackend::Cpu, Some(&toml)).expect_err("refused").to_string()
+    };
+    assert!(refused("pendulum", "").contains("relabels nav's goals"));
+    assert!(refused("nav", "").contains("summing to 1"));
+    let chunked = "[train]\nchunk = 2\n[train.online_relabel]\n";
+    let e = RunConfig::from_toml("nav", Algo::Sac, RunBackend::Cpu, Some(chunked)).unwrap_err().to_string();
+    assert!(e.contains("chunk = 1"), "{e}");
+}

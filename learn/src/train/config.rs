@@ -68,6 +68,10 @@ pub struct LoopConfig {
     /// each of one batched env, and evaluation, with each agent's results in `seed-<k>/` (SAC
     /// online from scratch; 1: one agent).
     pub seeds: usize,
+    /// Online hindsight goal relabeling of `nav`'s transitions as they are sampled
+    /// ([`crate::relabel::OnlineRelabel`]: `[train.online_relabel]`, [LiReN]'s shares by
+    /// default); unset: none. One-step transitions of one agent only.
+    pub online_relabel: Option<crate::relabel::OnlineRelabel>,
 }
 
 impl Default for LoopConfig {
@@ -96,6 +100,7 @@ impl Default for LoopConfig {
             init_from: None,
             chunk: 1,
             seeds: 1,
+            online_relabel: None,
         }
     }
 }
@@ -127,6 +132,12 @@ impl LoopConfig {
         if self.dataset.is_some() && self.dataset_policy != DatasetPolicy::None {
             return bad("dataset_policy", "give either a dataset file or a policy to collect one, not both");
         }
+        if let Some(r) = &self.online_relabel {
+            r.validate().or_else(|e| bad("online_relabel", &e))?;
+            if self.chunk > 1 || self.seeds > 1 {
+                return bad("online_relabel", "relabels one-step transitions of one agent (chunk = 1, seeds = 1)");
+            }
+        }
         Ok(())
     }
 
@@ -136,6 +147,8 @@ impl LoopConfig {
     pub fn replay_capacity(&self) -> usize {
         let own = self.buffer_size.max(self.num_envs);
         match self.seeds {
+            // Online relabeling finds a row's future a whole number of steps on.
+            1 if self.online_relabel.is_some() => own.div_ceil(self.num_envs) * self.num_envs,
             1 => own,
             k => k * own.div_ceil(self.num_envs) * self.num_envs,
         }
@@ -342,6 +355,9 @@ impl RunConfig {
             train.dataset_filter = DatasetFilter::Success;
         }
         let spec = wgrl_envs::spec(env)?;
+        if train.online_relabel.is_some() && spec.name != "nav" {
+            return Err(LearnError::Config(format!("train.online_relabel: relabels nav's goals, not {}'s", spec.name)));
+        }
         let algo_config = algo::resolve_config(algo, spec, json(algo_v))?;
         let cfg = RunConfig { env: env.into(), algo, backend, train, algo_config };
         cfg.validate()?;

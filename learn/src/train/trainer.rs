@@ -486,6 +486,12 @@ impl Trainer {
         // ones keep NO_MC_RETURN: their rows are not pushed in step order).
         let mut returns = (h == 1 && agent_config(&self.cfg).reads_mc_returns())
             .then(|| OnlineReturns::new(gamma, spec.max_episode_steps as usize, n, &plain));
+        // Online relabeling: each env's episodes tagged by count, the env's reward and success rule.
+        let relabel = match t.online_relabel {
+            Some(r) => Some((r, wgrl_envs::configure(wgrl_envs::Nav::default(), &self.cfg.env)?.params)),
+            None => None,
+        };
+        let mut episode_tags = Tensor::<1>::zeros([rows], &plain);
         while self.progress.env_steps < t.env_steps {
             if observer.stop_requested() {
                 break;
@@ -507,7 +513,13 @@ impl Trainer {
                 if h > 1 {
                     self.readback_bytes += 4;
                 }
-                replay.push(&done);
+                match relabel {
+                    Some(_) => replay.push_tagged(&done, episode_tags.clone()),
+                    None => replay.push(&done),
+                }
+            }
+            if relabel.is_some() {
+                episode_tags = episode_tags + step.done.clone();
             }
             if let Some(returns) = returns.as_mut() {
                 replay.set_recent_mc_returns(returns.record(&step.reward, &step.done));
@@ -520,13 +532,17 @@ impl Trainer {
                 owed_updates += t.updates_per_step * n as f64;
                 while owed_updates >= 1.0 {
                     owed_updates -= 1.0;
+                    let online = |count: usize| match &relabel {
+                        Some((r, params)) => r.sample(&replay, count, rows, params),
+                        None => replay.sample(count),
+                    };
                     let sample = match offline {
                         Some(off) => {
                             let half = bs / 2;
-                            Batch::interleave(&off.sample(half * mb), &replay.sample(half * mb), mb)
+                            Batch::interleave(&off.sample(half * mb), &online(half * mb), mb)
                         }
                         None if t.seeds > 1 => replay.sample_agents(t.seeds, n, bs / t.seeds, mb),
-                        None => replay.sample(bs * mb),
+                        None => online(bs * mb),
                     };
                     stats = self.agent.update(&self.normalized(sample));
                     self.progress.updates += 1;
