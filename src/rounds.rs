@@ -90,6 +90,14 @@ struct Collect {
     episodes: usize,
     #[serde(default)]
     noise: f32,
+    /// Robots (envs) collecting side by side: `wgrl collect`'s 64 by default; 1 for one
+    /// robot's rollouts over a deployment's stretch of time.
+    #[serde(default = "collect_envs")]
+    num_envs: usize,
+}
+
+fn collect_envs() -> usize {
+    64
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -213,6 +221,7 @@ fn run_round(
             let policy = format!("checkpoint:{}", run.display());
             cmd.args(["collect", "--env", &recipe.env, "--policy", &policy, "--encoding", "cdr", "--backend", backend]);
             cmd.args(["--noise", &c.noise.to_string(), "--episodes", &c.episodes.to_string()]);
+            cmd.args(["--num-envs", &c.num_envs.to_string()]);
             cmd.args(["--seed", &(recipe.seed as u32).wrapping_add(0x5eed).to_string(), "--out"]).arg(&rollouts);
             run_logged(cmd, &dir, "collect")?;
         }
@@ -221,6 +230,13 @@ fn run_round(
     let last_log = std::fs::read_to_string(run.join("metrics.jsonl"))
         .ok()
         .and_then(|t| t.lines().rev().find_map(|l| serde_json::from_str::<Value>(l).ok()));
+    // A round that only collects (offline learners) reports its rollouts' coverage instead,
+    // from `wgrl collect`'s summary line (`<env>: ..., coverage C, ...`).
+    let collected = std::fs::read_to_string(dir.join("collect.log")).unwrap_or_default();
+    let collected_coverage = collected.lines().rev().find_map(|l| {
+        let value = l.split(", ").find_map(|kv| kv.strip_prefix("coverage "))?;
+        value.parse::<f64>().ok().map(Value::from)
+    });
     let env_stat = |k: &str| last_log.as_ref().and_then(|l| l.get(k).cloned());
     let info = |p: &Path| wgrl_data::summarize(p).ok();
     let (data_info, rollout_info) =
@@ -238,7 +254,7 @@ fn run_round(
         "wall_seconds": summary.wall_seconds,
         "rollout_episodes": rollout_info.as_ref().map(|d| d["episodes"].clone()),
         "rollout_success": rollout_info.as_ref().map(|d| d["success_rate"].clone()),
-        "coverage": env_stat("env_coverage"),
+        "coverage": env_stat("env_coverage").or(collected_coverage),
         "help_calls": env_stat("env_help_calls"),
     }))
 }
