@@ -24,8 +24,12 @@ pub struct Args {
     #[arg(long)]
     backend: Option<String>,
     /// The recipe's seed, overridden: one root per seed of the same recipe.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "seeds")]
     seed: Option<u64>,
+    /// Run the recipe once per seed, into `<out>/seed-<S>`, then summarize them in
+    /// `<out>/summary.md`: per round, the mean and a 95 % bootstrap interval over the seeds.
+    #[arg(long, value_delimiter = ',')]
+    seeds: Vec<u64>,
 }
 
 #[derive(Deserialize)]
@@ -103,20 +107,70 @@ fn collect_envs() -> usize {
 pub fn run(args: Args) -> Result<()> {
     let text = std::fs::read_to_string(&args.recipe).with_context(|| format!("reading {}", args.recipe.display()))?;
     let mut recipe: Recipe = toml::from_str(&text).with_context(|| format!("{}", args.recipe.display()))?;
-    recipe.seed = args.seed.unwrap_or(recipe.seed);
     check(&recipe).with_context(|| format!("{}", args.recipe.display()))?;
-    let here = args.recipe.parent().unwrap_or(Path::new("."));
     let backend = args.backend.clone().unwrap_or_else(|| std::env::var("WGRL_BACKEND").unwrap_or("auto".into()));
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    let _lock = wgrl_engine::WriteLock::take(&args.out.join("rounds.lock"), &args.out)?;
+    if args.seeds.is_empty() {
+        recipe.seed = args.seed.unwrap_or(recipe.seed);
+        run_seed(&recipe, &args.recipe, &args.out, &backend)?;
+        println!("{}", std::fs::read_to_string(args.out.join("rounds.md"))?);
+        return Ok(());
+    }
+    let mut per_seed = Vec::new();
+    for &seed in &args.seeds {
+        recipe.seed = seed;
+        per_seed.push(run_seed(&recipe, &args.recipe, &args.out.join(format!("seed-{seed}")), &backend)?);
+    }
+    let summary = summarize(&recipe, &args.seeds, &per_seed);
+    wgrl::write_atomic(&args.out.join("summary.md"), summary.as_bytes())?;
+    println!("{summary}");
+    Ok(())
+}
+
+/// The recipe's rounds under its seed into `out`; the rows of `rounds.json`.
+fn run_seed(recipe: &Recipe, path: &Path, out: &Path, backend: &str) -> Result<Vec<Value>> {
+    let here = path.parent().unwrap_or(Path::new("."));
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let _lock = wgrl_engine::WriteLock::take(&out.join("rounds.lock"), out)?;
     let mut rows = Vec::new();
     for (k, round) in recipe.round.iter().enumerate() {
         let previous = k.checked_sub(1).map(|p| recipe.round[p].name.as_str());
-        rows.push(run_round(&recipe, round, previous, here, &args.out, &backend)?);
-        write_table(&args.out, &rows)?;
+        rows.push(run_round(recipe, round, previous, here, out, backend)?);
+        write_table(out, &rows)?;
     }
-    println!("{}", std::fs::read_to_string(args.out.join("rounds.md"))?);
-    Ok(())
+    Ok(rows)
+}
+
+/// Per round, over the seeds: the mean and a 95 % stratified-bootstrap interval (2000
+/// resamples, seed 0: the same runs give the same intervals) of the evaluation's success and of
+/// coverage, with the seeds' values.
+fn summarize(recipe: &Recipe, seeds: &[u64], per_seed: &[Vec<Value>]) -> String {
+    use wgrl::stats::{bootstrap_ci, mean};
+    let mut md = format!(
+        "{} over seeds {seeds:?}: mean [95 % bootstrap interval] (values per seed)\n\n\
+         | round | learner | eval success | coverage | env steps | wall s (mean) |\n|---|---|---|---|---|---|\n",
+        recipe.env
+    );
+    let cell = |xs: &[f64]| -> String {
+        if xs.is_empty() {
+            return "–".into();
+        }
+        let (lo, hi) = bootstrap_ci(&[xs.to_vec()], |t| mean(&t[0]), 2000, 0, 0.95);
+        let each: Vec<String> = xs.iter().map(|x| format!("{x:.2}")).collect();
+        format!("{:.3} [{lo:.3}, {hi:.3}] ({})", mean(xs), each.join(", "))
+    };
+    for (k, round) in recipe.round.iter().enumerate() {
+        let col = |key: &str| -> Vec<f64> { per_seed.iter().filter_map(|rows| rows.get(k)?[key].as_f64()).collect() };
+        let steps = col("env_steps").first().copied().unwrap_or(0.0);
+        md.push_str(&format!(
+            "| {} | {} | {} | {} | {steps:.0} | {:.0} |\n",
+            round.name,
+            round.algo,
+            cell(&col("eval_success")),
+            cell(&col("coverage")),
+            mean(&col("wall_seconds")),
+        ));
+    }
+    md
 }
 
 /// Round names are unique path components, and every round refers only to earlier rounds.

@@ -149,3 +149,44 @@ hidden = [32, 32]
     assert_eq!(rows[1]["updates"].as_u64(), Some(100));
     std::fs::remove_dir_all(&base).unwrap();
 }
+
+#[test]
+fn seeds_run_into_their_own_roots_and_are_summarized_with_intervals() {
+    let recipe_text = r#"
+env = "pendulum"
+[[round]]
+name = "sft"
+algo = "bc"
+data = ["expert"]
+[round.config.train]
+env_steps = 0
+offline_updates = 100
+eval_episodes = 2
+[round.config.bc]
+hidden = [16]
+"#;
+    let base = std::env::temp_dir().join(format!("wgrl-rounds-seeds-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    std::fs::create_dir_all(&base).unwrap();
+    let (recipe, out) = (base.join("recipe.toml"), base.join("out"));
+    std::fs::write(&recipe, recipe_text).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_wgrl"))
+        .args(["rounds"])
+        .arg(&recipe)
+        .arg("--out")
+        .arg(&out)
+        .args(["--backend", "cpu", "--seeds", "1,2"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let seed = |s: u64| -> serde_json::Value {
+        let run = out.join(format!("seed-{s}/sft/run/config.json"));
+        serde_json::from_str(&std::fs::read_to_string(run).unwrap()).unwrap()
+    };
+    assert_eq!((seed(1)["train"]["seed"].as_u64(), seed(2)["train"]["seed"].as_u64()), (Some(1), Some(2)));
+    let summary = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    let row = summary.lines().find(|l| l.starts_with("| sft | bc |")).expect("a row for the round");
+    // The mean, its interval and both seeds' values.
+    assert!(row.contains('[') && row.matches(", ").count() >= 2, "{summary}");
+    std::fs::remove_dir_all(&base).unwrap();
+}
