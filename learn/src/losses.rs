@@ -43,7 +43,7 @@ pub fn ensemble_mse(q: Tensor<2>, y: Tensor<1>) -> Tensor<1> {
     (q - y.unsqueeze_dim::<2>(0)).square().mean().mul_scalar(e as f64)
 }
 
-/// DR3's implicit-regularization counter (Kumar et al. 2022): the dot product of each critic's
+/// [DR3]'s explicit regularizer: the dot product of each critic's
 /// features of (s, a) and of (s′, a′), averaged over the batch and summed over the critics
 /// (`[E, B, h]` each), which left alone grows as TD learning co-adapts them.
 pub fn dr3(phi: Tensor<3>, phi_next: Tensor<3>) -> Tensor<1> {
