@@ -135,6 +135,10 @@ fn grid_side() -> u32 {
     return min(u32(floor(2.0 * inner / params.graph_spacing)) + 1u, GRID_MAX);
 }
 
+fn node_pos_of(n: vec2<u32>) -> vec2<f32> {
+    return node_pos(n.x, n.y);
+}
+
 fn node_pos(i: u32, j: u32) -> vec2<f32> {
     let first = -(params.arena_half - 0.5);
     return vec2<f32>(first + f32(i) * params.graph_spacing, first + f32(j) * params.graph_spacing);
@@ -250,59 +254,53 @@ fn goal_distance(s: ptr<function, State>) -> f32 {
     return sqrt(dx * dx + dy * dy);
 }
 
-// A fresh episode at the site (as Nav::site_reset): the site's layout and dock, the robot on
-// a random free node, full, its first goal proposed from there.
-fn site_reset(i: u32, episode: u32) -> State {
-    var s: State;
-    var site = rng_new(params.site_seed, STREAM_SITE, 0u, 0u);
-    draw_layout(&s, &site);
-    let dock = random_free_node(&s, &site);
-    let dp = node_pos(dock.x, dock.y);
-    s.dock_x = dp.x;
-    s.dock_y = dp.y;
-    s.dock_heading = rng_uniform(&site, -PI, PI);
+// The episode that starts in env i: afresh, or (deployed, `fresh` false) from where `last`
+// ended. One function for both, so that each entry point inlines the goal walk once (llvmpipe
+// compiles an entry point's inlined size); the draws are Nav::reset's and Nav::reset_from's.
+fn start_episode(i: u32, episode: u32, last: State, fresh: bool) -> State {
     var r = rng_new(rt.seed, STREAM_RESET, i, episode);
-    let start = random_free_node(&s, &r);
-    let sp = node_pos(start.x, start.y);
-    s.x = sp.x;
-    s.y = sp.y;
-    s.heading = rng_uniform(&r, -PI, PI);
-    s.battery = 1.0;
-    propose_goal(&s, &r);
-    s.best_dist = goal_distance(&s);
-    if params.deploy != 0u {
-        mark_visited(&s);
-    }
-    return s;
-}
-
-// Deployed, the next episode starts where the last ended (as Nav::reset_from).
-fn env_reset_from(i: u32, episode: u32, last: State) -> State {
-    if params.deploy == 0u {
-        return env_reset(i, episode);
+    let from_scratch = fresh || params.deploy == 0u;
+    if from_scratch && params.site_seed == 0u {
+        return arena_reset(&r);
     }
     var s = last;
-    var r = rng_new(rt.seed, STREAM_RESET, i, episode);
-    s.collisions = 0u;
-    if at_goal(&s) {
-        s.fail_streak = 0u;
-        if s.docking != 0u {
-            s.battery = 1.0;
-            s.dock_visits = s.dock_visits + 1u;
-        }
+    // Whether the robot is put on a random free node: a fresh start, or a call for help.
+    var place = from_scratch;
+    if from_scratch {
+        // The site's layout and dock, from the site's own draws.
+        var fresh_state: State;
+        s = fresh_state;
+        var site = rng_new(params.site_seed, STREAM_SITE, 0u, 0u);
+        draw_layout(&s, &site);
+        let dock = node_pos_of(random_free_node(&s, &site));
+        s.dock_x = dock.x;
+        s.dock_y = dock.y;
+        s.dock_heading = rng_uniform(&site, -PI, PI);
+        s.battery = 1.0;
     } else {
-        s.fail_streak = s.fail_streak + 1u;
-        if s.fail_streak >= params.help_after {
-            s.help_calls = s.help_calls + 1u;
+        s.collisions = 0u;
+        if at_goal(&s) {
             s.fail_streak = 0u;
-            let n = random_free_node(&s, &r);
-            let p = node_pos(n.x, n.y);
-            s.x = p.x;
-            s.y = p.y;
-            s.heading = rng_uniform(&r, -PI, PI);
-            s.v = 0.0;
-            s.w = 0.0;
+            if s.docking != 0u {
+                s.battery = 1.0;
+                s.dock_visits = s.dock_visits + 1u;
+            }
+        } else {
+            s.fail_streak = s.fail_streak + 1u;
+            if s.fail_streak >= params.help_after {
+                s.help_calls = s.help_calls + 1u;
+                s.fail_streak = 0u;
+                place = true;
+            }
         }
+    }
+    if place {
+        let p = node_pos_of(random_free_node(&s, &r));
+        s.x = p.x;
+        s.y = p.y;
+        s.heading = rng_uniform(&r, -PI, PI);
+        s.v = 0.0;
+        s.w = 0.0;
     }
     s.docking = select(0u, 1u, s.battery < params.battery_low);
     if s.docking != 0u {
@@ -314,29 +312,38 @@ fn env_reset_from(i: u32, episode: u32, last: State) -> State {
     }
     s.best_dist = goal_distance(&s);
     s.since_progress = 0u;
+    if from_scratch && params.deploy != 0u {
+        mark_visited(&s);
+    }
     return s;
 }
 
 fn env_reset(i: u32, episode: u32) -> State {
-    if params.site_seed != 0u {
-        return site_reset(i, episode);
-    }
-    var r = rng_new(rt.seed, STREAM_RESET, i, episode);
+    var none: State;
+    return start_episode(i, episode, none, true);
+}
+
+fn env_reset_from(i: u32, episode: u32, last: State) -> State {
+    return start_episode(i, episode, last, false);
+}
+
+// A fresh episode in a random arena (as Nav::reset without a site).
+fn arena_reset(r: ptr<function, Rng>) -> State {
     var s: State;
     let inner = params.arena_half - 0.5;
-    draw_layout(&s, &r);
+    draw_layout(&s, r);
     for (var t = 0u; t < POSE_TRIES; t = t + 1u) {
-        s.x = rng_uniform(&r, -inner, inner);
-        s.y = rng_uniform(&r, -inner, inner);
-        s.heading = rng_uniform(&r, -PI, PI);
+        s.x = rng_uniform(r, -inner, inner);
+        s.y = rng_uniform(r, -inner, inner);
+        s.heading = rng_uniform(r, -PI, PI);
         if free_spawn(&s, vec2<f32>(s.x, s.y)) {
             break;
         }
     }
     for (var t = 0u; t < POSE_TRIES; t = t + 1u) {
-        s.goal_x = rng_uniform(&r, -inner, inner);
-        s.goal_y = rng_uniform(&r, -inner, inner);
-        s.goal_heading = rng_uniform(&r, -PI, PI);
+        s.goal_x = rng_uniform(r, -inner, inner);
+        s.goal_y = rng_uniform(r, -inner, inner);
+        s.goal_heading = rng_uniform(r, -PI, PI);
         let gx = s.goal_x - s.x;
         let gy = s.goal_y - s.y;
         let far = gx * gx + gy * gy >= params.min_goal_dist * params.min_goal_dist;
