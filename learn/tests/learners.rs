@@ -764,10 +764,11 @@ fn every_shipped_config_parses() {
             continue;
         }
         let name = path.file_stem().unwrap().to_str().unwrap().to_string();
-        // Files are named <algo>-<what>.toml.
+        // Files are named <algo>-<what>.toml, <what> ending in the env they are for.
         let algo: Algo = name.split('-').next().unwrap().parse().unwrap();
+        let env = wgrl_envs::NAMES.iter().filter(|e| name.ends_with(*e)).max_by_key(|e| e.len()).unwrap_or(&"pendulum");
         let text = std::fs::read_to_string(&path).unwrap();
-        RunConfig::from_toml("pendulum", algo, RunBackend::Cpu, Some(&text)).unwrap_or_else(|e| panic!("{name}: {e}"));
+        RunConfig::from_toml(env, algo, RunBackend::Cpu, Some(&text)).unwrap_or_else(|e| panic!("{name}: {e}"));
         seen += 1;
     }
     assert!(seen >= 7, "{seen} configs in {}", dir.display());
