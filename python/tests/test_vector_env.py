@@ -144,7 +144,7 @@ def test_disabled_refuses_to_step_an_ended_env_until_it_is_reset():
 def test_env_parameters_by_name_and_reset_free_episodes():
     # nav deployed at a site (docs/envs.md): a robot held still is stuck after `stuck_steps`,
     # and its next episode starts where it stands, with a new goal.
-    env = wgrl.make_vec("nav:site_seed=7,deploy=1,stuck_steps=20", 4, seed=0, copy=True)
+    env = wgrl.make_vec("nav:site_seed=7,deploy=1,stuck_steps=20", 4, seed=0, autoreset_mode="SameStep", copy=True)
     obs, _ = env.reset()
     for _ in range(20):
         nxt, _, term, trunc, info = env.step(np.zeros((4, 2), np.float32))
