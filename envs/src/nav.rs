@@ -304,6 +304,18 @@ fn to_local(s: &State, k: usize, px: f32, py: f32) -> (f32, f32) {
     (s.ob_c[k] * dx + s.ob_s[k] * dy, -s.ob_s[k] * dx + s.ob_c[k] * dy)
 }
 
+/// Node (i, j)'s neighbour in direction `k` of the goal graph: +x, +y, −x, −y (off the grid,
+/// a coordinate wraps past any side).
+#[inline(always)]
+fn neighbour(i: u32, j: u32, k: u32) -> (u32, u32) {
+    match k {
+        0 => (i + 1, j),
+        1 => (i, j + 1),
+        2 => (i.wrapping_sub(1), j),
+        _ => (i, j.wrapping_sub(1)),
+    }
+}
+
 /// Radius of a circle around obstacle `k` that holds all of it.
 #[inline(always)]
 fn bounding_radius(s: &State, k: usize) -> f32 {
@@ -663,12 +675,7 @@ impl Nav {
         for _ in 0..hops {
             let (mut options, mut count) = ([0u32; 4], 0);
             for k in 0..4u32 {
-                let (ni, nj) = match k {
-                    0 => (i + 1, j),
-                    1 => (i, j + 1),
-                    2 => (i.wrapping_sub(1), j),
-                    _ => (i, j.wrapping_sub(1)),
-                };
+                let (ni, nj) = neighbour(i, j, k);
                 if ni >= side || nj >= side || seen[bit(ni, nj).0 as usize] & bit(ni, nj).1 != 0 {
                     continue;
                 }
@@ -685,12 +692,7 @@ impl Nav {
                 break;
             }
             last = options[(d.u32() % count as u32) as usize];
-            match last {
-                0 => i += 1,
-                1 => j += 1,
-                2 => i -= 1,
-                _ => j -= 1,
-            }
+            (i, j) = neighbour(i, j, last);
             let (w, b) = bit(i, j);
             seen[w as usize] |= b;
         }

@@ -158,6 +158,25 @@ fn random_free_node(s: ptr<function, State>, r: ptr<function, Rng>) -> vec2<u32>
     return vec2<u32>(0u, 0u);
 }
 
+// Node n joins a goal walk's visited set.
+fn mark_seen(seen: ptr<function, array<u32, 8>>, n: u32) {
+    (*seen)[n / 32u] = (*seen)[n / 32u] | (1u << (n % 32u));
+}
+
+// Node (i, j)'s neighbour in direction k: +x, +y, -x, -y (as nav.rs's `neighbour`).
+fn neighbour(i: u32, j: u32, k: u32) -> vec2<u32> {
+    if k == 0u {
+        return vec2<u32>(i + 1u, j);
+    }
+    if k == 1u {
+        return vec2<u32>(i, j + 1u);
+    }
+    if k == 2u {
+        return vec2<u32>(i - 1u, j);
+    }
+    return vec2<u32>(i, j - 1u);
+}
+
 // The supervisor's next goal: a self-avoiding walk along the goal graph (as Nav::propose_goal).
 fn propose_goal(s: ptr<function, State>, r: ptr<function, Rng>) {
     let side = grid_side();
@@ -168,8 +187,8 @@ fn propose_goal(s: ptr<function, State>, r: ptr<function, Rng>) {
     var seen: array<u32, 8>;
     let gi = u32(clamp(((*s).goal_x - first) / sp + 0.5, 0.0, f32(side - 1u)));
     let gj = u32(clamp(((*s).goal_y - first) / sp + 0.5, 0.0, f32(side - 1u)));
-    seen[(gj * side + gi) / 32u] = seen[(gj * side + gi) / 32u] | (1u << ((gj * side + gi) % 32u));
-    seen[(j * side + i) / 32u] = seen[(j * side + i) / 32u] | (1u << ((j * side + i) % 32u));
+    mark_seen(&seen, gj * side + gi);
+    mark_seen(&seen, j * side + i);
     var hops = u32(params.goal_ahead_min / sp + 0.5);
     let most = u32(params.goal_ahead_max / sp + 0.5);
     let extra = params.goal_ahead_mean / sp;
@@ -188,17 +207,9 @@ fn propose_goal(s: ptr<function, State>, r: ptr<function, Rng>) {
         var options: array<u32, 4>;
         var count = 0u;
         for (var k = 0u; k < 4u; k = k + 1u) {
-            var ni = i;
-            var nj = j;
-            if k == 0u {
-                ni = i + 1u;
-            } else if k == 1u {
-                nj = j + 1u;
-            } else if k == 2u {
-                ni = i - 1u;
-            } else {
-                nj = j - 1u;
-            }
+            let nb = neighbour(i, j, k);
+            let ni = nb.x;
+            let nj = nb.y;
             if ni >= side || nj >= side {
                 continue;
             }
@@ -224,16 +235,10 @@ fn propose_goal(s: ptr<function, State>, r: ptr<function, Rng>) {
             break;
         }
         last = options[rng_u32(r) % count];
-        if last == 0u {
-            i = i + 1u;
-        } else if last == 1u {
-            j = j + 1u;
-        } else if last == 2u {
-            i = i - 1u;
-        } else {
-            j = j - 1u;
-        }
-        seen[(j * side + i) / 32u] = seen[(j * side + i) / 32u] | (1u << ((j * side + i) % 32u));
+        let nb = neighbour(i, j, last);
+        i = nb.x;
+        j = nb.y;
+        mark_seen(&seen, j * side + i);
     }
     if last == 4u {
         let n = random_free_node(s, r);
