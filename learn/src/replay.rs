@@ -157,9 +157,10 @@ pub struct Replay {
     /// `None` only inside [`Replay::push`], which moves the tensors out so that burn can write
     /// into them in place (a second reference would make every push copy the whole buffer).
     data: Option<Batch>,
-    /// Each row's episode tag ([`Replay::push_tagged`]; NaN, equal to none, where untagged):
-    /// what online relabeling reads to keep a row's future within its own episode. Not in
-    /// `replay.bin`: a resumed buffer's old rows have no future to relabel with.
+    /// Each row's episode tag ([`Replay::push_tagged`]; NaN, equal to none, where untagged),
+    /// from the first tagged push on (`None`: never tagged, and nothing kept): what online
+    /// relabeling reads to keep a row's future within its own episode. Not in `replay.bin`: a
+    /// resumed buffer's old rows have no future to relabel with.
     tags: Option<Tensor<1>>,
     capacity: usize,
     len: usize,
@@ -182,14 +183,13 @@ impl Replay {
             mc_return: z1(),
             demo: z1(),
         };
-        Self { data: Some(data), tags: Some(Tensor::full([capacity], f32::NAN, device)), capacity, len: 0, next: 0 }
+        Self { data: Some(data), tags: None, capacity, len: 0, next: 0 }
     }
 
     /// A buffer holding exactly `batch` (an offline dataset).
     pub fn from_batch(batch: Batch) -> Self {
         let n = batch.len();
-        let tags = Some(Tensor::full([n], f32::NAN, &batch.reward.device()));
-        Self { data: Some(batch), tags, capacity: n, len: n, next: 0 }
+        Self { data: Some(batch), tags: None, capacity: n, len: n, next: 0 }
     }
 
     pub fn len(&self) -> usize {
@@ -209,13 +209,19 @@ impl Replay {
 
     /// Appends `batch` (oldest rows are overwritten once full); stays on the device.
     pub fn push(&mut self, batch: &Batch) {
-        let untagged = Tensor::full([batch.len()], f32::NAN, &batch.reward.device());
-        self.push_tagged(batch, untagged);
+        self.write(batch, None);
     }
 
     /// [`Replay::push`], with each row's episode tag `[n]` (rows of one episode share a tag
     /// that no other episode of their env has).
     pub fn push_tagged(&mut self, batch: &Batch, tags: Tensor<1>) {
+        if self.tags.is_none() {
+            self.tags = Some(Tensor::full([self.capacity], f32::NAN, &batch.reward.device()));
+        }
+        self.write(batch, Some(tags));
+    }
+
+    fn write(&mut self, batch: &Batch, tags: Option<Tensor<1>>) {
         let mut n = batch.len();
         let mut src = 0;
         if n > self.capacity {
@@ -239,8 +245,14 @@ impl Replay {
                 mc_return: d.mc_return.slice_assign([at.clone()], rows.mc_return),
                 demo: d.demo.slice_assign([at.clone()], rows.demo),
             });
-            let t = self.tags.take().expect("replay tags");
-            self.tags = Some(t.slice_assign([at], tags.clone().narrow(0, src, run)));
+            if let Some(t) = self.tags.take() {
+                let device = t.device();
+                let rows = match &tags {
+                    Some(tags) => tags.clone().narrow(0, src, run),
+                    None => Tensor::full([run], f32::NAN, &device),
+                };
+                self.tags = Some(t.slice_assign([at], rows));
+            }
             self.next = (self.next + run) % self.capacity;
             self.len = (self.len + run).min(self.capacity);
             src += run;
@@ -294,7 +306,7 @@ impl Replay {
     pub fn future(&self, idx: Tensor<1, Int>, steps: Tensor<1, Int>, stride: usize) -> Tensor<1, Int> {
         assert!(self.capacity.is_multiple_of(stride), "replay capacity not a multiple of the rows per step");
         let cap = self.capacity as i64;
-        let tags = self.tags.as_ref().expect("replay tags");
+        let Some(tags) = self.tags.as_ref() else { return idx };
         let own = tags.clone().select(0, idx.clone());
         // Rows pushed after row i: (next − 1 − i) mod capacity.
         let ahead = idx.clone().neg().add_scalar(self.next as i64 - 1 + cap).remainder_scalar(cap);
