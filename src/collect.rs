@@ -16,9 +16,12 @@ use wgrl_engine::{Backend, BackendKind, BatchEnv};
 pub struct Args {
     #[arg(long)]
     env: String,
-    /// expert, random, zero, or checkpoint:DIR (a `wgrl train` run's policy).
+    /// expert, random, zero, checkpoint:DIR (a `wgrl train` run's policy), or copilot:DIR (a
+    /// diffusion run assisting --operator at --k-sw).
     #[arg(long, default_value = "expert")]
     policy: String,
+    #[command(flatten)]
+    copilot: crate::policy::CopilotArgs,
     /// Gaussian action noise of the expert or a checkpoint policy, times half of each action's
     /// range.
     #[arg(long, default_value_t = 0.0)]
@@ -59,14 +62,14 @@ pub fn run(args: Args) -> Result<()> {
         bail!("--episodes must be at least 1");
     }
     let backend = Backend::select(BackendKind::resolve(args.backend.as_deref().map(str::parse).transpose()?)?)?;
-    let policy = PolicyArg::parse(&args.policy, args.noise, &args.env, backend, args.seed)?;
+    let policy = PolicyArg::parse(&args.policy, args.noise, &args.copilot, &args.env, backend, args.seed)?;
     let mut env = wgrl_envs::make(&args.env, args.num_envs, args.seed, backend)?;
     let encoding = args.encoding.parse().map_err(|e: String| anyhow::anyhow!("--encoding: {e}"))?;
     let info = RunInfo { encoding, ..RunInfo::new(env.as_ref(), args.seed, &args.policy, args.noise) };
     let config = json!({
         "env": args.env, "policy": args.policy, "noise": args.noise, "episodes": args.episodes,
         "num_envs": args.num_envs, "seed": args.seed, "backend": backend.name(), "adapter": backend.adapter_name(),
-        "encoding": args.encoding,
+        "encoding": args.encoding, "operator": args.copilot.operator, "k_sw": args.copilot.k_sw,
         "wgrl": env!("CARGO_PKG_VERSION"),
     });
     let stop = Arc::new(AtomicBool::new(false));
@@ -107,6 +110,9 @@ pub fn run(args: Args) -> Result<()> {
         bytes as f64 / stats.steps.max(1) as f64,
         args.out.display()
     );
+    if let Some((departure, steps)) = policy.copilot_departure() {
+        println!("copilot at k_sw {}: mean ‖a_h − a_s‖² {departure:.4} per step over {steps} steps", args.copilot.k_sw.unwrap_or(0));
+    }
     let summary: Vec<String> = env.summary()?.iter().map(|(k, v)| format!("{k} {v}")).collect();
     if !summary.is_empty() {
         println!("{}: {}", env.name(), summary.join(", "));

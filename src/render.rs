@@ -19,9 +19,12 @@ pub struct Args {
     /// The env (not with --from).
     #[arg(long)]
     env: Option<String>,
-    /// expert, random, zero, or checkpoint:DIR (a `wgrl train` run's policy).
+    /// expert, random, zero, checkpoint:DIR (a `wgrl train` run's policy), or copilot:DIR (a
+    /// diffusion run assisting --operator at --k-sw).
     #[arg(long, default_value = "expert")]
     policy: String,
+    #[command(flatten)]
+    copilot: crate::policy::CopilotArgs,
     /// Gaussian action noise of the expert or a checkpoint policy, times half of each action's
     /// range.
     #[arg(long, default_value_t = 0.0)]
@@ -100,7 +103,7 @@ pub fn parse_size(flag: &str, s: &str) -> Result<(u32, u32)> {
 fn live(args: &Args, view: View, ctx: &'static GpuContext, w: u32, h: u32) -> Result<Rendered> {
     let name = args.env.clone().context("--env is needed (or --from a dataset)")?;
     let backend = Backend::select(BackendKind::resolve(args.backend.as_deref().map(str::parse).transpose()?)?)?;
-    let policy = PolicyArg::parse(&args.policy, args.noise, &name, backend, args.seed)?;
+    let policy = PolicyArg::parse(&args.policy, args.noise, &args.copilot, &name, backend, args.seed)?;
     let mut env = wgrl_envs::make(&name, args.num_envs, args.seed, backend)?;
     let (hz, limit) = (env.spec().control_hz, env.spec().max_episode_steps as usize);
     let mut renderer = Renderer::new(ctx, w, h, args.num_envs)?;

@@ -87,6 +87,9 @@ pub enum ActionSource<'a> {
     /// A function of the batch's observations `[N, obs_dim]` giving its actions
     /// `[N, action_dim]`, e.g. a trained policy ([`crate::train::CheckpointPolicy`]).
     Host(&'a dyn Fn(&[f32]) -> Vec<f32>),
+    /// A function of the whole batch (its observations and its states) giving its actions, e.g.
+    /// a copilot that reads a simulated operator's commands ([`crate::Operator`]).
+    Batch(&'a dyn Fn(&mut dyn BatchEnv) -> Result<Vec<f32>, wgrl_engine::Error>),
 }
 
 impl ActionSource<'_> {
@@ -96,6 +99,10 @@ impl ActionSource<'_> {
             ActionSource::Runtime(policy) => env.step_policy(*policy, 1),
             ActionSource::Host(act) => {
                 let actions = act(&env.outputs()?.obs);
+                env.step(&actions)
+            }
+            ActionSource::Batch(act) => {
+                let actions = act(env)?;
                 env.step(&actions)
             }
         }

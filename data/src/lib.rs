@@ -40,6 +40,7 @@ pub mod foxglove;
 pub mod hdf5;
 pub mod mcap_writer;
 pub mod nav;
+pub mod operator;
 pub mod read;
 pub mod record;
 pub mod render;
@@ -52,6 +53,7 @@ pub use format::{
     DatasetError, Episode, RunInfo, StepEncoding, CAMERA_TOPIC, EPISODE_SCHEMA, EPISODE_TOPIC, SCENE_TOPIC,
     STEP_SCHEMA, STEP_TOPIC,
 };
+pub use operator::{Operator, OperatorSpec};
 pub use read::{read, stream, Dataset};
 pub use record::Recorder;
 pub use transform::{

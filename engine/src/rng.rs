@@ -17,6 +17,8 @@ crate::wgsl_consts! {
         pub const STREAM_DATA: u32 = 0x4441_5441; // "DATA"
         /// The learner's seed at each checkpoint of a run, keyed by its position there.
         pub const STREAM_LEARNER: u32 = 0x4c52_4e52; // "LRNR"
+        /// A simulated teleoperator's noise and choices, keyed per step of its batch.
+        pub const STREAM_OPERATOR: u32 = 0x4f50_4552; // "OPER"
     }
 }
 

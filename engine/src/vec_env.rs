@@ -265,6 +265,11 @@ pub trait BatchEnv: Send + Sync {
     fn sync(&mut self) -> Result<(), Error>;
     /// The outputs of the last step (read back from the GPU when on it).
     fn outputs(&mut self) -> Result<&Outputs, Error>;
+    /// The scripted expert's action for every env's current state, `[N, action_dim]` within the
+    /// bounds, its Gaussian `noise` as [`Policy::Expert`]'s but drawn from the operator stream
+    /// keyed by `step`: what a simulated teleoperator means to do (on the GPU, one readback of
+    /// the states). Nothing steps.
+    fn expert_actions(&mut self, noise: f32, step: u32) -> Result<Vec<f32>, Error>;
     /// Every env's state as 4-byte words, `[N, state_words]`.
     fn state_words(&mut self) -> Result<Vec<u32>, Error>;
     fn set_state_words(&mut self, words: &[u32]) -> Result<(), Error>;
@@ -387,6 +392,19 @@ impl<E: Env> BatchEnv for VecEnv<E> {
     }
     fn state_words(&mut self) -> Result<Vec<u32>, Error> {
         Ok(bytemuck::cast_slice(&self.get_state()?).to_vec())
+    }
+    fn expert_actions(&mut self, noise: f32, step: u32) -> Result<Vec<f32>, Error> {
+        let bounds = self.env.spec().actions;
+        let states = self.get_state()?;
+        let mut actions = vec![0.0; states.len() * bounds.len()];
+        for (i, (s, a)) in states.iter().zip(actions.chunks_exact_mut(bounds.len())).enumerate() {
+            let mut draws = crate::rng::Draws::new(self.seed, crate::rng::STREAM_OPERATOR, i as u32, step);
+            self.env.expert(s, noise, &mut draws, a);
+            for (x, b) in a.iter_mut().zip(bounds) {
+                *x = x.clamp(b.low, b.high);
+            }
+        }
+        Ok(actions)
     }
     fn broken_invariant(&self, words: &[u32]) -> Result<Option<(usize, String)>, Error> {
         let w = self.env.spec().state_words();

@@ -99,6 +99,11 @@ pub trait Agent {
     fn start_from(&mut self, _from: &crate::algo::LearnerConfig, _checkpoint: &Path) -> Result<(), LearnError> {
         Err(LearnError::Config("train.init_from: this learner does not start from a trained run".into()))
     }
+    /// The learner as a diffusion policy, for what only one can do (the copilot); `None` for
+    /// every other learner.
+    fn as_diffusion(&self) -> Option<&crate::diffusion::Diffusion> {
+        None
+    }
 }
 
 /// Adam with PyTorch's ε (1e-8), as the reference implementations use; with a weight decay

@@ -9,6 +9,7 @@ use wgrl_engine::EnvSpec;
 use crate::agent::{Agent, LearnError};
 use crate::bc::{Bc, BcConfig};
 use crate::cql::{Cql, CqlConfig};
+use crate::diffusion::{Diffusion, DiffusionConfig};
 use crate::iql::{Iql, IqlConfig};
 use crate::sac::{Sac, SacConfig};
 use crate::td3bc::{Td3Bc, Td3BcConfig};
@@ -24,11 +25,21 @@ pub enum Algo {
     Td3bc,
     Bc,
     Fbc,
+    Diffusion,
 }
 
 impl Algo {
-    pub const ALL: [Algo; 8] =
-        [Algo::Sac, Algo::Rlpd, Algo::Cql, Algo::Calql, Algo::Iql, Algo::Td3bc, Algo::Bc, Algo::Fbc];
+    pub const ALL: [Algo; 9] = [
+        Algo::Sac,
+        Algo::Rlpd,
+        Algo::Cql,
+        Algo::Calql,
+        Algo::Iql,
+        Algo::Td3bc,
+        Algo::Bc,
+        Algo::Fbc,
+        Algo::Diffusion,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -40,6 +51,7 @@ impl Algo {
             Algo::Td3bc => "td3bc",
             Algo::Bc => "bc",
             Algo::Fbc => "fbc",
+            Algo::Diffusion => "diffusion",
         }
     }
 
@@ -100,6 +112,7 @@ pub enum LearnerConfig {
     Td3bc(Td3BcConfig),
     /// BC and filtered BC.
     Bc(BcConfig),
+    Diffusion(DiffusionConfig),
 }
 
 impl LearnerConfig {
@@ -114,17 +127,18 @@ impl LearnerConfig {
             Algo::Iql => Self::Iql(parse(algo, value)?),
             Algo::Td3bc => Self::Td3bc(parse(algo, value)?),
             Algo::Bc | Algo::Fbc => Self::Bc(parse(algo, value)?),
+            Algo::Diffusion => Self::Diffusion(parse(algo, value)?),
         })
     }
 
-    /// The discount γ, for the learners that have one (not BC).
+    /// The discount γ, for the learners that have one (not BC, not the diffusion policy).
     pub fn gamma(&self) -> Option<f64> {
         match self {
             Self::Sac(c) => Some(c.gamma),
             Self::Cql(c) => Some(c.sac.gamma),
             Self::Iql(c) => Some(c.gamma),
             Self::Td3bc(c) => Some(c.gamma),
-            Self::Bc(_) => None,
+            Self::Bc(_) | Self::Diffusion(_) => None,
         }
     }
 
@@ -141,7 +155,7 @@ impl LearnerConfig {
             Self::Cql(c) => c.sac.gamma = gamma,
             Self::Iql(c) => c.gamma = gamma,
             Self::Td3bc(c) => c.gamma = gamma,
-            Self::Bc(_) => {}
+            Self::Bc(_) | Self::Diffusion(_) => {}
         }
         self
     }
@@ -170,6 +184,7 @@ pub fn resolve_config(algo: Algo, spec: &EnvSpec, overrides: Value) -> Result<Le
         Algo::Iql => L::Iql(resolve(algo, IqlConfig::default(), overrides)?),
         Algo::Td3bc => L::Td3bc(resolve(algo, Td3BcConfig::default(), overrides)?),
         Algo::Bc | Algo::Fbc => L::Bc(resolve(algo, BcConfig::default(), overrides)?),
+        Algo::Diffusion => L::Diffusion(resolve(algo, DiffusionConfig::default(), overrides)?),
     })
 }
 
@@ -187,5 +202,6 @@ pub fn make_dims(cfg: &LearnerConfig, (od, pd, ad): (usize, usize, usize), devic
         LearnerConfig::Iql(c) => Box::new(Iql::new(c, od, ad, device)),
         LearnerConfig::Td3bc(c) => Box::new(Td3Bc::new(c, od, ad, device)),
         LearnerConfig::Bc(c) => Box::new(Bc::new(c, od, ad, device)),
+        LearnerConfig::Diffusion(c) => Box::new(Diffusion::new(c, od, ad, device)),
     }
 }

@@ -7,6 +7,7 @@ pub mod agent;
 pub mod algo;
 pub mod bc;
 pub mod cql;
+pub mod diffusion;
 pub mod iql;
 pub mod link;
 pub mod losses;

@@ -216,6 +216,25 @@ fn bc_on_expert_data_imitates_the_expert() {
 }
 
 #[test]
+fn a_diffusion_policy_on_expert_data_imitates_the_expert() {
+    let _turn = turn();
+    let toml = "[train]\nenv_steps = 0\noffline_updates = 3000\neval_every = 3000\neval_episodes = 10\nlog_every = 1000\n\
+                dataset_policy = \"expert\"\ndataset_episodes = 20\n\
+                [diffusion]\nhidden = [128, 128]\nbatch_size = 128\nlr = 1e-3\nsteps = 20\n";
+    let cfg = RunConfig::from_toml("pendulum", Algo::Diffusion, RunBackend::Cpu, Some(toml)).unwrap();
+    let dir = run_dir("diffusion");
+    let s = Trainer::new(cfg, &dir, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
+    eprintln!("diffusion pendulum expert: {s:?}");
+    assert!(s.eval_return_mean > RANDOM_RETURN + 600.0, "the diffusion policy did not imitate: {}", s.eval_return_mean);
+    // Its checkpoint serves as a policy, deterministically.
+    let p = wgrl_learn::train::CheckpointPolicy::load(&dir, Backend::Cpu, 0).unwrap();
+    assert!(p.is_diffusion());
+    let obs = [1.0, 0.0, 0.0, 0.0, 1.0, 2.0];
+    assert_eq!(p.act(&obs, 2), p.act(&obs, 2));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
 fn chunked_transitions_match_a_hand_computation() {
     let _turn = turn();
     use wgrl_data::Episode;

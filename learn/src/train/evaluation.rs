@@ -42,6 +42,11 @@ impl ActionScale {
     pub(crate) fn apply(&self, a: Tensor<2>) -> Tensor<2> {
         (a.clamp(-1.0, 1.0) + 1.0) * 0.5 * self.range.clone() + self.low.clone()
     }
+
+    /// Env units back to `[-1, 1]` (the inverse of [`ActionScale::apply`] within the bounds).
+    pub(crate) fn unapply(&self, a: Tensor<2>) -> Tensor<2> {
+        ((a - self.low.clone()) / self.range.clone() * 2.0 - 1.0).clamp(-1.0, 1.0)
+    }
 }
 
 /// What an evaluation runs: `episodes` envs per agent (seeded apart from training), `agents`
@@ -133,6 +138,8 @@ pub fn evaluate_agents(
 pub struct CheckpointPolicy {
     /// The env the run trained on.
     pub env: String,
+    /// The run's learner.
+    pub algo: &'static str,
     agent: Box<dyn Agent>,
     norm: Normalizer,
     scale: ActionScale,
@@ -163,7 +170,7 @@ impl CheckpointPolicy {
         let norm = Normalizer::from_state(&progress.normalizer, &devices.plain);
         let scale = ActionScale::new(spec, &devices.plain);
         let chunk = cfg.train.chunk;
-        Ok(Self { env: cfg.env, agent, norm, scale, devices, chunk, bounds: spec.actions })
+        Ok(Self { env: cfg.env, algo: cfg.algo.name(), agent, norm, scale, devices, chunk, bounds: spec.actions })
     }
 
     /// Actions in env units, `[n, action_dim]` row-major, for observations `[n, obs_dim]`. A
@@ -174,6 +181,35 @@ impl CheckpointPolicy {
         let plan = self.agent.act(self.norm.apply(o), true);
         let a = self.scale.apply(plan.narrow(1, 0, self.bounds.len()));
         a.into_data().try_into_vec::<f32>().expect("f32 actions")
+    }
+
+    /// The env's action bounds.
+    pub fn bounds(&self) -> &'static [wgrl_engine::ActionBound] {
+        self.bounds
+    }
+
+    /// Whether the run's policy is a diffusion policy (what [`CheckpointPolicy::copilot`] needs).
+    pub fn is_diffusion(&self) -> bool {
+        self.agent.as_diffusion().is_some()
+    }
+
+    /// The manipulation paper's copilot ([`crate::diffusion::Diffusion::copilot`]) on host
+    /// arrays: shared actions in env units for observations `obs` `[n, obs_dim]` and the
+    /// operator's commands `operator` `[n, action_dim]` in env units, the command diffused to
+    /// step `k_sw` and denoised by this run's diffusion policy. A chunked policy gets the
+    /// command held over its chunk and executes the first action of the shared chunk.
+    pub fn copilot(&self, obs: &[f32], operator: &[f32], n: usize, k_sw: usize) -> Result<Vec<f32>, LearnError> {
+        let Some(diffusion) = self.agent.as_diffusion() else {
+            return Err(LearnError::Config(format!("the copilot needs a diffusion run's policy, not {}'s", self.algo)));
+        };
+        let device = &self.devices.plain;
+        let o = Tensor::<2>::from_data(TensorData::new(obs.to_vec(), [n, obs.len() / n.max(1)]), device);
+        let ad = self.bounds.len();
+        let command = Tensor::<2>::from_data(TensorData::new(operator.to_vec(), [n, ad]), device);
+        let command = self.scale.unapply(command).repeat_dim(1, self.chunk);
+        let shared = diffusion.copilot(self.norm.apply(o), command, k_sw)?;
+        let a = self.scale.apply(shared.narrow(1, 0, ad));
+        Ok(a.into_data().try_into_vec::<f32>().expect("f32 actions"))
     }
 
     /// [`CheckpointPolicy::act`] with Gaussian exploration noise of `noise` × half of each
