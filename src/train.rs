@@ -14,7 +14,7 @@ use wgrl_learn::train::{evaluate_checkpoint_on, Observer, RunConfig, Trainer};
 pub struct TrainArgs {
     #[arg(long)]
     env: String,
-    /// sac or rlpd.
+    /// sac, rlpd, cql, calql, iql, td3bc, bc, fbc or diffusion.
     #[arg(long)]
     algo: String,
     /// A TOML file with `[train]` and `[<algo>]` tables (see configs/).

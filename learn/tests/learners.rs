@@ -781,9 +781,10 @@ fn run_configs_read_back_as_their_learners_configs() {
         let cfg = RunConfig::from_toml("pendulum", algo, RunBackend::Cpu, text).unwrap();
         let back: RunConfig = serde_json::from_str(&serde_json::to_string(&cfg).unwrap()).unwrap();
         assert_eq!(back.algo_config.to_value(), cfg.algo_config.to_value(), "{}", algo.name());
-        // Only the discounting learners have a γ; BC is never given one.
+        // Only the discounting learners have a γ; the imitation learners are never given one.
         assert_eq!(back.gamma(), cfg.gamma());
-        assert_eq!(cfg.gamma().is_none(), matches!(algo, Algo::Bc | Algo::Fbc), "{}", algo.name());
+        let imitates = matches!(algo, Algo::Bc | Algo::Fbc | Algo::Diffusion);
+        assert_eq!(cfg.gamma().is_none(), imitates, "{}", algo.name());
     }
     // A config.json whose learner table is not its algo's config is refused, naming the algo.
     let sac = RunConfig::from_toml("pendulum", Algo::Sac, RunBackend::Cpu, None).unwrap();

@@ -218,7 +218,7 @@ fn bc_on_expert_data_imitates_the_expert() {
 #[test]
 fn a_diffusion_policy_on_expert_data_imitates_the_expert() {
     let _turn = turn();
-    let toml = "[train]\nenv_steps = 0\noffline_updates = 3000\neval_every = 3000\neval_episodes = 10\nlog_every = 1000\n\
+    let toml = "[train]\nenv_steps = 0\noffline_updates = 12000\neval_every = 12000\neval_episodes = 10\nlog_every = 4000\n\
                 dataset_policy = \"expert\"\ndataset_episodes = 20\n\
                 [diffusion]\nhidden = [128, 128]\nbatch_size = 128\nlr = 1e-3\nsteps = 20\n";
     let cfg = RunConfig::from_toml("pendulum", Algo::Diffusion, RunBackend::Cpu, Some(toml)).unwrap();
