@@ -3,6 +3,7 @@
 mod aggregate;
 mod bench;
 mod collect;
+mod copilot;
 mod dataset;
 mod info;
 mod learner_bench;
@@ -65,6 +66,9 @@ enum Command {
     /// Training in rounds (a recipe): each round's data built, a learner trained on it from the
     /// previous round's networks, its policy rolled out for the next; resumable.
     Rounds(rounds::Args),
+    /// The copilot's trade-off: a simulated operator through a diffusion run's copilot at each
+    /// k_sw, over seeds (success and departure from the operator, with bootstrap intervals).
+    Copilot(copilot::Args),
 }
 
 fn main() -> ExitCode {
@@ -97,6 +101,7 @@ fn main() -> ExitCode {
         Command::Sweep(c) => sweep::run(c),
         Command::Baselines(c) => sweep::baselines(c),
         Command::Rounds(a) => rounds::run(a),
+        Command::Copilot(a) => copilot::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
