@@ -485,3 +485,48 @@ fn ctrl_c_during_training_leaves_a_checkpoint_and_an_interrupted_summary() {
     let summary: Value = serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
     assert_eq!((summary["interrupted"].as_bool(), summary["env_steps"].as_u64()), (Some(false), Some(steps + 20)));
 }
+
+#[test]
+fn the_copilot_assists_a_simulated_operator_and_its_sweep_resumes() {
+    let config = tmp("tiny-diffusion.toml");
+    std::fs::write(
+        &config,
+        "[train]\nenv_steps = 0\noffline_updates = 200\neval_every = 200\neval_episodes = 2\nlog_every = 100\n\
+         dataset_policy = \"expert\"\ndataset_episodes = 8\n[diffusion]\nhidden = [32]\nbatch_size = 64\nsteps = 20\n",
+    )
+    .unwrap();
+    let run = tmp("run-diffusion");
+    let (c, r) = (config.to_str().unwrap(), run.to_str().unwrap());
+    let o = wgrl(&["train", "--env", "insert-side", "--algo", "diffusion", "--config", c, "--out", r, "--backend", "cpu"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let copilot = format!("copilot:{r}");
+    // Collected through the copilot, which reports its departure from the operator.
+    let path = tmp("copilot.mcap");
+    let o = collect(&path, "insert-side", &copilot, 4, 4, &["--operator", "expert:noise=0.2,axes=2", "--k-sw", "5"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("copilot at k_sw 5: mean ‖a_h − a_s‖²"), "{}", stdout(&o));
+    // The sweep: k_sw 0 is the operator alone (no departure); a finished cell is not run again.
+    let out = tmp("copilot-sweep");
+    let sweep = ["copilot", "--run", r, "--operator", "expert:noise=0.2", "--k-sw", "0,20", "--seeds", "0,1"];
+    let o = wgrl(&[&sweep[..], &["--episodes", "4", "--backend", "cpu", "--out", out.to_str().unwrap()]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let cell: Value = serde_json::from_str(&std::fs::read_to_string(out.join("k0-seed1.json")).unwrap()).unwrap();
+    assert_eq!((cell["departure"].as_f64(), cell["episodes"].as_u64()), (Some(0.0), Some(4)));
+    let far: Value = serde_json::from_str(&std::fs::read_to_string(out.join("k20-seed0.json")).unwrap()).unwrap();
+    assert!(far["departure"].as_f64().unwrap() > 0.0);
+    for f in ["copilot.md", "copilot.json", "copilot-success.png", "copilot-departure.png", "k20-seed1.mcap"] {
+        assert!(out.join(f).exists(), "{f}");
+    }
+    let before = std::fs::metadata(out.join("k20-seed0.mcap")).unwrap().modified().unwrap();
+    let o = wgrl(&[&sweep[..], &["--episodes", "4", "--backend", "cpu", "--out", out.to_str().unwrap()]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(std::fs::metadata(out.join("k20-seed0.mcap")).unwrap().modified().unwrap(), before);
+    // Errors name what is missing or wrong.
+    fails_with(&collect(&path, "insert-side", &copilot, 1, 1, &[]), "--operator SPEC and --k-sw K");
+    let too_far = collect(&path, "insert-side", &copilot, 1, 1, &["--operator", "expert", "--k-sw", "21"]);
+    fails_with(&too_far, "k_sw: 21 is above the policy's 20 steps");
+    fails_with(&collect(&path, "insert-side", "expert", 1, 1, &["--k-sw", "3"]), "the copilot's");
+    let bad = collect(&path, "insert-side", &copilot, 1, 1, &["--operator", "expert:lag=2", "--k-sw", "3"]);
+    fails_with(&bad, "unknown key lag");
+    fails_with(&collect(&path, "drawer", &copilot, 1, 1, &["--operator", "expert", "--k-sw", "3"]), "not drawer");
+}

@@ -202,6 +202,10 @@ impl CheckpointPolicy {
         let Some(diffusion) = self.agent.as_diffusion() else {
             return Err(LearnError::Config(format!("the copilot needs a diffusion run's policy, not {}'s", self.algo)));
         };
+        if k_sw == 0 {
+            // The operator alone, bit for bit (not rescaled there and back).
+            return Ok(operator.to_vec());
+        }
         let device = &self.devices.plain;
         let o = Tensor::<2>::from_data(TensorData::new(obs.to_vec(), [n, obs.len() / n.max(1)]), device);
         let ad = self.bounds.len();
