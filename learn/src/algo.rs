@@ -11,6 +11,7 @@ use crate::bc::{Bc, BcConfig};
 use crate::cql::{Cql, CqlConfig};
 use crate::diffusion::{Diffusion, DiffusionConfig};
 use crate::iql::{Iql, IqlConfig};
+use crate::qc::{Qc, QcConfig};
 use crate::sac::{Sac, SacConfig};
 use crate::td3bc::{Td3Bc, Td3BcConfig};
 
@@ -26,10 +27,11 @@ pub enum Algo {
     Bc,
     Fbc,
     Diffusion,
+    Qc,
 }
 
 impl Algo {
-    pub const ALL: [Algo; 9] = [
+    pub const ALL: [Algo; 10] = [
         Algo::Sac,
         Algo::Rlpd,
         Algo::Cql,
@@ -39,6 +41,7 @@ impl Algo {
         Algo::Bc,
         Algo::Fbc,
         Algo::Diffusion,
+        Algo::Qc,
     ];
 
     pub fn name(self) -> &'static str {
@@ -52,6 +55,7 @@ impl Algo {
             Algo::Bc => "bc",
             Algo::Fbc => "fbc",
             Algo::Diffusion => "diffusion",
+            Algo::Qc => "qc",
         }
     }
 
@@ -113,6 +117,7 @@ pub enum LearnerConfig {
     /// BC and filtered BC.
     Bc(BcConfig),
     Diffusion(DiffusionConfig),
+    Qc(QcConfig),
 }
 
 impl LearnerConfig {
@@ -128,6 +133,7 @@ impl LearnerConfig {
             Algo::Td3bc => Self::Td3bc(parse(algo, value)?),
             Algo::Bc | Algo::Fbc => Self::Bc(parse(algo, value)?),
             Algo::Diffusion => Self::Diffusion(parse(algo, value)?),
+            Algo::Qc => Self::Qc(parse(algo, value)?),
         })
     }
 
@@ -138,6 +144,7 @@ impl LearnerConfig {
             Self::Cql(c) => Some(c.sac.gamma),
             Self::Iql(c) => Some(c.gamma),
             Self::Td3bc(c) => Some(c.gamma),
+            Self::Qc(c) => Some(c.gamma),
             Self::Bc(_) | Self::Diffusion(_) => None,
         }
     }
@@ -155,6 +162,7 @@ impl LearnerConfig {
             Self::Cql(c) => c.sac.gamma = gamma,
             Self::Iql(c) => c.gamma = gamma,
             Self::Td3bc(c) => c.gamma = gamma,
+            Self::Qc(c) => c.gamma = gamma,
             Self::Bc(_) | Self::Diffusion(_) => {}
         }
         self
@@ -185,6 +193,7 @@ pub fn resolve_config(algo: Algo, spec: &EnvSpec, overrides: Value) -> Result<Le
         Algo::Td3bc => L::Td3bc(resolve(algo, Td3BcConfig::default(), overrides)?),
         Algo::Bc | Algo::Fbc => L::Bc(resolve(algo, BcConfig::default(), overrides)?),
         Algo::Diffusion => L::Diffusion(resolve(algo, DiffusionConfig::default(), overrides)?),
+        Algo::Qc => L::Qc(resolve(algo, QcConfig::default(), overrides)?),
     })
 }
 
@@ -203,5 +212,6 @@ pub fn make_dims(cfg: &LearnerConfig, (od, pd, ad): (usize, usize, usize), devic
         LearnerConfig::Td3bc(c) => Box::new(Td3Bc::new(c, od, ad, device)),
         LearnerConfig::Bc(c) => Box::new(Bc::new(c, od, ad, device)),
         LearnerConfig::Diffusion(c) => Box::new(Diffusion::new(c, od, ad, device)),
+        LearnerConfig::Qc(c) => Box::new(Qc::new(c, od, ad, device)),
     }
 }

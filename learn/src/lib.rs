@@ -13,6 +13,7 @@ pub mod link;
 pub mod losses;
 pub mod nets;
 pub mod normalize;
+pub mod qc;
 pub mod relabel;
 pub mod replay;
 pub mod rlpd;

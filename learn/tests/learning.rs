@@ -235,6 +235,22 @@ fn a_diffusion_policy_on_expert_data_imitates_the_expert() {
 }
 
 #[test]
+fn qc_on_expert_chunks_acts_as_well_as_the_expert_data() {
+    let _turn = turn();
+    // Chunks of 3, each decision the best of 4 flow proposals under the chunked critic (the
+    // flow needs about 10 000 updates here: after 4000 its chunks score -990).
+    let toml = "[train]\nenv_steps = 0\noffline_updates = 10000\neval_every = 10000\neval_episodes = 10\nlog_every = 5000\n\
+                dataset_policy = \"expert\"\ndataset_episodes = 20\nchunk = 3\n\
+                [qc]\nhidden = [128, 128]\nbatch_size = 128\nactor_lr = 1e-3\nsamples = 4\nflow_steps = 10\n";
+    let cfg = RunConfig::from_toml("pendulum", Algo::Qc, RunBackend::Cpu, Some(toml)).unwrap();
+    let dir = run_dir("qc");
+    let s = Trainer::new(cfg, &dir, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
+    eprintln!("QC pendulum expert, chunks of 3: {s:?}");
+    assert!(s.eval_return_mean > RANDOM_RETURN + 600.0, "QC did not act like its data: {}", s.eval_return_mean);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
 fn chunked_transitions_match_a_hand_computation() {
     let _turn = turn();
     use wgrl_data::Episode;

@@ -1,11 +1,14 @@
-//! The diffusion policy against closed forms and known distributions: the noise schedules, the
-//! forward process q(x_k | x_0), a denoiser that must recover both modes of a two-mode action
-//! distribution, DDIM's determinism, and the copilot's two ends (k_sw = 0 keeps the operator's
-//! action, k_sw = K forgets it) with the trade-off in between.
+//! The generative action models against closed forms and known distributions: the diffusion
+//! policy's noise schedules and forward process q(x_k | x_0), a denoiser and a flow that must
+//! recover both modes of a two-mode action distribution, DDIM's determinism, the copilot's two
+//! ends (k_sw = 0 keeps the operator's action, k_sw = K forgets it) with the trade-off in
+//! between, and QC's best of N (the critic's argmax over the proposals).
 
+use burn::module::Module;
 use burn::tensor::{Device, Distribution, Tensor};
 use wgrl_learn::agent::Agent;
 use wgrl_learn::diffusion::{Diffusion, DiffusionConfig, NoiseSchedule, Sampler, Schedule};
+use wgrl_learn::qc::{Qc, QcConfig};
 use wgrl_learn::replay::Batch;
 
 /// burn's CPU generator is process-wide: one test at a time, each on a freshly seeded device.
@@ -87,14 +90,8 @@ fn two_mode_policy(d: &Device, sampler: Sampler) -> Diffusion {
     };
     let ad = d.clone().autodiff();
     let mut policy = Diffusion::new(cfg, 1, 1, &ad);
-    let n = 256;
     for _ in 0..4000 {
-        let sign = Tensor::<2>::random([n, 1], Distribution::Bernoulli(0.5), d).mul_scalar(2.0).sub_scalar(1.0);
-        let spread = Tensor::<2>::random([n, 1], Distribution::Normal(0.0, 0.02), d);
-        let mut b = Batch::random(n, (1, 1, 1), d);
-        b.obs = Tensor::zeros([n, 1], d);
-        b.action = sign.mul_scalar(0.6) + spread;
-        policy.update(&b);
+        policy.update(&two_mode_batch(d, 256));
     }
     policy
 }
@@ -163,4 +160,48 @@ fn bad_configs_name_the_key() {
     assert!(bad(serde_json::json!({"time_embedding": 7})).contains("diffusion.time_embedding"));
     assert!(bad(serde_json::json!({"schedule": "sigmoid"})).contains("diffusion.schedule"));
     assert!(bad(serde_json::json!({"ema_decay": 1.0})).contains("diffusion.ema_decay"));
+}
+
+/// Two-mode data (±0.6 at one observation) as a batch of `n` rows.
+fn two_mode_batch(d: &Device, n: usize) -> Batch {
+    let sign = Tensor::<2>::random([n, 1], Distribution::Bernoulli(0.5), d).mul_scalar(2.0).sub_scalar(1.0);
+    let spread = Tensor::<2>::random([n, 1], Distribution::Normal(0.0, 0.02), d);
+    let mut b = Batch::random(n, (1, 1, 1), d);
+    b.obs = Tensor::zeros([n, 1], d);
+    b.action = sign.mul_scalar(0.6) + spread;
+    b.next_obs = Tensor::zeros([n, 1], d);
+    b
+}
+
+#[test]
+fn the_flow_policy_recovers_both_modes_and_best_of_n_picks_the_critics_argmax() {
+    let (_turn, d) = device(13);
+    let cfg = QcConfig { hidden: vec![64, 64], actor_lr: 1e-3, samples: 8, flow_steps: 10, ..QcConfig::default() };
+    let mut qc = Qc::new(cfg, 1, 1, &d.clone().autodiff());
+    for _ in 0..3000 {
+        qc.update(&two_mode_batch(&d, 256));
+    }
+    // The flow's own samples (the proposals) cover both modes.
+    let obs = Tensor::<2>::zeros([250, 1], &d);
+    let (low, high, between) = modes(&host(qc.propose(&obs, false)));
+    eprintln!("flow: {low:.3} near -0.6, {high:.3} near +0.6, {between:.3} between");
+    assert!(low > 0.35 && high > 0.35 && between < 0.05, "{low:.3} / {high:.3} / {between:.3}");
+    // Best of N: each observation's chosen candidate is the argmax of the aggregated critic.
+    let obs = Tensor::<2>::random([5, 1], Distribution::Normal(0.0, 1.0), &d);
+    let candidates = Tensor::<2>::random([5 * 8, 1], Distribution::Uniform(-1.0, 1.0), &d);
+    let critic = qc.critic.net().valid();
+    let (chosen, value) = qc.best_of(&critic, &obs, candidates.clone());
+    let rep: Vec<f32> = host(obs.clone()).iter().flat_map(|&o| [o; 8]).collect();
+    let input = Tensor::cat(vec![Tensor::from_data(burn::tensor::TensorData::new(rep, [40, 1]), &d), candidates.clone()], 1);
+    let q = host(critic.q(input).min_dim(0));
+    let (cand, chosen, value) = (host(candidates), host(chosen), value.into_data().try_into_vec::<f32>().unwrap());
+    for b in 0..5 {
+        let row = &q[b * 8..(b + 1) * 8];
+        let j = (0..8).max_by(|&i, &k| row[i].total_cmp(&row[k])).unwrap();
+        assert_eq!(chosen[b], cand[b * 8 + j], "state {b}");
+        assert!((value[b] - row[j]).abs() < 1e-6, "state {b}");
+    }
+    // Deterministic actions come from fixed starts: repeatable.
+    let obs = Tensor::<2>::zeros([4, 1], &d);
+    assert_eq!(host(qc.act(obs.clone(), true)), host(qc.act(obs, true)));
 }
