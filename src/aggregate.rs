@@ -279,7 +279,7 @@ pub fn plots(scores: &[Score], reps: u32, seed: u32) -> Vec<(String, wgrl::plot:
         let online = scores.iter().any(|s| &s.env == env && s.env_steps > 0);
         let x_label = if online { "env steps" } else { "updates" };
         let title = format!("{env}: normalized score, mean over seeds, 95% CI");
-        out.push((format!("curves-{env}.png"), line_chart(&title, x_label, "score", &series)));
+        out.push((format!("curves-{env}.png"), line_chart(&title, x_label, "score", (0.0, 100.0), &series)));
     }
     let mut by_learner: BTreeMap<String, Vec<Vec<f64>>> = BTreeMap::new();
     for ((_, learner, _, config), runs) in &cells {

@@ -121,12 +121,12 @@ fn summarize(args: &Args, env: &str, cells: &[Value]) -> Result<String> {
         rows.push(json!({"k_sw": k, "success": [s, s_lo, s_hi], "departure": [d, d_lo, d_hi]}));
     }
     let charts = [
-        ("copilot-success.png", "success", success),
-        ("copilot-departure.png", "departure |a_h - a_s|^2", departure),
+        ("copilot-success.png", "success rate", (0.0, 1.0), success),
+        ("copilot-departure.png", "departure: squared distance", (0.0, 0.0), departure),
     ];
-    for (file, label, points) in charts {
+    for (file, label, span, points) in charts {
         let title = format!("copilot on {env}, {}", args.operator);
-        let canvas = line_chart(&title, "k_sw", label, &[Series { name: label.into(), points }]);
+        let canvas = line_chart(&title, "k_sw", label, span, &[Series { name: label.into(), points }]);
         let png = wgrl_data::render::png_bytes(&canvas.into_image()).context("encoding a plot")?;
         wgrl::write_atomic(&args.out.join(file), &png)?;
     }

@@ -149,16 +149,17 @@ struct Frame {
     bottom: i64,
 }
 
-/// A line chart of `series` (mean lines with bands), x and y ranges from the data (y from
-/// `y_floor` at least), a legend below.
-pub fn line_chart(title: &str, x_label: &str, y_label: &str, series: &[Series]) -> Canvas {
+/// A line chart of `series` (mean lines with bands), x and y ranges from the data, y covering
+/// `y_span` at least (normalized scores: 0 to 100), a legend below.
+pub fn line_chart(title: &str, x_label: &str, y_label: &str, y_span: (f64, f64), series: &[Series]) -> Canvas {
     let legend_rows = series.len().div_ceil(2) as i64;
     let (w, h) = (720, 420 + legend_rows * (CHAR_H + 6));
     let mut c = Canvas::new(w, h);
-    let f = Frame { left: 70, top: 40, right: w - 20, bottom: 380 };
+    // The title on top, the y axis's label below it.
+    let f = Frame { left: 70, top: 56, right: w - 20, bottom: 380 };
     let pts = || series.iter().flat_map(|s| s.points.iter());
     let (x_lo, x_hi) = pts().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.0), b.max(p.0)));
-    let (mut y_lo, mut y_hi) = pts().fold((0.0f64, 100.0f64), |(a, b), p| (a.min(p.2), b.max(p.3)));
+    let (mut y_lo, mut y_hi) = pts().fold(y_span, |(a, b), p| (a.min(p.2), b.max(p.3)));
     if !(x_lo.is_finite() && x_hi.is_finite()) {
         c.text(f.left, f.top, "NO DATA", INK);
         return c;

@@ -200,7 +200,7 @@ fn charts_draw_their_series_in_their_colours() {
         Series { name: "bc medium".into(), points: vec![(0.0, 10.0, 5.0, 15.0), (1000.0, 60.0, 50.0, 70.0)] },
         Series { name: "iql mixed".into(), points: vec![(0.0, 0.0, 0.0, 0.0), (1000.0, 90.0, 80.0, 95.0)] },
     ];
-    let c = line_chart("drawer", "updates", "score", &series);
+    let c = line_chart("drawer", "updates", "score", (0.0, 100.0), &series);
     assert!(count(&c, blue) > 500 && count(&c, orange) > 500, "{} {}", count(&c, blue), count(&c, orange));
     let rows = vec![
         Interval { name: "bc".into(), value: 40.0, lo: 30.0, hi: 50.0 },

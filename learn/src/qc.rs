@@ -4,7 +4,7 @@
 //! target critics' value of the best of N chunks proposed at s′ (an expected-max backup, so the
 //! critic never evaluates chunks the data would not propose). The policy itself is only cloned
 //! from the data (flow matching) and never follows a policy gradient. With `train.chunk` = h the
-//! trainer gives it chunks of h actions and γ^h. [QChunking], [FlowMatching].
+//! trainer gives it chunks of h actions and γ^h. [QC], [FlowMatching].
 
 use std::path::Path;
 
@@ -33,10 +33,10 @@ pub struct QcConfig {
     pub critic_layer_norm: bool,
     /// How the best of N reads the critic ensemble: its minimum or its mean.
     pub q_agg: ActorQ,
-    /// N, the chunks proposed per decision and per backup ([QChunking]: 32). The cost of an
+    /// N, the chunks proposed per decision and per backup ([QC]: 32). The cost of an
     /// update grows with it: N·batch_size proposals, each `flow_steps` network evaluations.
     pub samples: usize,
-    /// Euler steps of the flow from noise to a chunk ([QChunking]: 10).
+    /// Euler steps of the flow from noise to a chunk ([QC]: 10).
     pub flow_steps: usize,
     /// Decoupled weight decay (AdamW); 0 is plain Adam.
     pub weight_decay: f64,
