@@ -111,7 +111,10 @@ pub fn run(args: Args) -> Result<()> {
         args.out.display()
     );
     if let Some((departure, steps)) = policy.copilot_departure() {
-        println!("copilot at k_sw {}: mean ‖a_h − a_s‖² {departure:.4} per step over {steps} steps", args.copilot.k_sw.unwrap_or(0));
+        println!(
+            "copilot at k_sw {}: mean ‖a_h − a_s‖² {departure:.4} per step over {steps} steps",
+            args.copilot.k_sw.unwrap_or(0)
+        );
     }
     let summary: Vec<String> = env.summary()?.iter().map(|(k, v)| format!("{k} {v}")).collect();
     if !summary.is_empty() {

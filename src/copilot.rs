@@ -80,7 +80,9 @@ fn cell(args: &Args, env: &str, backend: Backend, k_sw: usize, seed: u32) -> Res
     let mcap = stem.with_extension("mcap");
     let mut recorder = Recorder::create(&mcap, RunInfo::new(batch.as_ref(), seed, &text, 0.0), &config)?;
     let stop = AtomicBool::new(false);
-    policy.with(args.episodes, |actor| collect(batch.as_mut(), actor, None, false, args.episodes, &mut recorder, &stop))?;
+    policy.with(args.episodes, |actor| {
+        collect(batch.as_mut(), actor, None, false, args.episodes, &mut recorder, &stop)
+    })?;
     recorder.finish()?;
     let stats = wgrl_data::summarize(&mcap)?;
     let (departure, steps) = policy.copilot_departure().expect("a copilot policy");
@@ -99,7 +101,7 @@ fn summarize(args: &Args, env: &str, cells: &[Value]) -> Result<String> {
         cells.iter().filter(|c| c["k_sw"] == k_sw).map(|c| c[key].as_f64().unwrap_or(f64::NAN)).collect()
     };
     let estimate = |v: Vec<f64>| {
-        let (lo, hi) = bootstrap_ci(&[v.clone()], |t| mean(&pooled(t)), 2000, 0, 0.95);
+        let (lo, hi) = bootstrap_ci(std::slice::from_ref(&v), |t| mean(&pooled(t)), 2000, 0, 0.95);
         (mean(&v), lo, hi)
     };
     let mut md = format!(
@@ -134,4 +136,3 @@ fn summarize(args: &Args, env: &str, cells: &[Value]) -> Result<String> {
     wgrl::write_atomic(&args.out.join("copilot.json"), serde_json::to_string_pretty(&rows)?.as_bytes())?;
     Ok(md)
 }
-

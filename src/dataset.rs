@@ -219,7 +219,8 @@ pub(crate) fn make(env: &str, kind: &str, seed: u32, out: &std::path::Path) -> R
             _ => std::path::PathBuf::from(format!("{}.part{i}.mcap", out.display())),
         };
         let part_seed = part_seed(seed, part.seed_offset);
-        let policy = crate::policy::PolicyArg::parse(part.policy, part.noise, &Default::default(), env, backend, part_seed)?;
+        let policy =
+            crate::policy::PolicyArg::parse(part.policy, part.noise, &Default::default(), env, backend, part_seed)?;
         let mut batch = wgrl_envs::make(env, MAKE_NUM_ENVS, part_seed, backend)?;
         let info =
             RunInfo { encoding: StepEncoding::Cdr, ..RunInfo::new(batch.as_ref(), part_seed, part.policy, part.noise) };

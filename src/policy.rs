@@ -43,7 +43,14 @@ pub enum PolicyArg {
 impl PolicyArg {
     /// `noise` applies to the expert and to checkpoints (random and zero take none); a
     /// checkpoint must come from a run on `env`.
-    pub fn parse(text: &str, noise: f32, copilot: &CopilotArgs, env: &str, backend: Backend, seed: u32) -> Result<Self> {
+    pub fn parse(
+        text: &str,
+        noise: f32,
+        copilot: &CopilotArgs,
+        env: &str,
+        backend: Backend,
+        seed: u32,
+    ) -> Result<Self> {
         if let Some(dir) = text.strip_prefix("copilot:") {
             let (Some(operator), Some(k_sw)) = (&copilot.operator, copilot.k_sw) else {
                 bail!("--policy {text}: the copilot needs --operator SPEC and --k-sw K");
@@ -100,10 +107,9 @@ impl PolicyArg {
                 let act = |env: &mut dyn BatchEnv| {
                     let command = operator.borrow_mut().act(env)?;
                     let obs = &env.outputs()?.obs;
-                    let shared = policy.copilot(obs, &command, n, *k_sw).map_err(|e| wgrl_engine::Error::Invalid {
-                        field: "copilot".into(),
-                        reason: e.to_string(),
-                    })?;
+                    let shared = policy
+                        .copilot(obs, &command, n, *k_sw)
+                        .map_err(|e| wgrl_engine::Error::Invalid { field: "copilot".into(), reason: e.to_string() })?;
                     let (sum, steps) = departure.get();
                     let d: f64 = command
                         .iter()

@@ -61,6 +61,9 @@ struct Round {
     relabel: Option<Relabel>,
     /// The round whose networks this one starts from; unset: the previous round; "": none.
     init_from: Option<String>,
+    /// An earlier diffusion round whose copilot refines this round's simulated interventions
+    /// (`[train.intervention]`, CopRL); unset: the operator's own commands.
+    copilot: Option<String>,
     /// `[train]` and `[<algo>]` tables, as a `wgrl train` config file holds them.
     #[serde(default)]
     config: toml::Table,
@@ -147,7 +150,7 @@ fn summarize(recipe: &Recipe, seeds: &[u64], per_seed: &[Vec<Value>]) -> String 
     use wgrl::stats::{bootstrap_ci, mean};
     let mut md = format!(
         "{} over seeds {seeds:?}: mean [95 % bootstrap interval] (values per seed)\n\n\
-         | round | learner | eval success | coverage | env steps | wall s (mean) |\n|---|---|---|---|---|---|\n",
+         | round | learner | eval success | coverage | intervention steps | intervention steps to 80 % (seeds that got there) | env steps | wall s (mean) |\n|---|---|---|---|---|---|---|---|\n",
         recipe.env
     );
     let cell = |xs: &[f64]| -> String {
@@ -161,12 +164,18 @@ fn summarize(recipe: &Recipe, seeds: &[u64], per_seed: &[Vec<Value>]) -> String 
     for (k, round) in recipe.round.iter().enumerate() {
         let col = |key: &str| -> Vec<f64> { per_seed.iter().filter_map(|rows| rows.get(k)?[key].as_f64()).collect() };
         let steps = col("env_steps").first().copied().unwrap_or(0.0);
+        let (to_80, intervening) = (col("intervention_steps_to_80"), col("intervention_steps").len());
+        let reached = match intervening {
+            0 => "–".to_string(),
+            n => format!("{} ({}/{n})", cell(&to_80), to_80.len()),
+        };
         md.push_str(&format!(
-            "| {} | {} | {} | {} | {steps:.0} | {:.0} |\n",
+            "| {} | {} | {} | {} | {} | {reached} | {steps:.0} | {:.0} |\n",
             round.name,
             round.algo,
             cell(&col("eval_success")),
             cell(&col("coverage")),
+            cell(&col("intervention_steps")),
             mean(&col("wall_seconds")),
         ));
     }
@@ -197,6 +206,16 @@ fn check(recipe: &Recipe) -> Result<()> {
         if let Some(from) = r.init_from.as_deref().filter(|f| !f.is_empty()) {
             if !seen.contains(&from) {
                 bail!("round '{name}': init_from '{from}' is not an earlier round");
+            }
+        }
+        if let Some(from) = &r.copilot {
+            let earlier = recipe.round.iter().take(seen.len()).find(|e| &e.name == from);
+            if earlier.is_none_or(|e| e.algo != "diffusion") {
+                bail!("round '{name}': copilot '{from}' is not an earlier diffusion round");
+            }
+            let intervenes = r.config.get("train").and_then(|t| t.get("intervention")).is_some();
+            if !intervenes {
+                bail!("round '{name}': copilot '{from}' refines interventions: add [round.config.train.intervention]");
             }
         }
         if r.config.keys().any(|k| k != "train" && k != &r.algo) {
@@ -255,7 +274,9 @@ fn run_round(
         } else {
             let _ = std::fs::remove_dir_all(&run);
             let config = dir.join("round.toml");
-            wgrl::write_atomic(&config, round_config(round, data.as_deref(), init.as_deref())?.as_bytes())?;
+            let copilot = round.copilot.as_ref().map(|c| root.join(c).join("run"));
+            let text = round_config(round, data.as_deref(), init.as_deref(), copilot.as_deref())?;
+            wgrl::write_atomic(&config, text.as_bytes())?;
             eprintln!(
                 "round {}: {} on {}",
                 round.name,
@@ -292,6 +313,7 @@ fn run_round(
         value.parse::<f64>().ok().map(Value::from)
     });
     let env_stat = |k: &str| last_log.as_ref().and_then(|l| l.get(k).cloned());
+    let interventions = intervention_totals(&run.join("metrics.jsonl"));
     let info = |p: &Path| wgrl_data::summarize(p).ok();
     let (data_info, rollout_info) =
         (data.as_deref().and_then(info), round.collect.as_ref().and_then(|_| info(&rollouts)));
@@ -310,6 +332,8 @@ fn run_round(
         "rollout_success": rollout_info.as_ref().map(|d| d["success_rate"].clone()),
         "coverage": env_stat("env_coverage").or(collected_coverage),
         "help_calls": env_stat("env_help_calls"),
+        "intervention_steps": interventions.map(|i| i.0),
+        "intervention_steps_to_80": interventions.and_then(|i| i.1),
     }))
 }
 
@@ -385,7 +409,7 @@ fn round_data(recipe: &Recipe, round: &Round, here: &Path, root: &Path, dir: &Pa
 }
 
 /// The round's `wgrl train` config: its tables, with the dataset and the run to start from.
-fn round_config(round: &Round, data: Option<&Path>, init: Option<&Path>) -> Result<String> {
+fn round_config(round: &Round, data: Option<&Path>, init: Option<&Path>, copilot: Option<&Path>) -> Result<String> {
     let mut table = round.config.clone();
     let train = table.entry("train").or_insert_with(|| toml::Value::Table(toml::Table::new()));
     let toml::Value::Table(t) = train else { bail!("round '{}': config.train must be a table", round.name) };
@@ -395,7 +419,27 @@ fn round_config(round: &Round, data: Option<&Path>, init: Option<&Path>) -> Resu
     if let Some(i) = init {
         t.insert("init_from".into(), toml::Value::String(i.display().to_string()));
     }
+    if let (Some(c), Some(toml::Value::Table(iv))) = (copilot, t.get_mut("intervention")) {
+        iv.insert("copilot".into(), toml::Value::String(c.display().to_string()));
+    }
     Ok(toml::to_string(&table)?)
+}
+
+/// An intervening run's operator steps in all (`intervention_steps` summed over its log), and
+/// those up to its first evaluation at 80 % success or more ([CopRL]'s Fig. 5), if it got there;
+/// `None` for a run without interventions.
+fn intervention_totals(metrics: &Path) -> Option<(f64, Option<f64>)> {
+    let text = std::fs::read_to_string(metrics).ok()?;
+    let (mut total, mut to_80, mut any) = (0.0, None, false);
+    for line in text.lines().filter_map(|l| serde_json::from_str::<Value>(l).ok()) {
+        if let Some(steps) = line["intervention_steps"].as_f64() {
+            (total, any) = (total + steps, true);
+        }
+        if to_80.is_none() && line["eval_success"].as_f64().is_some_and(|s| s >= 0.8) {
+            to_80 = Some(total);
+        }
+    }
+    any.then_some((total, to_80))
 }
 
 fn wgrl_command() -> std::process::Command {
@@ -420,13 +464,18 @@ fn run_logged(mut cmd: std::process::Command, dir: &Path, what: &str) -> Result<
 fn write_table(root: &Path, rows: &[Value]) -> Result<()> {
     let num = |v: &Value, k: &str| v[k].as_f64().map_or("–".to_string(), |x| format!("{x:.3}"));
     let int = |v: &Value, k: &str| v[k].as_u64().map_or("–".to_string(), |x| x.to_string());
+    let interventions = |v: &Value| match (v["intervention_steps"].as_f64(), v["intervention_steps_to_80"].as_f64()) {
+        (Some(all), Some(to)) => format!("{all:.0} ({to:.0})"),
+        (Some(all), None) => format!("{all:.0} (not reached)"),
+        _ => "–".into(),
+    };
     let mut md = String::from(
-        "| round | learner | from | data episodes | data success | updates | env steps | eval success | eval return | rollouts | rollout success | coverage | wall s |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| round | learner | from | data episodes | data success | updates | env steps | eval success | eval return | rollouts | rollout success | coverage | intervention steps (to 80 %) | wall s |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in rows {
         let from = r["init_from"].as_str().and_then(|p| Path::new(p).parent()?.file_name()?.to_str()).unwrap_or("–");
         md.push_str(&format!(
-            "| {} | {} | {from} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.0} |\n",
+            "| {} | {} | {from} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.0} |\n",
             r["round"].as_str().unwrap_or(""),
             r["algo"].as_str().unwrap_or(""),
             int(r, "data_episodes"),
@@ -438,6 +487,7 @@ fn write_table(root: &Path, rows: &[Value]) -> Result<()> {
             int(r, "rollout_episodes"),
             num(r, "rollout_success"),
             num(r, "coverage"),
+            interventions(r),
             r["wall_seconds"].as_f64().unwrap_or(0.0),
         ));
     }

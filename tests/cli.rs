@@ -497,7 +497,8 @@ fn the_copilot_assists_a_simulated_operator_and_its_sweep_resumes() {
     .unwrap();
     let run = tmp("run-diffusion");
     let (c, r) = (config.to_str().unwrap(), run.to_str().unwrap());
-    let o = wgrl(&["train", "--env", "insert-side", "--algo", "diffusion", "--config", c, "--out", r, "--backend", "cpu"]);
+    let o =
+        wgrl(&["train", "--env", "insert-side", "--algo", "diffusion", "--config", c, "--out", r, "--backend", "cpu"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let copilot = format!("copilot:{r}");
     // Collected through the copilot, which reports its departure from the operator.

@@ -190,3 +190,75 @@ hidden = [16]
     assert!(row.contains('[') && row.matches(", ").count() >= 2, "{summary}");
     std::fs::remove_dir_all(&base).unwrap();
 }
+
+/// CopRL's online round ([CopRL]'s Fig. 5): a diffusion round's copilot refines a simulated
+/// operator's interventions in a later Cal-QL round; rounds.json counts the operator's steps.
+#[test]
+fn an_online_round_intervenes_through_an_earlier_rounds_copilot() {
+    let recipe_text = r#"
+env = "pendulum"
+
+[[round]]
+name = "copilot"
+algo = "diffusion"
+data = ["expert"]
+[round.config.train]
+env_steps = 0
+offline_updates = 50
+eval_episodes = 1
+[round.config.diffusion]
+hidden = [16]
+steps = 10
+
+[[round]]
+name = "coprl"
+algo = "calql"
+data = ["expert"]
+init_from = ""
+copilot = "copilot"
+[round.config.train]
+env_steps = 200
+offline_updates = 20
+eval_episodes = 1
+[round.config.train.intervention]
+operator = "expert:noise=0.3"
+threshold = 0.0
+hold_steps = 4
+k_sw = 2
+[round.config.calql]
+hidden = [16]
+batch_size = 16
+n_actions = 2
+"#;
+    let base = std::env::temp_dir().join(format!("wgrl-rounds-copilot-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    std::fs::create_dir_all(&base).unwrap();
+    let (recipe, out) = (base.join("recipe.toml"), base.join("out"));
+    std::fs::write(&recipe, recipe_text).unwrap();
+    let o = rounds(&recipe, &out);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rows: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(out.join("rounds.json")).unwrap()).unwrap();
+    // Threshold 0: the operator holds every online step of the one env.
+    assert_eq!(rows[1]["intervention_steps"].as_f64(), Some(200.0), "{}", rows[1]);
+    assert!(rows[0]["intervention_steps"].is_null(), "{}", rows[0]);
+    let config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("coprl/run/config.json")).unwrap()).unwrap();
+    let copilot = config["train"]["intervention"]["copilot"].as_str().unwrap();
+    assert!(copilot.ends_with("copilot/run"), "{config}");
+    assert!(std::fs::read_to_string(out.join("rounds.md")).unwrap().contains("| 200 (not reached) |"));
+    // Refused by name: a copilot that is not an earlier diffusion round, or without interventions.
+    for (bad, why) in [
+        (recipe_text.replace("copilot = \"copilot\"", "copilot = \"coprl\""), "not an earlier diffusion round"),
+        (
+            recipe_text.replace("[round.config.train.intervention]", "[round.config.other]"),
+            "add [round.config.train.intervention]",
+        ),
+    ] {
+        std::fs::write(&recipe, bad).unwrap();
+        let o = rounds(&recipe, &base.join("bad"));
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && err.contains(why), "{err}");
+    }
+    std::fs::remove_dir_all(&base).unwrap();
+}

@@ -79,6 +79,9 @@ impl Running {
     }
 }
 
+/// Actions `[N, action_dim]` from the whole batch (its observations and its states).
+pub type BatchActor<'a> = &'a dyn Fn(&mut dyn BatchEnv) -> Result<Vec<f32>, wgrl_engine::Error>;
+
 /// Where a collection's actions come from.
 #[derive(Clone, Copy)]
 pub enum ActionSource<'a> {
@@ -89,7 +92,7 @@ pub enum ActionSource<'a> {
     Host(&'a dyn Fn(&[f32]) -> Vec<f32>),
     /// A function of the whole batch (its observations and its states) giving its actions, e.g.
     /// a copilot that reads a simulated operator's commands ([`crate::Operator`]).
-    Batch(&'a dyn Fn(&mut dyn BatchEnv) -> Result<Vec<f32>, wgrl_engine::Error>),
+    Batch(BatchActor<'a>),
 }
 
 impl ActionSource<'_> {

@@ -39,9 +39,11 @@ impl std::str::FromStr for OperatorSpec {
             let number = |what: &str| bad(format!("{k}: '{v}' is not {what}"));
             match k {
                 "noise" => {
-                    spec.noise = v.parse().ok().filter(|x: &f32| x.is_finite() && *x >= 0.0).ok_or_else(|| {
-                        number("a non-negative number")
-                    })?
+                    spec.noise = v
+                        .parse()
+                        .ok()
+                        .filter(|x: &f32| x.is_finite() && *x >= 0.0)
+                        .ok_or_else(|| number("a non-negative number"))?
                 }
                 "axes" => spec.axes = v.parse().map_err(|_| number("a whole number"))?,
                 "delay" => spec.delay = v.parse().map_err(|_| number("a whole number"))?,

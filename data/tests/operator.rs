@@ -51,7 +51,10 @@ fn the_operator_moves_at_most_its_axes_and_hands_over_delayed_intents() {
             assert!(row.iter().filter(|x| **x != 0.0).count() <= 1, "step {t}: {row:?}");
         }
         let all = every_axis.act(env.as_mut()).unwrap();
-        assert!(all.chunks_exact(ad).all(|row| row.iter().filter(|x| **x != 0.0).count() > 1), "noise moves every axis");
+        assert!(
+            all.chunks_exact(ad).all(|row| row.iter().filter(|x| **x != 0.0).count() > 1),
+            "noise moves every axis"
+        );
         // The one-axis command keeps the noisy expert's value on the axis it moves.
         for (f, a) in few.iter().zip(&all) {
             assert!(*f == 0.0 || f == a);

@@ -64,7 +64,10 @@ impl Default for QcConfig {
 impl AlgoConfig for QcConfig {
     fn validate(&self) -> Result<(), String> {
         if !(0.0..=1.0).contains(&self.gamma) || !(0.0..=1.0).contains(&self.tau) {
-            return Err(format!("{}: must be in [0, 1]", if (0.0..=1.0).contains(&self.gamma) { "tau" } else { "gamma" }));
+            return Err(format!(
+                "{}: must be in [0, 1]",
+                if (0.0..=1.0).contains(&self.gamma) { "tau" } else { "gamma" }
+            ));
         }
         for (k, lr) in [("actor_lr", self.actor_lr), ("critic_lr", self.critic_lr)] {
             if lr.is_nan() || lr <= 0.0 {
@@ -150,7 +153,8 @@ impl Qc {
                 (0..action_dim).map(move |_| d.normal()).collect::<Vec<_>>()
             })
             .collect();
-        let fixed_starts = Tensor::from_data(TensorData::new(starts, [cfg.samples, action_dim]), &device.clone().inner());
+        let fixed_starts =
+            Tensor::from_data(TensorData::new(starts, [cfg.samples, action_dim]), &device.clone().inner());
         Self {
             target: critic.valid(),
             flow: Trained::with_decay(flow, cfg.actor_lr, cfg.weight_decay),

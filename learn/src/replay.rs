@@ -20,8 +20,8 @@ pub struct Batch {
     pub mc_return: Tensor<1>,
     /// 1 for demonstration rows (an offline dataset's), 0 for the agent's own online ones: the
     /// weight of each row in the actor's behaviour-cloning term ([CopRL]'s Eq. 7 clones the
-    /// demonstrations, not the agent). Not stored in `replay.bin`: the online buffer holds no
-    /// demonstrations.
+    /// demonstrations, not the agent); in the online buffer, 1 for the steps a simulated
+    /// operator controlled ([`crate::train::intervention`]).
     pub demo: Tensor<1>,
 }
 
@@ -194,6 +194,16 @@ impl Replay {
 
     pub fn len(&self) -> usize {
         self.len
+    }
+
+    /// The same rows in a buffer with room for `extra` more before the oldest is overwritten
+    /// (demonstrations that an online run's interventions join).
+    pub fn with_room(self, extra: usize) -> Replay {
+        let d = self.contents();
+        let (od, pd, ad) = (d.obs.dims()[1], d.priv_obs.dims()[1], d.action.dims()[1]);
+        let mut grown = Replay::new(self.len + extra, od, pd, ad, &d.reward.device());
+        grown.push(&d);
+        grown
     }
 
     pub fn is_empty(&self) -> bool {
@@ -374,6 +384,7 @@ impl Replay {
             stored.next_obs.into_data(),
             stored.next_priv_obs.into_data(),
             stored.mc_return.into_data(),
+            stored.demo.into_data(),
         ];
         for f in fields {
             for x in f.iter::<f32>() {
@@ -394,9 +405,12 @@ impl Replay {
         let nl = bytes.iter().position(|&b| b == b'\n').ok_or("no header line")?;
         let h: serde_json::Value = serde_json::from_slice(&bytes[..nl]).map_err(|e| format!("header: {e}"))?;
         let num = |k: &str| h[k].as_u64().map(|v| v as usize).ok_or(format!("header lacks '{k}'"));
-        if h["format"] != REPLAY_FORMAT {
-            return Err(format!("not a {REPLAY_FORMAT} file"));
-        }
+        // v1 files predate the demonstration flag: their rows are all the agent's own.
+        let with_demo = match h["format"].as_str() {
+            Some(REPLAY_FORMAT) => true,
+            Some("wgrl.replay.v1") => false,
+            _ => return Err(format!("not a {REPLAY_FORMAT} file")),
+        };
         let (od, pd, ad) = dims;
         let got = (num("obs_dim")?, num("priv_dim")?, num("action_dim")?);
         if got != dims {
@@ -409,7 +423,7 @@ impl Replay {
         if len > capacity || next >= capacity.max(1) {
             return Err(format!("length {len} / position {next} outside capacity {capacity}"));
         }
-        let widths = [od, pd, ad, 1, 1, od, pd, 1];
+        let widths = [od, pd, ad, 1, 1, od, pd, 1, usize::from(with_demo)];
         let want = widths.iter().sum::<usize>() * len * 4;
         let body = &bytes[nl + 1..];
         if body.len() != want {
@@ -425,6 +439,10 @@ impl Replay {
         let (o, p, a, r, m, no, np, mc) =
             (field(od), field(pd), field(ad), field(1), field(1), field(od), field(pd), field(1));
         let stored = Batch::from_host(device, o, p, a, r, m, no, np, mc).with_demo(false);
+        let stored = match with_demo {
+            true => Batch { demo: Tensor::from_data(TensorData::new(field(1), [len]), device), ..stored },
+            false => stored,
+        };
         let mut replay = Replay::new(capacity, od, pd, ad, device);
         if len > 0 {
             replay.push(&stored);
@@ -435,4 +453,4 @@ impl Replay {
 }
 
 /// Tag of the checkpoint format of [`Replay::to_bytes`].
-const REPLAY_FORMAT: &str = "wgrl.replay.v1";
+const REPLAY_FORMAT: &str = "wgrl.replay.v2";

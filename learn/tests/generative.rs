@@ -192,7 +192,8 @@ fn the_flow_policy_recovers_both_modes_and_best_of_n_picks_the_critics_argmax() 
     let critic = qc.critic.net().valid();
     let (chosen, value) = qc.best_of(&critic, &obs, candidates.clone());
     let rep: Vec<f32> = host(obs.clone()).iter().flat_map(|&o| [o; 8]).collect();
-    let input = Tensor::cat(vec![Tensor::from_data(burn::tensor::TensorData::new(rep, [40, 1]), &d), candidates.clone()], 1);
+    let input =
+        Tensor::cat(vec![Tensor::from_data(burn::tensor::TensorData::new(rep, [40, 1]), &d), candidates.clone()], 1);
     let q = host(critic.q(input).min_dim(0));
     let (cand, chosen, value) = (host(candidates), host(chosen), value.into_data().try_into_vec::<f32>().unwrap());
     for b in 0..5 {

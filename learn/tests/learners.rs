@@ -501,6 +501,18 @@ fn replay_stores_what_was_pushed_and_overwrites_the_oldest_when_full() {
     let mut back = Replay::from_bytes(&r.to_bytes(), 10, (3, 2, 1), &d).unwrap();
     assert_eq!(vec_any(back.contents().obs), vec_any(r.contents().obs));
     assert_eq!(vec_any(back.contents().mc_return), vec_any(r.contents().mc_return));
+    // The demonstration flags (an intervening operator's steps) survive it too; a v1 file,
+    // which had none, reads as the agent's own rows.
+    let mut flagged = Replay::new(4, 3, 2, 1, &d);
+    flagged.push(&rows(&d, 2, 0.0, 1.0).with_demo(false));
+    flagged.push(&rows(&d, 1, 10.0, 1.0));
+    let bytes = flagged.to_bytes();
+    let read = |b: &[u8]| vec_any(Replay::from_bytes(b, 4, (3, 2, 1), &d).unwrap().contents().demo);
+    assert_eq!(read(&bytes), vec![0.0, 0.0, 1.0]);
+    let nl = bytes.iter().position(|&b| b == b'\n').unwrap();
+    let header = String::from_utf8(bytes[..nl].to_vec()).unwrap().replace("replay.v2", "replay.v1");
+    let v1 = [header.as_bytes(), &bytes[nl..bytes.len() - 3 * 4]].concat();
+    assert_eq!(read(&v1), vec![0.0, 0.0, 0.0]);
     let c = rows(&d, 3, 5000.0, 3.0);
     r.push(&c);
     back.push(&c);

@@ -218,7 +218,8 @@ fn bc_on_expert_data_imitates_the_expert() {
 #[test]
 fn a_diffusion_policy_on_expert_data_imitates_the_expert() {
     let _turn = turn();
-    let toml = "[train]\nenv_steps = 0\noffline_updates = 12000\neval_every = 12000\neval_episodes = 10\nlog_every = 4000\n\
+    let toml =
+        "[train]\nenv_steps = 0\noffline_updates = 12000\neval_every = 12000\neval_episodes = 10\nlog_every = 4000\n\
                 dataset_policy = \"expert\"\ndataset_episodes = 20\n\
                 [diffusion]\nhidden = [128, 128]\nbatch_size = 128\nlr = 1e-3\nsteps = 20\n";
     let cfg = RunConfig::from_toml("pendulum", Algo::Diffusion, RunBackend::Cpu, Some(toml)).unwrap();
@@ -239,7 +240,8 @@ fn qc_on_expert_chunks_acts_as_well_as_the_expert_data() {
     let _turn = turn();
     // Chunks of 3, each decision the best of 4 flow proposals under the chunked critic (the
     // flow needs about 10 000 updates here: after 4000 its chunks score -990).
-    let toml = "[train]\nenv_steps = 0\noffline_updates = 10000\neval_every = 10000\neval_episodes = 10\nlog_every = 5000\n\
+    let toml =
+        "[train]\nenv_steps = 0\noffline_updates = 10000\neval_every = 10000\neval_episodes = 10\nlog_every = 5000\n\
                 dataset_policy = \"expert\"\ndataset_episodes = 20\nchunk = 3\n\
                 [qc]\nhidden = [128, 128]\nbatch_size = 128\nactor_lr = 1e-3\nsamples = 4\nflow_steps = 10\n";
     let cfg = RunConfig::from_toml("pendulum", Algo::Qc, RunBackend::Cpu, Some(toml)).unwrap();
@@ -694,4 +696,54 @@ fn online_relabeling_trains_at_a_site_and_is_refused_where_it_cannot_apply() {
     let chunked = "[train]\nchunk = 2\n[train.online_relabel]\n";
     let e = RunConfig::from_toml("nav", Algo::Sac, RunBackend::Cpu, Some(chunked)).unwrap_err().to_string();
     assert!(e.contains("chunk = 1"), "{e}");
+}
+
+/// Simulated interventions ([HIL-SERL], [CopRL]): a noiseless expert operator takes over when
+/// the policy departs from it by more than the threshold. The steps it controls are logged and
+/// stored flagged in the online buffer; a threshold nothing reaches leaves the agent in control.
+#[test]
+fn interventions_take_over_log_their_share_and_store_the_operators_steps_flagged() {
+    let _turn = turn();
+    let run = |threshold: f64, hold: u32| {
+        let toml = format!(
+            "[train]\nenv_steps = 300\nnum_envs = 2\noffline_updates = 1\ndataset_policy = \"expert\"\n\
+             dataset_episodes = 2\neval_every = 300\neval_episodes = 1\nlog_every = 100\n\
+             [train.intervention]\noperator = \"expert:noise=0\"\nthreshold = {threshold}\nhold_steps = {hold}\n\
+             [calql]\nhidden = [16]\nbatch_size = 16\nn_actions = 2\n"
+        );
+        let cfg = RunConfig::from_toml("pendulum", Algo::Calql, RunBackend::Cpu, Some(&toml)).unwrap();
+        let dir = run_dir(&format!("interventions-{hold}"));
+        Trainer::new(cfg.clone(), &dir, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
+        let lines: Vec<serde_json::Value> = std::fs::read_to_string(dir.join("metrics.jsonl"))
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .filter(|l: &serde_json::Value| l["phase"] == "online")
+            .collect();
+        let steps: f64 = lines.iter().map(|l| l["intervention_steps"].as_f64().unwrap()).sum();
+        let fractions: Vec<f64> = lines.iter().map(|l| l["intervention_fraction"].as_f64().unwrap()).collect();
+        let demo = checkpointed_replay(&dir, cfg.train.buffer_size, (3, 2, 1)).contents().demo;
+        let flagged = demo.into_data().try_into_vec::<f32>().unwrap().iter().filter(|&&d| d == 1.0).count();
+        std::fs::remove_dir_all(&dir).unwrap();
+        (steps, fractions, flagged)
+    };
+    // Threshold 0: the untrained policy always departs, so the operator holds every step.
+    let (steps, fractions, flagged) = run(0.0, 1);
+    assert_eq!((steps, flagged), (300.0, 300));
+    assert!(fractions.iter().all(|&f| f == 1.0), "{fractions:?}");
+    // A threshold beyond any departure in [-1, 1]: no intervention, nothing flagged.
+    let (steps, fractions, flagged) = run(3.0, 5);
+    assert_eq!((steps, flagged), (0.0, 0));
+    assert!(fractions.iter().all(|&f| f == 0.0), "{fractions:?}");
+    // The config says what it cannot do.
+    let refused = |extra: &str, iv: &str| {
+        let toml = format!("[train]\n{extra}\n[train.intervention]\n{iv}\n");
+        RunConfig::from_toml("pendulum", Algo::Calql, RunBackend::Cpu, Some(&toml)).unwrap_err().to_string()
+    };
+    let ok = "operator = \"expert:noise=0.1\"\nthreshold = 0.2\nhold_steps = 5";
+    assert!(refused("chunk = 2", ok).contains("chunk = 1"));
+    assert!(refused("", "operator = \"human\"\nthreshold = 0.2\nhold_steps = 5").contains("operator"));
+    assert!(refused("", &ok.replace("= 5", "= 0")).contains("hold_steps"));
+    assert!(refused("", &format!("{ok}\nk_sw = 3")).contains("copilot"));
+    assert!(refused("", &ok.replace("0.2", "-1")).contains("threshold"));
 }

@@ -72,6 +72,10 @@ pub struct LoopConfig {
     /// ([`crate::relabel::OnlineRelabel`]: `[train.online_relabel]`, [LiReN]'s shares by
     /// default); unset: none. One-step transitions of one agent only.
     pub online_relabel: Option<crate::relabel::OnlineRelabel>,
+    /// Simulated interventions during online training (`[train.intervention]`,
+    /// [`super::intervention::InterventionConfig`]); unset: none. One-step transitions of one
+    /// agent only.
+    pub intervention: Option<super::intervention::InterventionConfig>,
 }
 
 impl Default for LoopConfig {
@@ -101,6 +105,7 @@ impl Default for LoopConfig {
             chunk: 1,
             seeds: 1,
             online_relabel: None,
+            intervention: None,
         }
     }
 }
@@ -136,6 +141,12 @@ impl LoopConfig {
             r.validate().or_else(|e| bad("online_relabel", &e))?;
             if self.chunk > 1 || self.seeds > 1 {
                 return bad("online_relabel", "relabels one-step transitions of one agent (chunk = 1, seeds = 1)");
+            }
+        }
+        if let Some(i) = &self.intervention {
+            i.validate().or_else(|e| bad("intervention", &e))?;
+            if self.chunk > 1 || self.seeds > 1 {
+                return bad("intervention", "takes over one-step transitions of one agent (chunk = 1, seeds = 1)");
             }
         }
         Ok(())

@@ -4,12 +4,14 @@
 //! - [`devices`]: where the learner runs beside the simulation.
 //! - [`transitions`]: episodes and online steps to transitions (Q-chunking's windows too).
 //! - [`evaluation`]: deterministic evaluation, and a checkpoint's policy for the CLI.
+//! - [`intervention`]: a simulated operator taking over during online training.
 //! - [`run_dir`]: the run directory's records (progress, summary, checkpoints).
 //! - [`trainer`]: the loops.
 
 pub mod config;
 pub mod devices;
 pub mod evaluation;
+pub mod intervention;
 pub mod run_dir;
 pub mod trainer;
 pub mod transitions;

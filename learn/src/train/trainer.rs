@@ -4,6 +4,7 @@
 use super::config::{DatasetFilter, RunConfig};
 use super::devices::Devices;
 use super::evaluation::{evaluate_agents, ActionScale, EvalPlan, EvalResult};
+use super::intervention::Interventions;
 use super::run_dir::{checkpoint_dir, install_checkpoint, read_run_config, Progress, Summary};
 use super::transitions::{episodes_to_batch, episodes_to_chunks, ChunkWindow, OnlineReturns};
 use crate::agent::{Agent, LearnError};
@@ -11,7 +12,7 @@ use crate::algo::{self, Algo, LearnerConfig};
 use crate::link::Link;
 use crate::normalize::Normalizer;
 use crate::replay::{Batch, Replay};
-use burn::tensor::{Device, Distribution, Tensor};
+use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
 use serde_json::json;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -45,6 +46,8 @@ pub struct Trainer {
     metrics: std::fs::File,
     /// The online env's [`wgrl_engine::Env::summary`] at the last log, logged as `env_<name>`.
     env_summary: Vec<(&'static str, f64)>,
+    /// The interventions' statistics since the previous log ([`Interventions::take_stats`]).
+    intervention_log: Vec<(&'static str, f64)>,
     started: Instant,
     last_eval: Option<EvalResult>,
     /// With `train.seeds` > 1: each agent's latest evaluation (`last_eval` is their mean).
@@ -162,6 +165,7 @@ impl Trainer {
             progress,
             metrics,
             env_summary: Vec::new(),
+            intervention_log: Vec::new(),
             started: Instant::now(),
             last_eval: None,
             agent_evals: Vec::new(),
@@ -252,6 +256,9 @@ impl Trainer {
         }
         for (name, value) in &self.env_summary {
             line[format!("env_{name}")] = json!(value);
+        }
+        for (name, value) in &self.intervention_log {
+            line[*name] = json!(value);
         }
         if let Some(e) = eval {
             line["eval_return"] = json!(e.return_mean);
@@ -375,7 +382,11 @@ impl Trainer {
 
     /// Runs the offline phase (if any), then the online phase (if any); writes `summary.json`.
     pub fn run(&mut self, observer: &mut dyn Observer) -> Result<Summary, LearnError> {
-        let offline = self.offline_buffer()?;
+        let mut offline = self.offline_buffer()?;
+        if self.cfg.train.intervention.is_some() {
+            // The operator's steps join the demonstrations without displacing any.
+            offline = offline.map(|off| off.with_room(self.cfg.train.env_steps as usize));
+        }
         let bs = self.agent.batch_size();
         let mb = self.agent.minibatches();
         let t = self.cfg.train.clone();
@@ -407,7 +418,7 @@ impl Trainer {
         }
         if t.env_steps > self.progress.env_steps && !observer.stop_requested() {
             let mix = t.mix_offline.unwrap_or(self.cfg.algo != Algo::Sac);
-            self.online(offline.as_ref().filter(|_| mix), observer)?;
+            self.online(offline.as_mut().filter(|_| mix), observer)?;
         }
         self.checkpoint()?;
         let eval = match self.last_eval.clone() {
@@ -454,7 +465,7 @@ impl Trainer {
         }
     }
 
-    fn online(&mut self, offline: Option<&Replay>, observer: &mut dyn Observer) -> Result<(), LearnError> {
+    fn online(&mut self, mut offline: Option<&mut Replay>, observer: &mut dyn Observer) -> Result<(), LearnError> {
         let t = self.cfg.train.clone();
         // With `train.seeds` = K, K agents' envs in one batched env, agent-major: `rows` of them.
         let (n, spec) = (t.num_envs, self.spec.clone());
@@ -470,6 +481,16 @@ impl Trainer {
             // Transitions hold whole chunks of actions.
             None => Replay::new(t.replay_capacity(), od, pd, t.chunk * ad, &plain),
         };
+        if let (Some(off), true) = (offline.as_deref_mut(), t.intervention.is_some() && !replay.is_empty()) {
+            // A resumed run's operator steps rejoin the demonstrations, which were reloaded.
+            let stored = replay.contents();
+            let flagged = flagged_rows(&stored.demo, &plain);
+            if let Some(idx) = flagged {
+                let rows = stored.select(idx);
+                let n = rows.len();
+                off.push(&Batch { mc_return: Tensor::full([n], crate::losses::NO_MC_RETURN as f64, &plain), ..rows });
+            }
+        }
         let (bs, mb) = (self.agent.batch_size(), self.agent.minibatches());
         let no_mc_return = Tensor::<1>::full([rows], crate::losses::NO_MC_RETURN as f64, &plain);
         let mut owed_updates = 0.0f64;
@@ -492,6 +513,11 @@ impl Trainer {
             None => None,
         };
         let mut episode_tags = Tensor::<1>::zeros([rows], &plain);
+        let mut interventions = match &t.intervention {
+            Some(c) => Some(Interventions::new(c, rows, self.backend, seed, &plain)?),
+            None => None,
+        };
+        let mut operated = None;
         while self.progress.env_steps < t.env_steps {
             if observer.stop_requested() {
                 break;
@@ -504,12 +530,26 @@ impl Trainer {
                 } else {
                     self.agent.act(self.norm.apply(obs.clone()), false)
                 };
+                // The operator may take over (one-step plans only: the config checks it).
+                let plan = match interventions.as_mut() {
+                    Some(iv) => {
+                        let (plan, mask) = iv.mix(env.as_mut(), plan, &scale)?;
+                        operated = Some(mask);
+                        plan
+                    }
+                    None => plan,
+                };
                 window.begin(plan, obs.clone(), priv_obs.clone());
             }
             let action = window.action(ad);
             let step = link.step(env.as_mut(), scale.apply(action))?;
             self.train_episodes.add(&step);
             if let Some(done) = window.record(&step, no_mc_return.clone()) {
+                // The operator's steps are flagged in the online buffer too (the BC term's rows).
+                let done = match &operated {
+                    Some(mask) => Batch { demo: mask.clone(), ..done },
+                    None => done,
+                };
                 if h > 1 {
                     self.readback_bytes += 4;
                 }
@@ -517,6 +557,16 @@ impl Trainer {
                     Some(_) => replay.push_tagged(&done, episode_tags.clone()),
                     None => replay.push(&done),
                 }
+                // The operator's steps also join the demonstrations, flagged for the BC term.
+                if let (Some(mask), Some(off)) = (operated.take(), offline.as_deref_mut()) {
+                    self.readback_bytes += 4 * rows as u64;
+                    if let Some(idx) = flagged_rows(&mask, &plain) {
+                        off.push(&done.select(idx));
+                    }
+                }
+            }
+            if let Some(iv) = interventions.as_mut() {
+                iv.episodes_ended(&step.done);
             }
             if relabel.is_some() {
                 episode_tags = episode_tags + step.done.clone();
@@ -536,7 +586,7 @@ impl Trainer {
                         Some((r, params)) => r.sample(&replay, count, rows, params),
                         None => replay.sample(count),
                     };
-                    let sample = match offline {
+                    let sample = match offline.as_deref() {
                         Some(off) => {
                             let half = bs / 2;
                             Batch::interleave(&off.sample(half * mb), &online(half * mb), mb)
@@ -558,6 +608,10 @@ impl Trainer {
                     self.readback_bytes += (rows * spec.state_words() * 4) as u64;
                 }
                 self.env_summary = summary;
+                if let Some(iv) = interventions.as_mut() {
+                    self.intervention_log = iv.take_stats();
+                    self.readback_bytes += 4;
+                }
                 self.log("online", &stats, eval.as_ref())?;
                 let line = self.status_line();
                 observer.progress("online", s - start_steps, t.env_steps - start_steps, &line);
@@ -673,4 +727,11 @@ fn keep_metrics_up_to(path: &Path, at: &Progress) -> Result<(), LearnError> {
         wgrl_engine::write_atomic(path, kept.as_bytes()).map_err(|e| LearnError::file(path, e))?;
     }
     Ok(())
+}
+
+/// The indices of the rows flagged 1 in `flags` (`[rows]`; one readback), if any.
+fn flagged_rows(flags: &Tensor<1>, device: &Device) -> Option<Tensor<1, Int>> {
+    let flags = flags.clone().into_data().try_into_vec::<f32>().expect("f32 flags");
+    let idx: Vec<i64> = (0..flags.len() as i64).filter(|&i| flags[i as usize] > 0.5).collect();
+    (!idx.is_empty()).then(|| Tensor::from_data(TensorData::new(idx.clone(), [idx.len()]), device))
 }
