@@ -747,3 +747,35 @@ fn interventions_take_over_log_their_share_and_store_the_operators_steps_flagged
     assert!(refused("", &format!("{ok}\nk_sw = 3")).contains("copilot"));
     assert!(refused("", &ok.replace("0.2", "-1")).contains("threshold"));
 }
+
+/// The stall trigger: with a threshold nothing reaches, the operator still takes over an env
+/// whose stage (insert-side's privileged `stage`) has not advanced for `stall_steps` steps; an
+/// env without a stage is refused by name.
+#[test]
+fn a_stalled_stage_calls_the_operator_in() {
+    let _turn = turn();
+    let run = |env: &str, stall: &str| {
+        let toml = format!(
+            "[train]\nenv_steps = 200\nnum_envs = 2\noffline_updates = 1\ndataset_policy = \"expert\"\n\
+             dataset_episodes = 2\neval_every = 200\neval_episodes = 1\nlog_every = 200\n\
+             [train.intervention]\noperator = \"expert:noise=0\"\nthreshold = 3.0\nhold_steps = 5\n{stall}\n\
+             [calql]\nhidden = [16]\nbatch_size = 16\nn_actions = 2\n"
+        );
+        let cfg = RunConfig::from_toml(env, Algo::Calql, RunBackend::Cpu, Some(&toml)).unwrap();
+        let dir = run_dir(&format!("stall-{env}"));
+        let r = Trainer::new(cfg, &dir, Backend::Cpu, false).and_then(|mut t| t.run(&mut Quiet));
+        let steps: f64 = std::fs::read_to_string(dir.join("metrics.jsonl"))
+            .unwrap_or_default()
+            .lines()
+            .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+            .filter_map(|l| l["intervention_steps"].as_f64())
+            .sum();
+        let _ = std::fs::remove_dir_all(&dir);
+        r.map(|_| steps)
+    };
+    let stalled = run("insert-side", "stall_steps = 20").unwrap();
+    assert!(stalled > 0.0 && stalled < 200.0, "{stalled}");
+    assert_eq!(run("insert-side", "").unwrap(), 0.0);
+    let e = run("pendulum", "stall_steps = 20").unwrap_err().to_string();
+    assert!(e.contains("stall_steps") && e.contains("'stage'"), "{e}");
+}

@@ -1,7 +1,7 @@
 //! Simulated interventions during online training ([CopRL]'s CopRL, [HIL-SERL]): a simulated
 //! operator watches every env and takes over when the policy's action departs from what the
-//! expert would do by more than a threshold, keeps control for `hold_steps` steps, then hands
-//! back. Its commands can pass through a diffusion run's copilot first. The steps it controls
+//! expert would do by more than a threshold, or when the task's stage has not advanced for
+//! `stall_steps` steps, keeps control for `hold_steps` steps, then hands back. Its commands can pass through a diffusion run's copilot first. The steps it controls
 //! are stored twice, as HIL-SERL stores them: with the agent's own transitions, and with the
 //! demonstrations, flagged, so that the actor's BC term (`actor_bc_weight`) clones them.
 //!
@@ -29,6 +29,10 @@ pub struct InterventionConfig {
     pub threshold: f64,
     /// Steps the operator keeps control once it has taken over.
     pub hold_steps: u32,
+    /// The operator also takes over when the task's stage (the privileged observation `stage`)
+    /// has not risen above its best of the episode for this many steps; unset: never.
+    #[serde(default)]
+    pub stall_steps: Option<u32>,
     /// A diffusion run whose copilot refines the operator's commands (CopRL); unset: the
     /// operator's own commands (HIL-SERL).
     #[serde(default)]
@@ -47,6 +51,9 @@ impl InterventionConfig {
         if self.hold_steps == 0 {
             return Err("hold_steps: must be at least 1".into());
         }
+        if self.stall_steps == Some(0) {
+            return Err("stall_steps: must be at least 1 (leave it out for no stall trigger)".into());
+        }
         if self.copilot.is_none() && self.k_sw != 0 {
             return Err("k_sw: is the copilot's; give copilot = \"RUN_DIR\" too".into());
         }
@@ -64,6 +71,9 @@ pub struct Interventions {
     step: u32,
     /// Operator-controlled env steps since the last [`Interventions::take_stats`] (device).
     taken: Tensor<1>,
+    /// With `stall_steps`: the `stage` column of the privileged observation, each env's best
+    /// stage of its episode so far, and its steps since that best last rose.
+    stall: Option<(usize, Tensor<1>, Tensor<1>)>,
     env_steps: u64,
 }
 
@@ -71,6 +81,7 @@ impl Interventions {
     /// For `rows` envs, with the learner's plain `device`.
     pub fn new(
         cfg: &InterventionConfig,
+        env: &wgrl_engine::EnvSpec,
         rows: usize,
         backend: Backend,
         seed: u32,
@@ -91,6 +102,19 @@ impl Interventions {
             }
             None => None,
         };
+        let stall = match cfg.stall_steps {
+            Some(_) => {
+                let col = env.priv_obs.iter().position(|n| *n == "stage").ok_or_else(|| {
+                    LearnError::Config(format!(
+                        "train.intervention.stall_steps: {} has no privileged observation 'stage'",
+                        env.name
+                    ))
+                })?;
+                // A best of −1 makes an episode's first stage an advance.
+                Some((col, Tensor::full([rows], -1.0, device), Tensor::zeros([rows], device)))
+            }
+            None => None,
+        };
         Ok(Self {
             cfg: cfg.clone(),
             operator: Operator::new(spec),
@@ -98,16 +122,18 @@ impl Interventions {
             remaining: Tensor::zeros([rows], device),
             step: 0,
             taken: Tensor::zeros([1], device),
+            stall,
             env_steps: 0,
         })
     }
 
-    /// The actions to execute (`[rows, A]` in `[-1, 1]`) given the policy's, and the mask `[rows]`
-    /// of the envs the operator controls this step.
+    /// The actions to execute (`[rows, A]` in `[-1, 1]`) given the policy's and the envs'
+    /// privileged observations, and the mask `[rows]` of the envs the operator controls.
     pub(crate) fn mix(
         &mut self,
         env: &mut dyn BatchEnv,
         policy: Tensor<2>,
+        priv_obs: &Tensor<2>,
         scale: &ActionScale,
     ) -> Result<(Tensor<2>, Tensor<1>), LearnError> {
         let device = policy.device();
@@ -122,7 +148,20 @@ impl Interventions {
         let command = upload(command);
         let departure: Tensor<1> = (policy.clone() - expert).square().mean_dim(1).squeeze_dim(1);
         let idle = self.remaining.clone().lower_equal_elem(0.0).float();
-        let starts = departure.greater_elem(self.cfg.threshold.powi(2)).float() * idle;
+        let mut trigger = departure.greater_elem(self.cfg.threshold.powi(2)).float();
+        if let (Some((col, best, since)), Some(k)) = (self.stall.as_mut(), self.cfg.stall_steps) {
+            let stage: Tensor<1> = priv_obs.clone().narrow(1, *col, 1).squeeze_dim(1);
+            let advanced = stage.clone().greater(best.clone()).float();
+            *best = best.clone().max_pair(stage);
+            *since = (since.clone() + 1.0) * (advanced.neg() + 1.0);
+            let stalled = since.clone().greater_equal_elem(k as f64).float();
+            trigger = (trigger + stalled).clamp_max(1.0);
+        }
+        let starts = trigger * idle;
+        if let Some((_, _, since)) = self.stall.as_mut() {
+            // A takeover restarts the count: the stage has `stall_steps` more after it.
+            *since = since.clone() * (starts.clone().neg() + 1.0);
+        }
         let remaining = self.remaining.clone() + starts.mul_scalar(self.cfg.hold_steps as f64);
         let mask = remaining.clone().greater_elem(0.0).float();
         self.remaining = (remaining - 1.0).clamp_min(0.0);
@@ -134,7 +173,12 @@ impl Interventions {
 
     /// Ends the control of envs whose episode ended (`done` `[rows]`, 1 where it did).
     pub fn episodes_ended(&mut self, done: &Tensor<1>) {
-        self.remaining = self.remaining.clone() * (done.clone().neg() + 1.0);
+        let running = done.clone().neg() + 1.0;
+        self.remaining = self.remaining.clone() * running.clone();
+        if let Some((_, best, since)) = self.stall.as_mut() {
+            *best = (best.clone() + 1.0) * running.clone() - 1.0;
+            *since = since.clone() * running;
+        }
     }
 
     /// `intervention_steps` and `intervention_fraction` since the last call (one readback).

@@ -514,7 +514,7 @@ impl Trainer {
         };
         let mut episode_tags = Tensor::<1>::zeros([rows], &plain);
         let mut interventions = match &t.intervention {
-            Some(c) => Some(Interventions::new(c, rows, self.backend, seed, &plain)?),
+            Some(c) => Some(Interventions::new(c, &spec, rows, self.backend, seed, &plain)?),
             None => None,
         };
         let mut operated = None;
@@ -533,7 +533,7 @@ impl Trainer {
                 // The operator may take over (one-step plans only: the config checks it).
                 let plan = match interventions.as_mut() {
                     Some(iv) => {
-                        let (plan, mask) = iv.mix(env.as_mut(), plan, &scale)?;
+                        let (plan, mask) = iv.mix(env.as_mut(), plan, &priv_obs, &scale)?;
                         operated = Some(mask);
                         plan
                     }
