@@ -2,6 +2,7 @@
 
 mod aggregate;
 mod bench;
+mod classifier;
 mod collect;
 mod copilot;
 mod dataset;
@@ -69,6 +70,10 @@ enum Command {
     /// The copilot's trade-off: a simulated operator through a diffusion run's copilot at each
     /// k_sw, over seeds (success and departure from the operator, with bootstrap intervals).
     Copilot(copilot::Args),
+    /// A success classifier on observations (HIL-SERL's reward classifier): trained on
+    /// episodes with held-out precision and recall, or scored on others.
+    #[command(subcommand)]
+    Classifier(classifier::Command),
 }
 
 fn main() -> ExitCode {
@@ -102,6 +107,7 @@ fn main() -> ExitCode {
         Command::Baselines(c) => sweep::baselines(c),
         Command::Rounds(a) => rounds::run(a),
         Command::Copilot(a) => copilot::run(a),
+        Command::Classifier(c) => classifier::run(c),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

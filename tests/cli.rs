@@ -531,3 +531,38 @@ fn the_copilot_assists_a_simulated_operator_and_its_sweep_resumes() {
     fails_with(&bad, "unknown key lag");
     fails_with(&collect(&path, "drawer", &copilot, 1, 1, &["--operator", "expert", "--k-sw", "3"]), "not drawer");
 }
+
+/// `wgrl classifier train` on a noisy expert's insert-side episodes (successes and failures):
+/// held-out precision and recall printed and stored; `eval` scores other episodes; bad input is
+/// one line naming it.
+#[test]
+fn a_success_classifier_trains_reports_held_out_scores_and_evaluates() {
+    let data = tmp("classifier-data.mcap");
+    let o = collect(&data, "insert-side", "expert", 40, 20, &["--noise", "0.13"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = tmp("classifier");
+    let (d, o_) = (data.to_str().unwrap(), out.to_str().unwrap());
+    let o = wgrl(&["classifier", "train", "--data", d, "--updates", "300", "--hidden", "32", "--out", o_]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = stdout(&o);
+    let count = |what: &str| -> u64 {
+        let rest = text.split(what).nth(1).unwrap_or_else(|| panic!("no '{what}' in {text}"));
+        rest.split_whitespace().next().unwrap().parse().unwrap()
+    };
+    // About a fifth held out, every episode in one of the two.
+    let held = count("held out: ");
+    assert!((5..=11).contains(&held) && held + count("trained on: ") == 40, "{text}");
+    let saved: Value = serde_json::from_str(&std::fs::read_to_string(out.join("classifier.json")).unwrap()).unwrap();
+    assert_eq!(saved["scores"]["episodes"].as_u64(), Some(held));
+    let recall = saved["scores"]["frame_recall"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&recall), "{saved}");
+    let o = wgrl(&["classifier", "eval", "--run", o_, "--data", d, "--threshold", "0.9"]);
+    assert!(o.status.success() && stdout(&o).contains("40 episodes"), "{}", stderr(&o));
+    fails_with(&wgrl(&["classifier", "train", "--data", d, "--holdout", "1.5", "--out", o_]), "--holdout");
+    fails_with(&wgrl(&["classifier", "eval", "--run", o_, "--data", d, "--threshold", "2"]), "--threshold");
+    let pendulum = tmp("classifier-pendulum.mcap");
+    assert!(collect(&pendulum, "pendulum", "expert", 2, 2, &[]).status.success());
+    let p = pendulum.to_str().unwrap();
+    fails_with(&wgrl(&["classifier", "train", "--data", p, "--out", o_]), "no successful step");
+    fails_with(&wgrl(&["classifier", "eval", "--run", o_, "--data", p]), "not of pendulum");
+}

@@ -6,6 +6,7 @@
 pub mod agent;
 pub mod algo;
 pub mod bc;
+pub mod classifier;
 pub mod cql;
 pub mod diffusion;
 pub mod iql;

@@ -76,6 +76,9 @@ pub struct LoopConfig {
     /// [`super::intervention::InterventionConfig`]); unset: none. One-step transitions of one
     /// agent only.
     pub intervention: Option<super::intervention::InterventionConfig>,
+    /// The learner's rewards from a success classifier (`[train.reward_classifier]`,
+    /// [`crate::classifier::RewardClassifier`]): online and in the dataset; unset: the env's.
+    pub reward_classifier: Option<crate::classifier::RewardClassifier>,
 }
 
 impl Default for LoopConfig {
@@ -106,6 +109,7 @@ impl Default for LoopConfig {
             seeds: 1,
             online_relabel: None,
             intervention: None,
+            reward_classifier: None,
         }
     }
 }
@@ -141,6 +145,11 @@ impl LoopConfig {
             r.validate().or_else(|e| bad("online_relabel", &e))?;
             if self.chunk > 1 || self.seeds > 1 {
                 return bad("online_relabel", "relabels one-step transitions of one agent (chunk = 1, seeds = 1)");
+            }
+        }
+        if let Some(t) = self.reward_classifier.as_ref().and_then(|r| r.threshold) {
+            if !(t > 0.0 && t < 1.0) {
+                return bad("reward_classifier", &format!("threshold must be in (0, 1) (got {t})"));
             }
         }
         if let Some(i) = &self.intervention {

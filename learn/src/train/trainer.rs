@@ -9,7 +9,8 @@ use super::run_dir::{checkpoint_dir, install_checkpoint, read_run_config, Progre
 use super::transitions::{episodes_to_batch, episodes_to_chunks, ChunkWindow, OnlineReturns};
 use crate::agent::{Agent, LearnError};
 use crate::algo::{self, Algo, LearnerConfig};
-use crate::link::Link;
+use crate::classifier::SuccessClassifier;
+use crate::link::{Link, Step};
 use crate::normalize::Normalizer;
 use crate::replay::{Batch, Replay};
 use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
@@ -63,6 +64,9 @@ pub struct Trainer {
     reward_scale: f32,
     /// Continued from a checkpoint, whose normalizer already holds the offline data.
     resumed: bool,
+    /// `train.reward_classifier`: the classifier whose detections are the learner's rewards,
+    /// and its threshold.
+    reward_classifier: Option<(SuccessClassifier, f64)>,
     /// `<dir>/train.lock`: one process trains a run directory at a time.
     _lock: wgrl_engine::WriteLock,
 }
@@ -117,6 +121,14 @@ impl Trainer {
         std::fs::create_dir_all(dir).map_err(|e| LearnError::file(dir, e))?;
         let lock = wgrl_engine::WriteLock::take(&dir.join("train.lock"), dir)?;
         let mut agent = make_agent(&cfg, &spec, &devices.train)?;
+        let reward_classifier = match &cfg.train.reward_classifier {
+            Some(r) => {
+                let c = SuccessClassifier::load(&r.run, &cfg.env, spec.obs_dim(), &devices.train)?;
+                let threshold = r.threshold.unwrap_or(c.config.threshold);
+                Some((c, threshold))
+            }
+            None => None,
+        };
         let mut norm = Normalizer::new(spec.obs_dim(), cfg.train.normalize_obs, &devices.plain);
         let mut progress =
             Progress { env_steps: 0, updates: 0, offline_updates_done: 0, wall_seconds: 0.0, normalizer: norm.state() };
@@ -175,6 +187,7 @@ impl Trainer {
             replay,
             reward_scale: 1.0,
             resumed: resume,
+            reward_classifier,
             _lock: lock,
         };
         trainer.reseed();
@@ -341,7 +354,7 @@ impl Trainer {
         } else {
             return Ok(None);
         };
-        let episodes = match t.dataset_filter {
+        let mut episodes = match t.dataset_filter {
             DatasetFilter::All => episodes,
             DatasetFilter::Success => dataset::successful(&episodes),
             // %BC ranks episodes by their return discounted at the usual 0.99, whatever learns.
@@ -349,6 +362,10 @@ impl Trainer {
         };
         if episodes.is_empty() {
             return Err(LearnError::Config("train.dataset: no episodes left after filtering".into()));
+        }
+        if let Some((c, threshold)) = &self.reward_classifier {
+            // The data's rewards are the classifier's too, as the online ones will be.
+            c.relabel(&mut episodes, *threshold, &self.devices.plain);
         }
         let gamma = undiscounted_without_gamma(self.cfg.gamma());
         let batch = match self.cfg.train.chunk {
@@ -544,6 +561,15 @@ impl Trainer {
             let action = window.action(ad);
             let step = link.step(env.as_mut(), scale.apply(action))?;
             self.train_episodes.add(&step);
+            // The learner's reward: the env's, or the classifier's detection of success,
+            // which ends the transition there (the logged episodes keep the env's).
+            let step = match &self.reward_classifier {
+                Some((c, threshold)) => {
+                    let fired = c.fires(step.next_obs.clone(), *threshold);
+                    Step { reward: fired.clone(), mask: step.mask * (fired.neg() + 1.0), ..step }
+                }
+                None => step,
+            };
             if let Some(done) = window.record(&step, no_mc_return.clone()) {
                 // The operator's steps are flagged in the online buffer too (the BC term's rows).
                 let done = match &operated {
