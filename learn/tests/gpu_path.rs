@@ -152,3 +152,44 @@ fn two_seeds_train_together_on_the_gpu_path() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// Interventions on burn's wgpu backend: the operator reads the envs' states back, the takeover
+/// and the mixing stay on the device, and the mask comes back to store the operator's rows.
+/// Threshold 0: it holds every step, as on the CPU (tests/learning.rs).
+#[test]
+fn interventions_take_over_on_the_gpu_path() {
+    let Some(ctx) = gpu_or_skip("interventions_take_over_on_the_gpu_path") else { return };
+    let toml = r#"
+        [train]
+        env_steps = 64
+        num_envs = 4
+        offline_updates = 1
+        dataset_policy = "expert"
+        dataset_episodes = 2
+        eval_every = 64
+        eval_episodes = 1
+        log_every = 64
+        [train.intervention]
+        operator = "expert:noise=0.1"
+        threshold = 0.0
+        hold_steps = 2
+        [calql]
+        hidden = [8]
+        batch_size = 16
+        n_actions = 2
+    "#;
+    let cfg =
+        RunConfig::from_toml("pendulum", Algo::Calql, wgrl_learn::train::config::RunBackend::Gpu, Some(toml)).unwrap();
+    let dir = std::env::temp_dir().join(format!("wgrl-gpu-interventions-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    Trainer::new(cfg, &dir, Backend::Gpu(ctx), false).unwrap().run(&mut Quiet).unwrap();
+    let text = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
+    let online: Vec<serde_json::Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .filter(|l: &serde_json::Value| l["phase"] == "online")
+        .collect();
+    let steps: f64 = online.iter().map(|l| l["intervention_steps"].as_f64().unwrap()).sum();
+    assert_eq!(steps, 64.0, "{text}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
