@@ -125,6 +125,7 @@ pub fn run(args: Args) -> Result<()> {
     }
     let summary = summarize(&recipe, &args.seeds, &per_seed);
     wgrl::write_atomic(&args.out.join("summary.md"), summary.as_bytes())?;
+    plot_online_rounds(&recipe, &args.seeds, &args.out)?;
     println!("{summary}");
     Ok(())
 }
@@ -180,6 +181,65 @@ fn summarize(recipe: &Recipe, seeds: &[u64], per_seed: &[Vec<Value>]) -> String 
         ));
     }
     md
+}
+
+/// For the rounds that train online, over the seeds: the evaluations' success against env
+/// steps (`summary-success.png`) and, where the operator intervened, its steps so far
+/// (`summary-interventions.png`); the mean with a 95 % bootstrap band at each evaluation.
+fn plot_online_rounds(recipe: &Recipe, seeds: &[u64], out: &Path) -> Result<()> {
+    use std::collections::BTreeMap;
+    use wgrl::plot::{line_chart, Series};
+    use wgrl::stats::{bootstrap_ci, mean};
+    let (mut success, mut interventions) = (Vec::new(), Vec::new());
+    for round in &recipe.round {
+        // Per env step: each seed's value there.
+        let (mut evals, mut taken) = (BTreeMap::<u64, Vec<f64>>::new(), BTreeMap::<u64, Vec<f64>>::new());
+        for seed in seeds {
+            let metrics = out.join(format!("seed-{seed}")).join(&round.name).join("run/metrics.jsonl");
+            let text = std::fs::read_to_string(&metrics).unwrap_or_default();
+            let mut so_far = 0.0;
+            for line in text.lines().filter_map(|l| serde_json::from_str::<Value>(l).ok()) {
+                let Some(step) = line["env_steps"].as_u64().filter(|_| line["phase"] == "online") else { continue };
+                if let Some(k) = line["intervention_steps"].as_f64() {
+                    so_far += k;
+                    taken.entry(step).or_default().push(so_far);
+                }
+                if let Some(e) = line["eval_success"].as_f64() {
+                    evals.entry(step).or_default().push(e);
+                }
+            }
+        }
+        let series = |by_step: BTreeMap<u64, Vec<f64>>| Series {
+            name: round.name.clone(),
+            points: by_step
+                .into_iter()
+                .map(|(step, xs)| {
+                    let (lo, hi) = bootstrap_ci(std::slice::from_ref(&xs), |t| mean(&t[0]), 2000, 0, 0.95);
+                    (step as f64, mean(&xs), lo, hi)
+                })
+                .collect(),
+        };
+        if !evals.is_empty() {
+            success.push(series(evals));
+        }
+        if !taken.is_empty() {
+            interventions.push(series(taken));
+        }
+    }
+    let title = format!("{} over seeds {seeds:?}", recipe.env);
+    let top = interventions.iter().flat_map(|s| s.points.iter().map(|p| p.3)).fold(1.0, f64::max);
+    for (file, label, span, series) in [
+        ("summary-success.png", "eval success", (0.0, 1.0), success),
+        ("summary-interventions.png", "intervention steps", (0.0, top), interventions),
+    ] {
+        if series.is_empty() {
+            continue;
+        }
+        let canvas = line_chart(&title, "env steps", label, span, &series);
+        let png = wgrl_data::render::png_bytes(&canvas.into_image()).context("encoding a plot")?;
+        wgrl::write_atomic(&out.join(file), &png)?;
+    }
+    Ok(())
 }
 
 /// Round names are unique path components, and every round refers only to earlier rounds.

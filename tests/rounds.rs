@@ -235,8 +235,23 @@ n_actions = 2
     std::fs::create_dir_all(&base).unwrap();
     let (recipe, out) = (base.join("recipe.toml"), base.join("out"));
     std::fs::write(&recipe, recipe_text).unwrap();
-    let o = rounds(&recipe, &out);
+    let o = Command::new(env!("CARGO_BIN_EXE_wgrl"))
+        .args(["rounds"])
+        .arg(&recipe)
+        .arg("--out")
+        .arg(&out)
+        .args(["--backend", "cpu", "--seeds", "0"])
+        .output()
+        .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // Over the seeds: the online round's success and intervention curves.
+    for png in ["summary-success.png", "summary-interventions.png"] {
+        assert!(std::fs::read(out.join(png)).unwrap().starts_with(b"\x89PNG"), "{png}");
+    }
+    let summary = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    let row = summary.lines().find(|l| l.starts_with("| coprl |")).expect("a row for the round");
+    assert!(row.contains("| 200.000 [200.000, 200.000] (200.00) |"), "{summary}");
+    let out = out.join("seed-0");
     let rows: Vec<serde_json::Value> =
         serde_json::from_str(&std::fs::read_to_string(out.join("rounds.json")).unwrap()).unwrap();
     // Threshold 0: the operator holds every online step of the one env.
