@@ -555,3 +555,33 @@ fn write_table(root: &Path, rows: &[Value]) -> Result<()> {
     wgrl::write_atomic(&root.join("rounds.json"), serde_json::to_string_pretty(rows)?.as_bytes())?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The shipped recipes hold together: rounds refer to earlier ones, and every round's
+    /// `wgrl train` config parses for its learner.
+    #[test]
+    fn every_shipped_recipe_checks_and_its_rounds_configs_parse() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("recipes");
+        let mut seen = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            let recipe: Recipe = toml::from_str(&std::fs::read_to_string(&path).unwrap())
+                .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            check(&recipe).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
+            for round in &recipe.round {
+                let copilot = round.copilot.as_ref().map(|c| Path::new("root").join(c).join("run"));
+                let data = (!round.data.is_empty()).then(|| Path::new("data.mcap"));
+                let text = round_config(round, data, None, copilot.as_deref()).unwrap();
+                let algo = round.algo.parse().unwrap();
+                let backend = wgrl_learn::train::config::RunBackend::Cpu;
+                wgrl_learn::train::RunConfig::from_toml(&recipe.env, algo, backend, Some(&text))
+                    .unwrap_or_else(|e| panic!("{} round {}: {e}", path.display(), round.name));
+            }
+            seen += 1;
+        }
+        assert!(seen >= 3, "{seen} recipes in {}", dir.display());
+    }
+}
