@@ -151,9 +151,13 @@ struct Frame {
 
 /// A line chart of `series` (mean lines with bands), x and y ranges from the data, y covering
 /// `y_span` at least (normalized scores: 0 to 100), a legend below.
+/// A series without points keeps its colour and draws nothing, so that charts of the same
+/// series colour each alike.
 pub fn line_chart(title: &str, x_label: &str, y_label: &str, y_span: (f64, f64), series: &[Series]) -> Canvas {
-    let legend_rows = series.len().div_ceil(2) as i64;
-    let (w, h) = (720, 420 + legend_rows * (CHAR_H + 6));
+    let legend_rows = series.iter().filter(|s| !s.points.is_empty()).count().div_ceil(2) as i64;
+    // The legend starts below the x axis's label.
+    let legend_top = 428;
+    let (w, h) = (720, legend_top + 10 + legend_rows * (CHAR_H + 6));
     let mut c = Canvas::new(w, h);
     // The title on top, the y axis's label below it.
     let f = Frame { left: 70, top: 56, right: w - 20, bottom: 380 };
@@ -183,7 +187,11 @@ pub fn line_chart(title: &str, x_label: &str, y_label: &str, y_span: (f64, f64),
     }
     c.rect(f.left, f.bottom, f.right, f.bottom, INK, 1.0);
     c.rect(f.left, f.top, f.left, f.bottom, INK, 1.0);
+    let mut drawn = 0;
     for (i, s) in series.iter().enumerate() {
+        if s.points.is_empty() {
+            continue;
+        }
         let color = PALETTE[i % PALETTE.len()];
         let line: Vec<(f64, f64)> = s.points.iter().map(|p| (sx(p.0), sy(p.1))).collect();
         let lo: Vec<(f64, f64)> = s.points.iter().map(|p| (sx(p.0), sy(p.2))).collect();
@@ -195,9 +203,10 @@ pub fn line_chart(title: &str, x_label: &str, y_label: &str, y_span: (f64, f64),
         for &(x, y) in &line {
             c.rect(x as i64 - 3, y as i64 - 3, x as i64 + 3, y as i64 + 3, color, 1.0);
         }
-        let (lx, ly) = (f.left + (i as i64 % 2) * 330, 410 + (i as i64 / 2) * (CHAR_H + 6));
+        let (lx, ly) = (f.left + (drawn % 2) * 330, legend_top + (drawn / 2) * (CHAR_H + 6));
         c.rect(lx, ly + 2, lx + 20, ly + CHAR_H - 3, color, 1.0);
         c.text(lx + 28, ly, &s.name, INK);
+        drawn += 1;
     }
     c.text((w - text_width(title)) / 2, 10, title, INK);
     c.text(f.right - text_width(x_label), f.bottom + 6 + CHAR_H + 4, x_label, INK);

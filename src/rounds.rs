@@ -219,12 +219,13 @@ fn plot_online_rounds(recipe: &Recipe, seeds: &[u64], out: &Path) -> Result<()> 
                 })
                 .collect(),
         };
-        if !evals.is_empty() {
-            success.push(series(evals));
+        if evals.is_empty() {
+            continue;
         }
-        if !taken.is_empty() {
-            interventions.push(series(taken));
-        }
+        // Every online round has a series in both charts (an empty one where no operator
+        // intervened), so that a round has one colour in both.
+        success.push(series(evals));
+        interventions.push(series(taken));
     }
     let title = format!("{} over seeds {seeds:?}", recipe.env);
     let top = interventions.iter().flat_map(|s| s.points.iter().map(|p| p.3)).fold(1.0, f64::max);
@@ -232,7 +233,7 @@ fn plot_online_rounds(recipe: &Recipe, seeds: &[u64], out: &Path) -> Result<()> 
         ("summary-success.png", "eval success", (0.0, 1.0), success),
         ("summary-interventions.png", "intervention steps", (0.0, top), interventions),
     ] {
-        if series.is_empty() {
+        if series.iter().all(|s| s.points.is_empty()) {
             continue;
         }
         let canvas = line_chart(&title, "env steps", label, span, &series);

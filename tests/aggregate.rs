@@ -202,6 +202,10 @@ fn charts_draw_their_series_in_their_colours() {
     ];
     let c = line_chart("drawer", "updates", "score", (0.0, 100.0), &series);
     assert!(count(&c, blue) > 500 && count(&c, orange) > 500, "{} {}", count(&c, blue), count(&c, orange));
+    // A series without points keeps its colour (the next one stays orange) and draws nothing.
+    let emptied = vec![Series { name: "bc medium".into(), points: Vec::new() }, series.into_iter().nth(1).unwrap()];
+    let c = line_chart("drawer", "updates", "score", (0.0, 100.0), &emptied);
+    assert!(count(&c, blue) == 0 && count(&c, orange) > 500, "{} {}", count(&c, blue), count(&c, orange));
     let rows = vec![
         Interval { name: "bc".into(), value: 40.0, lo: 30.0, hi: 50.0 },
         Interval { name: "iql".into(), value: 70.0, lo: 65.0, hi: 90.0 },
