@@ -188,7 +188,7 @@ fn trials_run_once_into_their_directories_and_a_started_one_is_redone() {
 /// The shipped suites expand, every trial's config checked; the recipe keeps its label.
 #[test]
 fn the_shipped_baseline_suites_expand() {
-    for (name, count) in [("offline", 540), ("online", 180)] {
+    for (name, count) in [("offline", 630), ("online", 180)] {
         let root = tmp(&format!("shipped-{name}"));
         let _ = std::fs::remove_dir_all(&root);
         let file = format!("{}/configs/baselines/{name}.toml", env!("CARGO_MANIFEST_DIR"));
