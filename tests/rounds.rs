@@ -39,12 +39,18 @@ critic_warmup_updates = 100
 "#;
 
 fn rounds(recipe: &std::path::Path, out: &std::path::Path) -> std::process::Output {
+    rounds_with(recipe, out, &[])
+}
+
+/// `wgrl rounds` on the CPU backend, with `extra` flags (`--seeds`).
+fn rounds_with(recipe: &std::path::Path, out: &std::path::Path, extra: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_wgrl"))
         .args(["rounds"])
         .arg(recipe)
         .arg("--out")
         .arg(out)
         .args(["--backend", "cpu"])
+        .args(extra)
         .output()
         .unwrap()
 }
@@ -170,14 +176,7 @@ hidden = [16]
     std::fs::create_dir_all(&base).unwrap();
     let (recipe, out) = (base.join("recipe.toml"), base.join("out"));
     std::fs::write(&recipe, recipe_text).unwrap();
-    let o = Command::new(env!("CARGO_BIN_EXE_wgrl"))
-        .args(["rounds"])
-        .arg(&recipe)
-        .arg("--out")
-        .arg(&out)
-        .args(["--backend", "cpu", "--seeds", "1,2"])
-        .output()
-        .unwrap();
+    let o = rounds_with(&recipe, &out, &["--seeds", "1,2"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let seed = |s: u64| -> serde_json::Value {
         let run = out.join(format!("seed-{s}/sft/run/config.json"));
@@ -235,14 +234,7 @@ n_actions = 2
     std::fs::create_dir_all(&base).unwrap();
     let (recipe, out) = (base.join("recipe.toml"), base.join("out"));
     std::fs::write(&recipe, recipe_text).unwrap();
-    let o = Command::new(env!("CARGO_BIN_EXE_wgrl"))
-        .args(["rounds"])
-        .arg(&recipe)
-        .arg("--out")
-        .arg(&out)
-        .args(["--backend", "cpu", "--seeds", "0"])
-        .output()
-        .unwrap();
+    let o = rounds_with(&recipe, &out, &["--seeds", "0"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     // Over the seeds: the online round's success and intervention curves.
     for png in ["summary-success.png", "summary-interventions.png"] {
