@@ -38,7 +38,22 @@ struct Recipe {
     env: String,
     #[serde(default)]
     seed: u64,
+    /// Every round's trained policy also evaluated on another env (nav in random arenas for a
+    /// policy trained at a site: [LiReN]'s Table 2, performance elsewhere); unset: none.
+    elsewhere: Option<Elsewhere>,
     round: Vec<Round>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Elsewhere {
+    env: String,
+    #[serde(default = "hundred")]
+    episodes: usize,
+}
+
+fn hundred() -> usize {
+    100
 }
 
 #[derive(Deserialize, Serialize)]
@@ -126,6 +141,7 @@ pub fn run(args: Args) -> Result<()> {
     let summary = summarize(&recipe, &args.seeds, &per_seed);
     wgrl::write_atomic(&args.out.join("summary.md"), summary.as_bytes())?;
     plot_online_rounds(&recipe, &args.seeds, &args.out)?;
+    plot_iterations(&recipe, &args.seeds, &per_seed, &args.out)?;
     println!("{summary}");
     Ok(())
 }
@@ -149,9 +165,14 @@ fn run_seed(recipe: &Recipe, path: &Path, out: &Path, backend: &str) -> Result<V
 /// coverage, with the seeds' values.
 fn summarize(recipe: &Recipe, seeds: &[u64], per_seed: &[Vec<Value>]) -> String {
     use wgrl::stats::{bootstrap_ci, mean};
+    let elsewhere = recipe.elsewhere.as_ref().map(|e| e.env.as_str());
+    let (head, rule) = match elsewhere {
+        Some(env) => (format!(" success on {env} |"), "---|"),
+        None => (String::new(), ""),
+    };
     let mut md = format!(
         "{} over seeds {seeds:?}: mean [95 % bootstrap interval] (values per seed)\n\n\
-         | round | learner | eval success | coverage | intervention steps | intervention steps to 80 % (seeds that got there) | env steps | wall s (mean) |\n|---|---|---|---|---|---|---|---|\n",
+         | round | learner | eval success |{head} coverage | intervention steps | intervention steps to 80 % (seeds that got there) | env steps | wall s (mean) |\n|---|---|---|{rule}---|---|---|---|---|\n",
         recipe.env
     );
     let cell = |xs: &[f64]| -> String {
@@ -170,8 +191,12 @@ fn summarize(recipe: &Recipe, seeds: &[u64], per_seed: &[Vec<Value>]) -> String 
             0 => "–".to_string(),
             n => format!("{} ({}/{n})", cell(&to_80), to_80.len()),
         };
+        let other = match elsewhere {
+            Some(_) => format!(" {} |", cell(&col("elsewhere_success"))),
+            None => String::new(),
+        };
         md.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {reached} | {steps:.0} | {:.0} |\n",
+            "| {} | {} | {} |{other} {} | {} | {reached} | {steps:.0} | {:.0} |\n",
             round.name,
             round.algo,
             cell(&col("eval_success")),
@@ -241,6 +266,37 @@ fn plot_online_rounds(recipe: &Recipe, seeds: &[u64], out: &Path) -> Result<()> 
         wgrl::write_atomic(&out.join(file), &png)?;
     }
     Ok(())
+}
+
+/// Iterated rounds, named `<stem>-<k>` (iterated GCBC's `gcbc-0`, `gcbc-1`, ...): each
+/// family's evaluation success against its iteration k, over the seeds, with a 95 % bootstrap
+/// band (`summary-iterations.png`, [LiReN]'s Fig. 7). Nothing where no family has two rounds.
+fn plot_iterations(recipe: &Recipe, seeds: &[u64], per_seed: &[Vec<Value>], out: &Path) -> Result<()> {
+    use std::collections::BTreeMap;
+    use wgrl::plot::{line_chart, Series};
+    use wgrl::stats::{bootstrap_ci, mean};
+    let mut families = BTreeMap::<&str, Vec<(f64, f64, f64, f64)>>::new();
+    for (k, round) in recipe.round.iter().enumerate() {
+        let Some((stem, Ok(i))) = round.name.rsplit_once('-').map(|(s, i)| (s, i.parse::<u32>())) else { continue };
+        let xs: Vec<f64> = per_seed.iter().filter_map(|rows| rows.get(k)?["eval_success"].as_f64()).collect();
+        if xs.is_empty() {
+            continue;
+        }
+        let (lo, hi) = bootstrap_ci(std::slice::from_ref(&xs), |t| mean(&t[0]), 2000, 0, 0.95);
+        families.entry(stem).or_default().push((i as f64, mean(&xs), lo, hi));
+    }
+    let series: Vec<Series> = families
+        .into_iter()
+        .filter(|(_, points)| points.len() >= 2)
+        .map(|(stem, points)| Series { name: stem.to_string(), points })
+        .collect();
+    if series.is_empty() {
+        return Ok(());
+    }
+    let title = format!("{} over seeds {seeds:?}", recipe.env);
+    let canvas = line_chart(&title, "iteration", "eval success", (0.0, 1.0), &series);
+    let png = wgrl_data::render::png_bytes(&canvas.into_image()).context("encoding a plot")?;
+    Ok(wgrl::write_atomic(&out.join("summary-iterations.png"), &png)?)
 }
 
 /// Round names are unique path components, and every round refers only to earlier rounds.
@@ -374,6 +430,10 @@ fn run_round(
         value.parse::<f64>().ok().map(Value::from)
     });
     let env_stat = |k: &str| last_log.as_ref().and_then(|l| l.get(k).cloned());
+    let elsewhere = match &recipe.elsewhere {
+        Some(e) => Some(evaluate_elsewhere(e, &run, &dir, backend)?),
+        None => None,
+    };
     let interventions = intervention_totals(&run.join("metrics.jsonl"));
     let info = |p: &Path| wgrl_data::summarize(p).ok();
     let (data_info, rollout_info) =
@@ -395,7 +455,28 @@ fn run_round(
         "help_calls": env_stat("env_help_calls"),
         "intervention_steps": interventions.map(|i| i.0),
         "intervention_steps_to_80": interventions.and_then(|i| i.1),
+        "elsewhere_env": elsewhere.as_ref().map(|e| e["env"].clone()),
+        "elsewhere_success": elsewhere.as_ref().map(|e| e["eval_success_rate"].clone()),
     }))
+}
+
+/// `wgrl eval` of the round's policy on the recipe's other env, kept in `elsewhere.json` (made
+/// again only where the env or the episode count changed).
+fn evaluate_elsewhere(e: &Elsewhere, run: &Path, dir: &Path, backend: &str) -> Result<Value> {
+    let path = dir.join("elsewhere.json");
+    let old = std::fs::read_to_string(&path).ok().and_then(|t| serde_json::from_str::<Value>(&t).ok());
+    if let Some(v) = old.filter(|v| v["env"] == e.env.as_str() && v["eval_episodes"] == e.episodes) {
+        return Ok(v);
+    }
+    let mut cmd = wgrl_command();
+    cmd.args(["eval", "--env", &e.env, "--episodes", &e.episodes.to_string(), "--backend", backend, "--checkpoint"]);
+    let out = cmd.arg(run).output().context("starting wgrl eval")?;
+    if !out.status.success() {
+        bail!("wgrl eval --env {} of {} failed: {}", e.env, run.display(), String::from_utf8_lossy(&out.stderr).trim());
+    }
+    let v: Value = serde_json::from_slice(&out.stdout).context("reading wgrl eval's output")?;
+    wgrl::write_atomic(&path, serde_json::to_string_pretty(&v)?.as_bytes())?;
+    Ok(v)
 }
 
 /// The round's dataset: its sources merged (`data.mcap`), filtered (`data-kept.mcap`) and
@@ -531,12 +612,12 @@ fn write_table(root: &Path, rows: &[Value]) -> Result<()> {
         _ => "–".into(),
     };
     let mut md = String::from(
-        "| round | learner | from | data episodes | data success | updates | env steps | eval success | eval return | rollouts | rollout success | coverage | intervention steps (to 80 %) | wall s |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| round | learner | from | data episodes | data success | updates | env steps | eval success | eval return | success elsewhere | rollouts | rollout success | coverage | intervention steps (to 80 %) | wall s |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in rows {
         let from = r["init_from"].as_str().and_then(|p| Path::new(p).parent()?.file_name()?.to_str()).unwrap_or("–");
         md.push_str(&format!(
-            "| {} | {} | {from} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.0} |\n",
+            "| {} | {} | {from} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.0} |\n",
             r["round"].as_str().unwrap_or(""),
             r["algo"].as_str().unwrap_or(""),
             int(r, "data_episodes"),
@@ -545,6 +626,10 @@ fn write_table(root: &Path, rows: &[Value]) -> Result<()> {
             int(r, "env_steps"),
             num(r, "eval_success"),
             num(r, "eval_return"),
+            match r["elsewhere_env"].as_str() {
+                Some(env) => format!("{} ({env})", num(r, "elsewhere_success")),
+                None => "–".into(),
+            },
             int(r, "rollout_episodes"),
             num(r, "rollout_success"),
             num(r, "coverage"),

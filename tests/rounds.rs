@@ -101,12 +101,13 @@ fn rounds_run_in_order_from_each_other_and_resume_as_done() {
 
 /// Iterated GCBC at a site ([LiReN]'s Fig. 7 baseline): BC on another env's relabeled data
 /// (random arenas), rolled out reset-free at the site, then BC again on its own relabeled
-/// rollouts there, under the site's parameters.
+/// rollouts there, under the site's parameters; each round's policy is also evaluated in
+/// random arenas (Table 2's "elsewhere"), and the iterations are plotted (Fig. 7).
 #[test]
 fn iterated_gcbc_relabels_each_rounds_data_under_its_envs_parameters() {
     let recipe_text = r#"
 env = "nav:site_seed=7,deploy=1"
-seed = 2
+elsewhere = { env = "nav", episodes = 6 }
 
 [[round]]
 name = "gcbc-0"
@@ -140,8 +141,9 @@ hidden = [32, 32]
     std::fs::create_dir_all(&base).unwrap();
     let (recipe, out) = (base.join("recipe.toml"), base.join("out"));
     std::fs::write(&recipe, recipe_text).unwrap();
-    let o = rounds(&recipe, &out);
+    let o = rounds_with(&recipe, &out, &["--seeds", "2"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (root, out) = (out.clone(), out.join("seed-2"));
     let rows: Vec<serde_json::Value> =
         serde_json::from_str(&std::fs::read_to_string(out.join("rounds.json")).unwrap()).unwrap();
     let summary = |p: std::path::PathBuf| wgrl_data::summarize(&p).unwrap();
@@ -153,6 +155,19 @@ hidden = [32, 32]
     assert_eq!(wgrl_data::read(&rollouts).unwrap().info.env, "nav:deploy=1,site_seed=7");
     assert_eq!(rows[1]["data_episodes"], summary(rollouts)["steps"]);
     assert_eq!(rows[1]["updates"].as_u64(), Some(100));
+    // Elsewhere: `wgrl eval` in random arenas, as the command gives it.
+    let eval = Command::new(env!("CARGO_BIN_EXE_wgrl"))
+        .args(["eval", "--env", "nav", "--episodes", "6", "--backend", "cpu", "--checkpoint"])
+        .arg(out.join("gcbc-1/run"))
+        .output()
+        .unwrap();
+    let direct: serde_json::Value = serde_json::from_slice(&eval.stdout).unwrap();
+    assert_eq!(rows[1]["elsewhere_env"], "nav");
+    assert_eq!(rows[1]["elsewhere_success"], direct["eval_success_rate"]);
+    assert!(rows[0]["elsewhere_success"].as_f64().is_some_and(|s| (0.0..=1.0).contains(&s)));
+    let summary = std::fs::read_to_string(root.join("summary.md")).unwrap();
+    assert!(summary.contains("| eval success | success on nav |"), "{summary}");
+    assert!(root.join("summary-iterations.png").exists(), "Fig. 7's plot of the gcbc rounds");
     std::fs::remove_dir_all(&base).unwrap();
 }
 

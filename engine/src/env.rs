@@ -66,6 +66,11 @@ pub trait Env: Send + Sync + 'static {
     fn check_params(&self) -> Result<(), String> {
         Ok(())
     }
+    /// Sets a parameter whose value is text, not a number (nav's `plan=FILE`, a floor plan);
+    /// an error says why it cannot. The default knows none.
+    fn set_text_param(&mut self, key: &str, value: &str) -> Result<(), String> {
+        Err(format!("{key}: '{value}' is not a number"))
+    }
     /// The env's WGSL source (with `#import` lines): `action_bounds`, `env_reset`, `env_step`,
     /// `env_observe` and `env_expert`. The runtime ([`Env::gpu_threads`]) does the rest; `State`,
     /// `Params`, the widths and [`Env::wgsl_consts`] are generated ahead of it.

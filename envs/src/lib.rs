@@ -59,24 +59,24 @@ registry! {
     "quadruped-nav" => Quadruped::nav(),
 }
 
-/// Parameter overrides of an env name, in the order given: (name, value).
-pub type Overrides<'a> = Vec<(&'a str, f64)>;
+/// Parameter overrides of an env name, in the order given: (name, value as written).
+pub type Overrides<'a> = Vec<(&'a str, &'a str)>;
 
 /// An env name and its parameter overrides: `nav`, or `nav:site_seed=7,deploy=1` (any numeric
-/// field of the env's `Params`, docs/envs.md). The name is what runs and datasets record, so a
-/// dataset's env is rebuilt with the parameters that made it.
+/// field of the env's `Params`, or a text parameter such as nav's `plan=FILE`; docs/envs.md).
+/// The name is what runs and datasets record, so a dataset's env is rebuilt with the
+/// parameters that made it.
 pub fn parse_name(name: &str) -> Result<(&str, Overrides<'_>), Error> {
     let Some((base, list)) = name.split_once(':') else { return Ok((name, Vec::new())) };
     let bad = |reason: String| Error::Invalid { field: format!("env '{name}'"), reason };
-    let mut overrides = Vec::new();
+    let mut overrides: Overrides = Vec::new();
     for item in list.split(',') {
         let (key, value) =
             item.split_once('=').ok_or_else(|| bad(format!("'{item}' is not key=value (nav:site_seed=7,deploy=1)")))?;
-        let value: f64 = value.trim().parse().map_err(|_| bad(format!("{key}: '{value}' is not a number")))?;
         if overrides.iter().any(|(k, _)| *k == key.trim()) {
             return Err(bad(format!("{key} is given twice")));
         }
-        overrides.push((key.trim(), value));
+        overrides.push((key.trim(), value.trim()));
     }
     Ok((base, overrides))
 }
@@ -101,7 +101,8 @@ pub fn split_names(list: &str) -> Vec<String> {
 }
 
 /// The name that [`make`] records for `name`: the base name and, sorted, the parameters that
-/// differ from its defaults, so two spellings of one env name it the same.
+/// differ from its defaults (text parameters as given), so two spellings of one env name it
+/// the same.
 pub fn canonical_name(name: &str) -> Result<String, Error> {
     struct Params;
     impl EnvVisitor for Params {
@@ -111,14 +112,19 @@ pub fn canonical_name(name: &str) -> Result<String, Error> {
             env.params().scalars()
         }
     }
-    let (base, _) = parse_name(name)?;
+    let (base, overrides) = parse_name(name)?;
     let defaults = visit(base, Params)?;
-    let changed: std::collections::BTreeMap<&str, String> = visit(name, Params)?
+    let mut changed: std::collections::BTreeMap<&str, String> = visit(name, Params)?
         .into_iter()
         .filter(|field| !defaults.contains(field))
         // An f32 field by its shortest digits; a u32 one beyond f32's precision exactly.
         .map(|(k, v)| (k, if (v as f32) as f64 == v { (v as f32).to_string() } else { v.to_string() }))
         .collect();
+    for (key, value) in overrides {
+        if value.parse::<f64>().is_err() {
+            changed.insert(key, value.to_string());
+        }
+    }
     if changed.is_empty() {
         return Ok(base.to_string());
     }
@@ -128,7 +134,8 @@ pub fn canonical_name(name: &str) -> Result<String, Error> {
 
 /// `env` with the parameter overrides of `name` (its registry name, [`parse_name`]) set and
 /// checked ([`Env::check_params`]): how the registry builds an env, and how a dataset's env
-/// name gives back the parameters its data was made under. Errors name `name`.
+/// name gives back the parameters its data was made under. A value that is no number is a
+/// text parameter ([`Env::set_text_param`]). Errors name `name`.
 pub fn configure<E: Env>(mut env: E, name: &str) -> Result<E, Error> {
     use wgrl_engine::layout::WgslStruct;
     let (base, overrides) = parse_name(name)?;
@@ -137,7 +144,11 @@ pub fn configure<E: Env>(mut env: E, name: &str) -> Result<E, Error> {
         return Err(bad(format!("names {base}, not {}", env.spec().name)));
     }
     for (key, value) in overrides {
-        env.params_mut().set_scalar(key, value).map_err(bad)?;
+        match value.parse::<f64>() {
+            Ok(number) => env.params_mut().set_scalar(key, number),
+            Err(_) => env.set_text_param(key, value),
+        }
+        .map_err(bad)?;
     }
     env.check_params().map_err(bad)?;
     Ok(env)

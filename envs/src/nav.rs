@@ -19,6 +19,8 @@
 //! The CPU step casts rays and measures clearance with parry2d; the WGSL kernel has its own
 //! geometry (`shaders/common/geometry.wgsl`), held against parry by the tests.
 
+pub mod plan;
+
 use parry2d::na::{Point2, Vector2};
 use parry2d::query::{PointQuery, Ray, RayCast};
 use parry2d::shape::{Ball, Cuboid};
@@ -109,6 +111,46 @@ pub struct State {
 }
 
 wgrl_engine::wgsl_struct! {
+/// An obstacle of a floor plan (`Params::plan_obstacles`), as a state slot holds it.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct PlanObstacle {
+    pub kind: u32,
+    pub x: f32,
+    pub y: f32,
+    pub a: f32,
+    pub b: f32,
+    pub c: f32,
+    pub s: f32,
+    pub _pad: f32,
+}
+}
+
+wgrl_engine::wgsl_struct! {
+/// A keepout zone of a floor plan (radius 0: none).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct PlanZone {
+    pub x: f32,
+    pub y: f32,
+    pub r: f32,
+    pub _pad: f32,
+}
+}
+
+wgrl_engine::wgsl_struct! {
+/// A floor plan's charging dock; `given` 0 where the plan has none (then it is drawn).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct PlanPose {
+    pub x: f32,
+    pub y: f32,
+    pub heading: f32,
+    pub given: u32,
+}
+}
+
+wgrl_engine::wgsl_struct! {
 /// Physical parameters, randomization ranges and reward weights: the one place they are set.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
@@ -159,9 +201,15 @@ pub struct Params {
     /// Charge used per metre driven, and the charge below which the next goal is the dock.
     pub battery_per_m: f32,
     pub battery_low: f32,
-    pub _pad0: f32,
+    /// 1: the site's layout is the floor plan below (`plan=FILE`, [`Nav::set_text_param`]),
+    /// not drawn. Not a parameter by name: only a plan file sets it and the plan.
+    pub _plan: u32,
     pub _pad1: f32,
     pub _pad2: f32,
+    // The floor plan, in the uniform (16-byte aligned: the fields above are 36 words).
+    pub plan_obstacles: [PlanObstacle; MAX_OBSTACLES],
+    pub plan_keepouts: [PlanZone; KEEPOUTS],
+    pub plan_dock: PlanPose,
 }
 }
 
@@ -201,9 +249,12 @@ impl Default for Params {
             help_after: 10,
             battery_per_m: 0.002,
             battery_low: 0.25,
-            _pad0: 0.0,
+            _plan: 0,
             _pad1: 0.0,
             _pad2: 0.0,
+            plan_obstacles: [PlanObstacle::default(); MAX_OBSTACLES],
+            plan_keepouts: [PlanZone::default(); KEEPOUTS],
+            plan_dock: PlanPose::default(),
         }
     }
 }
@@ -706,16 +757,49 @@ impl Nav {
         (s.goal_x, s.goal_y) = self.node_pos(i, j);
     }
 
-    /// The site's layout: obstacles and keepouts from the site seed's draws, and the dock on
-    /// a free node of its graph.
+    /// Whether the env is a site (a layout kept across episodes): seeded, or a floor plan.
+    #[inline(always)]
+    pub fn at_site(&self) -> bool {
+        self.params.site_seed != 0 || self.params._plan != 0
+    }
+
+    /// The site's layout: obstacles and keepouts from the floor plan or else the site seed's
+    /// draws, and the dock where the plan puts it or else on a free node of the goal graph.
     fn site_layout(&self) -> State {
+        let p = &self.params;
         let mut s = State::default();
-        let mut d = Draws::new(self.params.site_seed, STREAM_SITE, 0, 0);
-        self.draw_layout(&mut s, &mut d);
-        let (i, j) = self.random_free_node(&s, &mut d);
-        (s.dock_x, s.dock_y) = self.node_pos(i, j);
-        s.dock_heading = d.uniform(-std::f32::consts::PI, std::f32::consts::PI);
+        let mut d = Draws::new(p.site_seed, STREAM_SITE, 0, 0);
+        if p._plan != 0 {
+            for (k, o) in p.plan_obstacles.iter().enumerate() {
+                (s.ob_kind[k], s.ob_x[k], s.ob_y[k], s.ob_a[k]) = (o.kind, o.x, o.y, o.a);
+                (s.ob_b[k], s.ob_c[k], s.ob_s[k]) = (o.b, o.c, o.s);
+            }
+            for (z, k) in p.plan_keepouts.iter().enumerate() {
+                (s.keep_x[z], s.keep_y[z], s.keep_r[z]) = (k.x, k.y, k.r);
+            }
+        } else {
+            self.draw_layout(&mut s, &mut d);
+        }
+        if p.plan_dock.given != 0 {
+            (s.dock_x, s.dock_y, s.dock_heading) = (p.plan_dock.x, p.plan_dock.y, p.plan_dock.heading);
+        } else {
+            let (i, j) = self.random_free_node(&s, &mut d);
+            (s.dock_x, s.dock_y) = self.node_pos(i, j);
+            s.dock_heading = d.uniform(-std::f32::consts::PI, std::f32::consts::PI);
+        }
         s
+    }
+
+    /// The free nodes of the site's goal graph (where starts, goals and rescues go).
+    pub fn free_nodes(&self) -> usize {
+        let s = self.site_layout();
+        let (side, _) = self.grid();
+        (0..side * side)
+            .filter(|n| {
+                let (x, y) = self.node_pos(n % side, n / side);
+                self.free_spawn(&s, x, y)
+            })
+            .count()
     }
 
     /// A fresh episode at the site: the robot on a random free node, full, its first goal
@@ -779,7 +863,7 @@ impl Env for Nav {
     }
 
     fn reset(&self, d: &mut Draws) -> State {
-        if self.params.site_seed != 0 {
+        if self.at_site() {
             return self.site_reset(d);
         }
         let p = &self.params;
@@ -861,6 +945,14 @@ impl Env for Nav {
         s
     }
 
+    /// `plan=FILE`: the site's layout from a floor plan (TOML: [`plan`], docs/envs.md).
+    fn set_text_param(&mut self, key: &str, value: &str) -> Result<(), String> {
+        if key != "plan" {
+            return Err(format!("{key}: '{value}' is not a number (nav's only text parameter is plan=FILE)"));
+        }
+        plan::load(&mut self.params, std::path::Path::new(value))
+    }
+
     fn check_params(&self) -> Result<(), String> {
         let p = &self.params;
         if !(p.min_obstacles <= p.max_obstacles && p.max_obstacles as usize <= MAX_OBSTACLES) {
@@ -872,10 +964,10 @@ impl Env for Nav {
         if !(p.arena_half >= 1.0 && p.robot_radius > 0.0 && p.max_range > 0.0 && p.dt > 0.0) {
             return Err("arena_half (at least 1 m), robot_radius, max_range and dt must be positive".into());
         }
-        if p.deploy != 0 && p.site_seed == 0 {
-            return Err("deploy = 1 needs a site: set site_seed (nonzero)".into());
+        if p.deploy != 0 && !self.at_site() {
+            return Err("deploy = 1 needs a site: set site_seed (nonzero) or a floor plan (plan=FILE)".into());
         }
-        if p.site_seed != 0 {
+        if self.at_site() {
             let inner = p.arena_half - 0.5;
             let side = (2.0 * inner / p.graph_spacing).floor() + 1.0;
             if !(p.graph_spacing >= 0.5 && side <= GRID_MAX as f32) {
@@ -890,6 +982,9 @@ impl Env for Nav {
                 return Err(
                     "goal_ahead_min, goal_ahead_mean and goal_ahead_max must satisfy 0 <= min <= max, mean >= 0".into(),
                 );
+            }
+            if p._plan != 0 {
+                plan::check(self)?;
             }
         }
         if p.deploy != 0
@@ -1043,7 +1138,7 @@ impl Env for Nav {
                 ));
             }
         }
-        if p.site_seed != 0 {
+        if self.at_site() {
             let pad = scene::yaw_pitch(s.dock_heading, 0.0);
             out.push(Primitive::cuboid([s.dock_x, s.dock_y, 0.004], pad, [0.3, 0.25, 0.004], colors::ROBOT_B));
         }

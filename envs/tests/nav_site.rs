@@ -290,3 +290,108 @@ fn parameters_are_set_by_name_and_bad_ones_refused() {
     let g = wgrl_envs::make("pendulum:g=9.81", 1, 0, Backend::Cpu).unwrap();
     assert_eq!(g.name(), "pendulum:g=9.81");
 }
+
+/// A floor plan in a fresh temporary folder; its path.
+fn plan_file(name: &str, text: &str) -> String {
+    let dir = std::env::temp_dir().join(format!("wgrl-plan-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("plan.toml");
+    std::fs::write(&path, text).unwrap();
+    path.display().to_string()
+}
+
+const OFFICE: &str = r#"
+arena_half = 6.0
+dock = { x = -5.0, y = -5.0, heading_deg = 90 }
+
+[[obstacle]]
+shape = "box"
+x = 0.0
+y = 1.0
+half_x = 3.0
+half_y = 0.2
+angle_deg = 30
+
+[[obstacle]]
+shape = "circle"
+x = 3.5
+y = -3.0
+r = 0.6
+
+[[keepout]]
+x = -3.0
+y = 3.5
+r = 0.7
+"#;
+
+#[test]
+fn a_floor_plan_from_a_file_is_the_site_on_both_backends() {
+    let path = plan_file("office", OFFICE);
+    let name = format!("nav:plan={path},deploy=1");
+    let nav = wgrl_envs::configure(Nav::default(), &name).unwrap();
+    assert!(nav.at_site() && nav.params.arena_half == 6.0);
+    let (sn, cs) = wgrl_engine::math::sincos(30f32.to_radians());
+    for backend in wgrl_engine::testing::backends("nav floor plan") {
+        let mut v = VecEnv::new(nav.clone(), 32, 1, backend).unwrap();
+        for round in 0..3 {
+            for s in v.get_state().unwrap() {
+                let b = backend.name();
+                assert_eq!(s.ob_kind, [2, 1, 0, 0, 0, 0, 0, 0], "{b}");
+                assert_eq!(
+                    (s.ob_x[0], s.ob_y[0], s.ob_a[0], s.ob_b[0], s.ob_c[0], s.ob_s[0]),
+                    (0.0, 1.0, 3.0, 0.2, cs, sn)
+                );
+                assert_eq!((s.ob_x[1], s.ob_y[1], s.ob_a[1]), (3.5, -3.0, 0.6), "{b}");
+                assert_eq!((s.keep_x, s.keep_y, s.keep_r), ([-3.0, 0.0], [3.5, 0.0], [0.7, 0.0]), "{b}");
+                assert_eq!((s.dock_x, s.dock_y, s.dock_heading), (-5.0, -5.0, 90f32.to_radians()), "{b}");
+                assert!(nav.clearance(&s, s.x, s.y) >= 0.2, "{b}: robot in an obstacle: {s:?}");
+                assert!(round == 0 || s.goals_reached + s.stuck > 0 || s.x != 0.0);
+            }
+            v.step_policy(Policy::Expert { noise: 0.1 }, 300).unwrap();
+        }
+        let summary: std::collections::HashMap<_, _> = v.summary().unwrap().into_iter().collect();
+        assert!(
+            summary["goals_reached"] > 32.0,
+            "{}: the expert reaches goals on the plan: {summary:?}",
+            backend.name()
+        );
+    }
+    // The recorded name keeps the plan, and rebuilds the same env from it.
+    let recorded = wgrl_envs::make(&name, 1, 0, Backend::Cpu).unwrap().name().to_string();
+    assert_eq!(recorded, format!("nav:arena_half=6,deploy=1,plan={path}"));
+    assert_eq!(wgrl_envs::configure(Nav::default(), &recorded).unwrap().params, nav.params);
+}
+
+#[test]
+fn bad_floor_plans_are_refused_with_what_is_wrong() {
+    let err = |text: &str| {
+        let path = plan_file(&format!("bad{}", text.len()), text);
+        wgrl_envs::make(&format!("nav:plan={path}"), 1, 0, Backend::Cpu).err().expect(text).to_string()
+    };
+    let missing = wgrl_envs::make("nav:plan=/no/such/plan.toml", 1, 0, Backend::Cpu).err().unwrap().to_string();
+    assert!(missing.contains("plan /no/such/plan.toml"), "{missing}");
+    assert!(err("wall = 1").contains("unknown field `wall`"));
+    assert!(err("[[obstacle]]\nshape = \"star\"\nx = 0\ny = 0").contains("star"));
+    assert!(err("[[obstacle]]\nshape = \"circle\"\nx = 0\ny = 0\nr = -1").contains("obstacle 0: r -1 must be positive"));
+    let nine = "[[obstacle]]\nshape = \"circle\"\nx = 0\ny = 0\nr = 0.1\n".repeat(9);
+    assert!(err(&nine).contains("9 obstacles (at most 8)"));
+    assert!(err("[[obstacle]]\nshape = \"circle\"\nx = 7\ny = 0\nr = 0.5").contains("outside the 5 m half-arena"));
+    let e = err("dock = { x = 0, y = 0 }\n[[obstacle]]\nshape = \"circle\"\nx = 0\ny = 0\nr = 1");
+    assert!(e.contains("the dock at (0, 0) is not free"), "{e}");
+    let e = err("[[obstacle]]\nshape = \"box\"\nx = 0\ny = 0\nhalf_x = 4.9\nhalf_y = 4.9");
+    assert!(e.contains("0 free nodes"), "{e}");
+    let e = wgrl_envs::make("nav:site_seed=x", 1, 0, Backend::Cpu).err().unwrap().to_string();
+    assert!(e.contains("'x' is not a number") && e.contains("plan=FILE"), "{e}");
+}
+
+#[test]
+fn the_shipped_office_plan_is_a_site_the_expert_works_in() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/sites/office.toml");
+    let nav = wgrl_envs::configure(Nav::default(), &format!("nav:plan={path},deploy=1")).unwrap();
+    assert!(nav.free_nodes() > 80, "{} free nodes of 144", nav.free_nodes());
+    let mut v = VecEnv::new(nav, 16, 0, Backend::Cpu).unwrap();
+    v.step_policy(Policy::Expert { noise: 0.1 }, 3000).unwrap();
+    let summary: std::collections::HashMap<_, _> = v.summary().unwrap().into_iter().collect();
+    assert!(summary["goals_reached"] > 16.0 * 5.0 && summary["collisions"] == 0.0, "{summary:?}");
+    assert!(summary["coverage"] > 0.3, "{summary:?}");
+}

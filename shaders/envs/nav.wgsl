@@ -111,6 +111,25 @@ fn draw_layout(s: ptr<function, State>, r: ptr<function, Rng>) {
     }
 }
 
+// A floor plan's obstacles and keepouts, as Params holds them (nav/plan.rs).
+fn plan_layout(s: ptr<function, State>) {
+    for (var k = 0u; k < MAX_OBSTACLES; k = k + 1u) {
+        let o = params.plan_obstacles[k];
+        (*s).ob_kind[k] = o.kind;
+        (*s).ob_x[k] = o.x;
+        (*s).ob_y[k] = o.y;
+        (*s).ob_a[k] = o.a;
+        (*s).ob_b[k] = o.b;
+        (*s).ob_c[k] = o.c;
+        (*s).ob_s[k] = o.s;
+    }
+    for (var z = 0u; z < KEEPOUTS; z = z + 1u) {
+        (*s).keep_x[z] = params.plan_keepouts[z].x;
+        (*s).keep_y[z] = params.plan_keepouts[z].y;
+        (*s).keep_r[z] = params.plan_keepouts[z].r;
+    }
+}
+
 fn at_goal(s: ptr<function, State>) -> bool {
     let gdx = (*s).goal_x - (*s).x;
     let gdy = (*s).goal_y - (*s).y;
@@ -265,7 +284,7 @@ fn goal_distance(s: ptr<function, State>) -> f32 {
 fn start_episode(i: u32, episode: u32, last: State, fresh: bool) -> State {
     var r = rng_new(rt.seed, STREAM_RESET, i, episode);
     let from_scratch = fresh || params.deploy == 0u;
-    if from_scratch && params.site_seed == 0u {
+    if from_scratch && params.site_seed == 0u && params._plan == 0u {
         return arena_reset(&r);
     }
     var s = last;
@@ -276,11 +295,21 @@ fn start_episode(i: u32, episode: u32, last: State, fresh: bool) -> State {
         var fresh_state: State;
         s = fresh_state;
         var site = rng_new(params.site_seed, STREAM_SITE, 0u, 0u);
-        draw_layout(&s, &site);
-        let dock = node_pos_of(random_free_node(&s, &site));
-        s.dock_x = dock.x;
-        s.dock_y = dock.y;
-        s.dock_heading = rng_uniform(&site, -PI, PI);
+        if params._plan != 0u {
+            plan_layout(&s);
+        } else {
+            draw_layout(&s, &site);
+        }
+        if params.plan_dock.given != 0u {
+            s.dock_x = params.plan_dock.x;
+            s.dock_y = params.plan_dock.y;
+            s.dock_heading = params.plan_dock.heading;
+        } else {
+            let dock = node_pos_of(random_free_node(&s, &site));
+            s.dock_x = dock.x;
+            s.dock_y = dock.y;
+            s.dock_heading = rng_uniform(&site, -PI, PI);
+        }
         s.battery = 1.0;
     } else {
         s.collisions = 0u;
