@@ -144,26 +144,55 @@ fn a_rows_future_stays_in_its_episode_and_env() {
     assert_eq!(f, vec![1, 2]);
 }
 
+/// Each sampled row is classified by what its goal is: the stored goal (kept), a pose its own
+/// episode reaches later (a positive), or neither (a negative: another stored displacement,
+/// applied from the row's pose); the three shares hold LiReN's 0.5 / 0.375 / 0.125.
 #[test]
-fn sampling_keeps_the_original_goal_at_its_share() {
+fn sampling_draws_kept_positive_and_negative_goals_at_their_shares() {
     let (_turn, d) = device();
     let episodes = nav_episodes(4);
     let (replay, _) = replay_of(&episodes, &d);
     let shares = OnlineRelabel::default();
     let params = wgrl_envs::nav::Params::default();
-    let (n, od) = (4096, 22);
+    let (n, od, pd) = (4096, 22, 4);
     let b = shares.sample(&replay, n, 1, &params);
-    // A relabeled row's goal changed (in the robot frame); a kept one's is some stored row's.
-    let obs = vec2(b.obs);
-    let stored = vec2(replay.contents().obs);
-    let kept = (0..n)
-        .filter(|&k| {
-            let goal = &obs[k * od + 16..k * od + 18];
-            stored.chunks_exact(od).any(|s| s[16..18] == *goal)
-        })
-        .count() as f64
-        / n as f64;
-    assert!((kept - 0.5).abs() < 0.04, "kept {kept}");
+    // A row is found again by what relabeling leaves alone: its rays and speeds.
+    let key = |o: &[f32]| o[..16].iter().chain(&o[20..22]).map(|x| x.to_bits()).collect::<Vec<u32>>();
+    let mut rows = std::collections::HashMap::<Vec<u32>, Vec<(usize, usize)>>::new();
+    for (e, ep) in episodes.iter().enumerate() {
+        for t in 0..ep.len() {
+            rows.entry(key(&ep.obs[t * od..(t + 1) * od])).or_default().push((e, t));
+        }
+    }
+    let poses: Vec<_> = episodes.iter().map(poses).collect();
+    let (obs, priv_obs) = (vec2(b.obs), vec2(b.priv_obs));
+    let (mut kept, mut positive) = (0, 0);
+    for k in 0..n {
+        let o = &obs[k * od..(k + 1) * od];
+        let found = rows.get(&key(o)).expect("a sampled row is a stored row");
+        let stored_goal = |&(e, t): &(usize, usize)| episodes[e].obs[t * od + 16..t * od + 18] == o[16..18];
+        // The goal in the episode's frame (its own goal at the origin): the pose plus the
+        // relabeled goal vector (world axes).
+        let g = &priv_obs[k * pd..k * pd + 2];
+        let reached_later = |&(e, t): &(usize, usize)| {
+            let p = &poses[e];
+            let goal = [p[t].0[0] + g[0], p[t].0[1] + g[1]];
+            p[t + 1..].iter().any(|q| (q.0[0] - goal[0]).abs() < 1e-3 && (q.0[1] - goal[1]).abs() < 1e-3)
+        };
+        if found.iter().any(stored_goal) {
+            kept += 1;
+        } else if found.iter().any(reached_later) {
+            positive += 1;
+        }
+    }
+    let share = |c: usize| c as f64 / n as f64;
+    let (kept, positive, negative) = (share(kept), share(positive), share(n - kept - positive));
+    println!("kept {kept:.3}, positive {positive:.3}, negative {negative:.3} of {n}");
+    let near = |got: f64, want: f64| (got - want).abs() < 0.03;
+    assert!(
+        near(kept, 0.5) && near(positive, 0.375) && near(negative, 0.125),
+        "kept {kept}, positive {positive}, negative {negative}"
+    );
     assert!(OnlineRelabel { original: 0.6, ..shares }.validate().is_err());
     assert!(OnlineRelabel { mean_offset: 0.5, ..shares }.validate().is_err());
 }
