@@ -170,6 +170,13 @@ pub struct EvalArgs {
     /// training evaluates; as `collect --noise` perturbs a checkpoint's policy).
     #[arg(long, default_value_t = 0.0)]
     noise: f32,
+    /// Also write each episode's record to this JSONL file (`eval.jsonl`): return, length,
+    /// success, time to success, stalls and the initial observation.
+    #[arg(long)]
+    records: Option<PathBuf>,
+    /// Steps without the task's stage advancing that count as a stall in the records.
+    #[arg(long, default_value_t = 50)]
+    stall_steps: usize,
 }
 
 pub fn eval(args: EvalArgs) -> Result<()> {
@@ -185,7 +192,27 @@ pub fn eval(args: EvalArgs) -> Result<()> {
     if !(args.noise >= 0.0 && args.noise.is_finite()) {
         bail!("--noise must be a non-negative number");
     }
-    let r = evaluate_checkpoint_on(&args.checkpoint, Some(&args.env), args.episodes, args.seed, backend, args.noise)?;
+    if args.stall_steps == 0 {
+        bail!("--stall-steps must be at least 1");
+    }
+    let records = args.records.as_ref().map(|_| args.stall_steps);
+    let r = evaluate_checkpoint_on(
+        &args.checkpoint,
+        Some(&args.env),
+        args.episodes,
+        args.seed,
+        backend,
+        args.noise,
+        records,
+    )?;
+    if let Some(path) = &args.records {
+        let mut lines = String::new();
+        for record in &r.records {
+            lines.push_str(&serde_json::to_string(record)?);
+            lines.push('\n');
+        }
+        wgrl::write_atomic(path, lines.as_bytes()).with_context(|| format!("writing {}", path.display()))?;
+    }
     let out = serde_json::json!({
         "env": args.env, "trained_on": cfg.env, "algo": cfg.algo.name(), "checkpoint": args.checkpoint,
         "eval_episodes": r.episodes, "eval_return_mean": r.return_mean, "eval_return_std": r.return_std,

@@ -779,3 +779,49 @@ fn a_stalled_stage_calls_the_operator_in() {
     let e = run("pendulum", "stall_steps = 20").unwrap_err().to_string();
     assert!(e.contains("stall_steps") && e.contains("'stage'"), "{e}");
 }
+
+/// `wgrl eval --records`: one record per episode, consistent with the aggregates, each
+/// episode's first observation the eval env's own, time to success its length over the control
+/// rate, and stalls counted only where the env has stages (insert-side, not pendulum).
+#[test]
+fn evaluation_records_each_episode() {
+    use wgrl_learn::train::evaluate_checkpoint_on;
+    let _turn = turn();
+    // insert-side has stages; nav's BC policy reaches some goals; pendulum runs every episode
+    // to its time limit.
+    for (env, stages, updates) in [("insert-side", true, 300), ("nav", false, 2000), ("pendulum", false, 300)] {
+        let toml = format!(
+            "[train]\nenv_steps = 0\noffline_updates = {updates}\neval_every = {updates}\neval_episodes = 4\n\
+             log_every = {updates}\ndataset_policy = \"expert\"\ndataset_episodes = 20\n\
+             [bc]\nhidden = [64, 64]\nbatch_size = 128\nlr = 1e-3\n"
+        );
+        let cfg = RunConfig::from_toml(env, Algo::Bc, RunBackend::Cpu, Some(&toml)).unwrap();
+        let dir = run_dir(&format!("records-{env}"));
+        Trainer::new(cfg, &dir, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
+        let (n, seed, k) = (12, 77, 20);
+        let r = evaluate_checkpoint_on(&dir, None, n, seed, Backend::Cpu, 0.0, Some(k)).unwrap();
+        assert_eq!(r.records.len(), n);
+        let mean = r.records.iter().map(|e| e.ret).sum::<f64>() / n as f64;
+        assert!((mean - r.return_mean).abs() < 1e-9 * (1.0 + mean.abs()), "{mean} vs {}", r.return_mean);
+        let successes = r.records.iter().filter(|e| e.success).count();
+        assert_eq!(successes as f64 / n as f64, r.success_rate);
+        let spec = wgrl_envs::spec(env).unwrap();
+        let first = wgrl_envs::make(env, n, seed, Backend::Cpu).unwrap().outputs().unwrap().obs.to_vec();
+        for (i, e) in r.records.iter().enumerate() {
+            assert_eq!(e.episode, i);
+            assert!((1..=spec.max_episode_steps).contains(&e.length), "{e:?}");
+            assert_eq!(e.time_to_success, e.success.then(|| e.length as f64 / spec.control_hz as f64));
+            assert_eq!(e.initial_obs, first[i * spec.obs_dim()..(i + 1) * spec.obs_dim()]);
+            match e.stalls {
+                Some(s) => assert!(stages && s <= e.length / k as u32, "{e:?}"),
+                None => assert!(!stages),
+            }
+        }
+        match env {
+            "pendulum" => assert!(r.records.iter().all(|e| e.length == spec.max_episode_steps && !e.success)),
+            "nav" => assert!(successes > 0 && successes < n, "both branches of the records: {successes} of {n}"),
+            _ => assert!(r.records.iter().any(|e| e.stalls > Some(0)), "a stall is counted"),
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

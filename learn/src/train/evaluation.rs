@@ -22,6 +22,27 @@ pub struct EvalResult {
     /// Bytes this evaluation read back from the learner's device.
     #[serde(skip)]
     pub readback_bytes: u64,
+    /// Each episode's record, where the plan asked for them ([`EvalPlan::records`]).
+    #[serde(skip)]
+    pub records: Vec<EpisodeRecord>,
+}
+
+/// One evaluation episode (`wgrl eval --records`, a line of `eval.jsonl`).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct EpisodeRecord {
+    pub episode: usize,
+    #[serde(rename = "return")]
+    pub ret: f64,
+    /// Steps until it ended (success, failure or the time limit).
+    pub length: u32,
+    pub success: bool,
+    /// Seconds of env time until success (length over the control rate); null on failure.
+    pub time_to_success: Option<f64>,
+    /// Times the task's stage (the privileged observation `stage`) went `stall_steps` steps
+    /// without advancing; null for envs without stages.
+    pub stalls: Option<u32>,
+    /// The first observation: where the episode started, for binning by initial condition.
+    pub initial_obs: Vec<f32>,
 }
 
 /// Maps policy actions in `[-1, 1]` to the env's bounds, on the device.
@@ -61,6 +82,9 @@ pub struct EvalPlan {
     pub seed: u32,
     pub chunk: usize,
     pub noise: f32,
+    /// Per-episode records too ([`EvalResult::records`]), with stalls counted after this
+    /// many steps without the stage advancing; `None`: aggregates only (training's evaluations).
+    pub records: Option<usize>,
 }
 
 /// Runs every env of `plan` for one episode with the policy and reports each agent's returns and
@@ -74,7 +98,7 @@ pub fn evaluate_agents(
     backend: Backend,
     devices: &Devices,
 ) -> Result<Vec<EvalResult>, LearnError> {
-    let EvalPlan { episodes: per_agent, agents, seed, chunk, noise } = *plan;
+    let EvalPlan { episodes: per_agent, agents, seed, chunk, noise, records } = *plan;
     let episodes = per_agent * agents;
     let mut env = wgrl_envs::make(env_name, episodes, seed, backend)?;
     let spec = env.spec().clone();
@@ -83,6 +107,11 @@ pub fn evaluate_agents(
     let (mut obs, _) = link.observe(env.as_mut())?;
     let zeros = || Tensor::<1>::zeros([episodes], &devices.plain);
     let (mut finished, mut returns, mut successes) = (zeros(), zeros(), zeros());
+    // Per-episode records: each episode's length, its first observation, and (for envs with
+    // stages) its stage's best so far, the steps since it rose and the stalls counted.
+    let stage = spec.priv_obs.iter().position(|n| *n == "stage").filter(|_| records.is_some());
+    let initial_obs = records.map(|_| host2(obs.clone()));
+    let (mut lengths, mut best, mut since, mut stalls) = (zeros(), zeros().sub_scalar(1.0), zeros(), zeros());
     // Every episode ends by the time limit; the check for an earlier end reads 4 bytes.
     let limit = spec.max_episode_steps as usize + 1;
     let mut readback_bytes = 0u64;
@@ -100,7 +129,18 @@ pub fn evaluate_agents(
         }
         let action = scale.apply(chosen);
         let s = link.step(env.as_mut(), action)?;
-        let first = s.done * (finished.clone().neg() + 1.0);
+        let running = finished.clone().neg() + 1.0;
+        let first = s.done.clone() * running.clone();
+        if let (Some(col), Some(k)) = (stage, records) {
+            let now: Tensor<1> = s.next_priv_obs.clone().narrow(1, col, 1).squeeze_dim(1);
+            let advanced = now.clone().greater(best.clone()).float();
+            best = best.max_pair(now);
+            since = (since + 1.0) * (advanced.neg() + 1.0);
+            stalls = stalls + since.clone().equal_elem(k as f64).float() * running;
+        }
+        if records.is_some() {
+            lengths = lengths + first.clone().mul_scalar(step as f64);
+        }
         returns = returns + first.clone() * s.final_return;
         successes = successes + first.clone() * s.success;
         finished = finished + first;
@@ -115,9 +155,23 @@ pub fn evaluate_agents(
     readback_bytes += 3 * 4 * episodes as u64;
     let host = |t: Tensor<1>| t.into_data().try_into_vec::<f32>().expect("f32");
     let (finished, returns, successes) = (host(finished), host(returns), host(successes));
+    let (lengths, stalls) = match records {
+        Some(_) => (host(lengths), host(stalls)),
+        None => (Vec::new(), Vec::new()),
+    };
+    let od = spec.obs_dim();
+    let record = |i: usize| EpisodeRecord {
+        episode: i,
+        ret: returns[i] as f64,
+        length: lengths[i] as u32,
+        success: successes[i] > 0.5,
+        time_to_success: (successes[i] > 0.5).then(|| lengths[i] as f64 / spec.control_hz as f64),
+        stalls: stage.map(|_| stalls[i] as u32),
+        initial_obs: initial_obs.as_ref().map_or(Vec::new(), |o| o[i * od..(i + 1) * od].to_vec()),
+    };
     let result = |rows: std::ops::Range<usize>| {
         let done: Vec<(f64, bool)> =
-            rows.filter(|&i| finished[i] > 0.5).map(|i| (returns[i] as f64, successes[i] > 0.5)).collect();
+            rows.clone().filter(|&i| finished[i] > 0.5).map(|i| (returns[i] as f64, successes[i] > 0.5)).collect();
         let n = done.len().max(1) as f64;
         let mean = done.iter().map(|r| r.0).sum::<f64>() / n;
         let var = done.iter().map(|r| (r.0 - mean).powi(2)).sum::<f64>() / n;
@@ -127,9 +181,18 @@ pub fn evaluate_agents(
             return_std: var.sqrt(),
             success_rate: done.iter().filter(|r| r.1).count() as f64 / n,
             readback_bytes: readback_bytes / agents as u64,
+            records: match records {
+                Some(_) => rows.clone().filter(|&i| finished[i] > 0.5).map(&record).collect(),
+                None => Vec::new(),
+            },
         }
     };
     Ok((0..agents).map(|k| result(k * per_agent..(k + 1) * per_agent)).collect())
+}
+
+/// A host copy of a `[rows, cols]` tensor, row-major.
+fn host2(t: Tensor<2>) -> Vec<f32> {
+    t.into_data().try_into_vec::<f32>().expect("f32")
 }
 
 /// A run's trained policy, loaded from its checkpoint, acting deterministically on host
@@ -243,11 +306,12 @@ pub fn evaluate_checkpoint(
     backend: Backend,
     noise: f32,
 ) -> Result<EvalResult, LearnError> {
-    evaluate_checkpoint_on(dir, None, episodes, seed, backend, noise)
+    evaluate_checkpoint_on(dir, None, episodes, seed, backend, noise, None)
 }
 
 /// [`evaluate_checkpoint`] on `env` (the run's own where `None`): the same env with other
-/// parameters, such as a policy fine-tuned at one site evaluated in random arenas.
+/// parameters, such as a policy fine-tuned at one site evaluated in random arenas; with
+/// `records` (stall steps), each episode's record too.
 pub fn evaluate_checkpoint_on(
     dir: &Path,
     env: Option<&str>,
@@ -255,12 +319,13 @@ pub fn evaluate_checkpoint_on(
     seed: u32,
     backend: Backend,
     noise: f32,
+    records: Option<usize>,
 ) -> Result<EvalResult, LearnError> {
     let p = CheckpointPolicy::load(dir, backend, seed)?;
     let env = env.unwrap_or(&p.env);
     if wgrl_envs::parse_name(env)?.0 != wgrl_envs::parse_name(&p.env)?.0 {
         return Err(LearnError::Config(format!("{}: that run trained on '{}', not '{env}'", dir.display(), p.env)));
     }
-    let plan = EvalPlan { episodes, agents: 1, seed, chunk: p.chunk, noise };
+    let plan = EvalPlan { episodes, agents: 1, seed, chunk: p.chunk, noise, records };
     Ok(evaluate_agents(p.agent.as_ref(), &p.norm, env, &plan, backend, &p.devices)?.remove(0))
 }

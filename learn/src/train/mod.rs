@@ -19,7 +19,7 @@ pub mod transitions;
 pub use config::{LoopConfig, RunConfig};
 pub use devices::Devices;
 pub use evaluation::{
-    evaluate_agents, evaluate_checkpoint, evaluate_checkpoint_on, CheckpointPolicy, EvalPlan, EvalResult,
+    evaluate_agents, evaluate_checkpoint, evaluate_checkpoint_on, CheckpointPolicy, EpisodeRecord, EvalPlan, EvalResult,
 };
 pub use run_dir::{checkpoint_dir, read_run_config, Summary};
 pub use trainer::{agent_config, reward_scale, Observer, Quiet, Trainer};

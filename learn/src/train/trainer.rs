@@ -223,7 +223,8 @@ impl Trainer {
         self.device_ok()?;
         let t = &self.cfg.train;
         let seed = (t.seed as u32) ^ 0x5eed_e7a1;
-        let plan = EvalPlan { episodes: t.eval_episodes, agents: t.seeds, seed, chunk: t.chunk, noise: 0.0 };
+        let plan =
+            EvalPlan { episodes: t.eval_episodes, agents: t.seeds, seed, chunk: t.chunk, noise: 0.0, records: None };
         let agents =
             evaluate_agents(self.agent.as_ref(), &self.norm, &self.cfg.env, &plan, self.backend, &self.devices)?;
         self.readback_bytes += agents.iter().map(|r| r.readback_bytes).sum::<u64>();
@@ -717,6 +718,7 @@ fn mean_of(agents: &[EvalResult]) -> EvalResult {
         return_std: mean(|r| r.return_std),
         success_rate: mean(|r| r.success_rate),
         readback_bytes: agents.iter().map(|r| r.readback_bytes).sum(),
+        records: Vec::new(),
     }
 }
 
