@@ -159,8 +159,8 @@ pub struct Replay {
     data: Option<Batch>,
     /// Each row's episode tag ([`Replay::push_tagged`]; NaN, equal to none, where untagged),
     /// from the first tagged push on (`None`: never tagged, and nothing kept): what online
-    /// relabeling reads to keep a row's future within its own episode. Not in `replay.bin`: a
-    /// resumed buffer's old rows have no future to relabel with.
+    /// relabeling reads to keep a row's future within its own episode. Kept in `replay.bin`,
+    /// so a resumed run relabels its old rows with their futures too.
     tags: Option<Tensor<1>>,
     capacity: usize,
     len: usize,
@@ -358,6 +358,25 @@ impl Replay {
         self.data().rows(0, self.len)
     }
 
+    /// The stored rows' episode tags, in storage order (`None`: never tagged).
+    pub fn tags(&self) -> Option<Tensor<1>> {
+        self.tags.as_ref().map(|t| t.clone().narrow(0, 0, self.len))
+    }
+
+    /// One more than the largest episode tag stored (0 where none is): where a resumed run's
+    /// tags start, so that its episodes never share a tag with the stored ones. Reads one number.
+    pub fn next_tag(&self) -> f32 {
+        match self.tags() {
+            // Untagged rows are NaN, which max_pair (NaN-ignoring max) passes over.
+            Some(t) if self.len > 0 => {
+                let known = t.clone().equal(t.clone());
+                let m = t.mask_fill(known.bool_not(), -1.0).max().into_scalar::<f32>();
+                m + 1.0
+            }
+            _ => 0.0,
+        }
+    }
+
     /// The buffer as bytes for a checkpoint: a JSON header line (capacity, length, write
     /// position, dimensions), then each field's stored rows as little-endian f32, in storage
     /// order. Reads the stored rows back to the host once.
@@ -371,6 +390,7 @@ impl Replay {
             "obs_dim": d.obs.dims()[1],
             "priv_dim": d.priv_obs.dims()[1],
             "action_dim": d.action.dims()[1],
+            "tagged": self.tags.is_some(),
         });
         let mut out = header.to_string().into_bytes();
         out.push(b'\n');
@@ -386,7 +406,8 @@ impl Replay {
             stored.mc_return.into_data(),
             stored.demo.into_data(),
         ];
-        for f in fields {
+        let tags = self.tags().map(|t| t.into_data());
+        for f in fields.into_iter().chain(tags) {
             for x in f.iter::<f32>() {
                 out.extend_from_slice(&x.to_le_bytes());
             }
@@ -405,10 +426,12 @@ impl Replay {
         let nl = bytes.iter().position(|&b| b == b'\n').ok_or("no header line")?;
         let h: serde_json::Value = serde_json::from_slice(&bytes[..nl]).map_err(|e| format!("header: {e}"))?;
         let num = |k: &str| h[k].as_u64().map(|v| v as usize).ok_or(format!("header lacks '{k}'"));
-        // v1 files predate the demonstration flag: their rows are all the agent's own.
-        let with_demo = match h["format"].as_str() {
-            Some(REPLAY_FORMAT) => true,
-            Some("wgrl.replay.v1") => false,
+        // v1 files predate the demonstration flag (their rows are all the agent's own), v1 and
+        // v2 the episode tags (their rows have none).
+        let (with_demo, tagged) = match h["format"].as_str() {
+            Some(REPLAY_FORMAT) => (true, h["tagged"].as_bool().ok_or("header lacks 'tagged'")?),
+            Some("wgrl.replay.v2") => (true, false),
+            Some("wgrl.replay.v1") => (false, false),
             _ => return Err(format!("not a {REPLAY_FORMAT} file")),
         };
         let (od, pd, ad) = dims;
@@ -423,7 +446,7 @@ impl Replay {
         if len > capacity || next >= capacity.max(1) {
             return Err(format!("length {len} / position {next} outside capacity {capacity}"));
         }
-        let widths = [od, pd, ad, 1, 1, od, pd, 1, usize::from(with_demo)];
+        let widths = [od, pd, ad, 1, 1, od, pd, 1, usize::from(with_demo), usize::from(tagged)];
         let want = widths.iter().sum::<usize>() * len * 4;
         let body = &bytes[nl + 1..];
         if body.len() != want {
@@ -443,9 +466,13 @@ impl Replay {
             true => Batch { demo: Tensor::from_data(TensorData::new(field(1), [len]), device), ..stored },
             false => stored,
         };
+        let tags = tagged.then(|| Tensor::<1>::from_data(TensorData::new(field(1), [len]), device));
         let mut replay = Replay::new(capacity, od, pd, ad, device);
+        if tagged {
+            replay.tags = Some(Tensor::full([capacity], f32::NAN, device));
+        }
         if len > 0 {
-            replay.push(&stored);
+            replay.write(&stored, tags);
         }
         replay.next = next;
         Ok(replay)
@@ -453,4 +480,4 @@ impl Replay {
 }
 
 /// Tag of the checkpoint format of [`Replay::to_bytes`].
-const REPLAY_FORMAT: &str = "wgrl.replay.v2";
+const REPLAY_FORMAT: &str = "wgrl.replay.v3";

@@ -510,9 +510,24 @@ fn replay_stores_what_was_pushed_and_overwrites_the_oldest_when_full() {
     let read = |b: &[u8]| vec_any(Replay::from_bytes(b, 4, (3, 2, 1), &d).unwrap().contents().demo);
     assert_eq!(read(&bytes), vec![0.0, 0.0, 1.0]);
     let nl = bytes.iter().position(|&b| b == b'\n').unwrap();
-    let header = String::from_utf8(bytes[..nl].to_vec()).unwrap().replace("replay.v2", "replay.v1");
-    let v1 = [header.as_bytes(), &bytes[nl..bytes.len() - 3 * 4]].concat();
+    let header = |v: &str| String::from_utf8(bytes[..nl].to_vec()).unwrap().replace("replay.v3", v);
+    let v1 = [header("replay.v1").as_bytes(), &bytes[nl..bytes.len() - 3 * 4]].concat();
     assert_eq!(read(&v1), vec![0.0, 0.0, 0.0]);
+    // A v2 file has the flags but no episode tags.
+    let v2 = [header("replay.v2").as_bytes(), &bytes[nl..]].concat();
+    assert_eq!(read(&v2), vec![0.0, 0.0, 1.0]);
+    // Online relabeling's episode tags survive too (untagged rows as NaN), and a resumed run's
+    // tags start after the largest stored.
+    let mut tagged = Replay::new(4, 3, 2, 1, &d);
+    assert_eq!(tagged.next_tag(), 0.0);
+    tagged.push_tagged(&rows(&d, 2, 0.0, 1.0), Tensor::from_data(TensorData::new(vec![3.0f32, 7.0], [2]), &d));
+    tagged.push(&rows(&d, 1, 10.0, 1.0));
+    let back_tagged = Replay::from_bytes(&tagged.to_bytes(), 4, (3, 2, 1), &d).unwrap();
+    let bits = |r: &Replay| vec_any(r.tags().unwrap()).iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&back_tagged), bits(&tagged));
+    assert_eq!(bits(&tagged), [3.0f32, 7.0, f32::NAN].map(f32::to_bits));
+    assert_eq!(back_tagged.next_tag(), 8.0);
+    assert!(Replay::from_bytes(&flagged.to_bytes(), 4, (3, 2, 1), &d).unwrap().tags().is_none());
     let c = rows(&d, 3, 5000.0, 3.0);
     r.push(&c);
     back.push(&c);

@@ -686,6 +686,21 @@ fn online_relabeling_trains_at_a_site_and_is_refused_where_it_cannot_apply() {
         serde_json::from_str(std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap().lines().last().unwrap())
             .unwrap();
     assert!(last["critic_loss"].as_f64().unwrap().is_finite(), "{last}");
+    // The checkpoint keeps each row's episode tag, and a resumed run's episodes are tagged
+    // after them: its rows never join a stored episode, whose futures stay relabelable.
+    let mut more = read_run_config(&dir).unwrap();
+    let spec = wgrl_envs::spec("nav").unwrap();
+    let (capacity, dims) = (more.train.replay_capacity(), (spec.obs_dim(), spec.priv_dim(), spec.action_dim()));
+    let stored = checkpointed_replay(&dir, capacity, dims);
+    let tags = |r: &wgrl_learn::replay::Replay| r.tags().unwrap().into_data().try_into_vec::<f32>().unwrap();
+    let before = tags(&stored);
+    assert_eq!(before.len(), 300);
+    assert!(before.iter().all(|t| t.is_finite()) && stored.next_tag() > 0.0, "{before:?}");
+    more.train.env_steps = 400;
+    Trainer::new(more, &dir, Backend::Cpu, true).unwrap().run(&mut Quiet).unwrap();
+    let after = tags(&checkpointed_replay(&dir, capacity, dims));
+    assert_eq!(after[..300], before[..]);
+    assert!(after.len() == 400 && after[300..].iter().all(|&t| t >= stored.next_tag()), "{:?}", &after[300..]);
     std::fs::remove_dir_all(&dir).unwrap();
     let refused = |env: &str, extra: &str| {
         let toml = format!("[train]\n{extra}\n[train.online_relabel]\npositive = 0.5\n");

@@ -530,7 +530,9 @@ impl Trainer {
             Some(r) => Some((r, wgrl_envs::configure(wgrl_envs::Nav::default(), &self.cfg.env)?.params)),
             None => None,
         };
-        let mut episode_tags = Tensor::<1>::zeros([rows], &plain);
+        // A resumed run's episodes start after the stored ones' tags.
+        let mut episode_tags =
+            Tensor::<1>::full([rows], if relabel.is_some() { replay.next_tag() } else { 0.0 }, &plain);
         let mut interventions = match &t.intervention {
             Some(c) => Some(Interventions::new(c, &spec, rows, self.backend, seed, &plain)?),
             None => None,
