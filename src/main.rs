@@ -2,6 +2,7 @@
 
 mod aggregate;
 mod bench;
+mod bins;
 mod classifier;
 mod collect;
 mod copilot;
@@ -54,6 +55,9 @@ enum Command {
     Train(train::TrainArgs),
     /// Evaluates a run's checkpoint with the deterministic policy.
     Eval(train::EvalArgs),
+    /// Success by initial condition ([FBC]'s Table 1): `wgrl eval --records` files binned by
+    /// initial-observation features, the partially solved bins chosen on a separate evaluation.
+    Bins(bins::Args),
     /// Scores of the finished runs under a directory: scores.csv and baselines.md (per-cell
     /// statistics over seeds, IQM with bootstrap CIs, optimality gap, probability of improvement).
     Aggregate(aggregate::Args),
@@ -102,6 +106,7 @@ fn main() -> ExitCode {
         Command::Dataset(c) => dataset::run(c),
         Command::Train(a) => train::train(a),
         Command::Eval(a) => train::eval(a),
+        Command::Bins(a) => bins::run(a),
         Command::Aggregate(a) => aggregate::run(a),
         Command::Sweep(c) => sweep::run(c),
         Command::Baselines(c) => sweep::baselines(c),

@@ -566,3 +566,39 @@ fn a_success_classifier_trains_reports_held_out_scores_and_evaluates() {
     fails_with(&wgrl(&["classifier", "train", "--data", p, "--out", o_]), "no successful step");
     fails_with(&wgrl(&["classifier", "eval", "--run", o_, "--data", p]), "not of pendulum");
 }
+
+/// `wgrl bins` over records files: the table of overall and partially-solved-bin success, and
+/// bad input named (a missing file, an unknown feature, records without initial observations).
+#[test]
+fn bins_tabulate_success_by_initial_condition_and_refuse_bad_records() {
+    let dir = tmp("bins");
+    std::fs::create_dir_all(&dir).unwrap();
+    let line = |success: bool, x: f32| {
+        let obs = [1.0f32, 0.0, x];
+        format!("{{\"episode\":0,\"success\":{success},\"initial_obs\":{obs:?}}}\n")
+    };
+    let write = |name: &str, rows: &[(bool, f32)]| {
+        let path = dir.join(name);
+        std::fs::write(&path, rows.iter().map(|&(s, x)| line(s, x)).collect::<String>()).unwrap();
+        path.display().to_string()
+    };
+    // Two bins of `theta_dot`: the selection run solves the low one sometimes, the high always.
+    let select = write("select.jsonl", &[(true, -1.0), (false, -0.9), (true, 1.0), (true, 1.1)]);
+    let base = write("base.jsonl", &[(false, -1.0), (false, -0.5), (true, 1.0)]);
+    let new = write("new.jsonl", &[(true, -1.0), (false, -0.5), (true, 1.0)]);
+    let args = ["bins", "--env", "pendulum", "--by", "theta_dot", "--bins", "2", "--select", &select, "--base", &base];
+    let o = wgrl(&[&args[..], &["--new", &new]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let table = stdout(&o);
+    assert!(table.contains("| overall success | 0.3333 | 0.6667 |"), "{table}");
+    assert!(table.contains("| 1 of 2 |") && table.contains("| their success | 0.0000 | 0.5000 |"), "{table}");
+    assert!(table.contains("| | 1 / 1 |"), "{table}");
+    fails_with(&wgrl(&[&args[..], &["--new", "/no/such.jsonl"]].concat()), "/no/such.jsonl");
+    let mut bad = args.to_vec();
+    bad[4] = "omega";
+    fails_with(&wgrl(&[&bad[..], &["--new", &new]].concat()), "--by omega: pendulum has no such observation");
+    let bare = dir.join("bare.jsonl");
+    std::fs::write(&bare, "{\"success\":true}\n").unwrap();
+    fails_with(&wgrl(&[&args[..], &["--new", bare.to_str().unwrap()]].concat()), "no 'initial_obs'");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
