@@ -657,10 +657,16 @@ mod tests {
             let recipe: Recipe = toml::from_str(&std::fs::read_to_string(&path).unwrap())
                 .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
             check(&recipe).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
-            for round in &recipe.round {
+            for (k, round) in recipe.round.iter().enumerate() {
                 let copilot = round.copilot.as_ref().map(|c| Path::new("root").join(c).join("run"));
                 let data = (!round.data.is_empty()).then(|| Path::new("data.mcap"));
-                let text = round_config(round, data, None, copilot.as_deref()).unwrap();
+                // A round starts from the previous one's run unless it says otherwise.
+                let init = match round.init_from.as_deref() {
+                    Some("") => None,
+                    Some(_) => Some(Path::new("root/from/run")),
+                    None => (k > 0).then(|| Path::new("root/previous/run")),
+                };
+                let text = round_config(round, data, init, copilot.as_deref()).unwrap();
                 let algo = round.algo.parse().unwrap();
                 let backend = wgrl_learn::train::config::RunBackend::Cpu;
                 wgrl_learn::train::RunConfig::from_toml(&recipe.env, algo, backend, Some(&text))

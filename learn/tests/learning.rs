@@ -480,6 +480,29 @@ fn filtered_bc_fine_tunes_a_trained_policy_with_lora() {
     let (a, b) = (progress(&pre)["normalizer"].clone(), progress(&tuned)["normalizer"].clone());
     assert_eq!((&a["mean"], &a["var"], &a["enabled"]), (&b["mean"], &b["var"], &b["enabled"]));
     assert_eq!(b["frozen"], true);
+    // refit_normalizer (FBC's recomputed statistics): fitted on the successful rollouts instead.
+    let refit = run_dir("fbc-refit");
+    let text = fine_tune.replace("[fbc]", "normalize_obs = true\nrefit_normalizer = true\n[fbc]");
+    let cfg = RunConfig::from_toml("nav", Algo::Fbc, RunBackend::Cpu, Some(&text)).unwrap();
+    Trainer::new(cfg, &refit, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
+    let c = progress(&refit)["normalizer"].clone();
+    assert_ne!(a["mean"], c["mean"]);
+    let od = wgrl_envs::spec("nav").unwrap().obs_dim();
+    let episodes = dataset::read(&rollouts).unwrap().episodes;
+    let kept_obs: Vec<f32> =
+        episodes.iter().filter(|e| e.succeeded()).flat_map(|e| e.obs[..e.len() * od].to_vec()).collect();
+    let mean0 = kept_obs.chunks_exact(od).map(|o| o[0] as f64).sum::<f64>() / (kept_obs.len() / od) as f64;
+    assert!((c["mean"][0].as_f64().unwrap() - mean0).abs() < 1e-3, "{} vs {mean0}", c["mean"][0]);
+    let err = RunConfig::from_toml(
+        "nav",
+        Algo::Fbc,
+        RunBackend::Cpu,
+        Some(&fine_tune.replace("[fbc]", "refit_normalizer = true\n[fbc]")),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("train.refit_normalizer") && err.contains("normalize_obs"), "{err}");
+    std::fs::remove_dir_all(&refit).unwrap();
 
     // Under the adapters the weights are the pretrained ones, bit for bit; the adapters moved.
     let spec = wgrl_envs::spec("nav").unwrap();

@@ -58,6 +58,9 @@ pub struct LoopConfig {
     /// fbc, iql and td3bc from a bc or fbc run, the SAC family from a SAC-family or bc run: see
     /// each learner's `start_from`), and its observation-normalization statistics, kept frozen.
     pub init_from: Option<PathBuf>,
+    /// With `init_from`: fit fresh observation statistics on this run's dataset instead of
+    /// keeping the starting run's ([FBC]'s ablation, recomputed statistics; off: kept frozen).
+    pub refit_normalizer: bool,
     /// Action chunk length h (Q-chunking, [CopRL]'s Eq. 12): the actor emits h
     /// actions executed open-loop, the critic scores the whole chunk, targets are
     /// Σ_{k<h} γ^k r_{t+k} + γ^h Q̄(s_{t+h}, ·), and chunks crossing an episode end are dropped
@@ -105,6 +108,7 @@ impl Default for LoopConfig {
             dataset_filter: DatasetFilter::All,
             mix_offline: None,
             init_from: None,
+            refit_normalizer: false,
             chunk: 1,
             seeds: 1,
             online_relabel: None,
@@ -119,6 +123,12 @@ impl LoopConfig {
         let bad = |key: &str, why: &str| Err(LearnError::Config(format!("train.{key}: {why}")));
         if self.num_envs == 0 {
             return bad("num_envs", "must be at least 1");
+        }
+        if self.refit_normalizer && !(self.init_from.is_some() && self.normalize_obs && self.has_dataset()) {
+            return bad(
+                "refit_normalizer",
+                "refits a starting run's statistics: it needs init_from, normalize_obs and a dataset",
+            );
         }
         if self.chunk == 0 {
             return bad("chunk", "must be at least 1");

@@ -700,6 +700,13 @@ fn start_from(
     }
     let ck = checkpoint_dir(from).map_err(named)?;
     agent.start_from(&run.algo_config, &ck)?;
+    if cfg.train.refit_normalizer {
+        if !run.train.normalize_obs {
+            return Err(bad("train.refit_normalizer: that run did not normalize its observations".into()));
+        }
+        // Fresh statistics, fitted on this run's dataset as a run from scratch fits them.
+        return Ok(Normalizer::new(wgrl_envs::spec(&cfg.env)?.obs_dim(), true, &devices.plain));
+    }
     let mut norm = Normalizer::from_state(&Progress::read(&ck).map_err(named)?.normalizer, &devices.plain);
     norm.frozen = true;
     Ok(norm)
