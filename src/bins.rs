@@ -104,6 +104,7 @@ pub struct BinReport {
     pub subset: Vec<usize>,
     pub subset_success: (f64, f64),
     pub improved: usize,
+    pub regressed: usize,
 }
 
 fn report(select: &[Episode], base: &[Episode], new: &[Episode], columns: &[usize], bins: usize) -> BinReport {
@@ -123,6 +124,7 @@ fn report(select: &[Episode], base: &[Episode], new: &[Episode], columns: &[usiz
         cells: s.len(),
         subset_success: (pooled(&b), pooled(&n)),
         improved: subset.iter().filter(|&&c| rate(n[c]) > rate(b[c])).count(),
+        regressed: subset.iter().filter(|&&c| rate(n[c]) < rate(b[c])).count(),
         subset,
     }
 }
@@ -147,7 +149,7 @@ pub fn run(args: Args) -> Result<()> {
     println!(
         "| | base | new |\n|---|---|---|\n| episodes | {} | {} |\n| overall success | {:.4} | {:.4} |\n\
          | partially solved bins (0 < success < 1 in {}) | {} of {} | |\n| their success | {:.4} | {:.4} |\n\
-         | bins improved / partially solved | | {} / {} |",
+         | bins improved / regressed / partially solved | | {} / {} / {} |",
         r.episodes.0,
         r.episodes.1,
         r.overall.0,
@@ -158,6 +160,7 @@ pub fn run(args: Args) -> Result<()> {
         r.subset_success.0,
         r.subset_success.1,
         r.improved,
+        r.regressed,
         r.subset.len()
     );
     Ok(())
@@ -189,7 +192,7 @@ mod tests {
         assert_eq!(r.overall, (0.5, 0.5));
         // Bins 1 and 2 pooled: base 2 of 4, new 2 of 4; bin 1 rose from 0/2 to 1/2, bin 2 fell.
         assert_eq!(r.subset_success, (0.5, 0.5));
-        assert_eq!(r.improved, 1);
+        assert_eq!((r.improved, r.regressed), (1, 1));
         assert_eq!(r.cells, 4);
     }
 

@@ -592,7 +592,7 @@ fn bins_tabulate_success_by_initial_condition_and_refuse_bad_records() {
     let table = stdout(&o);
     assert!(table.contains("| overall success | 0.3333 | 0.6667 |"), "{table}");
     assert!(table.contains("| 1 of 2 |") && table.contains("| their success | 0.0000 | 0.5000 |"), "{table}");
-    assert!(table.contains("| | 1 / 1 |"), "{table}");
+    assert!(table.contains("| | 1 / 0 / 1 |"), "{table}");
     fails_with(&wgrl(&[&args[..], &["--new", "/no/such.jsonl"]].concat()), "/no/such.jsonl");
     let mut bad = args.to_vec();
     bad[4] = "omega";
