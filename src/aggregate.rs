@@ -74,8 +74,7 @@ pub fn run(args: Args) -> Result<()> {
     let plots = plots(&scores, args.reps, args.seed);
     let n = plots.len();
     for (name, canvas) in plots {
-        let png = wgrl_data::render::png_bytes(&canvas.into_image()).context("encoding a plot")?;
-        wgrl::write_atomic(&out.join(name), &png)?;
+        canvas.write_png(&out.join(name))?;
     }
     println!(
         "{} runs -> {}, {} and {n} PNG plots",

@@ -96,13 +96,9 @@ fn cell(args: &Args, env: &str, backend: Backend, k_sw: usize, seed: u32) -> Res
 /// Per k_sw: the mean over seeds and its 95 % bootstrap interval, of success and departure.
 fn summarize(args: &Args, env: &str, cells: &[Value]) -> Result<String> {
     use wgrl::plot::{line_chart, Series};
-    use wgrl::stats::{bootstrap_ci, mean, pooled};
+    use wgrl::stats::mean_ci;
     let of = |k_sw: usize, key: &str| -> Vec<f64> {
         cells.iter().filter(|c| c["k_sw"] == k_sw).map(|c| c[key].as_f64().unwrap_or(f64::NAN)).collect()
-    };
-    let estimate = |v: Vec<f64>| {
-        let (lo, hi) = bootstrap_ci(std::slice::from_ref(&v), |t| mean(&pooled(t)), 2000, 0, 0.95);
-        (mean(&v), lo, hi)
     };
     let mut md = format!(
         "# The copilot's trade-off on {env}\n\n`wgrl copilot --run {} --operator {} --episodes {}` over seeds {:?}: \
@@ -115,8 +111,8 @@ fn summarize(args: &Args, env: &str, cells: &[Value]) -> Result<String> {
     );
     let (mut success, mut departure, mut rows) = (Vec::new(), Vec::new(), Vec::new());
     for &k in &args.k_sw {
-        let (s, s_lo, s_hi) = estimate(of(k, "success_rate"));
-        let (d, d_lo, d_hi) = estimate(of(k, "departure"));
+        let (s, s_lo, s_hi) = mean_ci(&of(k, "success_rate"));
+        let (d, d_lo, d_hi) = mean_ci(&of(k, "departure"));
         md.push_str(&format!("| {k} | {s:.3} [{s_lo:.3}, {s_hi:.3}] | {d:.4} [{d_lo:.4}, {d_hi:.4}] |\n"));
         success.push((k as f64, s, s_lo, s_hi));
         departure.push((k as f64, d, d_lo, d_hi));
@@ -128,9 +124,8 @@ fn summarize(args: &Args, env: &str, cells: &[Value]) -> Result<String> {
     ];
     for (file, label, span, points) in charts {
         let title = format!("copilot on {env}, {}", args.operator);
-        let canvas = line_chart(&title, "k_sw", label, span, &[Series { name: label.into(), points }]);
-        let png = wgrl_data::render::png_bytes(&canvas.into_image()).context("encoding a plot")?;
-        wgrl::write_atomic(&args.out.join(file), &png)?;
+        line_chart(&title, "k_sw", label, span, &[Series { name: label.into(), points }])
+            .write_png(&args.out.join(file))?;
     }
     wgrl::write_atomic(&args.out.join("copilot.md"), md.as_bytes())?;
     wgrl::write_atomic(&args.out.join("copilot.json"), serde_json::to_string_pretty(&rows)?.as_bytes())?;

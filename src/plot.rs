@@ -114,6 +114,13 @@ impl Canvas {
         let rgba = self.rgb.iter().flat_map(|p| [p[0], p[1], p[2], 255]).collect();
         Image { width: self.width as u32, height: self.height as u32, rgba }
     }
+
+    /// The chart as a PNG file at `path`, written atomically.
+    pub fn write_png(self, path: &std::path::Path) -> anyhow::Result<()> {
+        use anyhow::Context;
+        let png = wgrl_data::render::png_bytes(&self.into_image()).context("encoding a plot")?;
+        Ok(crate::write_atomic(path, &png)?)
+    }
 }
 
 fn text_width(text: &str) -> i64 {

@@ -164,7 +164,7 @@ fn run_seed(recipe: &Recipe, path: &Path, out: &Path, backend: &str) -> Result<V
 /// resamples, seed 0: the same runs give the same intervals) of the evaluation's success and of
 /// coverage, with the seeds' values.
 fn summarize(recipe: &Recipe, seeds: &[u64], per_seed: &[Vec<Value>]) -> String {
-    use wgrl::stats::{bootstrap_ci, mean};
+    use wgrl::stats::{mean, mean_ci};
     let elsewhere = recipe.elsewhere.as_ref().map(|e| e.env.as_str());
     let (head, rule) = match elsewhere {
         Some(env) => (format!(" success on {env} |"), "---|"),
@@ -179,9 +179,9 @@ fn summarize(recipe: &Recipe, seeds: &[u64], per_seed: &[Vec<Value>]) -> String 
         if xs.is_empty() {
             return "–".into();
         }
-        let (lo, hi) = bootstrap_ci(&[xs.to_vec()], |t| mean(&t[0]), 2000, 0, 0.95);
+        let (m, lo, hi) = mean_ci(xs);
         let each: Vec<String> = xs.iter().map(|x| format!("{x:.2}")).collect();
-        format!("{:.3} [{lo:.3}, {hi:.3}] ({})", mean(xs), each.join(", "))
+        format!("{m:.3} [{lo:.3}, {hi:.3}] ({})", each.join(", "))
     };
     for (k, round) in recipe.round.iter().enumerate() {
         let col = |key: &str| -> Vec<f64> { per_seed.iter().filter_map(|rows| rows.get(k)?[key].as_f64()).collect() };
@@ -214,7 +214,7 @@ fn summarize(recipe: &Recipe, seeds: &[u64], per_seed: &[Vec<Value>]) -> String 
 fn plot_online_rounds(recipe: &Recipe, seeds: &[u64], out: &Path) -> Result<()> {
     use std::collections::BTreeMap;
     use wgrl::plot::{line_chart, Series};
-    use wgrl::stats::{bootstrap_ci, mean};
+    use wgrl::stats::mean_ci;
     let (mut success, mut interventions) = (Vec::new(), Vec::new());
     for round in &recipe.round {
         // Per env step: each seed's value there.
@@ -239,8 +239,8 @@ fn plot_online_rounds(recipe: &Recipe, seeds: &[u64], out: &Path) -> Result<()> 
             points: by_step
                 .into_iter()
                 .map(|(step, xs)| {
-                    let (lo, hi) = bootstrap_ci(std::slice::from_ref(&xs), |t| mean(&t[0]), 2000, 0, 0.95);
-                    (step as f64, mean(&xs), lo, hi)
+                    let (m, lo, hi) = mean_ci(&xs);
+                    (step as f64, m, lo, hi)
                 })
                 .collect(),
         };
@@ -261,9 +261,7 @@ fn plot_online_rounds(recipe: &Recipe, seeds: &[u64], out: &Path) -> Result<()> 
         if series.iter().all(|s| s.points.is_empty()) {
             continue;
         }
-        let canvas = line_chart(&title, "env steps", label, span, &series);
-        let png = wgrl_data::render::png_bytes(&canvas.into_image()).context("encoding a plot")?;
-        wgrl::write_atomic(&out.join(file), &png)?;
+        line_chart(&title, "env steps", label, span, &series).write_png(&out.join(file))?;
     }
     Ok(())
 }
@@ -274,7 +272,7 @@ fn plot_online_rounds(recipe: &Recipe, seeds: &[u64], out: &Path) -> Result<()> 
 fn plot_iterations(recipe: &Recipe, seeds: &[u64], per_seed: &[Vec<Value>], out: &Path) -> Result<()> {
     use std::collections::BTreeMap;
     use wgrl::plot::{line_chart, Series};
-    use wgrl::stats::{bootstrap_ci, mean};
+    use wgrl::stats::mean_ci;
     let mut families = BTreeMap::<&str, Vec<(f64, f64, f64, f64)>>::new();
     for (k, round) in recipe.round.iter().enumerate() {
         let Some((stem, Ok(i))) = round.name.rsplit_once('-').map(|(s, i)| (s, i.parse::<u32>())) else { continue };
@@ -282,8 +280,8 @@ fn plot_iterations(recipe: &Recipe, seeds: &[u64], per_seed: &[Vec<Value>], out:
         if xs.is_empty() {
             continue;
         }
-        let (lo, hi) = bootstrap_ci(std::slice::from_ref(&xs), |t| mean(&t[0]), 2000, 0, 0.95);
-        families.entry(stem).or_default().push((i as f64, mean(&xs), lo, hi));
+        let (m, lo, hi) = mean_ci(&xs);
+        families.entry(stem).or_default().push((i as f64, m, lo, hi));
     }
     let series: Vec<Series> = families
         .into_iter()
@@ -294,9 +292,7 @@ fn plot_iterations(recipe: &Recipe, seeds: &[u64], per_seed: &[Vec<Value>], out:
         return Ok(());
     }
     let title = format!("{} over seeds {seeds:?}", recipe.env);
-    let canvas = line_chart(&title, "iteration", "eval success", (0.0, 1.0), &series);
-    let png = wgrl_data::render::png_bytes(&canvas.into_image()).context("encoding a plot")?;
-    Ok(wgrl::write_atomic(&out.join("summary-iterations.png"), &png)?)
+    line_chart(&title, "iteration", "eval success", (0.0, 1.0), &series).write_png(&out.join("summary-iterations.png"))
 }
 
 /// Round names are unique path components, and every round refers only to earlier rounds.

@@ -87,6 +87,13 @@ pub fn percentile(x: &[f64], q: f64) -> f64 {
     sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
 }
 
+/// The mean of `x` (one value per seed) with its 95 % bootstrap interval, (mean, low, high): 2000
+/// resamples under seed 0, so the same values give the same interval.
+pub fn mean_ci(x: &[f64]) -> (f64, f64, f64) {
+    let (lo, hi) = bootstrap_ci(&[x.to_vec()], |t| mean(&t[0]), 2000, 0, 0.95);
+    (mean(x), lo, hi)
+}
+
 /// A confidence interval at `level` (0.95: the 2.5th and 97.5th percentiles) of `statistic` over
 /// `reps` stratified bootstrap resamples of `tasks`.
 pub fn bootstrap_ci(

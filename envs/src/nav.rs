@@ -686,14 +686,14 @@ impl Nav {
         let (side, _) = self.grid();
         let count = side * side;
         let first = d.u32() % count;
-        for k in 0..count {
-            let n = (first + k) % count;
-            let (x, y) = self.node_pos(n % side, n / side);
-            if self.free_spawn(s, x, y) {
-                return (n % side, n / side);
-            }
-        }
-        (0, 0)
+        (0..count).map(|k| (first + k) % count).find(|&n| self.free_node(s, n)).map_or((0, 0), |n| (n % side, n / side))
+    }
+
+    /// Whether node `n` (row-major) of the goal graph is free for the robot to stand on.
+    fn free_node(&self, s: &State, n: u32) -> bool {
+        let (side, _) = self.grid();
+        let (x, y) = self.node_pos(n % side, n / side);
+        self.free_spawn(s, x, y)
     }
 
     /// Proposes the next goal as the supervisor does: a walk along the goal graph from the node
@@ -794,12 +794,7 @@ impl Nav {
     pub fn free_nodes(&self) -> usize {
         let s = self.site_layout();
         let (side, _) = self.grid();
-        (0..side * side)
-            .filter(|n| {
-                let (x, y) = self.node_pos(n % side, n / side);
-                self.free_spawn(&s, x, y)
-            })
-            .count()
+        (0..side * side).filter(|&n| self.free_node(&s, n)).count()
     }
 
     /// A fresh episode at the site: the robot on a random free node, full, its first goal

@@ -3,6 +3,7 @@
 
 use super::devices::Devices;
 use super::run_dir::{checkpoint_dir, read_run_config, Progress};
+use super::stages::StageWatch;
 use super::trainer::make_agent;
 use crate::agent::{Agent, LearnError};
 use crate::link::Link;
@@ -108,10 +109,10 @@ pub fn evaluate_agents(
     let zeros = || Tensor::<1>::zeros([episodes], &devices.plain);
     let (mut finished, mut returns, mut successes) = (zeros(), zeros(), zeros());
     // Per-episode records: each episode's length, its first observation, and (for envs with
-    // stages) its stage's best so far, the steps since it rose and the stalls counted.
-    let stage = spec.priv_obs.iter().position(|n| *n == "stage").filter(|_| records.is_some());
-    let initial_obs = records.map(|_| host2(obs.clone()));
-    let (mut lengths, mut best, mut since, mut stalls) = (zeros(), zeros().sub_scalar(1.0), zeros(), zeros());
+    // stages) the stalls counted.
+    let mut stages = records.and_then(|_| StageWatch::new(&spec, episodes, &devices.plain));
+    let initial_obs = records.map(|_| host(obs.clone()));
+    let (mut lengths, mut stalls) = (zeros(), zeros());
     // Every episode ends by the time limit; the check for an earlier end reads 4 bytes.
     let limit = spec.max_episode_steps as usize + 1;
     let mut readback_bytes = 0u64;
@@ -131,12 +132,8 @@ pub fn evaluate_agents(
         let s = link.step(env.as_mut(), action)?;
         let running = finished.clone().neg() + 1.0;
         let first = s.done.clone() * running.clone();
-        if let (Some(col), Some(k)) = (stage, records) {
-            let now: Tensor<1> = s.next_priv_obs.clone().narrow(1, col, 1).squeeze_dim(1);
-            let advanced = now.clone().greater(best.clone()).float();
-            best = best.max_pair(now);
-            since = (since + 1.0) * (advanced.neg() + 1.0);
-            stalls = stalls + since.clone().equal_elem(k as f64).float() * running;
+        if let (Some(watch), Some(k)) = (stages.as_mut(), records) {
+            stalls = stalls + watch.observe(&s.next_priv_obs).equal_elem(k as f64).float() * running;
         }
         if records.is_some() {
             lengths = lengths + first.clone().mul_scalar(step as f64);
@@ -153,20 +150,23 @@ pub fn evaluate_agents(
         }
     }
     readback_bytes += 3 * 4 * episodes as u64;
-    let host = |t: Tensor<1>| t.into_data().try_into_vec::<f32>().expect("f32");
     let (finished, returns, successes) = (host(finished), host(returns), host(successes));
+    let od = spec.obs_dim();
     let (lengths, stalls) = match records {
-        Some(_) => (host(lengths), host(stalls)),
+        Some(_) => {
+            // The records' lengths, stalls and first observations.
+            readback_bytes += (2 + od as u64) * 4 * episodes as u64;
+            (host(lengths), host(stalls))
+        }
         None => (Vec::new(), Vec::new()),
     };
-    let od = spec.obs_dim();
     let record = |i: usize| EpisodeRecord {
         episode: i,
         ret: returns[i] as f64,
         length: lengths[i] as u32,
         success: successes[i] > 0.5,
         time_to_success: (successes[i] > 0.5).then(|| lengths[i] as f64 / spec.control_hz as f64),
-        stalls: stage.map(|_| stalls[i] as u32),
+        stalls: stages.as_ref().map(|_| stalls[i] as u32),
         initial_obs: initial_obs.as_ref().map_or(Vec::new(), |o| o[i * od..(i + 1) * od].to_vec()),
     };
     let result = |rows: std::ops::Range<usize>| {
@@ -190,8 +190,8 @@ pub fn evaluate_agents(
     Ok((0..agents).map(|k| result(k * per_agent..(k + 1) * per_agent)).collect())
 }
 
-/// A host copy of a `[rows, cols]` tensor, row-major.
-fn host2(t: Tensor<2>) -> Vec<f32> {
+/// A host copy of a tensor, row-major.
+fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().try_into_vec::<f32>().expect("f32")
 }
 

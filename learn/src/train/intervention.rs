@@ -16,6 +16,7 @@ use wgrl_data::{Operator, OperatorSpec};
 use wgrl_engine::{Backend, BatchEnv};
 
 use super::evaluation::{ActionScale, CheckpointPolicy};
+use super::stages::StageWatch;
 use crate::agent::LearnError;
 
 /// `[train.intervention]`.
@@ -71,9 +72,8 @@ pub struct Interventions {
     step: u32,
     /// Operator-controlled env steps since the last [`Interventions::take_stats`] (device).
     taken: Tensor<1>,
-    /// With `stall_steps`: the `stage` column of the privileged observation, each env's best
-    /// stage of its episode so far, and its steps since that best last rose.
-    stall: Option<(usize, Tensor<1>, Tensor<1>)>,
+    /// With `stall_steps`: each env's progress through the task's stages.
+    stall: Option<StageWatch>,
     env_steps: u64,
 }
 
@@ -103,16 +103,12 @@ impl Interventions {
             None => None,
         };
         let stall = match cfg.stall_steps {
-            Some(_) => {
-                let col = env.priv_obs.iter().position(|n| *n == "stage").ok_or_else(|| {
-                    LearnError::Config(format!(
-                        "train.intervention.stall_steps: {} has no privileged observation 'stage'",
-                        env.name
-                    ))
-                })?;
-                // A best of −1 makes an episode's first stage an advance.
-                Some((col, Tensor::full([rows], -1.0, device), Tensor::zeros([rows], device)))
-            }
+            Some(_) => Some(StageWatch::new(env, rows, device).ok_or_else(|| {
+                LearnError::Config(format!(
+                    "train.intervention.stall_steps: {} has no privileged observation 'stage'",
+                    env.name
+                ))
+            })?),
             None => None,
         };
         Ok(Self {
@@ -149,18 +145,14 @@ impl Interventions {
         let departure: Tensor<1> = (policy.clone() - expert).square().mean_dim(1).squeeze_dim(1);
         let idle = self.remaining.clone().lower_equal_elem(0.0).float();
         let mut trigger = departure.greater_elem(self.cfg.threshold.powi(2)).float();
-        if let (Some((col, best, since)), Some(k)) = (self.stall.as_mut(), self.cfg.stall_steps) {
-            let stage: Tensor<1> = priv_obs.clone().narrow(1, *col, 1).squeeze_dim(1);
-            let advanced = stage.clone().greater(best.clone()).float();
-            *best = best.clone().max_pair(stage);
-            *since = (since.clone() + 1.0) * (advanced.neg() + 1.0);
-            let stalled = since.clone().greater_equal_elem(k as f64).float();
+        if let (Some(watch), Some(k)) = (self.stall.as_mut(), self.cfg.stall_steps) {
+            let stalled = watch.observe(priv_obs).greater_equal_elem(k as f64).float();
             trigger = (trigger + stalled).clamp_max(1.0);
         }
         let starts = trigger * idle;
-        if let Some((_, _, since)) = self.stall.as_mut() {
+        if let Some(watch) = self.stall.as_mut() {
             // A takeover restarts the count: the stage has `stall_steps` more after it.
-            *since = since.clone() * (starts.clone().neg() + 1.0);
+            watch.restart(starts.clone());
         }
         let remaining = self.remaining.clone() + starts.mul_scalar(self.cfg.hold_steps as f64);
         let mask = remaining.clone().greater_elem(0.0).float();
@@ -175,9 +167,8 @@ impl Interventions {
     pub fn episodes_ended(&mut self, done: &Tensor<1>) {
         let running = done.clone().neg() + 1.0;
         self.remaining = self.remaining.clone() * running.clone();
-        if let Some((_, best, since)) = self.stall.as_mut() {
-            *best = (best.clone() + 1.0) * running.clone() - 1.0;
-            *since = since.clone() * running;
+        if let Some(watch) = self.stall.as_mut() {
+            watch.episodes_ended(done.clone());
         }
     }
 

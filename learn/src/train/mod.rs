@@ -5,6 +5,7 @@
 //! - [`transitions`]: episodes and online steps to transitions (Q-chunking's windows too).
 //! - [`evaluation`]: deterministic evaluation, and a checkpoint's policy for the CLI.
 //! - [`intervention`]: a simulated operator taking over during online training.
+//! - [`stages`]: per-env progress through a task's stages (stalls).
 //! - [`run_dir`]: the run directory's records (progress, summary, checkpoints).
 //! - [`trainer`]: the loops.
 
@@ -13,6 +14,7 @@ pub mod devices;
 pub mod evaluation;
 pub mod intervention;
 pub mod run_dir;
+pub(crate) mod stages;
 pub mod trainer;
 pub mod transitions;
 
