@@ -248,4 +248,25 @@ impl Agent for Qc {
         self.target = load_module(self.target.clone(), &dir.join("target.bpk"))?;
         Ok(())
     }
+
+    /// From an earlier QC run (`train.init_from`, offline to online): its flow policy, critics
+    /// and target critics, with fresh optimizer states. N and the flow's steps may differ.
+    fn start_from(&mut self, from: &crate::algo::LearnerConfig, checkpoint: &Path) -> Result<(), LearnError> {
+        let crate::algo::LearnerConfig::Qc(theirs) = from else {
+            return Err(LearnError::Config("train.init_from: qc starts from a qc run".into()));
+        };
+        let ours = &self.cfg;
+        let shapes = [
+            ("hidden layers", format!("{:?}", theirs.hidden), format!("{:?}", ours.hidden)),
+            ("num_qs", theirs.num_qs.to_string(), ours.num_qs.to_string()),
+            ("critic_layer_norm", theirs.critic_layer_norm.to_string(), ours.critic_layer_norm.to_string()),
+        ];
+        if let Some((what, theirs, ours)) = shapes.into_iter().find(|(_, a, b)| a != b) {
+            return Err(LearnError::Config(format!("train.init_from: its {what} is {theirs}, this run's {ours}")));
+        }
+        self.flow.load_net(checkpoint, "flow")?;
+        self.critic.load_net(checkpoint, "critic")?;
+        self.target = load_module(self.target.clone(), &checkpoint.join("target.bpk"))?;
+        Ok(())
+    }
 }

@@ -668,6 +668,41 @@ fn sac_family_and_iql_start_from_earlier_runs() {
     std::fs::remove_dir_all(&base).unwrap();
 }
 
+/// QC offline to online (`train.init_from` of a QC run): with no step of its own the new run acts
+/// exactly as the old one (the same flow, critics and fixed starts); online it goes on training;
+/// runs of another learner or shape are refused by name.
+#[test]
+fn qc_starts_from_an_earlier_qc_run() {
+    let _turn = turn();
+    let base = run_dir("qc-init-from");
+    let run = |algo: Algo, name: &str, toml: &str| {
+        let cfg = RunConfig::from_toml("pendulum", algo, RunBackend::Cpu, Some(toml)).unwrap();
+        let dir = base.join(name);
+        let summary = Trainer::new(cfg, &dir, Backend::Cpu, false).map_err(|e| e.to_string())?.run(&mut Quiet).unwrap();
+        Ok::<_, String>((dir, summary))
+    };
+    let train = |algo: Algo, name: &str, toml: &str| run(algo, name, toml).map(|(dir, _)| dir);
+    let qc = "[qc]\nhidden = [32, 32]\nsamples = 4\nflow_steps = 3\nbatch_size = 32\n";
+    let data = "dataset_policy = \"expert\"\ndataset_episodes = 2\neval_episodes = 4";
+    let offline =
+        train(Algo::Qc, "offline", &format!("[train]\nenv_steps = 0\noffline_updates = 200\n{data}\n{qc}")).unwrap();
+    let from = |extra: &str, qc: &str| format!("[train]\ninit_from = \"{}\"\n{data}\n{extra}\n{qc}", offline.display());
+    let eval = |dir: &std::path::Path| evaluate_checkpoint(dir, 6, 17, Backend::Cpu, 0.0).unwrap().return_mean;
+    let copy = train(Algo::Qc, "copy", &from("env_steps = 0\noffline_updates = 0", qc)).unwrap();
+    assert_eq!(eval(&copy), eval(&offline), "started from the run, untrained: the same policy");
+    let (_, s) =
+        run(Algo::Qc, "online", &from("env_steps = 300\nlearning_starts = 200\neval_every = 300", qc)).unwrap();
+    assert_eq!((s.env_steps, s.updates), (300, 101), "online after the offline run");
+    let wide = from("env_steps = 0", "[qc]\nhidden = [64, 64]\nsamples = 4\n");
+    let err = train(Algo::Qc, "wide", &wide).expect_err("refused");
+    assert!(err.contains("hidden layers") && err.contains("[64, 64]"), "{err}");
+    let bc = train(Algo::Bc, "bc", &format!("[train]\nenv_steps = 0\noffline_updates = 10\n{data}\n")).unwrap();
+    let not_qc = format!("[train]\nenv_steps = 0\ninit_from = \"{}\"\n{data}\n{qc}", bc.display());
+    let err = train(Algo::Qc, "from-bc", &not_qc).expect_err("refused");
+    assert!(err.contains("qc starts from a qc run"), "{err}");
+    std::fs::remove_dir_all(&base).unwrap();
+}
+
 #[test]
 fn a_deployed_nav_run_logs_the_supervisors_events_and_coverage() {
     let _turn = turn();
