@@ -30,6 +30,10 @@ pub struct Args {
     /// `<out>/summary.md`: per round, the mean and a 95 % bootstrap interval over the seeds.
     #[arg(long, value_delimiter = ',')]
     seeds: Vec<u64>,
+    /// The recipe's env, overridden: one recipe for several envs (the manipulation paper's
+    /// Table I runs one on all five).
+    #[arg(long)]
+    env: Option<String>,
 }
 
 #[derive(Deserialize)]
@@ -41,7 +45,18 @@ struct Recipe {
     /// Every round's trained policy also evaluated on another env (nav in random arenas for a
     /// policy trained at a site: [LiReN]'s Table 2, performance elsewhere); unset: none.
     elsewhere: Option<Elsewhere>,
+    /// Every round's trained policy evaluated again on the recipe's env with per-episode
+    /// records (`records.jsonl`, as `wgrl eval --records` writes them), for the cycle time:
+    /// the mean time to success of the successful episodes ([CopRL]'s Table I); unset: none.
+    records: Option<Records>,
     round: Vec<Round>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Records {
+    #[serde(default = "hundred")]
+    episodes: usize,
 }
 
 #[derive(Deserialize)]
@@ -125,6 +140,7 @@ fn collect_envs() -> usize {
 pub fn run(args: Args) -> Result<()> {
     let text = std::fs::read_to_string(&args.recipe).with_context(|| format!("reading {}", args.recipe.display()))?;
     let mut recipe: Recipe = toml::from_str(&text).with_context(|| format!("{}", args.recipe.display()))?;
+    recipe.env = args.env.clone().unwrap_or(recipe.env);
     check(&recipe).with_context(|| format!("{}", args.recipe.display()))?;
     let backend = args.backend.clone().unwrap_or_else(|| std::env::var("WGRL_BACKEND").unwrap_or("auto".into()));
     if args.seeds.is_empty() {
@@ -166,10 +182,14 @@ fn run_seed(recipe: &Recipe, path: &Path, out: &Path, backend: &str) -> Result<V
 fn summarize(recipe: &Recipe, seeds: &[u64], per_seed: &[Vec<Value>]) -> String {
     use wgrl::stats::{mean, mean_ci};
     let elsewhere = recipe.elsewhere.as_ref().map(|e| e.env.as_str());
-    let (head, rule) = match elsewhere {
-        Some(env) => (format!(" success on {env} |"), "---|"),
-        None => (String::new(), ""),
+    let (mut head, mut rule) = match elsewhere {
+        Some(env) => (format!(" success on {env} |"), "---|".to_string()),
+        None => (String::new(), String::new()),
     };
+    if recipe.records.is_some() {
+        head.push_str(" records: success | cycle time s |");
+        rule.push_str("---|---|");
+    }
     let mut md = format!(
         "{} over seeds {seeds:?}: mean [95 % bootstrap interval] (values per seed)\n\n\
          | round | learner | eval success |{head} coverage | intervention steps | intervention steps to 80 % (seeds that got there) | env steps | wall s (mean) |\n|---|---|---|{rule}---|---|---|---|---|\n",
@@ -191,10 +211,13 @@ fn summarize(recipe: &Recipe, seeds: &[u64], per_seed: &[Vec<Value>]) -> String 
             0 => "–".to_string(),
             n => format!("{} ({}/{n})", cell(&to_80), to_80.len()),
         };
-        let other = match elsewhere {
+        let mut other = match elsewhere {
             Some(_) => format!(" {} |", cell(&col("elsewhere_success"))),
             None => String::new(),
         };
+        if recipe.records.is_some() {
+            other.push_str(&format!(" {} | {} |", cell(&col("records_success")), cell(&col("cycle_time"))));
+        }
         md.push_str(&format!(
             "| {} | {} | {} |{other} {} | {} | {reached} | {steps:.0} | {:.0} |\n",
             round.name,
@@ -427,7 +450,15 @@ fn run_round(
     });
     let env_stat = |k: &str| last_log.as_ref().and_then(|l| l.get(k).cloned());
     let elsewhere = match &recipe.elsewhere {
-        Some(e) => Some(evaluate_elsewhere(e, &run, &dir, backend)?),
+        Some(e) => Some(evaluate(&run, &dir.join("elsewhere.json"), &e.env, e.episodes, None, backend)?),
+        None => None,
+    };
+    let records = match &recipe.records {
+        Some(r) => {
+            let file = dir.join("records.jsonl");
+            let eval = evaluate(&run, &dir.join("records.json"), &recipe.env, r.episodes, Some(&file), backend)?;
+            Some((eval, cycle_time(&file)?))
+        }
         None => None,
     };
     let interventions = intervention_totals(&run.join("metrics.jsonl"));
@@ -453,26 +484,51 @@ fn run_round(
         "intervention_steps_to_80": interventions.and_then(|i| i.1),
         "elsewhere_env": elsewhere.as_ref().map(|e| e["env"].clone()),
         "elsewhere_success": elsewhere.as_ref().map(|e| e["eval_success_rate"].clone()),
+        "records_success": records.as_ref().map(|(e, _)| e["eval_success_rate"].clone()),
+        "cycle_time": records.and_then(|(_, t)| t),
     }))
 }
 
-/// `wgrl eval` of the round's policy on the recipe's other env, kept in `elsewhere.json` (made
-/// again only where the env or the episode count changed).
-fn evaluate_elsewhere(e: &Elsewhere, run: &Path, dir: &Path, backend: &str) -> Result<Value> {
-    let path = dir.join("elsewhere.json");
-    let old = std::fs::read_to_string(&path).ok().and_then(|t| serde_json::from_str::<Value>(&t).ok());
-    if let Some(v) = old.filter(|v| v["env"] == e.env.as_str() && v["eval_episodes"] == e.episodes) {
+/// `wgrl eval` of the round's policy `run` on `env` (the recipe's other env, or its own with
+/// per-episode records into `records`), its result kept in `path` and made again only where the
+/// env or the episode count changed.
+fn evaluate(
+    run: &Path,
+    path: &Path,
+    env: &str,
+    episodes: usize,
+    records: Option<&Path>,
+    backend: &str,
+) -> Result<Value> {
+    let old = std::fs::read_to_string(path).ok().and_then(|t| serde_json::from_str::<Value>(&t).ok());
+    let kept = records.is_none_or(|r| r.exists());
+    if let Some(v) = old.filter(|v| kept && v["env"] == env && v["eval_episodes"] == episodes) {
         return Ok(v);
     }
     let mut cmd = wgrl_command();
-    cmd.args(["eval", "--env", &e.env, "--episodes", &e.episodes.to_string(), "--backend", backend, "--checkpoint"]);
-    let out = cmd.arg(run).output().context("starting wgrl eval")?;
+    cmd.args(["eval", "--env", env, "--episodes", &episodes.to_string(), "--backend", backend]);
+    if let Some(r) = records {
+        cmd.arg("--records").arg(r);
+    }
+    let out = cmd.arg("--checkpoint").arg(run).output().context("starting wgrl eval")?;
     if !out.status.success() {
-        bail!("wgrl eval --env {} of {} failed: {}", e.env, run.display(), String::from_utf8_lossy(&out.stderr).trim());
+        bail!("wgrl eval --env {env} of {} failed: {}", run.display(), String::from_utf8_lossy(&out.stderr).trim());
     }
     let v: Value = serde_json::from_slice(&out.stdout).context("reading wgrl eval's output")?;
-    wgrl::write_atomic(&path, serde_json::to_string_pretty(&v)?.as_bytes())?;
+    wgrl::write_atomic(path, serde_json::to_string_pretty(&v)?.as_bytes())?;
     Ok(v)
+}
+
+/// The cycle time of an evaluation's records: the mean `time_to_success` (seconds) of its
+/// successful episodes; `None` where none succeeded.
+fn cycle_time(records: &Path) -> Result<Option<f64>> {
+    let text = std::fs::read_to_string(records).with_context(|| format!("reading {}", records.display()))?;
+    let mut times = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let v: Value = serde_json::from_str(line).with_context(|| format!("{} line {}", records.display(), i + 1))?;
+        times.extend(v["time_to_success"].as_f64());
+    }
+    Ok((!times.is_empty()).then(|| wgrl::stats::mean(&times)))
 }
 
 /// The round's dataset: its sources merged (`data.mcap`), filtered (`data-kept.mcap`) and
@@ -608,12 +664,12 @@ fn write_table(root: &Path, rows: &[Value]) -> Result<()> {
         _ => "–".into(),
     };
     let mut md = String::from(
-        "| round | learner | from | data episodes | data success | updates | env steps | eval success | eval return | success elsewhere | rollouts | rollout success | coverage | intervention steps (to 80 %) | wall s |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| round | learner | from | data episodes | data success | updates | env steps | eval success | eval return | success elsewhere | records: success, cycle time s | rollouts | rollout success | coverage | intervention steps (to 80 %) | wall s |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in rows {
         let from = r["init_from"].as_str().and_then(|p| Path::new(p).parent()?.file_name()?.to_str()).unwrap_or("–");
         md.push_str(&format!(
-            "| {} | {} | {from} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.0} |\n",
+            "| {} | {} | {from} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.0} |\n",
             r["round"].as_str().unwrap_or(""),
             r["algo"].as_str().unwrap_or(""),
             int(r, "data_episodes"),
@@ -624,6 +680,10 @@ fn write_table(root: &Path, rows: &[Value]) -> Result<()> {
             num(r, "eval_return"),
             match r["elsewhere_env"].as_str() {
                 Some(env) => format!("{} ({env})", num(r, "elsewhere_success")),
+                None => "–".into(),
+            },
+            match r["records_success"].as_f64() {
+                Some(success) => format!("{success:.3}, {}", num(r, "cycle_time")),
                 None => "–".into(),
             },
             int(r, "rollout_episodes"),
@@ -641,6 +701,24 @@ fn write_table(root: &Path, rows: &[Value]) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The cycle time is the mean time to success over the successful episodes only; none
+    /// without a success; a line that is not a record is an error naming it.
+    #[test]
+    fn cycle_time_is_the_mean_time_to_success_of_the_successes() {
+        let dir = std::env::temp_dir().join(format!("wgrl-cycle-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("records.jsonl");
+        let line = |t: &str| format!("{{\"success\": {}, \"time_to_success\": {t}}}\n", t != "null");
+        std::fs::write(&file, [line("2.0"), line("null"), line("5.0")].concat()).unwrap();
+        assert_eq!(cycle_time(&file).unwrap(), Some(3.5));
+        std::fs::write(&file, [line("null"), line("null")].concat()).unwrap();
+        assert_eq!(cycle_time(&file).unwrap(), None);
+        std::fs::write(&file, [line("1.0"), "not json\n".to_string()].concat()).unwrap();
+        let err = format!("{:#}", cycle_time(&file).unwrap_err());
+        assert!(err.contains("records.jsonl line 2"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     /// The shipped recipes hold together: rounds refer to earlier ones, and every round's
     /// `wgrl train` config parses for its learner.

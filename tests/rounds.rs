@@ -205,6 +205,56 @@ hidden = [16]
     std::fs::remove_dir_all(&base).unwrap();
 }
 
+/// One recipe on another env (`--env`, the manipulation paper's Table I runs one on all five),
+/// each round's policy evaluated again with per-episode records: rounds.json's cycle time is
+/// the mean time to success of the records' successful episodes.
+#[test]
+fn a_recipe_runs_on_another_env_with_records_and_cycle_time() {
+    let recipe_text = r#"
+env = "pendulum"
+records = { episodes = 6 }
+[[round]]
+name = "sft"
+algo = "bc"
+data = ["expert"]
+[round.config.train]
+env_steps = 0
+offline_updates = 300
+eval_episodes = 2
+normalize_obs = true
+"#;
+    let base = std::env::temp_dir().join(format!("wgrl-rounds-env-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    std::fs::create_dir_all(&base).unwrap();
+    let (recipe, out) = (base.join("recipe.toml"), base.join("out"));
+    std::fs::write(&recipe, recipe_text).unwrap();
+    let o = rounds_with(&recipe, &out, &["--env", "nav"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("sft/run/config.json")).unwrap()).unwrap();
+    assert_eq!(config["env"], "nav");
+    let records: Vec<serde_json::Value> = std::fs::read_to_string(out.join("sft/records.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(records.len(), 6);
+    let times: Vec<f64> = records.iter().filter_map(|r| r["time_to_success"].as_f64()).collect();
+    let rows: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(out.join("rounds.json")).unwrap()).unwrap();
+    assert_eq!(rows[0]["records_success"].as_f64(), Some(times.len() as f64 / 6.0), "{}", rows[0]);
+    match times.len() {
+        0 => assert!(rows[0]["cycle_time"].is_null()),
+        n => {
+            let want = times.iter().sum::<f64>() / n as f64;
+            assert!((rows[0]["cycle_time"].as_f64().unwrap() - want).abs() < 1e-9, "{}", rows[0]);
+        }
+    }
+    let table = std::fs::read_to_string(out.join("rounds.md")).unwrap();
+    assert!(table.contains("cycle time s"), "{table}");
+    std::fs::remove_dir_all(&base).unwrap();
+}
+
 /// CopRL's online round ([CopRL]'s Fig. 5): a diffusion round's copilot refines a simulated
 /// operator's interventions in a later Cal-QL round; rounds.json counts the operator's steps.
 #[test]
