@@ -5,7 +5,7 @@
 use anyhow::{bail, Result};
 use serde_json::json;
 use wgrl_data::{export_minari, export_npz, filter_file, map_file, merge, read, summarize, DatasetError, Keep};
-use wgrl_envs::arm::dense_stage_rewards;
+use wgrl_envs::arm::{dense_stage_rewards, dense_stage_rewards_every_arm};
 
 #[derive(clap::Subcommand)]
 pub enum Command {
@@ -54,9 +54,10 @@ pub enum Command {
         /// Add the dense reward to the recorded one instead of replacing it.
         #[arg(long)]
         add: bool,
-        /// Which end effector: "" (tcp_*), or a_ / b_ for a handover arm.
-        #[arg(long, default_value = "")]
-        ee: String,
+        /// One handover arm's end effector (a_ or b_); unset: every arm the env has, averaged
+        /// (a single arm's tcp_*, or both handover arms).
+        #[arg(long)]
+        ee: Option<String>,
         #[arg(long)]
         out: std::path::PathBuf,
     },
@@ -150,8 +151,11 @@ pub fn run(command: Command) -> Result<()> {
             // An episode at a time: memory stays that of one episode, whatever the file's size.
             let (n, damage) = map_file(&path, &out, &config, |run, _, mut ep| {
                 let spec = wgrl_envs::spec(&run.env).map_err(|e| format_error(&path, e))?;
-                let dense = dense_stage_rewards(spec, &ep.obs, &ep.priv_obs, sigma, &ee, ep.succeeded())
-                    .map_err(|e| format_error(&path, e))?;
+                let dense = match &ee {
+                    Some(prefix) => dense_stage_rewards(spec, &ep.obs, &ep.priv_obs, sigma, prefix, ep.succeeded()),
+                    None => dense_stage_rewards_every_arm(spec, &ep.obs, &ep.priv_obs, sigma, ep.succeeded()),
+                }
+                .map_err(|e| format_error(&path, e))?;
                 for (r, x) in ep.rewards.iter_mut().zip(dense) {
                     *r = if add { *r + x } else { x };
                 }

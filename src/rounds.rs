@@ -576,8 +576,9 @@ fn round_data(recipe: &Recipe, round: &Round, here: &Path, root: &Path, dir: &Pa
             let spec = wgrl_envs::spec(&recipe.env)?;
             let config = json!({"round": round.name, "annotated_from": path, "annotation": "dense-stage", "sigma": sigma, "added": true});
             wgrl_data::map_file(&path, &dense, &config, |_, _, mut ep| {
-                let dense = wgrl_envs::arm::dense_stage_rewards(spec, &ep.obs, &ep.priv_obs, sigma, "", ep.succeeded())
-                    .map_err(|e| wgrl_data::DatasetError::Format { path: path.clone(), message: e })?;
+                let dense =
+                    wgrl_envs::arm::dense_stage_rewards_every_arm(spec, &ep.obs, &ep.priv_obs, sigma, ep.succeeded())
+                        .map_err(|e| wgrl_data::DatasetError::Format { path: path.clone(), message: e })?;
                 ep.rewards.iter_mut().zip(dense).for_each(|(r, x)| *r += x);
                 Ok(vec![ep])
             })?;

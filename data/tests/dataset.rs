@@ -521,6 +521,38 @@ fn dense_stage_rewards_follow_the_papers_equations() {
     assert!(dense_stage_rewards(spec, &ep.obs, &ep.priv_obs, 0.0, "", true).unwrap_err().contains("sigma"));
 }
 
+/// The stage dense reward of every arm: a single arm's own; handover's the mean of its two
+/// arms', each toward its own sub-goals (the arms here move apart, so the two differ).
+#[test]
+fn dense_stage_rewards_of_every_arm_average_handovers_two() {
+    use wgrl_envs::arm::{dense_stage_rewards, dense_stage_rewards_every_arm};
+    let spec = wgrl_envs::spec("handover").unwrap();
+    let (od, pd) = (spec.obs_dim(), spec.priv_dim());
+    let at = |names: &[&str], k: &str| names.iter().position(|n| *n == k).unwrap();
+    let (mut obs, mut priv_obs) = (vec![0.0; 4 * od], vec![0.0; 4 * pd]);
+    for t in 0..4 {
+        obs[t * od + at(spec.obs, "a_tcp_x")] = 0.1 * t as f32;
+        obs[t * od + at(spec.obs, "b_tcp_y")] = -0.05 * (t * t) as f32;
+        priv_obs[t * pd + at(spec.priv_obs, "stage")] = (t / 2) as f32;
+    }
+    let one = |prefix: &str| dense_stage_rewards(spec, &obs, &priv_obs, 0.25, prefix, true).unwrap();
+    let (a, b) = (one("a_"), one("b_"));
+    assert_ne!(a, b);
+    let both = dense_stage_rewards_every_arm(spec, &obs, &priv_obs, 0.25, true).unwrap();
+    for t in 0..3 {
+        assert!((both[t] - (a[t] + b[t]) / 2.0).abs() < 1e-6, "step {t}: {both:?} vs {a:?}, {b:?}");
+    }
+    let insert = wgrl_envs::spec("insert-top").unwrap();
+    let (obs, priv_obs) = (vec![0.05; 3 * insert.obs_dim()], vec![0.0; 3 * insert.priv_dim()]);
+    assert_eq!(
+        dense_stage_rewards_every_arm(insert, &obs, &priv_obs, 0.25, true).unwrap(),
+        dense_stage_rewards(insert, &obs, &priv_obs, 0.25, "", true).unwrap()
+    );
+    let nav = wgrl_envs::spec("nav").unwrap();
+    let err = dense_stage_rewards_every_arm(nav, &obs, &priv_obs, 0.25, true).unwrap_err();
+    assert!(err.contains("no end effector"), "{err}");
+}
+
 /// Nav episodes of the expert with noise, collected on the CPU.
 fn nav_episodes(n: usize) -> Vec<wgrl_data::Episode> {
     let path = record("nav", &format!("nav-{n}.mcap"), 4, n, Policy::Expert { noise: 0.5 });

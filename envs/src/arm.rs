@@ -442,6 +442,33 @@ pub fn dense_stage_rewards(
     Ok(rewards)
 }
 
+/// [`dense_stage_rewards`] of every end effector the env has, averaged over them: its one arm's
+/// (`tcp_*`), or the mean of handover's two (`a_`, `b_`), each toward its own sub-goals, as
+/// the handover env's own dense reward averages its arms.
+pub fn dense_stage_rewards_every_arm(
+    spec: &EnvSpec,
+    obs: &[f32],
+    priv_obs: &[f32],
+    sigma: f32,
+    succeeded: bool,
+) -> Result<Vec<f32>, String> {
+    let has = |prefix: &str| spec.obs.iter().any(|n| *n == format!("{prefix}tcp_x"));
+    let arms: Vec<&str> = match has("") {
+        true => vec![""],
+        false => ["a_", "b_"].into_iter().filter(|p| has(p)).collect(),
+    };
+    let Some((first, others)) = arms.split_first() else {
+        return Err(format!("{} has no end effector (an observation 'tcp_x', 'a_tcp_x' or 'b_tcp_x')", spec.name));
+    };
+    let mut sum = dense_stage_rewards(spec, obs, priv_obs, sigma, first, succeeded)?;
+    for prefix in others {
+        let r = dense_stage_rewards(spec, obs, priv_obs, sigma, prefix, succeeded)?;
+        sum.iter_mut().zip(r).for_each(|(s, x)| *s += x);
+    }
+    let k = arms.len() as f32;
+    Ok(sum.into_iter().map(|s| s / k).collect())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
