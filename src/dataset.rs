@@ -5,7 +5,7 @@
 use anyhow::{bail, Result};
 use serde_json::json;
 use wgrl_data::{export_minari, export_npz, filter_file, map_file, merge, read, summarize, DatasetError, Keep};
-use wgrl_envs::arm::{dense_stage_rewards, dense_stage_rewards_every_arm};
+use wgrl_envs::arm::{dense_stage_rewards, mean_over_arms, shaped_stage_rewards};
 
 #[derive(clap::Subcommand)]
 pub enum Command {
@@ -58,6 +58,13 @@ pub enum Command {
         /// (a single arm's tcp_*, or both handover arms).
         #[arg(long)]
         ee: Option<String>,
+        /// The stage reward as potential-based shaping, γ·Φ(s′) − Φ(s) (with --add: the sparse
+        /// reward's optimal policies unchanged), instead of the paper's positive per-step reward.
+        #[arg(long)]
+        potential: bool,
+        /// γ of the shaping (the learner's discount).
+        #[arg(long, default_value_t = 0.99, requires = "potential")]
+        gamma: f32,
         #[arg(long)]
         out: std::path::PathBuf,
     },
@@ -145,15 +152,21 @@ pub fn run(command: Command) -> Result<()> {
             println!("{}: kept {} of {} episodes ({rule}) -> {}", path.display(), done.kept, done.of, out.display());
             Ok(())
         }
-        Command::Annotate { path, dense_stage: _, sigma, add, ee, out } => {
-            let config =
-                json!({"annotated_from": path, "annotation": "dense-stage", "sigma": sigma, "added": add, "ee": ee});
+        Command::Annotate { path, dense_stage: _, sigma, add, ee, potential, gamma, out } => {
+            let annotation = if potential { "dense-stage-potential" } else { "dense-stage" };
+            let gamma = potential.then_some(gamma);
+            let config = json!({"annotated_from": path, "annotation": annotation, "sigma": sigma, "gamma": gamma, "added": add, "ee": ee});
             // An episode at a time: memory stays that of one episode, whatever the file's size.
             let (n, damage) = map_file(&path, &out, &config, |run, _, mut ep| {
                 let spec = wgrl_envs::spec(&run.env).map_err(|e| format_error(&path, e))?;
+                let (succeeded, terminated) = (ep.succeeded(), ep.terminated);
+                let arm_reward = |arm: &str| match gamma {
+                    Some(g) => shaped_stage_rewards(spec, &ep.obs, &ep.priv_obs, sigma, arm, succeeded, terminated, g),
+                    None => dense_stage_rewards(spec, &ep.obs, &ep.priv_obs, sigma, arm, succeeded),
+                };
                 let dense = match &ee {
-                    Some(prefix) => dense_stage_rewards(spec, &ep.obs, &ep.priv_obs, sigma, prefix, ep.succeeded()),
-                    None => dense_stage_rewards_every_arm(spec, &ep.obs, &ep.priv_obs, sigma, ep.succeeded()),
+                    Some(prefix) => arm_reward(prefix),
+                    None => mean_over_arms(spec, arm_reward),
                 }
                 .map_err(|e| format_error(&path, e))?;
                 for (r, x) in ep.rewards.iter_mut().zip(dense) {

@@ -87,6 +87,11 @@ struct Round {
     /// The stage dense reward (`dataset annotate --dense-stage`) with this σ, added to the
     /// recorded reward; unset: none.
     dense_stage: Option<f32>,
+    /// With `dense_stage`: add it as potential-based shaping (γ·Φ(s′) − Φ(s), γ the round
+    /// learner's), which leaves the task's optimal policies as they are, instead of the
+    /// paper's positive per-step reward, which pays a policy to linger before finishing.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    dense_potential: bool,
     /// Hindsight goal relabeling of nav data (`dataset relabel`), last; unset: none.
     relabel: Option<Relabel>,
     /// The round whose networks this one starts from; unset: the previous round; "": none.
@@ -354,6 +359,9 @@ fn check(recipe: &Recipe) -> Result<()> {
                 bail!("round '{name}': copilot '{from}' refines interventions: add [round.config.train.intervention]");
             }
         }
+        if r.dense_potential && r.dense_stage.is_none() {
+            bail!("round '{name}': dense_potential shapes the stage reward: set dense_stage = σ too");
+        }
         if r.config.keys().any(|k| k != "train" && k != &r.algo) {
             bail!("round '{name}': config holds only [train] and [{}] tables", r.algo);
         }
@@ -574,11 +582,26 @@ fn round_data(recipe: &Recipe, round: &Round, here: &Path, root: &Path, dir: &Pa
         let dense = dir.join("data-dense.mcap");
         if !dense.exists() {
             let spec = wgrl_envs::spec(&recipe.env)?;
-            let config = json!({"round": round.name, "annotated_from": path, "annotation": "dense-stage", "sigma": sigma, "added": true});
+            let gamma = round.config.get(&round.algo).and_then(|t| t.get("gamma")).and_then(|g| g.as_float());
+            let gamma = gamma.unwrap_or(0.99) as f32;
+            let annotation = if round.dense_potential { "dense-stage-potential" } else { "dense-stage" };
+            let config = json!({"round": round.name, "annotated_from": path, "annotation": annotation, "sigma": sigma, "gamma": gamma, "added": true});
             wgrl_data::map_file(&path, &dense, &config, |_, _, mut ep| {
-                let dense =
-                    wgrl_envs::arm::dense_stage_rewards_every_arm(spec, &ep.obs, &ep.priv_obs, sigma, ep.succeeded())
-                        .map_err(|e| wgrl_data::DatasetError::Format { path: path.clone(), message: e })?;
+                let (succeeded, terminated) = (ep.succeeded(), ep.terminated);
+                let dense = wgrl_envs::arm::mean_over_arms(spec, |arm| match round.dense_potential {
+                    true => wgrl_envs::arm::shaped_stage_rewards(
+                        spec,
+                        &ep.obs,
+                        &ep.priv_obs,
+                        sigma,
+                        arm,
+                        succeeded,
+                        terminated,
+                        gamma,
+                    ),
+                    false => wgrl_envs::arm::dense_stage_rewards(spec, &ep.obs, &ep.priv_obs, sigma, arm, succeeded),
+                })
+                .map_err(|e| wgrl_data::DatasetError::Format { path: path.clone(), message: e })?;
                 ep.rewards.iter_mut().zip(dense).for_each(|(r, x)| *r += x);
                 Ok(vec![ep])
             })?;

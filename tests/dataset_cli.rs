@@ -48,6 +48,15 @@ fn annotate_rewrites_rewards_of_a_collected_dataset() {
     run(&["collect", "--env", "drawer", "--episodes", "4", "--num-envs", "2", "--backend", "cpu", "--out", &p(&raw)]);
     run(&["dataset", "annotate", &p(&raw), "--dense-stage", "--sigma", "0.25", "--out", &p(&dense)]);
     run(&["dataset", "annotate", &p(&raw), "--dense-stage", "--add", "--out", &p(&added)]);
+    let shaped = dir.join("shaped.mcap");
+    run(&["dataset", "annotate", &p(&raw), "--dense-stage", "--potential", "--gamma", "0.95", "--out", &p(&shaped)]);
+    let shaped = read(&shaped).unwrap();
+    let spec = wgrl_envs::spec("drawer").unwrap();
+    for ep in &shaped.episodes {
+        let (s, t) = (ep.succeeded(), ep.terminated);
+        let want = wgrl_envs::arm::shaped_stage_rewards(spec, &ep.obs, &ep.priv_obs, 0.25, "", s, t, 0.95).unwrap();
+        assert_eq!(ep.rewards, want, "--potential writes the shaping terms");
+    }
     let (raw, dense, added) = (read(&raw).unwrap(), read(&dense).unwrap(), read(&added).unwrap());
     assert_eq!(dense.episodes.len(), 4);
     for ((a, b), c) in raw.episodes.iter().zip(&dense.episodes).zip(&added.episodes) {

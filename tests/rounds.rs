@@ -90,6 +90,7 @@ fn rounds_run_in_order_from_each_other_and_resume_as_done() {
     for (bad, why) in [
         (RECIPE.replace("rollouts:sft", "rollouts:later"), "rollouts:later"),
         (RECIPE.replace("noise = 0.1", "noise = 0.1\nepsiodes = 3"), "epsiodes"),
+        (RECIPE.replace("name = \"rl\"", "name = \"rl\"\ndense_potential = true"), "set dense_stage"),
     ] {
         std::fs::write(&recipe, bad).unwrap();
         let o = rounds(&recipe, &base.join("bad"));

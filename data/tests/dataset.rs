@@ -521,11 +521,51 @@ fn dense_stage_rewards_follow_the_papers_equations() {
     assert!(dense_stage_rewards(spec, &ep.obs, &ep.priv_obs, 0.0, "", true).unwrap_err().contains("sigma"));
 }
 
+/// The stage reward as potential-based shaping: γ·Φ(s′) − Φ(s) with Φ = 2·stage + the stage
+/// reward toward the stage's sub-goal (the env's after the last step), hand-computed; Φ(s′) = 0
+/// after a terminating step; the discounted sum telescopes to γ^n·Φ(s_n) − Φ(s_0).
+#[test]
+fn shaped_stage_rewards_are_differences_of_a_potential() {
+    use wgrl_envs::arm::shaped_stage_rewards;
+    let spec = wgrl_envs::spec("insert-top").unwrap();
+    let (od, pd) = (spec.obs_dim(), spec.priv_dim());
+    let at = |k: &str| spec.priv_obs.iter().position(|n| *n == k).unwrap();
+    // The episode of dense_stage_rewards_follow_the_papers_equations: stages 0, 0, 1 (1 after).
+    let poses = [[0.0, 0.0, 0.0, 0.0], [0.1, 0.0, 0.0, 0.0], [0.2, 0.0, 0.0, 0.5], [0.2, 0.1, 0.0, 0.5]];
+    let mut obs = vec![0.0; 4 * od];
+    for (t, p) in poses.iter().enumerate() {
+        obs[t * od..t * od + 4].copy_from_slice(p);
+    }
+    let mut priv_obs = vec![0.0; 4 * pd];
+    for t in [2, 3] {
+        priv_obs[t * pd + at("stage")] = 1.0;
+    }
+    for (k, v) in [("subgoal_x", 0.2), ("subgoal_y", 0.3), ("subgoal_yaw", 0.5)] {
+        priv_obs[3 * pd + at(k)] = v;
+    }
+    let e = |x: f32| x.exp();
+    // Φ_0, Φ_1 toward stage 0's end (0.2, 0, 0) at yaw 0.5; Φ_2 toward stage 1's end; Φ_3
+    // toward the env's sub-goal (0.2, 0.3, 0), 0.2 away.
+    let phi = [e(-0.8) * (1.0 + e(-2.0)), e(-0.4) * (1.0 + e(-2.0)), 2.0 + 2.0 * e(-0.4), 2.0 + 2.0 * e(-0.8)];
+    let gamma = 0.9;
+    for terminated in [true, false] {
+        let f = shaped_stage_rewards(spec, &obs, &priv_obs, 0.25, "", true, terminated, gamma).unwrap();
+        let last = if terminated { 0.0 } else { gamma * phi[3] };
+        let want = [gamma * phi[1] - phi[0], gamma * phi[2] - phi[1], last - phi[2]];
+        for t in 0..3 {
+            assert!((f[t] - want[t]).abs() < 2e-4, "terminated {terminated}, step {t}: {f:?} vs {want:?}");
+        }
+        let discounted: f32 = f.iter().enumerate().map(|(t, x)| gamma.powi(t as i32) * x).sum();
+        let telescoped = if terminated { -phi[0] } else { gamma.powi(3) * phi[3] - phi[0] };
+        assert!((discounted - telescoped).abs() < 2e-4, "{discounted} vs {telescoped}");
+    }
+}
+
 /// The stage dense reward of every arm: a single arm's own; handover's the mean of its two
 /// arms', each toward its own sub-goals (the arms here move apart, so the two differ).
 #[test]
-fn dense_stage_rewards_of_every_arm_average_handovers_two() {
-    use wgrl_envs::arm::{dense_stage_rewards, dense_stage_rewards_every_arm};
+fn the_stage_reward_of_every_arm_averages_handovers_two() {
+    use wgrl_envs::arm::{dense_stage_rewards, mean_over_arms};
     let spec = wgrl_envs::spec("handover").unwrap();
     let (od, pd) = (spec.obs_dim(), spec.priv_dim());
     let at = |names: &[&str], k: &str| names.iter().position(|n| *n == k).unwrap();
@@ -538,18 +578,16 @@ fn dense_stage_rewards_of_every_arm_average_handovers_two() {
     let one = |prefix: &str| dense_stage_rewards(spec, &obs, &priv_obs, 0.25, prefix, true).unwrap();
     let (a, b) = (one("a_"), one("b_"));
     assert_ne!(a, b);
-    let both = dense_stage_rewards_every_arm(spec, &obs, &priv_obs, 0.25, true).unwrap();
+    let both = mean_over_arms(spec, |arm| dense_stage_rewards(spec, &obs, &priv_obs, 0.25, arm, true)).unwrap();
     for t in 0..3 {
         assert!((both[t] - (a[t] + b[t]) / 2.0).abs() < 1e-6, "step {t}: {both:?} vs {a:?}, {b:?}");
     }
     let insert = wgrl_envs::spec("insert-top").unwrap();
     let (obs, priv_obs) = (vec![0.05; 3 * insert.obs_dim()], vec![0.0; 3 * insert.priv_dim()]);
-    assert_eq!(
-        dense_stage_rewards_every_arm(insert, &obs, &priv_obs, 0.25, true).unwrap(),
-        dense_stage_rewards(insert, &obs, &priv_obs, 0.25, "", true).unwrap()
-    );
+    let single = |arm: &str| dense_stage_rewards(insert, &obs, &priv_obs, 0.25, arm, true);
+    assert_eq!(mean_over_arms(insert, single).unwrap(), single("").unwrap());
     let nav = wgrl_envs::spec("nav").unwrap();
-    let err = dense_stage_rewards_every_arm(nav, &obs, &priv_obs, 0.25, true).unwrap_err();
+    let err = mean_over_arms(nav, |_| Ok(vec![])).unwrap_err();
     assert!(err.contains("no end effector"), "{err}");
 }
 

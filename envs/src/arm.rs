@@ -394,63 +394,123 @@ pub fn dense_stage_rewards(
     prefix: &str,
     succeeded: bool,
 ) -> Result<Vec<f32>, String> {
-    let find = |names: &[&str], name: &str| names.iter().position(|n| *n == name);
-    let need = |name: String| {
-        find(spec.obs, &name).ok_or_else(|| format!("{} has no observation '{name}' (an end-effector pose)", spec.name))
-    };
-    let [x, y, z, yaw] = ["x", "y", "z", "yaw"].map(|k| need(format!("{prefix}tcp_{k}")));
-    let (x, y, z, yaw) = (x?, y?, z?, yaw?);
-    let pitch = find(spec.obs, &format!("{prefix}tcp_pitch"));
-    let stage = find(spec.priv_obs, "stage")
-        .ok_or_else(|| format!("{} has no privileged observation 'stage' to split episodes by", spec.name))?;
-    if sigma.is_nan() || sigma <= 0.0 {
-        return Err(format!("sigma must be positive, not {sigma}"));
-    }
-    let (od, pd) = (spec.obs_dim(), spec.priv_dim());
-    let n = (obs.len() / od).checked_sub(1).ok_or("an episode has at least its terminal observation")?;
-    if priv_obs.len() != (n + 1) * pd {
-        return Err(format!("{} observations but {} privileged ones", n + 1, priv_obs.len() / pd));
-    }
-    let pose = |t: usize| {
-        let o = &obs[t * od..(t + 1) * od];
-        ([o[x], o[y], o[z]], rot(o[yaw], pitch.map_or(0.0, |k| o[k])))
-    };
-    // The env's sub-goal in the terminal observation, for a failed episode's last stage.
-    let env_goal = || -> Result<(V3, M3), String> {
-        let priv_need = |k: &str| {
-            let name = format!("{prefix}subgoal_{k}");
-            find(spec.priv_obs, &name)
-                .ok_or_else(|| format!("{} has no privileged observation '{name}' (a stage's sub-goal)", spec.name))
-        };
-        let [gx, gy, gz, gyaw] = ["x", "y", "z", "yaw"].map(priv_need);
-        let p = &priv_obs[n * pd..(n + 1) * pd];
-        let gpitch = find(spec.priv_obs, &format!("{prefix}subgoal_pitch")).map_or(0.0, |k| p[k]);
-        Ok(([p[gx?], p[gy?], p[gz?]], rot(p[gyaw?], gpitch)))
-    };
-    let mut rewards = Vec::with_capacity(n);
-    let mut start = 0;
-    while start < n {
-        let s = priv_obs[start * pd + stage];
-        let end = (start..n).find(|&t| priv_obs[t * pd + stage] != s).unwrap_or(n);
-        let (goal, goal_rot) = if end == n && !succeeded { env_goal()? } else { pose(end) };
-        for t in start..end {
-            let (p, r) = pose(t + 1);
-            rewards.push(pose_reward(&p, &r, &goal, &goal_rot, sigma, sigma));
-        }
-        start = end;
-    }
-    Ok(rewards)
+    let e = Staged::new(spec, obs, priv_obs, sigma, prefix, succeeded)?;
+    Ok((0..e.goals.len()).map(|t| e.reward(t + 1, &e.goals[t])).collect())
 }
 
-/// [`dense_stage_rewards`] of every end effector the env has, averaged over them: its one arm's
-/// (`tcp_*`), or the mean of handover's two (`a_`, `b_`), each toward its own sub-goals, as
-/// the handover env's own dense reward averages its arms.
-pub fn dense_stage_rewards_every_arm(
+/// The stage reward as potential-based shaping ([Shaping]): step t gets γ·Φ(s_{t+1}) − Φ(s_t),
+/// with Φ(s_{t+1}) = 0 after a terminating step, where Φ(s) = 2·stage + r_p + r_p·r_o toward
+/// the sub-goal of s's stage ([`dense_stage_rewards`]' sub-goals; after the last step, the env's
+/// own sub-goal). Added to the sparse reward it leaves the task's optimal policies as they were,
+/// where the dense reward of [`dense_stage_rewards`], positive at every step, pays a policy to
+/// linger near a sub-goal rather than finish. 2 is the most r_p + r_p·r_o can be, so Φ does
+/// not drop when a stage is reached.
+#[allow(clippy::too_many_arguments)]
+pub fn shaped_stage_rewards(
     spec: &EnvSpec,
     obs: &[f32],
     priv_obs: &[f32],
     sigma: f32,
+    prefix: &str,
     succeeded: bool,
+    terminated: bool,
+    gamma: f32,
+) -> Result<Vec<f32>, String> {
+    let e = Staged::new(spec, obs, priv_obs, sigma, prefix, succeeded)?;
+    let n = e.goals.len();
+    let last = e.env_goal()?;
+    let phi = |t: usize| 2.0 * e.stages[t] + e.reward(t, if t < n { &e.goals[t] } else { &last });
+    Ok((0..n).map(|t| if t + 1 == n && terminated { 0.0 } else { gamma * phi(t + 1) } - phi(t)).collect())
+}
+
+/// An episode's end-effector poses, stages and each step's sub-goal, for the stage rewards.
+struct Staged<'a> {
+    spec: &'a EnvSpec,
+    priv_obs: &'a [f32],
+    prefix: &'a str,
+    sigma: f32,
+    /// The end effector before every step and after the last (`steps + 1`).
+    poses: Vec<(V3, M3)>,
+    stages: Vec<f32>,
+    /// Each step's sub-goal: where its run of equal stage ends, or the env's own for the run a
+    /// failed episode ends in.
+    goals: Vec<(V3, M3)>,
+}
+
+impl<'a> Staged<'a> {
+    fn new(
+        spec: &'a EnvSpec,
+        obs: &[f32],
+        priv_obs: &'a [f32],
+        sigma: f32,
+        prefix: &'a str,
+        succeeded: bool,
+    ) -> Result<Self, String> {
+        let find = |names: &[&str], name: &str| names.iter().position(|n| *n == name);
+        let need = |name: String| {
+            find(spec.obs, &name)
+                .ok_or_else(|| format!("{} has no observation '{name}' (an end-effector pose)", spec.name))
+        };
+        let [x, y, z, yaw] = ["x", "y", "z", "yaw"].map(|k| need(format!("{prefix}tcp_{k}")));
+        let (x, y, z, yaw) = (x?, y?, z?, yaw?);
+        let pitch = find(spec.obs, &format!("{prefix}tcp_pitch"));
+        let stage = find(spec.priv_obs, "stage")
+            .ok_or_else(|| format!("{} has no privileged observation 'stage' to split episodes by", spec.name))?;
+        if sigma.is_nan() || sigma <= 0.0 {
+            return Err(format!("sigma must be positive, not {sigma}"));
+        }
+        let (od, pd) = (spec.obs_dim(), spec.priv_dim());
+        let n = (obs.len() / od).checked_sub(1).ok_or("an episode has at least its terminal observation")?;
+        if priv_obs.len() != (n + 1) * pd {
+            return Err(format!("{} observations but {} privileged ones", n + 1, priv_obs.len() / pd));
+        }
+        let poses = (0..=n)
+            .map(|t| {
+                let o = &obs[t * od..(t + 1) * od];
+                ([o[x], o[y], o[z]], rot(o[yaw], pitch.map_or(0.0, |k| o[k])))
+            })
+            .collect();
+        let stages: Vec<f32> = (0..=n).map(|t| priv_obs[t * pd + stage]).collect();
+        let mut e = Staged { spec, priv_obs, prefix, sigma, poses, stages, goals: Vec::with_capacity(n) };
+        let mut start = 0;
+        while start < n {
+            let end = (start..n).find(|&t| e.stages[t] != e.stages[start]).unwrap_or(n);
+            let goal = if end == n && !succeeded { e.env_goal()? } else { e.poses[end] };
+            e.goals.extend(std::iter::repeat_n(goal, end - start));
+            start = end;
+        }
+        Ok(e)
+    }
+
+    /// r_p + r_p·r_o of the pose at observation t toward `goal`.
+    fn reward(&self, t: usize, (goal, goal_rot): &(V3, M3)) -> f32 {
+        let (p, r) = &self.poses[t];
+        pose_reward(p, r, goal, goal_rot, self.sigma, self.sigma)
+    }
+
+    /// The env's sub-goal in the terminal observation (`<prefix>subgoal_*`).
+    fn env_goal(&self) -> Result<(V3, M3), String> {
+        let spec = self.spec;
+        let find = |name: &str| spec.priv_obs.iter().position(|n| *n == name);
+        let need = |k: &str| {
+            let name = format!("{}subgoal_{k}", self.prefix);
+            find(&name)
+                .ok_or_else(|| format!("{} has no privileged observation '{name}' (a stage's sub-goal)", spec.name))
+        };
+        let [gx, gy, gz, gyaw] = ["x", "y", "z", "yaw"].map(need);
+        let pd = spec.priv_dim();
+        let p = &self.priv_obs[self.priv_obs.len() - pd..];
+        let gpitch = find(&format!("{}subgoal_pitch", self.prefix)).map_or(0.0, |k| p[k]);
+        Ok(([p[gx?], p[gy?], p[gz?]], rot(p[gyaw?], gpitch)))
+    }
+}
+
+/// A per-step reward of every end effector the env has (`arm_reward(prefix)`), averaged over
+/// them: its one arm's (`tcp_*`), or the mean of handover's two (`a_`, `b_`), each toward its
+/// own sub-goals, as the handover env's own dense reward averages its arms.
+pub fn mean_over_arms(
+    spec: &EnvSpec,
+    arm_reward: impl Fn(&str) -> Result<Vec<f32>, String>,
 ) -> Result<Vec<f32>, String> {
     let has = |prefix: &str| spec.obs.iter().any(|n| *n == format!("{prefix}tcp_x"));
     let arms: Vec<&str> = match has("") {
@@ -460,10 +520,9 @@ pub fn dense_stage_rewards_every_arm(
     let Some((first, others)) = arms.split_first() else {
         return Err(format!("{} has no end effector (an observation 'tcp_x', 'a_tcp_x' or 'b_tcp_x')", spec.name));
     };
-    let mut sum = dense_stage_rewards(spec, obs, priv_obs, sigma, first, succeeded)?;
+    let mut sum = arm_reward(first)?;
     for prefix in others {
-        let r = dense_stage_rewards(spec, obs, priv_obs, sigma, prefix, succeeded)?;
-        sum.iter_mut().zip(r).for_each(|(s, x)| *s += x);
+        sum.iter_mut().zip(arm_reward(prefix)?).for_each(|(s, x)| *s += x);
     }
     let k = arms.len() as f32;
     Ok(sum.into_iter().map(|s| s / k).collect())
