@@ -687,35 +687,61 @@ fn write_table(root: &Path, rows: &[Value]) -> Result<()> {
         (Some(all), None) => format!("{all:.0} (not reached)"),
         _ => "–".into(),
     };
-    let mut md = String::from(
-        "| round | learner | from | data episodes | data success | updates | env steps | eval success | eval return | success elsewhere | records: success, cycle time s | rollouts | rollout success | coverage | intervention steps (to 80 %) | wall s |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
-    );
-    for r in rows {
-        let from = r["init_from"].as_str().and_then(|p| Path::new(p).parent()?.file_name()?.to_str()).unwrap_or("–");
-        md.push_str(&format!(
-            "| {} | {} | {from} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.0} |\n",
-            r["round"].as_str().unwrap_or(""),
-            r["algo"].as_str().unwrap_or(""),
-            int(r, "data_episodes"),
-            num(r, "data_success"),
-            int(r, "updates"),
-            int(r, "env_steps"),
-            num(r, "eval_success"),
-            num(r, "eval_return"),
-            match r["elsewhere_env"].as_str() {
-                Some(env) => format!("{} ({env})", num(r, "elsewhere_success")),
-                None => "–".into(),
-            },
-            match r["records_success"].as_f64() {
-                Some(success) => format!("{success:.3}, {}", num(r, "cycle_time")),
-                None => "–".into(),
-            },
-            int(r, "rollout_episodes"),
-            num(r, "rollout_success"),
-            num(r, "coverage"),
-            interventions(r),
-            r["wall_seconds"].as_f64().unwrap_or(0.0),
-        ));
+    let cells: Vec<[String; 16]> = rows
+        .iter()
+        .map(|r| {
+            let from = r["init_from"].as_str().and_then(|p| Path::new(p).parent()?.file_name()?.to_str());
+            [
+                r["round"].as_str().unwrap_or("").to_string(),
+                r["algo"].as_str().unwrap_or("").to_string(),
+                from.unwrap_or("–").to_string(),
+                int(r, "data_episodes"),
+                num(r, "data_success"),
+                int(r, "updates"),
+                int(r, "env_steps"),
+                num(r, "eval_success"),
+                num(r, "eval_return"),
+                match r["elsewhere_env"].as_str() {
+                    Some(env) => format!("{} ({env})", num(r, "elsewhere_success")),
+                    None => "–".into(),
+                },
+                match r["records_success"].as_f64() {
+                    Some(success) => format!("{success:.3}, {}", num(r, "cycle_time")),
+                    None => "–".into(),
+                },
+                int(r, "rollout_episodes"),
+                num(r, "rollout_success"),
+                num(r, "coverage"),
+                interventions(r),
+                format!("{:.0}", r["wall_seconds"].as_f64().unwrap_or(0.0)),
+            ]
+        })
+        .collect();
+    let head = [
+        "round",
+        "learner",
+        "from",
+        "data episodes",
+        "data success",
+        "updates",
+        "env steps",
+        "eval success",
+        "eval return",
+        "success elsewhere",
+        "records: success, cycle time s",
+        "rollouts",
+        "rollout success",
+        "coverage",
+        "intervention steps (to 80 %)",
+        "wall s",
+    ];
+    // Only the columns some round fills (a recipe without interventions has no such column).
+    let shown: Vec<usize> = (0..head.len()).filter(|&c| c < 3 || cells.iter().any(|row| row[c] != "–")).collect();
+    let line = |cols: Vec<&str>| format!("| {} |\n", cols.join(" | "));
+    let mut md = line(shown.iter().map(|&c| head[c]).collect());
+    md.push_str(&line(shown.iter().map(|_| "---").collect()));
+    for row in &cells {
+        md.push_str(&line(shown.iter().map(|&c| row[c].as_str()).collect()));
     }
     wgrl::write_atomic(&root.join("rounds.md"), md.as_bytes())?;
     wgrl::write_atomic(&root.join("rounds.json"), serde_json::to_string_pretty(rows)?.as_bytes())?;

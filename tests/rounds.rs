@@ -252,7 +252,9 @@ normalize_obs = true
         }
     }
     let table = std::fs::read_to_string(out.join("rounds.md")).unwrap();
-    assert!(table.contains("cycle time s"), "{table}");
+    // Only the columns some round fills: records, but no interventions or coverage.
+    assert!(table.contains("cycle time s") && !table.contains("intervention steps"), "{table}");
+    assert!(!table.contains("coverage") && table.lines().all(|l| l.matches('|').count() == 12), "{table}");
     std::fs::remove_dir_all(&base).unwrap();
 }
 
