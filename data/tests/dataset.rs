@@ -515,6 +515,16 @@ fn dense_stage_rewards_follow_the_papers_equations() {
     let failed = dense_stage_rewards(spec, &ep.obs, &ep.priv_obs, 0.25, "", false).unwrap();
     assert_eq!(failed[..2], r[..2]);
     assert!((failed[2] - 2.0 * (-0.8f32).exp()).abs() < 1e-5, "{failed:?}");
+    // Belt's sub-goal is a position: a failed episode's last run is rewarded for position only
+    // (the end effector's own orientation at the end stands in), here 0.1 short of it.
+    let belt = wgrl_envs::spec("belt").unwrap();
+    let (bo, bp) = (belt.obs_dim(), belt.priv_dim());
+    let idx = |names: &[&str], k: &str| names.iter().position(|n| *n == k).unwrap();
+    let (mut obs, mut priv_obs) = (vec![0.0; 2 * bo], vec![0.0; 2 * bp]);
+    obs[bo + idx(belt.obs, "tcp_yaw")] = 0.7;
+    priv_obs[bp + idx(belt.priv_obs, "subgoal_x")] = 0.1;
+    let r = dense_stage_rewards(belt, &obs, &priv_obs, 0.25, "", false).unwrap();
+    assert!((r[0] - 2.0 * (-0.4f32).exp()).abs() < 1e-5, "{r:?}");
     let nav = wgrl_envs::spec("nav").unwrap();
     let err = dense_stage_rewards(nav, &ep.obs, &ep.priv_obs, 0.25, "", true).unwrap_err();
     assert!(err.contains("no observation 'tcp_x'"), "{err}");

@@ -488,7 +488,9 @@ impl<'a> Staged<'a> {
         pose_reward(p, r, goal, goal_rot, self.sigma, self.sigma)
     }
 
-    /// The env's sub-goal in the terminal observation (`<prefix>subgoal_*`).
+    /// The env's sub-goal in the terminal observation (`<prefix>subgoal_*`). Where it has no
+    /// orientation (belt's is a position), the end effector's own at the end stands in: any
+    /// orientation there meets the sub-goal.
     fn env_goal(&self) -> Result<(V3, M3), String> {
         let spec = self.spec;
         let find = |name: &str| spec.priv_obs.iter().position(|n| *n == name);
@@ -497,11 +499,15 @@ impl<'a> Staged<'a> {
             find(&name)
                 .ok_or_else(|| format!("{} has no privileged observation '{name}' (a stage's sub-goal)", spec.name))
         };
-        let [gx, gy, gz, gyaw] = ["x", "y", "z", "yaw"].map(need);
+        let [gx, gy, gz] = ["x", "y", "z"].map(need);
         let pd = spec.priv_dim();
         let p = &self.priv_obs[self.priv_obs.len() - pd..];
         let gpitch = find(&format!("{}subgoal_pitch", self.prefix)).map_or(0.0, |k| p[k]);
-        Ok(([p[gx?], p[gy?], p[gz?]], rot(p[gyaw?], gpitch)))
+        let orientation = match find(&format!("{}subgoal_yaw", self.prefix)) {
+            Some(k) => rot(p[k], gpitch),
+            None => self.poses[self.poses.len() - 1].1,
+        };
+        Ok(([p[gx?], p[gy?], p[gz?]], orientation))
     }
 }
 
