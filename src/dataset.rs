@@ -5,7 +5,7 @@
 use anyhow::{bail, Result};
 use serde_json::json;
 use wgrl_data::{export_minari, export_npz, filter_file, map_file, merge, read, summarize, DatasetError, Keep};
-use wgrl_envs::arm::{dense_stage_rewards, mean_over_arms, shaped_stage_rewards};
+use wgrl_envs::arm::StageReward;
 
 #[derive(clap::Subcommand)]
 pub enum Command {
@@ -156,19 +156,13 @@ pub fn run(command: Command) -> Result<()> {
             let annotation = if potential { "dense-stage-potential" } else { "dense-stage" };
             let gamma = potential.then_some(gamma);
             let config = json!({"annotated_from": path, "annotation": annotation, "sigma": sigma, "gamma": gamma, "added": add, "ee": ee});
+            let reward = StageReward { sigma, arm: ee.as_deref(), shaping_gamma: gamma };
             // An episode at a time: memory stays that of one episode, whatever the file's size.
             let (n, damage) = map_file(&path, &out, &config, |run, _, mut ep| {
                 let spec = wgrl_envs::spec(&run.env).map_err(|e| format_error(&path, e))?;
-                let (succeeded, terminated) = (ep.succeeded(), ep.terminated);
-                let arm_reward = |arm: &str| match gamma {
-                    Some(g) => shaped_stage_rewards(spec, &ep.obs, &ep.priv_obs, sigma, arm, succeeded, terminated, g),
-                    None => dense_stage_rewards(spec, &ep.obs, &ep.priv_obs, sigma, arm, succeeded),
-                };
-                let dense = match &ee {
-                    Some(prefix) => arm_reward(prefix),
-                    None => mean_over_arms(spec, arm_reward),
-                }
-                .map_err(|e| format_error(&path, e))?;
+                let dense = reward
+                    .of(spec, &ep.obs, &ep.priv_obs, ep.succeeded(), ep.terminated)
+                    .map_err(|e| format_error(&path, e))?;
                 for (r, x) in ep.rewards.iter_mut().zip(dense) {
                     *r = if add { *r + x } else { x };
                 }

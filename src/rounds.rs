@@ -585,23 +585,13 @@ fn round_data(recipe: &Recipe, round: &Round, here: &Path, root: &Path, dir: &Pa
             let gamma = round.config.get(&round.algo).and_then(|t| t.get("gamma")).and_then(|g| g.as_float());
             let gamma = gamma.unwrap_or(0.99) as f32;
             let annotation = if round.dense_potential { "dense-stage-potential" } else { "dense-stage" };
+            let reward =
+                wgrl_envs::arm::StageReward { sigma, arm: None, shaping_gamma: round.dense_potential.then_some(gamma) };
             let config = json!({"round": round.name, "annotated_from": path, "annotation": annotation, "sigma": sigma, "gamma": gamma, "added": true});
             wgrl_data::map_file(&path, &dense, &config, |_, _, mut ep| {
-                let (succeeded, terminated) = (ep.succeeded(), ep.terminated);
-                let dense = wgrl_envs::arm::mean_over_arms(spec, |arm| match round.dense_potential {
-                    true => wgrl_envs::arm::shaped_stage_rewards(
-                        spec,
-                        &ep.obs,
-                        &ep.priv_obs,
-                        sigma,
-                        arm,
-                        succeeded,
-                        terminated,
-                        gamma,
-                    ),
-                    false => wgrl_envs::arm::dense_stage_rewards(spec, &ep.obs, &ep.priv_obs, sigma, arm, succeeded),
-                })
-                .map_err(|e| wgrl_data::DatasetError::Format { path: path.clone(), message: e })?;
+                let dense = reward
+                    .of(spec, &ep.obs, &ep.priv_obs, ep.succeeded(), ep.terminated)
+                    .map_err(|e| wgrl_data::DatasetError::Format { path: path.clone(), message: e })?;
                 ep.rewards.iter_mut().zip(dense).for_each(|(r, x)| *r += x);
                 Ok(vec![ep])
             })?;

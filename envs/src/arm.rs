@@ -511,6 +511,36 @@ impl<'a> Staged<'a> {
     }
 }
 
+/// How an episode's stage reward is annotated (`dataset annotate --dense-stage`, rounds'
+/// `dense_stage`): σ, one arm (`a_`, `b_`) or every arm averaged, and the paper's form or, with
+/// the learner's γ, potential-based shaping.
+pub struct StageReward<'a> {
+    pub sigma: f32,
+    pub arm: Option<&'a str>,
+    pub shaping_gamma: Option<f32>,
+}
+
+impl StageReward<'_> {
+    /// The per-step rewards of one episode (`steps + 1` rows of `obs` and `priv_obs`).
+    pub fn of(
+        &self,
+        spec: &EnvSpec,
+        obs: &[f32],
+        priv_obs: &[f32],
+        succeeded: bool,
+        terminated: bool,
+    ) -> Result<Vec<f32>, String> {
+        let one = |arm: &str| match self.shaping_gamma {
+            Some(g) => shaped_stage_rewards(spec, obs, priv_obs, self.sigma, arm, succeeded, terminated, g),
+            None => dense_stage_rewards(spec, obs, priv_obs, self.sigma, arm, succeeded),
+        };
+        match self.arm {
+            Some(arm) => one(arm),
+            None => mean_over_arms(spec, one),
+        }
+    }
+}
+
 /// A per-step reward of every end effector the env has (`arm_reward(prefix)`), averaged over
 /// them: its one arm's (`tcp_*`), or the mean of handover's two (`a_`, `b_`), each toward its
 /// own sub-goals, as the handover env's own dense reward averages its arms.
