@@ -94,11 +94,16 @@ struct Round {
     dense_potential: bool,
     /// Hindsight goal relabeling of nav data (`dataset relabel`), last; unset: none.
     relabel: Option<Relabel>,
-    /// The round whose networks this one starts from; unset: the previous round; "": none.
+    /// The round whose networks this one starts from; unset: the previous round (classifier
+    /// rounds aside); "": none.
     init_from: Option<String>,
     /// An earlier diffusion round whose copilot refines this round's simulated interventions
     /// (`[train.intervention]`, CopRL); unset: the operator's own commands.
     copilot: Option<String>,
+    /// An earlier `classifier` round whose success classifier gives this round's rewards, online
+    /// and in its data (`[train.reward_classifier]`, [HIL-SERL]'s); unset: the env's own.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    reward_classifier: Option<String>,
     /// `[train]` and `[<algo>]` tables, as a `wgrl train` config file holds them.
     #[serde(default)]
     config: toml::Table,
@@ -142,6 +147,28 @@ fn collect_envs() -> usize {
     64
 }
 
+/// A round's `algo` that fits a success classifier (`wgrl classifier train`) on its data
+/// instead of training a policy; later rounds take their rewards from it by name.
+const CLASSIFIER: &str = "classifier";
+
+/// A classifier round's `[classifier]` table: `wgrl classifier train`'s settings (unset: its
+/// defaults).
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ClassifierSettings {
+    updates: Option<u64>,
+    hidden: Option<Vec<usize>>,
+    holdout: Option<f64>,
+    threshold: Option<f64>,
+}
+
+impl ClassifierSettings {
+    fn of(round: &Round) -> Result<Self> {
+        let table = round.config.get(CLASSIFIER).cloned().unwrap_or(toml::Value::Table(toml::Table::new()));
+        table.try_into().with_context(|| format!("round '{}': [classifier]", round.name))
+    }
+}
+
 pub fn run(args: Args) -> Result<()> {
     let text = std::fs::read_to_string(&args.recipe).with_context(|| format!("reading {}", args.recipe.display()))?;
     let mut recipe: Recipe = toml::from_str(&text).with_context(|| format!("{}", args.recipe.display()))?;
@@ -174,7 +201,8 @@ fn run_seed(recipe: &Recipe, path: &Path, out: &Path, backend: &str) -> Result<V
     let _lock = wgrl_engine::WriteLock::take(&out.join("rounds.lock"), out)?;
     let mut rows = Vec::new();
     for (k, round) in recipe.round.iter().enumerate() {
-        let previous = k.checked_sub(1).map(|p| recipe.round[p].name.as_str());
+        // The networks a round starts from by default: the last round before it that trained some.
+        let previous = recipe.round[..k].iter().rev().find(|r| r.algo != CLASSIFIER).map(|r| r.name.as_str());
         rows.push(run_round(recipe, round, previous, here, out, backend)?);
         write_table(out, &rows)?;
     }
@@ -193,6 +221,11 @@ fn summarize(recipe: &Recipe, seeds: &[u64], per_seed: &[Vec<Value>]) -> String 
     };
     if recipe.records.is_some() {
         head.push_str(" records: success | cycle time s |");
+        rule.push_str("---|---|");
+    }
+    let classifies = recipe.round.iter().any(|r| r.algo == CLASSIFIER);
+    if classifies {
+        head.push_str(" classifier held out: precision per step | recall per step |");
         rule.push_str("---|---|");
     }
     let mut md = format!(
@@ -223,14 +256,21 @@ fn summarize(recipe: &Recipe, seeds: &[u64], per_seed: &[Vec<Value>]) -> String 
         if recipe.records.is_some() {
             other.push_str(&format!(" {} | {} |", cell(&col("records_success")), cell(&col("cycle_time"))));
         }
+        if classifies {
+            let (p, r) = (col("classifier_precision"), col("classifier_recall"));
+            other.push_str(&format!(" {} | {} |", cell(&p), cell(&r)));
+        }
         md.push_str(&format!(
-            "| {} | {} | {} |{other} {} | {} | {reached} | {steps:.0} | {:.0} |\n",
+            "| {} | {} | {} |{other} {} | {} | {reached} | {steps:.0} | {} |\n",
             round.name,
             round.algo,
             cell(&col("eval_success")),
             cell(&col("coverage")),
             cell(&col("intervention_steps")),
-            mean(&col("wall_seconds")),
+            match col("wall_seconds") {
+                w if w.is_empty() => "–".to_string(),
+                w => format!("{:.0}", mean(&w)),
+            },
         ));
     }
     md
@@ -335,7 +375,15 @@ fn check(recipe: &Recipe) -> Result<()> {
         if seen.contains(&name) {
             bail!("round '{name}' appears twice");
         }
-        r.algo.parse::<wgrl_learn::algo::Algo>().with_context(|| format!("round '{name}'"))?;
+        if r.algo == CLASSIFIER {
+            ClassifierSettings::of(r)?;
+            let trains = r.config.contains_key("train") || r.init_from.is_some() || r.collect.is_some();
+            if r.data.is_empty() || trains || r.copilot.is_some() || r.reward_classifier.is_some() {
+                bail!("round '{name}': a classifier round takes data and a [classifier] table only");
+            }
+        } else {
+            r.algo.parse::<wgrl_learn::algo::Algo>().with_context(|| format!("round '{name}'"))?;
+        }
         for source in &r.data {
             if let Some(from) = source.strip_prefix("rollouts:") {
                 let earlier = recipe.round.iter().take(seen.len()).find(|e| e.name == from);
@@ -345,8 +393,9 @@ fn check(recipe: &Recipe) -> Result<()> {
             }
         }
         if let Some(from) = r.init_from.as_deref().filter(|f| !f.is_empty()) {
-            if !seen.contains(&from) {
-                bail!("round '{name}': init_from '{from}' is not an earlier round");
+            let earlier = recipe.round.iter().take(seen.len()).find(|e| e.name == from);
+            if earlier.is_none_or(|e| e.algo == CLASSIFIER) {
+                bail!("round '{name}': init_from '{from}' is not an earlier round that trains a policy");
             }
         }
         if let Some(from) = &r.copilot {
@@ -357,6 +406,12 @@ fn check(recipe: &Recipe) -> Result<()> {
             let intervenes = r.config.get("train").and_then(|t| t.get("intervention")).is_some();
             if !intervenes {
                 bail!("round '{name}': copilot '{from}' refines interventions: add [round.config.train.intervention]");
+            }
+        }
+        if let Some(from) = &r.reward_classifier {
+            let earlier = recipe.round.iter().take(seen.len()).find(|e| &e.name == from);
+            if earlier.is_none_or(|e| e.algo != CLASSIFIER) {
+                bail!("round '{name}': reward_classifier '{from}' is not an earlier classifier round");
             }
         }
         if r.dense_potential && r.dense_stage.is_none() {
@@ -397,6 +452,9 @@ fn run_round(
         Err(_) => wgrl::write_atomic(&record, made_from.as_bytes())?,
     }
     let data = round_data(recipe, round, here, root, &dir)?;
+    if round.algo == CLASSIFIER {
+        return classifier_round(recipe, round, &data.context("a classifier round has data")?, &dir);
+    }
     let run = dir.join("run");
     let init = match &round.init_from {
         Some(f) if f.is_empty() => None,
@@ -419,7 +477,9 @@ fn run_round(
             let _ = std::fs::remove_dir_all(&run);
             let config = dir.join("round.toml");
             let copilot = round.copilot.as_ref().map(|c| root.join(c).join("run"));
-            let text = round_config(round, data.as_deref(), init.as_deref(), copilot.as_deref())?;
+            let classifier = round.reward_classifier.as_ref().map(|c| root.join(c).join("run"));
+            let text =
+                round_config(round, data.as_deref(), init.as_deref(), copilot.as_deref(), classifier.as_deref())?;
             wgrl::write_atomic(&config, text.as_bytes())?;
             eprintln!(
                 "round {}: {} on {}",
@@ -494,6 +554,46 @@ fn run_round(
         "elsewhere_success": elsewhere.as_ref().map(|e| e["eval_success_rate"].clone()),
         "records_success": records.as_ref().map(|(e, _)| e["eval_success_rate"].clone()),
         "cycle_time": records.and_then(|(_, t)| t),
+    }))
+}
+
+/// A classifier round: `wgrl classifier train` on the round's data into `dir/run` (skipped
+/// where its classifier.json is there); its row carries the held-out precision and recall.
+fn classifier_round(recipe: &Recipe, round: &Round, data: &Path, dir: &Path) -> Result<Value> {
+    let run = dir.join("run");
+    let saved = run.join("classifier.json");
+    if !saved.exists() {
+        let s = ClassifierSettings::of(round)?;
+        let mut cmd = wgrl_command();
+        cmd.args(["classifier", "train", "--seed", &recipe.seed.to_string(), "--data"]).arg(data);
+        let flags = [
+            ("--updates", s.updates.map(|u| u.to_string())),
+            ("--hidden", s.hidden.map(|h| h.iter().map(|w| w.to_string()).collect::<Vec<_>>().join(","))),
+            ("--holdout", s.holdout.map(|h| h.to_string())),
+            ("--threshold", s.threshold.map(|t| t.to_string())),
+        ];
+        for (flag, value) in flags {
+            if let Some(v) = value {
+                cmd.args([flag, &v]);
+            }
+        }
+        eprintln!("round {}: classifier on {}", round.name, data.display());
+        cmd.arg("--out").arg(&run);
+        run_logged(cmd, dir, "classifier")?;
+    }
+    let text = std::fs::read_to_string(&saved).with_context(|| format!("reading {}", saved.display()))?;
+    let scores =
+        serde_json::from_str::<Value>(&text).with_context(|| format!("{}", saved.display()))?["scores"].clone();
+    let info = wgrl_data::summarize(data).ok();
+    Ok(json!({
+        "round": round.name,
+        "algo": round.algo,
+        "data_episodes": info.as_ref().map(|d| d["episodes"].clone()),
+        "data_success": info.as_ref().map(|d| d["success_rate"].clone()),
+        "classifier_precision": scores["frame_precision"],
+        "classifier_recall": scores["frame_recall"],
+        "classifier_episode_precision": scores["episode_precision"],
+        "classifier_episode_recall": scores["episode_recall"],
     }))
 }
 
@@ -617,7 +717,13 @@ fn round_data(recipe: &Recipe, round: &Round, here: &Path, root: &Path, dir: &Pa
 }
 
 /// The round's `wgrl train` config: its tables, with the dataset and the run to start from.
-fn round_config(round: &Round, data: Option<&Path>, init: Option<&Path>, copilot: Option<&Path>) -> Result<String> {
+fn round_config(
+    round: &Round,
+    data: Option<&Path>,
+    init: Option<&Path>,
+    copilot: Option<&Path>,
+    classifier: Option<&Path>,
+) -> Result<String> {
     let mut table = round.config.clone();
     let train = table.entry("train").or_insert_with(|| toml::Value::Table(toml::Table::new()));
     let toml::Value::Table(t) = train else { bail!("round '{}': config.train must be a table", round.name) };
@@ -629,6 +735,11 @@ fn round_config(round: &Round, data: Option<&Path>, init: Option<&Path>, copilot
     }
     if let (Some(c), Some(toml::Value::Table(iv))) = (copilot, t.get_mut("intervention")) {
         iv.insert("copilot".into(), toml::Value::String(c.display().to_string()));
+    }
+    if let Some(c) = classifier {
+        let mut reward = toml::Table::new();
+        reward.insert("run".into(), toml::Value::String(c.display().to_string()));
+        t.insert("reward_classifier".into(), toml::Value::Table(reward));
     }
     Ok(toml::to_string(&table)?)
 }
@@ -677,7 +788,16 @@ fn write_table(root: &Path, rows: &[Value]) -> Result<()> {
         (Some(all), None) => format!("{all:.0} (not reached)"),
         _ => "–".into(),
     };
-    let cells: Vec<[String; 16]> = rows
+    let classifier = |v: &Value| match v["classifier_precision"].as_f64() {
+        Some(p) => format!(
+            "{p:.3}, {}; {}, {}",
+            num(v, "classifier_recall"),
+            num(v, "classifier_episode_precision"),
+            num(v, "classifier_episode_recall")
+        ),
+        None => "–".into(),
+    };
+    let cells: Vec<[String; 17]> = rows
         .iter()
         .map(|r| {
             let from = r["init_from"].as_str().and_then(|p| Path::new(p).parent()?.file_name()?.to_str());
@@ -703,7 +823,8 @@ fn write_table(root: &Path, rows: &[Value]) -> Result<()> {
                 num(r, "rollout_success"),
                 num(r, "coverage"),
                 interventions(r),
-                format!("{:.0}", r["wall_seconds"].as_f64().unwrap_or(0.0)),
+                classifier(r),
+                r["wall_seconds"].as_f64().map_or("–".to_string(), |w| format!("{w:.0}")),
             ]
         })
         .collect();
@@ -723,6 +844,7 @@ fn write_table(root: &Path, rows: &[Value]) -> Result<()> {
         "rollout success",
         "coverage",
         "intervention steps (to 80 %)",
+        "classifier held out: precision, recall per step; per episode",
         "wall s",
     ];
     // Only the columns some round fills (a recipe without interventions has no such column).
@@ -772,7 +894,11 @@ mod tests {
                 .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
             check(&recipe).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
             for (k, round) in recipe.round.iter().enumerate() {
+                if round.algo == CLASSIFIER {
+                    continue;
+                }
                 let copilot = round.copilot.as_ref().map(|c| Path::new("root").join(c).join("run"));
+                let classifier = round.reward_classifier.as_ref().map(|c| Path::new("root").join(c).join("run"));
                 let data = (!round.data.is_empty()).then(|| Path::new("data.mcap"));
                 // A round starts from the previous one's run unless it says otherwise.
                 let init = match round.init_from.as_deref() {
@@ -780,7 +906,7 @@ mod tests {
                     Some(_) => Some(Path::new("root/from/run")),
                     None => (k > 0).then(|| Path::new("root/previous/run")),
                 };
-                let text = round_config(round, data, init, copilot.as_deref()).unwrap();
+                let text = round_config(round, data, init, copilot.as_deref(), classifier.as_deref()).unwrap();
                 let algo = round.algo.parse().unwrap();
                 let backend = wgrl_learn::train::config::RunBackend::Cpu;
                 wgrl_learn::train::RunConfig::from_toml(&recipe.env, algo, backend, Some(&text))

@@ -55,11 +55,27 @@ fn rounds_with(recipe: &std::path::Path, out: &std::path::Path, extra: &[&str]) 
         .unwrap()
 }
 
-#[test]
-fn rounds_run_in_order_from_each_other_and_resume_as_done() {
-    let base = std::env::temp_dir().join(format!("wgrl-rounds-{}", std::process::id()));
+/// A fresh scratch directory for one test.
+fn scratch(name: &str) -> std::path::PathBuf {
+    let base = std::env::temp_dir().join(format!("{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&base);
     std::fs::create_dir_all(&base).unwrap();
+    base
+}
+
+/// Each recipe text written to `recipe` is refused, its error containing the reason given.
+fn refused<const N: usize>(recipe: &std::path::Path, base: &std::path::Path, cases: [(String, &str); N]) {
+    for (bad, why) in cases {
+        std::fs::write(recipe, bad).unwrap();
+        let o = rounds(recipe, &base.join("bad"));
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && err.contains(why), "{err}");
+    }
+}
+
+#[test]
+fn rounds_run_in_order_from_each_other_and_resume_as_done() {
+    let base = scratch("wgrl-rounds");
     let (recipe, out) = (base.join("recipe.toml"), base.join("out"));
     std::fs::write(&recipe, RECIPE).unwrap();
     let first = rounds(&recipe, &out);
@@ -87,16 +103,15 @@ fn rounds_run_in_order_from_each_other_and_resume_as_done() {
     let err = String::from_utf8_lossy(&edited.stderr);
     assert!(!edited.status.success() && err.contains("round 'rl' changed"), "{err}");
     // Refused: a round's rollouts that no earlier round collects, and an unknown key.
-    for (bad, why) in [
-        (RECIPE.replace("rollouts:sft", "rollouts:later"), "rollouts:later"),
-        (RECIPE.replace("noise = 0.1", "noise = 0.1\nepsiodes = 3"), "epsiodes"),
-        (RECIPE.replace("name = \"rl\"", "name = \"rl\"\ndense_potential = true"), "set dense_stage"),
-    ] {
-        std::fs::write(&recipe, bad).unwrap();
-        let o = rounds(&recipe, &base.join("bad"));
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert!(!o.status.success() && err.contains(why), "{err}");
-    }
+    refused(
+        &recipe,
+        &base,
+        [
+            (RECIPE.replace("rollouts:sft", "rollouts:later"), "rollouts:later"),
+            (RECIPE.replace("noise = 0.1", "noise = 0.1\nepsiodes = 3"), "epsiodes"),
+            (RECIPE.replace("name = \"rl\"", "name = \"rl\"\ndense_potential = true"), "set dense_stage"),
+        ],
+    );
     std::fs::remove_dir_all(&base).unwrap();
 }
 
@@ -137,9 +152,7 @@ eval_episodes = 4
 [round.config.bc]
 hidden = [32, 32]
 "#;
-    let base = std::env::temp_dir().join(format!("wgrl-rounds-gcbc-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&base);
-    std::fs::create_dir_all(&base).unwrap();
+    let base = scratch("wgrl-rounds-gcbc");
     let (recipe, out) = (base.join("recipe.toml"), base.join("out"));
     std::fs::write(&recipe, recipe_text).unwrap();
     let o = rounds_with(&recipe, &out, &["--seeds", "2"]);
@@ -187,9 +200,7 @@ eval_episodes = 2
 [round.config.bc]
 hidden = [16]
 "#;
-    let base = std::env::temp_dir().join(format!("wgrl-rounds-seeds-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&base);
-    std::fs::create_dir_all(&base).unwrap();
+    let base = scratch("wgrl-rounds-seeds");
     let (recipe, out) = (base.join("recipe.toml"), base.join("out"));
     std::fs::write(&recipe, recipe_text).unwrap();
     let o = rounds_with(&recipe, &out, &["--seeds", "1,2"]);
@@ -224,9 +235,7 @@ offline_updates = 300
 eval_episodes = 2
 normalize_obs = true
 "#;
-    let base = std::env::temp_dir().join(format!("wgrl-rounds-env-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&base);
-    std::fs::create_dir_all(&base).unwrap();
+    let base = scratch("wgrl-rounds-env");
     let (recipe, out) = (base.join("recipe.toml"), base.join("out"));
     std::fs::write(&recipe, recipe_text).unwrap();
     let o = rounds_with(&recipe, &out, &["--env", "nav"]);
@@ -297,9 +306,7 @@ hidden = [16]
 batch_size = 16
 n_actions = 2
 "#;
-    let base = std::env::temp_dir().join(format!("wgrl-rounds-copilot-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&base);
-    std::fs::create_dir_all(&base).unwrap();
+    let base = scratch("wgrl-rounds-copilot");
     let (recipe, out) = (base.join("recipe.toml"), base.join("out"));
     std::fs::write(&recipe, recipe_text).unwrap();
     let o = rounds_with(&recipe, &out, &["--seeds", "0"]);
@@ -323,17 +330,98 @@ n_actions = 2
     assert!(copilot.ends_with("copilot/run"), "{config}");
     assert!(std::fs::read_to_string(out.join("rounds.md")).unwrap().contains("| 200 (not reached) |"));
     // Refused by name: a copilot that is not an earlier diffusion round, or without interventions.
-    for (bad, why) in [
-        (recipe_text.replace("copilot = \"copilot\"", "copilot = \"coprl\""), "not an earlier diffusion round"),
-        (
-            recipe_text.replace("[round.config.train.intervention]", "[round.config.other]"),
-            "add [round.config.train.intervention]",
-        ),
-    ] {
-        std::fs::write(&recipe, bad).unwrap();
-        let o = rounds(&recipe, &base.join("bad"));
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert!(!o.status.success() && err.contains(why), "{err}");
+    refused(
+        &recipe,
+        &base,
+        [
+            (recipe_text.replace("copilot = \"copilot\"", "copilot = \"coprl\""), "not an earlier diffusion round"),
+            (
+                recipe_text.replace("[round.config.train.intervention]", "[round.config.other]"),
+                "add [round.config.train.intervention]",
+            ),
+        ],
+    );
+    std::fs::remove_dir_all(&base).unwrap();
+}
+
+/// CopRL's reward classifier ([HIL-SERL]'s): a classifier round fits one on its data, and a
+/// later round that names it takes its rewards from it; rounds.md shows the held-out scores.
+#[test]
+fn a_classifier_round_gives_a_later_round_its_rewards() {
+    let base = scratch("wgrl-rounds-classifier");
+    let o = Command::new(env!("CARGO_BIN_EXE_wgrl"))
+        .args(["collect", "--env", "nav", "--policy", "expert", "--noise", "0.3", "--episodes", "20"])
+        .args(["--backend", "cpu", "--out"])
+        .arg(base.join("episodes.mcap"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let recipe_text = r#"
+env = "nav"
+
+[[round]]
+name = "clf"
+algo = "classifier"
+data = ["episodes.mcap"]
+[round.config.classifier]
+updates = 50
+hidden = [16]
+holdout = 0.25
+
+[[round]]
+name = "iql"
+algo = "iql"
+data = ["episodes.mcap"]
+reward_classifier = "clf"
+[round.config.train]
+env_steps = 0
+offline_updates = 20
+eval_episodes = 1
+[round.config.iql]
+hidden = [16]
+batch_size = 16
+"#;
+    let (recipe, out) = (base.join("recipe.toml"), base.join("out"));
+    std::fs::write(&recipe, recipe_text).unwrap();
+    for _ in 0..2 {
+        let o = rounds(&recipe, &out);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     }
+    // The second run found the classifier there and trained none.
+    let log = std::fs::read_to_string(out.join("clf/classifier.log")).unwrap();
+    assert_eq!(log.matches("held out:").count(), 1, "{log}");
+    let saved: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("clf/run/classifier.json")).unwrap()).unwrap();
+    let rows: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(out.join("rounds.json")).unwrap()).unwrap();
+    assert_eq!(rows[0]["classifier_precision"], saved["scores"]["frame_precision"], "{}", rows[0]);
+    assert_eq!(rows[0]["classifier_recall"], saved["scores"]["frame_recall"], "{}", rows[0]);
+    assert_eq!(rows[0]["data_episodes"].as_u64(), Some(20), "{}", rows[0]);
+    let config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("iql/run/config.json")).unwrap()).unwrap();
+    let run = config["train"]["reward_classifier"]["run"].as_str().unwrap();
+    assert!(run.ends_with("clf/run"), "{config}");
+    let table = std::fs::read_to_string(out.join("rounds.md")).unwrap();
+    assert!(table.contains("classifier held out") && table.lines().nth(2).unwrap().starts_with("| clf |"), "{table}");
+    // Refused by name: rewards from a round that is no classifier, a classifier that trains.
+    refused(
+        &recipe,
+        &base,
+        [
+            (
+                recipe_text.replace("reward_classifier = \"clf\"", "reward_classifier = \"iql\""),
+                "not an earlier classifier round",
+            ),
+            (
+                recipe_text.replace("[round.config.classifier]", "[round.config.train]"),
+                "takes data and a [classifier] table only",
+            ),
+            (recipe_text.replace("holdout = 0.25", "holdout = 0.25\nlayers = 2"), "unknown field `layers`"),
+            (
+                recipe_text.replace("reward_classifier = \"clf\"", "init_from = \"clf\""),
+                "init_from 'clf' is not an earlier round that trains a policy",
+            ),
+        ],
+    );
     std::fs::remove_dir_all(&base).unwrap();
 }
