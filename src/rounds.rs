@@ -77,8 +77,9 @@ struct Round {
     name: String,
     algo: String,
     /// Standard dataset kinds (made on demand, seed 0; `kind@env` for another env's, such as
-    /// `mixed@nav` for a deployment's pretraining on other sites), `rollouts:<round>`, or
-    /// `.mcap` paths (relative to the recipe); merged in this order.
+    /// `mixed@nav` for a deployment's pretraining on other sites), `rollouts:<round>`,
+    /// `training:<round>` (an online round's own episodes: `train.record_episodes`), or `.mcap`
+    /// paths (relative to the recipe); merged in this order.
     #[serde(default)]
     data: Vec<String>,
     /// "" (all), "success", or "top:F".
@@ -391,6 +392,19 @@ fn check(recipe: &Recipe) -> Result<()> {
                     bail!("round '{name}': data '{source}' needs an earlier round '{from}' with a [collect] table");
                 }
             }
+            if let Some(from) = source.strip_prefix("training:") {
+                let earlier = recipe.round.iter().take(seen.len()).find(|e| e.name == from);
+                let records = |e: &Round| {
+                    let train = e.config.get("train");
+                    train.and_then(|t| t.get("record_episodes")).and_then(|v| v.as_bool()) == Some(true)
+                };
+                if earlier.is_none_or(|e| !records(e)) {
+                    bail!(
+                        "round '{name}': data '{source}' needs an earlier round '{from}' that records its \
+                         online episodes ([round.config.train] record_episodes = true)"
+                    );
+                }
+            }
         }
         if let Some(from) = r.init_from.as_deref().filter(|f| !f.is_empty()) {
             let earlier = recipe.round.iter().take(seen.len()).find(|e| e.name == from);
@@ -645,10 +659,12 @@ fn cycle_time(records: &Path) -> Result<Option<f64>> {
 fn round_data(recipe: &Recipe, round: &Round, here: &Path, root: &Path, dir: &Path) -> Result<Option<PathBuf>> {
     let mut sources = Vec::new();
     for s in &round.data {
-        sources.push(match s.strip_prefix("rollouts:") {
-            Some(from) => root.join(from).join("rollouts.mcap"),
-            None if s.ends_with(".mcap") => here.join(s),
-            None => match s.split_once('@') {
+        let (rollouts, training) = (s.strip_prefix("rollouts:"), s.strip_prefix("training:"));
+        sources.push(match (rollouts, training) {
+            (Some(from), _) => root.join(from).join("rollouts.mcap"),
+            (_, Some(from)) => wgrl_learn::train::episodes_path(&root.join(from).join("run")),
+            _ if s.ends_with(".mcap") => here.join(s),
+            _ => match s.split_once('@') {
                 Some((kind, env)) => crate::sweep::standard_dataset(root, env, kind)?,
                 None => crate::sweep::standard_dataset(root, &recipe.env, s)?,
             },

@@ -425,3 +425,49 @@ batch_size = 16
     );
     std::fs::remove_dir_all(&base).unwrap();
 }
+
+/// CopRL's interleaving: an online round records its own training episodes
+/// (`record_episodes`), and a later round trains on them (`training:<round>`).
+#[test]
+fn a_later_round_trains_on_an_online_rounds_own_episodes() {
+    let recipe_text = r#"
+env = "pendulum"
+
+[[round]]
+name = "online"
+algo = "sac"
+[round.config.train]
+env_steps = 400
+num_envs = 2
+learning_starts = 100
+eval_episodes = 1
+record_episodes = true
+[round.config.sac]
+hidden = [16]
+batch_size = 16
+
+[[round]]
+name = "bc"
+algo = "bc"
+data = ["training:online"]
+init_from = ""
+[round.config.train]
+env_steps = 0
+offline_updates = 20
+eval_episodes = 1
+"#;
+    let base = scratch("wgrl-rounds-training");
+    let (recipe, out) = (base.join("recipe.toml"), base.join("out"));
+    std::fs::write(&recipe, recipe_text).unwrap();
+    let o = rounds(&recipe, &out);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rows: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(out.join("rounds.json")).unwrap()).unwrap();
+    // 200 steps of each of the 2 envs: one whole episode each.
+    assert_eq!(rows[1]["data_episodes"].as_u64(), Some(2), "{}", rows[1]);
+    let config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("bc/run/config.json")).unwrap()).unwrap();
+    assert!(config["train"]["dataset"].as_str().unwrap().ends_with("online/run/episodes.mcap"), "{config}");
+    refused(&recipe, &base, [(recipe_text.replace("record_episodes = true", ""), "that records its online episodes")]);
+    std::fs::remove_dir_all(&base).unwrap();
+}

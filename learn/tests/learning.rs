@@ -193,6 +193,74 @@ fn resume_continues_from_the_checkpoint() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// `train.record_episodes`: the online episodes are written as the env ran them (their actions
+/// replayed in a fresh env of the recorded seed give back their observations and rewards), the
+/// unfinished ones are not, and a resumed run keeps the episodes of the segment before it.
+#[test]
+fn online_episodes_are_recorded_as_the_env_ran_them_and_kept_across_a_resume() {
+    let _turn = turn();
+    let toml = r#"
+        [train]
+        env_steps = 900
+        num_envs = 2
+        learning_starts = 100
+        eval_every = 900
+        eval_episodes = 1
+        record_episodes = true
+        [sac]
+        hidden = [16]
+        batch_size = 32
+    "#;
+    let cfg = RunConfig::from_toml("pendulum", Algo::Sac, RunBackend::Cpu, Some(toml)).unwrap();
+    let dir = run_dir("record");
+    Trainer::new(cfg.clone(), &dir, Backend::Cpu, false).unwrap().run(&mut Quiet).unwrap();
+    let path = wgrl_learn::train::episodes_path(&dir);
+    let first = wgrl_data::read(&path).unwrap();
+    // 450 steps of each of 2 envs: two 200-step episodes each ended, the third is unfinished.
+    let mut eps = first.episodes.clone();
+    eps.sort_by_key(|e| (e.index, e.env_index));
+    assert_eq!(eps.len(), 4);
+    assert!(eps.iter().all(|e| e.len() == 200 && !e.terminated && e.obs.len() == 201 * 3));
+    let spec = wgrl_envs::spec("pendulum").unwrap();
+    let (od, ad) = (spec.obs_dim(), spec.action_dim());
+    let mut env = wgrl_envs::make("pendulum", 2, first.info.seed, Backend::Cpu).unwrap();
+    for k in 0..2 {
+        let pair: Vec<&wgrl_data::Episode> =
+            (0..2).map(|i| eps.iter().filter(|e| e.env_index == i).nth(k).unwrap()).collect();
+        for t in 0..200 {
+            let start = env.outputs().unwrap().obs.clone();
+            let actions: Vec<f32> = pair.iter().flat_map(|e| e.actions[t * ad..(t + 1) * ad].to_vec()).collect();
+            env.step(&actions).unwrap();
+            let o = env.outputs().unwrap();
+            for (i, e) in pair.iter().enumerate() {
+                assert_eq!(&start[i * od..(i + 1) * od], &e.obs[t * od..(t + 1) * od], "episode {k} env {i} step {t}");
+                assert_eq!(o.reward[i], e.rewards[t], "episode {k} env {i} step {t}");
+                let reached = if t == 199 { &o.final_obs } else { &o.obs };
+                assert_eq!(&reached[i * od..(i + 1) * od], &e.obs[(t + 1) * od..(t + 2) * od], "step {t}");
+            }
+        }
+    }
+    // A resumed run (300 more steps, fresh episodes) adds its own ended ones after them.
+    let mut more = read_run_config(&dir).unwrap();
+    more.train.env_steps = 1300;
+    Trainer::new(more, &dir, Backend::Cpu, true).unwrap().run(&mut Quiet).unwrap();
+    let second = wgrl_data::read(&path).unwrap().episodes;
+    assert_eq!(second.len(), 6);
+    let mut ids: Vec<(u32, u32)> = second.iter().map(|e| (e.env_index, e.index)).collect();
+    ids.sort();
+    ids.dedup();
+    assert_eq!(ids.len(), 6, "episode ids repeat: {ids:?}");
+    for e in &first.episodes {
+        let kept = second.iter().find(|s| (s.env_index, s.index) == (e.env_index, e.index)).unwrap();
+        assert_eq!((&kept.rewards, &kept.actions, &kept.obs), (&e.rewards, &e.actions, &e.obs));
+    }
+    // One agent's online episodes only.
+    let offline = toml.replace("env_steps = 900", "env_steps = 0");
+    let err = RunConfig::from_toml("pendulum", Algo::Sac, RunBackend::Cpu, Some(&offline)).err().unwrap().to_string();
+    assert!(err.contains("train.record_episodes"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 /// BC on 20 pendulum expert episodes collected in memory, 1500 updates; `train` adds keys to
 /// the `[train]` table.
 fn bc_on_20_expert_episodes(train: &str) -> String {

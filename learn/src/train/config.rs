@@ -82,6 +82,9 @@ pub struct LoopConfig {
     /// The learner's rewards from a success classifier (`[train.reward_classifier]`,
     /// [`crate::classifier::RewardClassifier`]): online and in the dataset; unset: the env's.
     pub reward_classifier: Option<crate::classifier::RewardClassifier>,
+    /// Record the online phase's episodes to `<run>/episodes.mcap` ([`super::recording`]), for
+    /// later rounds' data. One agent only.
+    pub record_episodes: bool,
 }
 
 impl Default for LoopConfig {
@@ -114,6 +117,7 @@ impl Default for LoopConfig {
             online_relabel: None,
             intervention: None,
             reward_classifier: None,
+            record_episodes: false,
         }
     }
 }
@@ -161,6 +165,9 @@ impl LoopConfig {
             if !(t > 0.0 && t < 1.0) {
                 return bad("reward_classifier", &format!("threshold must be in (0, 1) (got {t})"));
             }
+        }
+        if self.record_episodes && (self.seeds > 1 || self.env_steps == 0) {
+            return bad("record_episodes", "records one agent's online episodes: seeds = 1 and env_steps > 0");
         }
         if let Some(i) = &self.intervention {
             i.validate().or_else(|e| bad("intervention", &e))?;

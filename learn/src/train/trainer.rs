@@ -5,6 +5,7 @@ use super::config::{DatasetFilter, RunConfig};
 use super::devices::Devices;
 use super::evaluation::{evaluate_agents, ActionScale, EvalPlan, EvalResult};
 use super::intervention::Interventions;
+use super::recording::EpisodeRecorder;
 use super::run_dir::{checkpoint_dir, install_checkpoint, read_run_config, Progress, Summary};
 use super::transitions::{episodes_to_batch, episodes_to_chunks, ChunkWindow, OnlineReturns};
 use crate::agent::{Agent, LearnError};
@@ -538,6 +539,17 @@ impl Trainer {
             None => None,
         };
         let mut operated = None;
+        let mut recording = match t.record_episodes {
+            true => Some(EpisodeRecorder::start(
+                &self.dir,
+                env.as_ref(),
+                seed,
+                obs.clone(),
+                priv_obs.clone(),
+                self.progress.env_steps,
+            )?),
+            false => None,
+        };
         while self.progress.env_steps < t.env_steps {
             if observer.stop_requested() {
                 break;
@@ -561,9 +573,12 @@ impl Trainer {
                 };
                 window.begin(plan, obs.clone(), priv_obs.clone());
             }
-            let action = window.action(ad);
-            let step = link.step(env.as_mut(), scale.apply(action))?;
+            let action = scale.apply(window.action(ad));
+            let step = link.step(env.as_mut(), action.clone())?;
             self.train_episodes.add(&step);
+            if let Some(r) = recording.as_mut() {
+                self.readback_bytes += r.record(action, &step, self.progress.env_steps + n as u64)?;
+            }
             // The learner's reward: the env's, or the classifier's detection of success,
             // which ends the transition there (the logged episodes keep the env's).
             let step = match &self.reward_classifier {
@@ -650,6 +665,9 @@ impl Trainer {
             }
         }
         self.replay = Some(replay);
+        if let Some(r) = recording {
+            r.finish()?;
+        }
         Ok(())
     }
 }

@@ -1,0 +1,128 @@
+//! `train.record_episodes`: the online phase's own episodes, as the env ran them under the
+//! actions it was given (the policy's, or the operator's where one took over), written to
+//! `<run>/episodes.mcap` as `wgrl collect` writes its files, so later rounds can train on them.
+
+use crate::agent::LearnError;
+use crate::link::Step;
+use burn::tensor::Tensor;
+use std::path::{Path, PathBuf};
+use wgrl_data as dataset;
+use wgrl_engine::BatchEnv;
+
+/// The file a run's online episodes go to.
+pub fn episodes_path(run: &Path) -> PathBuf {
+    run.join("episodes.mcap")
+}
+
+/// Online episodes being recorded, one per env, each handed to the writer when it ends.
+pub(crate) struct EpisodeRecorder {
+    recorder: dataset::Recorder,
+    running: Vec<dataset::Episode>,
+    dims: (usize, usize, usize),
+    next_index: u32,
+}
+
+impl EpisodeRecorder {
+    /// Starts `episodes_path(run)` for `env`'s batch, whose observations are `obs` and `priv_obs`
+    /// now (each env's first episode starts there) at global step `step`. A file an earlier
+    /// segment of the run finished (a run stopped, then resumed) is carried over into the new one
+    /// first, so the run keeps one file of all its episodes.
+    pub(crate) fn start(
+        run: &Path,
+        env: &dyn BatchEnv,
+        seed: u32,
+        obs: Tensor<2>,
+        priv_obs: Tensor<2>,
+        step: u64,
+    ) -> Result<Self, LearnError> {
+        let path = episodes_path(run);
+        let earlier = match path.exists() {
+            true => dataset::read(&path)?.episodes,
+            false => Vec::new(),
+        };
+        let info = dataset::RunInfo {
+            encoding: dataset::StepEncoding::Cdr,
+            ..dataset::RunInfo::new(env, seed, "training", 0.0)
+        };
+        let config = serde_json::json!({"recorded_by": "wgrl train", "run": run.display().to_string()});
+        let mut recorder = dataset::Recorder::create(&path, info, &config)?;
+        let next_index = earlier.iter().map(|e| e.index + 1).max().unwrap_or(0);
+        recorder.write(earlier)?;
+        let spec = env.spec();
+        let mut r = Self {
+            recorder,
+            running: Vec::new(),
+            dims: (spec.obs_dim(), spec.priv_dim(), spec.action_dim()),
+            next_index,
+        };
+        let (obs, priv_obs) = (host(obs), host(priv_obs));
+        r.running = (0..env.num_envs()).map(|i| r.fresh(i, &obs, &priv_obs, step)).collect();
+        Ok(r)
+    }
+
+    fn fresh(&mut self, i: usize, obs: &[f32], priv_obs: &[f32], step: u64) -> dataset::Episode {
+        let (od, pd, _) = self.dims;
+        self.next_index += 1;
+        dataset::Episode {
+            env_index: i as u32,
+            index: self.next_index - 1,
+            obs: obs[i * od..(i + 1) * od].to_vec(),
+            priv_obs: priv_obs[i * pd..(i + 1) * pd].to_vec(),
+            actions: Vec::new(),
+            rewards: Vec::new(),
+            success: Vec::new(),
+            terminated: false,
+            start_step: step,
+            frames: Vec::new(),
+            scenes: Vec::new(),
+        }
+    }
+
+    /// Records `step`, taken under `action` (env units), at global step `step_count` (the
+    /// batch's count after it); returns the bytes this read back from the device.
+    pub(crate) fn record(&mut self, action: Tensor<2>, step: &Step, step_count: u64) -> Result<u64, LearnError> {
+        let (od, pd, ad) = self.dims;
+        let columns = [
+            host(action),
+            host(step.reward.clone()),
+            host(step.mask.clone()),
+            host(step.done.clone()),
+            host(step.success.clone()),
+            host(step.next_obs.clone()),
+            host(step.next_priv_obs.clone()),
+            host(step.obs.clone()),
+            host(step.priv_obs.clone()),
+        ];
+        let bytes = columns.iter().map(|c| 4 * c.len() as u64).sum();
+        let [action, reward, mask, done, success, next_obs, next_priv, obs, priv_obs] = columns;
+        let mut ended = Vec::new();
+        for i in 0..self.running.len() {
+            let e = &mut self.running[i];
+            e.actions.extend_from_slice(&action[i * ad..(i + 1) * ad]);
+            e.rewards.push(reward[i]);
+            e.success.push(success[i] > 0.5);
+            // The observation reached: the terminal one where the episode ended.
+            e.obs.extend_from_slice(&next_obs[i * od..(i + 1) * od]);
+            e.priv_obs.extend_from_slice(&next_priv[i * pd..(i + 1) * pd]);
+            if done[i] > 0.5 {
+                e.terminated = mask[i] < 0.5;
+                let next = self.fresh(i, &obs, &priv_obs, step_count);
+                ended.push(std::mem::replace(&mut self.running[i], next));
+            }
+        }
+        if !ended.is_empty() {
+            self.recorder.write(ended)?;
+        }
+        Ok(bytes)
+    }
+
+    /// Finishes the file with every episode that ended; those still running are not written.
+    pub(crate) fn finish(self) -> Result<(), LearnError> {
+        self.recorder.finish()?;
+        Ok(())
+    }
+}
+
+fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().try_into_vec::<f32>().expect("f32")
+}
