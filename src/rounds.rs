@@ -49,6 +49,10 @@ struct Recipe {
     /// records (`records.jsonl`, as `wgrl eval --records` writes them), for the cycle time:
     /// the mean time to success of the successful episodes ([CopRL]'s Table I); unset: none.
     records: Option<Records>,
+    /// With `--seeds`: the summary also compares every other round with this one seed by seed
+    /// (the mean of the paired differences, with its interval), as Table I compares RaoRFT with
+    /// the SFT round it started from; unset: none.
+    baseline: Option<String>,
     round: Vec<Round>,
 }
 
@@ -274,6 +278,38 @@ fn summarize(recipe: &Recipe, seeds: &[u64], per_seed: &[Vec<Value>]) -> String 
             },
         ));
     }
+    if let Some(b) = &recipe.baseline {
+        md.push_str(&paired(recipe, b, per_seed, &cell));
+    }
+    md
+}
+
+/// Every round against round `baseline`, seed by seed: per column, the mean of the paired
+/// differences (this round's value minus the baseline's, same seed) with its interval and each
+/// seed's difference; a seed where either value is missing is left out of that column.
+fn paired(recipe: &Recipe, baseline: &str, per_seed: &[Vec<Value>], cell: &dyn Fn(&[f64]) -> String) -> String {
+    let kb = recipe.round.iter().position(|r| r.name == baseline).expect("checked");
+    let mut keys = vec![("eval success", "eval_success"), ("eval return", "eval_return")];
+    if recipe.records.is_some() {
+        keys.extend([("records: success", "records_success"), ("cycle time s", "cycle_time")]);
+    }
+    let head: Vec<&str> = keys.iter().map(|k| k.0).collect();
+    let mut md = format!(
+        "\nAgainst `{baseline}`, seed by seed: the mean difference [95 % bootstrap interval] (per seed)\n\n\
+         | round | {} |\n|---|{}\n",
+        head.join(" | "),
+        "---|".repeat(keys.len())
+    );
+    for (k, round) in recipe.round.iter().enumerate().filter(|(k, r)| *k != kb && r.algo != CLASSIFIER) {
+        let diff = |key: &str| -> Vec<f64> {
+            per_seed
+                .iter()
+                .filter_map(|rows| Some(rows.get(k)?[key].as_f64()? - rows.get(kb)?[key].as_f64()?))
+                .collect()
+        };
+        let cells: Vec<String> = keys.iter().map(|(_, key)| cell(&diff(key))).collect();
+        md.push_str(&format!("| {} | {} |\n", round.name, cells.join(" | ")));
+    }
     md
 }
 
@@ -438,6 +474,11 @@ fn check(recipe: &Recipe) -> Result<()> {
     }
     if seen.is_empty() {
         bail!("a recipe needs at least one [[round]]");
+    }
+    if let Some(b) = &recipe.baseline {
+        if recipe.round.iter().all(|r| &r.name != b || r.algo == CLASSIFIER) {
+            bail!("baseline '{b}' is not a round that trains a policy");
+        }
     }
     Ok(())
 }

@@ -189,6 +189,7 @@ hidden = [32, 32]
 fn seeds_run_into_their_own_roots_and_are_summarized_with_intervals() {
     let recipe_text = r#"
 env = "pendulum"
+baseline = "sft"
 [[round]]
 name = "sft"
 algo = "bc"
@@ -196,6 +197,17 @@ data = ["expert"]
 [round.config.train]
 env_steps = 0
 offline_updates = 100
+eval_episodes = 2
+[round.config.bc]
+hidden = [16]
+
+[[round]]
+name = "more"
+algo = "bc"
+data = ["expert"]
+[round.config.train]
+env_steps = 0
+offline_updates = 50
 eval_episodes = 2
 [round.config.bc]
 hidden = [16]
@@ -214,6 +226,24 @@ hidden = [16]
     let row = summary.lines().find(|l| l.starts_with("| sft | bc |")).expect("a row for the round");
     // The mean, its interval and both seeds' values.
     assert!(row.contains('[') && row.matches(", ").count() >= 2, "{summary}");
+    // Against the baseline round, seed by seed: the paired differences of the returns.
+    let diffs: Vec<f64> = [1, 2]
+        .iter()
+        .map(|s| {
+            let rows: Vec<serde_json::Value> =
+                serde_json::from_str(&std::fs::read_to_string(out.join(format!("seed-{s}/rounds.json"))).unwrap())
+                    .unwrap();
+            rows[1]["eval_return"].as_f64().unwrap() - rows[0]["eval_return"].as_f64().unwrap()
+        })
+        .collect();
+    let paired = summary.split("Against `sft`").nth(1).expect("the paired table");
+    let row = paired.lines().find(|l| l.starts_with("| more |")).expect("a row for the other round");
+    let cells: Vec<&str> = row.trim_end_matches(" |").split(" | ").collect();
+    let want = format!("{:.3} [", (diffs[0] + diffs[1]) / 2.0);
+    assert!(cells[2].starts_with(&want) && cells[2].ends_with(&format!("({:.2}, {:.2})", diffs[0], diffs[1])), "{row}");
+    // Pendulum has no success: both rounds' rates are 0.
+    assert!(cells[1].starts_with("0.000 [0.000, 0.000]") && !paired.contains("| sft |"), "{paired}");
+    refused(&recipe, &base, [(recipe_text.replace("baseline = \"sft\"", "baseline = \"rl\""), "baseline 'rl'")]);
     std::fs::remove_dir_all(&base).unwrap();
 }
 
