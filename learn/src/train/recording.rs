@@ -19,6 +19,8 @@ pub(crate) struct EpisodeRecorder {
     recorder: dataset::Recorder,
     running: Vec<dataset::Episode>,
     dims: (usize, usize, usize),
+    /// The env's longest episode: each episode's buffers are sized for it once.
+    longest: usize,
     next_index: u32,
 }
 
@@ -53,6 +55,7 @@ impl EpisodeRecorder {
             recorder,
             running: Vec::new(),
             dims: (spec.obs_dim(), spec.priv_dim(), spec.action_dim()),
+            longest: spec.max_episode_steps as usize,
             next_index,
         };
         let (obs, priv_obs) = (host(obs), host(priv_obs));
@@ -61,16 +64,21 @@ impl EpisodeRecorder {
     }
 
     fn fresh(&mut self, i: usize, obs: &[f32], priv_obs: &[f32], step: u64) -> dataset::Episode {
-        let (od, pd, _) = self.dims;
+        let ((od, pd, ad), n) = (self.dims, self.longest);
         self.next_index += 1;
+        let first = |row: &[f32], width: usize| {
+            let mut v = Vec::with_capacity((n + 1) * width);
+            v.extend_from_slice(&row[i * width..(i + 1) * width]);
+            v
+        };
         dataset::Episode {
             env_index: i as u32,
             index: self.next_index - 1,
-            obs: obs[i * od..(i + 1) * od].to_vec(),
-            priv_obs: priv_obs[i * pd..(i + 1) * pd].to_vec(),
-            actions: Vec::new(),
-            rewards: Vec::new(),
-            success: Vec::new(),
+            obs: first(obs, od),
+            priv_obs: first(priv_obs, pd),
+            actions: Vec::with_capacity(n * ad),
+            rewards: Vec::with_capacity(n),
+            success: Vec::with_capacity(n),
             terminated: false,
             start_step: step,
             frames: Vec::new(),
