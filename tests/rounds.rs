@@ -358,6 +358,19 @@ n_actions = 2
         serde_json::from_str(&std::fs::read_to_string(out.join("coprl/run/config.json")).unwrap()).unwrap();
     let copilot = config["train"]["intervention"]["copilot"].as_str().unwrap();
     assert!(copilot.ends_with("copilot/run"), "{config}");
+    // The online round's evaluations of success, averaged (its curve's area); none offline.
+    let metrics = std::fs::read_to_string(out.join("coprl/run/metrics.jsonl")).unwrap();
+    let evals: Vec<f64> = metrics
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .filter(|l| l["phase"] == "online")
+        .filter_map(|l| l["eval_success"].as_f64())
+        .collect();
+    assert!(!evals.is_empty());
+    let want = evals.iter().sum::<f64>() / evals.len() as f64;
+    assert!((rows[1]["online_success_mean"].as_f64().unwrap() - want).abs() < 1e-12, "{}", rows[1]);
+    assert!(rows[0]["online_success_mean"].is_null(), "{}", rows[0]);
+    assert!(summary.contains("online success, mean over evaluations"), "{summary}");
     assert!(std::fs::read_to_string(out.join("rounds.md")).unwrap().contains("| 200 (not reached) |"));
     // Refused by name: a copilot that is not an earlier diffusion round, or without interventions.
     refused(

@@ -402,6 +402,7 @@ fn run_round(
         None => None,
     };
     let interventions = intervention_totals(&run.join("metrics.jsonl"));
+    let online_success = online_success_mean(&run.join("metrics.jsonl"));
     let info = |p: &Path| wgrl_data::summarize(p).ok();
     let (data_info, rollout_info) =
         (data.as_deref().and_then(info), round.collect.as_ref().and_then(|_| info(&rollouts)));
@@ -426,6 +427,7 @@ fn run_round(
         "elsewhere_success": elsewhere.as_ref().map(|e| e["eval_success_rate"].clone()),
         "records_success": records.as_ref().map(|(e, _)| e["eval_success_rate"].clone()),
         "cycle_time": records.and_then(|(_, t)| t),
+        "online_success_mean": online_success,
     }))
 }
 
@@ -621,6 +623,17 @@ fn round_config(
 /// An intervening run's operator steps in all (`intervention_steps` summed over its log), and
 /// those up to its first evaluation at 80 % success or more ([CopRL]'s Fig. 5), if it got there;
 /// `None` for a run without interventions.
+/// The mean of an online run's evaluations of success over its online phase (the area under
+/// its success curve over env steps, per evaluation): what converging sooner raises, where the
+/// last evaluation alone does not tell ([CopRL]'s Fig. 8); `None` for a run without online
+/// evaluations.
+fn online_success_mean(metrics: &Path) -> Option<f64> {
+    let text = std::fs::read_to_string(metrics).ok()?;
+    let online = text.lines().filter_map(|l| serde_json::from_str::<Value>(l).ok()).filter(|l| l["phase"] == "online");
+    let evals: Vec<f64> = online.filter_map(|l| l["eval_success"].as_f64()).collect();
+    (!evals.is_empty()).then(|| wgrl::stats::mean(&evals))
+}
+
 fn intervention_totals(metrics: &Path) -> Option<(f64, Option<f64>)> {
     let text = std::fs::read_to_string(metrics).ok()?;
     let (mut total, mut to_80, mut any) = (0.0, None, false);

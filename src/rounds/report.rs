@@ -25,6 +25,11 @@ pub(super) fn summarize(recipe: &Recipe, seeds: &[u64], per_seed: &[Vec<Value>])
         head.push_str(" classifier held out: precision per step | recall per step |");
         rule.push_str("---|---|");
     }
+    let online = per_seed.iter().flatten().any(|row| row["online_success_mean"].is_number());
+    if online {
+        head.push_str(" online success, mean over evaluations |");
+        rule.push_str("---|");
+    }
     let mut md = format!(
         "{} over seeds {seeds:?}: mean [95 % bootstrap interval] (values per seed)\n\n\
          | round | learner | eval success |{head} coverage | intervention steps | intervention steps to 80 % (seeds that got there) | env steps | wall s (mean) |\n|---|---|---|{rule}---|---|---|---|---|\n",
@@ -57,6 +62,9 @@ pub(super) fn summarize(recipe: &Recipe, seeds: &[u64], per_seed: &[Vec<Value>])
             let (p, r) = (col("classifier_precision"), col("classifier_recall"));
             other.push_str(&format!(" {} | {} |", cell(&p), cell(&r)));
         }
+        if online {
+            other.push_str(&format!(" {} |", cell(&col("online_success_mean"))));
+        }
         md.push_str(&format!(
             "| {} | {} | {} |{other} {} | {} | {reached} | {steps:.0} | {} |\n",
             round.name,
@@ -84,6 +92,9 @@ fn paired(recipe: &Recipe, baseline: &str, per_seed: &[Vec<Value>], cell: &dyn F
     let mut keys = vec![("eval success", "eval_success"), ("eval return", "eval_return")];
     if recipe.records.is_some() {
         keys.extend([("records: success", "records_success"), ("cycle time s", "cycle_time")]);
+    }
+    if per_seed.iter().flatten().any(|row| row["online_success_mean"].is_number()) {
+        keys.push(("online success, mean over evaluations", "online_success_mean"));
     }
     let head: Vec<&str> = keys.iter().map(|k| k.0).collect();
     let mut md = format!(
