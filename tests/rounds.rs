@@ -190,6 +190,7 @@ fn seeds_run_into_their_own_roots_and_are_summarized_with_intervals() {
     let recipe_text = r#"
 env = "pendulum"
 baseline = "sft"
+records = { episodes = 2 }
 [[round]]
 name = "sft"
 algo = "bc"
@@ -241,8 +242,9 @@ hidden = [16]
     let cells: Vec<&str> = row.trim_end_matches(" |").split(" | ").collect();
     let want = format!("{:.3} [", (diffs[0] + diffs[1]) / 2.0);
     assert!(cells[2].starts_with(&want) && cells[2].ends_with(&format!("({:.2}, {:.2})", diffs[0], diffs[1])), "{row}");
-    // Pendulum has no success: both rounds' rates are 0.
+    // Pendulum has no success: both rounds' rates are 0, and no start was solved by both.
     assert!(cells[1].starts_with("0.000 [0.000, 0.000]") && !paired.contains("| sft |"), "{paired}");
+    assert!(paired.contains("cycle time on the starts both solved s") && cells.last() == Some(&"–"), "{paired}");
     refused(&recipe, &base, [(recipe_text.replace("baseline = \"sft\"", "baseline = \"rl\""), "baseline 'rl'")]);
     std::fs::remove_dir_all(&base).unwrap();
 }

@@ -194,7 +194,7 @@ pub fn run(args: Args) -> Result<()> {
         recipe.seed = seed;
         per_seed.push(run_seed(&recipe, &args.recipe, &args.out.join(format!("seed-{seed}")), &backend)?);
     }
-    let summary = summarize(&recipe, &args.seeds, &per_seed);
+    let summary = summarize(&recipe, &args.seeds, &per_seed, &args.out)?;
     wgrl::write_atomic(&args.out.join("summary.md"), summary.as_bytes())?;
     plot_online_rounds(&recipe, &args.seeds, &args.out)?;
     plot_iterations(&recipe, &args.seeds, &per_seed, &args.out)?;
@@ -501,16 +501,43 @@ fn evaluate(
     Ok(v)
 }
 
-/// The cycle time of an evaluation's records: the mean `time_to_success` (seconds) of its
-/// successful episodes; `None` where none succeeded.
-fn cycle_time(records: &Path) -> Result<Option<f64>> {
+/// Each episode's `time_to_success` (seconds) in an evaluation's records, in episode order;
+/// `None` for an episode that did not succeed.
+fn success_times(records: &Path) -> Result<Vec<Option<f64>>> {
     let text = std::fs::read_to_string(records).with_context(|| format!("reading {}", records.display()))?;
     let mut times = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let v: Value = serde_json::from_str(line).with_context(|| format!("{} line {}", records.display(), i + 1))?;
-        times.extend(v["time_to_success"].as_f64());
+        times.push(v["time_to_success"].as_f64());
     }
+    Ok(times)
+}
+
+/// The cycle time of an evaluation's records: the mean `time_to_success` (seconds) of its
+/// successful episodes; `None` where none succeeded.
+fn cycle_time(records: &Path) -> Result<Option<f64>> {
+    let times: Vec<f64> = success_times(records)?.into_iter().flatten().collect();
     Ok((!times.is_empty()).then(|| wgrl::stats::mean(&times)))
+}
+
+/// How much slower the policy of records `b` is than that of records `a` on the starts both
+/// solved (the evaluation's episode k starts alike for every policy): the mean over those
+/// episodes of b's time to success minus a's. Unlike the difference of the two cycle times, a
+/// policy that solves more, and harder, starts is not charged for their longer times. `None`
+/// where no start was solved by both.
+fn common_cycle_difference(a: &Path, b: &Path) -> Result<Option<f64>> {
+    let (ta, tb) = (success_times(a)?, success_times(b)?);
+    if ta.len() != tb.len() {
+        bail!(
+            "{} and {} hold {} and {} episodes: not the same evaluation",
+            a.display(),
+            b.display(),
+            ta.len(),
+            tb.len()
+        );
+    }
+    let both: Vec<f64> = ta.iter().zip(&tb).filter_map(|(x, y)| Some(y.as_ref()? - x.as_ref()?)).collect();
+    Ok((!both.is_empty()).then(|| wgrl::stats::mean(&both)))
 }
 
 /// The round's dataset: its sources merged (`data.mcap`), filtered (`data-kept.mcap`) and
@@ -685,6 +712,16 @@ mod tests {
         std::fs::write(&file, [line("1.0"), "not json\n".to_string()].concat()).unwrap();
         let err = format!("{:#}", cycle_time(&file).unwrap_err());
         assert!(err.contains("records.jsonl line 2"), "{err}");
+        // On the starts both solved only: episodes 0 and 3 (+1.0 and −3.0 s), not 1 or 2.
+        let other = dir.join("other.jsonl");
+        std::fs::write(&file, [line("2.0"), line("null"), line("5.0"), line("6.0")].concat()).unwrap();
+        std::fs::write(&other, [line("3.0"), line("4.0"), line("null"), line("3.0")].concat()).unwrap();
+        assert_eq!(common_cycle_difference(&file, &other).unwrap(), Some(-1.0));
+        std::fs::write(&other, [line("null"), line("4.0"), line("null"), line("null")].concat()).unwrap();
+        assert_eq!(common_cycle_difference(&file, &other).unwrap(), None);
+        std::fs::write(&other, line("1.0")).unwrap();
+        let err = format!("{:#}", common_cycle_difference(&file, &other).unwrap_err());
+        assert!(err.contains("not the same evaluation"), "{err}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -1,7 +1,7 @@
 //! What `wgrl rounds` writes about its rounds: each root's `rounds.md` and `rounds.json`, and
 //! over seeds `summary.md` (with the paired comparison against a baseline round) and its plots.
 
-use super::{Recipe, CLASSIFIER};
+use super::{common_cycle_difference, Recipe, CLASSIFIER};
 use anyhow::Result;
 use serde_json::Value;
 use std::path::Path;
@@ -9,7 +9,7 @@ use std::path::Path;
 /// Per round, over the seeds: the mean and a 95 % stratified-bootstrap interval (2000
 /// resamples, seed 0: the same runs give the same intervals) of the evaluation's success and of
 /// coverage, with the seeds' values.
-pub(super) fn summarize(recipe: &Recipe, seeds: &[u64], per_seed: &[Vec<Value>]) -> String {
+pub(super) fn summarize(recipe: &Recipe, seeds: &[u64], per_seed: &[Vec<Value>], out: &Path) -> Result<String> {
     use wgrl::stats::{mean, mean_ci};
     let elsewhere = recipe.elsewhere.as_ref().map(|e| e.env.as_str());
     let (mut head, mut rule) = match elsewhere {
@@ -79,15 +79,22 @@ pub(super) fn summarize(recipe: &Recipe, seeds: &[u64], per_seed: &[Vec<Value>])
         ));
     }
     if let Some(b) = &recipe.baseline {
-        md.push_str(&paired(recipe, b, per_seed, &cell));
+        md.push_str(&paired(recipe, b, seeds, per_seed, out, &cell)?);
     }
-    md
+    Ok(md)
 }
 
 /// Every round against round `baseline`, seed by seed: per column, the mean of the paired
 /// differences (this round's value minus the baseline's, same seed) with its interval and each
 /// seed's difference; a seed where either value is missing is left out of that column.
-fn paired(recipe: &Recipe, baseline: &str, per_seed: &[Vec<Value>], cell: &dyn Fn(&[f64]) -> String) -> String {
+fn paired(
+    recipe: &Recipe,
+    baseline: &str,
+    seeds: &[u64],
+    per_seed: &[Vec<Value>],
+    out: &Path,
+    cell: &dyn Fn(&[f64]) -> String,
+) -> Result<String> {
     let kb = recipe.round.iter().position(|r| r.name == baseline).expect("checked");
     let mut keys = vec![("eval success", "eval_success"), ("eval return", "eval_return")];
     if recipe.records.is_some() {
@@ -96,13 +103,17 @@ fn paired(recipe: &Recipe, baseline: &str, per_seed: &[Vec<Value>], cell: &dyn F
     if per_seed.iter().flatten().any(|row| row["online_success_mean"].is_number()) {
         keys.push(("online success, mean over evaluations", "online_success_mean"));
     }
-    let head: Vec<&str> = keys.iter().map(|k| k.0).collect();
+    let mut head: Vec<&str> = keys.iter().map(|k| k.0).collect();
+    if recipe.records.is_some() {
+        head.push("cycle time on the starts both solved s");
+    }
     let mut md = format!(
         "\nAgainst `{baseline}`, seed by seed: the mean difference [95 % bootstrap interval] (per seed)\n\n\
          | round | {} |\n|---|{}\n",
         head.join(" | "),
-        "---|".repeat(keys.len())
+        "---|".repeat(head.len())
     );
+    let records = |seed: u64, round: &str| out.join(format!("seed-{seed}")).join(round).join("records.jsonl");
     for (k, round) in recipe.round.iter().enumerate().filter(|(k, r)| *k != kb && r.algo != CLASSIFIER) {
         let diff = |key: &str| -> Vec<f64> {
             per_seed
@@ -110,10 +121,17 @@ fn paired(recipe: &Recipe, baseline: &str, per_seed: &[Vec<Value>], cell: &dyn F
                 .filter_map(|rows| Some(rows.get(k)?[key].as_f64()? - rows.get(kb)?[key].as_f64()?))
                 .collect()
         };
-        let cells: Vec<String> = keys.iter().map(|(_, key)| cell(&diff(key))).collect();
+        let mut cells: Vec<String> = keys.iter().map(|(_, key)| cell(&diff(key))).collect();
+        if recipe.records.is_some() {
+            let mut common = Vec::new();
+            for &seed in seeds {
+                common.extend(common_cycle_difference(&records(seed, baseline), &records(seed, &round.name))?);
+            }
+            cells.push(cell(&common));
+        }
         md.push_str(&format!("| {} | {} |\n", round.name, cells.join(" | ")));
     }
-    md
+    Ok(md)
 }
 
 /// For the rounds that train online, over the seeds: the evaluations' success against env
