@@ -228,15 +228,16 @@ hidden = [16]
     // The mean, its interval and both seeds' values.
     assert!(row.contains('[') && row.matches(", ").count() >= 2, "{summary}");
     // Against the baseline round, seed by seed: the paired differences of the returns.
-    let diffs: Vec<f64> = [1, 2]
+    let rets: Vec<[f64; 2]> = [1, 2]
         .iter()
         .map(|s| {
             let rows: Vec<serde_json::Value> =
                 serde_json::from_str(&std::fs::read_to_string(out.join(format!("seed-{s}/rounds.json"))).unwrap())
                     .unwrap();
-            rows[1]["eval_return"].as_f64().unwrap() - rows[0]["eval_return"].as_f64().unwrap()
+            [rows[0]["eval_return"].as_f64().unwrap(), rows[1]["eval_return"].as_f64().unwrap()]
         })
         .collect();
+    let diffs: Vec<f64> = rets.iter().map(|[sft, more]| more - sft).collect();
     let paired = summary.split("Against `sft`").nth(1).expect("the paired table");
     let row = paired.lines().find(|l| l.starts_with("| more |")).expect("a row for the other round");
     let cells: Vec<&str> = row.trim_end_matches(" |").split(" | ").collect();
@@ -245,6 +246,17 @@ hidden = [16]
     // Pendulum has no success: both rounds' rates are 0, and no start was solved by both.
     assert!(cells[1].starts_with("0.000 [0.000, 0.000]") && !paired.contains("| sft |"), "{paired}");
     assert!(paired.contains("cycle time on the starts both solved s") && cells.last() == Some(&"–"), "{paired}");
+    // --report summarizes what finished and runs nothing: seed 3 never ran.
+    let o = rounds_with(&recipe, &out, &["--seeds", "1,2,3", "--report"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(!out.join("seed-3").exists());
+    let report = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    assert!(report.starts_with("pendulum over seeds [1, 2, 3]"), "{report}");
+    // Two seeds' values per cell, and the paired table of the two.
+    let row = report.lines().find(|l| l.starts_with("| more | bc |")).unwrap();
+    assert!(row.contains("| 0.000 [0.000, 0.000] (0.00, 0.00) |"), "{report}");
+    let want = format!("({:.2}, {:.2})", diffs[0], diffs[1]);
+    assert!(report.split("Against `sft`").nth(1).unwrap().contains(&want), "{report}");
     refused(&recipe, &base, [(recipe_text.replace("baseline = \"sft\"", "baseline = \"rl\""), "baseline 'rl'")]);
     std::fs::remove_dir_all(&base).unwrap();
 }

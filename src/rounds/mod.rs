@@ -33,6 +33,10 @@ pub struct Args {
     /// `<out>/summary.md`: per round, the mean and a 95 % bootstrap interval over the seeds.
     #[arg(long, value_delimiter = ',')]
     seeds: Vec<u64>,
+    /// With --seeds: run nothing, only summarize the rounds that have finished (each seed's
+    /// rounds.json), e.g. of seeds still running elsewhere.
+    #[arg(long, requires = "seeds")]
+    report: bool,
     /// The recipe's env, overridden: one recipe for several envs (the manipulation paper's
     /// Table I runs one on all five).
     #[arg(long)]
@@ -192,7 +196,11 @@ pub fn run(args: Args) -> Result<()> {
     let mut per_seed = Vec::new();
     for &seed in &args.seeds {
         recipe.seed = seed;
-        per_seed.push(run_seed(&recipe, &args.recipe, &args.out.join(format!("seed-{seed}")), &backend)?);
+        let out = args.out.join(format!("seed-{seed}"));
+        per_seed.push(match args.report {
+            true => finished_rows(&recipe, &out)?,
+            false => run_seed(&recipe, &args.recipe, &out, &backend)?,
+        });
     }
     let summary = summarize(&recipe, &args.seeds, &per_seed, &args.out)?;
     wgrl::write_atomic(&args.out.join("summary.md"), summary.as_bytes())?;
@@ -200,6 +208,18 @@ pub fn run(args: Args) -> Result<()> {
     plot_iterations(&recipe, &args.seeds, &per_seed, &args.out)?;
     println!("{summary}");
     Ok(())
+}
+
+/// A seed's rows as its `rounds.json` holds them, one per recipe round (null where the round has
+/// not finished, or the seed has not started).
+fn finished_rows(recipe: &Recipe, out: &Path) -> Result<Vec<Value>> {
+    let path = out.join("rounds.json");
+    let rows: Vec<Value> = match std::fs::read_to_string(&path) {
+        Ok(text) => serde_json::from_str(&text).with_context(|| format!("{}", path.display()))?,
+        Err(_) => Vec::new(),
+    };
+    let row = |name: &str| rows.iter().find(|r| r["round"] == name).cloned().unwrap_or(Value::Null);
+    Ok(recipe.round.iter().map(|r| row(&r.name)).collect())
 }
 
 /// The recipe's rounds under its seed into `out`; the rows of `rounds.json`.

@@ -124,8 +124,11 @@ fn paired(
         let mut cells: Vec<String> = keys.iter().map(|(_, key)| cell(&diff(key))).collect();
         if recipe.records.is_some() {
             let mut common = Vec::new();
-            for &seed in seeds {
-                common.extend(common_cycle_difference(&records(seed, baseline), &records(seed, &round.name))?);
+            // Seeds where both rounds finished.
+            for (&seed, rows) in seeds.iter().zip(per_seed) {
+                if rows.get(k).is_some_and(|r| !r.is_null()) && rows.get(kb).is_some_and(|r| !r.is_null()) {
+                    common.extend(common_cycle_difference(&records(seed, baseline), &records(seed, &round.name))?);
+                }
             }
             cells.push(cell(&common));
         }
