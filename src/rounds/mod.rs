@@ -174,6 +174,13 @@ struct ClassifierSettings {
     threshold: Option<f64>,
 }
 
+impl Round {
+    /// A key of the round's `[round.config.train]` table.
+    fn train_key(&self, key: &str) -> Option<&toml::Value> {
+        self.config.get("train")?.get(key)
+    }
+}
+
 impl ClassifierSettings {
     fn of(round: &Round) -> Result<Self> {
         let table = round.config.get(CLASSIFIER).cloned().unwrap_or(toml::Value::Table(toml::Table::new()));
@@ -240,13 +247,13 @@ fn run_seed(recipe: &Recipe, path: &Path, out: &Path, backend: &str) -> Result<V
 /// Round names are unique path components, and every round refers only to earlier rounds.
 fn check(recipe: &Recipe) -> Result<()> {
     wgrl_envs::spec(&recipe.env)?;
-    let mut seen: Vec<&str> = Vec::new();
-    for r in &recipe.round {
+    for (k, r) in recipe.round.iter().enumerate() {
         let name = r.name.as_str();
+        let earlier = |from: &str| recipe.round[..k].iter().find(|e| e.name == from);
         if name.is_empty() || name.contains(['/', '\\']) || name == "." || name == ".." || name == "datasets" {
             bail!("round '{name}': a name must be a plain directory name (and not 'datasets')");
         }
-        if seen.contains(&name) {
+        if earlier(name).is_some() {
             bail!("round '{name}' appears twice");
         }
         if r.algo == CLASSIFIER {
@@ -260,18 +267,13 @@ fn check(recipe: &Recipe) -> Result<()> {
         }
         for source in &r.data {
             if let Some(from) = source.strip_prefix("rollouts:") {
-                let earlier = recipe.round.iter().take(seen.len()).find(|e| e.name == from);
-                if earlier.is_none_or(|e| e.collect.is_none()) {
+                if earlier(from).is_none_or(|e| e.collect.is_none()) {
                     bail!("round '{name}': data '{source}' needs an earlier round '{from}' with a [collect] table");
                 }
             }
             if let Some(from) = source.strip_prefix("training:") {
-                let earlier = recipe.round.iter().take(seen.len()).find(|e| e.name == from);
-                let records = |e: &Round| {
-                    let train = e.config.get("train");
-                    train.and_then(|t| t.get("record_episodes")).and_then(|v| v.as_bool()) == Some(true)
-                };
-                if earlier.is_none_or(|e| !records(e)) {
+                let records = |e: &Round| e.train_key("record_episodes").and_then(|v| v.as_bool()) == Some(true);
+                if earlier(from).is_none_or(|e| !records(e)) {
                     bail!(
                         "round '{name}': data '{source}' needs an earlier round '{from}' that records its \
                          online episodes ([round.config.train] record_episodes = true)"
@@ -280,24 +282,20 @@ fn check(recipe: &Recipe) -> Result<()> {
             }
         }
         if let Some(from) = r.init_from.as_deref().filter(|f| !f.is_empty()) {
-            let earlier = recipe.round.iter().take(seen.len()).find(|e| e.name == from);
-            if earlier.is_none_or(|e| e.algo == CLASSIFIER) {
+            if earlier(from).is_none_or(|e| e.algo == CLASSIFIER) {
                 bail!("round '{name}': init_from '{from}' is not an earlier round that trains a policy");
             }
         }
         if let Some(from) = &r.copilot {
-            let earlier = recipe.round.iter().take(seen.len()).find(|e| &e.name == from);
-            if earlier.is_none_or(|e| e.algo != "diffusion") {
+            if earlier(from).is_none_or(|e| e.algo != "diffusion") {
                 bail!("round '{name}': copilot '{from}' is not an earlier diffusion round");
             }
-            let intervenes = r.config.get("train").and_then(|t| t.get("intervention")).is_some();
-            if !intervenes {
+            if r.train_key("intervention").is_none() {
                 bail!("round '{name}': copilot '{from}' refines interventions: add [round.config.train.intervention]");
             }
         }
         if let Some(from) = &r.reward_classifier {
-            let earlier = recipe.round.iter().take(seen.len()).find(|e| &e.name == from);
-            if earlier.is_none_or(|e| e.algo != CLASSIFIER) {
+            if earlier(from).is_none_or(|e| e.algo != CLASSIFIER) {
                 bail!("round '{name}': reward_classifier '{from}' is not an earlier classifier round");
             }
         }
@@ -307,9 +305,8 @@ fn check(recipe: &Recipe) -> Result<()> {
         if r.config.keys().any(|k| k != "train" && k != &r.algo) {
             bail!("round '{name}': config holds only [train] and [{}] tables", r.algo);
         }
-        seen.push(name);
     }
-    if seen.is_empty() {
+    if recipe.round.is_empty() {
         bail!("a recipe needs at least one [[round]]");
     }
     if let Some(b) = &recipe.baseline {
@@ -397,10 +394,9 @@ fn run_round(
             run_logged(cmd, &dir, "collect")?;
         }
     }
+    let log = metrics_log(&run);
     // The env's own statistics at the run's last log line (nav deployed: coverage, events).
-    let last_log = std::fs::read_to_string(run.join("metrics.jsonl"))
-        .ok()
-        .and_then(|t| t.lines().rev().find_map(|l| serde_json::from_str::<Value>(l).ok()));
+    let last_log = log.last();
     // A round that only collects (offline learners) reports its rollouts' coverage instead,
     // from `wgrl collect`'s summary line (`<env>: ..., coverage C, ...`).
     let collected = std::fs::read_to_string(dir.join("collect.log")).unwrap_or_default();
@@ -408,7 +404,7 @@ fn run_round(
         let value = l.split(", ").find_map(|kv| kv.strip_prefix("coverage "))?;
         value.parse::<f64>().ok().map(Value::from)
     });
-    let env_stat = |k: &str| last_log.as_ref().and_then(|l| l.get(k).cloned());
+    let env_stat = |k: &str| last_log.and_then(|l| l.get(k).cloned());
     let elsewhere = match &recipe.elsewhere {
         Some(e) => Some(evaluate(&run, &dir.join("elsewhere.json"), &e.env, e.episodes, None, backend)?),
         None => None,
@@ -421,8 +417,8 @@ fn run_round(
         }
         None => None,
     };
-    let interventions = intervention_totals(&run.join("metrics.jsonl"));
-    let online_success = online_success_mean(&run.join("metrics.jsonl"));
+    let interventions = intervention_totals(&log);
+    let online_success = online_success_mean(&log);
     let info = |p: &Path| wgrl_data::summarize(p).ok();
     let (data_info, rollout_info) =
         (data.as_deref().and_then(info), round.collect.as_ref().and_then(|_| info(&rollouts)));
@@ -667,24 +663,28 @@ fn round_config(
     Ok(toml::to_string(&table)?)
 }
 
-/// An intervening run's operator steps in all (`intervention_steps` summed over its log), and
-/// those up to its first evaluation at 80 % success or more ([CopRL]'s Fig. 5), if it got there;
-/// `None` for a run without interventions.
+/// A training run's `metrics.jsonl`, a line each (none where the file is missing).
+fn metrics_log(run: &Path) -> Vec<Value> {
+    let text = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap_or_default();
+    text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect()
+}
+
 /// The mean of an online run's evaluations of success over its online phase (the area under
 /// its success curve over env steps, per evaluation): what converging sooner raises, where the
 /// last evaluation alone does not tell ([CopRL]'s Fig. 8); `None` for a run without online
 /// evaluations.
-fn online_success_mean(metrics: &Path) -> Option<f64> {
-    let text = std::fs::read_to_string(metrics).ok()?;
-    let online = text.lines().filter_map(|l| serde_json::from_str::<Value>(l).ok()).filter(|l| l["phase"] == "online");
+fn online_success_mean(log: &[Value]) -> Option<f64> {
+    let online = log.iter().filter(|l| l["phase"] == "online");
     let evals: Vec<f64> = online.filter_map(|l| l["eval_success"].as_f64()).collect();
     (!evals.is_empty()).then(|| wgrl::stats::mean(&evals))
 }
 
-fn intervention_totals(metrics: &Path) -> Option<(f64, Option<f64>)> {
-    let text = std::fs::read_to_string(metrics).ok()?;
+/// An intervening run's operator steps in all (`intervention_steps` summed over its log), and
+/// those up to its first evaluation at 80 % success or more ([CopRL]'s Fig. 5), if it got there;
+/// `None` for a run without interventions.
+fn intervention_totals(log: &[Value]) -> Option<(f64, Option<f64>)> {
     let (mut total, mut to_80, mut any) = (0.0, None, false);
-    for line in text.lines().filter_map(|l| serde_json::from_str::<Value>(l).ok()) {
+    for line in log {
         if let Some(steps) = line["intervention_steps"].as_f64() {
             (total, any) = (total + steps, true);
         }
