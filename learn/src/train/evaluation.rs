@@ -191,7 +191,7 @@ pub fn evaluate_agents(
 }
 
 /// A host copy of a tensor, row-major.
-fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+pub(crate) fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().try_into_vec::<f32>().expect("f32")
 }
 

@@ -2,6 +2,7 @@
 //! actions it was given (the policy's, or the operator's where one took over), written to
 //! `<run>/episodes.mcap` as `wgrl collect` writes its files, so later rounds can train on them.
 
+use super::evaluation::host;
 use crate::agent::LearnError;
 use crate::link::Step;
 use burn::tensor::Tensor;
@@ -58,17 +59,21 @@ impl EpisodeRecorder {
             longest: spec.max_episode_steps as usize,
             next_index,
         };
+        let (od, pd) = (spec.obs_dim(), spec.priv_dim());
         let (obs, priv_obs) = (host(obs), host(priv_obs));
-        r.running = (0..env.num_envs()).map(|i| r.fresh(i, &obs, &priv_obs, step)).collect();
+        r.running = (0..env.num_envs())
+            .map(|i| r.fresh(i, &obs[i * od..(i + 1) * od], &priv_obs[i * pd..(i + 1) * pd], step))
+            .collect();
         Ok(r)
     }
 
+    /// Env `i`'s next episode, starting from its observations `obs` and `priv_obs`.
     fn fresh(&mut self, i: usize, obs: &[f32], priv_obs: &[f32], step: u64) -> dataset::Episode {
         let ((od, pd, ad), n) = (self.dims, self.longest);
         self.next_index += 1;
         let first = |row: &[f32], width: usize| {
             let mut v = Vec::with_capacity((n + 1) * width);
-            v.extend_from_slice(&row[i * width..(i + 1) * width]);
+            v.extend_from_slice(row);
             v
         };
         dataset::Episode {
@@ -90,34 +95,36 @@ impl EpisodeRecorder {
     /// batch's count after it); returns the bytes this read back from the device.
     pub(crate) fn record(&mut self, action: Tensor<2>, step: &Step, step_count: u64) -> Result<u64, LearnError> {
         let (od, pd, ad) = self.dims;
-        let columns = [
-            host(action),
-            host(step.reward.clone()),
-            host(step.mask.clone()),
-            host(step.done.clone()),
-            host(step.success.clone()),
-            host(step.next_obs.clone()),
-            host(step.next_priv_obs.clone()),
-            host(step.obs.clone()),
-            host(step.priv_obs.clone()),
-        ];
-        let bytes = columns.iter().map(|c| 4 * c.len() as u64).sum();
-        let [action, reward, mask, done, success, next_obs, next_priv, obs, priv_obs] = columns;
+        // One readback of every env's row: action, reward, mask, done, success, the
+        // observations reached, then the next episode's first ones.
+        let column = |t: &Tensor<1>| t.clone().unsqueeze_dim::<2>(1);
+        let flags = [&step.reward, &step.mask, &step.done, &step.success].map(column);
+        let mut parts = vec![action];
+        parts.extend(flags);
+        parts.extend([&step.next_obs, &step.next_priv_obs, &step.obs, &step.priv_obs].map(|t| t.clone()));
+        let rows = host(Tensor::cat(parts, 1));
+        let width = ad + 4 + 2 * (od + pd);
         let mut ended = Vec::new();
-        for i in 0..self.running.len() {
+        for (i, row) in rows.chunks_exact(width).enumerate() {
+            let (action, rest) = row.split_at(ad);
+            let (reward, mask, done, success, rest) = (rest[0], rest[1], rest[2], rest[3], &rest[4..]);
+            let (next_obs, rest) = rest.split_at(od);
+            let (next_priv, rest) = rest.split_at(pd);
+            let (obs, priv_obs) = rest.split_at(od);
             let e = &mut self.running[i];
-            e.actions.extend_from_slice(&action[i * ad..(i + 1) * ad]);
-            e.rewards.push(reward[i]);
-            e.success.push(success[i] > 0.5);
+            e.actions.extend_from_slice(action);
+            e.rewards.push(reward);
+            e.success.push(success > 0.5);
             // The observation reached: the terminal one where the episode ended.
-            e.obs.extend_from_slice(&next_obs[i * od..(i + 1) * od]);
-            e.priv_obs.extend_from_slice(&next_priv[i * pd..(i + 1) * pd]);
-            if done[i] > 0.5 {
-                e.terminated = mask[i] < 0.5;
-                let next = self.fresh(i, &obs, &priv_obs, step_count);
+            e.obs.extend_from_slice(next_obs);
+            e.priv_obs.extend_from_slice(next_priv);
+            if done > 0.5 {
+                e.terminated = mask < 0.5;
+                let next = self.fresh(i, obs, priv_obs, step_count);
                 ended.push(std::mem::replace(&mut self.running[i], next));
             }
         }
+        let bytes = 4 * rows.len() as u64;
         if !ended.is_empty() {
             self.recorder.write(ended)?;
         }
@@ -129,8 +136,4 @@ impl EpisodeRecorder {
         self.recorder.finish()?;
         Ok(())
     }
-}
-
-fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data().try_into_vec::<f32>().expect("f32")
 }
