@@ -55,6 +55,12 @@ fn rounds_with(recipe: &std::path::Path, out: &std::path::Path, extra: &[&str]) 
         .unwrap()
 }
 
+/// A JSON file the command wrote.
+fn json(path: &std::path::Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
 /// A fresh scratch directory for one test.
 fn scratch(name: &str) -> std::path::PathBuf {
     let base = std::env::temp_dir().join(format!("{name}-{}", std::process::id()));
@@ -80,17 +86,15 @@ fn rounds_run_in_order_from_each_other_and_resume_as_done() {
     std::fs::write(&recipe, RECIPE).unwrap();
     let first = rounds(&recipe, &out);
     assert!(first.status.success(), "{}", String::from_utf8_lossy(&first.stderr));
-    let rows: Vec<serde_json::Value> =
-        serde_json::from_str(&std::fs::read_to_string(out.join("rounds.json")).unwrap()).unwrap();
-    assert_eq!(rows.len(), 2);
+    let rows = json(&out.join("rounds.json"));
+    assert_eq!(rows.as_array().map(Vec::len), Some(2));
     assert_eq!((rows[0]["round"].as_str(), rows[0]["rollout_episodes"].as_u64()), (Some("sft"), Some(8)));
     // Round 2 trained on the expert data and round 1's rollouts, from round 1's policy.
     assert_eq!(rows[1]["data_episodes"].as_u64(), Some(208));
     assert_eq!(rows[1]["updates"].as_u64(), Some(200));
     let round2 = std::fs::read_to_string(out.join("rl/round.toml")).unwrap();
     assert!(round2.contains("init_from") && round2.contains("sft/run"), "{round2}");
-    let config: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("rl/run/config.json")).unwrap()).unwrap();
+    let config = json(&out.join("rl/run/config.json"));
     assert_eq!(config["algo_config"]["critic_warmup_updates"], 100);
     let log = |r: &str| std::fs::read_to_string(out.join(r).join("train.log")).unwrap();
     let (log1, log2) = (log("sft"), log("rl"));
@@ -158,8 +162,7 @@ hidden = [32, 32]
     let o = rounds_with(&recipe, &out, &["--seeds", "2"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let (root, out) = (out.clone(), out.join("seed-2"));
-    let rows: Vec<serde_json::Value> =
-        serde_json::from_str(&std::fs::read_to_string(out.join("rounds.json")).unwrap()).unwrap();
+    let rows = json(&out.join("rounds.json"));
     let summary = |p: std::path::PathBuf| wgrl_data::summarize(&p).unwrap();
     // Every step of the random-arena expert data, relabeled once: one-step episodes.
     let expert = summary(out.join("datasets/nav-expert.mcap"));
@@ -218,26 +221,20 @@ hidden = [16]
     std::fs::write(&recipe, recipe_text).unwrap();
     let o = rounds_with(&recipe, &out, &["--seeds", "1,2"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let seed = |s: u64| -> serde_json::Value {
-        let run = out.join(format!("seed-{s}/sft/run/config.json"));
-        serde_json::from_str(&std::fs::read_to_string(run).unwrap()).unwrap()
-    };
+    let seed = |s: u64| json(&out.join(format!("seed-{s}/sft/run/config.json")));
     assert_eq!((seed(1)["train"]["seed"].as_u64(), seed(2)["train"]["seed"].as_u64()), (Some(1), Some(2)));
     let summary = std::fs::read_to_string(out.join("summary.md")).unwrap();
     let row = summary.lines().find(|l| l.starts_with("| sft | bc |")).expect("a row for the round");
     // The mean, its interval and both seeds' values.
     assert!(row.contains('[') && row.matches(", ").count() >= 2, "{summary}");
     // Against the baseline round, seed by seed: the paired differences of the returns.
-    let rets: Vec<[f64; 2]> = [1, 2]
+    let diffs: Vec<f64> = [1, 2]
         .iter()
         .map(|s| {
-            let rows: Vec<serde_json::Value> =
-                serde_json::from_str(&std::fs::read_to_string(out.join(format!("seed-{s}/rounds.json"))).unwrap())
-                    .unwrap();
-            [rows[0]["eval_return"].as_f64().unwrap(), rows[1]["eval_return"].as_f64().unwrap()]
+            let rows = json(&out.join(format!("seed-{s}/rounds.json")));
+            rows[1]["eval_return"].as_f64().unwrap() - rows[0]["eval_return"].as_f64().unwrap()
         })
         .collect();
-    let diffs: Vec<f64> = rets.iter().map(|[sft, more]| more - sft).collect();
     let paired = summary.split("Against `sft`").nth(1).expect("the paired table");
     let row = paired.lines().find(|l| l.starts_with("| more |")).expect("a row for the other round");
     let cells: Vec<&str> = row.trim_end_matches(" |").split(" | ").collect();
@@ -284,8 +281,7 @@ normalize_obs = true
     std::fs::write(&recipe, recipe_text).unwrap();
     let o = rounds_with(&recipe, &out, &["--env", "nav"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let config: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("sft/run/config.json")).unwrap()).unwrap();
+    let config = json(&out.join("sft/run/config.json"));
     assert_eq!(config["env"], "nav");
     let records: Vec<serde_json::Value> = std::fs::read_to_string(out.join("sft/records.jsonl"))
         .unwrap()
@@ -294,8 +290,7 @@ normalize_obs = true
         .collect();
     assert_eq!(records.len(), 6);
     let times: Vec<f64> = records.iter().filter_map(|r| r["time_to_success"].as_f64()).collect();
-    let rows: Vec<serde_json::Value> =
-        serde_json::from_str(&std::fs::read_to_string(out.join("rounds.json")).unwrap()).unwrap();
+    let rows = json(&out.join("rounds.json"));
     assert_eq!(rows[0]["records_success"].as_f64(), Some(times.len() as f64 / 6.0), "{}", rows[0]);
     match times.len() {
         0 => assert!(rows[0]["cycle_time"].is_null()),
@@ -363,13 +358,11 @@ n_actions = 2
     let row = summary.lines().find(|l| l.starts_with("| coprl |")).expect("a row for the round");
     assert!(row.contains("| 200.000 [200.000, 200.000] (200.00) |"), "{summary}");
     let out = out.join("seed-0");
-    let rows: Vec<serde_json::Value> =
-        serde_json::from_str(&std::fs::read_to_string(out.join("rounds.json")).unwrap()).unwrap();
+    let rows = json(&out.join("rounds.json"));
     // Threshold 0: the operator holds every online step of the one env.
     assert_eq!(rows[1]["intervention_steps"].as_f64(), Some(200.0), "{}", rows[1]);
     assert!(rows[0]["intervention_steps"].is_null(), "{}", rows[0]);
-    let config: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("coprl/run/config.json")).unwrap()).unwrap();
+    let config = json(&out.join("coprl/run/config.json"));
     let copilot = config["train"]["intervention"]["copilot"].as_str().unwrap();
     assert!(copilot.ends_with("copilot/run"), "{config}");
     // The online round's evaluations of success, averaged (its curve's area); none offline.
@@ -447,15 +440,12 @@ batch_size = 16
     // The second run found the classifier there and trained none.
     let log = std::fs::read_to_string(out.join("clf/classifier.log")).unwrap();
     assert_eq!(log.matches("held out:").count(), 1, "{log}");
-    let saved: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("clf/run/classifier.json")).unwrap()).unwrap();
-    let rows: Vec<serde_json::Value> =
-        serde_json::from_str(&std::fs::read_to_string(out.join("rounds.json")).unwrap()).unwrap();
+    let saved = json(&out.join("clf/run/classifier.json"));
+    let rows = json(&out.join("rounds.json"));
     assert_eq!(rows[0]["classifier_precision"], saved["scores"]["frame_precision"], "{}", rows[0]);
     assert_eq!(rows[0]["classifier_recall"], saved["scores"]["frame_recall"], "{}", rows[0]);
     assert_eq!(rows[0]["data_episodes"].as_u64(), Some(20), "{}", rows[0]);
-    let config: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("iql/run/config.json")).unwrap()).unwrap();
+    let config = json(&out.join("iql/run/config.json"));
     let run = config["train"]["reward_classifier"]["run"].as_str().unwrap();
     assert!(run.ends_with("clf/run"), "{config}");
     let table = std::fs::read_to_string(out.join("rounds.md")).unwrap();
@@ -518,12 +508,10 @@ eval_episodes = 1
     std::fs::write(&recipe, recipe_text).unwrap();
     let o = rounds(&recipe, &out);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let rows: Vec<serde_json::Value> =
-        serde_json::from_str(&std::fs::read_to_string(out.join("rounds.json")).unwrap()).unwrap();
+    let rows = json(&out.join("rounds.json"));
     // 200 steps of each of the 2 envs: one whole episode each.
     assert_eq!(rows[1]["data_episodes"].as_u64(), Some(2), "{}", rows[1]);
-    let config: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("bc/run/config.json")).unwrap()).unwrap();
+    let config = json(&out.join("bc/run/config.json"));
     assert!(config["train"]["dataset"].as_str().unwrap().ends_with("online/run/episodes.mcap"), "{config}");
     refused(&recipe, &base, [(recipe_text.replace("record_episodes = true", ""), "that records its online episodes")]);
     std::fs::remove_dir_all(&base).unwrap();
