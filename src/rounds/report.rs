@@ -11,25 +11,23 @@ use std::path::Path;
 /// coverage, with the seeds' values.
 pub(super) fn summarize(recipe: &Recipe, seeds: &[u64], per_seed: &[Vec<Value>], out: &Path) -> Result<String> {
     use wgrl::stats::{mean, mean_ci};
-    let elsewhere = recipe.elsewhere.as_ref().map(|e| e.env.as_str());
-    let (mut head, mut rule) = match elsewhere {
-        Some(env) => (format!(" success on {env} |"), "---|".to_string()),
-        None => (String::new(), String::new()),
-    };
+    // The columns only some recipes fill: (header, the rows' key).
+    let mut extra: Vec<(String, &str)> = Vec::new();
+    if let Some(e) = &recipe.elsewhere {
+        extra.push((format!("success on {}", e.env), "elsewhere_success"));
+    }
     if recipe.records.is_some() {
-        head.push_str(" records: success | cycle time s |");
-        rule.push_str("---|---|");
+        extra.extend([("records: success".into(), "records_success"), ("cycle time s".into(), "cycle_time")]);
     }
-    let classifies = recipe.round.iter().any(|r| r.algo == CLASSIFIER);
-    if classifies {
-        head.push_str(" classifier held out: precision per step | recall per step |");
-        rule.push_str("---|---|");
+    if recipe.round.iter().any(|r| r.algo == CLASSIFIER) {
+        extra.push(("classifier held out: precision per step".into(), "classifier_precision"));
+        extra.push(("recall per step".into(), "classifier_recall"));
     }
-    let online = per_seed.iter().flatten().any(|row| row["online_success_mean"].is_number());
-    if online {
-        head.push_str(" online success, mean over evaluations |");
-        rule.push_str("---|");
+    if per_seed.iter().flatten().any(|row| row["online_success_mean"].is_number()) {
+        extra.push(("online success, mean over evaluations".into(), "online_success_mean"));
     }
+    let head: String = extra.iter().map(|(h, _)| format!(" {h} |")).collect();
+    let rule = "---|".repeat(extra.len());
     let mut md = format!(
         "{} over seeds {seeds:?}: mean [95 % bootstrap interval] (values per seed)\n\n\
          | round | learner | eval success |{head} coverage | intervention steps | intervention steps to 80 % (seeds that got there) | env steps | wall s (mean) |\n|---|---|---|{rule}---|---|---|---|---|\n",
@@ -51,20 +49,7 @@ pub(super) fn summarize(recipe: &Recipe, seeds: &[u64], per_seed: &[Vec<Value>],
             0 => "–".to_string(),
             n => format!("{} ({}/{n})", cell(&to_80), to_80.len()),
         };
-        let mut other = match elsewhere {
-            Some(_) => format!(" {} |", cell(&col("elsewhere_success"))),
-            None => String::new(),
-        };
-        if recipe.records.is_some() {
-            other.push_str(&format!(" {} | {} |", cell(&col("records_success")), cell(&col("cycle_time"))));
-        }
-        if classifies {
-            let (p, r) = (col("classifier_precision"), col("classifier_recall"));
-            other.push_str(&format!(" {} | {} |", cell(&p), cell(&r)));
-        }
-        if online {
-            other.push_str(&format!(" {} |", cell(&col("online_success_mean"))));
-        }
+        let other: String = extra.iter().map(|(_, key)| format!(" {} |", cell(&col(key)))).collect();
         md.push_str(&format!(
             "| {} | {} | {} |{other} {} | {} | {reached} | {steps:.0} | {} |\n",
             round.name,
