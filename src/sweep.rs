@@ -101,7 +101,21 @@ pub enum Baselines {
         #[arg(long, default_value = "cpu")]
         backend: String,
     },
+    /// Copies the results of ROOT's finished trials (their configs, summaries, metrics and
+    /// metadata; not their checkpoints, logs or datasets) with the expansion into --out: a folder
+    /// small enough to commit, that `wgrl aggregate` reads as it reads ROOT, and that, copied
+    /// into a run root, makes `baselines run` skip those trials.
+    Export {
+        root: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
+
+/// What `baselines export` keeps of a finished trial: everything `wgrl aggregate` and
+/// `baselines run` read of it, and what made it.
+const RESULT_FILES: [&str; 6] =
+    ["trial.json", "trial.toml", "config.json", "summary.json", "metrics.jsonl", "meta.json"];
 
 /// One fully resolved trial.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -253,12 +267,40 @@ wait "$pid"
 }
 
 pub fn baselines(command: Baselines) -> Result<()> {
-    let Baselines::Run { suite, out, backend } = command;
-    let trials = expand_file(&suite, &out)?;
-    let ran = run_trials(&out, &trials, &backend);
-    // The scores of what finished, also when some trials failed.
-    crate::aggregate::run(crate::aggregate::Args::new(out))?;
-    ran
+    match command {
+        Baselines::Run { suite, out, backend } => {
+            let trials = expand_file(&suite, &out)?;
+            let ran = run_trials(&out, &trials, &backend);
+            // The scores of what finished, also when some trials failed.
+            crate::aggregate::run(crate::aggregate::Args::new(out))?;
+            ran
+        }
+        Baselines::Export { root, out } => export(&root, &out),
+    }
+}
+
+fn export(root: &Path, out: &Path) -> Result<()> {
+    let trials = read_trials(root)?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    // `wgrl aggregate ROOT` searches ROOT's subfolders: an export inside it would count twice.
+    if out.canonicalize()?.starts_with(root.canonicalize()?) {
+        let _ = std::fs::remove_dir(out); // made just now, if it is empty
+        bail!("--out {} is inside {}: give a folder outside the run root", out.display(), root.display());
+    }
+    wgrl::write_atomic(&out.join("trials.jsonl"), &std::fs::read(root.join("trials.jsonl"))?)?;
+    let mut exported = 0;
+    for t in trials.iter().filter(|t| trial_state(&root.join(&t.id)) == "done") {
+        let (from, to) = (root.join(&t.id), out.join(&t.id));
+        std::fs::create_dir_all(&to).with_context(|| format!("creating {}", to.display()))?;
+        for name in RESULT_FILES.iter().filter(|n| from.join(n).is_file()) {
+            let bytes =
+                std::fs::read(from.join(name)).with_context(|| format!("reading {}", from.join(name).display()))?;
+            wgrl::write_atomic(&to.join(name), &bytes)?;
+        }
+        exported += 1;
+    }
+    println!("{exported} of {} trials finished; their results are in {}", trials.len(), out.display());
+    Ok(())
 }
 
 fn parse_range(text: &str) -> Result<std::ops::Range<usize>> {

@@ -175,6 +175,14 @@ fn trials_run_once_into_their_directories_and_a_started_one_is_redone() {
     );
     // A trial's log holds what its `wgrl train` printed.
     assert!(std::fs::read_to_string(dir(1).join("train.log")).unwrap().contains("run directory"));
+    // Only finished trials are exported (1, 2 and 3; 4 failed, the others have not run).
+    let exported = tmp("run-export");
+    let _ = std::fs::remove_dir_all(&exported);
+    let e = exported.to_str().unwrap();
+    assert!(ok(&["baselines", "export", r, "--out", e]).contains("3 of 8 trials finished"));
+    let trial_dirs =
+        |d: &std::path::Path| std::fs::read_dir(d).unwrap().filter(|e| e.as_ref().unwrap().path().is_dir()).count();
+    assert_eq!(trial_dirs(&exported), 3);
     let o = wgrl(&["sweep", "run", r, "--index", "8"]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("has 8 trials"));
     // The suite command: the same expansion, the rest of the trials, then the scores.
@@ -183,6 +191,27 @@ fn trials_run_once_into_their_directories_and_a_started_one_is_redone() {
     let csv = std::fs::read_to_string(root.join("scores.csv")).unwrap();
     assert_eq!(csv.lines().count(), 9, "{csv}");
     assert!(std::fs::read_to_string(root.join("baselines.md")).unwrap().contains("| drawer | td3bc | medium |"));
+    // Exported again, all of them: without checkpoints, scored alike, and taken as done in a new
+    // run root they are copied into (the suite runs nothing there, not even a dataset).
+    assert!(ok(&["baselines", "export", r, "--out", e]).contains("8 of 8 trials finished"));
+    assert!(
+        dir(1).join("checkpoint").exists() && exported.join(t[1]["id"].as_str().unwrap()).join("summary.json").exists()
+    );
+    assert!(
+        !exported.join(t[1]["id"].as_str().unwrap()).join("checkpoint").exists() && !exported.join("datasets").exists()
+    );
+    ok(&["aggregate", e]);
+    assert_eq!(std::fs::read_to_string(exported.join("scores.csv")).unwrap(), csv);
+    let again = tmp("run-again");
+    let _ = std::fs::remove_dir_all(&again);
+    assert!(std::process::Command::new("cp").arg("-r").arg(&exported).arg(&again).status().unwrap().success());
+    ok(&["baselines", "run", file.to_str().unwrap(), "--out", again.to_str().unwrap()]);
+    assert!(ok(&["sweep", "status", again.to_str().unwrap()]).contains("8 trials: 8 done"));
+    assert!(!again.join("datasets").exists() && !again.join(t[1]["id"].as_str().unwrap()).join("checkpoint").exists());
+    // An export inside the run root would be counted twice by `wgrl aggregate ROOT`.
+    let o = wgrl(&["baselines", "export", r, "--out", root.join("export").to_str().unwrap()]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("inside"));
+    assert!(!root.join("export").exists());
 }
 
 /// The shipped suites expand, every trial's config checked; the recipe keeps its label.
