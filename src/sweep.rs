@@ -292,10 +292,12 @@ fn export(root: &Path, out: &Path) -> Result<()> {
     for t in trials.iter().filter(|t| trial_state(&root.join(&t.id)) == "done") {
         let (from, to) = (root.join(&t.id), out.join(&t.id));
         std::fs::create_dir_all(&to).with_context(|| format!("creating {}", to.display()))?;
-        for name in RESULT_FILES.iter().filter(|n| from.join(n).is_file()) {
-            let bytes =
-                std::fs::read(from.join(name)).with_context(|| format!("reading {}", from.join(name).display()))?;
-            wgrl::write_atomic(&to.join(name), &bytes)?;
+        for name in RESULT_FILES {
+            let file = from.join(name);
+            if file.is_file() {
+                let bytes = std::fs::read(&file).with_context(|| format!("reading {}", file.display()))?;
+                wgrl::write_atomic(&to.join(name), &bytes)?;
+            }
         }
         exported += 1;
     }

@@ -194,12 +194,9 @@ fn trials_run_once_into_their_directories_and_a_started_one_is_redone() {
     // Exported again, all of them: without checkpoints, scored alike, and taken as done in a new
     // run root they are copied into (the suite runs nothing there, not even a dataset).
     assert!(ok(&["baselines", "export", r, "--out", e]).contains("8 of 8 trials finished"));
-    assert!(
-        dir(1).join("checkpoint").exists() && exported.join(t[1]["id"].as_str().unwrap()).join("summary.json").exists()
-    );
-    assert!(
-        !exported.join(t[1]["id"].as_str().unwrap()).join("checkpoint").exists() && !exported.join("datasets").exists()
-    );
+    let id1 = t[1]["id"].as_str().unwrap();
+    assert!(dir(1).join("checkpoint").exists() && exported.join(id1).join("summary.json").exists());
+    assert!(!exported.join(id1).join("checkpoint").exists() && !exported.join("datasets").exists());
     ok(&["aggregate", e]);
     assert_eq!(std::fs::read_to_string(exported.join("scores.csv")).unwrap(), csv);
     let again = tmp("run-again");
@@ -207,7 +204,7 @@ fn trials_run_once_into_their_directories_and_a_started_one_is_redone() {
     assert!(std::process::Command::new("cp").arg("-r").arg(&exported).arg(&again).status().unwrap().success());
     ok(&["baselines", "run", file.to_str().unwrap(), "--out", again.to_str().unwrap()]);
     assert!(ok(&["sweep", "status", again.to_str().unwrap()]).contains("8 trials: 8 done"));
-    assert!(!again.join("datasets").exists() && !again.join(t[1]["id"].as_str().unwrap()).join("checkpoint").exists());
+    assert!(!again.join("datasets").exists() && !again.join(id1).join("checkpoint").exists());
     // An export inside the run root would be counted twice by `wgrl aggregate ROOT`.
     let o = wgrl(&["baselines", "export", r, "--out", root.join("export").to_str().unwrap()]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("inside"));
